@@ -1,0 +1,39 @@
+# running_load: `make demo` runs the main job on the bundled sample, `make test` passes the tests.
+# Both create .venv and install the pinned versions (requirements.txt + constraints.txt).
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+SHARED_DATA ?= ../shared/data
+
+# DDS never leaves this machine; each make run gets one domain (tests pick their own per session).
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export ROS_DOMAIN_ID ?= 57
+export PYTHONDONTWRITEBYTECODE := 1
+export MPLBACKEND := Agg
+
+.PHONY: venv demo test validate bench clean
+
+$(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.xml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt -c constraints.txt
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	touch $@
+
+venv: $(VENV)/.installed
+
+demo: venv
+	$(PY) -m running_load.cli.estimate_csv data/sample/alcantara2022_trial03_3.33mps_0deg.csv \
+		--body-mass-kg 76.8
+
+test: venv
+	$(PY) -m pytest -q -p no:cacheprovider test
+
+validate: venv
+	$(PY) -m running_load.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
+
+bench: venv
+	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
+
+clean:
+	rm -rf $(VENV) build install log *.egg-info

@@ -1,0 +1,1 @@
+"""Readers and writers: recordings on disk (no ROS import)."""

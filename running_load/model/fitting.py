@@ -1,0 +1,507 @@
+"""Per-step fit of the two-mass model to one stance's vertical trunk signal.
+
+The fit estimates the paper's eight parameters: the initial state ``(p1, v1, p2, v2)`` and the
+dynamic parameters ``(lam, w1_sq, w2_sq, zeta)``.
+
+* Variable projection: for fixed dynamic parameters the model's outputs are linear in the initial
+  state (:func:`running_load.model.msd.response_basis`), and so are the constraint rows below, so
+  the initial state is the solution of a small linear least-squares problem and the optimiser only
+  searches the four dynamic parameters (in log space, within documented bounds).
+* Global stage: the four dynamic parameters are first scored on a log-spaced grid. Because every
+  stance is resampled on a grid anchored at touch-down (:func:`running_load.stance.prepare_stance`),
+  the grid's bases depend only on the grid step and are computed once and cached; scoring a
+  stance is then a batched 4x4 solve per grid point.
+* Local stage: :func:`scipy.optimize.least_squares` (MINPACK Levenberg-Marquardt, the bounds
+  kept exactly by a logistic transform, see :class:`_Objective`) refines the best ``n_starts``
+  grid points; the lowest cost wins.
+
+Objectives (``objective``):
+
+* ``seed``: the paper's, the squared error of the trunk acceleration only.
+* ``constrained`` (default): adds what the paper left out, as weighted residuals. Over a step of
+  steady running the stance impulse balances body weight, ``int GRF dt = M g T_step``; the force is
+  zero at touch-down and at toe-off; it is never negative. Without a known step time (the first
+  step of a bout) the impulse term is dropped and the stance is flagged.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import scipy.optimize
+import scipy.special
+
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.errors import FitError, SettingsError
+from running_load.model.msd import (
+    DYNAMIC_PARAMETER_NAMES,
+    STATE_NAMES,
+    MsdParameters,
+    equilibrium_state,
+    response_basis,
+    simulate,
+)
+from running_load.stance import PreparedStance
+
+FloatArray = npt.NDArray[np.float64]
+
+OBJECTIVES: tuple[str, ...] = ("constrained", "seed")
+
+
+@dataclass(frozen=True)
+class MsdBounds:
+    """Bounds of the dynamic parameters (inclusive). Defaults span published running values.
+
+    Attributes:
+        lam: ``m1/m2``: 1 (equal masses) to 20 (a leg of 5 % of body mass).
+        w1_sq: ``k1/m1`` (s^-2): 40-3000, body-mass-normalised leg stiffness of 3-230 kN/m at 75 kg.
+        w2_sq: ``k2/m2`` (s^-2): 300-80000, the stiff heel pad and shoe under the leg's mass.
+        zeta: ground damping ratio: 0.02-3.
+    """
+
+    lam: tuple[float, float] = (1.0, 20.0)
+    w1_sq: tuple[float, float] = (40.0, 3000.0)
+    w2_sq: tuple[float, float] = (300.0, 80000.0)
+    zeta: tuple[float, float] = (0.02, 3.0)
+
+    def __post_init__(self) -> None:
+        for name in DYNAMIC_PARAMETER_NAMES:
+            lo, hi = getattr(self, name)
+            if not (np.isfinite(lo) and np.isfinite(hi)) or lo <= 0 or hi <= lo:
+                raise SettingsError(f"bounds of {name} must be finite with 0 < low < high, got ({lo}, {hi})")
+
+    def arrays(self) -> tuple[FloatArray, FloatArray]:
+        """Lower and upper bounds as arrays in ``(lam, w1_sq, w2_sq, zeta)`` order."""
+        lo = np.array([getattr(self, n)[0] for n in DYNAMIC_PARAMETER_NAMES], dtype=float)
+        hi = np.array([getattr(self, n)[1] for n in DYNAMIC_PARAMETER_NAMES], dtype=float)
+        return lo, hi
+
+
+@dataclass(frozen=True)
+class ConstraintWeights:
+    """Weights of the constrained objective's physics terms (dimensionless, >= 0).
+
+    The trunk term is the mean squared trunk-acceleration error in units of ``g^2``; against it:
+
+    Attributes:
+        impulse: weight of the relative impulse error ``(int GRF dt - M g T_step) / (M g T_step)``.
+        edges: weight of the force at touch-down and at toe-off, in body weights.
+        nonnegativity: weight of the RMS of the negative part of the force, in body weights.
+    """
+
+    impulse: float = 3.0
+    edges: float = 1.0
+    nonnegativity: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("impulse", "edges", "nonnegativity"):
+            value = getattr(self, name)
+            if not np.isfinite(value) or value < 0:
+                raise SettingsError(f"constraint weight {name} must be finite and >= 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class ParameterPrior:
+    """A weak log-normal prior on the dynamic parameters (MAP fit).
+
+    The trunk signal alone does not identify the four dynamic parameters (many sets draw the
+    same trunk curve with different forces: the paper's finding, and ours), so the fit adds
+    ``weight * (ln theta - ln centre) / log_sd`` as residuals. The centre is taken from the
+    literature, not from any data set here:
+
+    Attributes:
+        lam: ``m1/m2`` = 0.92/0.08 = 11.5 (foot and shank 8 % of body mass; Clark et al. 2017,
+            J Exp Biol 220:247).
+        w1_sq: 400 s^-2: vertical stiffness of about 25 kN/m at 70 kg (Morin et al. 2005).
+        w2_sq: 10000 s^-2: an impact half-period of about 30 ms under the lower mass.
+        zeta: 0.7: an impact that does not ring.
+        log_sd: spread of each parameter in natural-log units (1.1 is a factor of 3).
+        weight: strength against the trunk term (0 disables the prior).
+    """
+
+    lam: float = 11.5
+    w1_sq: float = 400.0
+    w2_sq: float = 10000.0
+    zeta: float = 0.7
+    log_sd: tuple[float, float, float, float] = (0.7, 1.1, 1.1, 1.1)
+    weight: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in DYNAMIC_PARAMETER_NAMES:
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise SettingsError(f"prior centre {name} must be finite and > 0, got {value!r}")
+        if len(self.log_sd) != 4 or not all(np.isfinite(v) and v > 0 for v in self.log_sd):
+            raise SettingsError(f"prior log_sd must be four finite values > 0, got {self.log_sd!r}")
+        if not (np.isfinite(self.weight) and self.weight >= 0):
+            raise SettingsError(f"prior weight must be finite and >= 0, got {self.weight!r}")
+
+    def log_centre(self) -> FloatArray:
+        """``ln`` of the centre in ``(lam, w1_sq, w2_sq, zeta)`` order."""
+        return np.log(np.array([getattr(self, n) for n in DYNAMIC_PARAMETER_NAMES], dtype=float))
+
+
+@dataclass(frozen=True)
+class MsdFitResult:
+    """The outcome of one stance fit.
+
+    Attributes:
+        params: fitted dynamic parameters.
+        initial_state: fitted ``(p1, v1, p2, v2)`` at touch-down (SI, positive downward).
+        t_s: times from touch-down of the fit grid (s).
+        grf_per_kg: model force on the fit grid (N/kg).
+        trunk_model_mps2: model trunk specific force ``g - a1`` on the fit grid (m/s^2).
+        trunk_measured_mps2: the filtered measured trunk specific force it was fitted to (m/s^2).
+        trunk_rmse_mps2: RMS of the trunk residual (m/s^2).
+        trunk_mse_mps2sq: mean squared trunk residual ((m/s^2)^2), the paper's figure.
+        cost: final objective value (``0.5 * sum(residual^2)``).
+        n_evaluations: residual evaluations in the local stage, all starts.
+        success: whether the best start's optimiser reported convergence.
+        message: the optimiser's message.
+        used_impulse_term: whether the impulse balance entered the objective.
+        fit_time_s: wall time of the fit (s), global and local stage.
+    """
+
+    params: MsdParameters
+    initial_state: FloatArray
+    t_s: FloatArray
+    grf_per_kg: FloatArray
+    trunk_model_mps2: FloatArray
+    trunk_measured_mps2: FloatArray
+    trunk_rmse_mps2: float
+    trunk_mse_mps2sq: float
+    cost: float
+    n_evaluations: int
+    success: bool
+    message: str
+    used_impulse_term: bool
+    fit_time_s: float
+
+    def grf_per_kg_at(self, t_from_touchdown_s: npt.ArrayLike) -> FloatArray:
+        """Evaluate the fitted model's force (N/kg) at any times from touch-down."""
+        return simulate(self.params, self.initial_state, t_from_touchdown_s).grf_per_kg
+
+    def as_dict(self) -> dict[str, float]:
+        """Fitted parameters by name (dynamic and initial state)."""
+        out = {n: float(v) for n, v in zip(DYNAMIC_PARAMETER_NAMES, self.params.as_array())}
+        out.update({n: float(v) for n, v in zip(STATE_NAMES, self.initial_state)})
+        return out
+
+
+class _Problem:
+    """The data of one fit, shared by the grid and local stages.
+
+    Everything that does not depend on the dynamic parameters is computed once here: a residual
+    evaluation then costs about twenty numpy calls (each costs 5-10 us on this machine).
+    """
+
+    def __init__(
+        self,
+        t: FloatArray,
+        trunk_accel: FloatArray,
+        step_time_s: float | None,
+        constrained: bool,
+        weights: ConstraintWeights,
+        prior: ParameterPrior,
+    ) -> None:
+        self.t = t
+        self.n = len(t)
+        self.trunk_accel = trunk_accel  # measured a1 = g - f (m/s^2, downward)
+        self.step_time_s = step_time_s
+        self.constrained = constrained
+        self.weights = weights
+        self.prior = prior
+        self.trunk_scale = 1.0 / (G * np.sqrt(self.n))
+        # constraint rows R = W @ grf with targets r: impulse, force at touch-down and at toe-off
+        w_rows: list[FloatArray] = []
+        targets: list[float] = []
+        if constrained:
+            if step_time_s is not None and weights.impulse > 0:
+                # int GRF/M dt = g Tc + (trap_w @ grf) y  must equal  g T_step
+                target = G * step_time_s
+                w_rows.append((weights.impulse / target) * _trapezoid_weights(t))
+                targets.append(weights.impulse * (target - G * t[-1]) / target)
+            if weights.edges > 0:
+                # GRF/(M g) = 1 + grf y / g  must be 0 at touch-down and at toe-off
+                for k in (0, self.n - 1):
+                    row = np.zeros(self.n)
+                    row[k] = weights.edges / G
+                    w_rows.append(row)
+                    targets.append(-weights.edges)
+        self.constraint_matrix: FloatArray | None = np.array(w_rows) if w_rows else None
+        self.constraint_targets = np.array(targets)
+        self.rhs = np.concatenate([trunk_accel * self.trunk_scale, self.constraint_targets])
+        self.hinge_scale = weights.nonnegativity / (G * np.sqrt(self.n)) if constrained else 0.0
+        self.prior_centre = prior.log_centre()
+        self.prior_scale = prior.weight / np.asarray(prior.log_sd, dtype=float)
+
+
+def _trapezoid_weights(t: FloatArray) -> FloatArray:
+    w = np.zeros_like(t)
+    d = np.diff(t)
+    w[:-1] += 0.5 * d
+    w[1:] += 0.5 * d
+    return w
+
+
+def _constraint_rows(prob: _Problem, grf: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """Constraint rows ``(B, m, 4)`` and their targets ``(m,)``, or None without constraints."""
+    if prob.constraint_matrix is None:
+        return None
+    return prob.constraint_matrix @ grf, prob.constraint_targets
+
+
+def _hinge(prob: _Problem, grf: FloatArray, y: FloatArray) -> FloatArray:
+    """Negative part of the force in body weights, RMS-normalised, ``(B, n)``."""
+    return prob.hinge_scale * np.minimum(G + (grf @ y[:, :, None])[:, :, 0], 0.0)
+
+
+def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray, FloatArray]:
+    """Residual vectors ``(B, m)`` and projected initial offsets ``(B, 4)`` for ``B`` parameter sets.
+
+    The inner linear problem is solved by column-scaled normal equations, batched: per-call
+    ``numpy.linalg.lstsq`` cannot batch and cost 4x more here (measured, 60x4 rows).
+    """
+    trunk, grf = response_basis(np.exp(log_theta), prob.t)
+    if prob.constraint_matrix is None:
+        a = trunk * prob.trunk_scale
+    else:
+        a = np.concatenate([trunk * prob.trunk_scale, prob.constraint_matrix @ grf], axis=1)
+    col = np.sqrt(np.sum(a * a, axis=1)) + 1e-300
+    a_s = a / col[:, None, :]
+    a_st = np.swapaxes(a_s, 1, 2)
+    ata = a_st @ a_s
+    ata[:, range(4), range(4)] += 1e-12
+    y = np.linalg.solve(ata, (a_st @ prob.rhs)[:, :, None])[:, :, 0] / col
+    parts = [(a @ y[:, :, None])[:, :, 0] - prob.rhs]
+    if prob.hinge_scale > 0:
+        parts.append(_hinge(prob, grf, y))
+    if prob.prior.weight > 0:
+        parts.append((log_theta - prob.prior_centre) * prob.prior_scale)
+    return np.concatenate(parts, axis=1), y
+
+
+class _Objective:
+    """``least_squares`` callbacks with a forward-difference Jacobian computed in the same batch.
+
+    The parameters are searched as ``u`` with ``ln theta = ln lo + (ln hi - ln lo) sigmoid(u)``,
+    so MINPACK's Levenberg-Marquardt (``method='lm'``) keeps the bounds exactly. ``trf`` with
+    explicit bounds costs 2.2 ms of Python overhead per call before any evaluation (measured
+    here on a trivial 4-parameter problem; ``lm`` 0.4 ms): more than the whole fit budget.
+
+    Each call of ``fun(x)`` evaluates ``x`` and its four forward-difference neighbours in one
+    batched basis evaluation and keeps the Jacobian for the ``jac(x)`` call that follows an
+    accepted step. On this machine a numpy call costs 5-10 us, so one batch of five costs about
+    1.5 single evaluations, where scipy's ``jac='2-point'`` costs five (measured: 3x fewer seconds
+    per fit). The optimiser itself stays scipy's ``trf``.
+    """
+
+    _STEP = 1e-6
+
+    def __init__(self, prob: _Problem, log_lo: FloatArray, log_hi: FloatArray) -> None:
+        self.prob = prob
+        self.log_lo = log_lo
+        self.log_span = log_hi - log_lo
+        self.n_evaluations = 0
+        self._x: FloatArray | None = None
+        self._r: FloatArray | None = None
+        self._j: FloatArray | None = None
+
+    def to_log_theta(self, u: FloatArray) -> FloatArray:
+        """Unbounded ``u`` to bounded ``ln theta`` (logistic): bounds hold exactly for any ``u``."""
+        return self.log_lo + self.log_span * scipy.special.expit(u)
+
+    def to_u(self, log_theta: FloatArray) -> FloatArray:
+        """Inverse of :meth:`to_log_theta` (``log_theta`` strictly inside the bounds)."""
+        q = (log_theta - self.log_lo) / self.log_span
+        return scipy.special.logit(q)
+
+    def _evaluate(self, x: FloatArray) -> None:
+        self._x = np.array(x, dtype=float)
+        h = self._STEP * np.maximum(1.0, np.abs(self._x))
+        xs = np.vstack([self._x, self._x + np.diag(h)])
+        rs = _residuals_batch(self.to_log_theta(xs), self.prob)[0]
+        self._r = rs[0]
+        self._j = ((rs[1:] - rs[0]) / h[:, None]).T
+        self.n_evaluations += 5
+
+    def fun(self, x: FloatArray) -> FloatArray:
+        if self._x is None or not np.array_equal(x, self._x):
+            self._evaluate(x)
+        assert self._r is not None
+        return self._r
+
+    def jac(self, x: FloatArray) -> FloatArray:
+        if self._x is None or not np.array_equal(x, self._x):
+            self._evaluate(x)
+        assert self._j is not None
+        return self._j
+
+
+@functools.lru_cache(maxsize=8)
+def _grid_bases(
+    lo: tuple[float, ...], hi: tuple[float, ...], counts: tuple[int, ...], dt_s: float, n_max: int
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Grid points (log) and their bases on ``k dt``, ``k < n_max``, with cumulative trunk Gram."""
+    axes = [
+        np.log(l) + (np.arange(c) + 0.5) / c * (np.log(h) - np.log(l)) for l, h, c in zip(lo, hi, counts)
+    ]
+    log_grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 4)
+    t = dt_s * np.arange(n_max)
+    trunk, grf = response_basis(np.exp(log_grid), t)
+    gram = np.cumsum(trunk[..., :, None] * trunk[..., None, :], axis=1)
+    return log_grid, trunk, grf, gram
+
+
+@dataclass
+class MsdFitter:
+    """Fits the two-mass model to prepared stances (gaitmap-style: settings in, results out).
+
+    Attributes:
+        objective: ``"constrained"`` (default) or ``"seed"`` (the paper's).
+        bounds: bounds of the dynamic parameters.
+        weights: physics weights of the constrained objective.
+        prior: weak prior on the dynamic parameters (both objectives; ``weight=0`` for none).
+        grid_counts: grid points per dynamic parameter in the global stage.
+        n_starts: distinct grid points refined by the local stage.
+        max_nfev: iteration budget per local start (scipy's ``max_nfev``).
+        tolerance: ``ftol``, ``xtol`` and ``gtol`` of the local stage (the force needs no more).
+        max_contact_s: longest contact the cached grid covers (longer ones get fresh bases).
+    """
+
+    objective: str = "constrained"
+    bounds: MsdBounds = field(default_factory=MsdBounds)
+    weights: ConstraintWeights = field(default_factory=ConstraintWeights)
+    prior: ParameterPrior = field(default_factory=ParameterPrior)
+    grid_counts: tuple[int, int, int, int] = (3, 4, 5, 3)
+    n_starts: int = 1
+    max_nfev: int = 40
+    tolerance: float = 1e-4
+    max_contact_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.objective not in OBJECTIVES:
+            raise SettingsError(f"objective must be one of {OBJECTIVES}, got {self.objective!r}")
+        if len(self.grid_counts) != 4 or any(int(c) < 1 for c in self.grid_counts):
+            raise SettingsError(f"grid_counts must be four integers >= 1, got {self.grid_counts!r}")
+        if int(self.n_starts) < 1:
+            raise SettingsError(f"n_starts must be >= 1, got {self.n_starts!r}")
+        if int(self.max_nfev) < 4:
+            raise SettingsError(f"max_nfev must be >= 4, got {self.max_nfev!r}")
+
+    def _global_stage(self, prob: _Problem, dt_s: float) -> FloatArray:
+        """Score the grid; return the log-parameters of the best ``n_starts`` points."""
+        lo, hi = self.bounds.arrays()
+        n_max = int(np.ceil(self.max_contact_s / dt_s)) + 2
+        n = prob.n
+        if n > n_max:
+            n_max = n
+        log_grid, trunk_all, grf_all, gram_all = _grid_bases(
+            tuple(lo), tuple(hi), tuple(int(c) for c in self.grid_counts), float(dt_s), n_max
+        )
+        # the grid treats the last (toe-off) point as k = n-1: at most one grid step off
+        trunk = trunk_all[:, :n]
+        grf = grf_all[:, :n]
+        scale2 = 1.0 / (G * G * n)
+        ata = gram_all[:, n - 1] * scale2
+        atb = (np.swapaxes(trunk, 1, 2) @ prob.trunk_accel) * scale2
+        btb = float(prob.trunk_accel @ prob.trunk_accel) * scale2
+        cons = _constraint_rows(prob, grf)
+        if cons is not None:
+            rows, targets = cons
+            rows_t = np.swapaxes(rows, 1, 2)
+            ata = ata + rows_t @ rows
+            atb = atb + rows_t @ targets
+            btb = btb + float(targets @ targets)
+        ata[:, range(4), range(4)] *= 1.0 + 1e-12
+        y = np.linalg.solve(ata, atb[:, :, None])[:, :, 0]
+        cost = np.sum(y * (ata @ y[:, :, None])[:, :, 0], axis=1) - 2.0 * np.sum(y * atb, axis=1) + btb
+        if prob.hinge_scale > 0:
+            cost = cost + np.sum(_hinge(prob, grf, y) ** 2, axis=1)
+        if prob.prior.weight > 0:
+            cost = cost + np.sum(((log_grid - prob.prior_centre) * prob.prior_scale) ** 2, axis=1)
+        cost = np.where(np.isfinite(cost), cost, np.inf)
+        order = np.argsort(cost)
+        return log_grid[order[: int(self.n_starts)]]
+
+    def fit(self, prepared: PreparedStance, step_time_s: float | None = None) -> MsdFitResult:
+        """Fit one prepared stance.
+
+        Args:
+            prepared: the stance on its uniform grid (see :func:`running_load.stance.prepare_stance`).
+            step_time_s: touch-down to next touch-down (s) for the impulse balance, or None.
+
+        Returns:
+            The fit result.
+
+        Raises:
+            SettingsError: ``step_time_s`` is given but not longer than the contact.
+            FitError: no start produced a finite fit.
+        """
+        start = time.perf_counter()
+        if step_time_s is not None and not (np.isfinite(step_time_s) and step_time_s > prepared.contact_time_s):
+            raise SettingsError(
+                f"step_time_s={step_time_s!r} must be finite and longer than the contact "
+                f"({prepared.contact_time_s:.4f} s)"
+            )
+        prob = _Problem(
+            t=prepared.t_s,
+            trunk_accel=G - prepared.f_vertical_mps2,
+            step_time_s=step_time_s,
+            constrained=self.objective == "constrained",
+            weights=self.weights,
+            prior=self.prior,
+        )
+        lo, hi = self.bounds.arrays()
+        log_lo, log_hi = np.log(lo), np.log(hi)
+        best: scipy.optimize.OptimizeResult | None = None
+        objective = _Objective(prob, log_lo, log_hi)
+        for x0 in self._global_stage(prob, prepared.dt_s):
+            u0 = objective.to_u(np.clip(x0, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)))
+            try:
+                sol = scipy.optimize.least_squares(
+                    objective.fun,
+                    u0,
+                    jac=objective.jac,
+                    method="lm",
+                    max_nfev=int(self.max_nfev),
+                    ftol=self.tolerance,
+                    xtol=self.tolerance,
+                    gtol=self.tolerance,
+                )
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+            if np.isfinite(sol.cost) and (best is None or sol.cost < best.cost):
+                best = sol
+        n_eval = objective.n_evaluations
+        if best is None:
+            raise FitError(f"no start of the {self.objective} fit produced a finite cost")
+        log_theta = objective.to_log_theta(best.x)
+        r_all, y_all = _residuals_batch(log_theta[None, :], prob)
+        res, y = r_all[0], y_all[0]
+        theta = np.exp(log_theta)
+        params = MsdParameters.from_array(theta)
+        x0_state = y + equilibrium_state(theta)
+        response = simulate(params, x0_state, prob.t)
+        trunk_res = response.trunk_specific_force_mps2 - prepared.f_vertical_mps2
+        mse = float(np.mean(trunk_res**2))
+        return MsdFitResult(
+            params=params,
+            initial_state=x0_state,
+            t_s=prob.t,
+            grf_per_kg=response.grf_per_kg,
+            trunk_model_mps2=response.trunk_specific_force_mps2,
+            trunk_measured_mps2=prepared.f_vertical_mps2,
+            trunk_rmse_mps2=float(np.sqrt(mse)),
+            trunk_mse_mps2sq=mse,
+            cost=float(0.5 * res @ res),
+            n_evaluations=n_eval,
+            success=bool(best.success),
+            message=str(best.message),
+            used_impulse_term=prob.constrained and step_time_s is not None and self.weights.impulse > 0,
+            fit_time_s=time.perf_counter() - start,
+        )

@@ -1,0 +1,169 @@
+"""The stance: what segmentation hands to the load models, live and offline alike."""
+
+from __future__ import annotations
+
+import enum
+import functools
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import scipy.signal
+
+from running_load.errors import (
+    ConstantSignalError,
+    NonFiniteInputError,
+    SettingsError,
+    StanceTooShortError,
+    TooFewSamplesError,
+)
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class StanceFlag(enum.IntFlag):
+    """Quality flags of a stance (bitmask, published as an integer)."""
+
+    NONE = 0
+    #: a sample of the stance reached the sensor's configured range (``accel_range_g``)
+    CLIPPED = 1
+    #: a gap in the samples fell inside the stance window
+    GAP = 2
+    #: the sample rate inside the window deviated from the nominal rate
+    IRREGULAR_RATE = 4
+    #: no step time was known (first step): the impulse balance could not be applied
+    NO_STEP_TIME = 8
+    #: the force fit did not converge or fell back to a baseline
+    FIT_FAILED = 16
+    #: the maximum in 0-25 % of stance lies on the window's edge: no impact transient
+    NO_IMPACT_TRANSIENT = 32
+
+
+@dataclass(frozen=True)
+class Stance:
+    """One foot contact, with the trunk's vertical specific force around it.
+
+    The sample window may extend before ``touchdown_s`` and after ``toeoff_s`` (padding that
+    lets a zero-phase filter settle); the models evaluate the force only within the contact.
+
+    Attributes:
+        t_s: sample stamps (s, sensor time), strictly increasing, shape (N,).
+        f_vertical_mps2: gravity-aligned upward specific force at ``t_s`` (m/s^2; ``+g`` at rest).
+        touchdown_s: touch-down stamp (s, sensor time).
+        toeoff_s: toe-off stamp (s, sensor time).
+        step_time_s: step period used for the impulse balance (s), or None when unknown.
+        flags: quality flags.
+    """
+
+    t_s: FloatArray
+    f_vertical_mps2: FloatArray
+    touchdown_s: float
+    toeoff_s: float
+    step_time_s: float | None = None
+    flags: StanceFlag = StanceFlag.NONE
+    extra: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def contact_time_s(self) -> float:
+        """Touch-down to toe-off (s)."""
+        return self.toeoff_s - self.touchdown_s
+
+
+@dataclass(frozen=True)
+class PreparedStance:
+    """A stance resampled on a uniform grid anchored at touch-down and low-pass filtered.
+
+    Attributes:
+        t_s: times from touch-down (s): ``0, dt, 2 dt, ...`` then exactly the contact time.
+        f_vertical_mps2: filtered upward specific force at ``t_s`` (m/s^2).
+        dt_s: grid step (s).
+        contact_time_s: touch-down to toe-off (s).
+    """
+
+    t_s: FloatArray
+    f_vertical_mps2: FloatArray
+    dt_s: float
+    contact_time_s: float
+
+
+def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int) -> None:
+    """Raise a specific :class:`~running_load.errors.StanceInputError` for unusable stances."""
+    t = np.asarray(stance.t_s, dtype=float)
+    f = np.asarray(stance.f_vertical_mps2, dtype=float)
+    if t.ndim != 1 or t.shape != f.shape:
+        raise TooFewSamplesError(
+            f"stance needs 1-D t_s and f_vertical_mps2 of equal length, got shapes {t.shape} and {f.shape}"
+        )
+    if not (np.isfinite(stance.touchdown_s) and np.isfinite(stance.toeoff_s)):
+        raise NonFiniteInputError(
+            f"stance touch-down {stance.touchdown_s!r} or toe-off {stance.toeoff_s!r} is not finite"
+        )
+    bad = ~np.isfinite(f) | ~np.isfinite(t)
+    if np.any(bad):
+        first = int(np.flatnonzero(bad)[0])
+        raise NonFiniteInputError(
+            f"stance holds {int(bad.sum())} non-finite samples (first at index {first}: "
+            f"t={t[first]!r}, f={f[first]!r})"
+        )
+    if stance.contact_time_s < min_contact_s:
+        raise StanceTooShortError(
+            f"contact time {stance.contact_time_s * 1e3:.1f} ms is shorter than the model's minimum "
+            f"{min_contact_s * 1e3:.1f} ms"
+        )
+    inside = (t >= stance.touchdown_s) & (t <= stance.toeoff_s)
+    n_inside = int(inside.sum())
+    if n_inside < min_samples:
+        raise TooFewSamplesError(
+            f"stance has {n_inside} samples between touch-down and toe-off; at least {min_samples} needed"
+        )
+    if np.any(np.diff(t) <= 0):
+        k = int(np.flatnonzero(np.diff(t) <= 0)[0])
+        raise TooFewSamplesError(f"stance stamps are not strictly increasing at index {k + 1}: {t[k]} -> {t[k + 1]}")
+    if np.ptp(f[inside]) < 1e-6:
+        raise ConstantSignalError(
+            f"trunk signal is constant ({f[inside][0]:.6g} m/s^2) over the stance: sensor stuck or disconnected"
+        )
+
+
+@functools.lru_cache(maxsize=32)
+def _lowpass_sos(order: int, cutoff_hz: float, rate_hz: float) -> FloatArray:
+    """Butterworth design, cached: designing costs more than filtering a stance (measured 1.2 ms)."""
+    return scipy.signal.butter(order, cutoff_hz / (0.5 * rate_hz), output="sos")
+
+
+def prepare_stance(stance: Stance, cutoff_hz: float, grid_rate_hz: float, filter_order: int = 4) -> PreparedStance:
+    """Resample a stance's window on a uniform grid anchored at touch-down, then low-pass it.
+
+    The grid is anchored at the (interpolated) touch-down so that model bases computed once per
+    grid step serve every step (see :mod:`running_load.model.fitting`). The filter is a zero-phase
+    Butterworth (``scipy.signal.sosfiltfilt``) over the whole window, padding included; a cut-off at
+    or above the grid's Nyquist frequency disables it.
+
+    Args:
+        stance: the stance (validated by the caller).
+        cutoff_hz: low-pass cut-off (Hz).
+        grid_rate_hz: rate of the uniform grid (Hz).
+        filter_order: Butterworth order (the zero-phase filter doubles it).
+
+    Returns:
+        The prepared stance; its last sample lies exactly at toe-off.
+    """
+    if not (np.isfinite(grid_rate_hz) and grid_rate_hz > 0):
+        raise SettingsError(f"grid_rate_hz must be finite and > 0, got {grid_rate_hz!r}")
+    t = np.asarray(stance.t_s, dtype=float)
+    f = np.asarray(stance.f_vertical_mps2, dtype=float)
+    dt = 1.0 / grid_rate_hz
+    td = stance.touchdown_s
+    k0 = int(np.ceil((t[0] - td) / dt - 1e-9))
+    k1 = int(np.floor((t[-1] - td) / dt + 1e-9))
+    grid = td + dt * np.arange(k0, k1 + 1)
+    fg = np.interp(grid, t, f)
+    nyq = 0.5 * grid_rate_hz
+    if cutoff_hz < nyq and len(grid) > 3 * (2 * filter_order + 1):
+        fg = scipy.signal.sosfiltfilt(_lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
+    rel = grid - td
+    tc = stance.contact_time_s
+    keep = (rel >= -1e-12) & (rel < tc - 1e-9)
+    t_fit = np.append(rel[keep], tc)
+    f_fit = np.append(fg[keep], np.interp(tc, rel, fg))
+    return PreparedStance(t_s=np.maximum(t_fit, 0.0), f_vertical_mps2=f_fit, dt_s=dt, contact_time_s=tc)

@@ -1,0 +1,1 @@
+"""Validation against the shared real recordings (``make validate``)."""

@@ -1,0 +1,30 @@
+"""ament_python package setup for running_load."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "running_load"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="running_load developers",
+    maintainer_email="running-load@example.org",
+    description="Step-by-step running load (vertical ground reaction force) estimation from one trunk-worn IMU",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "estimate_csv = running_load.cli.estimate_csv:main",
+        ],
+    },
+)
