@@ -90,15 +90,20 @@ class ConstraintWeights:
     Attributes:
         impulse: weight of the relative impulse error ``(int GRF dt - M g T_step) / (M g T_step)``.
         edges: weight of the force at touch-down and at toe-off, in body weights.
-        nonnegativity: weight of the RMS of the negative part of the force, in body weights.
+        nonnegativity: weight of the RMS of the negative part of the force, in body weights, while
+            the dynamic parameters are searched (a stiff weight there triples the iterations).
+        nonnegativity_final: the same weight when, with the dynamic parameters fixed, the initial
+            state is solved once more (a convex problem): this is what keeps the published force
+            non-negative (worst stance on the shared data: about 0.01 BW below zero).
     """
 
     impulse: float = 3.0
     edges: float = 1.0
-    nonnegativity: float = 30.0
+    nonnegativity: float = 3.0
+    nonnegativity_final: float = 30.0
 
     def __post_init__(self) -> None:
-        for name in ("impulse", "edges", "nonnegativity"):
+        for name in ("impulse", "edges", "nonnegativity", "nonnegativity_final"):
             value = getattr(self, name)
             if not np.isfinite(value) or value < 0:
                 raise SettingsError(f"constraint weight {name} must be finite and >= 0, got {value!r}")
@@ -283,6 +288,45 @@ def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray,
     if prob.prior.weight > 0:
         parts.append((log_theta - prob.prior_centre) * prob.prior_scale)
     return np.concatenate(parts, axis=1), y
+
+
+def _final_initial_state(prob: _Problem, log_theta: FloatArray, y0: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Re-solve the initial offset at fixed dynamics with the final non-negativity weight.
+
+    For fixed dynamics the objective is convex in ``y`` (linear rows plus a squared hinge), so
+    Levenberg-Marquardt from the search's ``y`` with the exact Jacobian converges in a few steps.
+    Returns the new ``y`` and the residual vector in the search's weighting (for the cost).
+    """
+    trunk, grf = response_basis(np.exp(log_theta)[None, :], prob.t)
+    trunk, grf = trunk[0], grf[0]
+    rows = [trunk * prob.trunk_scale]
+    if prob.constraint_matrix is not None:
+        rows.append(prob.constraint_matrix @ grf)
+    a = np.concatenate(rows, axis=0)
+    w_final = prob.weights.nonnegativity_final / (G * np.sqrt(prob.n))
+
+    def fun(y: FloatArray) -> FloatArray:
+        return np.concatenate([a @ y - prob.rhs, w_final * np.minimum(G + grf @ y, 0.0)])
+
+    def jac(y: FloatArray) -> FloatArray:
+        active = (G + grf @ y) < 0.0
+        return np.concatenate([a, w_final * grf * active[:, None]], axis=0)
+
+    y = y0
+    if w_final > 0 and np.any(G + grf @ y0 < 0.0):
+        sol = scipy.optimize.least_squares(fun, y0, jac=jac, method="lm", xtol=1e-10, ftol=1e-10)
+        if np.all(np.isfinite(sol.x)):
+            y = sol.x
+    return y, _residuals_for_y(prob, log_theta, a, grf, y)
+
+
+def _residuals_for_y(prob: _Problem, log_theta: FloatArray, a: FloatArray, grf: FloatArray, y: FloatArray) -> FloatArray:
+    parts = [a @ y - prob.rhs]
+    if prob.hinge_scale > 0:
+        parts.append(prob.hinge_scale * np.minimum(G + grf @ y, 0.0))
+    if prob.prior.weight > 0:
+        parts.append((log_theta - prob.prior_centre) * prob.prior_scale)
+    return np.concatenate(parts)
 
 
 class _Objective:
@@ -483,6 +527,8 @@ class MsdFitter:
         log_theta = objective.to_log_theta(best.x)
         r_all, y_all = _residuals_batch(log_theta[None, :], prob)
         res, y = r_all[0], y_all[0]
+        if prob.constrained:
+            y, res = _final_initial_state(prob, log_theta, y)
         theta = np.exp(log_theta)
         params = MsdParameters.from_array(theta)
         x0_state = y + equilibrium_state(theta)
