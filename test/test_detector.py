@@ -1,0 +1,210 @@
+"""The streaming stance detector: synthetic streams with known contacts, faults, real recordings."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.errors import SettingsError
+from running_load.segmentation import DetectorSettings, StanceDetector
+from running_load.stance import StanceFlag
+from running_load.synthetic import rotation_matrix, running_stream, standing_stream, walking_stream
+
+
+def _run(t, acc, settings=None, chunk=None):
+    det = StanceDetector(settings or DetectorSettings())
+    if chunk is None:
+        out = det.push_many(t, acc)
+    else:
+        out = []
+        for k in range(0, len(t), chunk):
+            out += det.push_many(t[k : k + chunk], acc[k : k + chunk])
+    return det, out + det.flush()
+
+
+def _match(found, truth, tol=0.01):
+    found = np.asarray(found)
+    return [float(np.min(np.abs(found - x))) <= tol for x in truth] if len(found) else [False] * len(truth)
+
+
+def test_finds_every_synthetic_contact_on_time() -> None:
+    s = running_stream(duration_s=12.0)
+    det, out = _run(s.t_s, s.accel_mps2)
+    td = [o.stance.touchdown_s for o in out]
+    to = [o.stance.toeoff_s for o in out]
+    assert len(out) == len(s.touchdowns_s)
+    assert all(_match(td, s.touchdowns_s, 0.01)) and all(_match(to, s.toeoffs_s, 0.015))
+    assert det.status.running
+    # stance samples: gravity-aligned vertical, about zero in flight and body-weight-sized in stance
+    st = out[5].stance
+    inside = (st.t_s > st.touchdown_s + 0.05) & (st.t_s < st.toeoff_s - 0.05)
+    assert np.mean(st.f_vertical_mps2[inside]) > 1.5 * G
+    # step time from the previous touch-down
+    assert out[5].stance.step_time_s == pytest.approx(td[5] - td[4])
+    assert out[0].stance.step_time_s is None
+
+
+def test_declared_soon_after_toe_off() -> None:
+    s = running_stream()
+    _, out = _run(s.t_s, s.accel_mps2)
+    latency = [o.declared_at_s - o.stance.toeoff_s for o in out]
+    assert max(latency) < 0.06 and np.median(latency) < 0.04
+
+
+@pytest.mark.parametrize("chunk", [1, 7, 100, 1000])
+def test_chunk_size_does_not_change_the_stances(chunk: int) -> None:
+    s = running_stream(duration_s=6.0, seed=2)
+    _, ref = _run(s.t_s, s.accel_mps2)
+    _, out = _run(s.t_s, s.accel_mps2, chunk=chunk)
+    assert [o.stance.touchdown_s for o in out] == [o.stance.touchdown_s for o in ref]
+    assert [o.stance.toeoff_s for o in out] == [o.stance.toeoff_s for o in ref]
+    np.testing.assert_array_equal(out[3].stance.f_vertical_mps2, ref[3].stance.f_vertical_mps2)
+
+
+@pytest.mark.parametrize(
+    "rotation",
+    [rotation_matrix("y", 30), rotation_matrix("x", 180), rotation_matrix("z", 90) @ rotation_matrix("y", 25)],
+    ids=["tilt30", "upside_down", "yaw90_tilt25"],
+)
+def test_mounting_does_not_change_the_steps(rotation) -> None:
+    s = running_stream(seed=4)
+    r = running_stream(seed=4, rotation=rotation)
+    _, ref = _run(s.t_s, s.accel_mps2)
+    det, out = _run(r.t_s, r.accel_mps2)
+    assert len(out) == len(ref)
+    np.testing.assert_allclose([o.stance.touchdown_s for o in out], [o.stance.touchdown_s for o in ref], atol=2e-3)
+    up = np.array(det.status.gravity_direction)
+    assert up @ (rotation @ np.array([0, 0, 1.0])) > 0.99  # it found the true "up"
+
+
+def test_tilt_and_upside_down_are_reported() -> None:
+    r = running_stream(rotation=rotation_matrix("x", 180))
+    det, _ = _run(r.t_s, r.accel_mps2)
+    assert det.status.upside_down
+    r = running_stream(rotation=rotation_matrix("y", 30))
+    det, _ = _run(r.t_s, r.accel_mps2)
+    assert det.status.tilt_deg == pytest.approx(30, abs=6)
+
+
+def test_noise_does_not_invent_or_lose_steps() -> None:
+    s = running_stream(noise_g=0.15, seed=9)
+    _, out = _run(s.t_s, s.accel_mps2)
+    assert len(out) == len(s.touchdowns_s)
+
+
+@pytest.mark.parametrize("maker", [walking_stream, standing_stream, lambda: standing_stream(tilt_deg=80)], ids=["walking", "standing", "table"])
+def test_not_running_gives_no_steps(maker) -> None:
+    s = maker()
+    det, out = _run(s.t_s, s.accel_mps2)
+    assert out == [] and not det.status.running
+
+
+def test_units_in_g_are_converted_with_a_flag_or_refused() -> None:
+    s = running_stream(duration_s=6.0)
+    _, ref = _run(s.t_s, s.accel_mps2)
+    det, out = _run(s.t_s, s.accel_mps2 / G)
+    assert det.status.units == "g" and det.status.units_converted
+    assert [o.stance.touchdown_s for o in out] == pytest.approx([o.stance.touchdown_s for o in ref], abs=1e-9)
+    det, out = _run(s.t_s, s.accel_mps2 / G, DetectorSettings(accel_units="mps2"))
+    assert out == [] and det.status.units_refused
+    assert det.counters.dropped_units_refused == len(s.t_s)
+    det, out = _run(s.t_s, s.accel_mps2 / G, DetectorSettings(accel_units="g"))
+    assert len(out) == len(ref)
+
+
+def test_nan_samples_are_dropped_and_counted() -> None:
+    s = running_stream(duration_s=8.0)
+    acc = s.accel_mps2.copy()
+    acc[1000:1003] = np.nan
+    acc[2000, 1] = np.inf
+    det, out = _run(s.t_s, acc)
+    assert det.counters.dropped_non_finite == 4
+    assert len(out) == len(s.touchdowns_s)
+
+
+def test_a_gap_aborts_the_open_stance_and_is_counted() -> None:
+    s = running_stream(duration_s=8.0)
+    # remove 200 ms from the middle of the 10th stance
+    td = s.touchdowns_s[10]
+    keep = ~((s.t_s > td + 0.05) & (s.t_s < td + 0.25))
+    det, out = _run(s.t_s[keep], s.accel_mps2[keep])
+    assert det.counters.gaps == 1
+    found = [o.stance.touchdown_s for o in out]
+    assert not any(abs(x - td) < 0.02 for x in found)
+    assert len(out) >= len(s.touchdowns_s) - 2  # the gapped stance (and at most the next) lost
+    after = [o for o in out if o.stance.touchdown_s > td + 0.3]
+    assert after[0].stance.step_time_s is None  # no step time across a gap
+
+
+def test_duplicates_and_reordering() -> None:
+    s = running_stream(duration_s=6.0)
+    t, acc = s.t_s.copy(), s.accel_mps2.copy()
+    order = np.arange(len(t))
+    order[500], order[501] = 501, 500  # swapped within the reorder window: still used
+    t2, a2 = t[order], acc[order]
+    t2 = np.insert(t2, 800, t2[799])  # a duplicate
+    a2 = np.insert(a2, 800, a2[799], axis=0)
+    t2 = np.insert(t2, 1200, t2[1100])  # 200 ms late: dropped
+    a2 = np.insert(a2, 1200, a2[1100], axis=0)
+    _, ref = _run(t, acc)
+    det, out = _run(t2, a2)
+    assert det.counters.dropped_duplicate == 1
+    assert det.counters.dropped_out_of_order == 1
+    assert [o.stance.touchdown_s for o in out] == [o.stance.touchdown_s for o in ref]
+
+
+def test_backwards_time_jump_resets() -> None:
+    s = running_stream(duration_s=6.0)
+    t = np.concatenate([s.t_s, s.t_s])  # a looped replay
+    acc = np.concatenate([s.accel_mps2, s.accel_mps2])
+    det, out = _run(t, acc)
+    _, once = _run(s.t_s, s.accel_mps2)
+    assert det.counters.time_resets == 1
+    assert len(out) == 2 * len(once)
+
+
+def test_saturation_flags_the_stance() -> None:
+    s = running_stream(duration_s=6.0, peak_bw=2.6)
+    rng = 2.0
+    acc = np.clip(s.accel_mps2, -rng * G, rng * G)
+    det, out = _run(s.t_s, acc, DetectorSettings(accel_range_g=rng))
+    assert det.counters.saturated_samples > 0
+    assert all(o.stance.flags & StanceFlag.CLIPPED for o in out)
+    assert all(o.stance.extra["saturated_fraction"] > 0 for o in out)
+
+
+def test_memory_is_bounded_by_time() -> None:
+    s = running_stream(duration_s=30.0)
+    det, _ = _run(s.t_s, s.accel_mps2)
+    assert len(det._buf) <= det.settings.buffer_s * 500 + 2
+
+
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        ({"accel_units": "furlongs"}, "accel_units"),
+        ({"min_contact_s": 0.5, "max_contact_s": 0.3}, "min_contact_s"),
+        ({"on_fraction": 0.2, "off_fraction": 0.3}, "off_fraction"),
+        ({"warmup_s": float("nan")}, "warmup_s"),
+        ({"ap_axis": "w"}, "ap_axis"),
+    ],
+)
+def test_bad_settings_are_refused(kw, match) -> None:
+    with pytest.raises(SettingsError, match=match):
+        DetectorSettings(**kw)
+
+
+def test_real_recordings(shared_trials) -> None:
+    """Regression guard at the measured level (docs/validation.md has the full table)."""
+    from running_load.validation.segmentation import EventScore, detect
+
+    score = EventScore("default")
+    for tr in shared_trials:
+        score.add_trial(tr, detect(tr, DetectorSettings()))
+    row = score.row()
+    assert row["f1"] >= 0.90
+    assert row["td_medabs"] <= 10.0
+    assert row["to_medabs"] <= 15.0
+    assert row["ct_mape"] <= 7.0
+    assert row["latency_median"] <= 40.0
