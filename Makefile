@@ -24,13 +24,14 @@ venv: $(VENV)/.installed
 
 demo: venv
 	$(PY) -m running_load.cli.estimate_csv data/sample/alcantara2022_trial03_3.33mps_0deg.csv \
-		--body-mass-kg 76.8
+		--body-mass-kg 76.8 --vertical-axis z --ap-axis x
 
 test: venv
 	$(PY) -m pytest -q -p no:cacheprovider test
 
 validate: venv
 	$(PY) -m running_load.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
+	$(PY) -m running_load.validation.segmentation --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
 
 bench: venv
 	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf

@@ -208,3 +208,18 @@ def test_real_recordings(shared_trials) -> None:
     assert row["to_medabs"] <= 15.0
     assert row["ct_mape"] <= 7.0
     assert row["latency_median"] <= 40.0
+
+
+def test_scalar_lowpass_equals_sosfilt() -> None:
+    """The per-sample filter is scipy's sosfilt written out: same numbers."""
+    import scipy.signal
+
+    s = running_stream(duration_s=3.0)
+    det = StanceDetector()
+    det.push_many(s.t_s[:600], s.accel_mps2[:600])  # warmed up: filter designed
+    x = np.random.default_rng(0).normal(10, 5, 400)
+    det._zi = []
+    mine = np.array([det._lowpass(v) for v in x])
+    sos = np.array(det._sos_rows)
+    ref, _ = scipy.signal.sosfilt(sos, x, zi=scipy.signal.sosfilt_zi(sos) * x[0])
+    np.testing.assert_allclose(mine, ref, rtol=1e-12, atol=1e-12)

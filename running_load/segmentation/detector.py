@@ -41,7 +41,7 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
-from running_load.stance import Stance, StanceFlag
+from running_load.stance import Stance, StanceFlag, _lowpass_sos
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,6 +71,9 @@ class DetectorSettings:
         ap_axis: ``auto`` (the principal horizontal axis, signed by braking: any mounting) or the
             sensor axis that points forward when the mounting is known (``x``, ``-x``, ``y``, ...),
             used as recorded.
+        vertical_axis: ``auto`` (the gravity direction estimated from the signal, or the
+            orientation) or the sensor axis along the trunk when the mounting is known (``z``,
+            ``-x``, ...), used as recorded: no tilt correction.
         min_contact_s / max_contact_s: plausible contact times (s).
         min_step_s / max_step_s: plausible touch-down to touch-down times (s); ``min_step_s`` is
             also the refractory time after a touch-down.
@@ -101,6 +104,7 @@ class DetectorSettings:
     to_level_fraction: float = 0.08
     event_method: str = "ap_extrema"
     ap_axis: str = "auto"
+    vertical_axis: str = "auto"
     min_contact_s: float = 0.08
     max_contact_s: float = 0.45
     min_step_s: float = 0.2
@@ -120,6 +124,8 @@ class DetectorSettings:
     def __post_init__(self) -> None:
         if self.accel_units not in ACCEL_UNITS:
             raise SettingsError(f"accel_units must be one of {ACCEL_UNITS}, got {self.accel_units!r}")
+        if self.vertical_axis not in AP_AXES:
+            raise SettingsError(f"vertical_axis must be one of {AP_AXES}, got {self.vertical_axis!r}")
         if self.ap_axis not in AP_AXES:
             raise SettingsError(f"ap_axis must be one of {AP_AXES}, got {self.ap_axis!r}")
         if self.event_method not in EVENT_METHODS:
@@ -261,16 +267,25 @@ class StanceDetector:
         self._warm: list[_Sample] = []
         self._buf: Deque[tuple[float, float, float, float, float]] = collections.deque()  # t, ax, ay, az, fv
         self._scale = 1.0
-        self._gravity = np.zeros(3)
-        self._hcov = np.zeros((3, 3))
+        self._gvec: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._hc: list[float] = [0.0] * 6  # horizontal covariance xx, xy, xz, yy, yz, zz
+        self._levels_cache: tuple[float, float] | None = None
+        self._sos_rows: list[tuple[float, ...]] | None = None
+        self._sos_init: list[tuple[float, float]] = []
+        self._gap_s = math.inf
+        self._saturation_mps2 = math.inf
+        self._fixed_up: tuple[float, float, float] | None = None
+        if self.settings.vertical_axis != "auto":
+            name = self.settings.vertical_axis
+            unit = [0.0, 0.0, 0.0]
+            unit["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
+            self._fixed_up = (unit[0], unit[1], unit[2])
         self._ap_sign = 0.0
         self._ap_vote = 0.0
-        self._zi: FloatArray | None = None
-        self._sos_detect: FloatArray | None = None
+        self._zi: list[list[float]] | None = []
         self._in_contact = False
         self._rise_t = math.nan
         self._fall_t = math.nan
-        self._open_peak = -math.inf
         self._open_clipped = 0
         self._open_gap = False
         self._prev_fv = math.nan
@@ -284,7 +299,6 @@ class StanceDetector:
         self._block_max = -math.inf
         self._last_td = math.nan
         self._last_valid_t = -math.inf
-        self._dt_hist: Deque[float] = collections.deque(maxlen=64)
         self._seen_flight = False
         self._open_started_after_flight = False
         self._ap_axis: FloatArray | None = None
@@ -315,7 +329,10 @@ class StanceDetector:
     ) -> list[DetectedStance]:
         """Feed one sample; return the stances it completed (usually none)."""
         self.counters.samples_received += 1
-        ax, ay, az = (float(v) for v in np.asarray(accel, dtype=float).reshape(3))
+        if isinstance(accel, (tuple, list)) and len(accel) == 3:
+            ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
+        else:
+            ax, ay, az = (float(v) for v in np.asarray(accel, dtype=float).reshape(3))
         t = float(t_s)
         if not (math.isfinite(t) and math.isfinite(ax) and math.isfinite(ay) and math.isfinite(az)):
             self.counters.dropped_non_finite += 1
@@ -354,8 +371,9 @@ class StanceDetector:
             raise SettingsError(f"push_many needs as many stamps as samples, got {len(t)} and {len(a)}")
         q = None if orientation is None else np.asarray(orientation, dtype=float).reshape(-1, 4)
         out: list[DetectedStance] = []
-        for k in range(len(t)):
-            out.extend(self.push(t[k], a[k], None if q is None else tuple(q[k])))
+        qs = [None] * len(t) if q is None else [tuple(row) for row in q.tolist()]
+        for tk, ak, qk in zip(t.tolist(), a.tolist(), qs):
+            out.extend(self.push(tk, ak, qk))
         return out
 
     def flush(self) -> list[DetectedStance]:
@@ -410,19 +428,31 @@ class StanceDetector:
         self.status.rate_hz = float(1.0 / np.median(dts)) if len(dts) else float("nan")
         self._gravity = np.mean(acc, axis=0) * self._scale
         nyq = 0.5 * self.status.rate_hz
-        self._sos_detect = scipy.signal.butter(2, min(st.detect_cutoff_hz, 0.9 * nyq) / nyq, output="sos")
+        sos = scipy.signal.butter(2, min(st.detect_cutoff_hz, 0.9 * nyq) / nyq, output="sos")
+        self._sos_rows = [tuple(float(v) for v in row) for row in sos]
+        self._sos_init = [(float(r[0]), float(r[1])) for r in scipy.signal.sosfilt_zi(sos)]
+        self._zi = []
+        self._gap_s = max(st.gap_factor / self.status.rate_hz, 0.02)
+        self._saturation_mps2 = 0.99 * st.accel_range_g * G
         self.status.warmed_up = True
         # levels from the warm-up window: flight baseline and stance peak of the vertical signal
-        up = self._gravity / (np.linalg.norm(self._gravity) or 1.0)
+        up = self._up()
         fv = acc @ up * self._scale
         self._mins.append(float(np.percentile(fv, 5)))
         self._maxs.append(float(np.percentile(fv, 95)))
+        self._levels_cache = None
         self._update_tilt(up)
         warm, self._warm = self._warm, []
         out: list[DetectedStance] = []
         for w in warm:
             out.extend(self._process(w))
         return out
+
+    def _up(self) -> FloatArray:
+        """The vertical used for projection: the fixed sensor axis, else the gravity estimate."""
+        if self._fixed_up is not None:
+            return np.array(self._fixed_up)
+        return self._gravity / (np.linalg.norm(self._gravity) or 1.0)
 
     def _update_tilt(self, up: FloatArray) -> None:
         axis = int(np.argmax(np.abs(up)))
@@ -431,58 +461,106 @@ class StanceDetector:
         self.status.upside_down = bool(up[axis] < 0)
 
     def _levels(self) -> tuple[float, float]:
-        base = float(np.median(self._mins))
-        peak = float(np.median(self._maxs))
-        return base, peak
+        if self._levels_cache is None:
+            self._levels_cache = (float(np.median(self._mins)), float(np.median(self._maxs)))
+        return self._levels_cache
+
+    @property
+    def _gravity(self) -> FloatArray:
+        return np.array(self._gvec)
+
+    @_gravity.setter
+    def _gravity(self, value: npt.ArrayLike) -> None:
+        gx, gy, gz = (float(v) for v in np.asarray(value, dtype=float).reshape(3))
+        self._gvec = (gx, gy, gz)
+
+    @property
+    def _hcov(self) -> FloatArray:
+        xx, xy, xz, yy, yz, zz = self._hc
+        return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
+
+    def _lowpass(self, x: float) -> float:
+        """The detection low-pass, one sample: ``sosfilt``'s transposed direct form II, written out.
+
+        ``scipy.signal.sosfilt`` costs about 220 us per call for one sample (measured here, most
+        of it argument handling); this loop over the same scipy-designed sections costs about 2 us
+        and gives the same numbers (test_detector.py checks it against ``sosfilt``).
+        """
+        zi = self._zi
+        assert zi is not None and self._sos_rows is not None
+        if not zi:
+            for row in self._sos_init:
+                zi.append([row[0] * x, row[1] * x])
+        y = x
+        for (b0, b1, b2, _a0, a1, a2), z in zip(self._sos_rows, zi):
+            out = b0 * y + z[0]
+            z[0] = b1 * y - a1 * out + z[1]
+            z[1] = b2 * y - a2 * out
+            y = out
+        return y
 
     def _process(self, s: _Sample) -> list[DetectedStance]:
+        """One accepted sample, in scalar Python (numpy's per-call overhead dominates at one sample)."""
         st = self.settings
-        a = np.array(s.a) * self._scale
-        dt = s.t - self._prev_t if math.isfinite(self._prev_t) else math.nan
+        sc = self._scale
+        ax, ay, az = s.a[0] * sc, s.a[1] * sc, s.a[2] * sc
+        dt = s.t - self._prev_t if self._prev_t == self._prev_t else math.nan
         out: list[DetectedStance] = []
-        if math.isfinite(dt):
-            self._dt_hist.append(dt)
-            nominal = 1.0 / self.status.rate_hz
-            if dt > max(st.gap_factor * nominal, 0.02):
+        gx, gy, gz = self._gvec
+        if dt == dt:
+            if dt > self._gap_s:
                 self.counters.gaps += 1
                 if self._in_contact:
                     self.counters.stances_aborted_gap += 1
                 self._in_contact = False
                 self._open_gap = True
                 self._last_td = math.nan  # no step time across a gap
-                self._zi = None
+                self._zi = []
                 self._buf.clear()
             # running gravity estimate: exponential mean over whole strides
             alpha = min(1.0, dt / st.gravity_tau_s)
-            self._gravity += alpha * (a - self._gravity)
-        if st.use_orientation and s.q is not None:
-            up = _up_from_quaternion(s.q)
+            gx += alpha * (ax - gx)
+            gy += alpha * (ay - gy)
+            gz += alpha * (az - gz)
+            self._gvec = (gx, gy, gz)
+        if self._fixed_up is not None:
+            ux, uy, uz = self._fixed_up
+        elif st.use_orientation and s.q is not None:
+            ux, uy, uz = (float(v) for v in _up_from_quaternion(s.q))
         else:
-            up = self._gravity / (np.linalg.norm(self._gravity) or 1.0)
-        fv = float(a @ up)
-        horiz = a - fv * up
-        self._hcov += 0.002 * (np.outer(horiz, horiz) - self._hcov)
-        if max(abs(s.a[0]), abs(s.a[1]), abs(s.a[2])) * self._scale >= 0.99 * st.accel_range_g * G:
+            n = math.sqrt(gx * gx + gy * gy + gz * gz) or 1.0
+            ux, uy, uz = gx / n, gy / n, gz / n
+        fv = ax * ux + ay * uy + az * uz
+        hx, hy, hz = ax - fv * ux, ay - fv * uy, az - fv * uz
+        c = self._hc
+        k = 0.002
+        c[0] += k * (hx * hx - c[0])
+        c[1] += k * (hx * hy - c[1])
+        c[2] += k * (hx * hz - c[2])
+        c[3] += k * (hy * hy - c[3])
+        c[4] += k * (hy * hz - c[4])
+        c[5] += k * (hz * hz - c[5])
+        if max(abs(ax), abs(ay), abs(az)) >= self._saturation_mps2:
             self.counters.saturated_samples += 1
             if self._in_contact:
                 self._open_clipped += 1
-        self._buf.append((s.t, a[0], a[1], a[2], fv))
-        while self._buf and self._buf[0][0] < s.t - st.buffer_s:
-            self._buf.popleft()
+        buf = self._buf
+        buf.append((s.t, ax, ay, az, fv))
+        horizon = s.t - st.buffer_s
+        while buf[0][0] < horizon:
+            buf.popleft()
         self._prev_t = s.t
-        # causal low-pass with kept state for the hysteresis
-        assert self._sos_detect is not None
-        if self._zi is None:
-            self._zi = scipy.signal.sosfilt_zi(self._sos_detect) * fv
-        y, self._zi = scipy.signal.sosfilt(self._sos_detect, [fv], zi=self._zi)
-        f = float(y[0])
-        if not math.isfinite(self._block_start):
+        f = self._lowpass(fv)  # causal low-pass with kept state, for the hysteresis
+        if self._block_start != self._block_start:
             self._block_start = s.t
-        self._block_min = min(self._block_min, f)
-        self._block_max = max(self._block_max, f)
+        if f < self._block_min:
+            self._block_min = f
+        if f > self._block_max:
+            self._block_max = f
         if s.t - self._block_start >= st.level_block_s:
             self._mins.append(self._block_min)
             self._maxs.append(self._block_max)
+            self._levels_cache = None
             self._block_start, self._block_min, self._block_max = s.t, math.inf, -math.inf
         base, peak = self._levels()
         rng = max(peak - base, 1e-9)
@@ -492,18 +570,16 @@ class StanceDetector:
         if not self._in_contact:
             if f < off_level:
                 self._seen_flight = True  # a touch-down after this is a whole stance
-            if math.isfinite(self._fall_t) and s.t - self._fall_t >= st.to_search_s:
+            if self._fall_t == self._fall_t and s.t - self._fall_t >= st.to_search_s:
                 pending = self._fall_t
                 self._fall_t = math.nan
                 out.extend(self._complete(pending, s.t))
-            if moving and f > on_level and (not math.isfinite(self._last_td) or s.t - self._rise_t >= st.min_step_s):
+            if moving and f > on_level and (self._last_td != self._last_td or s.t - self._rise_t >= st.min_step_s):
                 self._in_contact = True
                 self._rise_t = self._crossing_time(on_level, t_now=s.t, f_now=f)
-                self._open_peak = f
                 self._open_clipped = 0
                 self._open_started_after_flight = self._seen_flight
         else:
-            self._open_peak = max(self._open_peak, f)
             if f < off_level:
                 self._in_contact = False
                 self._fall_t = self._crossing_time(off_level, t_now=s.t, f_now=f)
@@ -512,7 +588,7 @@ class StanceDetector:
                 self._in_contact = False
                 self.counters.stances_rejected_contact += 1
         self._prev_fv = f
-        if s.t - self._last_valid_t > st.running_timeout_s:
+        if self.status.running and s.t - self._last_valid_t > st.running_timeout_s:
             self.status.running = False
         return out
 
@@ -549,7 +625,7 @@ class StanceDetector:
             return []
         rate = self.status.rate_hz
         nyq = 0.5 * rate
-        sos = scipy.signal.butter(2, min(st.event_cutoff_hz, 0.9 * nyq) / nyq, output="sos")
+        sos = _lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
         fv_f = scipy.signal.sosfiltfilt(sos, fv) if len(fv) > 15 else fv
         # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
         anchor = base + st.off_fraction * (peak - base)
@@ -619,8 +695,7 @@ class StanceDetector:
             return (-1.0 if name.startswith("-") else 1.0) * acc[:, "xyz".index(name[-1])]
         if self._ap_axis is None or self._ap_sign == 0:
             return None  # no horizontal signal (vertical-only sensor or not moving)
-        up = self._gravity / (np.linalg.norm(self._gravity) or 1.0)
-        return self._ap_sign * ((acc - fv[:, None] * up) @ self._ap_axis)
+        return self._ap_sign * ((acc - fv[:, None] * self._up()) @ self._ap_axis)
 
     def _update_ap_sign(self, t: FloatArray, acc: FloatArray, fv: FloatArray, td: float, to: float) -> None:
         """Braking then propulsion: the stance's AP mean is lower in its first half than in its second."""
@@ -631,8 +706,7 @@ class StanceDetector:
         if self._ap_axis is not None and float(axis @ self._ap_axis) < 0:
             axis = -axis  # eigh's sign is arbitrary: keep the axis continuous
         self._ap_axis = axis
-        up = self._gravity / (np.linalg.norm(self._gravity) or 1.0)
-        ap = (acc - fv[:, None] * up) @ axis
+        ap = (acc - fv[:, None] * self._up()) @ axis
         mid = 0.5 * (td + to)
         first = ap[(t >= td) & (t < mid)]
         second = ap[(t >= mid) & (t <= to)]

@@ -29,6 +29,7 @@ from running_load.metrics import bland_altman, mape, stance_agreement
 from running_load.model import ConstraintWeights, ParameterPrior, make_model
 from running_load.model.estimators import LoadModel
 from running_load.reference import ReferenceContact, reference_contacts
+from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.stance import Stance
 from running_load.validation.report import replace_section
 
@@ -126,6 +127,27 @@ def score_model(label: str, model: LoadModel, stances: Sequence[ReferenceStance]
     return score
 
 
+def detected_stances(trial: Trial, settings: DetectorSettings) -> tuple[list[ReferenceStance], int]:
+    """End to end: stances from the streaming detector, paired with the force's contacts (±20 ms).
+
+    Returns the matched stances (the detector's events and signal, the reference's force over the
+    reference contact) and the number of reference contacts.
+    """
+    contacts = reference_contacts(trial.t_s, trial.force_n, threshold_n=20.0)
+    acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
+    det = StanceDetector(settings)
+    found = det.push_many(trial.t_s, acc) + det.flush()
+    out = []
+    for c in contacts:
+        near = [d for d in found if abs(d.stance.touchdown_s - c.touchdown_s) <= 0.02]
+        if near:
+            sl = slice(c.start_index, c.stop_index)
+            out.append(
+                ReferenceStance(trial.index, c, near[0].stance, trial.t_s[sl], trial.force_n[sl] / trial.body_mass_kg)
+            )
+    return out, len(contacts)
+
+
 def model_table() -> list[tuple[str, LoadModel, str]]:
     """The models and variants compared: (label, model, which step time they get)."""
     default = make_model("msd")
@@ -166,7 +188,8 @@ def render(rows: list[dict[str, Any]], n_trials: int, n_stances: int, elapsed_s:
         "left out). Input: the sensor's vertical axis as recorded (in g, 20 Hz low-passed and "
         "clipped at 0 by the authors, no tilt correction) times g; each stance window is padded "
         f"by {WINDOW_PAD_S * 1e3:.0f} ms for the zero-phase filter. Step time for the impulse "
-        "balance: touch-down to next touch-down unless the row says otherwise. Errors are over the "
+        "balance: touch-down to next touch-down unless the row says otherwise; the end-to-end rows use "
+        "the detector's events, its signal and its step time (from the previous touch-down, as live). Errors are over the "
         "stance samples of the 500 Hz force. MAPE in %, RMSE and bias in BW.",
         "",
         "| model | stances | failed | RMSE median | RMSE mean | active-peak MAPE | impulse MAPE "
@@ -219,6 +242,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         for f in score.failures[:5]:
             print(f"    failed: {f}")
+    default = make_model("msd")
+    for label, settings in [
+        ("end to end: detector (any mounting) + msd", DetectorSettings()),
+        ("end to end: detector (vertical_axis=z, ap_axis=x) + msd", DetectorSettings(vertical_axis="z", ap_axis="x")),
+        ("end to end: detector (vertical_axis=z, ap_axis=x) + direct_balanced", DetectorSettings(vertical_axis="z", ap_axis="x")),
+    ]:
+        pairs: list[ReferenceStance] = []
+        n_ref = 0
+        for tr in trials:
+            matched, n = detected_stances(tr, settings)
+            pairs += matched
+            n_ref += n
+        model = make_model("direct_balanced") if "direct" in label else default
+        row = score_model(label, model, pairs).row()
+        row["label"] = f"{label} ({len(pairs)} of {n_ref} contacts detected)"
+        rows.append(row)
+        print(f"{row['label']:70s} median={row['rmse_median']:.3f} mean={row['rmse_mean']:.3f} AP={row['active_mape']:.1f}% imp={row['impulse_mape']:.1f}%")
     text = render(rows, len(trials), len(by_step["next"]), time.perf_counter() - start)
     replace_section(args.out, "grf", text)
     print(f"wrote the grf section of {args.out}")

@@ -179,6 +179,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     methods = [
         ("**streaming detector (default: any mounting)**", DetectorSettings()),
         ("streaming detector, ap_axis=x (mounting known)", DetectorSettings(ap_axis="x")),
+        (
+            "streaming detector, vertical_axis=z, ap_axis=x (mounting known)",
+            DetectorSettings(vertical_axis="z", ap_axis="x"),
+        ),
         ("streaming detector, vertical_levels", DetectorSettings(event_method="vertical_levels")),
     ]
     rows = []

@@ -1,0 +1,1 @@
+"""Command-line tools (argparse) around the core."""

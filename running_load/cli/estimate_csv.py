@@ -1,0 +1,114 @@
+"""Estimate each step's load from a CSV recording (``time_s, acc_x, acc_y, acc_z[, force_z]``).
+
+Runs the same detector and model as the live nodes, prints one line per step and a summary, and,
+when the CSV carries a reference force (``force_z``, N), compares against it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from running_load.errors import DataFormatError, SettingsError
+from running_load.io.csv_recording import read_csv_recording
+from running_load.metrics import stance_agreement
+from running_load.model import MODEL_NAMES, make_model
+from running_load.pipeline import StepPipeline, StepResult
+from running_load.reference import reference_contacts
+from running_load.segmentation import DetectorSettings, StanceDetector
+
+EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
+
+
+def _line(k: int, r: StepResult) -> str:
+    st = r.stance
+    if r.features is None:
+        return f"{k:4d} {st.touchdown_s:8.3f}  fit failed: {r.error}"
+    f = r.features
+    return (
+        f"{k:4d} {st.touchdown_s:8.3f} {f.contact_time_s * 1e3:7.0f} {f.step_time_s * 1e3:7.0f} "
+        f"{f.impact_peak_bw:6.2f} {f.active_peak_bw:6.2f} {f.active_peak_n:8.0f} {f.impulse_bws:7.3f} "
+        f"{f.loading_rate_avg_bwps:7.1f}"
+    )
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("csv", help="the recording")
+    parser.add_argument("--body-mass-kg", type=float, default=None, help="for newtons (else N/kg and BW only)")
+    parser.add_argument("--model", choices=MODEL_NAMES, default="msd")
+    parser.add_argument("--objective", choices=("constrained", "seed"), default="constrained")
+    parser.add_argument("--accel-units", choices=("auto", "mps2", "g"), default="auto")
+    axes = ("auto", "x", "-x", "y", "-y", "z", "-z")
+    parser.add_argument("--vertical-axis", choices=axes, default="auto", help="sensor axis along the trunk, if known")
+    parser.add_argument("--ap-axis", choices=axes, default="auto", help="sensor axis pointing forward, if known")
+    args = parser.parse_args(argv)
+    if args.body_mass_kg is not None and not (np.isfinite(args.body_mass_kg) and 20 <= args.body_mass_kg <= 250):
+        print(f"error: --body-mass-kg must be within [20, 250], got {args.body_mass_kg}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        rec = read_csv_recording(args.csv)
+        model = make_model(args.model, **({"objective": args.objective} if args.model == "msd" else {}))
+        detector = StanceDetector(
+            DetectorSettings(accel_units=args.accel_units, vertical_axis=args.vertical_axis, ap_axis=args.ap_axis)
+        )
+    except (DataFormatError, SettingsError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_DATA
+    for line_no, why in rec.bad_rows:
+        print(f"warning: line {line_no} left out: {why}", file=sys.stderr)
+    pipe = StepPipeline(detector, model, args.body_mass_kg)
+    print(f"{args.csv}: {len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.2f} s, model {model.name}")
+    print("step  touch-down contact    step impact active   active impulse    LR")
+    print("         (s)      (ms)    (ms)   (BW)   (BW)      (N)   (BW s) (BW/s)")
+    results: list[StepResult] = []
+    for k0 in range(0, len(rec.t_s), 250):  # stream in chunks, as a live sensor does
+        for r in pipe.push_many(rec.t_s[k0 : k0 + 250], rec.accel_mps2[k0 : k0 + 250]):
+            results.append(r)
+            print(_line(len(results), r), flush=True)
+    for r in pipe.flush():
+        results.append(r)
+        print(_line(len(results), r), flush=True)
+    _summary(results, detector, rec, args.body_mass_kg)
+    return EXIT_OK
+
+
+def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass_kg: float | None) -> None:
+    ok = [r for r in results if r.features is not None]
+    st = detector.status
+    print(f"\nsummary: {len(results)} steps, {len(results) - len(ok)} fit failures")
+    print(
+        f"  units {st.units} (converted: {st.units_converted}), rate {st.rate_hz:.0f} Hz, "
+        f"tilt {st.tilt_deg:.1f} deg, upside down: {st.upside_down}"
+    )
+    dropped = {k: v for k, v in detector.counters.as_dict().items() if v and k.startswith(("dropped", "stances_r", "stances_a", "gaps", "time"))}
+    print(f"  counters: {dropped or 'nothing dropped'}")
+    if not ok:
+        return
+    feats = [r.features for r in ok]
+    steps = [f.step_time_s for f in feats if np.isfinite(f.step_time_s)]
+    print(
+        f"  cadence {60 / np.median(steps):.0f} steps/min, contact {np.mean([f.contact_time_s for f in feats]) * 1e3:.0f} ms, "
+        f"active peak {np.mean([f.active_peak_bw for f in feats]):.2f} BW, impulse {np.mean([f.impulse_bws for f in feats]):.3f} BW s"
+    )
+    if rec.force_n is not None and body_mass_kg:
+        refs = reference_contacts(rec.t_s, rec.force_n, threshold_n=20.0)
+        rmse = []
+        for r in ok:
+            near = [c for c in refs if abs(c.touchdown_s - r.stance.touchdown_s) <= 0.02]
+            if near:
+                c = near[0]
+                sl = slice(c.start_index, c.stop_index)
+                est = r.estimate.evaluate(rec.t_s[sl])
+                rmse.append(stance_agreement(est, rec.force_n[sl] / body_mass_kg).rmse_bw)
+        print(
+            f"  against the reference force: {len(rmse)} of {len(refs)} reference stances matched, "
+            f"stance RMSE median {np.median(rmse):.3f} BW" if rmse else "  no stance matched the reference force"
+        )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,93 @@
+"""Detector -> model -> features: the one path that the live nodes and the offline tools share."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from running_load.errors import FitError, StanceInputError
+from running_load.features import StepFeatures, compute_features
+from running_load.model.estimators import LoadModel, StepEstimate
+from running_load.segmentation import DetectedStance, StanceDetector
+from running_load.stance import Stance, StanceFlag
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One step: the stance, the model's estimate (None when it failed) and the features.
+
+    Attributes:
+        stance: the detected stance.
+        estimate: the force estimate, or None.
+        features: loading features of the estimate, or None.
+        error: why the estimate failed (empty when it did not).
+        flags: quality flags of stance and estimate.
+    """
+
+    stance: Stance
+    estimate: StepEstimate | None
+    features: StepFeatures | None
+    error: str
+    flags: StanceFlag
+
+
+def estimate_step(stance: Stance, model: LoadModel, body_mass_kg: float | None) -> StepResult:
+    """Fit one stance and compute its features; a bad stance is a reported failure, not an exception."""
+    try:
+        est = model.estimate(stance)
+    except (StanceInputError, FitError) as exc:
+        return StepResult(stance, None, None, f"{type(exc).__name__}: {exc}", stance.flags | StanceFlag.FIT_FAILED)
+    t_rel = est.t_s - stance.touchdown_s
+    feats = compute_features(
+        t_rel, est.grf_per_kg, stance.contact_time_s, stance.step_time_s, body_mass_kg, stance.touchdown_s
+    )
+    flags = est.flags
+    if not feats.has_impact_transient:
+        flags |= StanceFlag.NO_IMPACT_TRANSIENT
+    if not (np.all(np.isfinite(est.grf_per_kg)) and all(np.isfinite(v) or k in _MAY_BE_NAN for k, v in feats.as_dict().items())):
+        return StepResult(stance, None, None, "non-finite estimate", stance.flags | StanceFlag.FIT_FAILED)
+    return StepResult(stance, est, feats, "", flags)
+
+
+#: features that are NaN by definition in some steps (first step, no body mass, no rising edge)
+_MAY_BE_NAN = {
+    "step_time_s",
+    "flight_time_s",
+    "step_frequency_hz",
+    "impact_peak_n",
+    "active_peak_n",
+    "impulse_ns",
+    "body_mass_kg",
+    "loading_rate_avg_bwps",
+    "loading_rate_peak_bwps",
+}
+
+
+class StepPipeline:
+    """Samples in, steps out: the detector and the model in series.
+
+    Args:
+        detector: the stance detector.
+        model: the load model.
+        body_mass_kg: for newtons, or None (N/kg and BW only).
+    """
+
+    def __init__(self, detector: StanceDetector, model: LoadModel, body_mass_kg: float | None) -> None:
+        self.detector = detector
+        self.model = model
+        self.body_mass_kg = body_mass_kg
+
+    def _fit(self, detected: list[DetectedStance]) -> list[StepResult]:
+        return [estimate_step(d.stance, self.model, self.body_mass_kg) for d in detected]
+
+    def push_many(
+        self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None
+    ) -> list[StepResult]:
+        """Feed samples; return the steps they completed."""
+        return self._fit(self.detector.push_many(t_s, accel, orientation))
+
+    def flush(self) -> list[StepResult]:
+        """End of stream."""
+        return self._fit(self.detector.flush())
