@@ -24,7 +24,12 @@ setup(
     tests_require=["pytest"],
     entry_points={
         "console_scripts": [
+            "stance_detector = running_load.nodes.stance_detector:main",
+            "load_estimator = running_load.nodes.load_estimator:main",
+            "replay_bag = running_load.nodes.replay_bag:main",
             "estimate_csv = running_load.cli.estimate_csv:main",
+            "import_csv = running_load.cli.import_csv:main",
+            "live_demo = running_load.cli.live_demo:main",
         ],
     },
 )

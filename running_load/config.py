@@ -182,3 +182,32 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
                 elif k not in ros_builtin and not any(k in known[o] for o in targets):
                     raise SettingsError(f"parameter file {path}: {k!r} matches no parameter of {target}")
     return out
+
+
+def render_params_yaml() -> str:
+    """The documented ``config/params.yaml``: every parameter of both nodes with its default."""
+    from running_load.nodes_catalogue import NODE_PARAMS
+
+    def block(node: str, specs: tuple[ParamSpec, ...]) -> list[str]:
+        lines = [f"{node}:", "  ros__parameters:"]
+        for s in specs:
+            rng = f" [{s.low}, {s.high}]" if s.low is not None else ""
+            ch = f" one of: {', '.join(s.choices)}." if s.choices else ""
+            ro = " Read-only (restart to change)." if s.read_only else ""
+            lines.append(f"    # {s.description}.{rng}{ch}{ro}")
+            value = s.default
+            text = ("true" if value else "false") if isinstance(value, bool) else repr(value) if isinstance(value, (int, float)) else f'"{value}"'
+            lines.append(f"    {s.name}: {text}")
+        return lines
+
+    out = [
+        "# Parameters of running_load's nodes, with their defaults (generated from running_load.config;",
+        "# test_params_yaml.py keeps the two in step). Load with:",
+        "#   ros2 run running_load stance_detector --ros-args --params-file config/params.yaml",
+        "# Offline tools (reprocess_bag --params-file) read the same file.",
+        "",
+    ]
+    out += block("stance_detector", DETECTOR_PARAMS + NODE_PARAMS)
+    out.append("")
+    out += block("load_estimator", ESTIMATOR_PARAMS + NODE_PARAMS)
+    return "\n".join(out) + "\n"

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from running_load.encoding import stance_from_wire, stance_to_wire
 from running_load.errors import FitError, StanceInputError
 from running_load.features import StepFeatures, compute_features
 from running_load.model.estimators import LoadModel, StepEstimate
@@ -80,7 +81,11 @@ class StepPipeline:
         self.body_mass_kg = body_mass_kg
 
     def _fit(self, detected: list[DetectedStance]) -> list[StepResult]:
-        return [estimate_step(d.stance, self.model, self.body_mass_kg) for d in detected]
+        # through the message encoding, as between the live nodes: same input, same numbers
+        return [
+            estimate_step(stance_from_wire(stance_to_wire(d.stance, d.tilt_deg, d.index)), self.model, self.body_mass_kg)
+            for d in detected
+        ]
 
     def push_many(
         self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None

@@ -89,7 +89,7 @@ def running_stream(
         tds.append(td)
         tos.append(to)
         inside = (t >= td) & (t <= to)
-        tau = (t[inside] - td) / contact_s
+        tau = np.clip((t[inside] - td) / contact_s, 0.0, 1.0)
         hump = peak_bw * np.sin(np.pi * tau) ** 1.5
         impact = 0.9 * peak_bw * np.sin(np.pi * np.clip((t[inside] - td) / 0.05, 0, 1)) * (t[inside] - td < 0.05)
         vert[inside] = G * np.maximum(hump, impact)

@@ -413,7 +413,9 @@ class StanceDetector:
         st = self.settings
         acc = np.array([w.a for w in self._warm])
         stamps = np.array([w.t for w in self._warm])
-        looks_g = float(np.median(np.linalg.norm(acc, axis=1))) < 4.0  # |a| ~ 1 in g, ~ 9.8 in m/s^2
+        # over whole strides the mean specific force is g straight up: its norm is ~1 in g and
+        # ~9.8 in m/s^2 whatever the gait (the median of |a| is not: flight reads ~0)
+        looks_g = float(np.linalg.norm(np.mean(acc, axis=0))) < 3.5
         self.status.units = "g" if looks_g else "mps2"
         if st.accel_units == "g" or (st.accel_units == "auto" and looks_g):
             self._scale = G

@@ -1,0 +1,98 @@
+# Parameters of running_load's nodes, with their defaults (generated from running_load.config;
+# test_params_yaml.py keeps the two in step). Load with:
+#   ros2 run running_load stance_detector --ros-args --params-file config/params.yaml
+# Offline tools (reprocess_bag --params-file) read the same file.
+
+stance_detector:
+  ros__parameters:
+    # auto: detect g at start and convert (warning); mps2: REP-145, refuse g; g: convert. one of: auto, mps2, g.
+    accel_units: "auto"
+    # sensor range (g); samples within 1 % of it mark the stance CLIPPED. [1.0, 200.0]
+    accel_range_g: 16.0
+    # take the vertical from the Imu orientation (when its covariance is reported) instead of the signal.
+    use_orientation: false
+    # auto: gravity estimated from the signal; or the sensor axis along the trunk. one of: auto, x, -x, y, -y, z, -z.
+    vertical_axis: "auto"
+    # auto: principal horizontal axis, signed by braking; or the sensor axis pointing forward. one of: auto, x, -x, y, -y, z, -z.
+    ap_axis: "auto"
+    # ap_extrema: events from the AP signal; vertical_levels: from vertical crossings. one of: ap_extrema, vertical_levels.
+    event_method: "ap_extrema"
+    # samples used to learn units, rate, gravity and levels (s). [0.2, 10.0]
+    warmup_s: 1.0
+    # time constant of the gravity estimate (s). [0.5, 60.0]
+    gravity_tau_s: 4.0
+    # causal low-pass for detection (Hz). [2.0, 100.0]
+    detect_cutoff_hz: 15.0
+    # zero-phase low-pass for event timing (Hz). [2.0, 100.0]
+    event_cutoff_hz: 20.0
+    # hysteresis ON level, fraction of the flight-to-peak range. [0.01, 0.99]
+    on_fraction: 0.35
+    # hysteresis OFF level, fraction of the range (< on_fraction). [0.01, 0.99]
+    off_fraction: 0.25
+    # shortest plausible contact (s). [0.02, 1.0]
+    min_contact_s: 0.08
+    # longest plausible contact (s). [0.05, 2.0]
+    max_contact_s: 0.45
+    # shortest step, also the refractory time (s). [0.05, 2.0]
+    min_step_s: 0.2
+    # longest step that still gives a step time (s). [0.1, 5.0]
+    max_step_s: 1.0
+    # smallest flight-to-peak range that counts as running (g). [0.05, 10.0]
+    min_range_g: 0.8
+    # samples this late are still put in order (s). [0.0, 0.5]
+    reorder_window_s: 0.01
+    # a stamp this much older than the newest resets the detector (s). [0.01, 60.0]
+    time_jump_reset_s: 0.5
+    # subscription queue depth (a 500-1000 Hz stream needs about 1 s). [1, 100000] Read-only (restart to change).
+    qos_depth: 1000
+    # subscription reliability. one of: best_effort, reliable. Read-only (restart to change).
+    qos_reliability: "best_effort"
+    # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
+    diagnostics_period_s: 1.0
+
+load_estimator:
+  ros__parameters:
+    # load model. one of: msd, direct, direct_balanced, spring_mass.
+    model: "msd"
+    # msd objective: constrained (physics added) or seed (the paper's). one of: constrained, seed.
+    objective: "constrained"
+    # runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published. [0.0, 300.0]
+    body_mass_kg: 0.0
+    # zero-phase low-pass of the trunk signal before fitting (Hz). [1.0, 100.0]
+    cutoff_hz: 10.0
+    # rate of the model's uniform grid and of the grf output (Hz). [20.0, 2000.0]
+    grid_rate_hz: 250.0
+    # grid points refined by the local fit. [1, 20]
+    n_starts: 1
+    # weight of the impulse balance (constrained). [0.0, 1000.0]
+    impulse_weight: 3.0
+    # weight of zero force at touch-down and toe-off (constrained). [0.0, 1000.0]
+    edges_weight: 1.0
+    # weight of negative force while searching (constrained). [0.0, 1000.0]
+    nonnegativity_weight: 3.0
+    # weight of negative force in the final solve (constrained). [0.0, 10000.0]
+    nonnegativity_final_weight: 30.0
+    # weight of the literature prior on the dynamic parameters (0: none). [0.0, 100.0]
+    prior_weight: 0.1
+    # lower bound of m1/m2. [0.01, 1000.0]
+    lam_min: 1.0
+    # upper bound of m1/m2. [0.01, 1000.0]
+    lam_max: 20.0
+    # lower bound of k1/m1 (s^-2). [1.0, 1000000.0]
+    w1_sq_min: 40.0
+    # upper bound of k1/m1 (s^-2). [1.0, 1000000.0]
+    w1_sq_max: 3000.0
+    # lower bound of k2/m2 (s^-2). [1.0, 10000000.0]
+    w2_sq_min: 300.0
+    # upper bound of k2/m2 (s^-2). [1.0, 10000000.0]
+    w2_sq_max: 80000.0
+    # lower bound of the damping ratio. [0.001, 100.0]
+    zeta_min: 0.02
+    # upper bound of the damping ratio. [0.001, 100.0]
+    zeta_max: 3.0
+    # subscription queue depth (a 500-1000 Hz stream needs about 1 s). [1, 100000] Read-only (restart to change).
+    qos_depth: 1000
+    # subscription reliability. one of: best_effort, reliable. Read-only (restart to change).
+    qos_reliability: "best_effort"
+    # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
+    diagnostics_period_s: 1.0

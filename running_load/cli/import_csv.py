@@ -1,0 +1,54 @@
+"""Turn a wearable CSV export into a rosbag2: ``imu`` (sensor_msgs/Imu) and ``force_plate`` (WrenchStamped).
+
+Columns: ``time_s, acc_x, acc_y, acc_z`` (specific force, gravity included) and an optional
+``force_z`` (N) reference. Bad rows (non-numeric, non-finite, time not increasing) are reported
+with their line numbers and left out; more than 1 % of them is an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+import numpy as np
+
+from running_load.errors import DataFormatError
+from running_load.io.bags import BagError, write_recording_bag
+from running_load.io.csv_recording import read_csv_recording
+
+EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("csv")
+    parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")
+    parser.add_argument("--accel-units", choices=("mps2", "g"), default="mps2", help="units of acc_* (converted to m/s^2)")
+    parser.add_argument("--frame-id", default="imu")
+    parser.add_argument("--body-mass-kg", type=float, default=None, help="recorded in the summary line only")
+    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    args = parser.parse_args(argv)
+    try:
+        rec = read_csv_recording(args.csv, accel_units=args.accel_units)
+    except DataFormatError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_DATA
+    for line_no, why in rec.bad_rows:
+        print(f"warning: {args.csv} line {line_no} left out: {why}", file=sys.stderr)
+    try:
+        n = write_recording_bag(args.output, rec.t_s, rec.accel_mps2, rec.force_n, args.frame_id, args.storage)
+    except BagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_OUTPUT
+    rate = 1.0 / float(np.median(np.diff(rec.t_s))) if len(rec.t_s) > 1 else float("nan")
+    print(
+        f"wrote {args.output}: {n} messages, {len(rec.t_s)} IMU samples at {rate:.0f} Hz"
+        + (", with force_plate" if rec.force_n is not None else "")
+        + (f", body mass {args.body_mass_kg} kg" if args.body_mass_kg else "")
+    )
+    return EXIT_OK
+
+
+if __name__ == "__main__":
+    sys.exit(main())

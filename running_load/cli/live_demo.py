@@ -1,0 +1,175 @@
+"""The live pipeline on a recording: both nodes and a bag replay over DDS (a ``ros2 launch`` stand-in).
+
+Converts the CSV to a bag, starts ``stance_detector`` and ``load_estimator`` as their own
+processes with ``config/params.yaml``, replays the bag with ``replay_bag``, prints each step's
+loads as the ``step`` messages arrive, then a summary (and, when the CSV has ``force_z``, the
+agreement with it). DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "params.yaml"
+
+
+def _node_cmd(module: str, params_file: Path, overrides: dict[str, str]) -> list[str]:
+    cmd = [sys.executable, "-m", module, "--ros-args", "--params-file", str(params_file)]
+    for k, v in overrides.items():
+        cmd += ["-p", f"{k}:={v}"]
+    return cmd
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("csv", type=Path)
+    parser.add_argument("--body-mass-kg", type=float, required=True)
+    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
+    parser.add_argument("--params-file", type=Path, default=REPO_CONFIG)
+    parser.add_argument("--vertical-axis", default="auto")
+    parser.add_argument("--ap-axis", default="auto")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("ROS_DOMAIN_ID", "57")
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from running_load.io.bags import write_recording_bag
+    from running_load.io.csv_recording import read_csv_recording
+    from running_load.reference import reference_contacts
+
+    rec = read_csv_recording(args.csv)
+    tmp = Path(tempfile.mkdtemp(prefix="running_load_demo_"))
+    bag = tmp / "recording"
+    write_recording_bag(bag, rec.t_s, rec.accel_mps2, rec.force_n)
+    print(f"demo: {args.csv.name} -> {bag} ({len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.1f} s); "
+          f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    procs = {
+        "stance_detector": subprocess.Popen(
+            _node_cmd(
+                "running_load.nodes.stance_detector",
+                args.params_file,
+                {"vertical_axis": args.vertical_axis, "ap_axis": args.ap_axis, "qos_reliability": "reliable"},
+            ),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        ),
+        "load_estimator": subprocess.Popen(
+            _node_cmd("running_load.nodes.load_estimator", args.params_file, {"body_mass_kg": str(args.body_mass_kg)}),
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        ),
+    }
+    rclpy.init()
+    node = Node("running_load_demo")
+    steps: list[dict[str, float]] = []
+
+    def on_step(msg: JointState) -> None:
+        d = dict(zip(msg.name, msg.position))
+        d["touchdown_s"] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        steps.append(d)
+        print(
+            f"  step {len(steps):3d}  t={d['touchdown_s']:7.3f} s  contact {d['contact_time_s'] * 1e3:4.0f} ms  "
+            f"impact {d['impact_peak_bw']:4.2f} BW  active {d['active_peak_bw']:4.2f} BW ({d['active_peak_n']:5.0f} N)  "
+            f"impulse {d['impulse_bws']:.3f} BW s  loading rate {d['loading_rate_avg_bwps']:5.1f} BW/s",
+            flush=True,
+        )
+
+    node.create_subscription(JointState, "step", on_step, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    spinner = threading.Thread(target=ex.spin, daemon=True)
+    spinner.start()
+    code = 0
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (node.count_subscribers("imu") < 1 or node.count_publishers("step") < 1):
+            time.sleep(0.1)
+        if node.count_subscribers("imu") < 1:
+            print("error: the nodes did not come up within 30 s", file=sys.stderr)
+            return 1
+        print(f"demo: nodes up; replaying at {args.rate}x", flush=True)
+        t0 = time.monotonic()
+        replay = subprocess.run(
+            [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", str(args.rate)],
+            capture_output=True, text=True, timeout=600,
+        )
+        if replay.returncode != 0:
+            print(replay.stdout + replay.stderr, file=sys.stderr)
+            code = 1
+        time.sleep(1.5)  # the last stance is fitted after its toe-off
+        wall = time.monotonic() - t0
+        _summary(steps, rec, reference_contacts, args.body_mass_kg, wall)
+    finally:
+        for name, p in procs.items():
+            p.send_signal(signal.SIGINT)
+        for name, p in procs.items():
+            try:
+                p.communicate(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.communicate()
+            print(f"demo: {name} exited with {p.returncode}")
+            if p.returncode not in (0, -signal.SIGINT):
+                code = 1
+        ex.shutdown()
+        spinner.join(timeout=2)
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def _summary(steps, rec, reference_contacts, body_mass_kg: float, wall_s: float) -> None:
+    from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+
+    print(f"\nsummary: {len(steps)} steps received over DDS in {wall_s:.1f} s")
+    if not steps:
+        return
+    ct = np.array([s["contact_time_s"] for s in steps])
+    st = np.array([s["step_time_s"] for s in steps])
+    print(
+        f"  cadence {60 / np.nanmedian(st):.0f} steps/min, contact {np.mean(ct) * 1e3:.0f} ms, "
+        f"active peak {np.mean([s['active_peak_bw'] for s in steps]):.2f} BW, "
+        f"impulse {np.mean([s['impulse_bws'] for s in steps]):.3f} BW s, "
+        f"fit {np.median([s['fit_time_s'] for s in steps]) * 1e3:.1f} ms (median)"
+    )
+    if rec.force_n is None:
+        return
+    refs = reference_contacts(rec.t_s, rec.force_n, threshold_n=20.0)
+    ap_err, imp_err, ct_err = [], [], []
+    for s in steps:
+        near = [c for c in refs if abs(c.touchdown_s - s["touchdown_s"]) <= 0.02]
+        if not near:
+            continue
+        c = near[0]
+        f = rec.force_n[c.start_index : c.stop_index] / (body_mass_kg * G)
+        t = rec.t_s[c.start_index : c.stop_index] - c.touchdown_s
+        q1, q3 = 0.25 * c.contact_time_s, 0.75 * c.contact_time_s
+        ref_active = float(np.max(f[(t > q1) & (t <= q3)]))
+        ref_imp = float(np.trapezoid(f, t))
+        ap_err.append(abs(s["active_peak_bw"] - ref_active) / ref_active * 100)
+        imp_err.append(abs(s["impulse_bws"] - ref_imp) / ref_imp * 100)
+        ct_err.append(abs(s["contact_time_s"] - c.contact_time_s) / c.contact_time_s * 100)
+    if ap_err:
+        print(
+            f"  against the treadmill force ({len(ap_err)} of {len(refs)} contacts matched within 20 ms): "
+            f"active-peak error {np.mean(ap_err):.1f} %, impulse error {np.mean(imp_err):.1f} %, "
+            f"contact-time error {np.mean(ct_err):.1f} % (mean absolute)"
+        )
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,156 @@
+"""rosbag2 reading and writing with rosbags (no ROS installation needed).
+
+Writes go through a temporary folder beside the output, renamed into place when complete, so an
+interrupted run leaves no half bag under the output name.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from running_load.encoding import split_ns
+from running_load.errors import DataFormatError, RunningLoadError
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+IMU_TYPE = "sensor_msgs/msg/Imu"
+WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
+STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
+
+
+class BagError(RunningLoadError):
+    """A bag cannot be read or written as asked (the message names the bag and the problem)."""
+
+
+def _time(ns: int) -> Any:
+    sec, nsec = split_ns(ns)
+    return TYPESTORE.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
+
+
+def _header(ns: int, frame_id: str) -> Any:
+    return TYPESTORE.types["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame_id)
+
+
+def imu_message(stamp_ns: int, accel: tuple[float, float, float], frame_id: str) -> Any:
+    """A sensor_msgs/Imu with linear acceleration only (orientation and rate marked not reported)."""
+    t = TYPESTORE.types
+    v3 = t["geometry_msgs/msg/Vector3"]
+    cov_unknown = np.zeros(9)
+    cov_unknown[0] = -1.0  # REP-145: not reported
+    return t[IMU_TYPE](
+        header=_header(stamp_ns, frame_id),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+        orientation_covariance=cov_unknown.copy(),
+        angular_velocity=v3(x=0.0, y=0.0, z=0.0),
+        angular_velocity_covariance=cov_unknown.copy(),
+        linear_acceleration=v3(x=float(accel[0]), y=float(accel[1]), z=float(accel[2])),
+        linear_acceleration_covariance=np.zeros(9),
+    )
+
+
+def wrench_message(stamp_ns: int, force_z_n: float, frame_id: str) -> Any:
+    """A geometry_msgs/WrenchStamped with ``force.z`` only."""
+    t = TYPESTORE.types
+    v3 = t["geometry_msgs/msg/Vector3"]
+    return t[WRENCH_TYPE](
+        header=_header(stamp_ns, frame_id),
+        wrench=t["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=float(force_z_n)), torque=v3(x=0.0, y=0.0, z=0.0)),
+    )
+
+
+@contextmanager
+def atomic_bag_writer(output: str | Path, storage: str = "mcap") -> Iterator[Writer]:
+    """A rosbags Writer on a temporary folder, renamed to ``output`` only when closed cleanly.
+
+    Raises:
+        BagError: ``output`` exists, or the storage is unknown.
+    """
+    out = Path(output)
+    if storage not in STORAGES:
+        raise BagError(f"storage must be one of {sorted(STORAGES)}, got {storage!r}")
+    if out.exists():
+        raise BagError(f"output {out} exists; refusing to overwrite it")
+    # the bag is written under its final name inside a hidden folder beside the output, so that
+    # its files carry the right names, then moved into place in one rename
+    tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp_root, ignore_errors=True)
+    tmp_root.mkdir(parents=True)
+    tmp = tmp_root / out.name
+    writer = Writer(tmp, version=9, storage_plugin=STORAGES[storage])
+    try:
+        writer.open()
+        yield writer
+        writer.close()
+        os.replace(tmp, out)
+    except BaseException:
+        try:
+            writer.close()
+        except Exception:  # the original error matters, not the cleanup's
+            pass
+        raise
+    finally:
+        shutil.rmtree(tmp_root, ignore_errors=True)
+
+
+def write_recording_bag(
+    output: str | Path,
+    t_s: npt.ArrayLike,
+    accel_mps2: npt.ArrayLike,
+    force_n: npt.ArrayLike | None = None,
+    frame_id: str = "imu",
+    storage: str = "mcap",
+    imu_topic: str = "imu",
+    force_topic: str = "force_plate",
+) -> int:
+    """Write an IMU recording (and a reference force) as a bag; record time = header stamp.
+
+    Returns:
+        The number of messages written.
+    """
+    t = np.asarray(t_s, dtype=float)
+    acc = np.asarray(accel_mps2, dtype=float).reshape(-1, 3)
+    if len(t) != len(acc):
+        raise DataFormatError(f"{len(t)} stamps but {len(acc)} samples")
+    n = 0
+    with atomic_bag_writer(output, storage) as w:
+        c_imu = w.add_connection(imu_topic, IMU_TYPE, typestore=TYPESTORE)
+        c_f = w.add_connection(force_topic, WRENCH_TYPE, typestore=TYPESTORE) if force_n is not None else None
+        f = None if force_n is None else np.asarray(force_n, dtype=float)
+        for k in range(len(t)):
+            ns = int(round(t[k] * 1e9))
+            w.write(c_imu, ns, TYPESTORE.serialize_cdr(imu_message(ns, tuple(acc[k]), frame_id), IMU_TYPE))
+            n += 1
+            if c_f is not None and f is not None and math.isfinite(f[k]):
+                w.write(c_f, ns, TYPESTORE.serialize_cdr(wrench_message(ns, f[k], frame_id), WRENCH_TYPE))
+                n += 1
+    return n
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    """A topic of a bag."""
+
+    name: str
+    msgtype: str
+    count: int
+
+
+def bag_topics(path: str | Path) -> list[TopicInfo]:
+    """List a bag's topics (raises BagError for an unreadable bag)."""
+    try:
+        with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+            return [TopicInfo(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
+    except (AnyReaderError, OSError, ValueError, KeyError) as exc:
+        raise BagError(f"cannot read bag {path}: {exc}") from exc

@@ -1,0 +1,1 @@
+"""The rclpy nodes: thin wrappers around the core (the only modules that import ROS)."""

@@ -1,0 +1,115 @@
+"""Helpers shared by the nodes: parameters from the catalogue, QoS, diagnostics, stamps."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+
+from running_load.config import ParamSpec
+from running_load.nodes_catalogue import NODE_PARAMS
+from running_load.encoding import join_ns, split_ns
+from running_load.errors import SettingsError
+
+
+
+def descriptor(spec: ParamSpec) -> ParameterDescriptor:
+    """The ROS descriptor of a catalogue entry (range, read-only, choices in the description)."""
+    desc = spec.description + (f" (one of: {', '.join(spec.choices)})" if spec.choices else "")
+    d = ParameterDescriptor(description=desc, read_only=spec.read_only)
+    if isinstance(spec.default, float) and spec.low is not None and spec.high is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+    elif isinstance(spec.default, int) and not isinstance(spec.default, bool) and spec.low is not None:
+        d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
+    return d
+
+
+def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
+    """Declare the parameters and return their values (overrides from --params-file applied)."""
+    values: dict[str, Any] = {}
+    for spec in specs:
+        node.declare_parameter(spec.name, spec.default, descriptor(spec))
+        values[spec.name] = node.get_parameter(spec.name).value
+    return values
+
+
+def report_unknown_overrides(node: Node, specs: tuple[ParamSpec, ...]) -> list[str]:
+    """Log (and return) override keys that no parameter of this node declares."""
+    known = {s.name for s in specs} | {"use_sim_time", "start_type_description_service"}
+    overrides = getattr(node, "_parameter_overrides", {})  # rclpy keeps the --params-file values here
+    unknown = sorted(k for k in overrides if k not in known)
+    for k in unknown:
+        node.get_logger().warning(f"parameter '{k}' from the parameter overrides matches no parameter of {node.get_name()}")
+    return unknown
+
+
+def make_param_callback(
+    specs: tuple[ParamSpec, ...], current: dict[str, Any], apply: Callable[[dict[str, Any]], None]
+) -> Callable[[list[Parameter]], SetParametersResult]:
+    """A set-parameters callback: validate every change (and the new whole set), then apply it.
+
+    ``apply`` receives the merged values; it must raise SettingsError for an inconsistent set
+    (min > max, ...), in which case nothing changes.
+    """
+    by_name = {s.name: s for s in specs}
+
+    def callback(params: list[Parameter]) -> SetParametersResult:
+        merged = dict(current)
+        for p in params:
+            if p.name not in by_name:
+                continue  # use_sim_time and friends: rclpy handles them
+            try:
+                merged[p.name] = by_name[p.name].check(p.value)
+            except SettingsError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        try:
+            apply(merged)
+        except SettingsError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        current.update(merged)
+        return SetParametersResult(successful=True)
+
+    return callback
+
+
+def sensor_qos(depth: int, reliability: str) -> QoSProfile:
+    """The sensor-data profile with the given depth and reliability."""
+    qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=int(depth),
+        reliability=ReliabilityPolicy.RELIABLE if reliability == "reliable" else ReliabilityPolicy.BEST_EFFORT,
+        durability=qos_profile_sensor_data.durability,
+    )
+    return qos
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    return join_ns(stamp.sec, stamp.nanosec)
+
+
+def ns_to_stamp(ns: int) -> Time:
+    sec, nsec = split_ns(ns)
+    return Time(sec=sec, nanosec=nsec)
+
+
+def status(name: str, hardware_id: str, level: int, message: str, values: dict[str, Any]) -> DiagnosticStatus:
+    """A DiagnosticStatus in the diagnostic_updater conventions (``node: task`` names, KeyValue strings)."""
+
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return "nan" if math.isnan(v) else f"{v:.6g}"
+        return str(v)
+
+    return DiagnosticStatus(
+        level=bytes([level]) if isinstance(level, int) else level,
+        name=name,
+        message=message,
+        hardware_id=hardware_id,
+        values=[KeyValue(key=k, value=fmt(v)) for k, v in values.items()],
+    )

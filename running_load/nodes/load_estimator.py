@@ -1,0 +1,189 @@
+"""``load_estimator``: stance messages in, the step's force and loading features out.
+
+Subscribes ``stance`` (from ``stance_detector``). Publishes, all stamped in sensor time:
+
+* ``grf`` (geometry_msgs/WrenchStamped): one message per model sample, ``force.z`` in N;
+* ``grf/impact_peak`` and ``grf/active_peak`` (WrenchStamped) stamped at the peak's time, N;
+* ``step`` (sensor_msgs/JointState): every feature by name (see :mod:`running_load.encoding`);
+* ``/diagnostics``.
+
+Without ``body_mass_kg`` (0) the node warns at start and publishes only ``step`` (its N/kg and BW
+fields; the newton fields are NaN): ``grf`` and the peaks are in newtons by contract.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import WrenchStamped
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory
+
+from running_load.config import ESTIMATOR_PARAMS, body_mass, load_model
+from running_load.encoding import (
+    STANCE_JOINT,
+    StanceDecodeError,
+    StanceWire,
+    grf_samples,
+    join_ns,
+    stance_from_wire,
+    summary_fields,
+    to_ns,
+)
+from running_load.errors import SettingsError
+from running_load.nodes.common import declare, make_param_callback, ns_to_stamp, report_unknown_overrides, status
+from running_load.nodes_catalogue import NODE_PARAMS
+from running_load.pipeline import estimate_step
+
+
+class LoadEstimatorNode(Node):
+    """The live load estimator."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("load_estimator", **kwargs)
+        specs = ESTIMATOR_PARAMS + NODE_PARAMS
+        self._params = declare(self, specs)
+        report_unknown_overrides(self, specs)
+        est_values = {s.name: self._params[s.name] for s in ESTIMATOR_PARAMS}
+        self.model = load_model(est_values)
+        self.body_mass_kg = body_mass(est_values)
+        self.add_on_set_parameters_callback(make_param_callback(specs, self._params, self._apply))
+        if self.body_mass_kg is None:
+            self.get_logger().warning(
+                "body_mass_kg is not set: publishing 'step' in N/kg and BW only; 'grf' and the peaks "
+                "(newtons) stay silent until body_mass_kg is set"
+            )
+        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+        self.sub = self.create_subscription(JointTrajectory, "stance", self._on_stance, reliable)
+        self.pub_grf = self.create_publisher(WrenchStamped, "grf", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub_impact = self.create_publisher(WrenchStamped, "grf/impact_peak", reliable)
+        self.pub_active = self.create_publisher(WrenchStamped, "grf/active_peak", reliable)
+        self.pub_step = self.create_publisher(JointState, "step", reliable)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
+        self.counts = {"stances": 0, "steps": 0, "fit_failures": 0, "bad_messages": 0, "time_resets": 0}
+        self._fit_ms: deque[float] = deque(maxlen=200)
+        self._latency_ms: deque[float] = deque(maxlen=200)
+        self._last_error = ""
+        self._last_td_ns: int | None = None
+        self._steps_window = 0
+        self._diag_wall = time.monotonic()
+        self.get_logger().info(
+            "load_estimator: model %s; parameters: %s"
+            % (self.model.name, ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
+        )
+
+    def _apply(self, merged: dict[str, Any]) -> None:
+        values = {s.name: merged[s.name] for s in ESTIMATOR_PARAMS}
+        model = load_model(values)  # raises SettingsError for invalid or inconsistent values
+        self.model = model
+        self.body_mass_kg = body_mass(values)
+
+    def _on_stance(self, msg: JointTrajectory) -> None:
+        received = time.perf_counter()
+        self.counts["stances"] += 1
+        try:
+            if list(msg.joint_names) != [STANCE_JOINT] or not msg.points:
+                raise StanceDecodeError(f"joint_names must be ['{STANCE_JOINT}'] with points, got {list(msg.joint_names)}")
+            td_ns = join_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
+            wire = StanceWire(
+                stamp_ns=td_ns,
+                offsets_ns=[join_ns(p.time_from_start.sec, p.time_from_start.nanosec) for p in msg.points],
+                values=[p.positions[0] if len(p.positions) else math.nan for p in msg.points],
+                meta=list(msg.points[0].effort),
+            )
+            stance = stance_from_wire(wire)
+        except (StanceDecodeError, SettingsError, IndexError, ValueError) as exc:
+            self.counts["bad_messages"] += 1
+            self._last_error = str(exc)
+            return
+        if self._last_td_ns is not None and td_ns < self._last_td_ns:
+            # the stream went back in time (looped replay, /clock reset): count it, carry on
+            self.counts["time_resets"] += 1
+        self._last_td_ns = td_ns
+        result = estimate_step(stance, self.model, self.body_mass_kg)
+        if result.estimate is None or result.features is None:
+            self.counts["fit_failures"] += 1
+            self._last_error = result.error
+            return
+        self._fit_ms.append(result.estimate.fit_time_s * 1e3)
+        frame = msg.header.frame_id
+        mass = self.body_mass_kg
+        if mass is not None:
+            for stamp_ns, force_n in grf_samples(result.estimate, mass):
+                self.pub_grf.publish(_wrench(stamp_ns, frame, force_n))
+            f = result.features
+            self.pub_impact.publish(_wrench(to_ns(stance.touchdown_s + f.impact_peak_time_s), frame, f.impact_peak_n))
+            self.pub_active.publish(_wrench(to_ns(stance.touchdown_s + f.active_peak_time_s), frame, f.active_peak_n))
+        names, values = summary_fields(result.features, result.estimate, result.flags)
+        js = JointState()
+        js.header.stamp = ns_to_stamp(td_ns)
+        js.header.frame_id = frame
+        js.name = names
+        js.position = values
+        self.pub_step.publish(js)
+        self.counts["steps"] += 1
+        self._steps_window += 1
+        self._latency_ms.append((time.perf_counter() - received) * 1e3)
+
+    def _publish_diagnostics(self) -> None:
+        now = time.monotonic()
+        wall = max(now - self._diag_wall, 1e-9)
+        self._diag_wall = now
+        fit = np.array(self._fit_ms) if self._fit_ms else np.array([math.nan])
+        lat = np.array(self._latency_ms) if self._latency_ms else np.array([math.nan])
+        level, message = DiagnosticStatus.OK, f"model {self.model.name}"
+        if self.counts["fit_failures"] or self.counts["bad_messages"]:
+            level, message = DiagnosticStatus.WARN, f"{message}; last problem: {self._last_error}"
+        if self.body_mass_kg is None:
+            level = DiagnosticStatus.WARN if level == DiagnosticStatus.OK else level
+            message += "; body_mass_kg not set (no newtons)"
+        values = {
+            **self.counts,
+            "steps_per_minute": 60.0 * self._steps_window / wall,
+            "fit_time_ms_median": float(np.median(fit)),
+            "fit_time_ms_max": float(np.max(fit)),
+            "processing_latency_ms_median": float(np.median(lat)),
+            "processing_latency_ms_max": float(np.max(lat)),
+            "body_mass_kg": self.body_mass_kg if self.body_mass_kg is not None else math.nan,
+        }
+        self._steps_window = 0
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [status(f"{self.get_name()}: load estimation", "", level, message, values)]
+        self.diag_pub.publish(arr)
+
+
+def _wrench(stamp_ns: int, frame: str, force_z_n: float) -> WrenchStamped:
+    w = WrenchStamped()
+    w.header.stamp = ns_to_stamp(stamp_ns)
+    w.header.frame_id = frame
+    w.wrench.force.z = float(force_z_n)
+    return w
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = LoadEstimatorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

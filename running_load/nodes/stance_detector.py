@@ -1,0 +1,187 @@
+"""``stance_detector``: sensor_msgs/Imu in, one stance message per foot contact out.
+
+Subscribes ``imu`` (relative: remap with ``-r imu:=/vest/imu/data``), sensor-data QoS.
+Publishes ``stance`` (trajectory_msgs/JointTrajectory, see :mod:`running_load.encoding`) and
+``/diagnostics``. All stamps are sensor time (the Imu header stamps), never wall clock.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from running_load.config import DETECTOR_PARAMS, detector_settings
+from running_load.encoding import STANCE_JOINT, split_ns, stance_to_wire
+from running_load.nodes.common import (
+    declare,
+    make_param_callback,
+    ns_to_stamp,
+    report_unknown_overrides,
+    sensor_qos,
+    stamp_to_ns,
+    status,
+)
+from running_load.nodes_catalogue import NODE_PARAMS
+from running_load.segmentation import DetectedStance, StanceDetector
+
+from builtin_interfaces.msg import Duration
+
+MAX_FRAME_ID = 256  # a frame_id is copied to the outputs only up to this length
+
+
+class StanceDetectorNode(Node):
+    """The live stance detector."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("stance_detector", **kwargs)
+        specs = DETECTOR_PARAMS + NODE_PARAMS
+        self._params = declare(self, specs)
+        report_unknown_overrides(self, specs)
+        self.detector = StanceDetector(detector_settings({s.name: self._params[s.name] for s in DETECTOR_PARAMS}))
+        self.add_on_set_parameters_callback(make_param_callback(specs, self._params, self._apply))
+        self.rejected: dict[str, int] = {"zero_stamp": 0, "covariance_not_reported": 0, "incompatible_qos": 0}
+        self._frame_id = ""
+        self._rate_window: list[float] = []
+        self._last_diag_count = 0
+        self._published = 0
+        qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
+        self.sub = self.create_subscription(
+            Imu,
+            "imu",
+            self._on_imu,
+            qos,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
+        )
+        self.pub = self.create_publisher(JointTrajectory, "stance", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
+        self._diag_wall = time.monotonic()
+        self.get_logger().info(
+            "stance_detector: subscribing '%s' (%s, depth %d); parameters: %s"
+            % (
+                self.sub.topic_name,
+                self._params["qos_reliability"],
+                self._params["qos_depth"],
+                ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())),
+            )
+        )
+
+    # ------------------------------------------------------------------------------ parameters
+    def _apply(self, merged: dict[str, Any]) -> None:
+        settings = detector_settings({s.name: merged[s.name] for s in DETECTOR_PARAMS})  # raises SettingsError
+        self.detector.update_settings(settings)
+
+    # ------------------------------------------------------------------------------------ input
+    def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
+        self.rejected["incompatible_qos"] += 1
+        self.get_logger().warning(
+            f"incompatible QoS offered on '{self.sub.topic_name}' (policy id {info.last_policy_kind}); "
+            f"this node asks for {self._params['qos_reliability']}: no data will arrive"
+        )
+
+    def _on_imu(self, msg: Imu) -> None:
+        stamp_ns = stamp_to_ns(msg.header.stamp)
+        if stamp_ns == 0:
+            self.rejected["zero_stamp"] += 1
+            self.detector.counters.samples_received += 1
+            return
+        if msg.linear_acceleration_covariance[0] == -1.0:
+            # REP-145: -1 in the first element means "no linear acceleration in this message"
+            self.rejected["covariance_not_reported"] += 1
+            self.detector.counters.samples_received += 1
+            return
+        if not self._frame_id:
+            self._frame_id = msg.header.frame_id[:MAX_FRAME_ID]
+        a = msg.linear_acceleration
+        q = None
+        if self.detector.settings.use_orientation and msg.orientation_covariance[0] != -1.0:
+            o = msg.orientation
+            q = (o.x, o.y, o.z, o.w)
+        t_s = stamp_ns * 1e-9
+        self._rate_window.append(t_s)
+        for detected in self.detector.push(t_s, (a.x, a.y, a.z), q):
+            self._publish(detected)
+
+    def _publish(self, d: DetectedStance) -> None:
+        wire = stance_to_wire(d.stance, d.tilt_deg, d.index)
+        msg = JointTrajectory()
+        msg.header.stamp = ns_to_stamp(wire.stamp_ns)
+        msg.header.frame_id = self._frame_id
+        msg.joint_names = [STANCE_JOINT]
+        points = []
+        for off, value in zip(wire.offsets_ns, wire.values):
+            sec, nsec = split_ns(off)
+            points.append(JointTrajectoryPoint(positions=[value], time_from_start=Duration(sec=sec, nanosec=nsec)))
+        points[0].effort = wire.meta
+        msg.points = points
+        self.pub.publish(msg)
+        self._published += 1
+
+    # ------------------------------------------------------------------------------ diagnostics
+    def _publish_diagnostics(self) -> None:
+        st = self.detector.status
+        c = self.detector.counters.as_dict()
+        now = time.monotonic()
+        wall = max(now - self._diag_wall, 1e-9)
+        self._diag_wall = now
+        stamps, self._rate_window = self._rate_window, []
+        rate = (len(stamps) - 1) / (stamps[-1] - stamps[0]) if len(stamps) > 2 and stamps[-1] > stamps[0] else 0.0
+        steps = self._published - self._last_diag_count
+        self._last_diag_count = self._published
+        level = DiagnosticStatus.OK
+        message = "running" if st.running else "not running"
+        if st.units_refused or self.rejected["covariance_not_reported"] or self.rejected["incompatible_qos"]:
+            level, message = DiagnosticStatus.ERROR, "input refused: " + (
+                "stream in g while accel_units=mps2" if st.units_refused else
+                "linear_acceleration_covariance[0] = -1 (not reported)" if self.rejected["covariance_not_reported"] else
+                "incompatible QoS"
+            )
+        elif not stamps:
+            level, message = DiagnosticStatus.WARN, "no IMU data"
+        elif st.units_converted:
+            level, message = DiagnosticStatus.WARN, message + "; input in g converted to m/s^2 (REP-145 wants m/s^2)"
+        values: dict[str, Any] = {
+            "input_rate_hz": rate,
+            "nominal_rate_hz": st.rate_hz,
+            "steps_per_minute": 60.0 * steps / wall,
+            "stances_published": self._published,
+            "running": st.running,
+            "units": st.units or "unknown",
+            "tilt_deg": st.tilt_deg,
+            "upside_down": st.upside_down,
+            **{f"rejected_{k}": v for k, v in self.rejected.items()},
+            **c,
+        }
+        arr = DiagnosticArray()
+        arr.header.stamp = self.get_clock().now().to_msg()
+        arr.status = [status(f"{self.get_name()}: stance detection", self._frame_id, level, message, values)]
+        self.diag_pub.publish(arr)
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = StanceDetectorNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
+
+
