@@ -126,6 +126,10 @@ def detector_settings(values: dict[str, Any]) -> DetectorSettings:
 def load_model(values: dict[str, Any]) -> LoadModel:
     """The load model from parameters; raises SettingsError (also for inconsistent pairs)."""
     p = _checked(ESTIMATOR_PARAMS, values)
+    for name in ("lam", "w1_sq", "w2_sq", "zeta"):
+        lo, hi = p[f"{name}_min"], p[f"{name}_max"]
+        if lo >= hi:
+            raise SettingsError(f"{name}_min={lo} must be < {name}_max={hi}")
     settings: dict[str, Any] = {"cutoff_hz": p["cutoff_hz"], "grid_rate_hz": p["grid_rate_hz"]}
     if p["model"] == "msd":
         settings.update(

@@ -1,0 +1,251 @@
+"""The live nodes over real DDS (loopback only): same steps as the offline core, parameters.
+
+The nodes run as their own processes (``python -m running_load.nodes.*``), as ``ros2 run`` starts
+them; the test process publishes the IMU stream and listens to the outputs.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from geometry_msgs.msg import WrenchStamped  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
+from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+
+from running_load.config import detector_settings, load_model  # noqa: E402
+from running_load.nodes.common import ns_to_stamp  # noqa: E402
+from running_load.pipeline import StepPipeline  # noqa: E402
+from running_load.segmentation import StanceDetector  # noqa: E402
+from running_load.synthetic import running_stream  # noqa: E402
+
+RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _start(module: str, *ros_args: str, log: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
+    return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=dict(os.environ))
+
+
+def _stop(procs: list[subprocess.Popen]) -> list[int]:
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGINT)
+    codes = []
+    for p in procs:
+        try:
+            codes.append(p.wait(timeout=15))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            codes.append(p.wait())
+    return codes
+
+
+class Harness:
+    """A test node that publishes Imu and records the nodes' outputs."""
+
+    def __init__(self) -> None:
+        self.node = Node("running_load_test")
+        self.pub = self.node.create_publisher(Imu, "imu", RELIABLE)
+        self.steps: list[JointState] = []
+        self.grf: list[WrenchStamped] = []
+        self.node.create_subscription(JointState, "step", self.steps.append, RELIABLE)
+        self.node.create_subscription(WrenchStamped, "grf", self.grf.append, RELIABLE)
+        self.ex = SingleThreadedExecutor()
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
+        self.thread.start()
+
+    def wait_for(self, predicate, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            time.sleep(0.05)
+        return False
+
+    def wait_for_graph(self) -> None:
+        assert self.wait_for(
+            lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers("step") >= 1
+        ), "nodes did not come up"
+        time.sleep(0.5)
+
+    def publish(self, t_ns: np.ndarray, acc: np.ndarray, rate_factor: float = 2.0, rate_hz: float = 500.0) -> None:
+        start = time.monotonic()
+        for k in range(len(t_ns)):
+            m = Imu()
+            m.header.stamp = ns_to_stamp(int(t_ns[k]))
+            m.header.frame_id = "imu_link"
+            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in acc[k])
+            self.pub.publish(m)
+            delay = start + (k + 1) / (rate_hz * rate_factor) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
+    def call(self, srv_type, name: str, request):
+        client = self.node.create_client(srv_type, name)
+        assert client.wait_for_service(timeout_sec=15), f"service {name} not available"
+        future = client.call_async(request)
+        assert self.wait_for(future.done, 15), f"no answer from {name}"
+        return future.result()
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        self.thread.join(timeout=5)
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def harness() -> Iterator[Harness]:
+    rclpy.init()
+    h = Harness()
+    try:
+        yield h
+    finally:
+        h.close()
+        rclpy.try_shutdown()
+
+
+def _stream() -> tuple[np.ndarray, np.ndarray]:
+    s = running_stream(duration_s=8.0, start_s=1_700_000_000.0, seed=5)
+    t_ns = np.round(s.t_s * 1e9).astype(np.int64)
+    return t_ns, s.accel_mps2
+
+
+def _param(name: str, value) -> ParameterMsg:
+    if isinstance(value, float):
+        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    elif isinstance(value, str):
+        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
+    else:
+        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=int(value))
+    return ParameterMsg(name=name, value=v)
+
+
+def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> None:
+    procs = [
+        _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", log=tmp_path / "det.log"),
+        _start("running_load.nodes.load_estimator", "-p", "body_mass_kg:=70.0", log=tmp_path / "est.log"),
+    ]
+    try:
+        harness.wait_for_graph()
+        t_ns, acc = _stream()
+        harness.publish(t_ns, acc, rate_factor=2.0)
+        # offline: the same samples (the stamps as the node sees them), no end-of-stream flush
+        pipe = StepPipeline(StanceDetector(detector_settings({})), load_model({}), 70.0)
+        offline = pipe.push_many(t_ns * 1e-9, acc)
+        harness.wait_for(lambda: len(harness.steps) >= len(offline), 30)
+        time.sleep(0.5)
+    finally:
+        codes = _stop(procs)
+    assert codes == [0, 0], (tmp_path / "det.log").read_text()[-2000:] + (tmp_path / "est.log").read_text()[-2000:]
+    live = harness.steps
+    assert len(live) == len(offline) >= 16
+    for msg, off in zip(live, offline):
+        td_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        # the offline stance went through the same encoding: its stamp is this one, in seconds
+        assert td_ns * 1e-9 == off.stance.touchdown_s
+        d = dict(zip(msg.name, msg.position))
+        for key, value in off.features.as_dict().items():
+            if key in ("touchdown_s", "toeoff_s"):
+                continue
+            if math.isnan(value):
+                assert math.isnan(d[key]), key
+            else:
+                assert d[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+    # one grf message per model sample, in newtons, stamped in sensor time
+    n_samples = sum(len(o.estimate.t_s) for o in offline)
+    assert len(harness.grf) == n_samples
+    g0 = harness.grf[0]
+    assert g0.header.stamp.sec * 1_000_000_000 + g0.header.stamp.nanosec == int(round(offline[0].estimate.t_s[0] * 1e9))
+    assert g0.wrench.force.z == pytest.approx(offline[0].estimate.grf_per_kg[0] * 70.0, rel=1e-9, abs=1e-6)
+
+
+def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, tmp_path: Path) -> None:
+    params = tmp_path / "params.yaml"
+    params.write_text(
+        "stance_detector:\n  ros__parameters:\n    qos_reliability: reliable\n    min_step_s: 0.25\n    not_a_parameter: 3\n"
+        "load_estimator:\n  ros__parameters:\n    body_mass_kg: 60.0\n    model: direct_balanced\n"
+    )
+    procs = [
+        _start("running_load.nodes.stance_detector", "--params-file", str(params), log=tmp_path / "det.log"),
+        _start("running_load.nodes.load_estimator", "--params-file", str(params), log=tmp_path / "est.log"),
+    ]
+    try:
+        harness.wait_for_graph()
+        got = harness.call(GetParameters, "/stance_detector/get_parameters", GetParameters.Request(names=["min_step_s"]))
+        assert got.values[0].double_value == pytest.approx(0.25)
+        got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["model", "body_mass_kg"]))
+        assert got.values[0].string_value == "direct_balanced" and got.values[1].double_value == 60.0
+        # invalid changes are rejected with a reason and change nothing
+        res = harness.call(
+            SetParameters, "/stance_detector/set_parameters", SetParameters.Request(parameters=[_param("min_contact_s", 0.6)])
+        )
+        assert not res.results[0].successful and "min_contact_s" in res.results[0].reason
+        res = harness.call(
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[_param("body_mass_kg", float("nan"))])
+        )
+        assert not res.results[0].successful
+        res = harness.call(
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[_param("model", "knee")])
+        )
+        assert not res.results[0].successful
+        got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg", "model"]))
+        assert got.values[0].double_value == 60.0 and got.values[1].string_value == "direct_balanced"
+        # first half of the stream at 60 kg, then a live change to 80 kg
+        t_ns, acc = _stream()
+        half = len(t_ns) // 2
+        harness.publish(t_ns[:half], acc[:half])
+        assert harness.wait_for(lambda: len(harness.steps) >= 5)
+        n_before = len(harness.steps)
+        res = harness.call(
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[_param("body_mass_kg", 80.0)])
+        )
+        assert res.results[0].successful
+        harness.publish(t_ns[half:], acc[half:])
+        assert harness.wait_for(lambda: len(harness.steps) >= n_before + 5)
+        time.sleep(0.5)
+    finally:
+        _stop(procs)
+    masses = [dict(zip(m.name, m.position))["body_mass_kg"] for m in harness.steps]
+    assert set(masses[:n_before]) == {60.0} and masses[-1] == 80.0
+    d = dict(zip(harness.steps[-1].name, harness.steps[-1].position))
+    assert d["active_peak_n"] == pytest.approx(d["active_peak_per_kg"] * 80.0)
+    assert not any(k.startswith("param.lam") for k in d)  # direct_balanced from the file, not msd
+    assert "not_a_parameter" in (tmp_path / "det.log").read_text()  # unknown key reported
+
+
+def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
+    procs = [
+        _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", log=tmp_path / "det.log"),
+        _start("running_load.nodes.load_estimator", "-p", "model:=direct", log=tmp_path / "est.log"),
+    ]
+    try:
+        harness.wait_for_graph()
+        t_ns, acc = _stream()
+        harness.publish(t_ns[:2500], acc[:2500])
+        assert harness.wait_for(lambda: len(harness.steps) >= 4)
+        time.sleep(0.5)
+    finally:
+        _stop(procs)
+    assert harness.grf == []
+    d = dict(zip(harness.steps[0].name, harness.steps[0].position))
+    assert math.isnan(d["active_peak_n"]) and d["active_peak_bw"] > 1.0
+    assert "body_mass_kg is not set" in (tmp_path / "est.log").read_text()
