@@ -23,7 +23,7 @@ $(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.
 venv: $(VENV)/.installed
 
 demo: venv
-	$(PY) -m running_load.cli.live_demo data/sample/alcantara2022_trial03_3.33mps_0deg.csv \
+	$(PY) -m running_load.nodes.live_demo data/sample/alcantara2022_trial03_3.33mps_0deg.csv \
 		--body-mass-kg 76.8 --vertical-axis z --ap-axis x
 
 test: venv
@@ -35,6 +35,7 @@ validate: venv
 
 bench: venv
 	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
+	$(PY) benchmarks/bench_live.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

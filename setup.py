@@ -29,7 +29,7 @@ setup(
             "replay_bag = running_load.nodes.replay_bag:main",
             "estimate_csv = running_load.cli.estimate_csv:main",
             "import_csv = running_load.cli.import_csv:main",
-            "live_demo = running_load.cli.live_demo:main",
+            "live_demo = running_load.nodes.live_demo:main",
         ],
     },
 )

@@ -32,7 +32,15 @@ from running_load.stance import Stance, StanceFlag
 
 STANCE_JOINT = "f_vertical_mps2"
 #: ``points[0].effort`` of a stance message
-STANCE_META: tuple[str, ...] = ("toeoff_from_touchdown_s", "step_time_s", "flags", "saturated_fraction", "tilt_deg", "index")
+STANCE_META: tuple[str, ...] = (
+    "toeoff_from_touchdown_s",
+    "step_time_s",
+    "flags",
+    "saturated_fraction",
+    "tilt_deg",
+    "index",
+    "declared_from_touchdown_s",
+)
 #: fixed leading fields of a step summary
 SUMMARY_FIELDS: tuple[str, ...] = (
     "contact_time_s",
@@ -59,6 +67,7 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     "fit_time_s",
     "flags",
     "toeoff_stamp_s",
+    "declared_stamp_s",
 )
 
 
@@ -106,6 +115,7 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
         float(stance.extra.get("saturated_fraction", 0.0)),
         float(tilt_deg),
         float(index),
+        float(stance.extra.get("declared_at_s", math.nan)) - stance.touchdown_s,
     ]
     return StanceWire(td_ns, offsets, [float(v) for v in stance.f_vertical_mps2], meta)
 
@@ -133,11 +143,16 @@ def stance_from_wire(wire: StanceWire) -> Stance:
         toeoff_s=(wire.stamp_ns + to_ns(contact)) * 1e-9,
         step_time_s=step if math.isfinite(step) and step > 0 else None,
         flags=StanceFlag(int(wire.meta[2]) if math.isfinite(wire.meta[2]) else 0),
-        extra={"saturated_fraction": float(wire.meta[3]) if len(wire.meta) > 3 else 0.0},
+        extra={
+            "saturated_fraction": float(wire.meta[3]) if len(wire.meta) > 3 else 0.0,
+            "declared_at_s": td_s + float(wire.meta[6]) if len(wire.meta) > 6 else math.nan,
+        },
     )
 
 
-def summary_fields(features: StepFeatures, estimate: StepEstimate, flags: StanceFlag) -> tuple[list[str], list[float]]:
+def summary_fields(
+    features: StepFeatures, estimate: StepEstimate, flags: StanceFlag, stance: Stance | None = None
+) -> tuple[list[str], list[float]]:
     """Names and values of a step summary (:data:`SUMMARY_FIELDS`, then ``param.*``)."""
     f = features.as_dict()
     extra = {
@@ -146,6 +161,7 @@ def summary_fields(features: StepFeatures, estimate: StepEstimate, flags: Stance
         "fit_time_s": estimate.fit_time_s,
         "flags": float(int(flags)),
         "toeoff_stamp_s": features.toeoff_s,
+        "declared_stamp_s": stance.extra.get("declared_at_s", math.nan) if stance is not None else math.nan,
     }
     names = list(SUMMARY_FIELDS)
     values = [float(f[n]) if n in f else float(extra[n]) for n in names]

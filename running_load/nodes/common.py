@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import threading
 from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
@@ -113,3 +115,50 @@ def status(name: str, hardware_id: str, level: int, message: str, values: dict[s
         hardware_id=hardware_id,
         values=[KeyValue(key=k, value=fmt(v)) for k, v in values.items()],
     )
+
+
+
+def spin(node: Node) -> None:
+    """Spin one node with the single-threaded executor (see :func:`drain` for the hot path)."""
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        executor.spin()
+    finally:
+        executor.shutdown()
+
+
+def spin_pair(node: Node, io_node: Node) -> None:
+    """Spin ``io_node`` (the sensor subscription) here and ``node`` (parameters, timers) in a thread."""
+    side = SingleThreadedExecutor(context=node.context)
+    side.add_node(node)
+    thread = threading.Thread(target=side.spin, name=f"{node.get_name()}_params", daemon=True)
+    thread.start()
+    main = SingleThreadedExecutor(context=node.context)
+    main.add_node(io_node)
+    try:
+        main.spin()
+    finally:
+        main.shutdown()
+        side.shutdown()
+        thread.join(timeout=5)
+
+
+def drain(subscription: Any, msg_type: type, handle: Callable[[Any], None], limit: int = 10000) -> int:
+    """Take and handle every message already queued on ``subscription``; return how many.
+
+    rclpy's executor rebuilds its wait set for each message it dispatches: with a node's
+    parameter services, timer and QoS-event handles that costs about 0.8 ms per Imu message here
+    (measured: 48 % of a core at 500 Hz, steps lost at 5x). Taking the queued messages from the
+    subscription callback with the same call the executor uses (``handle.take_message``) pays that
+    cost once per burst. (rclpy's experimental EventsExecutor delivered no message here.)
+    """
+    n = 0
+    while n < limit:
+        with subscription.handle:
+            info = subscription.handle.take_message(msg_type, False)
+        if info is None:
+            break
+        handle(info[0])
+        n += 1
+    return n

@@ -40,7 +40,7 @@ from running_load.encoding import (
     to_ns,
 )
 from running_load.errors import SettingsError
-from running_load.nodes.common import declare, make_param_callback, ns_to_stamp, report_unknown_overrides, status
+from running_load.nodes.common import spin, declare, make_param_callback, ns_to_stamp, report_unknown_overrides, status
 from running_load.nodes_catalogue import NODE_PARAMS
 from running_load.pipeline import estimate_step
 
@@ -118,13 +118,8 @@ class LoadEstimatorNode(Node):
         self._fit_ms.append(result.estimate.fit_time_s * 1e3)
         frame = msg.header.frame_id
         mass = self.body_mass_kg
-        if mass is not None:
-            for stamp_ns, force_n in grf_samples(result.estimate, mass):
-                self.pub_grf.publish(_wrench(stamp_ns, frame, force_n))
-            f = result.features
-            self.pub_impact.publish(_wrench(to_ns(stance.touchdown_s + f.impact_peak_time_s), frame, f.impact_peak_n))
-            self.pub_active.publish(_wrench(to_ns(stance.touchdown_s + f.active_peak_time_s), frame, f.active_peak_n))
-        names, values = summary_fields(result.features, result.estimate, result.flags)
+        # the summary first: it is what most consumers wait for; the waveform follows
+        names, values = summary_fields(result.features, result.estimate, result.flags, stance)
         js = JointState()
         js.header.stamp = ns_to_stamp(td_ns)
         js.header.frame_id = frame
@@ -134,6 +129,12 @@ class LoadEstimatorNode(Node):
         self.counts["steps"] += 1
         self._steps_window += 1
         self._latency_ms.append((time.perf_counter() - received) * 1e3)
+        if mass is not None:
+            f = result.features
+            self.pub_impact.publish(_wrench(to_ns(stance.touchdown_s + f.impact_peak_time_s), frame, f.impact_peak_n))
+            self.pub_active.publish(_wrench(to_ns(stance.touchdown_s + f.active_peak_time_s), frame, f.active_peak_n))
+            for stamp_ns, force_n in grf_samples(result.estimate, mass):
+                self.pub_grf.publish(_wrench(stamp_ns, frame, force_n))
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
@@ -176,7 +177,7 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = LoadEstimatorNode()
-        rclpy.spin(node)
+        spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -7,6 +7,7 @@ Publishes ``stance`` (trajectory_msgs/JointTrajectory, see :mod:`running_load.en
 
 from __future__ import annotations
 
+import threading
 import time
 from typing import Any
 
@@ -22,6 +23,8 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from running_load.config import DETECTOR_PARAMS, detector_settings
 from running_load.encoding import STANCE_JOINT, split_ns, stance_to_wire
 from running_load.nodes.common import (
+    drain,
+    spin_pair,
     declare,
     make_param_callback,
     ns_to_stamp,
@@ -54,10 +57,16 @@ class StanceDetectorNode(Node):
         self._last_diag_count = 0
         self._published = 0
         qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
-        self.sub = self.create_subscription(
+        # the IMU subscription lives on a bare helper node with its own executor (see spin_pair):
+        # its wait set holds one subscription, so a 500-1000 Hz stream costs little per message
+        self.io_node = rclpy.create_node(
+            f"{self.get_name()}_io", context=self.context, start_parameter_services=False, enable_rosout=False
+        )
+        self.lock = threading.Lock()
+        self.sub = self.io_node.create_subscription(
             Imu,
             "imu",
-            self._on_imu,
+            self._on_imu_batch,
             qos,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
         )
@@ -78,7 +87,8 @@ class StanceDetectorNode(Node):
     # ------------------------------------------------------------------------------ parameters
     def _apply(self, merged: dict[str, Any]) -> None:
         settings = detector_settings({s.name: merged[s.name] for s in DETECTOR_PARAMS})  # raises SettingsError
-        self.detector.update_settings(settings)
+        with self.lock:
+            self.detector.update_settings(settings)
 
     # ------------------------------------------------------------------------------------ input
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
@@ -87,6 +97,11 @@ class StanceDetectorNode(Node):
             f"incompatible QoS offered on '{self.sub.topic_name}' (policy id {info.last_policy_kind}); "
             f"this node asks for {self._params['qos_reliability']}: no data will arrive"
         )
+
+    def _on_imu_batch(self, msg: Imu) -> None:
+        with self.lock:
+            self._on_imu(msg)
+            drain(self.sub, Imu, self._on_imu)
 
     def _on_imu(self, msg: Imu) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
@@ -128,6 +143,10 @@ class StanceDetectorNode(Node):
 
     # ------------------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:
+        with self.lock:
+            self._publish_diagnostics_locked()
+
+    def _publish_diagnostics_locked(self) -> None:
         st = self.detector.status
         c = self.detector.counters.as_dict()
         now = time.monotonic()
@@ -172,11 +191,12 @@ def main(args: list[str] | None = None) -> None:
     node = None
     try:
         node = StanceDetectorNode()
-        rclpy.spin(node)
+        spin_pair(node, node.io_node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         if node is not None:
+            node.io_node.destroy_node()
             node.destroy_node()
         rclpy.try_shutdown()
 

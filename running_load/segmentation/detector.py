@@ -683,7 +683,7 @@ class StanceDetector:
             toeoff_s=float(to),
             step_time_s=step_time,
             flags=flags,
-            extra={"saturated_fraction": self._open_clipped / max(n_win, 1)},
+            extra={"saturated_fraction": self._open_clipped / max(n_win, 1), "declared_at_s": float(t_now)},
         )
         idx = self.counters.stances_emitted
         self.counters.stances_emitted += 1

@@ -1,0 +1,146 @@
+"""Live pipeline latency and CPU: both nodes as processes, a synthetic 500 Hz stream published here.
+
+Latency: from the wall time this process published the first sample stamped at or after a step's
+toe-off, to the wall time the step summary arrived here (so it includes the detector's need to see
+some samples after toe-off, the fit and DDS). CPU: the nodes' user+system time from /proc over the
+run, as a share of one core. Steps lost: true contacts minus summaries received. Printed, never
+asserted (the machine is shared).
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+
+os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+os.environ.setdefault("ROS_DOMAIN_ID", "59")
+
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from sensor_msgs.msg import Imu, JointState  # noqa: E402
+
+from running_load.nodes.common import ns_to_stamp  # noqa: E402
+from running_load.synthetic import running_stream  # noqa: E402
+
+TICK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        parts = fh.read().rsplit(")", 1)[1].split()
+    return (int(parts[11]) + int(parts[12])) / TICK
+
+
+def run(rate_factor: float, duration_s: float) -> dict[str, float]:
+    env = dict(os.environ)
+    procs = [
+        subprocess.Popen([sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", "-p", "qos_reliability:=reliable"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+        subprocess.Popen([sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "body_mass_kg:=70.0"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+    ]
+    node = Node(f"bench_live_{int(rate_factor * 10)}")
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    pub = node.create_publisher(Imu, "imu", qos)
+    arrivals: list[tuple[float, float, float]] = []  # (wall, toe-off stamp, declaring sample's stamp)
+
+    def on_step(m: JointState) -> None:
+        d = dict(zip(m.name, m.position))
+        arrivals.append((time.monotonic(), d["toeoff_stamp_s"], d["declared_stamp_s"]))
+
+    node.create_subscription(JointState, "step", on_step, qos)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    th = threading.Thread(target=ex.spin, daemon=True)
+    th.start()
+    s = running_stream(duration_s=duration_s, start_s=1_700_000_000.0, seed=11)
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (pub.get_subscription_count() < 1 or node.count_publishers("step") < 1):
+            time.sleep(0.05)
+        time.sleep(1.0)
+        cpu0 = [cpu_seconds(p.pid) for p in procs]
+        sent_wall = np.empty(len(s.t_s))
+        start = time.monotonic()
+        for k in range(len(s.t_s)):
+            m = Imu()
+            m.header.stamp = ns_to_stamp(int(round(s.t_s[k] * 1e9)))
+            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in s.accel_mps2[k])
+            sent_wall[k] = time.monotonic()
+            pub.publish(m)
+            delay = start + (k + 1) / (500.0 * rate_factor) - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+        elapsed = time.monotonic() - start
+        time.sleep(2.0)
+        cpu1 = [cpu_seconds(p.pid) for p in procs]
+    finally:
+        for p in procs:
+            p.send_signal(signal.SIGINT)
+        for p in procs:
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        ex.shutdown()
+        th.join(timeout=5)
+        node.destroy_node()
+    stamps = list(s.t_s)
+    lat, proc = [], []
+    warm_end = s.t_s[0] + 1.5  # steps seen during the detector's warm-up are declared when it ends
+    for wall, toe, declared in arrivals:
+        if toe < warm_end:
+            continue
+        k = bisect.bisect_left(stamps, toe)
+        j = bisect.bisect_left(stamps, declared - 1e-7)
+        if k < len(stamps):
+            lat.append((wall - sent_wall[k]) * 1e3)
+        if j < len(stamps):
+            proc.append((wall - sent_wall[j]) * 1e3)
+    # the last contact may end too close to the stream's end to be declared live
+    expected = int(np.sum(s.toeoffs_s < s.t_s[-1] - 0.1)) - 1  # the first contact has no flight before it
+    lat_a = np.array(lat) if lat else np.array([np.nan])
+    proc_a = np.array(proc) if proc else np.array([np.nan])
+    return {
+        "rate": rate_factor,
+        "steps": len(arrivals),
+        "expected": expected,
+        "lat_median": float(np.median(lat_a)),
+        "lat_p99": float(np.percentile(lat_a, 99)),
+        "proc_median": float(np.median(proc_a)),
+        "proc_p99": float(np.percentile(proc_a, 99)),
+        "cpu_detector": 100 * (cpu1[0] - cpu0[0]) / elapsed,
+        "cpu_estimator": 100 * (cpu1[1] - cpu0[1]) / elapsed,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="stream length (s of sensor time)")
+    args = parser.parse_args()
+    rclpy.init()
+    try:
+        rows = [run(1.0, args.seconds), run(5.0, args.seconds * 2)]
+    finally:
+        rclpy.try_shutdown()
+    print("live pipeline (two node processes, DDS on loopback, 500 Hz synthetic stream):")
+    for r in rows:
+        print(
+            f"  {r['rate']:.0f}x: {r['steps']} of {r['expected']} steps received, latency toe-off sample -> summary "
+            f"median {r['lat_median']:.1f} ms, p99 {r['lat_p99']:.1f} ms (declaring sample -> summary median "
+            f"{r['proc_median']:.1f} ms, p99 {r['proc_p99']:.1f} ms); CPU detector {r['cpu_detector']:.0f} %, "
+            f"estimator {r['cpu_estimator']:.0f} % of one core"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
