@@ -44,6 +44,13 @@ def _start(module: str, *ros_args: str, log: Path) -> subprocess.Popen:
     return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=dict(os.environ))
 
 
+def _start_pair(tmp_path: Path, detector_args: list[str], estimator_args: list[str]) -> list[subprocess.Popen]:
+    return [
+        _start("running_load.nodes.stance_detector", *detector_args, log=tmp_path / "det.log"),
+        _start("running_load.nodes.load_estimator", *estimator_args, log=tmp_path / "est.log"),
+    ]
+
+
 def _stop(procs: list[subprocess.Popen]) -> list[int]:
     for p in procs:
         if p.poll() is None:
@@ -140,10 +147,7 @@ def _param(name: str, value) -> ParameterMsg:
 
 
 def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> None:
-    procs = [
-        _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", log=tmp_path / "det.log"),
-        _start("running_load.nodes.load_estimator", "-p", "body_mass_kg:=70.0", log=tmp_path / "est.log"),
-    ]
+    procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
         harness.wait_for_graph()
         t_ns, acc = _stream()
@@ -184,10 +188,7 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
         "stance_detector:\n  ros__parameters:\n    qos_reliability: reliable\n    min_step_s: 0.25\n    not_a_parameter: 3\n"
         "load_estimator:\n  ros__parameters:\n    body_mass_kg: 60.0\n    model: direct_balanced\n"
     )
-    procs = [
-        _start("running_load.nodes.stance_detector", "--params-file", str(params), log=tmp_path / "det.log"),
-        _start("running_load.nodes.load_estimator", "--params-file", str(params), log=tmp_path / "est.log"),
-    ]
+    procs = _start_pair(tmp_path, ["--params-file", str(params)], ["--params-file", str(params)])
     try:
         harness.wait_for_graph()
         got = harness.call(GetParameters, "/stance_detector/get_parameters", GetParameters.Request(names=["min_step_s"]))
@@ -233,10 +234,7 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
 
 
 def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
-    procs = [
-        _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", log=tmp_path / "det.log"),
-        _start("running_load.nodes.load_estimator", "-p", "model:=direct", log=tmp_path / "est.log"),
-    ]
+    procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "model:=direct"])
     try:
         harness.wait_for_graph()
         t_ns, acc = _stream()

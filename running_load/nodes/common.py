@@ -9,13 +9,13 @@ from typing import Any, Callable
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
-from rclpy.executors import SingleThreadedExecutor
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
 from running_load.config import ParamSpec
-from running_load.nodes_catalogue import NODE_PARAMS
 from running_load.encoding import join_ns, split_ns
 from running_load.errors import SettingsError
 
@@ -126,6 +126,32 @@ def spin(node: Node) -> None:
         executor.spin()
     finally:
         executor.shutdown()
+
+
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
+    """The Jazzy ``main()`` of ros2/demos: init, spin, and a clean exit on Ctrl-C or external shutdown.
+
+    A node with an ``io_node`` attribute (a bare sensor subscription node) is spun with it by
+    :func:`spin_pair`.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = make_node()
+        io_node = getattr(node, "io_node", None)
+        if io_node is not None:
+            spin_pair(node, io_node)
+        else:
+            spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            io_node = getattr(node, "io_node", None)
+            if io_node is not None:
+                io_node.destroy_node()
+            node.destroy_node()
+        rclpy.try_shutdown()
 
 
 def spin_pair(node: Node, io_node: Node) -> None:

@@ -19,10 +19,8 @@ from collections import deque
 from typing import Any
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -40,7 +38,7 @@ from running_load.encoding import (
     to_ns,
 )
 from running_load.errors import SettingsError
-from running_load.nodes.common import spin, declare, make_param_callback, ns_to_stamp, report_unknown_overrides, status
+from running_load.nodes.common import declare, run_node, make_param_callback, ns_to_stamp, report_unknown_overrides, status
 from running_load.nodes_catalogue import NODE_PARAMS
 from running_load.pipeline import estimate_step
 
@@ -173,17 +171,7 @@ def _wrench(stamp_ns: int, frame: str, force_z_n: float) -> WrenchStamped:
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = LoadEstimatorNode()
-        spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(LoadEstimatorNode, args)
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ from typing import Any
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -24,7 +23,7 @@ from running_load.config import DETECTOR_PARAMS, detector_settings
 from running_load.encoding import STANCE_JOINT, split_ns, stance_to_wire
 from running_load.nodes.common import (
     drain,
-    spin_pair,
+    run_node,
     declare,
     make_param_callback,
     ns_to_stamp,
@@ -187,18 +186,7 @@ class StanceDetectorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = StanceDetectorNode()
-        spin_pair(node, node.io_node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.io_node.destroy_node()
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(StanceDetectorNode, args)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 
-from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import FitError, StanceInputError
 from running_load.features import compute_features
 from running_load.io.alcantara import Trial, load_trials
