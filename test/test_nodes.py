@@ -247,3 +247,58 @@ def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
     d = dict(zip(harness.steps[0].name, harness.steps[0].position))
     assert math.isnan(d["active_peak_n"]) and d["active_peak_bw"] > 1.0
     assert "body_mass_kg is not set" in (tmp_path / "est.log").read_text()
+
+
+def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
+    """replay_bag --clock drives nodes run with use_sim_time: outputs stay in sensor time,
+    /diagnostics follows /clock."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from running_load.io.bags import write_recording_bag
+
+    t_ns, acc = _stream()
+    bag = tmp_path / "run"
+    write_recording_bag(bag, t_ns[:2500] * 1e-9, acc[:2500])
+    diags: list[DiagnosticArray] = []
+    harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    sim = ["-p", "use_sim_time:=true"]
+    procs = _start_pair(tmp_path, [*sim, "-p", "qos_reliability:=reliable"], [*sim, "-p", "body_mass_kg:=70.0"])
+    try:
+        harness.wait_for_graph()
+        res = subprocess.run(
+            [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "2", "--clock"],
+            capture_output=True, text=True, timeout=120, env=dict(os.environ),
+        )
+        assert res.returncode == 0, res.stderr
+        assert harness.wait_for(lambda: len(harness.steps) >= 5)
+        time.sleep(1.0)
+    finally:
+        _stop(procs)
+    # offline on the stamps as the bag holds them (written from float seconds: within 1 us of t_ns)
+    bag_ns = np.array([int(round(x * 1e9)) for x in t_ns[:2500] * 1e-9])
+    pipe = StepPipeline(StanceDetector(detector_settings({})), load_model({}), 70.0)
+    offline = pipe.push_many(bag_ns * 1e-9, acc[:2500])
+    live_td = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in harness.steps]
+    assert [x * 1e-9 for x in live_td] == [o.stance.touchdown_s for o in offline]
+    # diagnostics stamped by the node clock = /clock = the bag's time (2023), not the wall clock
+    sim_stamps = [d.header.stamp.sec for d in diags if d.status and d.status[0].name.startswith("stance_detector")]
+    assert sim_stamps and all(abs(s - 1_700_000_000) < 60 for s in sim_stamps[-2:])
+
+
+def test_replay_bag_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
+    from running_load.io.bags import write_recording_bag
+
+    missing = subprocess.run(
+        [sys.executable, "-m", "running_load.nodes.replay_bag", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60
+    )
+    assert missing.returncode == 3 and "error:" in missing.stderr
+    bag = tmp_path / "b"
+    write_recording_bag(bag, np.arange(10) * 0.002, np.zeros((10, 3)), imu_topic="imu_a")
+    wrong = subprocess.run(
+        [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--topic", "imu_b"], capture_output=True, text=True, timeout=60
+    )
+    assert wrong.returncode == 3 and "imu_a" in wrong.stderr  # lists what the bag holds
+    bad_rate = subprocess.run(
+        [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "0"], capture_output=True, text=True, timeout=60
+    )
+    assert bad_rate.returncode == 2
