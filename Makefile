@@ -36,6 +36,7 @@ validate: venv
 bench: venv
 	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
 	$(PY) benchmarks/bench_live.py
+	$(PY) benchmarks/bench_reprocess.py
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -29,6 +29,7 @@ setup(
             "replay_bag = running_load.nodes.replay_bag:main",
             "estimate_csv = running_load.cli.estimate_csv:main",
             "import_csv = running_load.cli.import_csv:main",
+            "reprocess_bag = running_load.cli.reprocess_bag:main",
             "live_demo = running_load.nodes.live_demo:main",
         ],
     },

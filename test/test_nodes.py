@@ -250,8 +250,8 @@ def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
 
 
 def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
-    """replay_bag --clock drives nodes run with use_sim_time: outputs stay in sensor time,
-    /diagnostics follows /clock."""
+    """replay_bag --clock drives nodes run with use_sim_time: outputs stay in sensor time and equal
+    reprocess_bag's on the same bag; /diagnostics follows /clock."""
     from diagnostic_msgs.msg import DiagnosticArray
 
     from running_load.io.bags import write_recording_bag
@@ -274,12 +274,18 @@ def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
         time.sleep(1.0)
     finally:
         _stop(procs)
-    # offline on the stamps as the bag holds them (written from float seconds: within 1 us of t_ns)
-    bag_ns = np.array([int(round(x * 1e9)) for x in t_ns[:2500] * 1e-9])
-    pipe = StepPipeline(StanceDetector(detector_settings({})), load_model({}), 70.0)
-    offline = pipe.push_many(bag_ns * 1e-9, acc[:2500])
-    live_td = [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in harness.steps]
-    assert [x * 1e-9 for x in live_td] == [o.stance.touchdown_s for o in offline]
+    # the same bag through reprocess_bag's pipeline: the same steps (it also completes, at the end of
+    # the recording, a stance that the live detector still waits on)
+    from running_load.offline import reprocess
+
+    offline = reprocess(bag, None, detector_settings({}), load_model({}), 70.0).steps
+    assert 0 <= len(offline) - len(harness.steps) <= 1 and len(harness.steps) >= 5
+    for msg, off in zip(harness.steps, offline):
+        assert (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9 == off.stance.touchdown_s
+        d = dict(zip(msg.name, msg.position))
+        for key, value in off.features.as_dict().items():
+            if key not in ("touchdown_s", "toeoff_s") and not math.isnan(value):
+                assert d[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
     # diagnostics stamped by the node clock = /clock = the bag's time (2023), not the wall clock
     sim_stamps = [d.header.stamp.sec for d in diags if d.status and d.status[0].name.startswith("stance_detector")]
     assert sim_stamps and all(abs(s - 1_700_000_000) < 60 for s in sim_stamps[-2:])

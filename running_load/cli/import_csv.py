@@ -28,6 +28,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--frame-id", default="imu")
     parser.add_argument("--body-mass-kg", type=float, default=None, help="recorded in the summary line only")
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    parser.add_argument(
+        "--start-stamp-s",
+        type=float,
+        default=1.0,
+        help="added to time_s for the header stamps (default 1 s: CSV clocks start at 0, and a ROS stamp of 0 means unset)",
+    )
     args = parser.parse_args(argv)
     try:
         rec = read_csv_recording(args.csv, accel_units=args.accel_units)
@@ -37,7 +43,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line_no, why in rec.bad_rows:
         print(f"warning: {args.csv} line {line_no} left out: {why}", file=sys.stderr)
     try:
-        n = write_recording_bag(args.output, rec.t_s, rec.accel_mps2, rec.force_n, args.frame_id, args.storage)
+        n = write_recording_bag(
+            args.output, rec.t_s + args.start_stamp_s, rec.accel_mps2, rec.force_n, args.frame_id, args.storage
+        )
     except BagError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_OUTPUT
@@ -46,6 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"wrote {args.output}: {n} messages, {len(rec.t_s)} IMU samples at {rate:.0f} Hz"
         + (", with force_plate" if rec.force_n is not None else "")
         + (f", body mass {args.body_mass_kg} kg" if args.body_mass_kg else "")
+        + f"; stamps = time_s + {args.start_stamp_s} s"
     )
     return EXIT_OK
 

@@ -56,7 +56,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     rec = read_csv_recording(args.csv)
     tmp = Path(tempfile.mkdtemp(prefix="running_load_demo_"))
     bag = tmp / "recording"
-    write_recording_bag(bag, rec.t_s, rec.accel_mps2, rec.force_n)
+    start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
+    write_recording_bag(bag, rec.t_s + start_stamp_s, rec.accel_mps2, rec.force_n)
     print(f"demo: {args.csv.name} -> {bag} ({len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.1f} s); "
           f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
     procs = {
@@ -79,7 +80,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     def on_step(msg: JointState) -> None:
         d = dict(zip(msg.name, msg.position))
-        d["touchdown_s"] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+        d["touchdown_s"] = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9 - start_stamp_s
         steps.append(d)
         print(
             f"  step {len(steps):3d}  t={d['touchdown_s']:7.3f} s  contact {d['contact_time_s'] * 1e3:4.0f} ms  "

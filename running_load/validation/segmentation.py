@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from running_load.io.alcantara import Trial, load_trials
+from running_load.matching import match_contacts
 from running_load.reference import reference_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.segmentation.baseline import baseline_events
@@ -46,16 +47,8 @@ class EventScore:
     def add_trial(self, trial: Trial, events: list[tuple[float, float, float]]) -> None:
         """Score ``(touchdown, toeoff, declared_at)`` detections of one trial."""
         refs = reference_contacts(trial.t_s, trial.force_n, threshold_n=20.0)
-        pairs = sorted(
-            (abs(e[0] - r.touchdown_s), i, j) for i, e in enumerate(events) for j, r in enumerate(refs)
-        )
-        used_e: set[int] = set()
-        used_r: set[int] = set()
-        for d, i, j in pairs:
-            if d > TOLERANCE_S or i in used_e or j in used_r:
-                continue
-            used_e.add(i)
-            used_r.add(j)
+        match = match_contacts([e[0] for e in events], refs, TOLERANCE_S)
+        for i, j in match.pairs:
             td, to, declared = events[i]
             r = refs[j]
             self.td_err.append(td - r.touchdown_s)
@@ -63,13 +56,9 @@ class EventScore:
             self.ct_ape.append(abs((to - td) - r.contact_time_s) / r.contact_time_s * 100)
             if np.isfinite(declared):
                 self.latency.append(declared - r.toeoff_s)
-        self.tp += len(used_r)
-        self.fn += len(refs) - len(used_r)
-        # a detection counts as false only where the reference could have seen a contact:
-        # between the first complete reference contact and the last one
-        if refs:
-            lo, hi = refs[0].touchdown_s - TOLERANCE_S, refs[-1].touchdown_s + TOLERANCE_S
-            self.fp += sum(1 for i, e in enumerate(events) if i not in used_e and lo <= e[0] <= hi)
+        self.tp += len(match.pairs)
+        self.fn += match.false_negatives
+        self.fp += match.false_positives
 
     def row(self) -> dict[str, float]:
         p = self.tp / max(self.tp + self.fp, 1)

@@ -1,0 +1,59 @@
+"""reprocess_bag speed on a generated 10-minute 500 Hz IMU bag (300 000 messages), end to end.
+
+Prints the real-time factor of the whole run (read, detect, fit, write the output bag, CSV and
+report), and, measured in the same run on the same messages, the Imu decoding rate of the fast CDR
+path against rosbags' per-message deserialisation.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from rosbags.highlevel import AnyReader
+
+from running_load.cli import reprocess_bag
+from running_load.io.bags import IMU_TYPE, TYPESTORE, write_recording_bag
+from running_load.io.imu_cdr import decode_imu
+from running_load.synthetic import running_stream
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--minutes", type=float, default=10.0)
+    args = parser.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="bench_reprocess_"))
+    try:
+        s = running_stream(duration_s=args.minutes * 60, start_s=1_700_000_000.0, seed=3)
+        bag = tmp / "long"
+        t0 = time.perf_counter()
+        n = write_recording_bag(bag, s.t_s, s.accel_mps2)
+        print(f"generated {n} Imu messages ({args.minutes:.0f} min at 500 Hz) in {time.perf_counter() - t0:.1f} s")
+        with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+            raws = [bytes(raw) for _, _, raw in reader.messages()][:50_000]
+        t0 = time.perf_counter()
+        for raw in raws:
+            decode_imu(raw, TYPESTORE)
+        fast = len(raws) / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for raw in raws:
+            TYPESTORE.deserialize_cdr(raw, IMU_TYPE)
+        plain = len(raws) / (time.perf_counter() - t0)
+        print(f"Imu decoding: fast CDR path {fast:,.0f} msg/s, rosbags deserialize_cdr {plain:,.0f} msg/s, ratio {fast / plain:.1f}x")
+        t0 = time.perf_counter()
+        rc = reprocess_bag.main([str(bag), "-o", str(tmp / "out"), "--body-mass-kg", "70"])
+        wall = time.perf_counter() - t0
+        steps = sum(1 for _ in open(tmp / "out" / "steps.csv")) - 1
+        print(f"reprocess_bag end to end: exit {rc}, {steps} steps, {wall:.1f} s for {args.minutes * 60:.0f} s of data: "
+              f"{args.minutes * 60 / wall:.1f}x real time")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Reprocess recorded bags with the live pipeline: output bag, per-step CSV, report (and metrics).
+
+The algorithm uses the messages' header stamps (sensor time), never the record time, exactly as
+the live nodes do. For each INPUT, OUTPUT holds ``bag/`` (the IMU topic and every output topic of
+the nodes, same types, names and stamps), ``steps.csv``, ``report/`` (PNG plots and summary.md) and,
+with ``--reference-topic`` and a body mass, ``metrics.json``. With several inputs OUTPUT is a folder
+with one such folder per input. The output is written under a temporary name and renamed when
+complete; the input is only read.
+
+Exit codes: 0 done; 2 usage or settings; 3 an input cannot be processed (unreadable, truncated or
+empty bag, missing or ambiguous topic, wrong type, a message that does not decode without
+--keep-going); 4 the output exists or would overwrite an input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_OUTPUT = 0, 2, 3, 4
+
+
+def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
+    """Run one input; returns (input, exit code, one-line message)."""
+    from running_load.config import body_mass, detector_settings, load_model
+    from running_load.errors import RunningLoadError, SettingsError
+    from running_load.io.bags import BagError
+    from running_load.offline import InputError, reprocess
+    from running_load.report import write_report
+
+    src, out = Path(job["input"]), Path(job["output"])
+    try:
+        det = detector_settings(job["detector"])
+        model = load_model(job["estimator"])
+        mass = body_mass(job["estimator"])
+    except SettingsError as exc:
+        return str(src), EXIT_USAGE, f"error: {exc}"
+    tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
+    shutil.rmtree(tmp_root, ignore_errors=True)
+    tmp = tmp_root / out.name
+    tmp.mkdir(parents=True)
+    progress = None
+    bar = None
+    if job["progress"]:
+        from tqdm import tqdm
+
+        bar = tqdm(desc=src.name, unit="msg", unit_scale=True, leave=False)
+        progress = bar.update
+    try:
+        result = reprocess(
+            src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress
+        )
+        metrics = write_report(result, tmp, mass, model.name, src.name)
+        os.replace(tmp, out)
+    except (BagError, InputError) as exc:
+        return str(src), EXIT_INPUT, f"error: {src}: {exc}"
+    except RunningLoadError as exc:
+        return str(src), EXIT_INPUT, f"error: {src}: {exc}"
+    finally:
+        if bar is not None:
+            bar.close()
+        shutil.rmtree(tmp_root, ignore_errors=True)
+    ok = sum(1 for s in result.steps if s.estimate is not None)
+    msg = f"{src}: {ok} steps -> {out}"
+    if result.counters.get("undecodable_messages"):
+        msg += f" ({result.counters['undecodable_messages']} undecodable messages skipped)"
+    if metrics:
+        msg += f"; against {job['reference_topic']}: stance RMSE median {metrics['grf_rmse_bw_median']:.3f} BW, F1 {metrics['stance_f1']:.3f}"
+    return str(src), EXIT_OK, msg
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="reprocess_bag", description=__doc__.splitlines()[0], epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="rosbag2 folders (mcap, sqlite3, ...)")
+    parser.add_argument("-o", "--output", required=True, type=Path, help="result folder (must not exist)")
+    parser.add_argument("--imu-topic", default=None, help="sensor_msgs/Imu topic (default: the only one)")
+    parser.add_argument("--reference-topic", default=None, help="geometry_msgs/WrenchStamped force plate, force.z in N")
+    parser.add_argument("--params-file", type=Path, default=None, help="the nodes' parameter YAML")
+    parser.add_argument("--body-mass-kg", type=float, default=None, help="overrides body_mass_kg of the params file")
+    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    parser.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel")
+    parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode")
+    args = parser.parse_args(argv)
+    from running_load.config import read_params_file
+    from running_load.errors import SettingsError
+
+    if args.jobs < 1:
+        print(f"error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        params = read_params_file(args.params_file) if args.params_file else {"stance_detector": {}, "load_estimator": {}}
+    except SettingsError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.body_mass_kg is not None:
+        params["load_estimator"]["body_mass_kg"] = float(args.body_mass_kg)
+    out = args.output.resolve()
+    for src in args.inputs:
+        s = src.resolve()
+        if out == s or s in out.parents or out in s.parents:
+            print(f"error: output {args.output} would overwrite or sit inside input {src}", file=sys.stderr)
+            return EXIT_OUTPUT
+    if out.exists():
+        print(f"error: output {args.output} exists; refusing to overwrite it", file=sys.stderr)
+        return EXIT_OUTPUT
+    names = [src.resolve().name for src in args.inputs]
+    if len(set(names)) != len(names):
+        print(f"error: inputs must have distinct names, got {names}", file=sys.stderr)
+        return EXIT_USAGE
+    single = len(args.inputs) == 1
+    if not single:
+        out.mkdir(parents=True)
+    jobs = [
+        {
+            "input": str(src),
+            "output": str(out if single else out / src.resolve().name),
+            "detector": params["stance_detector"],
+            "estimator": params["load_estimator"],
+            "imu_topic": args.imu_topic,
+            "reference_topic": args.reference_topic,
+            "storage": args.storage,
+            "keep_going": args.keep_going,
+            "progress": sys.stderr.isatty(),
+        }
+        for src in args.inputs
+    ]
+    code = EXIT_OK
+    if args.jobs == 1 or single:
+        results = [_process_one(j) for j in jobs]
+    else:
+        with concurrent.futures.ProcessPoolExecutor(max_workers=args.jobs) as pool:
+            results = list(pool.map(_process_one, jobs))
+    for _, rc, msg in results:
+        print(msg, file=sys.stderr if rc else sys.stdout)
+        code = max(code, rc)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+"""Fast decoding of sensor_msgs/Imu from its CDR bytes (rosbag2's storage format).
+
+rosbags' per-message ``deserialize_cdr`` of an Imu runs at about 40 000 messages/s here; the
+Imu layout is fixed after its ``frame_id`` string (37 float64 values), so reading the stamp, the
+string's length and the doubles directly runs an order of magnitude faster (measured by
+``benchmarks/bench_reprocess.py``). Anything that does not match the expected length or
+encapsulation goes through rosbags' deserializer instead, so a malformed message is an error
+from rosbags, never a wrong number from here.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+_LE = struct.Struct("<iiI")  # header.stamp.sec, header.stamp.nanosec, frame_id length (after the 4-byte encapsulation)
+_N_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9  # orientation, cov, angular velocity, cov, linear acceleration, cov
+_ORIENT = struct.Struct("<5d")  # orientation x y z w, orientation_covariance[0]
+_ACCEL = struct.Struct("<4d")  # linear_acceleration x y z, linear_acceleration_covariance[0]
+_ACCEL_OFFSET = 8 * 25
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """What the detector needs from one Imu message.
+
+    Attributes:
+        stamp_ns: header stamp (ns).
+        accel: linear acceleration (x, y, z).
+        accel_cov0: ``linear_acceleration_covariance[0]`` (-1: not reported).
+        orientation: (x, y, z, w), or None when its covariance says "not reported".
+    """
+
+    stamp_ns: int
+    accel: tuple[float, float, float]
+    accel_cov0: float
+    orientation: tuple[float, float, float, float] | None
+
+
+class ImuDecodeError(ValueError):
+    """The bytes are not a sensor_msgs/Imu."""
+
+
+def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
+    """Decode one CDR-encoded Imu (little-endian fast path, rosbags otherwise)."""
+    buf = bytes(raw)
+    if len(buf) >= 16 and buf[0] == 0 and buf[1] == 1:  # CDR_LE encapsulation
+        sec, nsec, slen = _LE.unpack_from(buf, 4)
+        # payload offsets are relative to byte 4; the doubles start 8-aligned after the string
+        end = 12 + slen
+        start = 4 + ((end - 4 + 7) // 8) * 8
+        if start + 8 * _N_DOUBLES == len(buf):
+            ox, oy, oz, ow, ocov = _ORIENT.unpack_from(buf, start)
+            ax, ay, az, acov = _ACCEL.unpack_from(buf, start + _ACCEL_OFFSET)
+            return ImuSample(
+                sec * 1_000_000_000 + nsec, (ax, ay, az), acov, None if ocov == -1.0 else (ox, oy, oz, ow)
+            )
+    try:
+        msg = typestore.deserialize_cdr(buf, "sensor_msgs/msg/Imu")
+    except Exception as exc:  # rosbags raises several types for malformed bytes
+        raise ImuDecodeError(f"not a sensor_msgs/Imu ({type(exc).__name__}: {exc})") from exc
+    a, o = msg.linear_acceleration, msg.orientation
+    return ImuSample(
+        stamp_ns=msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+        accel=(float(a.x), float(a.y), float(a.z)),
+        accel_cov0=float(msg.linear_acceleration_covariance[0]),
+        orientation=None if msg.orientation_covariance[0] == -1.0 else (o.x, o.y, o.z, o.w),
+    )

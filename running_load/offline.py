@@ -1,0 +1,245 @@
+"""Offline reprocessing of a recorded bag: the live pipeline, run over the bag's messages (no ROS).
+
+It reads with rosbags, runs exactly the path of the nodes (the same checks on each Imu message,
+the same detector, the stance through the same message encoding, the same model) and writes the
+nodes' output topics with the same types, names and stamps.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rosbags.highlevel import AnyReader, AnyReaderError
+
+from running_load.encoding import (
+    STANCE_JOINT,
+    grf_samples,
+    split_ns,
+    stance_from_wire,
+    stance_to_wire,
+    summary_fields,
+    to_ns,
+)
+from running_load.errors import RunningLoadError
+from running_load.io.bags import IMU_TYPE, TYPESTORE, WRENCH_TYPE, BagError, atomic_bag_writer
+from running_load.io.imu_cdr import ImuDecodeError, decode_imu
+from running_load.model.estimators import LoadModel
+from running_load.pipeline import StepResult, estimate_step
+from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
+
+JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+JOINT_STATE = "sensor_msgs/msg/JointState"
+OUTPUT_TOPICS = {
+    "stance": JOINT_TRAJECTORY,
+    "grf": WRENCH_TYPE,
+    "grf/impact_peak": WRENCH_TYPE,
+    "grf/active_peak": WRENCH_TYPE,
+    "step": JOINT_STATE,
+}
+
+
+class InputError(RunningLoadError):
+    """The input bag cannot be processed as asked (missing topic, several candidates, bad type)."""
+
+
+@dataclass
+class ReprocessResult:
+    """What one reprocessing produced.
+
+    Attributes:
+        steps: every step, in time order.
+        reference_t_s / reference_force_n: the reference force, when asked for.
+        counters: the detector's counters plus the input checks' drops.
+        imu_topic: the topic used.
+        frame_id: the IMU's frame.
+    """
+
+    steps: list[StepResult] = field(default_factory=list)
+    reference_t_s: np.ndarray | None = None
+    reference_force_n: np.ndarray | None = None
+    counters: dict[str, int] = field(default_factory=dict)
+    imu_topic: str = ""
+    frame_id: str = ""
+
+
+def choose_imu_topic(reader: AnyReader, topic: str | None) -> Any:
+    """The IMU connection: the named topic, or the only sensor_msgs/Imu one."""
+    listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
+    if topic is not None:
+        conns = [c for c in reader.connections if c.topic == topic]
+        if not conns:
+            raise InputError(f"no topic {topic!r} in the bag; topics: {listing}")
+        if conns[0].msgtype != IMU_TYPE:
+            raise InputError(f"topic {topic!r} is {conns[0].msgtype}, not {IMU_TYPE}")
+        return conns
+    conns = [c for c in reader.connections if c.msgtype == IMU_TYPE]
+    if not conns:
+        raise InputError(f"no {IMU_TYPE} topic in the bag; topics: {listing}")
+    if len({c.topic for c in conns}) > 1:
+        raise InputError(f"several {IMU_TYPE} topics ({sorted({c.topic for c in conns})}); choose one with --imu-topic")
+    return conns
+
+
+def _msg(cls: str, **kw: Any) -> Any:
+    return TYPESTORE.types[cls](**kw)
+
+
+def _header(ns: int, frame: str) -> Any:
+    sec, nsec = split_ns(ns)
+    return _msg("std_msgs/msg/Header", stamp=_msg("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec), frame_id=frame)
+
+
+def stance_message(d: DetectedStance, frame: str) -> Any:
+    """The ``stance`` JointTrajectory, as the stance_detector node publishes it."""
+    wire = stance_to_wire(d.stance, d.tilt_deg, d.index)
+    points = []
+    for k, (off, v) in enumerate(zip(wire.offsets_ns, wire.values)):
+        sec, nsec = split_ns(off)
+        points.append(
+            _msg(
+                "trajectory_msgs/msg/JointTrajectoryPoint",
+                positions=np.array([v]),
+                velocities=np.array([], dtype=float),
+                accelerations=np.array([], dtype=float),
+                effort=np.asarray(wire.meta, dtype=float) if k == 0 else np.array([], dtype=float),
+                time_from_start=_msg("builtin_interfaces/msg/Duration", sec=sec, nanosec=nsec),
+            )
+        )
+    return _msg(JOINT_TRAJECTORY, header=_header(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
+
+
+def _wrench(ns: int, frame: str, fz: float) -> Any:
+    v = lambda x, y, z: _msg("geometry_msgs/msg/Vector3", x=x, y=y, z=z)  # noqa: E731
+    return _msg(WRENCH_TYPE, header=_header(ns, frame), wrench=_msg("geometry_msgs/msg/Wrench", force=v(0.0, 0.0, float(fz)), torque=v(0.0, 0.0, 0.0)))
+
+
+def reprocess(
+    bag: Path,
+    output_bag: Path | None,
+    detector_settings: DetectorSettings,
+    model: LoadModel,
+    body_mass_kg: float | None,
+    imu_topic: str | None = None,
+    reference_topic: str | None = None,
+    storage: str = "mcap",
+    keep_going: bool = False,
+    progress: Callable[[int], None] | None = None,
+) -> ReprocessResult:
+    """Run the live pipeline over a bag and write the outputs.
+
+    Uses the header stamps (sensor time) for everything; the record time only orders the reading.
+
+    Raises:
+        BagError: the bag cannot be opened or read (truncated, corrupt, empty of messages).
+        InputError: no usable IMU topic, or a message that does not decode (unless ``keep_going``).
+    """
+    res = ReprocessResult()
+    counters = {"imu_messages": 0, "rejected_zero_stamp": 0, "rejected_covariance_not_reported": 0, "undecodable_messages": 0}
+    detector = StanceDetector(detector_settings)
+    ref_t: list[float] = []
+    ref_f: list[float] = []
+    try:
+        with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+            imu_conns = choose_imu_topic(reader, imu_topic)
+            res.imu_topic = imu_conns[0].topic
+            ref_conns = []
+            if reference_topic is not None:
+                ref_conns = [c for c in reader.connections if c.topic == reference_topic]
+                if not ref_conns:
+                    listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections)
+                    raise InputError(f"no reference topic {reference_topic!r} in the bag; topics: {listing}")
+                if ref_conns[0].msgtype != WRENCH_TYPE:
+                    raise InputError(f"reference topic {reference_topic!r} is {ref_conns[0].msgtype}, not {WRENCH_TYPE}")
+            sink = atomic_bag_writer(output_bag, storage) if output_bag is not None else contextlib.nullcontext()
+            with sink as writer:
+                out_conns = {}
+                if writer is not None:
+                    out_conns["imu"] = writer.add_connection(res.imu_topic, IMU_TYPE, typestore=TYPESTORE)
+                    for topic, msgtype in OUTPUT_TOPICS.items():
+                        out_conns[topic] = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+
+                def emit(detected: list[DetectedStance]) -> None:
+                    for d in detected:
+                        stance = stance_from_wire(stance_to_wire(d.stance, d.tilt_deg, d.index))
+                        step = estimate_step(stance, model, body_mass_kg)
+                        res.steps.append(step)
+                        if writer is None:
+                            continue
+                        frame = res.frame_id
+                        td_ns = to_ns(d.stance.touchdown_s)
+                        writer.write(out_conns["stance"], td_ns, TYPESTORE.serialize_cdr(stance_message(d, frame), JOINT_TRAJECTORY))
+                        if step.estimate is None or step.features is None:
+                            continue
+                        names, values = summary_fields(step.features, step.estimate, step.flags, stance)
+                        js = _msg(JOINT_STATE, header=_header(td_ns, frame), name=names, position=np.asarray(values),
+                                  velocity=np.array([], dtype=float), effort=np.array([], dtype=float))
+                        writer.write(out_conns["step"], td_ns, TYPESTORE.serialize_cdr(js, JOINT_STATE))
+                        if body_mass_kg is not None:
+                            f = step.features
+                            for topic, t_rel, value in (
+                                ("grf/impact_peak", f.impact_peak_time_s, f.impact_peak_n),
+                                ("grf/active_peak", f.active_peak_time_s, f.active_peak_n),
+                            ):
+                                ns = to_ns(stance.touchdown_s + t_rel)
+                                writer.write(out_conns[topic], ns, TYPESTORE.serialize_cdr(_wrench(ns, frame, value), WRENCH_TYPE))
+                            for ns, fz in grf_samples(step.estimate, body_mass_kg):
+                                writer.write(out_conns["grf"], ns, TYPESTORE.serialize_cdr(_wrench(ns, frame, fz), WRENCH_TYPE))
+
+                for conn, t_rec, raw in reader.messages(connections=[*imu_conns, *ref_conns]):
+                    if conn.msgtype == WRENCH_TYPE:
+                        try:
+                            msg = reader.deserialize(raw, conn.msgtype)
+                        except Exception as exc:  # rosbags raises several types for malformed bytes
+                            counters["undecodable_messages"] += 1
+                            if not keep_going:
+                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                            continue
+                        ref_t.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9)
+                        ref_f.append(float(msg.wrench.force.z))
+                        continue
+                    counters["imu_messages"] += 1
+                    if progress is not None and counters["imu_messages"] % 5000 == 0:
+                        progress(5000)
+                    try:
+                        s = decode_imu(raw, TYPESTORE)
+                    except ImuDecodeError as exc:
+                        counters["undecodable_messages"] += 1
+                        if not keep_going:
+                            raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                        continue
+                    if writer is not None:
+                        writer.write(out_conns["imu"], t_rec, raw)
+                    if not res.frame_id:
+                        res.frame_id = TYPESTORE.deserialize_cdr(raw, IMU_TYPE).header.frame_id[:256]
+                    # the node's checks, in the node's order
+                    if s.stamp_ns == 0:
+                        counters["rejected_zero_stamp"] += 1
+                        detector.counters.samples_received += 1
+                        continue
+                    if s.accel_cov0 == -1.0:
+                        counters["rejected_covariance_not_reported"] += 1
+                        detector.counters.samples_received += 1
+                        continue
+                    q = s.orientation if detector.settings.use_orientation else None
+                    emit(detector.push(s.stamp_ns * 1e-9, s.accel, q))
+                # a recording ends: release what the detector still holds (a live node never ends)
+                emit(detector.flush())
+    except (AnyReaderError, OSError, KeyError, ValueError) as exc:
+        if isinstance(exc, (InputError, BagError)):
+            raise
+        raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from exc
+    if counters["imu_messages"] == 0:
+        raise BagError(f"bag {bag} holds no message on {res.imu_topic}")
+    counters.update(detector.counters.as_dict())
+    res.counters = counters
+    if ref_t:
+        order = np.argsort(ref_t)
+        res.reference_t_s = np.asarray(ref_t)[order]
+        res.reference_force_n = np.asarray(ref_f)[order]
+    return res
+

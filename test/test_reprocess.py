@@ -1,0 +1,141 @@
+"""reprocess_bag and import_csv on real bags in tmp_path."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from running_load.cli import import_csv, reprocess_bag
+from running_load.io.bags import bag_topics, write_recording_bag
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+METRIC_KEYS = {
+    "n_reference_stances", "n_detected_stances", "stance_f1", "touchdown_error_ms_median", "toeoff_error_ms_median",
+    "contact_time_mape", "grf_rmse_bw_median", "grf_rmse_bw_mean", "whole_trial_rmse_bw", "active_peak_mape",
+    "impact_peak_bias_bw", "impulse_mape", "grf_mse_nkg2_mean", "trunk_mse_mps2_mean", "bland_altman",
+}
+
+
+def _digest(folder: Path) -> str:
+    h = hashlib.sha256()
+    for p in sorted(folder.rglob("*")):
+        if p.is_file():
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+@pytest.fixture(scope="module")
+def sample_bag(tmp_path_factory) -> Path:
+    bag = tmp_path_factory.mktemp("in") / "session"
+    assert import_csv.main([str(SAMPLE), "-o", str(bag)]) == 0
+    return bag
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_reprocess_writes_bag_csv_report_and_metrics(tmp_path: Path, storage: str) -> None:
+    bag = tmp_path / "in"
+    assert import_csv.main([str(SAMPLE), "-o", str(bag), "--storage", storage]) == 0
+    before = _digest(bag)
+    out = tmp_path / "out"
+    rc = reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "76.8", "--storage", storage])
+    assert rc == 0
+    assert _digest(bag) == before  # the input is only read
+    topics = {t.name: t for t in bag_topics(out / "bag")}
+    assert topics["imu"].count == 2480 and topics["imu"].msgtype == "sensor_msgs/msg/Imu"
+    assert topics["stance"].msgtype == "trajectory_msgs/msg/JointTrajectory"
+    assert topics["step"].msgtype == "sensor_msgs/msg/JointState"
+    assert topics["grf/active_peak"].count == topics["step"].count == topics["stance"].count >= 14
+    rows = (out / "steps.csv").read_text().strip().splitlines()
+    assert len(rows) == topics["step"].count + 1
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert METRIC_KEYS <= set(metrics)
+    assert metrics["n_reference_stances"] == 15 and metrics["stance_f1"] > 0.9
+    assert metrics["grf_rmse_bw_median"] < 0.35 and metrics["impulse_mape"] < 8
+    assert all(math.isfinite(metrics["bland_altman"][k]["bias"]) for k in ("impact_peak_bw", "active_peak_bw", "impulse_bws"))
+    for png in ("grf_steps", "loads_over_time", "contact_cadence", "overlay", "bland_altman"):
+        assert (out / "report" / f"{png}.png").stat().st_size > 10_000
+    assert "steps over" in (out / "report" / "summary.md").read_text()
+    assert not list(tmp_path.glob(".*partial*"))
+
+
+def test_refuses_existing_output_and_the_input_itself(sample_bag: Path, tmp_path: Path) -> None:
+    (tmp_path / "exists").mkdir()
+    assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "exists")]) == 4
+    assert reprocess_bag.main([str(sample_bag), "-o", str(sample_bag)]) == 4
+    assert reprocess_bag.main([str(sample_bag), "-o", str(sample_bag / "inside")]) == 4
+
+
+def test_topic_problems_name_the_topics(sample_bag: Path, tmp_path: Path, capsys) -> None:
+    assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o1"), "--imu-topic", "vest/imu"]) == 3
+    err = capsys.readouterr().err
+    assert "vest/imu" in err and "imu (sensor_msgs/msg/Imu)" in err and "force_plate" in err
+    assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o2"), "--imu-topic", "force_plate"]) == 3
+    assert "not sensor_msgs/msg/Imu" in capsys.readouterr().err
+    assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o3"), "--reference-topic", "plate"]) == 3
+    assert not (tmp_path / "o1").exists() and not (tmp_path / "o3").exists()
+
+
+def test_no_imu_topic_and_empty_bag(tmp_path: Path, capsys) -> None:
+    from running_load.io.bags import TYPESTORE, WRENCH_TYPE, atomic_bag_writer
+
+    only_force = tmp_path / "force_only"
+    with atomic_bag_writer(only_force) as w:
+        w.add_connection("force_plate", WRENCH_TYPE, typestore=TYPESTORE)
+    assert reprocess_bag.main([str(only_force), "-o", str(tmp_path / "o")]) == 3
+    assert "no sensor_msgs/msg/Imu topic" in capsys.readouterr().err
+    empty = tmp_path / "empty"
+    write_recording_bag(empty, np.array([]), np.zeros((0, 3)))
+    assert reprocess_bag.main([str(empty), "-o", str(tmp_path / "o2")]) == 3
+    assert "no message" in capsys.readouterr().err
+
+
+def test_truncated_bag_is_a_one_line_error_and_leaves_nothing(sample_bag: Path, tmp_path: Path, capsys) -> None:
+    import shutil
+
+    bad = tmp_path / "truncated"
+    shutil.copytree(sample_bag, bad)
+    data = next(bad.glob("*.mcap"))
+    data.write_bytes(data.read_bytes()[: data.stat().st_size // 2])
+    rc = reprocess_bag.main([str(bad), "-o", str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 3 and err.startswith("error:") and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists() and not list(tmp_path.glob(".*partial*"))
+
+
+def test_several_inputs_in_parallel(sample_bag: Path, tmp_path: Path) -> None:
+    second = tmp_path / "second"
+    assert import_csv.main([str(REPO / "data/sample/alcantara2022_trial13_4.17mps_-10deg.csv"), "-o", str(second)]) == 0
+    out = tmp_path / "many"
+    assert reprocess_bag.main([str(sample_bag), str(second), "-o", str(out), "--jobs", "2", "--body-mass-kg", "76.8"]) == 0
+    assert (out / "session" / "steps.csv").exists() and (out / "second" / "steps.csv").exists()
+
+
+def test_import_csv_reports_bad_rows_by_line(tmp_path: Path, capsys) -> None:
+    csv = tmp_path / "x.csv"
+    rows = ["time_s,acc_x,acc_y,acc_z"] + [f"{k * 0.002:.3f},0,0,9.8" for k in range(300)]
+    rows[11] = "0.020,abc,0,9.8"
+    rows[51] = "0.001,0,0,9.8"  # time going back
+    csv.write_text("\n".join(rows) + "\n")
+    assert import_csv.main([str(csv), "-o", str(tmp_path / "b")]) == 0
+    err = capsys.readouterr().err
+    assert "line 12" in err and "line 52" in err
+    rows[100:200] = ["x,y,z,w"] * 100
+    csv.write_text("\n".join(rows) + "\n")
+    assert import_csv.main([str(csv), "-o", str(tmp_path / "b2")]) == 3
+
+
+def test_params_file_reaches_the_offline_pipeline(sample_bag: Path, tmp_path: Path) -> None:
+    p = tmp_path / "p.yaml"
+    p.write_text("load_estimator:\n  ros__parameters:\n    model: spring_mass\n    body_mass_kg: 76.8\n")
+    assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o"), "--params-file", str(p)]) == 0
+    header = (tmp_path / "o" / "steps.csv").read_text().splitlines()[0]
+    assert "active_peak_n" in header
+    p.write_text("load_estimator:\n  ros__parameters:\n    model: knee\n")
+    assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o2"), "--params-file", str(p)]) == 2
