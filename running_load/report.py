@@ -159,28 +159,16 @@ def write_report(result: ReprocessResult, folder: Path, body_mass_kg: float | No
     if ok:
         t = np.array([s.stance.touchdown_s - t0 for s in ok])
         f = [s.features for s in ok]
-        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-        ax[0].plot(t, [x.impact_peak_bw for x in f], ".", label="impact peak")
-        ax[0].plot(t, [x.active_peak_bw for x in f], ".", label="active peak")
-        ax[0].set(ylabel="peak (BW)")
-        ax[0].legend()
-        ax[1].plot(t, [x.impulse_bws for x in f], ".", color="C2")
-        ax[1].set(xlabel="session time (s)", ylabel="stance impulse (BW s)")
-        for a in ax:
-            a.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(rep / "loads_over_time.png", dpi=110)
-        plt.close(fig)
-        fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-        ax[0].plot(t, [x.contact_time_s * 1e3 for x in f], ".")
-        ax[0].set(ylabel="contact time (ms)")
-        ax[1].plot(t, [60.0 * x.step_frequency_hz for x in f], ".", color="C1")
-        ax[1].set(xlabel="session time (s)", ylabel="cadence (steps/min)")
-        for a in ax:
-            a.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(rep / "contact_cadence.png", dpi=110)
-        plt.close(fig)
+        _two_panels(
+            plt, rep / "loads_over_time.png", t,
+            [("impact peak", [x.impact_peak_bw for x in f]), ("active peak", [x.active_peak_bw for x in f])], "peak (BW)",
+            [("impulse", [x.impulse_bws for x in f])], "stance impulse (BW s)",
+        )
+        _two_panels(
+            plt, rep / "contact_cadence.png", t,
+            [("contact time", [x.contact_time_s * 1e3 for x in f])], "contact time (ms)",
+            [("cadence", [60.0 * x.step_frequency_hz for x in f])], "cadence (steps/min)",
+        )
     metrics = None
     if result.reference_t_s is not None and body_mass_kg is not None:
         metrics = compute_metrics(result, body_mass_kg)
@@ -189,6 +177,22 @@ def write_report(result: ReprocessResult, folder: Path, body_mass_kg: float | No
         _reference_plots(result, pairs, est_f, ref_f, rep, body_mass_kg, plt)
     _summary_md(result, ok, rep / "summary.md", body_mass_kg, model_name, source, metrics)
     return metrics
+
+
+def _two_panels(plt, path: Path, t: np.ndarray, top: list, top_label: str, bottom: list, bottom_label: str) -> None:
+    """Two stacked per-step panels over session time; each series is (label, values)."""
+    fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for a, series, label in ((ax[0], top, top_label), (ax[1], bottom, bottom_label)):
+        for name, values in series:
+            a.plot(t, values, ".", label=name)
+        a.set(ylabel=label)
+        a.grid(alpha=0.3)
+        if len(series) > 1:
+            a.legend()
+    ax[1].set(xlabel="session time (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _reference_plots(result: ReprocessResult, pairs, est_f, ref_f, rep: Path, mass: float, plt) -> None:
