@@ -27,6 +27,7 @@ import rclpy  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 from running_load.nodes.common import ns_to_stamp  # noqa: E402
@@ -67,15 +68,20 @@ def run(rate_factor: float, duration_s: float) -> dict[str, float]:
         while time.monotonic() < deadline and (pub.get_subscription_count() < 1 or node.count_publishers("step") < 1):
             time.sleep(0.05)
         time.sleep(1.0)
-        cpu0 = [cpu_seconds(p.pid) for p in procs]
-        sent_wall = np.empty(len(s.t_s))
-        start = time.monotonic()
+        # serialised before the clock starts: a sensor driver does not build Python objects, and
+        # this process must not steal the cores it is measuring
+        frames = []
         for k in range(len(s.t_s)):
             m = Imu()
             m.header.stamp = ns_to_stamp(int(round(s.t_s[k] * 1e9)))
             m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in s.accel_mps2[k])
+            frames.append(serialize_message(m))
+        cpu0 = [cpu_seconds(p.pid) for p in procs]
+        sent_wall = np.empty(len(s.t_s))
+        start = time.monotonic()
+        for k in range(len(s.t_s)):
             sent_wall[k] = time.monotonic()
-            pub.publish(m)
+            pub.publish(frames[k])
             delay = start + (k + 1) / (500.0 * rate_factor) - time.monotonic()
             if delay > 0:
                 time.sleep(delay)

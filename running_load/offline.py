@@ -20,7 +20,6 @@ from running_load.encoding import (
     STANCE_JOINT,
     grf_samples,
     split_ns,
-    stance_from_wire,
     stance_to_wire,
     summary_fields,
     to_ns,
@@ -29,7 +28,7 @@ from running_load.errors import RunningLoadError
 from running_load.io.bags import IMU_TYPE, TYPESTORE, WRENCH_TYPE, BagError, atomic_bag_writer
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu
 from running_load.model.estimators import LoadModel
-from running_load.pipeline import StepResult, estimate_step
+from running_load.pipeline import StepResult, estimate_detected
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
 
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
@@ -165,8 +164,8 @@ def reprocess(
 
                 def emit(detected: list[DetectedStance]) -> None:
                     for d in detected:
-                        stance = stance_from_wire(stance_to_wire(d.stance, d.tilt_deg, d.index))
-                        step = estimate_step(stance, model, body_mass_kg)
+                        step = estimate_detected(d, model, body_mass_kg)
+                        stance = step.stance
                         res.steps.append(step)
                         if writer is None:
                             continue

@@ -66,6 +66,16 @@ _MAY_BE_NAN = {
 }
 
 
+def estimate_detected(detected: DetectedStance, model: LoadModel, body_mass_kg: float | None) -> StepResult:
+    """Estimate a detected stance after the stance message's encoding, as between the live nodes.
+
+    The round trip rounds the stamps to nanoseconds exactly as the ``stance`` message does, so the
+    offline tools and the live estimator compute on the same numbers.
+    """
+    stance = stance_from_wire(stance_to_wire(detected.stance, detected.tilt_deg, detected.index))
+    return estimate_step(stance, model, body_mass_kg)
+
+
 class StepPipeline:
     """Samples in, steps out: the detector and the model in series.
 
@@ -81,11 +91,7 @@ class StepPipeline:
         self.body_mass_kg = body_mass_kg
 
     def _fit(self, detected: list[DetectedStance]) -> list[StepResult]:
-        # through the message encoding, as between the live nodes: same input, same numbers
-        return [
-            estimate_step(stance_from_wire(stance_to_wire(d.stance, d.tilt_deg, d.index)), self.model, self.body_mass_kg)
-            for d in detected
-        ]
+        return [estimate_detected(d, self.model, self.body_mass_kg) for d in detected]
 
     def push_many(
         self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None

@@ -16,6 +16,7 @@ All models work per unit body mass (N/kg); :class:`StepEstimate` converts to new
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
@@ -23,7 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.errors import SettingsError, StanceInputError
+from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
 from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter
 from running_load.stance import PreparedStance, Stance, StanceFlag, check_stance_samples, prepare_stance
 
@@ -129,8 +130,6 @@ class Preprocessing:
         check_stance_samples(stance, self.min_contact_s, int(self.min_samples))
         sat = stance.extra.get("saturated_fraction", 0.0)
         if sat > self.saturation_fraction_max:
-            from running_load.errors import SaturatedSignalError
-
             raise SaturatedSignalError(
                 f"{sat * 100:.0f} % of the stance's samples sit at the sensor range; at most "
                 f"{self.saturation_fraction_max * 100:.0f} % can be fitted"
@@ -145,9 +144,10 @@ def _interp_evaluator(td: float, t_rel: FloatArray, values: FloatArray) -> Calla
     return evaluate
 
 
-def _flags_for(stance: Stance, step_time_s: float | None) -> StanceFlag:
+def _flags_for(stance: Stance, uses_step_time: bool, step_time_s: float | None) -> StanceFlag:
+    """The stance's flags, plus NO_STEP_TIME where the model needed a step time and had none."""
     flags = stance.flags
-    if step_time_s is None:
+    if uses_step_time and step_time_s is None:
         flags |= StanceFlag.NO_STEP_TIME
     return flags
 
@@ -169,8 +169,6 @@ class DirectModel:
         return "direct_balanced" if self.balance_impulse else "direct"
 
     def estimate(self, stance: Stance) -> StepEstimate:
-        import time
-
         start = time.perf_counter()
         prep = self.preprocessing.prepare(stance)
         force = np.maximum(prep.f_vertical_mps2, 0.0)
@@ -190,7 +188,7 @@ class DirectModel:
             trunk_measured_mps2=prep.f_vertical_mps2,
             trunk_model_mps2=None,
             params={},
-            flags=_flags_for(stance, step if self.balance_impulse else 0.0),
+            flags=_flags_for(stance, self.balance_impulse, step),
             fit_time_s=time.perf_counter() - start,
             evaluate=_interp_evaluator(stance.touchdown_s, prep.t_s, force),
         )
@@ -209,8 +207,6 @@ class SpringMassModel:
     name: str = "spring_mass"
 
     def estimate(self, stance: Stance) -> StepEstimate:
-        import time
-
         start = time.perf_counter()
         prep = self.preprocessing.prepare(stance)
         step = stance.step_time_s
@@ -235,7 +231,7 @@ class SpringMassModel:
             trunk_measured_mps2=prep.f_vertical_mps2,
             trunk_model_mps2=None,
             params={"peak_per_kg": float(fmax), "flight_time_s": float(tf)},
-            flags=_flags_for(stance, step),
+            flags=_flags_for(stance, True, step),
             fit_time_s=time.perf_counter() - start,
             evaluate=lambda t_abs: per_kg(np.asarray(t_abs, dtype=float) - stance.touchdown_s),
         )
@@ -263,7 +259,7 @@ class MsdModel:
         if step is not None and step <= prep.contact_time_s:
             step = None  # a step shorter than its own contact is not a step period; fit without it
         fit = self.fitter.fit(prep, step)
-        flags = _flags_for(stance, step if self.fitter.objective == "constrained" else 0.0)
+        flags = _flags_for(stance, self.fitter.objective == "constrained", step)
         if not fit.success:
             flags |= StanceFlag.FIT_FAILED
         params = fit.as_dict()
