@@ -172,7 +172,7 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         raise SettingsError(f"parameter file {path} must map node names to ros__parameters")
     out: dict[str, dict[str, Any]] = {"stance_detector": {}, "load_estimator": {}}
     known = {"stance_detector": {s.name for s in DETECTOR_PARAMS}, "load_estimator": {s.name for s in ESTIMATOR_PARAMS}}
-    ros_builtin = {"use_sim_time", "qos_depth", "qos_reliability", "diagnostics_period_s", "provenance"}
+    ros_builtin = {"use_sim_time", "qos_depth", "qos_reliability", "diagnostics_period_s", "batch_period_s", "provenance"}
     for node_key, body in data.items():
         name = str(node_key).strip("/").split("/")[-1]
         params = (body or {}).get("ros__parameters", {}) if isinstance(body, dict) else {}
@@ -190,7 +190,7 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
 
 def render_params_yaml() -> str:
     """The documented ``config/params.yaml``: every parameter of both nodes with its default."""
-    from running_load.nodes_catalogue import NODE_PARAMS
+    from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS
 
     def block(node: str, specs: tuple[ParamSpec, ...]) -> list[str]:
         lines = [f"{node}:", "  ros__parameters:"]
@@ -211,7 +211,7 @@ def render_params_yaml() -> str:
         "# Offline tools (reprocess_bag --params-file) read the same file.",
         "",
     ]
-    out += block("stance_detector", DETECTOR_PARAMS + NODE_PARAMS)
+    out += block("stance_detector", DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS)
     out.append("")
     out += block("load_estimator", ESTIMATOR_PARAMS + NODE_PARAMS)
     return "\n".join(out) + "\n"

@@ -9,3 +9,15 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("qos_reliability", "best_effort", "subscription reliability", choices=("best_effort", "reliable"), read_only=True),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics (s)", 0.1, 60.0, read_only=True),
 )
+
+#: the stance detector's input batching
+DETECTOR_NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "batch_period_s",
+        0.004,
+        "after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message",
+        0.0,
+        0.05,
+        read_only=True,
+    ),
+)

@@ -32,7 +32,7 @@ from running_load.nodes.common import (
     stamp_to_ns,
     status,
 )
-from running_load.nodes_catalogue import NODE_PARAMS
+from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS
 from running_load.segmentation import DetectedStance, StanceDetector
 
 from builtin_interfaces.msg import Duration
@@ -45,7 +45,7 @@ class StanceDetectorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("stance_detector", **kwargs)
-        specs = DETECTOR_PARAMS + NODE_PARAMS
+        specs = DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS
         self._params = declare(self, specs)
         report_unknown_overrides(self, specs)
         self.detector = StanceDetector(detector_settings({s.name: self._params[s.name] for s in DETECTOR_PARAMS}))
@@ -62,6 +62,7 @@ class StanceDetectorNode(Node):
             f"{self.get_name()}_io", context=self.context, start_parameter_services=False, enable_rosout=False
         )
         self.lock = threading.Lock()
+        self._batch_period_s = float(self._params["batch_period_s"])
         self.sub = self.io_node.create_subscription(
             Imu,
             "imu",
@@ -101,6 +102,10 @@ class StanceDetectorNode(Node):
         with self.lock:
             self._on_imu(msg)
             drain(self.sub, Imu, self._on_imu)
+        # let the next samples queue up: one wake-up then serves several (this thread only
+        # serves the IMU subscription; parameters and diagnostics run in the other)
+        if self._batch_period_s > 0:
+            time.sleep(self._batch_period_s)
 
     def _on_imu(self, msg: Imu) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
