@@ -308,3 +308,37 @@ def test_replay_bag_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
         [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "0"], capture_output=True, text=True, timeout=60
     )
     assert bad_rate.returncode == 2
+
+
+def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harness, tmp_path: Path) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    diags: list[DiagnosticArray] = []
+    harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
+    # a best-effort publisher cannot serve a reliable subscription: the detector must say so
+    best_effort = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
+    try:
+        harness.wait_for_graph()
+        assert harness.wait_for(lambda: "incompatible QoS" in (tmp_path / "det.log").read_text(), 20)
+        t_ns, acc = _stream()
+        acc = acc.copy()
+        acc[1200:1210] = np.nan  # counted, not fatal
+        harness.publish(t_ns[:3000], acc[:3000])
+        assert harness.wait_for(lambda: len(harness.steps) >= 5)
+        assert harness.wait_for(
+            lambda: any(d.status and d.status[0].name.startswith("stance_detector") and
+                        dict((kv.key, kv.value) for kv in d.status[0].values).get("dropped_non_finite") == "10" for d in diags),
+            10,
+        )
+    finally:
+        _stop(procs)
+        harness.node.destroy_publisher(best_effort)
+    det = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("stance_detector")][-1]
+    values = {kv.key: kv.value for kv in det.values}
+    assert det.level == DiagnosticStatus.ERROR and "incompatible QoS" in det.message
+    for key in ("input_rate_hz", "steps_per_minute", "dropped_duplicate", "gaps", "time_resets", "rejected_zero_stamp", "tilt_deg"):
+        assert key in values
+    est = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("load_estimator")][-1]
+    est_values = {kv.key: kv.value for kv in est.values}
+    assert int(est_values["steps"]) >= 5 and "fit_time_ms_median" in est_values and est_values["fit_failures"] == "0"
