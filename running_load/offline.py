@@ -25,7 +25,15 @@ from running_load.encoding import (
     to_ns,
 )
 from running_load.errors import RunningLoadError
-from running_load.io.bags import IMU_TYPE, TYPESTORE, WRENCH_TYPE, BagError, atomic_bag_writer
+from running_load.io.bags import (
+    IMU_TYPE,
+    TYPESTORE,
+    WRENCH_TYPE,
+    BagError,
+    atomic_bag_writer,
+    header_message,
+    wrench_message,
+)
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu
 from running_load.model.estimators import LoadModel
 from running_load.pipeline import StepResult, estimate_detected
@@ -88,11 +96,6 @@ def _msg(cls: str, **kw: Any) -> Any:
     return TYPESTORE.types[cls](**kw)
 
 
-def _header(ns: int, frame: str) -> Any:
-    sec, nsec = split_ns(ns)
-    return _msg("std_msgs/msg/Header", stamp=_msg("builtin_interfaces/msg/Time", sec=sec, nanosec=nsec), frame_id=frame)
-
-
 def stance_message(d: DetectedStance, frame: str) -> Any:
     """The ``stance`` JointTrajectory, as the stance_detector node publishes it."""
     wire = stance_to_wire(d.stance, d.tilt_deg, d.index)
@@ -109,12 +112,7 @@ def stance_message(d: DetectedStance, frame: str) -> Any:
                 time_from_start=_msg("builtin_interfaces/msg/Duration", sec=sec, nanosec=nsec),
             )
         )
-    return _msg(JOINT_TRAJECTORY, header=_header(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
-
-
-def _wrench(ns: int, frame: str, fz: float) -> Any:
-    v = lambda x, y, z: _msg("geometry_msgs/msg/Vector3", x=x, y=y, z=z)  # noqa: E731
-    return _msg(WRENCH_TYPE, header=_header(ns, frame), wrench=_msg("geometry_msgs/msg/Wrench", force=v(0.0, 0.0, float(fz)), torque=v(0.0, 0.0, 0.0)))
+    return _msg(JOINT_TRAJECTORY, header=header_message(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
 
 
 def reprocess(
@@ -175,7 +173,7 @@ def reprocess(
                         if step.estimate is None or step.features is None:
                             continue
                         names, values = summary_fields(step.features, step.estimate, step.flags, stance)
-                        js = _msg(JOINT_STATE, header=_header(td_ns, frame), name=names, position=np.asarray(values),
+                        js = _msg(JOINT_STATE, header=header_message(td_ns, frame), name=names, position=np.asarray(values),
                                   velocity=np.array([], dtype=float), effort=np.array([], dtype=float))
                         writer.write(out_conns["step"], td_ns, TYPESTORE.serialize_cdr(js, JOINT_STATE))
                         if body_mass_kg is not None:
@@ -185,9 +183,9 @@ def reprocess(
                                 ("grf/active_peak", f.active_peak_time_s, f.active_peak_n),
                             ):
                                 ns = to_ns(stance.touchdown_s + t_rel)
-                                writer.write(out_conns[topic], ns, TYPESTORE.serialize_cdr(_wrench(ns, frame, value), WRENCH_TYPE))
+                                writer.write(out_conns[topic], ns, TYPESTORE.serialize_cdr(wrench_message(ns, value, frame), WRENCH_TYPE))
                             for ns, fz in grf_samples(step.estimate, body_mass_kg):
-                                writer.write(out_conns["grf"], ns, TYPESTORE.serialize_cdr(_wrench(ns, frame, fz), WRENCH_TYPE))
+                                writer.write(out_conns["grf"], ns, TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
 
                 for conn, t_rec, raw in reader.messages(connections=[*imu_conns, *ref_conns]):
                     if conn.msgtype == WRENCH_TYPE:

@@ -39,7 +39,8 @@ def _time(ns: int) -> Any:
     return TYPESTORE.types["builtin_interfaces/msg/Time"](sec=sec, nanosec=nsec)
 
 
-def _header(ns: int, frame_id: str) -> Any:
+def header_message(ns: int, frame_id: str) -> Any:
+    """A std_msgs/Header stamped at ``ns`` (integer nanoseconds)."""
     return TYPESTORE.types["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame_id)
 
 
@@ -50,7 +51,7 @@ def imu_message(stamp_ns: int, accel: tuple[float, float, float], frame_id: str)
     cov_unknown = np.zeros(9)
     cov_unknown[0] = -1.0  # REP-145: not reported
     return t[IMU_TYPE](
-        header=_header(stamp_ns, frame_id),
+        header=header_message(stamp_ns, frame_id),
         orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
         orientation_covariance=cov_unknown.copy(),
         angular_velocity=v3(x=0.0, y=0.0, z=0.0),
@@ -65,7 +66,7 @@ def wrench_message(stamp_ns: int, force_z_n: float, frame_id: str) -> Any:
     t = TYPESTORE.types
     v3 = t["geometry_msgs/msg/Vector3"]
     return t[WRENCH_TYPE](
-        header=_header(stamp_ns, frame_id),
+        header=header_message(stamp_ns, frame_id),
         wrench=t["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=float(force_z_n)), torque=v3(x=0.0, y=0.0, z=0.0)),
     )
 

@@ -25,7 +25,7 @@ import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
-from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter
+from running_load.model.fitting import ConstraintWeights, MsdBounds, MsdFitter
 from running_load.stance import PreparedStance, Stance, StanceFlag, check_stance_samples, prepare_stance
 
 FloatArray = npt.NDArray[np.float64]
@@ -306,9 +306,8 @@ def make_model(name: str, **settings: Any) -> LoadModel:
         raise SettingsError(f"model {name!r} has no setting(s) {sorted(unknown)}")
     pre = Preprocessing(**{k: v for k, v in settings.items() if k in pre_keys})
     if name == "msd":
+        # MsdFitter checks every fit setting (objective included) and names the bad one
         fit_settings = {k: v for k, v in settings.items() if k in fit_keys}
-        if "objective" in fit_settings and fit_settings["objective"] not in OBJECTIVES:
-            raise SettingsError(f"objective must be one of {OBJECTIVES}, got {fit_settings['objective']!r}")
         return MsdModel(fitter=MsdFitter(**fit_settings), preprocessing=pre)
     if name == "spring_mass":
         return SpringMassModel(preprocessing=pre)
