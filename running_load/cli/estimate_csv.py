@@ -14,6 +14,7 @@ import numpy as np
 
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.csv_recording import read_csv_recording
+from running_load.matching import match_contacts
 from running_load.metrics import stance_agreement
 from running_load.model import MODEL_NAMES, make_model
 from running_load.pipeline import StepPipeline, StepResult
@@ -97,13 +98,10 @@ def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass
     if rec.force_n is not None and body_mass_kg:
         refs = reference_contacts(rec.t_s, rec.force_n, threshold_n=20.0)
         rmse = []
-        for r in ok:
-            near = [c for c in refs if abs(c.touchdown_s - r.stance.touchdown_s) <= 0.02]
-            if near:
-                c = near[0]
-                sl = slice(c.start_index, c.stop_index)
-                est = r.estimate.evaluate(rec.t_s[sl])
-                rmse.append(stance_agreement(est, rec.force_n[sl] / body_mass_kg).rmse_bw)
+        for i, j in match_contacts([r.stance.touchdown_s for r in ok], refs).pairs:
+            sl = slice(refs[j].start_index, refs[j].stop_index)
+            est = ok[i].estimate.evaluate(rec.t_s[sl])
+            rmse.append(stance_agreement(est, rec.force_n[sl] / body_mass_kg).rmse_bw)
         print(
             f"  against the reference force: {len(rmse)} of {len(refs)} reference stances matched, "
             f"stance RMSE median {np.median(rmse):.3f} BW" if rmse else "  no stance matched the reference force"

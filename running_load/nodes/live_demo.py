@@ -51,8 +51,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from running_load.io.bags import write_recording_bag
     from running_load.io.csv_recording import read_csv_recording
-    from running_load.reference import reference_contacts
-
     rec = read_csv_recording(args.csv)
     tmp = Path(tempfile.mkdtemp(prefix="running_load_demo_"))
     bag = tmp / "recording"
@@ -113,7 +111,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             code = 1
         time.sleep(1.5)  # the last stance is fitted after its toe-off
         wall = time.monotonic() - t0
-        _summary(steps, rec, reference_contacts, args.body_mass_kg, wall)
+        _summary(steps, rec, args.body_mass_kg, wall)
     finally:
         for name, p in procs.items():
             p.send_signal(signal.SIGINT)
@@ -133,8 +131,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     return code
 
 
-def _summary(steps, rec, reference_contacts, body_mass_kg: float, wall_s: float) -> None:
-    from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
+    from running_load.features import compute_features
+    from running_load.matching import match_contacts
+    from running_load.reference import reference_contacts
 
     print(f"\nsummary: {len(steps)} steps received over DDS in {wall_s:.1f} s")
     if not steps:
@@ -151,18 +151,12 @@ def _summary(steps, rec, reference_contacts, body_mass_kg: float, wall_s: float)
         return
     refs = reference_contacts(rec.t_s, rec.force_n, threshold_n=20.0)
     ap_err, imp_err, ct_err = [], [], []
-    for s in steps:
-        near = [c for c in refs if abs(c.touchdown_s - s["touchdown_s"]) <= 0.02]
-        if not near:
-            continue
-        c = near[0]
-        f = rec.force_n[c.start_index : c.stop_index] / (body_mass_kg * G)
-        t = rec.t_s[c.start_index : c.stop_index] - c.touchdown_s
-        q1, q3 = 0.25 * c.contact_time_s, 0.75 * c.contact_time_s
-        ref_active = float(np.max(f[(t > q1) & (t <= q3)]))
-        ref_imp = float(np.trapezoid(f, t))
-        ap_err.append(abs(s["active_peak_bw"] - ref_active) / ref_active * 100)
-        imp_err.append(abs(s["impulse_bws"] - ref_imp) / ref_imp * 100)
+    for i, j in match_contacts([s["touchdown_s"] for s in steps], refs).pairs:
+        s, c = steps[i], refs[j]
+        sl = slice(c.start_index, c.stop_index)
+        ref = compute_features(rec.t_s[sl] - c.touchdown_s, rec.force_n[sl] / body_mass_kg, c.contact_time_s)
+        ap_err.append(abs(s["active_peak_bw"] - ref.active_peak_bw) / ref.active_peak_bw * 100)
+        imp_err.append(abs(s["impulse_bws"] - ref.impulse_bws) / ref.impulse_bws * 100)
         ct_err.append(abs(s["contact_time_s"] - c.contact_time_s) / c.contact_time_s * 100)
     if ap_err:
         print(

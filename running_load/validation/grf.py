@@ -27,6 +27,7 @@ from running_load.io.alcantara import Trial, load_trials
 from running_load.metrics import bland_altman, mape, stance_agreement
 from running_load.model import ConstraintWeights, ParameterPrior, make_model
 from running_load.model.estimators import LoadModel
+from running_load.matching import match_contacts
 from running_load.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.stance import Stance
@@ -137,13 +138,10 @@ def detected_stances(trial: Trial, settings: DetectorSettings) -> tuple[list[Ref
     det = StanceDetector(settings)
     found = det.push_many(trial.t_s, acc) + det.flush()
     out = []
-    for c in contacts:
-        near = [d for d in found if abs(d.stance.touchdown_s - c.touchdown_s) <= 0.02]
-        if near:
-            sl = slice(c.start_index, c.stop_index)
-            out.append(
-                ReferenceStance(trial.index, c, near[0].stance, trial.t_s[sl], trial.force_n[sl] / trial.body_mass_kg)
-            )
+    for i, j in match_contacts([d.stance.touchdown_s for d in found], contacts).pairs:
+        c = contacts[j]
+        sl = slice(c.start_index, c.stop_index)
+        out.append(ReferenceStance(trial.index, c, found[i].stance, trial.t_s[sl], trial.force_n[sl] / trial.body_mass_kg))
     return out, len(contacts)
 
 
