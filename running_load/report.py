@@ -56,6 +56,11 @@ def _fmt(v: float) -> str:
 
 def compute_metrics(result: ReprocessResult, body_mass_kg: float) -> dict[str, Any]:
     """metrics.json against the reference force (see the module docstring)."""
+    return _metrics_and_pairs(result, body_mass_kg)[0]
+
+
+def _metrics_and_pairs(result: ReprocessResult, body_mass_kg: float) -> tuple[dict[str, Any], dict, dict, list]:
+    """The metrics, and the paired features and contact pairs the reference plots draw."""
     assert result.reference_t_s is not None and result.reference_force_n is not None
     t_ref, f_ref = result.reference_t_s, result.reference_force_n
     refs = reference_contacts(t_ref, f_ref, threshold_n=20.0)
@@ -129,8 +134,7 @@ def compute_metrics(result: ReprocessResult, body_mass_kg: float) -> dict[str, A
         "trunk_mse_mps2_mean": float(np.nanmean(trunk)) if trunk and np.any(np.isfinite(trunk)) else math.nan,
         "bland_altman": ba,
     }
-    out["_pairs"] = (est_f, ref_f, match.pairs)
-    return out
+    return out, est_f, ref_f, match.pairs
 
 
 def write_report(result: ReprocessResult, folder: Path, body_mass_kg: float | None, model_name: str, source: str) -> dict[str, Any] | None:
@@ -171,8 +175,7 @@ def write_report(result: ReprocessResult, folder: Path, body_mass_kg: float | No
         )
     metrics = None
     if result.reference_t_s is not None and body_mass_kg is not None:
-        metrics = compute_metrics(result, body_mass_kg)
-        est_f, ref_f, pairs = metrics.pop("_pairs")
+        metrics, est_f, ref_f, pairs = _metrics_and_pairs(result, body_mass_kg)
         (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
         _reference_plots(result, pairs, est_f, ref_f, rep, body_mass_kg, plt)
     _summary_md(result, ok, rep / "summary.md", body_mass_kg, model_name, source, metrics)

@@ -105,8 +105,8 @@ class Preprocessing:
         grid_rate_hz: rate of the uniform grid the models work on (Hz).
         min_contact_s: shortest contact accepted (s).
         min_samples: fewest raw samples inside the contact.
-        saturation_fraction_max: largest fraction of clipped samples a stance may have; more is
-            refused (only checked where the stance is flagged CLIPPED with ``saturation_mps2``).
+        saturation_fraction_max: largest fraction of samples at the sensor range a stance may have
+            (the detector's ``extra["saturated_fraction"]``); more is refused.
     """
 
     cutoff_hz: float = 10.0
