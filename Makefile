@@ -32,6 +32,7 @@ test: venv
 validate: venv
 	$(PY) -m running_load.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
 	$(PY) -m running_load.validation.segmentation --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
+	$(PY) -m running_load.validation.calibration --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md --jobs 2
 
 bench: venv
 	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf

@@ -30,6 +30,7 @@ setup(
             "estimate_csv = running_load.cli.estimate_csv:main",
             "import_csv = running_load.cli.import_csv:main",
             "reprocess_bag = running_load.cli.reprocess_bag:main",
+            "calibrate_athlete = running_load.cli.calibrate_athlete:main",
             "live_demo = running_load.nodes.live_demo:main",
         ],
     },

@@ -54,7 +54,7 @@ stance_detector:
 
 load_estimator:
   ros__parameters:
-    # load model. one of: msd, direct, direct_balanced, spring_mass.
+    # load model. one of: msd, direct, direct_balanced, spring_mass, linear_transfer.
     model: "msd"
     # msd objective: constrained (physics added) or seed (the paper's). one of: constrained, seed.
     objective: "constrained"
@@ -74,8 +74,18 @@ load_estimator:
     nonnegativity_weight: 3.0
     # weight of negative force in the final solve (constrained). [0.0, 10000.0]
     nonnegativity_final_weight: 30.0
-    # weight of the literature prior on the dynamic parameters (0: none). [0.0, 100.0]
+    # weight of the prior on the dynamic parameters (0: none). [0.0, 100.0]
     prior_weight: 0.1
+    # prior centre of m1/m2 (literature default; calibrate_athlete sets the athlete's). [0.01, 1000.0]
+    prior_lam: 11.5
+    # prior centre of k1/m1 (s^-2). [1.0, 1000000.0]
+    prior_w1_sq: 400.0
+    # prior centre of k2/m2 (s^-2). [1.0, 10000000.0]
+    prior_w2_sq: 10000.0
+    # prior centre of the damping ratio. [0.001, 100.0]
+    prior_zeta: 0.7
+    # msd: use the prior centre as the dynamics and fit the initial state only (linear, fast).
+    fixed_dynamics: false
     # lower bound of m1/m2. [0.01, 1000.0]
     lam_min: 1.0
     # upper bound of m1/m2. [0.01, 1000.0]
@@ -92,6 +102,24 @@ load_estimator:
     zeta_min: 0.02
     # upper bound of the damping ratio. [0.001, 100.0]
     zeta_max: 3.0
+    # linear_transfer: coefficients from calibrate_athlete (empty: not calibrated).
+    # lt_coefficients: [] (set by calibrate_athlete)
+    # linear_transfer: FIR taps on each side of a sample. [0, 200]
+    lt_half_taps: 10
+    # linear_transfer: sine harmonics of the stance shape. [0, 50]
+    lt_harmonics: 6
+    # linear_transfer: step time over contact time when no step time is known. [1.01, 20.0]
+    lt_step_ratio_nominal: 2.5
+    # linear_transfer: rescale each step so its impulse balances body weight.
+    lt_balance_impulse: false
+    # linear_transfer: zero-phase low-pass of the trunk signal (Hz). [1.0, 100.0]
+    lt_cutoff_hz: 10.0
+    # linear_transfer: rate the coefficients were fitted at (Hz). [20.0, 2000.0]
+    lt_grid_rate_hz: 250.0
+    # body mass at calibration (kg); 0: not a calibration file. [0.0, 300.0]
+    calibration_body_mass_kg: 0.0
+    # calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON).
+    calibration_provenance: ""
     # subscription queue depth (a 500-1000 Hz stream needs about 1 s). [1, 100000] Read-only (restart to change).
     qos_depth: 1000
     # subscription reliability. one of: best_effort, reliable. Read-only (restart to change).

@@ -45,6 +45,16 @@ class ParamSpec:
     def check(self, value: Any) -> Any:
         """Return the value if valid, else raise :class:`SettingsError` naming it."""
         kind = type(self.default)
+        if kind is tuple:
+            if value is None:
+                return ()
+            if not isinstance(value, (str, bytes)) and hasattr(value, "__len__"):
+                value = list(value)  # rclpy hands DOUBLE_ARRAY values over as array.array
+            if not isinstance(value, list) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
+            ):
+                raise SettingsError(f"{self.name} must be a list of finite numbers, got {str(value)[:80]!r}")
+            return tuple(float(v) for v in value)
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
@@ -94,7 +104,12 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("edges_weight", _W.edges, "weight of zero force at touch-down and toe-off (constrained)", 0.0, 1000.0),
     ParamSpec("nonnegativity_weight", _W.nonnegativity, "weight of negative force while searching (constrained)", 0.0, 1000.0),
     ParamSpec("nonnegativity_final_weight", _W.nonnegativity_final, "weight of negative force in the final solve (constrained)", 0.0, 10000.0),
-    ParamSpec("prior_weight", _P.weight, "weight of the literature prior on the dynamic parameters (0: none)", 0.0, 100.0),
+    ParamSpec("prior_weight", _P.weight, "weight of the prior on the dynamic parameters (0: none)", 0.0, 100.0),
+    ParamSpec("prior_lam", _P.lam, "prior centre of m1/m2 (literature default; calibrate_athlete sets the athlete's)", 0.01, 1000.0),
+    ParamSpec("prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (s^-2)", 1.0, 1e6),
+    ParamSpec("prior_w2_sq", _P.w2_sq, "prior centre of k2/m2 (s^-2)", 1.0, 1e7),
+    ParamSpec("prior_zeta", _P.zeta, "prior centre of the damping ratio", 0.001, 100.0),
+    ParamSpec("fixed_dynamics", False, "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)"),
     ParamSpec("lam_min", _B.lam[0], "lower bound of m1/m2", 0.01, 1000.0),
     ParamSpec("lam_max", _B.lam[1], "upper bound of m1/m2", 0.01, 1000.0),
     ParamSpec("w1_sq_min", _B.w1_sq[0], "lower bound of k1/m1 (s^-2)", 1.0, 1e6),
@@ -103,6 +118,15 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("w2_sq_max", _B.w2_sq[1], "upper bound of k2/m2 (s^-2)", 1.0, 1e7),
     ParamSpec("zeta_min", _B.zeta[0], "lower bound of the damping ratio", 0.001, 100.0),
     ParamSpec("zeta_max", _B.zeta[1], "upper bound of the damping ratio", 0.001, 100.0),
+    ParamSpec("lt_coefficients", (), "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)"),
+    ParamSpec("lt_half_taps", 10, "linear_transfer: FIR taps on each side of a sample", 0, 200),
+    ParamSpec("lt_harmonics", 6, "linear_transfer: sine harmonics of the stance shape", 0, 50),
+    ParamSpec("lt_step_ratio_nominal", 2.5, "linear_transfer: step time over contact time when no step time is known", 1.01, 20.0),
+    ParamSpec("lt_balance_impulse", False, "linear_transfer: rescale each step so its impulse balances body weight"),
+    ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal (Hz)", 1.0, 100.0),
+    ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at (Hz)", 20.0, 2000.0),
+    ParamSpec("calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file", 0.0, 300.0),
+    ParamSpec("calibration_provenance", "", "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)"),
 )
 
 
@@ -131,6 +155,18 @@ def load_model(values: dict[str, Any]) -> LoadModel:
         if lo >= hi:
             raise SettingsError(f"{name}_min={lo} must be < {name}_max={hi}")
     settings: dict[str, Any] = {"cutoff_hz": p["cutoff_hz"], "grid_rate_hz": p["grid_rate_hz"]}
+    if p["model"] == "linear_transfer":
+        if not p["lt_coefficients"]:
+            raise SettingsError("model linear_transfer needs lt_coefficients: load an athlete file from calibrate_athlete")
+        settings = {
+            "coefficients": p["lt_coefficients"],
+            "half_taps": p["lt_half_taps"],
+            "harmonics": p["lt_harmonics"],
+            "step_ratio_nominal": p["lt_step_ratio_nominal"],
+            "balance_impulse": p["lt_balance_impulse"],
+            "cutoff_hz": p["lt_cutoff_hz"],
+            "grid_rate_hz": p["lt_grid_rate_hz"],
+        }
     if p["model"] == "msd":
         settings.update(
             objective=p["objective"],
@@ -141,7 +177,10 @@ def load_model(values: dict[str, Any]) -> LoadModel:
                 nonnegativity=p["nonnegativity_weight"],
                 nonnegativity_final=p["nonnegativity_final_weight"],
             ),
-            prior=ParameterPrior(weight=p["prior_weight"]),
+            prior=ParameterPrior(
+                lam=p["prior_lam"], w1_sq=p["prior_w1_sq"], w2_sq=p["prior_w2_sq"], zeta=p["prior_zeta"], weight=p["prior_weight"]
+            ),
+            fixed_dynamics=p["fixed_dynamics"],
             bounds=MsdBounds(
                 lam=(p["lam_min"], p["lam_max"]),
                 w1_sq=(p["w1_sq_min"], p["w1_sq_max"]),
@@ -150,6 +189,33 @@ def load_model(values: dict[str, Any]) -> LoadModel:
             ),
         )
     return make_model(p["model"], **settings)
+
+
+def calibration_warnings(values: dict[str, Any]) -> list[str]:
+    """What does not fit between a calibration's parameters and their use (empty: all consistent).
+
+    A calibration describes one athlete at one body mass; a different ``body_mass_kg`` at use
+    time means another athlete, or the same one weeks later, and the newtons scale with it.
+
+    Raises:
+        SettingsError: a calibration file (it carries ``calibration_provenance``) without its
+            body mass.
+    """
+    p = _checked(ESTIMATOR_PARAMS, values)
+    if not p["calibration_provenance"]:
+        return []
+    cal = p["calibration_body_mass_kg"]
+    if cal <= 0:
+        raise SettingsError("calibration file has no calibration_body_mass_kg: it cannot be trusted for this athlete")
+    use = p["body_mass_kg"]
+    if use <= 0:
+        return [f"body_mass_kg is not set; the calibration was made at {cal:.1f} kg"]
+    if abs(use - cal) > 0.02 * cal:
+        return [
+            f"body_mass_kg {use:.1f} kg differs from the calibration's {cal:.1f} kg by "
+            f"{100 * (use - cal) / cal:+.1f} %: another athlete, or a recalibration is due"
+        ]
+    return []
 
 
 def body_mass(values: dict[str, Any]) -> float | None:
@@ -200,6 +266,10 @@ def render_params_yaml() -> str:
             ro = " Read-only (restart to change)." if s.read_only else ""
             lines.append(f"    # {s.description}.{rng}{ch}{ro}")
             value = s.default
+            if isinstance(value, tuple):
+                # an empty array has no type in a ROS parameter file: calibrate_athlete writes it
+                lines.append(f"    # {s.name}: [] (set by calibrate_athlete)")
+                continue
             text = ("true" if value else "false") if isinstance(value, bool) else repr(value) if isinstance(value, (int, float)) else f'"{value}"'
             lines.append(f"    {s.name}: {text}")
         return lines

@@ -342,3 +342,47 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
     est = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("load_estimator")][-1]
     est_values = {kv.key: kv.value for kv in est.values}
     assert int(est_values["steps"]) >= 5 and "fit_time_ms_median" in est_values and est_values["fit_failures"] == "0"
+
+
+def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp_path: Path) -> None:
+    """calibrate_athlete's file, loaded with --params-file (its coefficient array included), gives the
+    live nodes the steps that reprocess_bag's core computes from the same bag with the same file."""
+    from running_load.cli import calibrate_athlete, import_csv
+    from running_load.config import read_params_file
+    from running_load.offline import reprocess
+
+    bags = []
+    for sample in sorted((Path(__file__).resolve().parents[1] / "data" / "sample").glob("*.csv")):
+        bags.append(tmp_path / sample.stem)
+        assert import_csv.main([str(sample), "-o", str(bags[-1])]) == 0
+    bag = bags[0]
+    athlete = tmp_path / "athlete.yaml"
+    rc = calibrate_athlete.main([
+        *map(str, bags), "-o", str(athlete), "--reference-topic", "force_plate", "--body-mass-kg", "76.8",
+        "--models", "linear_transfer", "--cv-folds", "0",
+    ])
+    assert rc == 0
+    sim = ["-p", "use_sim_time:=true"]
+    procs = _start_pair(tmp_path, [*sim, "-p", "qos_reliability:=reliable"], [*sim, "--params-file", str(athlete)])
+    try:
+        harness.wait_for_graph()
+        res = subprocess.run(
+            [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "2", "--clock"],
+            capture_output=True, text=True, timeout=120, env=dict(os.environ),
+        )
+        assert res.returncode == 0, res.stderr
+        assert harness.wait_for(lambda: len(harness.steps) >= 12)
+        time.sleep(1.0)
+    finally:
+        _stop(procs)
+    values = read_params_file(athlete)["load_estimator"]
+    offline = reprocess(bag, None, detector_settings({}), load_model(values), 76.8).steps
+    assert 0 <= len(offline) - len(harness.steps) <= 1 and len(harness.steps) >= 12
+    for msg, off in zip(harness.steps, offline):
+        assert (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9 == off.stance.touchdown_s
+        d = dict(zip(msg.name, msg.position))
+        assert "param.impulse_ratio" in d  # the linear_transfer model ran, not the default msd
+        for key, value in off.features.as_dict().items():
+            if key not in ("touchdown_s", "toeoff_s") and not math.isnan(value):
+                assert d[key] == pytest.approx(value, rel=1e-9, abs=1e-9), key
+    assert "calibration:" not in (tmp_path / "est.log").read_text()  # same body mass: no warning

@@ -19,7 +19,8 @@ def test_params_yaml_is_the_rendered_catalogue() -> None:
 def test_params_yaml_loads_into_both_configs() -> None:
     p = read_params_file(REPO / "config" / "params.yaml")
     assert set(p["stance_detector"]) == {s.name for s in DETECTOR_PARAMS}
-    assert set(p["load_estimator"]) == {s.name for s in ESTIMATOR_PARAMS}
+    # array parameters have no default a parameter file can hold (an empty list has no type)
+    assert set(p["load_estimator"]) == {s.name for s in ESTIMATOR_PARAMS if not isinstance(s.default, tuple)}
     detector_settings(p["stance_detector"])
     load_model(p["load_estimator"])
 

@@ -100,6 +100,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     if args.body_mass_kg is not None:
         params["load_estimator"]["body_mass_kg"] = float(args.body_mass_kg)
+    from running_load.config import calibration_warnings
+
+    try:
+        for warning in calibration_warnings(params["load_estimator"]):
+            print(f"warning: {warning}", file=sys.stderr)
+    except SettingsError as exc:
+        print(f"error: {args.params_file}: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     out = args.output.resolve()
     for src in args.inputs:
         s = src.resolve()

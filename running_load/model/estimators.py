@@ -10,6 +10,8 @@ Models (``MODEL_NAMES``):
   step (``int GRF dt = M g T_step``): the baseline the MSD must beat.
 * ``spring_mass``: the spring-mass / half-sine estimate of Morin et al. (2005) from contact and
   flight time only, ``F_max = M g (pi/2)(t_flight/t_contact + 1)``.
+* ``linear_transfer``: a per-athlete ridge FIR from the trunk signal to the GRF
+  (:mod:`running_load.model.linear_transfer`); needs a calibration's coefficients.
 
 All models work per unit body mass (N/kg); :class:`StepEstimate` converts to newtons and body weights.
 """
@@ -26,11 +28,12 @@ import numpy.typing as npt
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
 from running_load.model.fitting import ConstraintWeights, MsdBounds, MsdFitter
+from running_load.model.linear_transfer import LinearTransferModel
 from running_load.stance import PreparedStance, Stance, StanceFlag, check_stance_samples, prepare_stance
 
 FloatArray = npt.NDArray[np.float64]
 
-MODEL_NAMES: tuple[str, ...] = ("msd", "direct", "direct_balanced", "spring_mass")
+MODEL_NAMES: tuple[str, ...] = ("msd", "direct", "direct_balanced", "spring_mass", "linear_transfer")
 
 
 @dataclass(frozen=True)
@@ -291,20 +294,29 @@ def make_model(name: str, **settings: Any) -> LoadModel:
     Args:
         name: one of ``MODEL_NAMES``.
         **settings: ``objective``, ``bounds`` (:class:`MsdBounds`), ``weights``
-            (:class:`ConstraintWeights`), ``n_starts``, ``grid_counts``, ``max_nfev`` for ``msd``;
+            (:class:`ConstraintWeights`), ``prior``, ``n_starts``, ``grid_counts``, ``max_nfev``,
+            ``fixed_dynamics`` for ``msd``; ``coefficients``, ``half_taps``, ``harmonics``,
+            ``step_ratio_nominal``, ``balance_impulse`` for ``linear_transfer``;
             ``cutoff_hz``, ``grid_rate_hz``, ``min_contact_s``, ``min_samples`` for all.
 
     Raises:
         SettingsError: unknown name or setting, or an invalid value.
     """
     pre_keys = {"cutoff_hz", "grid_rate_hz", "min_contact_s", "min_samples", "saturation_fraction_max"}
-    fit_keys = {"objective", "bounds", "weights", "prior", "n_starts", "grid_counts", "max_nfev"}
-    unknown = set(settings) - pre_keys - (fit_keys if name == "msd" else set())
+    fit_keys = {"objective", "bounds", "weights", "prior", "n_starts", "grid_counts", "max_nfev", "fixed_dynamics"}
+    lt_keys = {"coefficients", "half_taps", "harmonics", "step_ratio_nominal", "balance_impulse"}
+    own = {"msd": fit_keys, "linear_transfer": lt_keys}.get(name, set())
+    unknown = set(settings) - pre_keys - own
     if name not in MODEL_NAMES:
         raise SettingsError(f"unknown model {name!r}; choose one of {MODEL_NAMES}")
     if unknown:
         raise SettingsError(f"model {name!r} has no setting(s) {sorted(unknown)}")
     pre = Preprocessing(**{k: v for k, v in settings.items() if k in pre_keys})
+    if name == "linear_transfer":
+        if "coefficients" not in settings:
+            raise SettingsError("linear_transfer needs the coefficients of a calibration (calibrate_athlete)")
+        lt = {k: v for k, v in settings.items() if k in lt_keys | pre_keys}
+        return LinearTransferModel(**lt)
     if name == "msd":
         # MsdFitter checks every fit setting (objective included) and names the bad one
         fit_settings = {k: v for k, v in settings.items() if k in fit_keys}

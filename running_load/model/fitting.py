@@ -415,6 +415,8 @@ class MsdFitter:
         max_nfev: iteration budget per local start (scipy's ``max_nfev``).
         tolerance: ``ftol``, ``xtol`` and ``gtol`` of the local stage (the force needs no more).
         max_contact_s: longest contact the cached grid covers (longer ones get fresh bases).
+        fixed_dynamics: take the dynamic parameters as the prior's centre (a per-athlete
+            calibration) and fit only the initial state: a linear problem, no grid and no search.
     """
 
     objective: str = "constrained"
@@ -426,6 +428,7 @@ class MsdFitter:
     max_nfev: int = 40
     tolerance: float = 1e-4
     max_contact_s: float = 0.5
+    fixed_dynamics: bool = False
 
     def __post_init__(self) -> None:
         if self.objective not in OBJECTIVES:
@@ -504,6 +507,8 @@ class MsdFitter:
         log_lo, log_hi = np.log(lo), np.log(hi)
         best: scipy.optimize.OptimizeResult | None = None
         objective = _Objective(prob, log_lo, log_hi)
+        if self.fixed_dynamics:
+            return self._finish(prepared, prob, prob.prior_centre, True, "fixed dynamics", 0, start)
         for x0 in self._global_stage(prob, prepared.dt_s):
             u0 = objective.to_u(np.clip(x0, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)))
             try:
@@ -524,7 +529,21 @@ class MsdFitter:
         n_eval = objective.n_evaluations
         if best is None:
             raise FitError(f"no start of the {self.objective} fit produced a finite cost")
-        log_theta = objective.to_log_theta(best.x)
+        return self._finish(
+            prepared, prob, objective.to_log_theta(best.x), bool(best.success), str(best.message), n_eval, start
+        )
+
+    def _finish(
+        self,
+        prepared: PreparedStance,
+        prob: _Problem,
+        log_theta: FloatArray,
+        success: bool,
+        message: str,
+        n_eval: int,
+        start: float,
+    ) -> MsdFitResult:
+        """Solve the initial state at the chosen dynamics and build the result."""
         r_all, y_all = _residuals_batch(log_theta[None, :], prob)
         res, y = r_all[0], y_all[0]
         if prob.constrained:
@@ -546,8 +565,8 @@ class MsdFitter:
             trunk_mse_mps2sq=mse,
             cost=float(0.5 * res @ res),
             n_evaluations=n_eval,
-            success=bool(best.success),
-            message=str(best.message),
-            used_impulse_term=prob.constrained and step_time_s is not None and self.weights.impulse > 0,
+            success=success,
+            message=message,
+            used_impulse_term=prob.constrained and prob.step_time_s is not None and self.weights.impulse > 0,
             fit_time_s=time.perf_counter() - start,
         )

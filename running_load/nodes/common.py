@@ -36,6 +36,11 @@ def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
     """Declare the parameters and return their values (overrides from --params-file applied)."""
     values: dict[str, Any] = {}
     for spec in specs:
+        if isinstance(spec.default, tuple):
+            # an empty default has no ROS type: declare the type (unset until a file sets it)
+            node.declare_parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, descriptor(spec))
+            values[spec.name] = spec.check(node.get_parameter(spec.name).value)
+            continue
         node.declare_parameter(spec.name, spec.default, descriptor(spec))
         values[spec.name] = node.get_parameter(spec.name).value
     return values

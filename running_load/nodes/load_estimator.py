@@ -26,7 +26,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from running_load.config import ESTIMATOR_PARAMS, body_mass, load_model
+from running_load.config import ESTIMATOR_PARAMS, body_mass, calibration_warnings, load_model
 from running_load.encoding import (
     STANCE_JOINT,
     StanceDecodeError,
@@ -54,6 +54,9 @@ class LoadEstimatorNode(Node):
         est_values = {s.name: self._params[s.name] for s in ESTIMATOR_PARAMS}
         self.model = load_model(est_values)
         self.body_mass_kg = body_mass(est_values)
+        self._calibration_warnings = calibration_warnings(est_values)
+        for w in self._calibration_warnings:
+            self.get_logger().warning(f"calibration: {w}")
         self.add_on_set_parameters_callback(make_param_callback(specs, self._params, self._apply))
         if self.body_mass_kg is None:
             self.get_logger().warning(
@@ -83,8 +86,13 @@ class LoadEstimatorNode(Node):
     def _apply(self, merged: dict[str, Any]) -> None:
         values = {s.name: merged[s.name] for s in ESTIMATOR_PARAMS}
         model = load_model(values)  # raises SettingsError for invalid or inconsistent values
+        warnings = calibration_warnings(values)
         self.model = model
         self.body_mass_kg = body_mass(values)
+        if warnings != self._calibration_warnings:
+            for w in warnings:
+                self.get_logger().warning(f"calibration: {w}")
+        self._calibration_warnings = warnings
 
     def _on_stance(self, msg: JointTrajectory) -> None:
         received = time.perf_counter()
@@ -146,6 +154,9 @@ class LoadEstimatorNode(Node):
         if self.body_mass_kg is None:
             level = DiagnosticStatus.WARN if level == DiagnosticStatus.OK else level
             message += "; body_mass_kg not set (no newtons)"
+        if self._calibration_warnings:
+            level = DiagnosticStatus.WARN if level == DiagnosticStatus.OK else level
+            message += "; calibration: " + "; ".join(self._calibration_warnings)
         values = {
             **self.counts,
             "steps_per_minute": 60.0 * self._steps_window / wall,

@@ -1,0 +1,435 @@
+"""Per-athlete calibration from one force-plate session (no ROS).
+
+Two calibrated models, both chosen so that the GRF predicted *from the trunk signal*, with the
+per-step fit exactly as it runs live, is closest to the measured force over the calibration
+stances:
+
+* ``msd``, mode ``prior`` (default): the centre of the MSD fit's prior on ``(lam, w1_sq, w2_sq,
+  zeta)`` and its weight, searched with Powell's method through the full per-step fit. Mode
+  ``fixed``: the four dynamic parameters themselves, fixed, so that each step only solves the
+  initial state (a linear problem, about 1 ms). On the shared recordings the fixed dynamics
+  predict unseen trials *worse* than the uncalibrated fit (stance-to-stance changes of speed and
+  slope need the per-step freedom), the calibrated prior better; ``docs/validation.md`` has both.
+* ``linear_transfer``: the ridge FIR of :mod:`running_load.model.linear_transfer`.
+
+:func:`calibrate` cross-validates by group (a bag, or a block of consecutive stances), keeps
+the model with the lowest cross-validated median stance RMSE, and refits every model on all
+stances; :func:`calibration_yaml` renders the result as a ``load_estimator`` parameter file with
+its provenance.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.optimize
+
+from pathlib import Path
+
+from running_load.config import ESTIMATOR_PARAMS, load_model
+from running_load.matching import match_contacts
+from running_load.model import make_model
+from running_load.offline import reprocess
+from running_load.reference import reference_contacts
+from running_load.segmentation import DetectorSettings
+from running_load.errors import RunningLoadError, SettingsError
+from running_load.model.fitting import MsdBounds, ParameterPrior
+from running_load.model.linear_transfer import fit_linear_transfer
+from running_load.validation.grf import ModelScore, ReferenceStance, score_model
+
+CALIBRATED_MODELS: tuple[str, ...] = ("msd", "linear_transfer")
+MSD_MODES: tuple[str, ...] = ("prior", "fixed")
+_PRIOR_KEYS = ("prior_lam", "prior_w1_sq", "prior_w2_sq", "prior_zeta")
+
+
+class CalibrationError(RunningLoadError):
+    """The calibration data cannot calibrate (too few stances, no overlap, no contacts)."""
+
+
+@dataclass(frozen=True)
+class CalibrationSettings:
+    """How to calibrate.
+
+    Attributes:
+        msd_mode: ``prior`` (calibrate the prior of the per-step fit) or ``fixed`` (fix the dynamics).
+        max_msd_stances: stances (evenly spread) that the MSD search fits per evaluation; each
+            evaluation fits all of them (about 10 ms each), so this bounds the time.
+        max_evaluations: Powell's evaluation budget for the MSD search.
+        min_stances: fewest calibration stances accepted.
+        cv_folds: folds of the cross-validation (by bag when there are several, else by blocks
+            of consecutive stances); 0 skips it.
+        ridge / half_taps / harmonics: the linear_transfer regression.
+    """
+
+    msd_mode: str = "prior"
+    max_msd_stances: int = 60
+    max_evaluations: int = 60
+    min_stances: int = 20
+    cv_folds: int = 3
+    ridge: float = 1e-4
+    half_taps: int = 10
+    harmonics: int = 6
+
+    def __post_init__(self) -> None:
+        if self.msd_mode not in MSD_MODES:
+            raise SettingsError(f"msd_mode must be one of {MSD_MODES}, got {self.msd_mode!r}")
+        if self.max_msd_stances < 5 or self.max_evaluations < 5:
+            raise SettingsError(
+                f"max_msd_stances ({self.max_msd_stances}) and max_evaluations ({self.max_evaluations}) must be >= 5"
+            )
+        if self.min_stances < 10:
+            raise SettingsError(f"min_stances must be >= 10, got {self.min_stances}")
+        if self.cv_folds == 1 or self.cv_folds < 0:
+            raise SettingsError(f"cv_folds must be 0 (none) or >= 2, got {self.cv_folds}")
+
+
+@dataclass
+class CalibrationResult:
+    """What a calibration found.
+
+    Attributes:
+        params: ``load_estimator`` parameters of every calibrated model (``model`` the chosen one).
+        chosen_model: the model with the lowest cross-validated median stance RMSE.
+        cv: cross-validated figures per model (and ``uncalibrated msd``), see :func:`summarise`.
+        train: the same figures on the calibration stances themselves.
+        n_stances: calibration stances.
+        groups: distinct cross-validation groups.
+    """
+
+    params: dict[str, Any]
+    chosen_model: str
+    cv: dict[str, dict[str, float]] = field(default_factory=dict)
+    train: dict[str, dict[str, float]] = field(default_factory=dict)
+    n_stances: int = 0
+    groups: int = 0
+
+
+def summarise(stances: Sequence[ReferenceStance], values: dict[str, Any]) -> dict[str, float]:
+    """Score the model of ``values`` on stances: the issue's figures (RMSE and bias in BW, MAPE in %)."""
+    row = score_model("x", load_model(values), stances).row()
+    return {
+        "n": float(row["n"]),
+        "failed": float(row["failed"]),
+        "rmse_bw_median": row["rmse_median"],
+        "rmse_bw_mean": row["rmse_mean"],
+        "active_peak_mape": row["active_mape"],
+        "impulse_mape": row["impulse_mape"],
+        "impact_peak_bias_bw": row["impact_bias"],
+    }
+
+
+def _spread(stances: Sequence[ReferenceStance], n: int) -> list[ReferenceStance]:
+    if len(stances) <= n:
+        return list(stances)
+    idx = np.unique(np.linspace(0, len(stances) - 1, n).round().astype(int))
+    return [stances[i] for i in idx]
+
+
+def calibrate_msd(
+    stances: Sequence[ReferenceStance], base: dict[str, Any], settings: CalibrationSettings
+) -> dict[str, Any]:
+    """The MSD parameters (prior centre and weight, or fixed dynamics) for these stances.
+
+    The objective is the mean stance RMSE of the force predicted from the trunk, each stance
+    fitted as live. Powell's method (derivative-free: the per-step fit is a local optimum of its
+    own, not smooth in the prior) searches ``ln`` of the values, within the fit's bounds.
+    """
+    subset = _spread(stances, settings.max_msd_stances)
+    fixed = settings.msd_mode == "fixed"
+    p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(base)
+    lo, hi = MsdBounds(
+        lam=(p["lam_min"], p["lam_max"]), w1_sq=(p["w1_sq_min"], p["w1_sq_max"]),
+        w2_sq=(p["w2_sq_min"], p["w2_sq_max"]), zeta=(p["zeta_min"], p["zeta_max"]),
+    ).arrays()
+    start = np.log([p[k] for k in _PRIOR_KEYS])
+    lower, upper = np.log(lo), np.log(hi)
+    if not fixed:
+        start = np.append(start, np.log(max(p["prior_weight"], 0.01)))
+        lower, upper = np.append(lower, np.log(0.01)), np.append(upper, np.log(10.0))
+    start = np.clip(start, lower + 1e-3, upper - 1e-3)
+
+    def values_for(x: np.ndarray) -> dict[str, Any]:
+        v = dict(base, model="msd", fixed_dynamics=fixed)
+        v.update({k: float(np.exp(x[i])) for i, k in enumerate(_PRIOR_KEYS)})
+        if not fixed:
+            v["prior_weight"] = float(np.exp(x[4]))
+        return v
+
+    def objective(x: np.ndarray) -> float:
+        score = score_model("calibration", load_model(values_for(x)), subset)
+        if not score.rmse_bw:
+            return 1e3
+        # a failed stance costs what a poor one does, so the search cannot win by failing
+        return float((np.sum(score.rmse_bw) + 1.0 * len(score.failures)) / len(subset))
+
+    sol = scipy.optimize.minimize(
+        objective, start, method="Powell", bounds=list(zip(lower, upper)),
+        options={"maxfev": int(settings.max_evaluations), "xtol": 0.05, "ftol": 1e-3},
+    )
+    best = sol.x if objective(sol.x) <= objective(start) else start
+    return values_for(best)
+
+
+def calibrate_linear_transfer(
+    stances: Sequence[ReferenceStance], base: dict[str, Any], settings: CalibrationSettings
+) -> dict[str, Any]:
+    """The linear_transfer parameters for these stances."""
+    fit = fit_linear_transfer(
+        [s.stance for s in stances],
+        [(s.t_ref_s - s.stance.touchdown_s, s.force_ref_per_kg) for s in stances],
+        half_taps=settings.half_taps,
+        harmonics=settings.harmonics,
+        ridge=settings.ridge,
+        cutoff_hz=float(base.get("lt_cutoff_hz", 10.0)),
+        grid_rate_hz=float(base.get("lt_grid_rate_hz", 250.0)),
+    )
+    return dict(
+        base,
+        model="linear_transfer",
+        lt_coefficients=fit.coefficients,
+        lt_half_taps=settings.half_taps,
+        lt_harmonics=settings.harmonics,
+        lt_step_ratio_nominal=float(np.clip(fit.step_ratio_nominal, 1.01, 20.0)),
+    )
+
+
+_CALIBRATORS: dict[str, Callable[[Sequence[ReferenceStance], dict[str, Any], CalibrationSettings], dict[str, Any]]] = {
+    "msd": calibrate_msd,
+    "linear_transfer": calibrate_linear_transfer,
+}
+
+
+def _folds(groups: Sequence[Any], n_folds: int) -> list[np.ndarray]:
+    """Test masks: one per group when there are several groups (up to ``n_folds``), else blocks."""
+    g = np.asarray([str(x) for x in groups])
+    distinct = list(dict.fromkeys(g))
+    if len(distinct) >= 2:
+        labels = np.array([distinct.index(x) % n_folds for x in g])
+    else:
+        labels = (np.arange(len(g)) * n_folds) // len(g)
+    return [labels == k for k in range(n_folds) if np.any(labels == k) and not np.all(labels == k)]
+
+
+def calibrate(
+    stances: Sequence[ReferenceStance],
+    groups: Sequence[Any] | None = None,
+    settings: CalibrationSettings | None = None,
+    base: dict[str, Any] | None = None,
+    models: Sequence[str] = CALIBRATED_MODELS,
+    log: Callable[[str], None] = lambda _m: None,
+) -> CalibrationResult:
+    """Calibrate the models on stances, cross-validate them, and choose one.
+
+    Args:
+        stances: calibration stances (trunk stance plus the reference force over its contact).
+        groups: a label per stance (its bag or trial) for the cross-validation; None: blocks.
+        settings: how to calibrate.
+        base: ``load_estimator`` parameters to start from (body mass, bounds, cut-off ...).
+        models: which of ``CALIBRATED_MODELS`` to calibrate.
+        log: progress messages.
+
+    Raises:
+        CalibrationError: fewer stances than ``settings.min_stances``.
+        SettingsError: an unknown model or invalid settings.
+    """
+    settings = settings or CalibrationSettings()
+    base = dict(base or {})
+    for m in models:
+        if m not in CALIBRATED_MODELS:
+            raise SettingsError(f"cannot calibrate model {m!r}; choose from {CALIBRATED_MODELS}")
+    if len(stances) < settings.min_stances:
+        raise CalibrationError(
+            f"{len(stances)} stances have both the trunk signal and the reference force; at least "
+            f"{settings.min_stances} are needed for a calibration"
+        )
+    groups = list(groups) if groups is not None else [0] * len(stances)
+    result = CalibrationResult(params={}, chosen_model=models[0], n_stances=len(stances), groups=len(set(map(str, groups))))
+    uncal = dict(base, model="msd")
+    fitted: dict[str, dict[str, Any]] = {}
+    for m in models:
+        log(f"calibrating {m} on {len(stances)} stances")
+        fitted[m] = _CALIBRATORS[m](stances, base, settings)
+        result.train[m] = summarise(stances, fitted[m])
+    if settings.cv_folds >= 2:
+        masks = _folds(groups, settings.cv_folds)
+        pooled: dict[str, list[ReferenceStance]] = {}
+        held: dict[str, list[dict[str, Any]]] = {m: [] for m in models}
+        for k, mask in enumerate(masks):
+            train = [s for s, keep in zip(stances, mask) if not keep]
+            test = [s for s, keep in zip(stances, mask) if keep]
+            for m in models:
+                log(f"cross-validation fold {k + 1}/{len(masks)}: {m}, {len(train)} stances in, {len(test)} out")
+                held[m].append((_CALIBRATORS[m](train, base, settings), test))  # type: ignore[arg-type]
+            pooled.setdefault("test", []).extend(test)
+        for m in models:
+            result.cv[m] = _pooled_summary(held[m])  # type: ignore[arg-type]
+        result.cv["uncalibrated msd"] = summarise(pooled["test"], uncal)
+        score = {m: result.cv[m]["rmse_bw_median"] for m in models}
+    else:
+        score = {m: result.train[m]["rmse_bw_median"] for m in models}
+    result.chosen_model = min(score, key=lambda m: score[m] if np.isfinite(score[m]) else np.inf)
+    params: dict[str, Any] = {}
+    for m in models:
+        params.update({k: v for k, v in fitted[m].items() if k != "model"})
+    params["model"] = result.chosen_model
+    result.params = params
+    return result
+
+
+def merge_scores(scores: Sequence[ModelScore]) -> ModelScore:
+    """One score over the stances of several (each stance scored once, by its own fold)."""
+    merged = ModelScore(scores[0].label if scores else "")
+    for s in scores:
+        for name in ("rmse_bw", "mse_nkg2", "trunk_mse", "fit_ms", "failures"):
+            getattr(merged, name).extend(getattr(s, name))
+        for key in merged.est:
+            merged.est[key].extend(s.est[key])
+            merged.ref[key].extend(s.ref[key])
+    return merged
+
+
+def _pooled_summary(folds: list[tuple[dict[str, Any], list[ReferenceStance]]]) -> dict[str, float]:
+    """Figures over every held-out stance, each scored by the calibration that did not see it."""
+    scores = [score_model("cv", load_model(values), test) for values, test in folds]
+    row = merge_scores(scores).row()
+    return {
+        "n": float(row["n"]),
+        "failed": float(row["failed"]),
+        "rmse_bw_median": row["rmse_median"],
+        "rmse_bw_mean": row["rmse_mean"],
+        "active_peak_mape": row["active_mape"],
+        "impulse_mape": row["impulse_mape"],
+        "impact_peak_bias_bw": row["impact_bias"],
+    }
+
+
+def stances_from_bag(
+    bag: Path,
+    reference_topic: str,
+    body_mass_kg: float,
+    detector: DetectorSettings,
+    imu_topic: str | None = None,
+    threshold_n: float = 20.0,
+) -> tuple[list[ReferenceStance], dict[str, Any]]:
+    """Calibration stances of one bag: the detector's stances matched (±20 ms) to the force's contacts.
+
+    The trunk side is exactly what the live detector hands the models (its events, its vertical
+    signal, its step time), so the calibration learns what it will see in the field; the force side
+    is the reference over its own contact (``threshold_n``).
+
+    Returns:
+        The stances and a summary (counts, time spans) for the provenance.
+
+    Raises:
+        CalibrationError: no force messages, no contact in the force, no time overlap between
+            the IMU and the force, or no detected stance matching a contact.
+        BagError / InputError: the bag or a topic cannot be read (see :func:`reprocess`).
+    """
+    res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
+    if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
+        raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
+    ref_t, ref_f = res.reference_t_s, res.reference_force_n
+    contacts = reference_contacts(ref_t, ref_f, threshold_n=threshold_n)
+    if not contacts:
+        raise CalibrationError(
+            f"{bag}: the force on {reference_topic!r} has no contact above {threshold_n:g} N "
+            f"(largest value {float(np.nanmax(ref_f)):.1f} N): is force.z in newtons?"
+        )
+    imu_span = (res.steps[0].stance.t_s[0], res.steps[-1].stance.t_s[-1]) if res.steps else None
+    if imu_span is None:
+        raise CalibrationError(f"{bag}: the detector found no stance in {res.imu_topic} (is the runner running?)")
+    if imu_span[1] < ref_t[0] or imu_span[0] > ref_t[-1]:
+        raise CalibrationError(
+            f"{bag}: no overlap between the IMU stances ({imu_span[0]:.3f}-{imu_span[1]:.3f} s) and the force "
+            f"({ref_t[0]:.3f}-{ref_t[-1]:.3f} s, header stamps): are both stamped on the same clock?"
+        )
+    match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts)
+    out = []
+    for i, j in match.pairs:
+        c = contacts[j]
+        sl = slice(c.start_index, c.stop_index)
+        out.append(ReferenceStance(str(bag), c, res.steps[i].stance, ref_t[sl], ref_f[sl] / body_mass_kg))  # type: ignore[arg-type]
+    if not out:
+        raise CalibrationError(
+            f"{bag}: none of {len(res.steps)} detected stances lies within 20 ms of one of the {len(contacts)} force contacts"
+        )
+    summary = {
+        "bag": str(bag),
+        "imu_topic": res.imu_topic,
+        "reference_topic": reference_topic,
+        "force_contacts": len(contacts),
+        "detected_stances": len(res.steps),
+        "matched_stances": len(out),
+    }
+    return out, summary
+
+
+def _yaml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(repr(float(x)) for x in v) + "]"  # floats only: a DOUBLE_ARRAY
+    if isinstance(v, float):
+        return repr(v)
+    if isinstance(v, int):
+        return str(v)
+    return json.dumps(str(v))
+
+
+def calibration_yaml(result: CalibrationResult, body_mass_kg: float, provenance: dict[str, Any]) -> str:
+    """The athlete file: ``load_estimator`` parameters with the calibration's provenance.
+
+    Only parameters of the catalogue are written (so the nodes and ``reprocess_bag`` accept the
+    file), plus ``calibration_body_mass_kg`` and ``calibration_provenance`` (JSON: inputs,
+    stance count, date, cross-validated figures); a comment block repeats it for people.
+    """
+    record = {
+        "created_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "n_stances": result.n_stances,
+        "groups": result.groups,
+        "chosen_model": result.chosen_model,
+        "cross_validated": result.cv,
+        "calibration_fit": result.train,
+    } | provenance
+    params = dict(result.params)
+    params["body_mass_kg"] = float(body_mass_kg)
+    params["calibration_body_mass_kg"] = float(body_mass_kg)
+    params["calibration_provenance"] = json.dumps(record, sort_keys=True, allow_nan=True)
+    known = [s.name for s in ESTIMATOR_PARAMS]
+    lines = ["# Athlete calibration written by calibrate_athlete. Load with:",
+             "#   ros2 run running_load load_estimator --ros-args --params-file THIS_FILE",
+             "#   reprocess_bag BAG -o OUT --params-file THIS_FILE", "#"]
+    for k in ("created_utc", "n_stances", "chosen_model"):
+        lines.append(f"# {k}: {record[k]}")
+    for k, v in provenance.items():
+        lines.append(f"# {k}: {v}")
+    for m, row in result.cv.items():
+        lines.append(
+            f"# cross-validated {m}: median {row['rmse_bw_median']:.3f} BW, mean {row['rmse_bw_mean']:.3f} BW, "
+            f"active-peak MAPE {row['active_peak_mape']:.1f} %, impulse MAPE {row['impulse_mape']:.1f} %"
+        )
+    lines += ["load_estimator:", "  ros__parameters:"]
+    for k in known:
+        if k in params:
+            lines.append(f"    {k}: {_yaml_value(params[k])}")
+    return "\n".join(lines) + "\n"
+
+
+__all__ = [
+    "CALIBRATED_MODELS",
+    "CalibrationError",
+    "CalibrationResult",
+    "CalibrationSettings",
+    "calibrate",
+    "calibrate_linear_transfer",
+    "calibrate_msd",
+    "calibration_yaml",
+    "merge_scores",
+    "stances_from_bag",
+    "summarise",
+]

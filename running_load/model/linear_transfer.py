@@ -1,0 +1,266 @@
+"""``linear_transfer``: a data-driven comparison model, calibrated per athlete.
+
+The vertical GRF per body mass at each stance sample is a linear function of
+
+* the trunk's vertical specific force around that sample: a FIR filter of ``2 K + 1`` taps on
+  the low-passed signal minus ``g`` (``K = half_taps`` grid steps each side, zero phase);
+* the athlete's mean stance shape in normalised stance time: ``H`` sine harmonics
+  ``g sin(k pi t / t_c)``, once as they are and once times ``T_step / t_c`` (the average force
+  over the stance in units of ``g``, which the impulse balance ``int GRF dt = M g T_step`` ties
+  to the duty factor);
+* a constant.
+
+Its coefficients come from a ridge regression on one force-plate session
+(:func:`fit_linear_transfer`, used by ``calibrate_athlete``). Measured on the shared recordings
+(``docs/validation.md``), the FIR alone reaches 0.20 BW median stance RMSE on unseen trials and
+the shape terms bring it to about 0.15 BW. Without a step time (the first step of a bout) the
+calibration's median ``T_step / t_c`` is used and the stance is flagged ``NO_STEP_TIME``.
+
+The impulse check: every estimate reports ``impulse_ratio`` (its impulse over ``g T_step``);
+``balance_impulse`` rescales each step to a ratio of 1, which the validation found to lower the
+impulse error but to raise the active-peak error, so it is off by default.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import scipy.signal
+
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
+from running_load.stance import Stance, StanceFlag, _lowpass_sos, check_stance_samples
+
+FloatArray = npt.NDArray[np.float64]
+
+
+def n_coefficients(half_taps: int, harmonics: int) -> int:
+    """Coefficient count of a model with these sizes: taps, two shape sets, a constant."""
+    return 2 * int(half_taps) + 1 + 2 * int(harmonics) + 1
+
+
+@dataclass(frozen=True)
+class TransferDesign:
+    """The regressors of one stance.
+
+    Attributes:
+        t_s: times from touch-down of the rows (s), on the grid, the last one at toe-off.
+        matrix: regressors, shape ``(len(t_s), n_coefficients)``.
+        step_ratio: ``T_step / t_c`` used (measured or nominal).
+        measured_step: whether the stance had its own step time.
+        trunk_mps2: the low-passed specific force at ``t_s`` (m/s^2).
+    """
+
+    t_s: FloatArray
+    matrix: FloatArray
+    step_ratio: float
+    measured_step: bool
+    trunk_mps2: FloatArray
+
+
+@dataclass
+class LinearTransferModel:
+    """Per-athlete linear transfer from the trunk signal to the GRF.
+
+    Attributes:
+        coefficients: ``n_coefficients(half_taps, harmonics)`` values (from a calibration).
+        half_taps: FIR taps on each side of a sample.
+        harmonics: sine harmonics of the stance shape.
+        step_ratio_nominal: ``T_step / t_c`` used when a stance has no step time.
+        balance_impulse: rescale each step to ``int GRF dt = M g T_step``.
+        cutoff_hz: zero-phase low-pass of the trunk signal (Hz).
+        grid_rate_hz: rate the coefficients were fitted at (Hz).
+        filter_order: Butterworth order (doubled by the zero-phase pass).
+        min_contact_s / min_samples: the shared stance checks.
+    """
+
+    coefficients: tuple[float, ...]
+    half_taps: int = 10
+    harmonics: int = 6
+    step_ratio_nominal: float = 2.5
+    balance_impulse: bool = False
+    cutoff_hz: float = 10.0
+    grid_rate_hz: float = 250.0
+    filter_order: int = 2
+    min_contact_s: float = 0.06
+    min_samples: int = 8
+    saturation_fraction_max: float = 0.2
+    name: str = field(default="linear_transfer", init=False)
+
+    def __post_init__(self) -> None:
+        if int(self.half_taps) < 0 or int(self.harmonics) < 0:
+            raise SettingsError(f"half_taps and harmonics must be >= 0, got {self.half_taps}, {self.harmonics}")
+        want = n_coefficients(self.half_taps, self.harmonics)
+        coef = np.asarray(self.coefficients, dtype=float)
+        if coef.shape != (want,):
+            raise SettingsError(
+                f"linear_transfer needs {want} coefficients for half_taps={self.half_taps}, "
+                f"harmonics={self.harmonics}; got {coef.size} (calibrate with calibrate_athlete)"
+            )
+        if not np.all(np.isfinite(coef)):
+            raise SettingsError("linear_transfer coefficients must all be finite")
+        if not (np.isfinite(self.step_ratio_nominal) and self.step_ratio_nominal > 1.0):
+            raise SettingsError(f"step_ratio_nominal must be > 1 (a step is longer than its contact), got {self.step_ratio_nominal!r}")
+        if not (np.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
+            raise SettingsError(f"cutoff_hz must be finite and > 0, got {self.cutoff_hz!r}")
+        if not (np.isfinite(self.grid_rate_hz) and 20.0 <= self.grid_rate_hz <= 5000.0):
+            raise SettingsError(f"grid_rate_hz must be within [20, 5000], got {self.grid_rate_hz!r}")
+        self._coef = coef
+
+    def design(self, stance: Stance) -> TransferDesign:
+        """The regressors of a stance (raises :class:`StanceInputError` on unusable input)."""
+        return transfer_design(
+            stance, self.half_taps, self.harmonics, self.step_ratio_nominal, self.cutoff_hz, self.grid_rate_hz,
+            self.filter_order, self.min_contact_s, self.min_samples,
+        )
+
+    def estimate(self, stance: Stance):  # -> StepEstimate (import cycle avoided)
+        from running_load.model.estimators import StepEstimate, _interp_evaluator
+
+        start = time.perf_counter()
+        sat = stance.extra.get("saturated_fraction", 0.0)
+        if sat > self.saturation_fraction_max:
+            raise SaturatedSignalError(
+                f"{sat * 100:.0f} % of the stance's samples sit at the sensor range; at most "
+                f"{self.saturation_fraction_max * 100:.0f} % can be used"
+            )
+        d = self.design(stance)
+        force = np.maximum(d.matrix @ self._coef, 0.0)
+        step = stance.step_time_s if d.measured_step else None
+        impulse = float(np.trapezoid(force, d.t_s))
+        expected = G * d.step_ratio * stance.contact_time_s
+        if impulse <= 0:
+            raise StanceInputError("linear_transfer predicts no positive force over the stance; the signal is not a running contact")
+        ratio = impulse / expected
+        if self.balance_impulse and step is not None:
+            force = force / ratio
+        flags = stance.flags | (StanceFlag.NONE if d.measured_step else StanceFlag.NO_STEP_TIME)
+        return StepEstimate(
+            model=self.name,
+            touchdown_s=stance.touchdown_s,
+            toeoff_s=stance.toeoff_s,
+            step_time_s=step,
+            t_s=stance.touchdown_s + d.t_s,
+            grf_per_kg=force,
+            trunk_measured_mps2=d.trunk_mps2,
+            trunk_model_mps2=None,
+            params={"impulse_ratio": ratio, "step_ratio": d.step_ratio},
+            flags=flags,
+            fit_time_s=time.perf_counter() - start,
+            evaluate=_interp_evaluator(stance.touchdown_s, d.t_s, force),
+        )
+
+
+def transfer_design(
+    stance: Stance,
+    half_taps: int,
+    harmonics: int,
+    step_ratio_nominal: float,
+    cutoff_hz: float,
+    grid_rate_hz: float,
+    filter_order: int = 2,
+    min_contact_s: float = 0.06,
+    min_samples: int = 8,
+) -> TransferDesign:
+    """Resample a stance on a grid anchored at touch-down and build its regressors.
+
+    The FIR reaches ``half_taps`` grid steps beyond the contact; where the stance window holds
+    no samples there (the detector pads 40 ms before touch-down), the edge sample is held.
+    """
+    check_stance_samples(stance, min_contact_s, min_samples)
+    t = np.asarray(stance.t_s, dtype=float)
+    f = np.asarray(stance.f_vertical_mps2, dtype=float)
+    dt = 1.0 / grid_rate_hz
+    tc = stance.contact_time_s
+    k = int(half_taps)
+    n_in = int(np.floor(tc / dt + 1e-9)) + 1
+    rel = np.append(dt * np.arange(n_in), tc) if tc - dt * (n_in - 1) > 1e-9 else dt * np.arange(n_in)
+    lo = int(np.floor((t[0] - stance.touchdown_s) / dt))
+    hi = int(np.ceil((t[-1] - stance.touchdown_s) / dt))
+    lo, hi = min(lo, -k), max(hi, n_in + k)
+    grid_rel = dt * np.arange(lo, hi + 1)
+    fg = np.interp(stance.touchdown_s + grid_rel, t, f)
+    if cutoff_hz < 0.5 * grid_rate_hz and len(fg) > 3 * (2 * filter_order + 1):
+        fg = scipy.signal.sosfiltfilt(_lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
+    x = fg - G
+    pos = (rel / dt) - lo  # fractional index of each row in the window grid
+    cols = []
+    for j in range(-k, k + 1):
+        cols.append(np.interp(pos + j, np.arange(len(x)), x))
+    s = rel / tc
+    measured = stance.step_time_s is not None and stance.step_time_s > tc
+    ratio = float(stance.step_time_s / tc) if measured else float(step_ratio_nominal)
+    shape = [G * np.sin((h + 1) * np.pi * s) for h in range(int(harmonics))]
+    cols += shape + [ratio * c for c in shape] + [np.ones_like(s)]
+    trunk = np.interp(pos, np.arange(len(fg)), fg)
+    return TransferDesign(t_s=rel, matrix=np.stack(cols, axis=1), step_ratio=ratio, measured_step=measured, trunk_mps2=trunk)
+
+
+@dataclass(frozen=True)
+class TransferFit:
+    """Outcome of :func:`fit_linear_transfer`.
+
+    Attributes:
+        coefficients: the fitted coefficients.
+        step_ratio_nominal: median ``T_step / t_c`` of the training stances.
+        n_stances: stances used.
+        train_rmse_bw: RMS error over the training samples (BW).
+    """
+
+    coefficients: tuple[float, ...]
+    step_ratio_nominal: float
+    n_stances: int
+    train_rmse_bw: float
+
+
+def fit_linear_transfer(
+    stances: Sequence[Stance],
+    forces_per_kg: Sequence[tuple[FloatArray, FloatArray]],
+    half_taps: int = 10,
+    harmonics: int = 6,
+    ridge: float = 1e-4,
+    cutoff_hz: float = 10.0,
+    grid_rate_hz: float = 250.0,
+) -> TransferFit:
+    """Ridge regression of the measured force on the regressors, over calibration stances.
+
+    Args:
+        stances: the calibration stances (the detector's or the force's events).
+        forces_per_kg: per stance, ``(t_from_touchdown_s, force_per_kg)`` of the reference force.
+        half_taps / harmonics: model sizes.
+        ridge: ridge penalty per sample on standardised columns (the constant is not penalised).
+        cutoff_hz / grid_rate_hz: signal preparation, kept in the model.
+
+    Raises:
+        SettingsError: fewer than 10 stances, or mismatched inputs.
+    """
+    if len(stances) != len(forces_per_kg):
+        raise SettingsError(f"{len(stances)} stances but {len(forces_per_kg)} reference forces")
+    if len(stances) < 10:
+        raise SettingsError(f"linear_transfer needs at least 10 calibration stances, got {len(stances)}")
+    if not (np.isfinite(ridge) and ridge >= 0):
+        raise SettingsError(f"ridge must be finite and >= 0, got {ridge!r}")
+    ratios = [s.step_time_s / s.contact_time_s for s in stances if s.step_time_s and s.step_time_s > s.contact_time_s]
+    nominal = float(np.median(ratios)) if ratios else 2.5
+    rows, targets = [], []
+    for stance, (t_ref, f_ref) in zip(stances, forces_per_kg):
+        d = transfer_design(stance, half_taps, harmonics, nominal, cutoff_hz, grid_rate_hz)
+        rows.append(d.matrix)
+        targets.append(np.interp(d.t_s, t_ref, f_ref, left=0.0, right=0.0))
+    x = np.vstack(rows)
+    y = np.concatenate(targets)
+    scale = np.sqrt(np.mean(x * x, axis=0))
+    scale[scale == 0] = 1.0
+    xs = x / scale
+    penalty = ridge * len(y) * np.ones(x.shape[1])
+    penalty[-1] = 0.0
+    coef = np.linalg.solve(xs.T @ xs + np.diag(penalty), xs.T @ y) / scale
+    rmse = float(np.sqrt(np.mean((x @ coef - y) ** 2)) / G)
+    return TransferFit(tuple(float(c) for c in coef), nominal, len(stances), rmse)
+
+
+__all__ = ["LinearTransferModel", "TransferDesign", "TransferFit", "fit_linear_transfer", "n_coefficients", "transfer_design"]
