@@ -24,22 +24,21 @@ import datetime
 import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.optimize
 
-from pathlib import Path
-
 from running_load.config import ESTIMATOR_PARAMS, load_model
+from running_load.errors import RunningLoadError, SettingsError
 from running_load.matching import match_contacts
 from running_load.model import make_model
+from running_load.model.fitting import MsdBounds
+from running_load.model.linear_transfer import fit_linear_transfer
 from running_load.offline import reprocess
 from running_load.reference import reference_contacts
 from running_load.segmentation import DetectorSettings
-from running_load.errors import RunningLoadError, SettingsError
-from running_load.model.fitting import MsdBounds, ParameterPrior
-from running_load.model.linear_transfer import fit_linear_transfer
 from running_load.validation.grf import ModelScore, ReferenceStance, score_model
 
 CALIBRATED_MODELS: tuple[str, ...] = ("msd", "linear_transfer")

@@ -17,10 +17,22 @@ from running_load.calibration import (
     stances_from_bag,
 )
 from running_load.cli import calibrate_athlete, import_csv, reprocess_bag
-from running_load.config import calibration_warnings, detector_settings, load_model, read_params_file
+from running_load.config import (
+    calibration_warnings,
+    detector_settings,
+    load_model,
+    read_params_file,
+)
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
-from running_load.io.bags import IMU_TYPE, TYPESTORE, WRENCH_TYPE, atomic_bag_writer, imu_message, wrench_message
+from running_load.io.bags import (
+    IMU_TYPE,
+    TYPESTORE,
+    WRENCH_TYPE,
+    atomic_bag_writer,
+    imu_message,
+    wrench_message,
+)
 from running_load.io.csv_recording import read_csv_recording
 from running_load.model.msd import MsdParameters, simulate
 from running_load.offline import reprocess

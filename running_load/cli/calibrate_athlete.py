@@ -42,7 +42,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--max-msd-stances", type=int, default=60, help="stances the MSD search fits per evaluation")
     args = parser.parse_args(argv)
 
-    from running_load.calibration import CalibrationError, CalibrationSettings, calibrate, calibration_yaml, stances_from_bag
+    from running_load.calibration import (
+        CalibrationError,
+        CalibrationSettings,
+        calibrate,
+        calibration_yaml,
+        stances_from_bag,
+    )
     from running_load.config import detector_settings, read_params_file
     from running_load.errors import RunningLoadError, SettingsError
 

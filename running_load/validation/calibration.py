@@ -32,7 +32,13 @@ from running_load.config import load_model
 from running_load.io.alcantara import Trial, load_trials
 from running_load.metrics import mape
 from running_load.segmentation import DetectorSettings
-from running_load.validation.grf import ModelScore, ReferenceStance, detected_stances, reference_stances, score_model
+from running_load.validation.grf import (
+    ModelScore,
+    ReferenceStance,
+    detected_stances,
+    reference_stances,
+    score_model,
+)
 from running_load.validation.report import replace_section
 
 #: what each row calibrates: (label, calibrator, settings)
