@@ -84,6 +84,8 @@ load_estimator:
     prior_w2_sq: 10000.0
     # prior centre of the damping ratio. [0.001, 100.0]
     prior_zeta: 0.7
+    # prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0).
+    prior_log_sd: [0.7, 1.1, 1.1, 1.1]
     # msd: use the prior centre as the dynamics and fit the initial state only (linear, fast).
     fixed_dynamics: false
     # lower bound of m1/m2. [0.01, 1000.0]

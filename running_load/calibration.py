@@ -4,8 +4,9 @@ Two calibrated models, both chosen so that the GRF predicted *from the trunk sig
 per-step fit exactly as it runs live, is closest to the measured force over the calibration
 stances:
 
-* ``msd``, mode ``prior`` (default): the centre of the MSD fit's prior on ``(lam, w1_sq, w2_sq,
-  zeta)`` and its weight, searched with Powell's method through the full per-step fit. Mode
+* ``msd``, mode ``prior`` (default): the MSD fit's prior on ``(lam, w1_sq, w2_sq, zeta)`` becomes
+  the athlete's (empirical Bayes: centre and spread of the dynamics fitted stance by stance to the
+  force, weight chosen through the full per-step fit). Mode
   ``fixed``: the four dynamic parameters themselves, fixed, so that each step only solves the
   initial state (a linear problem, about 1 ms). On the shared recordings the fixed dynamics
   predict unseen trials *worse* than the uncalibrated fit (stance-to-stance changes of speed and
@@ -31,10 +32,11 @@ import numpy as np
 import scipy.optimize
 
 from running_load.config import ESTIMATOR_PARAMS, load_model
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import RunningLoadError, SettingsError
 from running_load.matching import match_contacts
 from running_load.model import make_model
-from running_load.model.fitting import MsdBounds
+from running_load.model.fitting import MsdBounds, ParameterPrior
 from running_load.model.linear_transfer import fit_linear_transfer
 from running_load.offline import reprocess
 from running_load.reference import reference_contacts
@@ -58,7 +60,7 @@ class CalibrationSettings:
         msd_mode: ``prior`` (calibrate the prior of the per-step fit) or ``fixed`` (fix the dynamics).
         max_msd_stances: stances (evenly spread) that the MSD search fits per evaluation; each
             evaluation fits all of them (about 10 ms each), so this bounds the time.
-        max_evaluations: Powell's evaluation budget for the MSD search.
+        max_evaluations: Powell's evaluation budget for the fixed-dynamics search (mode ``fixed``).
         min_stances: fewest calibration stances accepted.
         cv_folds: folds of the cross-validation (by bag when there are several, else by blocks
             of consecutive stances); 0 skips it.
@@ -129,49 +131,81 @@ def _spread(stances: Sequence[ReferenceStance], n: int) -> list[ReferenceStance]
     return [stances[i] for i in idx]
 
 
-def calibrate_msd(
-    stances: Sequence[ReferenceStance], base: dict[str, Any], settings: CalibrationSettings
-) -> dict[str, Any]:
-    """The MSD parameters (prior centre and weight, or fixed dynamics) for these stances.
-
-    The objective is the mean stance RMSE of the force predicted from the trunk, each stance
-    fitted as live. Powell's method (derivative-free: the per-step fit is a local optimum of its
-    own, not smooth in the prior) searches ``ln`` of the values, within the fit's bounds.
-    """
-    subset = _spread(stances, settings.max_msd_stances)
-    fixed = settings.msd_mode == "fixed"
-    p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(base)
+def _bounds_of(p: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = MsdBounds(
         lam=(p["lam_min"], p["lam_max"]), w1_sq=(p["w1_sq_min"], p["w1_sq_max"]),
         w2_sq=(p["w2_sq_min"], p["w2_sq_max"]), zeta=(p["zeta_min"], p["zeta_max"]),
     ).arrays()
-    start = np.log([p[k] for k in _PRIOR_KEYS])
-    lower, upper = np.log(lo), np.log(hi)
-    if not fixed:
-        start = np.append(start, np.log(max(p["prior_weight"], 0.01)))
-        lower, upper = np.append(lower, np.log(0.01)), np.append(upper, np.log(10.0))
-    start = np.clip(start, lower + 1e-3, upper - 1e-3)
+    return np.log(lo), np.log(hi)
 
-    def values_for(x: np.ndarray) -> dict[str, Any]:
-        v = dict(base, model="msd", fixed_dynamics=fixed)
-        v.update({k: float(np.exp(x[i])) for i, k in enumerate(_PRIOR_KEYS)})
-        if not fixed:
-            v["prior_weight"] = float(np.exp(x[4]))
-        return v
 
-    def objective(x: np.ndarray) -> float:
-        score = score_model("calibration", load_model(values_for(x)), subset)
-        if not score.rmse_bw:
-            return 1e3
-        # a failed stance costs what a poor one does, so the search cannot win by failing
-        return float((np.sum(score.rmse_bw) + 1.0 * len(score.failures)) / len(subset))
+def _fixed_values(base: dict[str, Any], log_theta: np.ndarray) -> dict[str, Any]:
+    v = dict(base, model="msd", fixed_dynamics=True)
+    v.update({k: float(np.exp(log_theta[i])) for i, k in enumerate(_PRIOR_KEYS)})
+    return v
 
-    sol = scipy.optimize.minimize(
-        objective, start, method="Powell", bounds=list(zip(lower, upper)),
-        options={"maxfev": int(settings.max_evaluations), "xtol": 0.05, "ftol": 1e-3},
-    )
-    best = sol.x if objective(sol.x) <= objective(start) else start
-    return values_for(best)
+
+def _mean_rmse(values: dict[str, Any], stances: Sequence[ReferenceStance]) -> float:
+    score = score_model("calibration", load_model(values), stances)
+    if not score.rmse_bw:
+        return 1e3
+    # a failed stance costs what a very poor one does, so that no setting wins by failing
+    return float((np.sum(score.rmse_bw) + 1.0 * len(score.failures)) / len(stances))
+
+
+def stance_dynamics(stance: ReferenceStance, base: dict[str, Any], start: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``ln (lam, w1_sq, w2_sq, zeta)`` that best predict one stance's force from its trunk signal.
+
+    The initial state is fitted to the trunk (and the constraints) as live; only the dynamics see
+    the force. Bounded least squares (``trf``) over the four values.
+    """
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        est = load_model(_fixed_values(base, x)).estimate(stance.stance)
+        e = est.evaluate(stance.t_ref_s)
+        return (e - stance.force_ref_per_kg) / (G * np.sqrt(len(e)))
+
+    sol = scipy.optimize.least_squares(residual, np.clip(start, lower + 1e-3, upper - 1e-3), bounds=(lower, upper), max_nfev=60)
+    return sol.x
+
+
+def calibrate_msd(
+    stances: Sequence[ReferenceStance], base: dict[str, Any], settings: CalibrationSettings
+) -> dict[str, Any]:
+    """The MSD parameters for these stances: the athlete's prior (mode ``prior``) or fixed dynamics.
+
+    Mode ``prior`` (empirical Bayes): each stance's dynamics are fitted to its force (the initial
+    state still from the trunk, as live); the prior's centre is their median, its spread their
+    robust (MAD) spread, floored at 0.1; its weight, and whether the athlete's spread or the
+    literature's is used, are chosen from a small grid by the mean stance RMSE of the *full*
+    per-step fit on the calibration stances. Mode ``fixed``: the four dynamic parameters that
+    minimise that RMSE with the per-step fit reduced to the initial state, searched with Powell's
+    method (derivative-free: the objective is piecewise smooth in them).
+    """
+    subset = _spread(stances, settings.max_msd_stances)
+    p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(base)
+    lower, upper = _bounds_of(p)
+    literature = np.log([ParameterPrior().lam, ParameterPrior().w1_sq, ParameterPrior().w2_sq, ParameterPrior().zeta])
+    if settings.msd_mode == "fixed":
+        start = np.clip(np.log([p[k] for k in _PRIOR_KEYS]), lower + 1e-3, upper - 1e-3)
+        sol = scipy.optimize.minimize(
+            lambda x: _mean_rmse(_fixed_values(base, x), subset), start, method="Powell", bounds=list(zip(lower, upper)),
+            options={"maxfev": int(settings.max_evaluations), "xtol": 0.05, "ftol": 1e-3},
+        )
+        return _fixed_values(base, sol.x)
+    per_stance = np.array([stance_dynamics(s, base, literature, lower, upper) for s in subset])
+    centre = np.median(per_stance, axis=0)
+    spread = np.maximum(1.4826 * np.median(np.abs(per_stance - centre), axis=0), 0.1)
+    best: tuple[float, dict[str, Any]] | None = None
+    for log_sd in (tuple(float(v) for v in spread), ParameterPrior().log_sd):
+        for weight in (0.03, 0.1, 0.3, 1.0):
+            v = dict(base, model="msd", fixed_dynamics=False, prior_weight=weight, prior_log_sd=log_sd)
+            v.update({k: float(np.exp(centre[i])) for i, k in enumerate(_PRIOR_KEYS)})
+            cost = _mean_rmse(v, subset)
+            if best is None or cost < best[0]:
+                best = (cost, v)
+    assert best is not None
+    return best[1]
 
 
 def calibrate_linear_transfer(

@@ -47,7 +47,7 @@ class ParamSpec:
         kind = type(self.default)
         if kind is tuple:
             if value is None:
-                return ()
+                return self.default
             if not isinstance(value, (str, bytes)) and hasattr(value, "__len__"):
                 value = list(value)  # rclpy hands DOUBLE_ARRAY values over as array.array
             if not isinstance(value, list) or not all(
@@ -109,6 +109,7 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (s^-2)", 1.0, 1e6),
     ParamSpec("prior_w2_sq", _P.w2_sq, "prior centre of k2/m2 (s^-2)", 1.0, 1e7),
     ParamSpec("prior_zeta", _P.zeta, "prior centre of the damping ratio", 0.001, 100.0),
+    ParamSpec("prior_log_sd", _P.log_sd, "prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0)"),
     ParamSpec("fixed_dynamics", False, "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)"),
     ParamSpec("lam_min", _B.lam[0], "lower bound of m1/m2", 0.01, 1000.0),
     ParamSpec("lam_max", _B.lam[1], "upper bound of m1/m2", 0.01, 1000.0),
@@ -178,7 +179,8 @@ def load_model(values: dict[str, Any]) -> LoadModel:
                 nonnegativity_final=p["nonnegativity_final_weight"],
             ),
             prior=ParameterPrior(
-                lam=p["prior_lam"], w1_sq=p["prior_w1_sq"], w2_sq=p["prior_w2_sq"], zeta=p["prior_zeta"], weight=p["prior_weight"]
+                lam=p["prior_lam"], w1_sq=p["prior_w1_sq"], w2_sq=p["prior_w2_sq"], zeta=p["prior_zeta"],
+                log_sd=p["prior_log_sd"], weight=p["prior_weight"],
             ),
             fixed_dynamics=p["fixed_dynamics"],
             bounds=MsdBounds(
@@ -266,9 +268,12 @@ def render_params_yaml() -> str:
             ro = " Read-only (restart to change)." if s.read_only else ""
             lines.append(f"    # {s.description}.{rng}{ch}{ro}")
             value = s.default
-            if isinstance(value, tuple):
+            if isinstance(value, tuple) and not value:
                 # an empty array has no type in a ROS parameter file: calibrate_athlete writes it
                 lines.append(f"    # {s.name}: [] (set by calibrate_athlete)")
+                continue
+            if isinstance(value, tuple):
+                lines.append(f"    {s.name}: [{', '.join(repr(float(v)) for v in value)}]")
                 continue
             text = ("true" if value else "false") if isinstance(value, bool) else repr(value) if isinstance(value, (int, float)) else f'"{value}"'
             lines.append(f"    {s.name}: {text}")

@@ -8,7 +8,7 @@ nodes' output topics with the same types, names and stamps.
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +34,8 @@ from running_load.io.bags import (
     header_message,
     wrench_message,
 )
-from running_load.io.imu_cdr import ImuDecodeError, decode_imu
+from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
+from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.estimators import LoadModel
 from running_load.pipeline import StepResult, estimate_detected
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
@@ -115,6 +116,30 @@ def stance_message(d: DetectedStance, frame: str) -> Any:
     return _msg(JOINT_TRAJECTORY, header=header_message(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
 
 
+@contextlib.contextmanager
+def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator[Any]:
+    """rosbags' AnyReader on the bag; with ``keep_going``, an MCAP bag it refuses is salvaged.
+
+    Opening parses metadata, summaries and indices that may be damaged in any way, so every
+    failure of the open becomes a :class:`BagError` naming its type.
+    """
+    try:
+        reader = AnyReader([bag], default_typestore=TYPESTORE)
+        reader.open()
+    except Exception as exc:  # rosbags' open-time failure types on damaged files are open-ended
+        error = BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}")
+        salvaged = SalvagedMcap(bag) if keep_going and Path(bag).is_dir() and any(Path(bag).glob("*.mcap")) else None
+        if salvaged is None or not any(c.msgcount for c in salvaged.connections):
+            raise error from exc
+        counters["salvaged_truncated_bag"] = 1
+        yield salvaged
+        return
+    try:
+        yield reader
+    finally:
+        reader.close()
+
+
 def reprocess(
     bag: Path,
     output_bag: Path | None,
@@ -131,17 +156,25 @@ def reprocess(
 
     Uses the header stamps (sensor time) for everything; the record time only orders the reading.
 
+    With ``keep_going``: a message that does not decode is skipped and counted
+    (``undecodable_messages``); a bag whose records cannot be read past some point keeps what came
+    before (``read_errors``); an MCAP bag that rosbags cannot open at all (no footer: the recorder
+    died) is salvaged record by record (``salvaged_truncated_bag``, :mod:`running_load.io.salvage`).
+
     Raises:
         BagError: the bag cannot be opened or read (truncated, corrupt, empty of messages).
         InputError: no usable IMU topic, or a message that does not decode (unless ``keep_going``).
     """
     res = ReprocessResult()
-    counters = {"imu_messages": 0, "rejected_zero_stamp": 0, "rejected_covariance_not_reported": 0, "undecodable_messages": 0}
+    counters = {
+        "imu_messages": 0, "rejected_zero_stamp": 0, "rejected_covariance_not_reported": 0, "undecodable_messages": 0,
+        "read_errors": 0, "salvaged_truncated_bag": 0,
+    }
     detector = StanceDetector(detector_settings)
     ref_t: list[float] = []
     ref_f: list[float] = []
     try:
-        with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+        with _open_bag(bag, keep_going, counters) as reader:
             imu_conns = choose_imu_topic(reader, imu_topic)
             res.imu_topic = imu_conns[0].topic
             ref_conns = []
@@ -187,10 +220,20 @@ def reprocess(
                             for ns, fz in grf_samples(step.estimate, body_mass_kg):
                                 writer.write(out_conns["grf"], ns, TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
 
-                for conn, t_rec, raw in reader.messages(connections=[*imu_conns, *ref_conns]):
+                messages = guarded(reader.messages(connections=[*imu_conns, *ref_conns]), bag)
+                while True:
+                    try:
+                        conn, t_rec, raw = next(messages)
+                    except StopIteration:
+                        break
+                    except BagReadError:
+                        if not keep_going:
+                            raise
+                        counters["read_errors"] += 1  # the rest of the bag is unreadable: keep what came before
+                        break
                     if conn.msgtype == WRENCH_TYPE:
                         try:
-                            msg = reader.deserialize(raw, conn.msgtype)
+                            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
                         except Exception as exc:  # rosbags raises several types for malformed bytes
                             counters["undecodable_messages"] += 1
                             if not keep_going:
@@ -212,7 +255,7 @@ def reprocess(
                     if writer is not None:
                         writer.write(out_conns["imu"], t_rec, raw)
                     if not res.frame_id:
-                        res.frame_id = TYPESTORE.deserialize_cdr(raw, IMU_TYPE).header.frame_id[:256]
+                        res.frame_id = imu_frame_id(raw)
                     # the node's checks, in the node's order
                     if s.stamp_ns == 0:
                         counters["rejected_zero_stamp"] += 1
@@ -226,9 +269,7 @@ def reprocess(
                     emit(detector.push(s.stamp_ns * 1e-9, s.accel, q))
                 # a recording ends: release what the detector still holds (a live node never ends)
                 emit(detector.flush())
-    except (AnyReaderError, OSError, KeyError, ValueError) as exc:
-        if isinstance(exc, (InputError, BagError)):
-            raise
+    except (AnyReaderError, OSError) as exc:
         raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from exc
     if counters["imu_messages"] == 0:
         raise BagError(f"bag {bag} holds no message on {res.imu_topic}")

@@ -137,8 +137,11 @@ def _metrics_and_pairs(result: ReprocessResult, body_mass_kg: float) -> tuple[di
     return out, est_f, ref_f, match.pairs
 
 
-def write_report(result: ReprocessResult, folder: Path, body_mass_kg: float | None, model_name: str, source: str) -> dict[str, Any] | None:
-    """Write steps.csv, report/*.png, report/summary.md and (with a reference and a mass) metrics.json."""
+def write_report(
+    result: ReprocessResult, folder: Path, body_mass_kg: float | None, model_name: str, source: str, plots: bool = True
+) -> dict[str, Any] | None:
+    """Write steps.csv, report/*.png (unless ``plots`` is False), report/summary.md and (with a
+    reference and a mass) metrics.json."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -150,34 +153,36 @@ def write_report(result: ReprocessResult, folder: Path, body_mass_kg: float | No
     write_steps_csv(result, folder / "steps.csv")
     ok = [s for s in result.steps if s.features is not None and s.estimate is not None]
     t0 = ok[0].stance.touchdown_s if ok else 0.0
-    # each step's force over the session
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    cmap = plt.get_cmap("viridis")
-    for k, s in enumerate(ok):
-        ax.plot((s.estimate.t_s - s.stance.touchdown_s) * 1e3, s.estimate.grf_bw, color=cmap(k / max(len(ok) - 1, 1)), lw=0.8, alpha=0.6)
-    ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({len(ok)} steps; early dark, late light)")
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(rep / "grf_steps.png", dpi=110)
-    plt.close(fig)
-    if ok:
-        t = np.array([s.stance.touchdown_s - t0 for s in ok])
-        f = [s.features for s in ok]
-        _two_panels(
-            plt, rep / "loads_over_time.png", t,
-            [("impact peak", [x.impact_peak_bw for x in f]), ("active peak", [x.active_peak_bw for x in f])], "peak (BW)",
-            [("impulse", [x.impulse_bws for x in f])], "stance impulse (BW s)",
-        )
-        _two_panels(
-            plt, rep / "contact_cadence.png", t,
-            [("contact time", [x.contact_time_s * 1e3 for x in f])], "contact time (ms)",
-            [("cadence", [60.0 * x.step_frequency_hz for x in f])], "cadence (steps/min)",
-        )
+    if plots:
+        # each step's force over the session
+        fig, ax = plt.subplots(figsize=(8, 4.5))
+        cmap = plt.get_cmap("viridis")
+        for k, s in enumerate(ok):
+            ax.plot((s.estimate.t_s - s.stance.touchdown_s) * 1e3, s.estimate.grf_bw, color=cmap(k / max(len(ok) - 1, 1)), lw=0.8, alpha=0.6)
+        ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({len(ok)} steps; early dark, late light)")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(rep / "grf_steps.png", dpi=110)
+        plt.close(fig)
+        if ok:
+            t = np.array([s.stance.touchdown_s - t0 for s in ok])
+            f = [s.features for s in ok]
+            _two_panels(
+                plt, rep / "loads_over_time.png", t,
+                [("impact peak", [x.impact_peak_bw for x in f]), ("active peak", [x.active_peak_bw for x in f])], "peak (BW)",
+                [("impulse", [x.impulse_bws for x in f])], "stance impulse (BW s)",
+            )
+            _two_panels(
+                plt, rep / "contact_cadence.png", t,
+                [("contact time", [x.contact_time_s * 1e3 for x in f])], "contact time (ms)",
+                [("cadence", [60.0 * x.step_frequency_hz for x in f])], "cadence (steps/min)",
+            )
     metrics = None
     if result.reference_t_s is not None and body_mass_kg is not None:
         metrics, est_f, ref_f, pairs = _metrics_and_pairs(result, body_mass_kg)
         (folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
-        _reference_plots(result, pairs, est_f, ref_f, rep, body_mass_kg, plt)
+        if plots:
+            _reference_plots(result, pairs, est_f, ref_f, rep, body_mass_kg, plt)
     _summary_md(result, ok, rep / "summary.md", body_mass_kg, model_name, source, metrics)
     return metrics
 

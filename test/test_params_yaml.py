@@ -20,7 +20,7 @@ def test_params_yaml_loads_into_both_configs() -> None:
     p = read_params_file(REPO / "config" / "params.yaml")
     assert set(p["stance_detector"]) == {s.name for s in DETECTOR_PARAMS}
     # array parameters have no default a parameter file can hold (an empty list has no type)
-    assert set(p["load_estimator"]) == {s.name for s in ESTIMATOR_PARAMS if not isinstance(s.default, tuple)}
+    assert set(p["load_estimator"]) == {s.name for s in ESTIMATOR_PARAMS if s.default != ()}
     detector_settings(p["stance_detector"])
     load_model(p["load_estimator"])
 

@@ -9,7 +9,10 @@ complete; the input is only read.
 
 Exit codes: 0 done; 2 usage or settings; 3 an input cannot be processed (unreadable, truncated or
 empty bag, missing or ambiguous topic, wrong type, a message that does not decode without
---keep-going); 4 the output exists or would overwrite an input.
+--keep-going); 4 the output exists or would overwrite an input; 130/143 interrupted (Ctrl-C /
+SIGTERM: nothing is left under OUTPUT). With --keep-going, undecodable messages are skipped and
+counted, a bag unreadable past a damaged record keeps what came before, and an MCAP bag whose
+recorder died (no footer) is salvaged up to its last complete chunk.
 """
 
 from __future__ import annotations
@@ -18,12 +21,34 @@ import argparse
 import concurrent.futures
 import os
 import shutil
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_OUTPUT = 0, 2, 3, 4
+
+
+def remove_stale_partials(out: Path) -> None:
+    """Remove temporary folders of ``out`` left by runs that were killed (their process is gone).
+
+    SIGTERM and Ctrl-C clean up (the handler below unwinds); SIGKILL cannot, so the next run does.
+    """
+    for stale in out.parent.glob(f".{out.name}.partial-*"):
+        try:
+            pid = int(stale.name.rsplit("-", 1)[1])
+            os.kill(pid, 0)
+        except (ValueError, ProcessLookupError):
+            shutil.rmtree(stale, ignore_errors=True)
+        except PermissionError:  # alive, someone else's
+            continue
+
+
+def _terminate(signum: int, _frame: object) -> None:
+    # unwind like Ctrl-C so that every finally runs: the temporary output is removed, OUTPUT never half written
+    raise SystemExit(128 + signum)
 
 
 def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
@@ -41,6 +66,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         mass = body_mass(job["estimator"])
     except SettingsError as exc:
         return str(src), EXIT_USAGE, f"error: {exc}"
+    remove_stale_partials(out)
     tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(tmp_root, ignore_errors=True)
     tmp = tmp_root / out.name
@@ -56,7 +82,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         result = reprocess(
             src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress
         )
-        metrics = write_report(result, tmp, mass, model.name, src.name)
+        metrics = write_report(result, tmp, mass, model.name, src.name, plots=job.get("plots", True))
         os.replace(tmp, out)
     except (BagError, InputError) as exc:
         return str(src), EXIT_INPUT, f"error: {src}: {exc}"
@@ -70,6 +96,10 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     msg = f"{src}: {ok} steps -> {out}"
     if result.counters.get("undecodable_messages"):
         msg += f" ({result.counters['undecodable_messages']} undecodable messages skipped)"
+    if result.counters.get("salvaged_truncated_bag"):
+        msg += f" (truncated bag: {result.counters['imu_messages']} IMU messages salvaged before the damage)"
+    if result.counters.get("read_errors"):
+        msg += " (the bag is unreadable past a damaged record: processed what came before)"
     if metrics:
         msg += f"; against {job['reference_topic']}: stance RMSE median {metrics['grf_rmse_bw_median']:.3f} BW, F1 {metrics['stance_f1']:.3f}"
     return str(src), EXIT_OK, msg
@@ -85,8 +115,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--body-mass-kg", type=float, default=None, help="overrides body_mass_kg of the params file")
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     parser.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel")
-    parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode")
+    parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode; salvage truncated MCAP bags")
+    parser.add_argument("--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG")
     args = parser.parse_args(argv)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     from running_load.config import read_params_file
     from running_load.errors import SettingsError
 
@@ -135,6 +168,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "storage": args.storage,
             "keep_going": args.keep_going,
             "progress": sys.stderr.isatty(),
+            "plots": not args.no_plots,
         }
         for src in args.inputs
     ]

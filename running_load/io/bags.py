@@ -44,8 +44,12 @@ def header_message(ns: int, frame_id: str) -> Any:
     return TYPESTORE.types["std_msgs/msg/Header"](stamp=_time(ns), frame_id=frame_id)
 
 
-def imu_message(stamp_ns: int, accel: tuple[float, float, float], frame_id: str) -> Any:
-    """A sensor_msgs/Imu with linear acceleration only (orientation and rate marked not reported)."""
+def imu_message(stamp_ns: int, accel: tuple[float, float, float], frame_id: str, accel_cov0: float = 0.0) -> Any:
+    """A sensor_msgs/Imu with linear acceleration only (orientation and rate marked not reported).
+
+    ``accel_cov0`` is ``linear_acceleration_covariance[0]``: 0 (unknown covariance) by default, -1
+    for a sensor that reports no acceleration (REP-145), which the tools refuse.
+    """
     t = TYPESTORE.types
     v3 = t["geometry_msgs/msg/Vector3"]
     cov_unknown = np.zeros(9)
@@ -57,7 +61,7 @@ def imu_message(stamp_ns: int, accel: tuple[float, float, float], frame_id: str)
         angular_velocity=v3(x=0.0, y=0.0, z=0.0),
         angular_velocity_covariance=cov_unknown.copy(),
         linear_acceleration=v3(x=float(accel[0]), y=float(accel[1]), z=float(accel[2])),
-        linear_acceleration_covariance=np.zeros(9),
+        linear_acceleration_covariance=np.array([accel_cov0] + [0.0] * 8),
     )
 
 

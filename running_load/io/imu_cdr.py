@@ -42,6 +42,16 @@ class ImuDecodeError(ValueError):
     """The bytes are not a sensor_msgs/Imu."""
 
 
+def imu_frame_id(raw: bytes | memoryview, max_chars: int = 256) -> str:
+    """The ``header.frame_id`` of a CDR Imu, cut to ``max_chars`` without copying a long string."""
+    buf = memoryview(raw)
+    if len(buf) < 16:
+        return ""
+    (slen,) = struct.unpack_from("<I", buf, 12)
+    text = bytes(buf[16 : 16 + max(0, min(slen - 1, 4 * max_chars))])  # the length counts the NUL
+    return text.decode("utf-8", "replace")[:max_chars]
+
+
 def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
     """Decode one CDR-encoded Imu (little-endian fast path, rosbags otherwise)."""
     buf = bytes(raw)

@@ -36,13 +36,15 @@ def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
     """Declare the parameters and return their values (overrides from --params-file applied)."""
     values: dict[str, Any] = {}
     for spec in specs:
-        if isinstance(spec.default, tuple):
+        if isinstance(spec.default, tuple) and not spec.default:
             # an empty default has no ROS type: declare the type (unset until a file sets it)
             node.declare_parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, descriptor(spec))
             values[spec.name] = spec.check(node.get_parameter(spec.name).value)
             continue
-        node.declare_parameter(spec.name, spec.default, descriptor(spec))
-        values[spec.name] = node.get_parameter(spec.name).value
+        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        node.declare_parameter(spec.name, default, descriptor(spec))
+        value = node.get_parameter(spec.name).value
+        values[spec.name] = spec.check(value) if isinstance(spec.default, tuple) else value
     return values
 
 

@@ -301,6 +301,7 @@ class StanceDetector:
         self._last_valid_t = -math.inf
         self._seen_flight = False
         self._open_started_after_flight = False
+        self._gap_end_t = -math.inf  # first sample after the last gap: no stance window may reach before it
         self._ap_axis: FloatArray | None = None
         self.status = DetectorStatus()
 
@@ -512,9 +513,13 @@ class StanceDetector:
         if dt == dt:
             if dt > self._gap_s:
                 self.counters.gaps += 1
-                if self._in_contact:
+                if self._in_contact or self._fall_t == self._fall_t:
+                    # the open stance, or one waiting for its toe-off search, lost samples
                     self.counters.stances_aborted_gap += 1
                 self._in_contact = False
+                self._fall_t = math.nan
+                self._seen_flight = False  # the stream may resume inside a contact
+                self._gap_end_t = s.t
                 self._open_gap = True
                 self._last_td = math.nan  # no step time across a gap
                 self._zi = []
@@ -612,6 +617,10 @@ class StanceDetector:
         if not self._open_started_after_flight:
             # the stream began inside this stance: its touch-down was not seen
             self.counters.stances_rejected_partial += 1
+            return []
+        if rise_t - st.td_search_s - st.pad_s < self._gap_end_t:
+            # its touch-down search would reach into the gap: a touch-down there cannot be timed
+            self.counters.stances_aborted_gap += 1
             return []
         base, peak = self._levels()
         if peak - base < st.min_range_g * G:
