@@ -12,7 +12,7 @@ export ROS_DOMAIN_ID ?= 57
 export PYTHONDONTWRITEBYTECODE := 1
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test validate bench clean
+.PHONY: venv demo test validate bench soak clean
 
 $(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.xml
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,11 @@ bench: venv
 	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
 	$(PY) benchmarks/bench_live.py
 	$(PY) benchmarks/bench_reprocess.py
+
+# not in CI: 20 000 property-based streams, then two hours of 500 Hz running through both nodes at 5x
+soak: venv
+	RUNNING_LOAD_PROPERTY_EXAMPLES=20000 $(PY) -m pytest -q -p no:cacheprovider test/test_properties.py
+	$(PY) benchmarks/soak.py --hours 2 --rate 5
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

@@ -88,6 +88,12 @@ class Harness:
             time.sleep(0.05)
         return False
 
+    def wait_for_graph_of(self, topic: str) -> None:
+        assert self.wait_for(
+            lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers(topic) >= 1
+        ), f"no node publishing {topic} came up"
+        time.sleep(0.5)
+
     def wait_for_graph(self) -> None:
         assert self.wait_for(
             lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers("step") >= 1

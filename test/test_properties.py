@@ -1,8 +1,13 @@
-"""Property-based streams (hypothesis): hostile input never breaks the core's invariants."""
+"""Property-based streams (hypothesis): hostile input never breaks the core's invariants.
+
+``make test`` (and so CI) runs 2000 examples (about 5 minutes here); ``make soak`` 20000. Set
+``RUNNING_LOAD_PROPERTY_EXAMPLES`` for a quick look.
+"""
 
 from __future__ import annotations
 
 import math
+import os
 
 import numpy as np
 from hypothesis import HealthCheck, given, settings
@@ -14,8 +19,9 @@ from running_load.pipeline import StepPipeline
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.synthetic import rotation_matrix, running_stream
 
-BASE = running_stream(duration_s=6.0, seed=21)
-MODEL = make_model("msd")
+BASE = running_stream(duration_s=3.5, seed=21)
+MODELS = {"msd": make_model("msd"), "direct_balanced": make_model("direct_balanced"), "spring_mass": make_model("spring_mass")}
+EXAMPLES = int(os.environ.get("RUNNING_LOAD_PROPERTY_EXAMPLES", "2000"))
 
 
 @st.composite
@@ -36,7 +42,7 @@ def hostile_streams(draw):
         perm = rng.permutation(draw(st.integers(2, 10)))
         t[k : k + len(perm)] = t[k : k + len(perm)][perm]
     if draw(st.booleans()):  # a gap
-        k = draw(st.integers(100, len(t) - 300))
+        k = draw(st.integers(100, len(t) - 260))
         keep = np.ones(len(t), bool)
         keep[k : k + draw(st.integers(5, 250))] = False
         t, acc = t[keep], acc[keep]
@@ -46,25 +52,26 @@ def hostile_streams(draw):
         with np.errstate(invalid="ignore"):
             acc = acc @ rotation_matrix(draw(st.sampled_from("xyz")), draw(st.floats(-180, 180))).T
     if draw(st.booleans()):  # a backwards jump (looped replay)
-        k = draw(st.integers(1000, len(t) - 100))
+        k = draw(st.integers(600, len(t) - 100))
         t = np.concatenate([t[:k], t[k:] - 2.0])
     chunk = draw(st.sampled_from([1, 3, 50, 499, 10000]))
-    return t, acc, chunk
+    model = draw(st.sampled_from(["msd", "msd", "direct_balanced", "spring_mass"]))
+    return t, acc, chunk, model
 
 
-def _run(t, acc, chunk):
-    pipe = StepPipeline(StanceDetector(DetectorSettings()), MODEL, 70.0)
+def _run(t, acc, chunk, model="msd"):
+    pipe = StepPipeline(StanceDetector(DetectorSettings()), MODELS[model], 70.0)
     out = []
     for k in range(0, len(t), chunk):
         out += pipe.push_many(t[k : k + chunk], acc[k : k + chunk])
     return out + pipe.flush(), pipe.detector
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 @given(hostile_streams())
 def test_hostile_streams_keep_the_invariants(stream) -> None:
-    t, acc, chunk = stream
-    steps, det = _run(t, acc, chunk)  # no exception escapes
+    t, acc, chunk, model = stream
+    steps, det = _run(t, acc, chunk, model)  # no exception escapes
     c = det.counters
     assert c.samples_received == len(t)
     last_td = -math.inf
@@ -81,6 +88,10 @@ def test_hostile_streams_keep_the_invariants(stream) -> None:
         for name, value in s.features.as_dict().items():
             assert not math.isinf(value), name
         assert 0.0 <= s.features.active_peak_bw <= 8.0 and 0.0 <= s.features.impact_peak_bw <= 8.0
-    # the result does not depend on how the stream is chunked
-    ref, _ = _run(t, acc, 10000)
-    assert [s.stance.touchdown_s for s in steps] == [s.stance.touchdown_s for s in ref]
+    # the result does not depend on how the stream is chunked: one sample at a time (live) or
+    # the whole recording at once (offline) give the same stances
+    ref = StanceDetector(DetectorSettings())
+    ref_stances = ref.push_many(t, acc) + ref.flush()
+    # (the pipeline's stances went through the stance message's integer nanoseconds)
+    assert [round(s.stance.touchdown_s * 1e9) for s in steps] == [round(d.stance.touchdown_s * 1e9) for d in ref_stances]
+    assert ref.counters.as_dict() == det.counters.as_dict()

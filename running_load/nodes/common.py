@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import sys
 import threading
 from typing import Any, Callable
 
@@ -10,6 +11,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 import rclpy
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -39,7 +41,10 @@ def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
         if isinstance(spec.default, tuple) and not spec.default:
             # an empty default has no ROS type: declare the type (unset until a file sets it)
             node.declare_parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, descriptor(spec))
-            values[spec.name] = spec.check(node.get_parameter(spec.name).value)
+            try:
+                values[spec.name] = spec.check(node.get_parameter(spec.name).value)
+            except ParameterUninitializedException:
+                values[spec.name] = spec.default
             continue
         default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
         node.declare_parameter(spec.name, default, descriptor(spec))
@@ -144,7 +149,13 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
     rclpy.init(args=args)
     node = None
     try:
-        node = make_node()
+        try:
+            node = make_node()
+        except SettingsError as exc:
+            # a bad parameter file or -p value: one clear line and exit code 2, not a traceback
+            print(f"error: invalid parameters: {exc}", file=sys.stderr)
+            rclpy.try_shutdown()
+            sys.exit(2)
         io_node = getattr(node, "io_node", None)
         if io_node is not None:
             spin_pair(node, io_node)

@@ -73,7 +73,7 @@ class LoadEstimatorNode(Node):
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self.counts = {"stances": 0, "steps": 0, "fit_failures": 0, "bad_messages": 0, "time_resets": 0}
         self._fit_ms: deque[float] = deque(maxlen=200)
-        self._latency_ms: deque[float] = deque(maxlen=200)
+        self._latency_ms: deque[float] = deque(maxlen=2000)  # stance received -> outputs published
         self._last_error = ""
         self._last_td_ns: int | None = None
         self._steps_window = 0
@@ -164,6 +164,7 @@ class LoadEstimatorNode(Node):
             "fit_time_ms_max": float(np.max(fit)),
             "processing_latency_ms_median": float(np.median(lat)),
             "processing_latency_ms_max": float(np.max(lat)),
+            "callback_ms_p99": float(np.percentile(lat, 99)),
             "body_mass_kg": self.body_mass_kg if self.body_mass_kg is not None else math.nan,
         }
         self._steps_window = 0

@@ -7,9 +7,13 @@ Publishes ``stance`` (trajectory_msgs/JointTrajectory, see :mod:`running_load.en
 
 from __future__ import annotations
 
+import math
 import threading
 import time
+from collections import deque
 from typing import Any
+
+import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -62,6 +66,7 @@ class StanceDetectorNode(Node):
             f"{self.get_name()}_io", context=self.context, start_parameter_services=False, enable_rosout=False
         )
         self.lock = threading.Lock()
+        self._callback_ms: deque[float] = deque(maxlen=2000)  # per wake-up (one drained batch)
         self._batch_period_s = float(self._params["batch_period_s"])
         self.sub = self.io_node.create_subscription(
             Imu,
@@ -99,9 +104,11 @@ class StanceDetectorNode(Node):
         )
 
     def _on_imu_batch(self, msg: Imu) -> None:
+        start = time.perf_counter()
         with self.lock:
             self._on_imu(msg)
             drain(self.sub, Imu, self._on_imu)
+            self._callback_ms.append((time.perf_counter() - start) * 1e3)
         # let the next samples queue up: one wake-up then serves several (this thread only
         # serves the IMU subscription; parameters and diagnostics run in the other)
         if self._batch_period_s > 0:
@@ -172,8 +179,11 @@ class StanceDetectorNode(Node):
             level, message = DiagnosticStatus.WARN, "no IMU data"
         elif st.units_converted:
             level, message = DiagnosticStatus.WARN, message + "; input in g converted to m/s^2 (REP-145 wants m/s^2)"
+        cb = np.array(self._callback_ms) if self._callback_ms else np.array([math.nan])
         values: dict[str, Any] = {
             "input_rate_hz": rate,
+            "callback_ms_p99": float(np.percentile(cb, 99)),
+            "callback_ms_max": float(np.max(cb)),
             "nominal_rate_hz": st.rate_hz,
             "steps_per_minute": 60.0 * steps / wall,
             "stances_published": self._published,

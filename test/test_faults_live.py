@@ -1,0 +1,220 @@
+"""The fault catalogue, live side (docs/reliability.md): the nodes as processes over loopback DDS."""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
+from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import serialize_message  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
+from test_nodes import Harness, _start, _start_pair, _stop, harness  # noqa: E402,F401
+
+from running_load.config import DETECTOR_PARAMS, ESTIMATOR_PARAMS, detector_settings  # noqa: E402
+from running_load.nodes.common import ns_to_stamp  # noqa: E402
+from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS  # noqa: E402
+from running_load.segmentation import StanceDetector  # noqa: E402
+from running_load.synthetic import running_stream  # noqa: E402
+
+
+def _stream(duration_s: float = 10.0, seed: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    s = running_stream(duration_s=duration_s, start_s=1_700_000_000.0, seed=seed)
+    return np.round(s.t_s * 1e9).astype(np.int64), s.accel_mps2
+
+
+def _raw(t_ns: np.ndarray, acc: np.ndarray, cov0: float = 0.0, frame: str = "imu_link") -> list[bytes]:
+    out = []
+    for k in range(len(t_ns)):
+        m = Imu()
+        m.header.stamp = ns_to_stamp(int(t_ns[k]))
+        m.header.frame_id = frame
+        m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in acc[k])
+        m.linear_acceleration_covariance[0] = cov0
+        out.append(serialize_message(m))
+    return out
+
+
+def _offline_touchdowns(t_ns: np.ndarray, acc: np.ndarray) -> list[int]:
+    det = StanceDetector(detector_settings({}))
+    return [int(round(d.stance.touchdown_s * 1e9)) for d in det.push_many(t_ns * 1e-9, acc)]
+
+
+def _stance_stamps(msgs: list[JointTrajectory]) -> list[int]:
+    return [m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec for m in msgs]
+
+
+def _publish_paced(pub, raws: list[bytes], rate_hz: float) -> None:
+    start = time.monotonic()
+    for k, r in enumerate(raws):
+        pub.publish(r)
+        delay = start + (k + 1) / rate_hz - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+
+
+def _diag_values(diags: list[DiagnosticArray], prefix: str) -> dict[str, str]:
+    mine = [d.status[0] for d in diags if d.status and d.status[0].name.startswith(prefix)]
+    return {kv.key: kv.value for kv in mine[-1].values} if mine else {}
+
+
+def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path: Path) -> None:
+    """One detector, one stream that does everything wrong in turn; the clean parts' steps all arrive."""
+    stances: list[JointTrajectory] = []
+    diags: list[DiagnosticArray] = []
+    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
+    burst_pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=30000, reliability=ReliabilityPolicy.RELIABLE))
+    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=30000", log=tmp_path / "det.log")
+    t_ns, acc = _stream(30.0)
+    n = len(t_ns)
+    a, b, c = 1500, 3000, 8000
+    try:
+        assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1, 20)
+        time.sleep(0.5)
+        _publish_paced(burst_pub, _raw(t_ns[:a], acc[:a], cov0=-1.0), 5000.0)  # REP-145: not reported
+        _publish_paced(burst_pub, _raw(np.zeros(b - a, dtype=np.int64), acc[a:b]), 5000.0)  # zero stamps
+        # 10 MB frame_id in one message, then 10 000 messages as one burst
+        _publish_paced(burst_pub, _raw(t_ns[b : b + 1], acc[b : b + 1], frame="f" * 10_000_000), 100.0)
+        raws = _raw(t_ns[b + 1 : c + 2000], acc[b + 1 : c + 2000])
+        start = time.monotonic()
+        for r in raws[:10000]:
+            burst_pub.publish(r)
+        burst_s = time.monotonic() - start
+        _publish_paced(burst_pub, raws[10000:], 2000.0)
+        # then a backwards jump: the same stream again (looped replay)
+        _publish_paced(burst_pub, _raw(t_ns[b : c + 2000], acc[b : c + 2000]), 2000.0)
+        expected = _offline_touchdowns(t_ns[b : c + 2000], acc[b : c + 2000])
+        assert harness.wait_for(lambda: len(stances) >= 2 * len(expected), 60)
+        time.sleep(1.5)
+    finally:
+        codes = _stop([proc])
+        harness.node.destroy_publisher(burst_pub)
+    assert codes == [0], (tmp_path / "det.log").read_text()[-3000:]
+    got = _stance_stamps(stances)
+    first, second = got[: len(expected)], got[len(expected) :]
+    assert first == expected and len(expected) >= 30  # burst: no step lost, the same stamps
+    assert second == expected  # looped: reset, then the same steps again
+    assert burst_s < 2.0, burst_s
+    assert all(len(m.header.frame_id) <= 256 for m in stances)
+    values = _diag_values(diags, "stance_detector")
+    assert values["rejected_covariance_not_reported"] == str(a) and values["rejected_zero_stamp"] == str(b - a)
+    assert int(values["time_resets"]) == 1
+    assert "callback_ms_p99" in values
+
+
+def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harness, tmp_path: Path) -> None:
+    stances: list[JointTrajectory] = []
+    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    s = running_stream(duration_s=16.0, start_s=1_700_000_000.0, seed=9)
+    t_ns, acc = np.round(s.t_s * 1e9).astype(np.int64), s.accel_mps2
+    k = int(np.searchsorted(s.touchdowns_s, s.t_s[len(s.t_s) // 2]))
+    half = int(np.searchsorted(s.t_s, 0.5 * (s.touchdowns_s[k] + s.toeoffs_s[k])))  # mid-stance: must not be reported
+    args = ["-p", "qos_reliability:=reliable"]
+    proc = _start("running_load.nodes.stance_detector", *args, log=tmp_path / "det1.log")
+    try:
+        harness.wait_for_graph_of("stance")
+        harness.publish(t_ns[:half], acc[:half])
+        assert harness.wait_for(lambda: len(stances) >= 8, 20)
+    finally:
+        _stop([proc])
+    n_first = len(stances)
+    proc = _start("running_load.nodes.stance_detector", *args, log=tmp_path / "det2.log")
+    try:
+        harness.wait_for_graph_of("stance")
+        harness.publish(t_ns[half:], acc[half:])
+        expected = _offline_touchdowns(t_ns[half:], acc[half:])
+        assert harness.wait_for(lambda: len(stances) >= n_first + len(expected), 30)
+        time.sleep(0.5)
+    finally:
+        _stop([proc])
+    assert _stance_stamps(stances[n_first:]) == expected and len(expected) >= 8
+    assert _stance_stamps(stances[n_first:])[0] > int(round(s.toeoffs_s[k] * 1e9))  # the cut stance is gone
+
+
+def _bad_values(spec) -> list:
+    d = spec.default
+    if isinstance(d, bool):
+        return ["yes", 1.5]
+    if isinstance(d, (int, float)) and not isinstance(d, bool):
+        vals = [float("nan"), "text"] if isinstance(d, float) else [1.5, "text"]
+        if spec.low is not None:
+            vals.append(type(d)(spec.low - (1 if isinstance(d, int) else abs(spec.low) * 0.5 + 1.0)))
+        if spec.high is not None:
+            vals.append(type(d)(spec.high * 2 + 1))
+        return vals
+    if isinstance(d, tuple):
+        return [[float("nan")] * max(1, len(d)), "text"]
+    if spec.choices:
+        return ["not-a-choice", 3]
+    return [3]  # free strings: only a wrong type is wrong
+
+
+def _param_msg(name: str, value) -> ParameterMsg:
+    if isinstance(value, bool):
+        v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
+    elif isinstance(value, float):
+        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
+    elif isinstance(value, int):
+        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
+    elif isinstance(value, list):
+        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=value)
+    else:
+        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(value))
+    return ParameterMsg(name=name, value=v)
+
+
+def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing(harness: Harness, tmp_path: Path) -> None:
+    procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
+    tried = 0
+    try:
+        harness.wait_for_graph()
+        for node, specs in (
+            ("stance_detector", DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS),
+            ("load_estimator", ESTIMATOR_PARAMS + NODE_PARAMS),
+        ):
+            names = [s.name for s in specs]
+            before = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
+            for spec in specs:
+                for bad in _bad_values(spec):
+                    res = harness.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=[_param_msg(spec.name, bad)]))
+                    assert not res.results[0].successful, (node, spec.name, bad)
+                    assert res.results[0].reason, (node, spec.name)
+                    tried += 1
+            # an inconsistent pair, each value valid alone
+            pair = ("min_contact_s", "max_contact_s") if node == "stance_detector" else ("lam_min", "lam_max")
+            res = harness.call(SetParameters, f"/{node}/set_parameters",
+                               SetParameters.Request(parameters=[_param_msg(pair[0], 0.9 if node == "stance_detector" else 30.0)]))
+            assert not res.results[0].successful and pair[0] in res.results[0].reason
+            after = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
+            assert [str(v) for v in after] == [str(v) for v in before], node
+        # and the nodes still work: steps flow
+        t_ns, acc = _stream(6.0)
+        harness.publish(t_ns, acc)
+        assert harness.wait_for(lambda: len(harness.steps) >= 8, 30)
+    finally:
+        codes = _stop(procs)
+    assert codes == [0, 0]
+    assert tried >= 150
+    assert not any(math.isinf(v) for m in harness.steps for v in m.position)  # NaN marks 'not available'; never Inf
+
+
+def test_a_node_started_with_invalid_parameters_says_why_and_exits_2(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    res = subprocess.run(
+        [sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "model:=linear_transfer"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert res.returncode == 2 and "needs lt_coefficients" in res.stderr and "Traceback" not in res.stderr
