@@ -112,7 +112,11 @@ class CalibrationResult:
 
 def summarise(stances: Sequence[ReferenceStance], values: dict[str, Any]) -> dict[str, float]:
     """Score the model of ``values`` on stances: the issue's figures (RMSE and bias in BW, MAPE in %)."""
-    row = score_model("x", load_model(values), stances).row()
+    return _figures(score_model("x", load_model(values), stances))
+
+
+def _figures(score: ModelScore) -> dict[str, float]:
+    row = score.row()
     return {
         "n": float(row["n"]),
         "failed": float(row["failed"]),
@@ -291,16 +295,16 @@ def calibrate(
     if settings.cv_folds >= 2:
         masks = _folds(groups, settings.cv_folds)
         pooled: dict[str, list[ReferenceStance]] = {}
-        held: dict[str, list[dict[str, Any]]] = {m: [] for m in models}
+        held: dict[str, list[tuple[dict[str, Any], list[ReferenceStance]]]] = {m: [] for m in models}
         for k, mask in enumerate(masks):
             train = [s for s, keep in zip(stances, mask) if not keep]
             test = [s for s, keep in zip(stances, mask) if keep]
             for m in models:
                 log(f"cross-validation fold {k + 1}/{len(masks)}: {m}, {len(train)} stances in, {len(test)} out")
-                held[m].append((_CALIBRATORS[m](train, base, settings), test))  # type: ignore[arg-type]
+                held[m].append((_CALIBRATORS[m](train, base, settings), test))
             pooled.setdefault("test", []).extend(test)
         for m in models:
-            result.cv[m] = _pooled_summary(held[m])  # type: ignore[arg-type]
+            result.cv[m] = _pooled_summary(held[m])
         result.cv["uncalibrated msd"] = summarise(pooled["test"], uncal)
         score = {m: result.cv[m]["rmse_bw_median"] for m in models}
     else:
@@ -328,17 +332,7 @@ def merge_scores(scores: Sequence[ModelScore]) -> ModelScore:
 
 def _pooled_summary(folds: list[tuple[dict[str, Any], list[ReferenceStance]]]) -> dict[str, float]:
     """Figures over every held-out stance, each scored by the calibration that did not see it."""
-    scores = [score_model("cv", load_model(values), test) for values, test in folds]
-    row = merge_scores(scores).row()
-    return {
-        "n": float(row["n"]),
-        "failed": float(row["failed"]),
-        "rmse_bw_median": row["rmse_median"],
-        "rmse_bw_mean": row["rmse_mean"],
-        "active_peak_mape": row["active_mape"],
-        "impulse_mape": row["impulse_mape"],
-        "impact_peak_bias_bw": row["impact_bias"],
-    }
+    return _figures(merge_scores([score_model("cv", load_model(values), test) for values, test in folds]))
 
 
 def stances_from_bag(

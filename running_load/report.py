@@ -279,6 +279,10 @@ def _summary_md(result, ok, path: Path, mass, model_name: str, source: str, metr
     failed = sum(1 for s in result.steps if s.estimate is None)
     lines += ["", "## Data quality", "", f"- IMU messages: {c.get('imu_messages', 0)} on `{result.imu_topic}`; fits failed: {failed}.",
               f"- Dropped or rejected: {dropped or 'nothing'}."]
+    if c.get("salvaged_truncated_bag"):
+        lines.append("- The bag was truncated (no MCAP footer: the recorder stopped abruptly); its complete chunks were salvaged.")
+    if c.get("read_errors"):
+        lines.append("- The bag is damaged past some record: what came before it was processed, the rest could not be read.")
     if metrics:
         lines += ["", "## Against the reference force", "",
                   f"- {metrics['n_detected_stances']} stances detected, {metrics['n_reference_stances']} in the reference (F1 {metrics['stance_f1']:.3f}).",

@@ -88,18 +88,23 @@ def running_stream(
         to = td + contact_s
         tds.append(td)
         tos.append(to)
-        inside = (t >= td) & (t <= to)
-        tau = np.clip((t[inside] - td) / contact_s, 0.0, 1.0)
+        i0, i1 = np.searchsorted(t, td), np.searchsorted(t, to, side="right")  # samples within [td, to]
+        tc = t[i0:i1] - td
+        tau = np.clip(tc / contact_s, 0.0, 1.0)
         hump = peak_bw * np.sin(np.pi * tau) ** 1.5
-        impact = 0.9 * peak_bw * np.sin(np.pi * np.clip((t[inside] - td) / 0.05, 0, 1)) * (t[inside] - td < 0.05)
-        vert[inside] = G * np.maximum(hump, impact)
+        impact = 0.9 * peak_bw * np.sin(np.pi * np.clip(tc / 0.05, 0, 1)) * (tc < 0.05)
+        vert[i0:i1] = G * np.maximum(hump, impact)
         td += step_s + rng.normal(0, jitter_s)
+    # AP bumps over +-0.4 s around each contact only (beyond, exp(-0.5 (0.4/0.03)^2) < 1e-38): linear
+    # in the stream length, so that hours of running are cheap to generate
     for td, to in zip(tds, tos):
-        ap += G * (
-            0.35 * _bump(t, td, 0.012)
-            - 1.0 * _bump(t, td + 0.04, 0.014)
-            + 0.45 * _bump(t, td + 0.6 * (to - td), 0.03)
-            - 0.5 * _bump(t, to, 0.012)
+        j0, j1 = np.searchsorted(t, td - 0.4), np.searchsorted(t, to + 0.4)
+        w = t[j0:j1]
+        ap[j0:j1] += G * (
+            0.35 * _bump(w, td, 0.012)
+            - 1.0 * _bump(w, td + 0.04, 0.014)
+            + 0.45 * _bump(w, td + 0.6 * (to - td), 0.03)
+            - 0.5 * _bump(w, to, 0.012)
         )
     ml = 0.15 * G * np.sin(np.pi * (t - start_s) / step_s)
     world = np.stack([ap, ml, vert], axis=1)

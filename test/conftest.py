@@ -37,3 +37,18 @@ def shared_trials(shared_alcantara2022: Path):
     from running_load.io.alcantara import load_trials
 
     return load_trials(shared_alcantara2022)
+
+
+@pytest.fixture
+def harness():
+    """A test node over loopback DDS (see ``live_harness``), with rclpy initialised around it."""
+    rclpy = pytest.importorskip("rclpy")
+    from live_harness import Harness
+
+    rclpy.init()
+    h = Harness()
+    try:
+        yield h
+    finally:
+        h.close()
+        rclpy.try_shutdown()

@@ -9,7 +9,12 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.stance import StanceFlag
-from running_load.synthetic import rotation_matrix, running_stream, standing_stream, walking_stream
+from running_load.synthetic import (
+    rotation_matrix,
+    running_stream,
+    standing_stream,
+    walking_stream,
+)
 
 
 def _run(t, acc, settings=None, chunk=None):

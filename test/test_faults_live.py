@@ -12,14 +12,12 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
-from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
+from live_harness import Harness, _start, _start_pair, _stop, parameter_msg  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-from test_nodes import Harness, _start, _start_pair, _stop, harness  # noqa: E402,F401
 
 from running_load.config import DETECTOR_PARAMS, ESTIMATOR_PARAMS, detector_settings  # noqa: E402
 from running_load.nodes.common import ns_to_stamp  # noqa: E402
@@ -77,7 +75,6 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
     burst_pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=30000, reliability=ReliabilityPolicy.RELIABLE))
     proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=30000", log=tmp_path / "det.log")
     t_ns, acc = _stream(30.0)
-    n = len(t_ns)
     a, b, c = 1500, 3000, 8000
     try:
         assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1, 20)
@@ -86,7 +83,13 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
         _publish_paced(burst_pub, _raw(np.zeros(b - a, dtype=np.int64), acc[a:b]), 5000.0)  # zero stamps
         # 10 MB frame_id in one message, then 10 000 messages as one burst
         _publish_paced(burst_pub, _raw(t_ns[b : b + 1], acc[b : b + 1], frame="f" * 10_000_000), 100.0)
-        raws = _raw(t_ns[b + 1 : c + 2000], acc[b + 1 : c + 2000])
+        # the burst also carries duplicated stamps, a local reordering and a 200 ms gap
+        idx = np.arange(b + 1, c + 2000)
+        idx = np.insert(idx, [500, 2500, 4500], idx[[500, 2500, 4500]])  # duplicates
+        idx[3000:3003] = idx[3000:3003][::-1]  # out of order by 2 samples (within reorder_window_s)
+        idx = np.delete(idx, np.arange(6000, 6100))  # a 200 ms gap
+        sent = np.concatenate([[b], idx])
+        raws = _raw(t_ns[idx], acc[idx])
         start = time.monotonic()
         for r in raws[:10000]:
             burst_pub.publish(r)
@@ -94,22 +97,25 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
         _publish_paced(burst_pub, raws[10000:], 2000.0)
         # then a backwards jump: the same stream again (looped replay)
         _publish_paced(burst_pub, _raw(t_ns[b : c + 2000], acc[b : c + 2000]), 2000.0)
+        expected_first = _offline_touchdowns(t_ns[sent], acc[sent])
         expected = _offline_touchdowns(t_ns[b : c + 2000], acc[b : c + 2000])
-        assert harness.wait_for(lambda: len(stances) >= 2 * len(expected), 60)
+        assert harness.wait_for(lambda: len(stances) >= len(expected_first) + len(expected), 60)
         time.sleep(1.5)
     finally:
         codes = _stop([proc])
         harness.node.destroy_publisher(burst_pub)
     assert codes == [0], (tmp_path / "det.log").read_text()[-3000:]
     got = _stance_stamps(stances)
-    first, second = got[: len(expected)], got[len(expected) :]
-    assert first == expected and len(expected) >= 30  # burst: no step lost, the same stamps
-    assert second == expected  # looped: reset, then the same steps again
+    first, second = got[: len(expected_first)], got[len(expected_first) :]
+    assert first == expected_first and len(expected_first) >= 30  # burst: no step lost, the same stamps
+    assert len(expected_first) == len(expected) - 1  # the gap cost exactly its stance
+    assert second == expected  # looped: reset, then the clean stream's steps
     assert burst_s < 2.0, burst_s
     assert all(len(m.header.frame_id) <= 256 for m in stances)
     values = _diag_values(diags, "stance_detector")
     assert values["rejected_covariance_not_reported"] == str(a) and values["rejected_zero_stamp"] == str(b - a)
-    assert int(values["time_resets"]) == 1
+    assert int(values["time_resets"]) == 1 and int(values["gaps"]) == 1
+    assert int(values["dropped_duplicate"]) == 3 and int(values["dropped_out_of_order"]) == 0  # reordered, kept
     assert "callback_ms_p99" in values
 
 
@@ -160,20 +166,6 @@ def _bad_values(spec) -> list:
     return [3]  # free strings: only a wrong type is wrong
 
 
-def _param_msg(name: str, value) -> ParameterMsg:
-    if isinstance(value, bool):
-        v = ParameterValue(type=ParameterType.PARAMETER_BOOL, bool_value=value)
-    elif isinstance(value, float):
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-    elif isinstance(value, int):
-        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=value)
-    elif isinstance(value, list):
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE_ARRAY, double_array_value=value)
-    else:
-        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=str(value))
-    return ParameterMsg(name=name, value=v)
-
-
 def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing(harness: Harness, tmp_path: Path) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     tried = 0
@@ -187,14 +179,14 @@ def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing
             before = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
             for spec in specs:
                 for bad in _bad_values(spec):
-                    res = harness.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=[_param_msg(spec.name, bad)]))
+                    res = harness.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=[parameter_msg(spec.name, bad)]))
                     assert not res.results[0].successful, (node, spec.name, bad)
                     assert res.results[0].reason, (node, spec.name)
                     tried += 1
             # an inconsistent pair, each value valid alone
             pair = ("min_contact_s", "max_contact_s") if node == "stance_detector" else ("lam_min", "lam_max")
             res = harness.call(SetParameters, f"/{node}/set_parameters",
-                               SetParameters.Request(parameters=[_param_msg(pair[0], 0.9 if node == "stance_detector" else 30.0)]))
+                               SetParameters.Request(parameters=[parameter_msg(pair[0], 0.9 if node == "stance_detector" else 30.0)]))
             assert not res.results[0].successful and pair[0] in res.results[0].reason
             after = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
             assert [str(v) for v in after] == [str(v) for v in before], node

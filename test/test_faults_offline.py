@@ -6,7 +6,6 @@ the clean part of the data holds.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import random
 import shutil
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import tree_digest
 
 from running_load.cli import reprocess_bag
 from running_load.config import detector_settings, load_model
@@ -36,15 +36,6 @@ from running_load.stance import StanceFlag
 from running_load.synthetic import running_stream
 
 START = 1_700_000_000.0
-
-
-def _sha(folder: Path) -> str:
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        if p.is_file():
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
 
 
 def _touchdowns(t: np.ndarray, acc: np.ndarray, settings: DetectorSettings | None = None) -> list[float]:
@@ -183,7 +174,7 @@ def test_truncated_at_20_points(storage: str, small_bags: dict[str, Path], tmp_p
         bad = tmp_path / f"t{k}"
         shutil.copytree(src, bad)
         _data_file(bad).write_bytes(full[: int(len(full) * frac)])
-        before = _sha(bad)
+        before = tree_digest(bad)
         for keep in (False, True):
             out = tmp_path / f"o{k}{int(keep)}"
             rc, err = _run_cli([str(bad), "-o", str(out), "--no-plots", *(["--keep-going"] if keep else [])], capsys)
@@ -193,7 +184,7 @@ def test_truncated_at_20_points(storage: str, small_bags: dict[str, Path], tmp_p
             else:
                 assert keep and _assert_complete_or_absent(out)
             outcomes.append(rc)
-        assert _sha(bad) == before
+        assert tree_digest(bad) == before
     assert not list(tmp_path.glob(".*partial*"))
     assert outcomes.count(3) >= 20  # without --keep-going every truncation is refused
 
@@ -242,7 +233,7 @@ def test_byte_flips_never_crash_nor_damage(storage: str, small_bags: dict[str, P
         for _ in range(rng.randint(1, 16)):
             data[rng.randrange(len(data))] ^= 1 << rng.randrange(8)
         _data_file(bad).write_bytes(bytes(data))
-        before = _sha(bad)
+        before = tree_digest(bad)
         out = tmp_path / f"o{seed}"
         rc, err = _run_cli([str(bad), "-o", str(out), "--no-plots", *(["--keep-going"] if seed % 2 else [])], capsys)
         assert rc in (0, 3), err
@@ -250,7 +241,7 @@ def test_byte_flips_never_crash_nor_damage(storage: str, small_bags: dict[str, P
             assert err.startswith("error:") and len(err.splitlines()) == 1 and not out.exists()
         else:
             assert _assert_complete_or_absent(out)
-        assert _sha(bad) == before
+        assert tree_digest(bad) == before
         codes.append(rc)
         shutil.rmtree(bad)
     assert not list(tmp_path.glob(".*partial*"))
@@ -262,6 +253,8 @@ def test_missing_metadata_and_unknown_type(small_bags: dict[str, Path], tmp_path
     (bad / "metadata.yaml").unlink()
     rc, err = _run_cli([str(bad), "-o", str(tmp_path / "o"), "--no-plots"], capsys)
     assert rc == 3 and "metadata" in err and len(err.splitlines()) == 1
+    rc, err = _run_cli([str(bad), "-o", str(tmp_path / "o1"), "--no-plots", "--keep-going"], capsys)
+    assert rc == 0 and "salvaged" in (tmp_path / "o1" / "report" / "summary.md").read_text() + err, err
     # a vendor type the typestore does not know, described by the bag itself, is listed, not fatal
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
@@ -285,7 +278,7 @@ def _long_bag(path: Path) -> Path:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -> None:
     bag = _long_bag(tmp_path / "long")
-    before = _sha(bag)
+    before = tree_digest(bag)
     rng = random.Random(int(sig))
     results = []
     for k in range(4):
@@ -299,7 +292,7 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
         results.append((rc, complete))
         if sig == signal.SIGTERM and rc != 0:
             assert rc == 128 + signal.SIGTERM and not list(tmp_path.glob(f".{out.name}.partial*"))  # cleaned up
-    assert _sha(bag) == before
+    assert tree_digest(bag) == before
     # a later run removes what a SIGKILL left and completes
     final = tmp_path / "out0"
     shutil.rmtree(final, ignore_errors=True)

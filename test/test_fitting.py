@@ -14,7 +14,13 @@ from running_load.errors import (
     StanceTooShortError,
     TooFewSamplesError,
 )
-from running_load.model import MsdFitter, MsdParameters, ParameterPrior, make_model, simulate
+from running_load.model import (
+    MsdFitter,
+    MsdParameters,
+    ParameterPrior,
+    make_model,
+    simulate,
+)
 from running_load.model.msd import equilibrium_state
 from running_load.stance import PreparedStance, Stance
 

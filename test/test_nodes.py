@@ -7,13 +7,9 @@ them; the test process publishes the IMU stream and listens to the outputs.
 from __future__ import annotations
 
 import math
-import os
-import signal
 import subprocess
 import sys
-import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -21,135 +17,27 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from geometry_msgs.msg import WrenchStamped  # noqa: E402
-from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
-from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
+from live_harness import (  # noqa: E402
+    Harness,
+    _start_pair,
+    _stop,
+    parameter_msg,
+    replay_with_sim_time,
+)
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from sensor_msgs.msg import Imu, JointState  # noqa: E402
+from sensor_msgs.msg import Imu  # noqa: E402
 
 from running_load.config import detector_settings, load_model  # noqa: E402
-from running_load.nodes.common import ns_to_stamp  # noqa: E402
 from running_load.pipeline import StepPipeline  # noqa: E402
 from running_load.segmentation import StanceDetector  # noqa: E402
 from running_load.synthetic import running_stream  # noqa: E402
-
-RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def _start(module: str, *ros_args: str, log: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
-    return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=dict(os.environ))
-
-
-def _start_pair(tmp_path: Path, detector_args: list[str], estimator_args: list[str]) -> list[subprocess.Popen]:
-    return [
-        _start("running_load.nodes.stance_detector", *detector_args, log=tmp_path / "det.log"),
-        _start("running_load.nodes.load_estimator", *estimator_args, log=tmp_path / "est.log"),
-    ]
-
-
-def _stop(procs: list[subprocess.Popen]) -> list[int]:
-    for p in procs:
-        if p.poll() is None:
-            p.send_signal(signal.SIGINT)
-    codes = []
-    for p in procs:
-        try:
-            codes.append(p.wait(timeout=15))
-        except subprocess.TimeoutExpired:
-            p.kill()
-            codes.append(p.wait())
-    return codes
-
-
-class Harness:
-    """A test node that publishes Imu and records the nodes' outputs."""
-
-    def __init__(self) -> None:
-        self.node = Node("running_load_test")
-        self.pub = self.node.create_publisher(Imu, "imu", RELIABLE)
-        self.steps: list[JointState] = []
-        self.grf: list[WrenchStamped] = []
-        self.node.create_subscription(JointState, "step", self.steps.append, RELIABLE)
-        self.node.create_subscription(WrenchStamped, "grf", self.grf.append, RELIABLE)
-        self.ex = SingleThreadedExecutor()
-        self.ex.add_node(self.node)
-        self.thread = threading.Thread(target=self.ex.spin, daemon=True)
-        self.thread.start()
-
-    def wait_for(self, predicate, timeout: float = 30.0) -> bool:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            if predicate():
-                return True
-            time.sleep(0.05)
-        return False
-
-    def wait_for_graph_of(self, topic: str) -> None:
-        assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers(topic) >= 1
-        ), f"no node publishing {topic} came up"
-        time.sleep(0.5)
-
-    def wait_for_graph(self) -> None:
-        assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers("step") >= 1
-        ), "nodes did not come up"
-        time.sleep(0.5)
-
-    def publish(self, t_ns: np.ndarray, acc: np.ndarray, rate_factor: float = 2.0, rate_hz: float = 500.0) -> None:
-        start = time.monotonic()
-        for k in range(len(t_ns)):
-            m = Imu()
-            m.header.stamp = ns_to_stamp(int(t_ns[k]))
-            m.header.frame_id = "imu_link"
-            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in acc[k])
-            self.pub.publish(m)
-            delay = start + (k + 1) / (rate_hz * rate_factor) - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-
-    def call(self, srv_type, name: str, request):
-        client = self.node.create_client(srv_type, name)
-        assert client.wait_for_service(timeout_sec=15), f"service {name} not available"
-        future = client.call_async(request)
-        assert self.wait_for(future.done, 15), f"no answer from {name}"
-        return future.result()
-
-    def close(self) -> None:
-        self.ex.shutdown()
-        self.thread.join(timeout=5)
-        self.node.destroy_node()
-
-
-@pytest.fixture
-def harness() -> Iterator[Harness]:
-    rclpy.init()
-    h = Harness()
-    try:
-        yield h
-    finally:
-        h.close()
-        rclpy.try_shutdown()
 
 
 def _stream() -> tuple[np.ndarray, np.ndarray]:
     s = running_stream(duration_s=8.0, start_s=1_700_000_000.0, seed=5)
     t_ns = np.round(s.t_s * 1e9).astype(np.int64)
     return t_ns, s.accel_mps2
-
-
-def _param(name: str, value) -> ParameterMsg:
-    if isinstance(value, float):
-        v = ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=value)
-    elif isinstance(value, str):
-        v = ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value)
-    else:
-        v = ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=int(value))
-    return ParameterMsg(name=name, value=v)
 
 
 def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> None:
@@ -203,15 +91,15 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
         assert got.values[0].string_value == "direct_balanced" and got.values[1].double_value == 60.0
         # invalid changes are rejected with a reason and change nothing
         res = harness.call(
-            SetParameters, "/stance_detector/set_parameters", SetParameters.Request(parameters=[_param("min_contact_s", 0.6)])
+            SetParameters, "/stance_detector/set_parameters", SetParameters.Request(parameters=[parameter_msg("min_contact_s", 0.6)])
         )
         assert not res.results[0].successful and "min_contact_s" in res.results[0].reason
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[_param("body_mass_kg", float("nan"))])
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("body_mass_kg", float("nan"))])
         )
         assert not res.results[0].successful
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[_param("model", "knee")])
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("model", "knee")])
         )
         assert not res.results[0].successful
         got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg", "model"]))
@@ -223,7 +111,7 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
         assert harness.wait_for(lambda: len(harness.steps) >= 5)
         n_before = len(harness.steps)
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[_param("body_mass_kg", 80.0)])
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("body_mass_kg", 80.0)])
         )
         assert res.results[0].successful
         harness.publish(t_ns[half:], acc[half:])
@@ -267,19 +155,7 @@ def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
     write_recording_bag(bag, t_ns[:2500] * 1e-9, acc[:2500])
     diags: list[DiagnosticArray] = []
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
-    sim = ["-p", "use_sim_time:=true"]
-    procs = _start_pair(tmp_path, [*sim, "-p", "qos_reliability:=reliable"], [*sim, "-p", "body_mass_kg:=70.0"])
-    try:
-        harness.wait_for_graph()
-        res = subprocess.run(
-            [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "2", "--clock"],
-            capture_output=True, text=True, timeout=120, env=dict(os.environ),
-        )
-        assert res.returncode == 0, res.stderr
-        assert harness.wait_for(lambda: len(harness.steps) >= 5)
-        time.sleep(1.0)
-    finally:
-        _stop(procs)
+    replay_with_sim_time(harness, tmp_path, bag, ["-p", "body_mass_kg:=70.0"], 5)
     # the same bag through reprocess_bag's pipeline: the same steps (it also completes, at the end of
     # the recording, a stance that the live detector still waits on)
     from running_load.offline import reprocess
@@ -368,19 +244,7 @@ def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp
         "--models", "linear_transfer", "--cv-folds", "0",
     ])
     assert rc == 0
-    sim = ["-p", "use_sim_time:=true"]
-    procs = _start_pair(tmp_path, [*sim, "-p", "qos_reliability:=reliable"], [*sim, "--params-file", str(athlete)])
-    try:
-        harness.wait_for_graph()
-        res = subprocess.run(
-            [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "2", "--clock"],
-            capture_output=True, text=True, timeout=120, env=dict(os.environ),
-        )
-        assert res.returncode == 0, res.stderr
-        assert harness.wait_for(lambda: len(harness.steps) >= 12)
-        time.sleep(1.0)
-    finally:
-        _stop(procs)
+    replay_with_sim_time(harness, tmp_path, bag, ["--params-file", str(athlete)], 12)
     values = read_params_file(athlete)["load_estimator"]
     offline = reprocess(bag, None, detector_settings({}), load_model(values), 76.8).steps
     assert 0 <= len(offline) - len(harness.steps) <= 1 and len(harness.steps) >= 12

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from running_load.config import DETECTOR_PARAMS, ESTIMATOR_PARAMS, detector_settings, load_model, read_params_file, render_params_yaml
+from running_load.config import (
+    DETECTOR_PARAMS,
+    ESTIMATOR_PARAMS,
+    detector_settings,
+    load_model,
+    read_params_file,
+    render_params_yaml,
+)
 from running_load.errors import SettingsError
 
 REPO = Path(__file__).resolve().parents[1]

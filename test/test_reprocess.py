@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import tree_digest
 
 from running_load.cli import import_csv, reprocess_bag
 from running_load.io.bags import bag_topics, write_recording_bag
@@ -22,15 +22,6 @@ METRIC_KEYS = {
 }
 
 
-def _digest(folder: Path) -> str:
-    h = hashlib.sha256()
-    for p in sorted(folder.rglob("*")):
-        if p.is_file():
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
-    return h.hexdigest()
-
-
 @pytest.fixture(scope="module")
 def sample_bag(tmp_path_factory) -> Path:
     bag = tmp_path_factory.mktemp("in") / "session"
@@ -42,11 +33,11 @@ def sample_bag(tmp_path_factory) -> Path:
 def test_reprocess_writes_bag_csv_report_and_metrics(tmp_path: Path, storage: str) -> None:
     bag = tmp_path / "in"
     assert import_csv.main([str(SAMPLE), "-o", str(bag), "--storage", storage]) == 0
-    before = _digest(bag)
+    before = tree_digest(bag)
     out = tmp_path / "out"
     rc = reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "76.8", "--storage", storage])
     assert rc == 0
-    assert _digest(bag) == before  # the input is only read
+    assert tree_digest(bag) == before  # the input is only read
     topics = {t.name: t for t in bag_topics(out / "bag")}
     assert topics["imu"].count == 2480 and topics["imu"].msgtype == "sensor_msgs/msg/Imu"
     assert topics["stance"].msgtype == "trajectory_msgs/msg/JointTrajectory"

@@ -88,6 +88,10 @@ def _contact_mape(stances: Sequence[ReferenceStance]) -> float:
     return mape(est, ref)
 
 
+def _fmt(v: float) -> str:
+    return "n/a" if not np.isfinite(v) else f"{v:.1f}"
+
+
 def render(tables: dict[str, list[dict[str, Any]]], notes: list[str], elapsed_s: float) -> str:
     lines = [
         "## Per-athlete calibration, cross-validated by trial",
@@ -109,7 +113,7 @@ def render(tables: dict[str, list[dict[str, Any]]], notes: list[str], elapsed_s:
         for r in rows:
             lines.append(
                 f"| {r['label']} | {r['n']} | {r['failed']} | {r['rmse_median']:.3f} | {r['rmse_mean']:.3f} "
-                f"| {r['active_mape']:.1f} | {r['impulse_mape']:.1f} | {r['impact_bias']:+.3f} | {r['ct_mape']:.1f} | {r['seconds']:.0f} |"
+                f"| {r['active_mape']:.1f} | {r['impulse_mape']:.1f} | {r['impact_bias']:+.3f} | {_fmt(r['ct_mape'])} | {r['seconds']:.0f} |"
             )
         lines.append("")
     lines += notes
@@ -152,7 +156,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         results = list(pool.map(_run_fold, jobs))
     tables: dict[str, list[dict[str, Any]]] = {}
     notes = ["Calibrated prior centres per fold (lam, w1_sq, w2_sq, zeta; weight):", ""]
-    for name, _source, _folds in plan:
+    for name, source, _folds in plan:
         mine = [r for k, r in zip(keys, results) if k == name]
         rows = []
         for label, _kind, _mode in VARIANTS:
@@ -161,7 +165,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             row["label"] = label
             row["seconds"] = float(np.mean([r["seconds"][label] for r in mine]))
             test_stances = [s for k, job in zip(keys, jobs) if k == name for s in job["test"]]
-            row["ct_mape"] = _contact_mape(test_stances)
+            # force-defined stances have the force's own contact time: no detector error to report
+            row["ct_mape"] = _contact_mape(test_stances) if source is by_detector else float("nan")
             rows.append(row)
             print(f"{name:32s} {label:55s} n={row['n']} median={row['rmse_median']:.3f} mean={row['rmse_mean']:.3f} "
                   f"AP={row['active_mape']:.1f}% imp={row['impulse_mape']:.1f}%", flush=True)
