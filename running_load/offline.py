@@ -128,7 +128,10 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
         reader.open()
     except Exception as exc:  # rosbags' open-time failure types on damaged files are open-ended
         error = BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}")
-        salvaged = SalvagedMcap(bag) if keep_going and Path(bag).is_dir() and any(Path(bag).glob("*.mcap")) else None
+        salvaged = None
+        if keep_going and Path(bag).is_dir():
+            with contextlib.suppress(BagError):  # no MCAP file: nothing to salvage, the open's error stands
+                salvaged = SalvagedMcap(Path(bag))
         if salvaged is None or not any(c.msgcount for c in salvaged.connections):
             raise error from exc
         counters["salvaged_truncated_bag"] = 1

@@ -15,6 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+
 from running_load.io.bags import BagError
 
 
@@ -52,8 +55,6 @@ def guarded(messages: Iterator[Any], bag: Path) -> Iterator[Any]:
 
 
 def _records(path: Path) -> Iterator[Any]:
-    from mcap.stream_reader import StreamReader
-
     with open(path, "rb") as fh:
         try:
             yield from StreamReader(fh, skip_magic=False).records
@@ -64,15 +65,18 @@ def _records(path: Path) -> Iterator[Any]:
 class SalvagedMcap:
     """The complete records of the MCAP files of a bag folder, in file order.
 
+    The files are read twice: once here for the channels (the topic must be chosen before the
+    first message is handled, and a channel may be declared after other channels' messages),
+    once by :meth:`messages`.
+
     Attributes:
-        connections: channels seen before the damage.
-        truncated: whether a file ended inside a record or before its footer.
+        connections: channels seen before the damage, with their complete message counts.
+
+    Raises:
+        BagError: the folder holds no MCAP file.
     """
 
     def __init__(self, bag: Path) -> None:
-        from mcap.records import Channel, Footer, Message, Schema
-
-        self._types = (Channel, Message, Schema, Footer)
         files = sorted(bag.glob("*.mcap")) if bag.is_dir() else [bag]
         if not files:
             raise BagError(f"cannot read bag {bag}: no MCAP file to salvage")
@@ -80,9 +84,7 @@ class SalvagedMcap:
         schemas: dict[int, str] = {}
         channels: dict[int, tuple[str, int]] = {}
         counts: dict[int, int] = {}
-        self.truncated = False
         for f in files:
-            footer = False
             for rec in _records(f):
                 if isinstance(rec, Schema):
                     schemas[rec.id] = rec.name
@@ -90,16 +92,12 @@ class SalvagedMcap:
                     channels[rec.id] = (rec.topic, rec.schema_id)
                 elif isinstance(rec, Message):
                     counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
-                elif isinstance(rec, Footer):
-                    footer = True
-            self.truncated |= not footer
         self.connections = [
             SalvagedConnection(cid, topic, schemas.get(sid, ""), counts.get(cid, 0)) for cid, (topic, sid) in sorted(channels.items())
         ]
 
     def messages(self, connections: list[SalvagedConnection]) -> Iterator[tuple[SalvagedConnection, int, bytes]]:
         """``(connection, log time ns, raw CDR)`` of the wanted channels, in file order."""
-        Message = self._types[1]
         wanted = {c.id: c for c in connections}
         for f in self._files:
             for rec in _records(f):

@@ -26,6 +26,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -34,6 +35,9 @@ import scipy.signal
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
 from running_load.stance import Stance, StanceFlag, _lowpass_sos, check_stance_samples
+
+if TYPE_CHECKING:
+    from running_load.model.estimators import StepEstimate
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -118,8 +122,9 @@ class LinearTransferModel:
             self.filter_order, self.min_contact_s, self.min_samples,
         )
 
-    def estimate(self, stance: Stance):  # -> StepEstimate (import cycle avoided)
-        from running_load.model.estimators import StepEstimate, _interp_evaluator
+    def estimate(self, stance: Stance) -> StepEstimate:
+        """The force of one stance (raises :class:`StanceInputError` on unusable input)."""
+        from running_load.model.estimators import StepEstimate, _interp_evaluator  # estimators imports this module
 
         start = time.perf_counter()
         sat = stance.extra.get("saturated_fraction", 0.0)

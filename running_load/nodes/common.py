@@ -38,18 +38,15 @@ def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
     """Declare the parameters and return their values (overrides from --params-file applied)."""
     values: dict[str, Any] = {}
     for spec in specs:
-        if isinstance(spec.default, tuple) and not spec.default:
-            # an empty default has no ROS type: declare the type (unset until a file sets it)
-            node.declare_parameter(spec.name, Parameter.Type.DOUBLE_ARRAY, descriptor(spec))
-            try:
-                values[spec.name] = spec.check(node.get_parameter(spec.name).value)
-            except ParameterUninitializedException:
-                values[spec.name] = spec.default
-            continue
-        default = list(spec.default) if isinstance(spec.default, tuple) else spec.default
+        is_array = isinstance(spec.default, tuple)
+        # an empty array has no ROS type: declare the type, unset until a parameter file sets it
+        default = Parameter.Type.DOUBLE_ARRAY if spec.default == () else list(spec.default) if is_array else spec.default
         node.declare_parameter(spec.name, default, descriptor(spec))
-        value = node.get_parameter(spec.name).value
-        values[spec.name] = spec.check(value) if isinstance(spec.default, tuple) else value
+        try:
+            value = node.get_parameter(spec.name).value
+        except ParameterUninitializedException:
+            value = None  # the array's check gives its (empty) default
+        values[spec.name] = spec.check(value) if is_array else value
     return values
 
 
