@@ -13,6 +13,7 @@ import scipy.signal
 from running_load.errors import (
     ConstantSignalError,
     NonFiniteInputError,
+    SaturatedSignalError,
     SettingsError,
     StanceTooShortError,
     TooFewSamplesError,
@@ -122,6 +123,17 @@ def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int)
     if np.ptp(f[inside]) < 1e-6:
         raise ConstantSignalError(
             f"trunk signal is constant ({f[inside][0]:.6g} m/s^2) over the stance: sensor stuck or disconnected"
+        )
+
+
+def check_saturation(stance: Stance, max_fraction: float) -> None:
+    """Raise :class:`~running_load.errors.SaturatedSignalError` when more than ``max_fraction`` of
+    the stance's samples sit at the sensor range (the detector's ``extra["saturated_fraction"]``)."""
+    sat = stance.extra.get("saturated_fraction", 0.0)
+    if sat > max_fraction:
+        raise SaturatedSignalError(
+            f"{sat * 100:.0f} % of the stance's samples sit at the sensor range; at most "
+            f"{max_fraction * 100:.0f} % can be used"
         )
 
 

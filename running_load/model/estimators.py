@@ -26,10 +26,10 @@ import numpy as np
 import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
+from running_load.errors import SettingsError, StanceInputError
 from running_load.model.fitting import ConstraintWeights, MsdBounds, MsdFitter
 from running_load.model.linear_transfer import LinearTransferModel
-from running_load.stance import PreparedStance, Stance, StanceFlag, check_stance_samples, prepare_stance
+from running_load.stance import PreparedStance, Stance, StanceFlag, check_saturation, check_stance_samples, prepare_stance
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -131,12 +131,7 @@ class Preprocessing:
     def prepare(self, stance: Stance) -> PreparedStance:
         """Check and prepare a stance (raises a specific :class:`StanceInputError`)."""
         check_stance_samples(stance, self.min_contact_s, int(self.min_samples))
-        sat = stance.extra.get("saturated_fraction", 0.0)
-        if sat > self.saturation_fraction_max:
-            raise SaturatedSignalError(
-                f"{sat * 100:.0f} % of the stance's samples sit at the sensor range; at most "
-                f"{self.saturation_fraction_max * 100:.0f} % can be fitted"
-            )
+        check_saturation(stance, self.saturation_fraction_max)
         return prepare_stance(stance, self.cutoff_hz, self.grid_rate_hz)
 
 

@@ -33,8 +33,8 @@ import numpy.typing as npt
 import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.errors import SaturatedSignalError, SettingsError, StanceInputError
-from running_load.stance import Stance, StanceFlag, _lowpass_sos, check_stance_samples
+from running_load.errors import SettingsError, StanceInputError
+from running_load.stance import Stance, StanceFlag, _lowpass_sos, check_saturation, check_stance_samples
 
 if TYPE_CHECKING:
     from running_load.model.estimators import StepEstimate
@@ -127,12 +127,7 @@ class LinearTransferModel:
         from running_load.model.estimators import StepEstimate, _interp_evaluator  # estimators imports this module
 
         start = time.perf_counter()
-        sat = stance.extra.get("saturated_fraction", 0.0)
-        if sat > self.saturation_fraction_max:
-            raise SaturatedSignalError(
-                f"{sat * 100:.0f} % of the stance's samples sit at the sensor range; at most "
-                f"{self.saturation_fraction_max * 100:.0f} % can be used"
-            )
+        check_saturation(stance, self.saturation_fraction_max)
         d = self.design(stance)
         force = np.maximum(d.matrix @ self._coef, 0.0)
         step = stance.step_time_s if d.measured_step else None
