@@ -291,7 +291,10 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
         complete = _assert_complete_or_absent(out)
         results.append((rc, complete))
         if sig == signal.SIGTERM and rc != 0:
-            assert rc == 128 + signal.SIGTERM and not list(tmp_path.glob(f".{out.name}.partial*"))  # cleaned up
+            # 143: the handler unwound; -15: the signal came while the interpreter was still starting,
+            # before main() installed the handler and so before anything was written
+            assert rc in (128 + signal.SIGTERM, -signal.SIGTERM), rc
+            assert not list(tmp_path.glob(f".{out.name}.partial*"))  # nothing left behind either way
     assert tree_digest(bag) == before
     # a later run removes what a SIGKILL left and completes
     final = tmp_path / "out0"
@@ -300,3 +303,5 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
                           capture_output=True, timeout=300, env=dict(os.environ)).returncode == 0
     assert _assert_complete_or_absent(final) and not list(tmp_path.glob(".out0.partial*"))
     assert any(not c for _, c in results), results  # at least one run was really interrupted
+    if sig == signal.SIGTERM:
+        assert any(rc == 128 + signal.SIGTERM for rc, _ in results), results  # and the handler did the cleanup

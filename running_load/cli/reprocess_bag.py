@@ -106,6 +106,9 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # first of all: a SIGTERM before this line finds nothing written (the default action is then right)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     parser = argparse.ArgumentParser(prog="reprocess_bag", description=__doc__.splitlines()[0], epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="rosbag2 folders (mcap, sqlite3, ...)")
     parser.add_argument("-o", "--output", required=True, type=Path, help="result folder (must not exist)")
@@ -118,8 +121,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode; salvage truncated MCAP bags")
     parser.add_argument("--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG")
     args = parser.parse_args(argv)
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
     from running_load.config import read_params_file
     from running_load.errors import SettingsError
 
