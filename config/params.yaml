@@ -66,6 +66,8 @@ load_estimator:
     grid_rate_hz: 250.0
     # grid points refined by the local fit. [1, 20]
     n_starts: 1
+    # evaluation budget of each local fit: bounds a step's worst-case fit time. [4, 200]
+    max_nfev: 12
     # weight of the impulse balance (constrained). [0.0, 1000.0]
     impulse_weight: 3.0
     # weight of zero force at touch-down and toe-off (constrained). [0.0, 1000.0]

@@ -100,6 +100,7 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("cutoff_hz", 10.0, "zero-phase low-pass of the trunk signal before fitting (Hz)", 1.0, 100.0),
     ParamSpec("grid_rate_hz", 250.0, "rate of the model's uniform grid and of the grf output (Hz)", 20.0, 2000.0),
     ParamSpec("n_starts", 1, "grid points refined by the local fit", 1, 20),
+    ParamSpec("max_nfev", 12, "evaluation budget of each local fit: bounds a step's worst-case fit time", 4, 200),
     ParamSpec("impulse_weight", _W.impulse, "weight of the impulse balance (constrained)", 0.0, 1000.0),
     ParamSpec("edges_weight", _W.edges, "weight of zero force at touch-down and toe-off (constrained)", 0.0, 1000.0),
     ParamSpec("nonnegativity_weight", _W.nonnegativity, "weight of negative force while searching (constrained)", 0.0, 1000.0),
@@ -172,6 +173,7 @@ def load_model(values: dict[str, Any]) -> LoadModel:
         settings.update(
             objective=p["objective"],
             n_starts=p["n_starts"],
+            max_nfev=p["max_nfev"],
             weights=ConstraintWeights(
                 impulse=p["impulse_weight"],
                 edges=p["edges_weight"],

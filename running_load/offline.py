@@ -16,14 +16,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
-from running_load.encoding import (
-    STANCE_JOINT,
-    grf_samples,
-    split_ns,
-    stance_to_wire,
-    summary_fields,
-    to_ns,
-)
+from running_load.encoding import grf_samples, stance_to_wire, summary_fields, to_ns
 from running_load.errors import RunningLoadError
 from running_load.io.bags import (
     IMU_TYPE,
@@ -31,9 +24,8 @@ from running_load.io.bags import (
     WRENCH_TYPE,
     BagError,
     atomic_bag_writer,
-    header_message,
-    wrench_message,
 )
+from running_load.io.fast_cdr import encode_joint_state, encode_stance, encode_wrench
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.estimators import LoadModel
@@ -91,29 +83,6 @@ def choose_imu_topic(reader: AnyReader, topic: str | None) -> Any:
     if len({c.topic for c in conns}) > 1:
         raise InputError(f"several {IMU_TYPE} topics ({sorted({c.topic for c in conns})}); choose one with --imu-topic")
     return conns
-
-
-def _msg(cls: str, **kw: Any) -> Any:
-    return TYPESTORE.types[cls](**kw)
-
-
-def stance_message(d: DetectedStance, frame: str) -> Any:
-    """The ``stance`` JointTrajectory, as the stance_detector node publishes it."""
-    wire = stance_to_wire(d.stance, d.tilt_deg, d.index)
-    points = []
-    for k, (off, v) in enumerate(zip(wire.offsets_ns, wire.values)):
-        sec, nsec = split_ns(off)
-        points.append(
-            _msg(
-                "trajectory_msgs/msg/JointTrajectoryPoint",
-                positions=np.array([v]),
-                velocities=np.array([], dtype=float),
-                accelerations=np.array([], dtype=float),
-                effort=np.asarray(wire.meta, dtype=float) if k == 0 else np.array([], dtype=float),
-                time_from_start=_msg("builtin_interfaces/msg/Duration", sec=sec, nanosec=nsec),
-            )
-        )
-    return _msg(JOINT_TRAJECTORY, header=header_message(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
 
 
 @contextlib.contextmanager
@@ -205,13 +174,11 @@ def reprocess(
                             continue
                         frame = res.frame_id
                         td_ns = to_ns(d.stance.touchdown_s)
-                        writer.write(out_conns["stance"], td_ns, TYPESTORE.serialize_cdr(stance_message(d, frame), JOINT_TRAJECTORY))
+                        writer.write(out_conns["stance"], td_ns, encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame))
                         if step.estimate is None or step.features is None:
                             continue
                         names, values = summary_fields(step.features, step.estimate, step.flags, stance)
-                        js = _msg(JOINT_STATE, header=header_message(td_ns, frame), name=names, position=np.asarray(values),
-                                  velocity=np.array([], dtype=float), effort=np.array([], dtype=float))
-                        writer.write(out_conns["step"], td_ns, TYPESTORE.serialize_cdr(js, JOINT_STATE))
+                        writer.write(out_conns["step"], td_ns, encode_joint_state(td_ns, frame, names, np.asarray(values)))
                         if body_mass_kg is not None:
                             f = step.features
                             for topic, t_rel, value in (
@@ -219,9 +186,9 @@ def reprocess(
                                 ("grf/active_peak", f.active_peak_time_s, f.active_peak_n),
                             ):
                                 ns = to_ns(stance.touchdown_s + t_rel)
-                                writer.write(out_conns[topic], ns, TYPESTORE.serialize_cdr(wrench_message(ns, value, frame), WRENCH_TYPE))
+                                writer.write(out_conns[topic], ns, encode_wrench(ns, value, frame))
                             for ns, fz in grf_samples(step.estimate, body_mass_kg):
-                                writer.write(out_conns["grf"], ns, TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
+                                writer.write(out_conns["grf"], ns, encode_wrench(ns, fz, frame))
 
                 messages = guarded(reader.messages(connections=[*imu_conns, *ref_conns]), bag)
                 while True:

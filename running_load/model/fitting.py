@@ -412,7 +412,9 @@ class MsdFitter:
         prior: weak prior on the dynamic parameters (both objectives; ``weight=0`` for none).
         grid_counts: grid points per dynamic parameter in the global stage.
         n_starts: distinct grid points refined by the local stage.
-        max_nfev: iteration budget per local start (scipy's ``max_nfev``).
+        max_nfev: evaluation budget per local start (scipy's ``max_nfev``; each evaluation is one
+            batch with its Jacobian). 12 bounds the slowest fits (p95 10 ms against 22 ms with
+            40, the 334 shared stances) at the same median stance RMSE (0.187 BW; mean +0.0005 BW).
         tolerance: ``ftol``, ``xtol`` and ``gtol`` of the local stage (the force needs no more).
         max_contact_s: longest contact the cached grid covers (longer ones get fresh bases).
         fixed_dynamics: take the dynamic parameters as the prior's centre (a per-athlete
@@ -425,7 +427,7 @@ class MsdFitter:
     prior: ParameterPrior = field(default_factory=ParameterPrior)
     grid_counts: tuple[int, int, int, int] = (3, 4, 5, 3)
     n_starts: int = 1
-    max_nfev: int = 40
+    max_nfev: int = 12
     tolerance: float = 1e-4
     max_contact_s: float = 0.5
     fixed_dynamics: bool = False

@@ -127,12 +127,27 @@ def status(name: str, hardware_id: str, level: int, message: str, values: dict[s
 
 
 
+def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None:
+    """``executor.spin()``; a shutdown that lands while a message is being taken ends it quietly.
+
+    rclpy raises a bare ``RuntimeError`` ("Unable to convert call argument ...") from
+    ``take_message`` when Ctrl-C shuts the context down mid-take (seen here: exit code 1 in three
+    runs of three of a test that stops the nodes while they drain a backlog). With the context
+    still up, the error is real and propagates.
+    """
+    try:
+        executor.spin()
+    except RuntimeError:
+        if context.ok():
+            raise
+
+
 def spin(node: Node) -> None:
     """Spin one node with the single-threaded executor (see :func:`drain` for the hot path)."""
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     try:
-        executor.spin()
+        _spin_until_shutdown(executor, node.context)
     finally:
         executor.shutdown()
 
@@ -173,12 +188,12 @@ def spin_pair(node: Node, io_node: Node) -> None:
     """Spin ``io_node`` (the sensor subscription) here and ``node`` (parameters, timers) in a thread."""
     side = SingleThreadedExecutor(context=node.context)
     side.add_node(node)
-    thread = threading.Thread(target=side.spin, name=f"{node.get_name()}_params", daemon=True)
+    thread = threading.Thread(target=_spin_until_shutdown, args=(side, node.context), name=f"{node.get_name()}_params", daemon=True)
     thread.start()
     main = SingleThreadedExecutor(context=node.context)
     main.add_node(io_node)
     try:
-        main.spin()
+        _spin_until_shutdown(main, node.context)
     finally:
         main.shutdown()
         side.shutdown()

@@ -27,17 +27,9 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from running_load.config import ESTIMATOR_PARAMS, body_mass, calibration_warnings, load_model
-from running_load.encoding import (
-    STANCE_JOINT,
-    StanceDecodeError,
-    StanceWire,
-    grf_samples,
-    join_ns,
-    stance_from_wire,
-    summary_fields,
-    to_ns,
-)
+from running_load.encoding import StanceDecodeError, grf_samples, stance_from_wire, summary_fields, to_ns
 from running_load.errors import SettingsError
+from running_load.io.fast_cdr import decode_stance
 from running_load.nodes.common import declare, run_node, make_param_callback, ns_to_stamp, report_unknown_overrides, status
 from running_load.nodes_catalogue import NODE_PARAMS
 from running_load.pipeline import estimate_step
@@ -64,7 +56,7 @@ class LoadEstimatorNode(Node):
                 "(newtons) stay silent until body_mass_kg is set"
             )
         reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.sub = self.create_subscription(JointTrajectory, "stance", self._on_stance, reliable)
+        self.sub = self.create_subscription(JointTrajectory, "stance", self._on_stance, reliable, raw=True)
         self.pub_grf = self.create_publisher(WrenchStamped, "grf", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         self.pub_impact = self.create_publisher(WrenchStamped, "grf/impact_peak", reliable)
         self.pub_active = self.create_publisher(WrenchStamped, "grf/active_peak", reliable)
@@ -94,24 +86,18 @@ class LoadEstimatorNode(Node):
                 self.get_logger().warning(f"calibration: {w}")
         self._calibration_warnings = warnings
 
-    def _on_stance(self, msg: JointTrajectory) -> None:
+    def _on_stance(self, raw: bytes) -> None:
+        # taken as CDR bytes (raw subscription): rclpy's per-point objects cost ~2.4 ms (fast_cdr)
         received = time.perf_counter()
         self.counts["stances"] += 1
         try:
-            if list(msg.joint_names) != [STANCE_JOINT] or not msg.points:
-                raise StanceDecodeError(f"joint_names must be ['{STANCE_JOINT}'] with points, got {list(msg.joint_names)}")
-            td_ns = join_ns(msg.header.stamp.sec, msg.header.stamp.nanosec)
-            wire = StanceWire(
-                stamp_ns=td_ns,
-                offsets_ns=[join_ns(p.time_from_start.sec, p.time_from_start.nanosec) for p in msg.points],
-                values=[p.positions[0] if len(p.positions) else math.nan for p in msg.points],
-                meta=list(msg.points[0].effort),
-            )
+            wire, frame = decode_stance(raw)
             stance = stance_from_wire(wire)
         except (StanceDecodeError, SettingsError, IndexError, ValueError) as exc:
             self.counts["bad_messages"] += 1
             self._last_error = str(exc)
             return
+        td_ns = wire.stamp_ns
         if self._last_td_ns is not None and td_ns < self._last_td_ns:
             # the stream went back in time (looped replay, /clock reset): count it, carry on
             self.counts["time_resets"] += 1
@@ -122,7 +108,6 @@ class LoadEstimatorNode(Node):
             self._last_error = result.error
             return
         self._fit_ms.append(result.estimate.fit_time_s * 1e3)
-        frame = msg.header.frame_id
         mass = self.body_mass_kg
         # the summary first: it is what most consumers wait for; the waveform follows
         names, values = summary_fields(result.features, result.estimate, result.flags, stance)

@@ -21,16 +21,16 @@ from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEve
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from running_load.config import DETECTOR_PARAMS, detector_settings
-from running_load.encoding import STANCE_JOINT, split_ns, stance_to_wire
+from running_load.encoding import stance_to_wire
+from running_load.io.fast_cdr import encode_stance
 from running_load.nodes.common import (
     drain,
     run_node,
     declare,
     make_param_callback,
-    ns_to_stamp,
     report_unknown_overrides,
     sensor_qos,
     stamp_to_ns,
@@ -39,7 +39,6 @@ from running_load.nodes.common import (
 from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS
 from running_load.segmentation import DetectedStance, StanceDetector
 
-from builtin_interfaces.msg import Duration
 
 MAX_FRAME_ID = 256  # a frame_id is copied to the outputs only up to this length
 
@@ -138,18 +137,8 @@ class StanceDetectorNode(Node):
             self._publish(detected)
 
     def _publish(self, d: DetectedStance) -> None:
-        wire = stance_to_wire(d.stance, d.tilt_deg, d.index)
-        msg = JointTrajectory()
-        msg.header.stamp = ns_to_stamp(wire.stamp_ns)
-        msg.header.frame_id = self._frame_id
-        msg.joint_names = [STANCE_JOINT]
-        points = []
-        for off, value in zip(wire.offsets_ns, wire.values):
-            sec, nsec = split_ns(off)
-            points.append(JointTrajectoryPoint(positions=[value], time_from_start=Duration(sec=sec, nanosec=nsec)))
-        points[0].effort = wire.meta
-        msg.points = points
-        self.pub.publish(msg)
+        # the CDR bytes directly: one rclpy object per sample would cost ~3 ms here (fast_cdr)
+        self.pub.publish(encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), self._frame_id))
         self._published += 1
 
     # ------------------------------------------------------------------------------ diagnostics

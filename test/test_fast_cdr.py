@@ -1,0 +1,106 @@
+"""The hand-written CDR of the output messages: byte for byte what rosbags writes, read by rclpy."""
+
+from __future__ import annotations
+
+import math
+import random
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from builtin_interfaces.msg import Duration
+
+from running_load.encoding import STANCE_JOINT, StanceDecodeError, StanceWire, split_ns
+from running_load.io.bags import TYPESTORE, WRENCH_TYPE, header_message, wrench_message
+from running_load.io.fast_cdr import decode_stance, encode_joint_state, encode_stance, encode_wrench
+
+JT = "trajectory_msgs/msg/JointTrajectory"
+
+
+def _wire(n: int, seed: int, meta: int = 7) -> StanceWire:
+    rng = np.random.default_rng(seed)
+    offsets = sorted(int(v) for v in rng.integers(-40_000_000, 400_000_000, n))
+    values = [float(v) for v in rng.normal(10, 8, n)]
+    m = [0.25, math.nan, 3.0, 0.0, 12.5, float(seed), 0.29][:meta]
+    return StanceWire(1_700_000_000_123_456_789 + seed, offsets, values, m)
+
+
+def _rosbags_stance(wire: StanceWire, frame: str) -> bytes:
+    types = TYPESTORE.types
+    points = []
+    for k, (off, v) in enumerate(zip(wire.offsets_ns, wire.values)):
+        sec, nsec = split_ns(off)
+        points.append(types["trajectory_msgs/msg/JointTrajectoryPoint"](
+            positions=np.array([v]), velocities=np.array([]), accelerations=np.array([]),
+            effort=np.asarray(wire.meta if k == 0 else [], dtype=float),
+            time_from_start=types["builtin_interfaces/msg/Duration"](sec=sec, nanosec=nsec),
+        ))
+    msg = types[JT](header=header_message(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
+    return bytes(TYPESTORE.serialize_cdr(msg, JT))
+
+
+@pytest.mark.parametrize("frame", ["", "imu", "imu_link", "vest/imu/data_frame_7"])
+@pytest.mark.parametrize(("n", "meta"), [(1, 7), (2, 7), (3, 0), (154, 7), (155, 3), (400, 7)])
+def test_stance_bytes_equal_rosbags_and_read_back(frame: str, n: int, meta: int) -> None:
+    wire = _wire(n, n + meta, meta)
+    raw = encode_stance(wire, frame)
+    assert raw == _rosbags_stance(wire, frame)
+    back, frame_back = decode_stance(raw)
+    assert frame_back == frame and back.stamp_ns == wire.stamp_ns and back.offsets_ns == wire.offsets_ns
+    assert back.values == wire.values and np.array_equal(back.meta, wire.meta, equal_nan=True)
+    # rclpy reads the same bytes into the same message
+    msg = deserialize_message(raw, JointTrajectory)
+    assert msg.header.frame_id == frame and list(msg.joint_names) == [STANCE_JOINT] and len(msg.points) == n
+    assert [p.positions[0] for p in msg.points] == wire.values
+    assert [p.time_from_start.sec * 10**9 + p.time_from_start.nanosec for p in msg.points] == wire.offsets_ns
+
+
+def test_reads_what_rclpy_writes_including_other_point_layouts() -> None:
+    wire = _wire(60, 3)
+    msg = JointTrajectory()
+    msg.header.frame_id = "imu"
+    msg.header.stamp.sec, msg.header.stamp.nanosec = split_ns(wire.stamp_ns)
+    msg.joint_names = [STANCE_JOINT]
+    pts = []
+    for k, (off, v) in enumerate(zip(wire.offsets_ns, wire.values)):
+        sec, nsec = split_ns(off)
+        # another writer may fill velocities on some points: the reader must not lose step
+        pts.append(JointTrajectoryPoint(positions=[v], velocities=[1.0, 2.0] if k % 17 == 5 else [],
+                                        time_from_start=Duration(sec=sec, nanosec=nsec)))
+    pts[0].effort = wire.meta
+    msg.points = pts
+    back, frame = decode_stance(serialize_message(msg))
+    assert frame == "imu" and back.values == wire.values and back.offsets_ns == wire.offsets_ns
+
+
+def test_wrench_and_joint_state_bytes_equal_rosbags() -> None:
+    for ns, fz, frame in ((1_700_000_000_000_000_001, 812.25, "imu"), (5, -0.0, ""), (-1_500_000_000, 1e4, "a")):
+        assert encode_wrench(ns, fz, frame) == bytes(TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
+    names, values = ["contact_time_s", "x", "param.w1_sq"], np.array([0.25, math.nan, 400.0])
+    js = TYPESTORE.types["sensor_msgs/msg/JointState"](
+        header=header_message(77, "imu"), name=names, position=values, velocity=np.array([]), effort=np.array([])
+    )
+    assert encode_joint_state(77, "imu", names, values) == bytes(TYPESTORE.serialize_cdr(js, "sensor_msgs/msg/JointState"))
+
+
+def test_malformed_bytes_raise_only_the_decode_error() -> None:
+    raw = encode_stance(_wire(40, 9), "imu")
+    rng = random.Random(5)
+    outcomes = {"error": 0, "read": 0}
+    for cut in range(len(raw)):
+        with pytest.raises(StanceDecodeError):
+            decode_stance(raw[:cut])
+    for _ in range(2000):
+        b = bytearray(raw)
+        for _ in range(rng.randint(1, 4)):
+            b[rng.randrange(len(b))] = rng.randrange(256)
+        try:
+            decode_stance(bytes(b))
+            outcomes["read"] += 1
+        except StanceDecodeError:
+            outcomes["error"] += 1
+    assert outcomes["error"] > 100 and outcomes["read"] > 100, outcomes  # flips in values still decode
+    other = _rosbags_stance(StanceWire(5, [0], [1.0], [0.2]), "imu").replace(STANCE_JOINT.encode(), b"x" * len(STANCE_JOINT))
+    with pytest.raises(StanceDecodeError, match="joint_names"):
+        decode_stance(other)
