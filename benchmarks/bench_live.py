@@ -17,6 +17,8 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -28,10 +30,15 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 from running_load.nodes.common import ns_to_stamp  # noqa: E402
+from running_load.io.csv_recording import read_csv_recording  # noqa: E402
+from running_load.segmentation import DetectorSettings, StanceDetector  # noqa: E402
 from running_load.synthetic import running_stream  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -42,10 +49,12 @@ def cpu_seconds(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / TICK
 
 
-def run(rate_factor: float, duration_s: float) -> dict[str, float]:
+def run(rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: int, detector_args: Sequence[str] = ()) -> dict[str, float]:
+    """Publish the stream at ``rate_factor`` through both nodes; latencies of the steps received."""
     env = dict(os.environ)
+    det_params = [a for kv in ["qos_reliability:=reliable", *detector_args] for a in ("-p", kv)]
     procs = [
-        subprocess.Popen([sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", "-p", "qos_reliability:=reliable"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+        subprocess.Popen([sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", *det_params], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
         subprocess.Popen([sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "body_mass_kg:=70.0"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
     ]
     node = Node(f"bench_live_{int(rate_factor * 10)}")
@@ -58,11 +67,20 @@ def run(rate_factor: float, duration_s: float) -> dict[str, float]:
         arrivals.append((time.monotonic(), d["toeoff_stamp_s"], d["declared_stamp_s"]))
 
     node.create_subscription(JointState, "step", on_step, qos)
+    diag: dict[str, float] = {}
+
+    def on_diag(m: DiagnosticArray) -> None:
+        for st in m.status:
+            if "load estimation" in st.name:
+                for kv in st.values:
+                    if kv.key in ("processing_latency_ms_median", "callback_ms_p99", "fit_time_ms_median"):
+                        diag["estimator_" + kv.key] = float(kv.value)
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 10)
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     th = threading.Thread(target=ex.spin, daemon=True)
     th.start()
-    s = running_stream(duration_s=duration_s, start_s=1_700_000_000.0, seed=11)
     try:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline and (pub.get_subscription_count() < 1 or node.count_publishers("step") < 1):
@@ -71,15 +89,15 @@ def run(rate_factor: float, duration_s: float) -> dict[str, float]:
         # serialised before the clock starts: a sensor driver does not build Python objects, and
         # this process must not steal the cores it is measuring
         frames = []
-        for k in range(len(s.t_s)):
+        for k in range(len(t_s)):
             m = Imu()
-            m.header.stamp = ns_to_stamp(int(round(s.t_s[k] * 1e9)))
-            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in s.accel_mps2[k])
+            m.header.stamp = ns_to_stamp(int(round(t_s[k] * 1e9)))
+            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in accel_mps2[k])
             frames.append(serialize_message(m))
         cpu0 = [cpu_seconds(p.pid) for p in procs]
-        sent_wall = np.empty(len(s.t_s))
+        sent_wall = np.empty(len(t_s))
         start = time.monotonic()
-        for k in range(len(s.t_s)):
+        for k in range(len(t_s)):
             sent_wall[k] = time.monotonic()
             pub.publish(frames[k])
             delay = start + (k + 1) / (500.0 * rate_factor) - time.monotonic()
@@ -99,9 +117,9 @@ def run(rate_factor: float, duration_s: float) -> dict[str, float]:
         ex.shutdown()
         th.join(timeout=5)
         node.destroy_node()
-    stamps = list(s.t_s)
+    stamps = list(t_s)
     lat, proc = [], []
-    warm_end = s.t_s[0] + 1.5  # steps seen during the detector's warm-up are declared when it ends
+    warm_end = t_s[0] + 1.5  # steps seen during the detector's warm-up are declared when it ends
     for wall, toe, declared in arrivals:
         if toe < warm_end:
             continue
@@ -111,8 +129,6 @@ def run(rate_factor: float, duration_s: float) -> dict[str, float]:
             lat.append((wall - sent_wall[k]) * 1e3)
         if j < len(stamps):
             proc.append((wall - sent_wall[j]) * 1e3)
-    # the last contact may end too close to the stream's end to be declared live
-    expected = int(np.sum(s.toeoffs_s < s.t_s[-1] - 0.1)) - 1  # the first contact has no flight before it
     lat_a = np.array(lat) if lat else np.array([np.nan])
     proc_a = np.array(proc) if proc else np.array([np.nan])
     return {
@@ -125,6 +141,7 @@ def run(rate_factor: float, duration_s: float) -> dict[str, float]:
         "proc_p99": float(np.percentile(proc_a, 99)),
         "cpu_detector": 100 * (cpu1[0] - cpu0[0]) / elapsed,
         "cpu_estimator": 100 * (cpu1[1] - cpu0[1]) / elapsed,
+        **diag,
     }
 
 
@@ -134,16 +151,37 @@ def main() -> int:
     args = parser.parse_args()
     rclpy.init()
     try:
-        rows = [run(1.0, args.seconds), run(5.0, args.seconds * 2)]
+        rows = []
+        for rate, seconds in ((1.0, args.seconds), (5.0, 2 * args.seconds)):
+            s = running_stream(duration_s=seconds, start_s=1_700_000_000.0, seed=11)
+            # the steps expected: those the offline core finds in the same samples (no flush: a
+            # live node never ends, so the last contact may not be declared)
+            expected = len(StanceDetector().push_many(s.t_s, s.accel_mps2))
+            rows.append({"stream": "synthetic", **run(rate, s.t_s, s.accel_mps2, expected)})
+        # the bundled real recordings (sacrum, treadmill), one after the other as one stream with the
+        # demo's mounting; the steps expected are those the offline core finds in the same samples
+        t_all, a_all = [], []
+        for k, path in enumerate(sorted((ROOT / "data" / "sample").glob("*.csv"))):
+            rec = read_csv_recording(path)
+            t_all.append(1_700_000_000.0 + 10.0 * k + rec.t_s - rec.t_s[0])
+            a_all.append(rec.accel_mps2)
+        t_real, a_real = np.concatenate(t_all), np.concatenate(a_all)
+        real_args = ("vertical_axis:=z", "ap_axis:=x")
+        core = StanceDetector(DetectorSettings(vertical_axis="z", ap_axis="x"))
+        expected_real = len(core.push_many(t_real, a_real))
+        for rate in (1.0, 5.0):
+            rows.append({"stream": "bundled real sample", **run(rate, t_real, a_real, expected_real, real_args)})
     finally:
         rclpy.try_shutdown()
-    print("live pipeline (two node processes, DDS on loopback, 500 Hz synthetic stream):")
+    print("live pipeline (two node processes, DDS on loopback, 500 Hz):")
     for r in rows:
         print(
-            f"  {r['rate']:.0f}x: {r['steps']} of {r['expected']} steps received, latency toe-off sample -> summary "
+            f"  {r['stream']}, {r['rate']:.0f}x: {r['steps']} of {r['expected']} steps received, latency toe-off sample -> summary "
             f"median {r['lat_median']:.1f} ms, p99 {r['lat_p99']:.1f} ms (declaring sample -> summary median "
             f"{r['proc_median']:.1f} ms, p99 {r['proc_p99']:.1f} ms); CPU detector {r['cpu_detector']:.0f} %, "
-            f"estimator {r['cpu_estimator']:.0f} % of one core"
+            f"estimator {r['cpu_estimator']:.0f} % of one core; in the estimator, stance received -> summary published "
+            f"median {r.get('estimator_processing_latency_ms_median', float('nan')):.1f} ms (last diagnostics window), "
+            f"fit {r.get('estimator_fit_time_ms_median', float('nan')):.1f} ms"
         )
     return 0
 

@@ -39,8 +39,8 @@ stance_detector:
     max_step_s: 1.0
     # smallest flight-to-peak range that counts as running (g). [0.05, 10.0]
     min_range_g: 0.8
-    # samples this late are still put in order (s). [0.0, 0.5]
-    reorder_window_s: 0.01
+    # samples this late are still put in order (s); adds as much latency. [0.0, 0.5]
+    reorder_window_s: 0.004
     # a stamp this much older than the newest resets the detector (s). [0.01, 60.0]
     time_jump_reset_s: 0.5
     # subscription queue depth (a 500-1000 Hz stream needs about 1 s). [1, 100000] Read-only (restart to change).

@@ -88,7 +88,7 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("min_step_s", _D.min_step_s, "shortest step, also the refractory time (s)", 0.05, 2.0),
     ParamSpec("max_step_s", _D.max_step_s, "longest step that still gives a step time (s)", 0.1, 5.0),
     ParamSpec("min_range_g", _D.min_range_g, "smallest flight-to-peak range that counts as running (g)", 0.05, 10.0),
-    ParamSpec("reorder_window_s", _D.reorder_window_s, "samples this late are still put in order (s)", 0.0, 0.5),
+    ParamSpec("reorder_window_s", _D.reorder_window_s, "samples this late are still put in order (s); adds as much latency", 0.0, 0.5),
     ParamSpec("time_jump_reset_s", _D.time_jump_reset_s, "a stamp this much older than the newest resets the detector (s)", 0.01, 60.0),
 )
 

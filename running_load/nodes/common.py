@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import math
 import sys
 import threading
@@ -168,6 +169,10 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
             print(f"error: invalid parameters: {exc}", file=sys.stderr)
             rclpy.try_shutdown()
             sys.exit(2)
+        # a full collection over everything imported (numpy, scipy, rclpy: ~78 000 objects) takes
+        # ~39 ms here, a latency spike of a whole step budget: move them out of the collector's reach
+        gc.collect()
+        gc.freeze()
         io_node = getattr(node, "io_node", None)
         if io_node is not None:
             spin_pair(node, io_node)

@@ -83,8 +83,12 @@ class DetectorSettings:
         pad_s: samples kept before touch-down in the stance window (for the models' filter).
         td_search_s: how far before the rising anchor touch-down may lie (s).
         td_search_after_s: how far after it (s): the vertical impact follows within ~10 ms.
-        to_search_s: how far after the OFF crossing toe-off may lie (s); also the declaration delay.
-        reorder_window_s: samples may arrive this much out of order and are still used (s).
+        to_search_s: how far after the OFF crossing toe-off may lie (s). A stance is declared
+            ``to_search_s + 0.1 / event_cutoff_hz`` after the OFF crossing of the zero-phase
+            signal: this sets the detection latency (about 15 ms after toe-off by default).
+        reorder_window_s: samples may arrive this much out of order and are still used (s); each
+            sample waits this long before it is processed, so it adds as much to the latency
+            (4 ms: two samples at 500 Hz, four at 1 kHz).
         gap_factor: a gap longer than this many nominal sample periods (and 20 ms) is a gap.
         time_jump_reset_s: a stamp this much older than the newest one resets the detector (s).
         buffer_s: samples kept in memory (s): memory is bounded by time, not by session length.
@@ -115,7 +119,7 @@ class DetectorSettings:
     td_search_s: float = 0.05
     td_search_after_s: float = 0.01
     to_search_s: float = 0.04
-    reorder_window_s: float = 0.01
+    reorder_window_s: float = 0.004
     gap_factor: float = 5.0
     time_jump_reset_s: float = 0.5
     buffer_s: float = 3.0
@@ -272,6 +276,7 @@ class StanceDetector:
         self._levels_cache: tuple[float, float] | None = None
         self._sos_rows: list[tuple[float, ...]] | None = None
         self._sos_init: list[tuple[float, float]] = []
+        self._lag_s = 0.0
         self._gap_s = math.inf
         self._saturation_mps2 = math.inf
         self._fixed_up: tuple[float, float, float] | None = None
@@ -433,6 +438,8 @@ class StanceDetector:
         nyq = 0.5 * self.status.rate_hz
         sos = scipy.signal.butter(2, min(st.detect_cutoff_hz, 0.9 * nyq) / nyq, output="sos")
         self._sos_rows = [tuple(float(v) for v in row) for row in sos]
+        # group delay at low frequency of the 2nd-order Butterworth: sqrt(2) / (2 pi fc)
+        self._lag_s = math.sqrt(2.0) / (2.0 * math.pi * min(st.detect_cutoff_hz, 0.9 * nyq))
         self._sos_init = [(float(r[0]), float(r[1])) for r in scipy.signal.sosfilt_zi(sos)]
         self._zi = []
         self._gap_s = max(st.gap_factor / self.status.rate_hz, 0.02)
@@ -577,7 +584,11 @@ class StanceDetector:
         if not self._in_contact:
             if f < off_level:
                 self._seen_flight = True  # a touch-down after this is a whole stance
-            if self._fall_t == self._fall_t and s.t - self._fall_t >= st.to_search_s:
+            # the toe-off search ends to_search_s after the zero-phase OFF crossing, which lies one
+            # group delay of the causal filter before this one's; the zero-phase event filter then
+            # needs about a tenth of its period beyond that (measured on the shared trials: the
+            # events are unchanged, the stance is declared 10 ms sooner than at to_search_s)
+            if self._fall_t == self._fall_t and s.t - self._fall_t >= st.to_search_s + 0.1 / st.event_cutoff_hz - self._lag_s:
                 pending = self._fall_t
                 self._fall_t = math.nan
                 out.extend(self._complete(pending, s.t))
