@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -26,10 +27,20 @@ class ContactMatch:
 
 def match_contacts(touchdowns_s: Sequence[float], refs: Sequence[ReferenceContact], tolerance_s: float = 0.02) -> ContactMatch:
     """Pair detections (their touch-downs) with reference contacts."""
-    cand = sorted(
-        (abs(td - r.touchdown_s), i, j) for i, td in enumerate(touchdowns_s) for j, r in enumerate(refs)
-        if abs(td - r.touchdown_s) <= tolerance_s
-    )
+    # candidates from the references near each detection (touch-downs in time order): O(n log m),
+    # where all pairs cost 3 million comparisons for a 10-minute run
+    ref_td = [r.touchdown_s for r in refs]
+    order = sorted(range(len(refs)), key=ref_td.__getitem__)
+    sorted_td = [ref_td[j] for j in order]
+    cand = []
+    for i, td in enumerate(touchdowns_s):
+        k = bisect.bisect_left(sorted_td, td - tolerance_s)
+        while k < len(sorted_td) and sorted_td[k] <= td + tolerance_s:
+            j = order[k]
+            if abs(td - ref_td[j]) <= tolerance_s:
+                cand.append((abs(td - ref_td[j]), i, j))
+            k += 1
+    cand.sort()
     used_i: set[int] = set()
     used_j: set[int] = set()
     pairs = []

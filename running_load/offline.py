@@ -123,10 +123,19 @@ def reprocess(
     storage: str = "mcap",
     keep_going: bool = False,
     progress: Callable[[int], None] | None = None,
+    keep: bool = True,
+    on_step: Callable[[StepResult], None] | None = None,
+    on_reference: Callable[[float, float], None] | None = None,
+    on_imu_stamp: Callable[[float], None] | None = None,
 ) -> ReprocessResult:
     """Run the live pipeline over a bag and write the outputs.
 
     Uses the header stamps (sensor time) for everything; the record time only orders the reading.
+
+    Streaming: with ``keep=False`` nothing grows with the bag's length (steps and reference
+    samples are handed to ``on_step`` and ``on_reference`` as they come, and ``on_imu_stamp``
+    hears the IMU stream's progress every 256 messages); with ``keep=True`` (for calibration and
+    tests) the result holds every step and the sorted reference force as well.
 
     With ``keep_going``: a message that does not decode is skipped and counted
     (``undecodable_messages``); a bag whose records cannot be read past some point keeps what came
@@ -169,7 +178,10 @@ def reprocess(
                     for d in detected:
                         step = estimate_detected(d, model, body_mass_kg)
                         stance = step.stance
-                        res.steps.append(step)
+                        if keep:
+                            res.steps.append(step)
+                        if on_step is not None:
+                            on_step(step)
                         if writer is None:
                             continue
                         frame = res.frame_id
@@ -209,8 +221,12 @@ def reprocess(
                             if not keep_going:
                                 raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
                             continue
-                        ref_t.append((msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9)
-                        ref_f.append(float(msg.wrench.force.z))
+                        t_ref = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9
+                        if keep:
+                            ref_t.append(t_ref)
+                            ref_f.append(float(msg.wrench.force.z))
+                        if on_reference is not None:
+                            on_reference(t_ref, float(msg.wrench.force.z))
                         continue
                     counters["imu_messages"] += 1
                     if progress is not None and counters["imu_messages"] % 5000 == 0:
@@ -237,6 +253,8 @@ def reprocess(
                         continue
                     q = s.orientation if detector.settings.use_orientation else None
                     emit(detector.push(s.stamp_ns * 1e-9, s.accel, q))
+                    if on_imu_stamp is not None and counters["imu_messages"] % 256 == 0:
+                        on_imu_stamp(s.stamp_ns * 1e-9)
                 # a recording ends: release what the detector still holds (a live node never ends)
                 emit(detector.flush())
     except (AnyReaderError, OSError) as exc:

@@ -57,7 +57,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     from running_load.errors import RunningLoadError, SettingsError
     from running_load.io.bags import BagError
     from running_load.offline import InputError, reprocess
-    from running_load.report import write_report
+    from running_load.report import SessionReport
 
     src, out = Path(job["input"]), Path(job["output"])
     try:
@@ -78,21 +78,28 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
 
         bar = tqdm(desc=src.name, unit="msg", unit_scale=True, leave=False)
         progress = bar.update
+    report = None
     try:
+        # streamed: steps and reference go to the report as they come (memory bounded by time)
+        report = SessionReport(tmp, mass, job["reference_topic"] is not None, plots=job.get("plots", True))
         result = reprocess(
-            src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress
+            src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress,
+            keep=False, on_step=report.add_step, on_reference=report.add_reference, on_imu_stamp=report.progress,
         )
-        metrics = write_report(result, tmp, mass, model.name, src.name, plots=job.get("plots", True))
+        report.progress(float("inf"))
+        metrics = report.finish(result, model.name, src.name)
         os.replace(tmp, out)
     except (BagError, InputError) as exc:
         return str(src), EXIT_INPUT, f"error: {src}: {exc}"
     except RunningLoadError as exc:
         return str(src), EXIT_INPUT, f"error: {src}: {exc}"
     finally:
+        if report is not None:
+            report.close()
         if bar is not None:
             bar.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
-    ok = sum(1 for s in result.steps if s.estimate is not None)
+    ok = report.n_steps - report.n_failed
     msg = f"{src}: {ok} steps -> {out}"
     if result.counters.get("undecodable_messages"):
         msg += f" ({result.counters['undecodable_messages']} undecodable messages skipped)"

@@ -1,0 +1,164 @@
+"""The streamed report: the same metrics as a batch computation, and memory bounded by time."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from running_load.cli import import_csv
+from running_load.config import detector_settings, load_model
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.features import compute_features
+from running_load.io.bags import write_recording_bag
+from running_load.matching import match_contacts
+from running_load.metrics import stance_agreement
+from running_load.offline import reprocess
+from running_load.reference import reference_contacts
+from running_load.streaming_metrics import ContactStream, ReferenceScorer
+from running_load.synthetic import running_stream
+
+MASS = 76.8
+SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+
+
+@pytest.fixture(scope="module")
+def sample_bag(tmp_path_factory) -> Path:
+    bag = tmp_path_factory.mktemp("bags") / "trial03"
+    assert import_csv.main([str(SAMPLE), "-o", str(bag)]) == 0
+    return bag
+
+
+def _oracle(steps, t_ref: np.ndarray, f_ref: np.ndarray, mass: float) -> dict[str, float]:
+    """The metrics over whole arrays, written plainly (the batch definition)."""
+    refs = reference_contacts(t_ref, f_ref, threshold_n=20.0)
+    ok = [s for s in steps if s.estimate is not None]
+    match = match_contacts([s.stance.touchdown_s for s in ok], refs)
+    tp = len(match.pairs)
+    prec, rec = tp / max(tp + match.false_positives, 1), tp / max(tp + match.false_negatives, 1)
+    rmse, td, active_e, active_r = [], [], [], []
+    for i, j in match.pairs:
+        s, r = ok[i], refs[j]
+        sl = slice(r.start_index, r.stop_index)
+        est = s.estimate.evaluate(t_ref[sl])
+        rmse.append(stance_agreement(est, f_ref[sl] / mass).rmse_bw)
+        td.append(abs(s.stance.touchdown_s - r.touchdown_s) * 1e3)
+        t_rel = t_ref[sl] - r.touchdown_s
+        active_e.append(compute_features(t_rel, est, r.contact_time_s).active_peak_bw)
+        active_r.append(compute_features(t_rel, f_ref[sl] / mass, r.contact_time_s).active_peak_bw)
+    lo, hi = ok[0].stance.t_s[0], ok[-1].stance.t_s[-1]
+    inside = (t_ref >= lo) & (t_ref <= hi)
+    tt, whole = t_ref[inside], np.zeros(int(inside.sum()))
+    for s in ok:
+        m = (tt >= s.stance.touchdown_s) & (tt <= s.stance.toeoff_s)
+        whole[m] = s.estimate.evaluate(tt[m])
+    return {
+        "n_reference_stances": len(refs),
+        "stance_f1": 2 * prec * rec / max(prec + rec, 1e-12),
+        "grf_rmse_bw_median": float(np.median(rmse)),
+        "grf_rmse_bw_mean": float(np.mean(rmse)),
+        "touchdown_error_ms_median": float(np.median(td)),
+        "whole_trial_rmse_bw": float(np.sqrt(np.mean((whole - f_ref[inside] / mass) ** 2)) / G),
+        "active_peak_mape": float(np.mean(np.abs(np.subtract(active_e, active_r)) / np.abs(active_r)) * 100),
+    }
+
+
+@pytest.mark.parametrize("order", ["reference_first", "steps_first", "interleaved"])
+def test_streamed_metrics_equal_the_batch_definition(sample_bag: Path, order: str) -> None:
+    res = reprocess(sample_bag, None, detector_settings({"vertical_axis": "z", "ap_axis": "x"}), load_model({}), MASS,
+                    reference_topic="force_plate")
+    assert res.reference_t_s is not None and len(res.steps) >= 12
+    t_ref, f_ref = res.reference_t_s, res.reference_force_n
+    scorer = ReferenceScorer(MASS)
+    scorer.horizon_s = 0.6  # settle often: the sample is short
+    if order == "reference_first":
+        for t, f in zip(t_ref, f_ref):
+            scorer.add_reference(float(t), float(f))
+        for s in res.steps:
+            scorer.add_step(s)
+            scorer.progress(s.stance.t_s[-1])
+    elif order == "steps_first":
+        for s in res.steps:
+            scorer.add_step(s)
+            scorer.progress(s.stance.t_s[-1])
+        for t, f in zip(t_ref, f_ref):
+            scorer.add_reference(float(t), float(f))
+    else:
+        # as a bag yields them: reference samples up to each step's declaration, then the step
+        k = 0
+        for s in res.steps:
+            while k < len(t_ref) and t_ref[k] <= s.stance.t_s[-1]:
+                scorer.add_reference(float(t_ref[k]), float(f_ref[k]))
+                k += 1
+                if k % 97 == 0:
+                    scorer._settle()  # force settling at many cuts  # noqa: SLF001
+            scorer.add_step(s)
+            scorer.progress(s.stance.t_s[-1])
+        for j in range(k, len(t_ref)):
+            scorer.add_reference(float(t_ref[j]), float(f_ref[j]))
+    got = scorer.finish()
+    want = _oracle(res.steps, t_ref, f_ref, MASS)
+    assert want["n_reference_stances"] >= 12
+    for key, value in want.items():
+        assert got[key] == pytest.approx(value, rel=1e-12, abs=1e-12), key
+
+
+def test_contact_stream_finds_the_batch_contacts_for_any_chunking() -> None:
+    rng = np.random.default_rng(4)
+    t = np.arange(20000) / 1000.0
+    f = np.zeros_like(t)
+    for td in np.arange(0.3, 19.5, 0.37):
+        sel = (t >= td) & (t < td + rng.uniform(0.05, 0.3))
+        f[sel] = 1500 * np.sin(np.pi * (t[sel] - td) / 0.3) + 30
+    f += rng.normal(0, 8, len(t))  # noise around the 20 N threshold: runs to merge, runs too short
+    f[:40] = 100.0  # a contact touching the first sample: left out, as the batch function does
+    want = [(c.touchdown_s, c.toeoff_s) for c in reference_contacts(t, f)]
+    assert len(want) >= 30
+    for seed in range(5):
+        cs = ContactStream()
+        got = []
+        k = 0
+        chunk_rng = np.random.default_rng(seed)
+        while k < len(t):
+            n = int(chunk_rng.integers(1, 3000))
+            got += [(c.contact.touchdown_s, c.contact.toeoff_s) for c in cs.push(t[k : k + n], f[k : k + n])]
+            k += n
+        got += [(c.contact.touchdown_s, c.contact.toeoff_s) for c in cs.push(np.empty(0), np.empty(0), final=True)]
+        assert got == want
+
+
+def _peak_rss_kb(bag: Path, out: Path) -> int:
+    code = (
+        "import resource, sys\n"
+        "from running_load.cli.reprocess_bag import main\n"
+        f"rc = main([{str(bag)!r}, '-o', {str(out)!r}, '--reference-topic', 'force_plate', '--body-mass-kg', '70', '--no-plots'])\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        "sys.exit(rc)\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=dict(os.environ))
+    assert p.returncode == 0, p.stderr[-2000:]
+    return int(p.stdout.strip().splitlines()[-1])
+
+
+def test_memory_does_not_grow_with_the_bag(tmp_path: Path) -> None:
+    rss = {}
+    for minutes in (1, 6):
+        s = running_stream(duration_s=60.0 * minutes, start_s=1_700_000_000.0, seed=21)
+        force = s.grf_per_kg * 70.0
+        bag = tmp_path / f"run{minutes}"
+        write_recording_bag(bag, s.t_s, s.accel_mps2, force_n=force)
+        out = tmp_path / f"out{minutes}"
+        rss[minutes] = _peak_rss_kb(bag, out)
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["n_reference_stances"] > 100 * minutes and metrics["stance_f1"] > 0.9
+        assert math.isfinite(metrics["whole_trial_rmse_bw"])
+    growth_mb = (rss[6] - rss[1]) / 1024
+    print(f"peak RSS: 1 min {rss[1] / 1024:.1f} MB, 6 min {rss[6] / 1024:.1f} MB, growth {growth_mb:.1f} MB")
+    # held in memory before: every step's samples and curves and the whole force (~25 MB more for 6 min)
+    assert growth_mb < 5.0
