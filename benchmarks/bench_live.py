@@ -161,8 +161,9 @@ def main() -> int:
         # the bundled real recordings (sacrum, treadmill), one after the other as one stream with the
         # demo's mounting; the steps expected are those the offline core finds in the same samples
         t_all, a_all = [], []
-        for k, path in enumerate(sorted((ROOT / "data" / "sample").glob("*.csv"))):
-            rec = read_csv_recording(path)
+        # three passes over both files (stamps moved on): ~80 steps, so that p99 is not just the maximum
+        recs = [read_csv_recording(path) for path in sorted((ROOT / "data" / "sample").glob("*.csv"))]
+        for k, rec in enumerate(recs * 3):
             t_all.append(1_700_000_000.0 + 10.0 * k + rec.t_s - rec.t_s[0])
             a_all.append(rec.accel_mps2)
         t_real, a_real = np.concatenate(t_all), np.concatenate(a_all)

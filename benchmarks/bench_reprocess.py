@@ -8,6 +8,8 @@ path against rosbags' per-message deserialisation.
 from __future__ import annotations
 
 import argparse
+import cProfile
+import pstats
 import shutil
 import sys
 import tempfile
@@ -50,6 +52,27 @@ def main() -> int:
         steps = sum(1 for _ in open(tmp / "out" / "steps.csv")) - 1
         print(f"reprocess_bag end to end: exit {rc}, {steps} steps, {wall:.1f} s for {args.minutes * 60:.0f} s of data: "
               f"{args.minutes * 60 / wall:.1f}x real time")
+        # where the time goes: the same run under cProfile (slower; the shares are what matter)
+        short = running_stream(duration_s=120.0, start_s=1_700_000_000.0, seed=3)
+        write_recording_bag(tmp / "short", short.t_s, short.accel_mps2)
+        prof = cProfile.Profile()
+        prof.enable()
+        reprocess_bag.main([str(tmp / "short"), "-o", str(tmp / "out_profiled"), "--body-mass-kg", "70"])
+        prof.disable()
+        stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
+        total = max(v[3] for v in stats.values())
+        stages = {
+            "detector (push, per sample)": ("detector.py", "push"),
+            "fits and features (estimate_detected)": ("pipeline.py", "estimate_detected"),
+            "output bag writes (rosbags Writer.write)": ("writer.py", "write"),
+            "Imu decoding (fast CDR)": ("imu_cdr.py", "decode_imu"),
+            "reading the input bag (rosbags)": ("storage_mcap.py", "messages"),
+            "report (plots, summary, CSV close)": ("report.py", "finish"),
+        }
+        print("  share of the time of a profiled 2-minute run:")
+        for label, (file, func) in stages.items():
+            cum = sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func)
+            print(f"    {label}: {100 * cum / total:.0f} %")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0

@@ -123,16 +123,19 @@ class ReferenceScorer:
 
     Attributes:
         body_mass_kg: for the per-kg and BW figures.
-        horizon_s: how far behind both streams' progress a time is settled (s).
+        horizon_s: how far behind both streams' progress a time is settled (s); longer than the
+            longest reference contact plus the merge gap, and than a stance's declaration delay.
+        lag_limit_s: a reference this far behind the IMU stream no longer holds steps back (s).
         tolerance_s: touch-down matching tolerance (s).
         out_of_order: reference samples dropped for an older stamp than the previous one.
     """
 
     MAX_OVERLAYS = 12
 
-    def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = 0.02) -> None:
+    def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = 0.02, lag_limit_s: float = 30.0) -> None:
         self.body_mass_kg = body_mass_kg
         self.horizon_s = horizon_s
+        self.lag_limit_s = lag_limit_s
         self.tolerance_s = tolerance_s
         self.out_of_order = 0
         self._contacts = ContactStream()
@@ -199,6 +202,8 @@ class ReferenceScorer:
     def progress(self, imu_stamp_s: float) -> None:
         """The IMU stream has reached this stamp (every step before it has been added)."""
         self._imu_t = max(self._imu_t, imu_stamp_s)
+        if len(self._steps) > 100:  # the reference is behind: settle what its lag allows
+            self._settle()
 
     # ------------------------------------------------------------------------------ settling
     def _flush_chunk(self, final: bool) -> None:
@@ -213,7 +218,9 @@ class ReferenceScorer:
             self._last_ref_td = c.contact.touchdown_s
 
     def _cut(self) -> float:
-        cut = min(self._imu_t, self._last_ref_t) - self.horizon_s
+        # a reference that stopped (or runs more than lag_limit_s behind the IMU in the bag) no
+        # longer holds the steps back: what it would bring later is scored as missing
+        cut = max(min(self._imu_t, self._last_ref_t), self._imu_t - self.lag_limit_s) - self.horizon_s
         # never between a step and a contact that could pair: move the cut before such a touch-down
         tds = sorted([s.stance.touchdown_s for s in self._steps] + [c.contact.touchdown_s for c in self._refs], reverse=True)
         for td in tds:

@@ -162,3 +162,23 @@ def test_memory_does_not_grow_with_the_bag(tmp_path: Path) -> None:
     print(f"peak RSS: 1 min {rss[1] / 1024:.1f} MB, 6 min {rss[6] / 1024:.1f} MB, growth {growth_mb:.1f} MB")
     # held in memory before: every step's samples and curves and the whole force (~25 MB more for 6 min)
     assert growth_mb < 5.0
+
+
+def test_a_reference_that_stops_does_not_hold_every_later_step(sample_bag: Path) -> None:
+    res = reprocess(sample_bag, None, detector_settings({"vertical_axis": "z", "ap_axis": "x"}), load_model({}), MASS,
+                    reference_topic="force_plate")
+    scorer = ReferenceScorer(MASS, lag_limit_s=1.0)
+    t_ref, f_ref = res.reference_t_s, res.reference_force_n
+    stop = t_ref[0] + 2.0  # the force plate stops after two seconds
+    for t, f in zip(t_ref, f_ref):
+        if t < stop:
+            scorer.add_reference(float(t), float(f))
+    held = []
+    for s in res.steps:
+        scorer.add_step(s)
+        scorer.progress(s.stance.t_s[-1])
+        scorer._settle()  # noqa: SLF001
+        held.append(len(scorer._steps))  # noqa: SLF001
+    assert max(held) <= 8 and len(res.steps) >= 12  # bounded by the lag limit, not by the recording
+    m = scorer.finish()
+    assert 2 <= m["n_reference_stances"] <= 6 and m["stance_f1"] > 0.5

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import collections
 import heapq
+import itertools
 import math
 from dataclasses import dataclass, field
 from typing import Deque, NamedTuple
@@ -637,14 +638,14 @@ class StanceDetector:
         if peak - base < st.min_range_g * G:
             self.counters.stances_rejected_amplitude += 1
             return []
-        buf = np.array(self._buf)
-        t = buf[:, 0]
         lo_t = rise_t - st.td_search_s - st.pad_s - 0.1
-        sel = t >= lo_t
-        t, acc, fv = t[sel], buf[sel, 1:4], buf[sel, 4]
-        if len(t) < 16:
+        # the window only, from the right: converting the whole buffer_s deque cost ~1 ms a stance
+        rows = list(itertools.takewhile(lambda row: row[0] >= lo_t, reversed(self._buf)))
+        if len(rows) < 16:
             self.counters.stances_rejected_partial += 1
             return []
+        buf = np.array(rows[::-1])
+        t, acc, fv = buf[:, 0], buf[:, 1:4], buf[:, 4]
         rate = self.status.rate_hz
         nyq = 0.5 * rate
         sos = _lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))

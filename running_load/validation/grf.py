@@ -153,7 +153,8 @@ def model_table() -> list[tuple[str, LoadModel, str]]:
         ("direct_balanced (10 Hz)", make_model("direct_balanced"), "next"),
         ("direct_balanced (6 Hz)", make_model("direct_balanced", cutoff_hz=6.0), "next"),
         ("spring_mass (Morin 2005)", make_model("spring_mass"), "next"),
-        ("msd seed (paper objective)", make_model("msd", objective="seed", prior=ParameterPrior(weight=0.0)), "next"),
+        # the paper's objective converges slowly: given 40 evaluations, so that it is compared at its best
+        ("msd seed (paper objective, 40 evaluations)", make_model("msd", objective="seed", prior=ParameterPrior(weight=0.0), max_nfev=40), "next"),
         ("msd seed + prior", make_model("msd", objective="seed"), "next"),
         ("msd constrained, no prior", make_model("msd", prior=ParameterPrior(weight=0.0)), "next"),
         ("**msd constrained (default)**", default, "next"),
@@ -161,6 +162,7 @@ def model_table() -> list[tuple[str, LoadModel, str]]:
         ("msd constrained, prior weight 0.03", make_model("msd", prior=ParameterPrior(weight=0.03)), "next"),
         ("msd constrained, prior weight 0.3", make_model("msd", prior=ParameterPrior(weight=0.3)), "next"),
         ("msd constrained, 3 starts", make_model("msd", n_starts=3), "next"),
+        ("msd constrained, 40 evaluations (default 12)", make_model("msd", max_nfev=40), "next"),
         ("msd constrained, 6 Hz", make_model("msd", cutoff_hz=6.0), "next"),
         ("msd constrained, 14 Hz", make_model("msd", cutoff_hz=14.0), "next"),
         (
