@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import os
@@ -182,3 +183,23 @@ def test_a_reference_that_stops_does_not_hold_every_later_step(sample_bag: Path)
     assert max(held) <= 8 and len(res.steps) >= 12  # bounded by the lag limit, not by the recording
     m = scorer.finish()
     assert 2 <= m["n_reference_stances"] <= 6 and m["stance_f1"] > 0.5
+
+
+def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path, tmp_path: Path) -> None:
+    from running_load.cli import reprocess_bag
+    from running_load.report import write_report
+
+    out = tmp_path / "cli"
+    assert reprocess_bag.main([str(sample_bag), "-o", str(out), "--reference-topic", "force_plate",
+                               "--body-mass-kg", str(MASS), "--no-plots"]) == 0
+    res = reprocess(sample_bag, None, detector_settings({}), load_model({}), MASS, reference_topic="force_plate")
+    kept = write_report(res, tmp_path / "kept", MASS, "msd", sample_bag.name, plots=False)
+    streamed = json.loads((out / "metrics.json").read_text())
+    assert kept is not None and kept["n_detected_stances"] >= 12
+    assert json.dumps(streamed, sort_keys=True) == json.dumps(json.loads(json.dumps(kept)), sort_keys=True)
+
+    def rows(path: Path) -> list[dict[str, str]]:  # every column but the fit's wall time
+        with open(path, newline="") as fh:
+            return [{k: v for k, v in r.items() if k != "fit_time_s"} for r in csv.DictReader(fh)]
+
+    assert rows(out / "steps.csv") == rows(tmp_path / "kept" / "steps.csv")

@@ -5,7 +5,7 @@ the live nodes do. For each INPUT, OUTPUT holds ``bag/`` (the IMU topic and ever
 the nodes, same types, names and stamps), ``steps.csv``, ``report/`` (PNG plots and summary.md) and,
 with ``--reference-topic`` and a body mass, ``metrics.json``. With several inputs OUTPUT is a folder
 with one such folder per input. The output is written under a temporary name and renamed when
-complete; the input is only read.
+complete; the input is only read. The bag is streamed: memory does not grow with its length.
 
 Exit codes: 0 done; 2 usage or settings; 3 an input cannot be processed (unreadable, truncated or
 empty bag, missing or ambiguous topic, wrong type, a message that does not decode without
