@@ -78,37 +78,32 @@ def encode_stance(wire: StanceWire, frame_id: str) -> bytes:
     w.u32(n)
     values = np.asarray(wire.values, dtype="<f8")
     empty = np.empty(0)
-    meta = np.asarray(wire.meta, dtype="<f8")
-    # each point: positions[1], velocities[], accelerations[], effort[] (the metadata on point 0),
-    # time_from_start; after point 0 every point starts at 4 mod 8 and takes 32 bytes: packed as one block
-    for k in range(min(n, 1)):
+
+    def point(k: int, effort: np.ndarray) -> None:
+        # positions[1], velocities[], accelerations[], effort[], time_from_start
         w.f64_seq(values[k : k + 1])
         w.f64_seq(empty)
         w.f64_seq(empty)
-        w.f64_seq(meta)
+        w.f64_seq(effort)
         w.stamp(wire.offsets_ns[k])
-    if n > 1:
-        w.align(4)
-        if (len(w.buf) - 4) % 8 != 4:
-            # point 1 starts at 0 mod 8 (no metadata on point 0): write it alone, then the block
-            w.f64_seq(values[1:2])
-            w.f64_seq(empty)
-            w.f64_seq(empty)
-            w.f64_seq(empty)
-            w.stamp(wire.offsets_ns[1])
-            first = 2
-        else:
-            first = 1
-        m = n - first
-        if m > 0:
-            block = np.zeros(m, dtype=_POINT_AT_4)
-            block["n_pos"] = 1
-            block["pos"] = values[first:]
-            offs = np.asarray(wire.offsets_ns[first:], dtype=np.int64)
-            sec = np.floor_divide(offs, 1_000_000_000)
-            block["sec"] = sec
-            block["nsec"] = offs - sec * 1_000_000_000
-            w.buf += block.tobytes()
+
+    first = 0
+    if n:
+        point(0, np.asarray(wire.meta, dtype="<f8"))  # the metadata rides on point 0
+        first = 1
+    if n > 1 and (len(w.buf) - 4) % 8 != 4:
+        point(1, empty)  # point 1 starts at 0 mod 8: alone, so that the block below starts at 4 mod 8
+        first = 2
+    if n > first:
+        # every further point starts at 4 mod 8 and takes 32 bytes: written as one numpy block
+        block = np.zeros(n - first, dtype=_POINT_AT_4)
+        block["n_pos"] = 1
+        block["pos"] = values[first:]
+        offs = np.asarray(wire.offsets_ns[first:], dtype=np.int64)
+        sec = np.floor_divide(offs, 1_000_000_000)
+        block["sec"] = sec
+        block["nsec"] = offs - sec * 1_000_000_000
+        w.buf += block.tobytes()
     return bytes(w.buf)
 
 
