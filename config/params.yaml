@@ -50,7 +50,7 @@ stance_detector:
     # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
     diagnostics_period_s: 1.0
     # after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message. [0.0, 0.05] Read-only (restart to change).
-    batch_period_s: 0.004
+    batch_period_s: 0.002
 
 load_estimator:
   ros__parameters:

@@ -14,7 +14,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
 DETECTOR_NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "batch_period_s",
-        0.004,
+        0.002,
         "after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message",
         0.0,
         0.05,

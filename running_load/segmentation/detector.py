@@ -49,6 +49,9 @@ FloatArray = npt.NDArray[np.float64]
 ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("ap_extrema", "vertical_levels")
+#: data kept past the toe-off search window for the zero-phase event filter, in its periods
+#: (0.05 / 20 Hz = 2.5 ms; on the 21 shared trials 0.05 and 0.1 give the same events, 0.03 moves toe-off)
+_SETTLE_PERIODS = 0.05
 
 
 @dataclass(frozen=True)
@@ -85,8 +88,8 @@ class DetectorSettings:
         td_search_s: how far before the rising anchor touch-down may lie (s).
         td_search_after_s: how far after it (s): the vertical impact follows within ~10 ms.
         to_search_s: how far after the OFF crossing toe-off may lie (s). A stance is declared
-            ``to_search_s + 0.1 / event_cutoff_hz`` after the OFF crossing of the zero-phase
-            signal: this sets the detection latency (about 15 ms after toe-off by default).
+            ``to_search_s + 0.05 / event_cutoff_hz`` after the OFF crossing of the zero-phase
+            signal: this sets the detection latency (about 13 ms after toe-off by default).
         reorder_window_s: samples may arrive this much out of order and are still used (s); each
             sample waits this long before it is processed, so it adds as much to the latency
             (4 ms: two samples at 500 Hz, four at 1 kHz).
@@ -587,9 +590,9 @@ class StanceDetector:
                 self._seen_flight = True  # a touch-down after this is a whole stance
             # the toe-off search ends to_search_s after the zero-phase OFF crossing, which lies one
             # group delay of the causal filter before this one's; the zero-phase event filter then
-            # needs about a tenth of its period beyond that (measured on the shared trials: the
-            # events are unchanged, the stance is declared 10 ms sooner than at to_search_s)
-            if self._fall_t == self._fall_t and s.t - self._fall_t >= st.to_search_s + 0.1 / st.event_cutoff_hz - self._lag_s:
+            # needs a little data beyond that (measured on the shared trials: the events are
+            # unchanged, the stance is declared 12.5 ms sooner than at to_search_s)
+            if self._fall_t == self._fall_t and s.t - self._fall_t >= st.to_search_s + _SETTLE_PERIODS / st.event_cutoff_hz - self._lag_s:
                 pending = self._fall_t
                 self._fall_t = math.nan
                 out.extend(self._complete(pending, s.t))
