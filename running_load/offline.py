@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
-from running_load.encoding import grf_samples, stance_to_wire, summary_fields, to_ns
+from running_load.encoding import stance_to_wire, to_ns
 from running_load.errors import RunningLoadError
 from running_load.io.bags import (
     IMU_TYPE,
@@ -25,11 +25,11 @@ from running_load.io.bags import (
     BagError,
     atomic_bag_writer,
 )
-from running_load.io.fast_cdr import encode_joint_state, encode_stance, encode_wrench
+from running_load.io.fast_cdr import encode_stance
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.estimators import LoadModel
-from running_load.pipeline import StepResult, estimate_detected
+from running_load.pipeline import StepResult, estimate_detected, step_messages
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
 
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
@@ -177,7 +177,6 @@ def reprocess(
                 def emit(detected: list[DetectedStance]) -> None:
                     for d in detected:
                         step = estimate_detected(d, model, body_mass_kg)
-                        stance = step.stance
                         if keep:
                             res.steps.append(step)
                         if on_step is not None:
@@ -187,20 +186,8 @@ def reprocess(
                         frame = res.frame_id
                         td_ns = to_ns(d.stance.touchdown_s)
                         writer.write(out_conns["stance"], td_ns, encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame))
-                        if step.estimate is None or step.features is None:
-                            continue
-                        names, values = summary_fields(step.features, step.estimate, step.flags, stance)
-                        writer.write(out_conns["step"], td_ns, encode_joint_state(td_ns, frame, names, np.asarray(values)))
-                        if body_mass_kg is not None:
-                            f = step.features
-                            for topic, t_rel, value in (
-                                ("grf/impact_peak", f.impact_peak_time_s, f.impact_peak_n),
-                                ("grf/active_peak", f.active_peak_time_s, f.active_peak_n),
-                            ):
-                                ns = to_ns(stance.touchdown_s + t_rel)
-                                writer.write(out_conns[topic], ns, encode_wrench(ns, value, frame))
-                            for ns, fz in grf_samples(step.estimate, body_mass_kg):
-                                writer.write(out_conns["grf"], ns, encode_wrench(ns, fz, frame))
+                        for topic, ns, data in step_messages(step, td_ns, frame, body_mass_kg):
+                            writer.write(out_conns[topic], ns, data)
 
                 messages = guarded(reader.messages(connections=[*imu_conns, *ref_conns]), bag)
                 while True:

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from running_load.encoding import stance_from_wire, stance_to_wire
+from running_load.encoding import grf_samples, stance_from_wire, stance_to_wire, summary_fields, to_ns
 from running_load.errors import FitError, StanceInputError
 from running_load.features import StepFeatures, compute_features
+from running_load.io.fast_cdr import encode_joint_state, encode_wrench
 from running_load.model.estimators import LoadModel, StepEstimate
 from running_load.segmentation import DetectedStance, StanceDetector
 from running_load.stance import Stance, StanceFlag
@@ -102,3 +104,31 @@ class StepPipeline:
     def flush(self) -> list[StepResult]:
         """End of stream."""
         return self._fit(self.detector.flush())
+
+
+def step_messages(
+    step: StepResult, touchdown_ns: int, frame_id: str, body_mass_kg: float | None
+) -> Iterator[tuple[str, int, bytes]]:
+    """The outputs of a fitted step as the load_estimator node publishes them and reprocess_bag writes them.
+
+    Yields ``(topic, stamp ns, CDR bytes)`` lazily, in publication order: ``step`` first (what most
+    consumers wait for), then, with a body mass (newtons by contract), ``grf/impact_peak``,
+    ``grf/active_peak`` and one ``grf`` message per model sample. Nothing for a failed fit.
+    ``touchdown_ns`` stamps the summary: the stance message's own stamp (a float second of 1.7e9
+    holds the nanoseconds only to about 240 ns).
+    """
+    if step.estimate is None or step.features is None:
+        return
+    names, values = summary_fields(step.features, step.estimate, step.flags, step.stance)
+    yield "step", touchdown_ns, encode_joint_state(touchdown_ns, frame_id, names, np.asarray(values))
+    if body_mass_kg is None:
+        return
+    f = step.features
+    for topic, t_rel, value in (
+        ("grf/impact_peak", f.impact_peak_time_s, f.impact_peak_n),
+        ("grf/active_peak", f.active_peak_time_s, f.active_peak_n),
+    ):
+        ns = to_ns(step.stance.touchdown_s + t_rel)
+        yield topic, ns, encode_wrench(ns, value, frame_id)
+    for ns, force_n in grf_samples(step.estimate, body_mass_kg):
+        yield "grf", ns, encode_wrench(ns, force_n, frame_id)

@@ -27,12 +27,12 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from running_load.config import ESTIMATOR_PARAMS, body_mass, calibration_warnings, load_model
-from running_load.encoding import StanceDecodeError, grf_samples, stance_from_wire, summary_fields, to_ns
+from running_load.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
 from running_load.io.fast_cdr import decode_stance
-from running_load.nodes.common import declare, run_node, make_param_callback, ns_to_stamp, report_unknown_overrides, status
+from running_load.nodes.common import declare, run_node, make_param_callback, report_unknown_overrides, status
 from running_load.nodes_catalogue import NODE_PARAMS
-from running_load.pipeline import estimate_step
+from running_load.pipeline import estimate_step, step_messages
 
 
 class LoadEstimatorNode(Node):
@@ -61,6 +61,7 @@ class LoadEstimatorNode(Node):
         self.pub_impact = self.create_publisher(WrenchStamped, "grf/impact_peak", reliable)
         self.pub_active = self.create_publisher(WrenchStamped, "grf/active_peak", reliable)
         self.pub_step = self.create_publisher(JointState, "step", reliable)
+        self._output_pubs = {"step": self.pub_step, "grf": self.pub_grf, "grf/impact_peak": self.pub_impact, "grf/active_peak": self.pub_active}
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self.counts = {"stances": 0, "steps": 0, "fit_failures": 0, "bad_messages": 0, "time_resets": 0}
@@ -108,24 +109,13 @@ class LoadEstimatorNode(Node):
             self._last_error = result.error
             return
         self._fit_ms.append(result.estimate.fit_time_s * 1e3)
-        mass = self.body_mass_kg
-        # the summary first: it is what most consumers wait for; the waveform follows
-        names, values = summary_fields(result.features, result.estimate, result.flags, stance)
-        js = JointState()
-        js.header.stamp = ns_to_stamp(td_ns)
-        js.header.frame_id = frame
-        js.name = names
-        js.position = values
-        self.pub_step.publish(js)
-        self.counts["steps"] += 1
-        self._steps_window += 1
-        self._latency_ms.append((time.perf_counter() - received) * 1e3)
-        if mass is not None:
-            f = result.features
-            self.pub_impact.publish(_wrench(to_ns(stance.touchdown_s + f.impact_peak_time_s), frame, f.impact_peak_n))
-            self.pub_active.publish(_wrench(to_ns(stance.touchdown_s + f.active_peak_time_s), frame, f.active_peak_n))
-            for stamp_ns, force_n in grf_samples(result.estimate, mass):
-                self.pub_grf.publish(_wrench(stamp_ns, frame, force_n))
+        # as CDR bytes, the summary first (the same messages reprocess_bag writes: step_messages)
+        for k, (topic, _stamp_ns, data) in enumerate(step_messages(result, td_ns, frame, self.body_mass_kg)):
+            self._output_pubs[topic].publish(data)
+            if k == 0:
+                self.counts["steps"] += 1
+                self._steps_window += 1
+                self._latency_ms.append((time.perf_counter() - received) * 1e3)
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()
@@ -157,14 +147,6 @@ class LoadEstimatorNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         arr.status = [status(f"{self.get_name()}: load estimation", "", level, message, values)]
         self.diag_pub.publish(arr)
-
-
-def _wrench(stamp_ns: int, frame: str, force_z_n: float) -> WrenchStamped:
-    w = WrenchStamped()
-    w.header.stamp = ns_to_stamp(stamp_ns)
-    w.header.frame_id = frame
-    w.wrench.force.z = float(force_z_n)
-    return w
 
 
 def main(args: list[str] | None = None) -> None:
