@@ -32,7 +32,7 @@ from running_load.encoding import SUMMARY_FIELDS, summary_fields
 from running_load.metrics import bland_altman
 from running_load.offline import ReprocessResult
 from running_load.pipeline import StepResult
-from running_load.streaming_metrics import ReferenceScorer
+from running_load.streaming_metrics import EvenlySpread, ReferenceScorer
 
 
 #: per-step columns the plots and the summary draw (float64 arrays: ~80 bytes per step)
@@ -70,8 +70,8 @@ class SessionReport:
         self.table: dict[str, array.array] = {c: array.array("d") for c in _COLUMNS}
         self.n_steps = 0
         self.n_failed = 0
-        self.curves: list[tuple[np.ndarray, np.ndarray, int]] = []  # (ms from touch-down, BW, step index)
-        self._curve_every = 1
+        # (ms from touch-down, BW, step index) of an evenly spread subset, for grf_steps.png
+        self.curves: EvenlySpread[tuple[np.ndarray, np.ndarray, int]] = EvenlySpread(self.MAX_CURVES)
         self.scorer = ReferenceScorer(body_mass_kg) if reference and body_mass_kg is not None else None
 
     def add_step(self, step: StepResult) -> None:
@@ -92,11 +92,8 @@ class SessionReport:
             )):
                 self.table[c].append(float(v))
             k = len(self.table["touchdown_s"]) - 1
-            if k % self._curve_every == 0:
-                self.curves.append(((s.estimate.t_s - s.stance.touchdown_s) * 1e3, np.asarray(s.estimate.grf_bw), k))
-                if len(self.curves) > self.MAX_CURVES:
-                    self.curves = self.curves[::2]
-                    self._curve_every *= 2
+            est = s.estimate
+            self.curves.offer(lambda: ((est.t_s - s.stance.touchdown_s) * 1e3, np.asarray(est.grf_bw), k))
         if self.scorer is not None:
             self.scorer.add_step(step)
 
@@ -129,9 +126,10 @@ class SessionReport:
         if self.plots:
             fig, ax = plt.subplots(figsize=(8, 4.5))
             cmap = plt.get_cmap("viridis")
-            for t_ms, bw, k in self.curves:
+            for t_ms, bw, k in self.curves.items:
                 ax.plot(t_ms, bw, color=cmap(k / max(n_ok - 1, 1)), lw=0.8, alpha=0.6)
-            shown = f"{n_ok} steps" if len(self.curves) == n_ok else f"{len(self.curves)} of {n_ok} steps, evenly spread"
+            kept = len(self.curves.items)
+            shown = f"{n_ok} steps" if kept == n_ok else f"{kept} of {n_ok} steps, evenly spread"
             ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown}; early dark, late light)")
             ax.grid(alpha=0.3)
             fig.tight_layout()
@@ -199,7 +197,8 @@ def _two_panels(plt, path: Path, t: np.ndarray, top: list, top_label: str, botto
 
 
 def _reference_plots(scorer: ReferenceScorer, rep: Path, plt) -> None:
-    show = scorer.overlays[:: max(1, len(scorer.overlays) // 6)][:6]
+    overlays = scorer.overlays.items
+    show = overlays[:: max(1, len(overlays) // 6)][:6]
     if show:
         fig, axes = plt.subplots(1, len(show), figsize=(3 * len(show), 3), sharey=True, squeeze=False)
         for ax, (t_ms, measured_bw, estimated_bw) in zip(axes[0], show):

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import collections
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -30,6 +30,7 @@ from running_load.pipeline import StepResult
 from running_load.reference import ReferenceContact, reference_contacts
 
 FloatArray = npt.NDArray[np.float64]
+T = TypeVar("T")
 
 FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s")
 
@@ -100,6 +101,27 @@ class ContactStream:
         return out
 
 
+class EvenlySpread(Generic[T]):
+    """At most ``limit`` items of a stream, evenly spread over it: every k-th is kept, and k
+    doubles (every other kept item dropped) when the list is full. Bounded however long the stream.
+    """
+
+    def __init__(self, limit: int) -> None:
+        self.limit = limit
+        self.items: list[T] = []
+        self._every = 1
+        self._n = 0
+
+    def offer(self, make: Callable[[], T]) -> None:
+        """The stream's next item; ``make`` builds it only when it is kept."""
+        if self._n % self._every == 0:
+            self.items.append(make())
+            if len(self.items) > self.limit:
+                self.items = self.items[::2]
+                self._every *= 2
+        self._n += 1
+
+
 @dataclass
 class _Chunks:
     """Samples in arrival order, in small arrays (bounded by the caller's settling)."""
@@ -139,9 +161,8 @@ class ReferenceScorer:
         self.tolerance_s = tolerance_s
         self.out_of_order = 0
         self._contacts = ContactStream()
-        self._raw = _Chunks()
-        self._chunk_t: list[float] = []
-        self._chunk_f: list[float] = []
+        self._raw = _Chunks()  # samples not settled yet; the contact finder has seen the first _fed
+        self._fed = 0
         self._last_ref_t = -math.inf
         self._imu_t = -math.inf
         self._refs: collections.deque[ContactSamples] = collections.deque()
@@ -156,9 +177,8 @@ class ReferenceScorer:
         self._lists: dict[str, list[float]] = {k: [] for k in ("td", "to", "ct", "rmse", "mse", "trunk")}
         self.est_features: dict[str, list[float]] = {k: [] for k in FEATURE_KEYS}
         self.ref_features: dict[str, list[float]] = {k: [] for k in FEATURE_KEYS}
-        self.overlays: list[tuple[FloatArray, FloatArray, FloatArray]] = []  # (ms from td, measured BW, estimated BW)
-        self._overlay_every = 1
-        self._n_pairs = 0
+        # (ms from touch-down, measured BW, estimated BW) of a few pairs, for the overlay plot
+        self.overlays: EvenlySpread[tuple[FloatArray, FloatArray, FloatArray]] = EvenlySpread(self.MAX_OVERLAYS)
         # whole trial: samples from the first ok stance window's start to the last one's end
         self._lo = math.nan
         self._hi = -math.inf
@@ -174,11 +194,9 @@ class ReferenceScorer:
             self.out_of_order += 1
             return
         self._last_ref_t = t_s
-        self._chunk_t.append(t_s)
-        self._chunk_f.append(force_n)
         self._raw.t.append(t_s)
         self._raw.f.append(force_n)
-        if len(self._chunk_t) >= 4096:
+        if len(self._raw.t) - self._fed >= 4096:
             self._settle()
 
     def add_step(self, step: StepResult) -> None:
@@ -207,9 +225,9 @@ class ReferenceScorer:
 
     # ------------------------------------------------------------------------------ settling
     def _flush_chunk(self, final: bool) -> None:
-        t = np.asarray(self._chunk_t)
-        f = np.asarray(self._chunk_f)
-        self._chunk_t, self._chunk_f = [], []
+        t = np.asarray(self._raw.t[self._fed :])
+        f = np.asarray(self._raw.f[self._fed :])
+        self._fed = len(self._raw.t)
         for c in self._contacts.push(t, f, final=final):
             self._refs.append(c)
             self.n_reference += 1
@@ -238,6 +256,7 @@ class ReferenceScorer:
         if refs or steps:
             self._score(refs, steps)
         self._whole_trial(*self._raw.take_before(cut))
+        self._fed = len(self._raw.t)  # the contact finder saw them all just above
 
     def _score(self, refs: list[ContactSamples], steps: list[StepResult]) -> None:
         match = match_contacts([s.stance.touchdown_s for s in steps], [c.contact for c in refs], self.tolerance_s)
@@ -267,12 +286,7 @@ class ReferenceScorer:
                     self.ref_features[key].append(getattr(fr, key))
                 self.est_features["contact_time_s"].append(s.stance.contact_time_s)
                 self.ref_features["contact_time_s"].append(r.contact_time_s)
-            if self._n_pairs % self._overlay_every == 0:
-                self.overlays.append(((c.t_s - r.touchdown_s) * 1e3, c.force_n / (m * G), est / G))
-                if len(self.overlays) > self.MAX_OVERLAYS:  # keep a bounded, evenly spread set
-                    self.overlays = self.overlays[::2]
-                    self._overlay_every *= 2
-            self._n_pairs += 1
+            self.overlays.offer(lambda: ((c.t_s - r.touchdown_s) * 1e3, c.force_n / (m * G), est / G))
 
     def _whole_trial(self, t: FloatArray, f: FloatArray) -> None:
         if len(t) == 0:

@@ -203,3 +203,17 @@ def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path
             return [{k: v for k, v in r.items() if k != "fit_time_s"} for r in csv.DictReader(fh)]
 
     assert rows(out / "steps.csv") == rows(tmp_path / "kept" / "steps.csv")
+
+
+def test_evenly_spread_keeps_a_bounded_even_subset() -> None:
+    from running_load.streaming_metrics import EvenlySpread
+
+    kept = EvenlySpread[int](12)
+    built = []
+    for i in range(10_000):
+        kept.offer(lambda i=i: built.append(i) or i)
+    items = kept.items
+    assert 6 < len(items) <= 12 and items[0] == 0 and items[-1] > 5000
+    steps = set(np.diff(items).tolist())
+    assert len(steps) == 1  # evenly spread
+    assert len(built) < 100  # built only when kept: 70 of 10 000 here
