@@ -64,6 +64,9 @@ class CalibrationSettings:
         min_stances: fewest calibration stances accepted.
         cv_folds: folds of the cross-validation (by bag when there are several, else by blocks
             of consecutive stances); 0 skips it.
+        refine_margin: the MSD fit's cut-off and constraint weights are then searched on the
+            calibration stances (see :func:`refine_fit_settings`); a change is kept only when it
+            lowers the mean stance RMSE by more than this fraction. None: not searched.
         ridge / half_taps / harmonics: the linear_transfer regression.
     """
 
@@ -72,6 +75,7 @@ class CalibrationSettings:
     max_evaluations: int = 60
     min_stances: int = 20
     cv_folds: int = 3
+    refine_margin: float | None = 0.02
     ridge: float = 1e-4
     half_taps: int = 10
     harmonics: int = 6
@@ -87,6 +91,8 @@ class CalibrationSettings:
             raise SettingsError(f"min_stances must be >= 10, got {self.min_stances}")
         if self.cv_folds == 1 or self.cv_folds < 0:
             raise SettingsError(f"cv_folds must be 0 (none) or >= 2, got {self.cv_folds}")
+        if self.refine_margin is not None and not (0.0 <= self.refine_margin < 1.0):
+            raise SettingsError(f"refine_margin must be within [0, 1) or None, got {self.refine_margin}")
 
 
 @dataclass
@@ -100,6 +106,8 @@ class CalibrationResult:
         train: the same figures on the calibration stances themselves.
         n_stances: calibration stances.
         groups: distinct cross-validation groups.
+        refined: the MSD fit settings the calibration changed from the starting parameters
+            (cut-off, constraint weights; see :func:`refine_fit_settings`).
     """
 
     params: dict[str, Any]
@@ -108,6 +116,7 @@ class CalibrationResult:
     train: dict[str, dict[str, float]] = field(default_factory=dict)
     n_stances: int = 0
     groups: int = 0
+    refined: dict[str, float] = field(default_factory=dict)
 
 
 def summarise(stances: Sequence[ReferenceStance], values: dict[str, Any]) -> dict[str, float]:
@@ -157,6 +166,45 @@ def _mean_rmse(values: dict[str, Any], stances: Sequence[ReferenceStance]) -> fl
     return float((np.sum(score.rmse_bw) + 1.0 * len(score.failures)) / len(stances))
 
 
+#: cut-offs (Hz) the refinement tries for the fit's zero-phase low-pass, besides the current one
+REFINE_CUTOFFS_HZ: tuple[float, ...] = (6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+#: factors the refinement tries on each constraint weight of the constrained objective
+REFINE_WEIGHT_FACTORS: tuple[float, ...] = (0.3, 3.0)
+_REFINE_WEIGHTS = ("impulse_weight", "edges_weight")
+
+
+def refine_fit_settings(
+    values: dict[str, Any], stances: Sequence[ReferenceStance], margin: float
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Choose the MSD fit's cut-off, then its constraint weights, for these stances.
+
+    A coordinate search scored, like the rest of the calibration, by the mean stance RMSE of the
+    full per-step fit against the force. A candidate replaces the current setting only when it
+    lowers that cost by more than ``margin`` (relative): on the shared recordings every gain
+    found was below 1 % and, kept, made unseen trials slightly worse (4 folds by trial: median
+    0.177 -> 0.179 BW), so small gains are noise; a sensor whose noise or bandwidth differs from
+    the literature defaults' gets the larger ones.
+
+    Returns:
+        The values (changed where it helped) and a record of what was tried and kept.
+    """
+    p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(values)
+    best_cost = _mean_rmse(values, stances)
+    record: dict[str, Any] = {"cost_before": best_cost, "changed": {}}
+    best = dict(values)
+    candidates: list[tuple[str, float]] = [("cutoff_hz", c) for c in REFINE_CUTOFFS_HZ if c != p["cutoff_hz"]]
+    if p["objective"] == "constrained":
+        candidates += [(k, p[k] * f) for k in _REFINE_WEIGHTS for f in REFINE_WEIGHT_FACTORS if p[k] > 0]
+    for key, value in candidates:
+        trial = dict(best, **{key: float(value)})
+        cost = _mean_rmse(trial, stances)
+        if cost < best_cost * (1.0 - margin):
+            best, best_cost = trial, cost
+            record["changed"][key] = float(value)
+    record["cost_after"] = best_cost
+    return best, record
+
+
 def stance_dynamics(stance: ReferenceStance, base: dict[str, Any], start: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """``ln (lam, w1_sq, w2_sq, zeta)`` that best predict one stance's force from its trunk signal.
 
@@ -184,7 +232,8 @@ def calibrate_msd(
     literature's is used, are chosen from a small grid by the mean stance RMSE of the *full*
     per-step fit on the calibration stances. Mode ``fixed``: the four dynamic parameters that
     minimise that RMSE with the per-step fit reduced to the initial state, searched with Powell's
-    method (derivative-free: the objective is piecewise smooth in them).
+    method (derivative-free: the objective is piecewise smooth in them). Either way the fit's
+    cut-off and constraint weights are then refined (:func:`refine_fit_settings`).
     """
     subset = _spread(stances, settings.max_msd_stances)
     p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(base)
@@ -196,7 +245,7 @@ def calibrate_msd(
             lambda x: _mean_rmse(_fixed_values(base, x), subset), start, method="Powell", bounds=list(zip(lower, upper)),
             options={"maxfev": int(settings.max_evaluations), "xtol": 0.05, "ftol": 1e-3},
         )
-        return _fixed_values(base, sol.x)
+        return _refined(_fixed_values(base, sol.x), subset, settings)
     per_stance = np.array([stance_dynamics(s, base, literature, lower, upper) for s in subset])
     centre = np.median(per_stance, axis=0)
     spread = np.maximum(1.4826 * np.median(np.abs(per_stance - centre), axis=0), 0.1)
@@ -209,7 +258,13 @@ def calibrate_msd(
             if best is None or cost < best[0]:
                 best = (cost, v)
     assert best is not None
-    return best[1]
+    return _refined(best[1], subset, settings)
+
+
+def _refined(values: dict[str, Any], subset: Sequence[ReferenceStance], settings: CalibrationSettings) -> dict[str, Any]:
+    if settings.refine_margin is None:
+        return values
+    return refine_fit_settings(values, subset, settings.refine_margin)[0]
 
 
 def calibrate_linear_transfer(
@@ -292,6 +347,12 @@ def calibrate(
         log(f"calibrating {m} on {len(stances)} stances")
         fitted[m] = _CALIBRATORS[m](stances, base, settings)
         result.train[m] = summarise(stances, fitted[m])
+    if "msd" in fitted:
+        start = {s.name: s.default for s in ESTIMATOR_PARAMS} | base
+        result.refined = {k: float(fitted["msd"][k]) for k in ("cutoff_hz", *_REFINE_WEIGHTS)
+                          if k in fitted["msd"] and fitted["msd"][k] != start[k]}
+        if result.refined:
+            log(f"msd fit settings changed by the calibration: {result.refined}")
     if settings.cv_folds >= 2:
         masks = _folds(groups, settings.cv_folds)
         pooled: dict[str, list[ReferenceStance]] = {}
@@ -420,6 +481,7 @@ def calibration_yaml(result: CalibrationResult, body_mass_kg: float, provenance:
         "n_stances": result.n_stances,
         "groups": result.groups,
         "chosen_model": result.chosen_model,
+        "fit_settings_refined": result.refined,
         "cross_validated": result.cv,
         "calibration_fit": result.train,
     } | provenance
@@ -457,6 +519,7 @@ __all__ = [
     "calibrate_msd",
     "calibration_yaml",
     "merge_scores",
+    "refine_fit_settings",
     "stances_from_bag",
     "summarise",
 ]

@@ -14,6 +14,7 @@ from running_load.calibration import (
     CalibrationSettings,
     calibrate,
     calibrate_msd,
+    refine_fit_settings,
     stances_from_bag,
 )
 from running_load.cli import calibrate_athlete, import_csv, reprocess_bag
@@ -123,6 +124,8 @@ def test_athlete_file_holds_models_and_provenance(athlete_file: Path, sample_bag
     record = json.loads(p["calibration_provenance"])
     assert [i["bag"] for i in record["inputs"]] == [str(b) for b in sample_bags]
     assert record["n_stances"] >= 28 and record["created_utc"].startswith("20")
+    for key, value in record["fit_settings_refined"].items():  # what the refinement changed is in the file
+        assert p[key] == value
     cv = record["cross_validated"]
     assert set(cv) == {"msd", "linear_transfer", "uncalibrated msd"}
     for row in cv.values():
@@ -202,3 +205,17 @@ def test_stances_from_bag_pairs_detector_and_force(sample_bags: list[Path]) -> N
     for s in stances:
         assert abs(s.stance.touchdown_s - s.contact.touchdown_s) <= 0.02
         assert 1.5 < s.force_ref_per_kg.max() / G < 4.0  # an active peak in body weights
+
+
+def test_refinement_keeps_only_the_changes_that_pay(sample_bags: list[Path]) -> None:
+    """The fit's cut-off and constraint weights change only when the force error drops by the margin."""
+    stances = [s for b in sample_bags for s in stances_from_bag(b, "force_plate", MASS, detector_settings({}))[0]]
+    values, record = refine_fit_settings({"model": "msd"}, stances, 0.02)
+    # on the bundled real sample the detector's stances are better fitted with a higher cut-off
+    # than the 10 Hz default (measured: mean stance RMSE 0.395 -> 0.325 BW)
+    assert record["changed"], record
+    assert record["cost_after"] < 0.98 * record["cost_before"]
+    assert {k: v for k, v in values.items() if k != "model"} == record["changed"]
+    unchanged, none = refine_fit_settings({"model": "msd"}, stances, 0.9)
+    assert none["changed"] == {} and unchanged == {"model": "msd"}
+    assert none["cost_after"] == none["cost_before"] == pytest.approx(record["cost_before"])

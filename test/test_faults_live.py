@@ -119,6 +119,63 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
     assert "callback_ms_p99" in values
 
 
+def _mounted_in_g_and_clipped(range_g: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
+    """A stream as a badly configured wearable sends it: upside down, tilted 25 deg, in g, clipped at the range."""
+    from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+    from running_load.synthetic import rotation_matrix
+
+    s = running_stream(duration_s=12.0, start_s=1_700_000_000.0, seed=6)
+    acc = s.accel_mps2.copy()
+    acc[:, 2] = G + (acc[:, 2] - G) * (range_g / 1.2)  # impacts beyond the sensor's range
+    rot = rotation_matrix("y", 25) @ rotation_matrix("x", 180)
+    return np.round(s.t_s * 1e9).astype(np.int64), np.clip((rot @ acc.T).T, -range_g * G, range_g * G) / G
+
+
+@pytest.mark.parametrize("units", ["auto", "mps2"])
+def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str, harness: Harness, tmp_path: Path) -> None:
+    """Live, the same core as offline: the same stances, CLIPPED flags, units, tilt; refused when g is not allowed."""
+    from running_load.stance import StanceFlag
+
+    stances: list[JointTrajectory] = []
+    diags: list[DiagnosticArray] = []
+    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
+    pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
+    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=10000",
+                  "-p", "accel_range_g:=8.0", "-p", f"accel_units:={units}", log=tmp_path / "det.log")
+    t_ns, acc_g = _mounted_in_g_and_clipped()
+    det = StanceDetector(detector_settings({"accel_range_g": 8.0, "accel_units": units}))
+    expected = det.push_many(t_ns * 1e-9, acc_g)
+    try:
+        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1, 20)
+        time.sleep(0.5)
+        _publish_paced(pub, _raw(t_ns, acc_g), 2500.0)
+        assert harness.wait_for(lambda: len(stances) >= len(expected), 30)
+        n_diag = len(diags)
+        assert harness.wait_for(lambda: len(diags) >= n_diag + 2, 10)  # a report after the last sample
+    finally:
+        codes = _stop([proc])
+        harness.node.destroy_publisher(pub)
+    assert codes == [0], (tmp_path / "det.log").read_text()[-3000:]
+    statuses = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("stance_detector")]
+    status, streaming = statuses[-1], [st for st in statuses if st.message != "no IMU data"][-1]
+    values = {kv.key: kv.value for kv in status.values}  # the last report: every sample counted
+    assert _stance_stamps(stances) == [int(round(d.stance.touchdown_s * 1e9)) for d in expected]
+    if units == "mps2":  # REP-145 asked for: refused, named, every sample counted
+        assert expected == [] and stances == []
+        assert status.level == b"\x02" and "stream in g" in status.message
+        # every sample but the two that the 4 ms reorder window still holds at 500 Hz
+        assert values["dropped_units_refused"] == str(det.counters.dropped_units_refused) == str(len(t_ns) - 2)
+        return
+    assert len(expected) >= 30
+    flags = [int(m.points[0].effort[2]) for m in stances]
+    assert flags == [int(d.stance.flags) for d in expected]
+    assert all(f & StanceFlag.CLIPPED for f in flags)  # every impact reached the range
+    assert streaming.level == b"\x01" and "input in g converted" in streaming.message
+    assert values["units"] == "g" and values["upside_down"] == "True"
+    assert float(values["tilt_deg"]) == pytest.approx(det.status.tilt_deg, abs=1e-3) and 20 < det.status.tilt_deg < 40
+
+
 def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harness, tmp_path: Path) -> None:
     stances: list[JointTrajectory] = []
     harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))

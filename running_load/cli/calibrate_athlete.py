@@ -40,6 +40,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cv-folds", type=int, default=3, help="cross-validation folds (0: none)")
     parser.add_argument("--max-evaluations", type=int, default=60, help="MSD search budget (each fits the stances once)")
     parser.add_argument("--max-msd-stances", type=int, default=60, help="stances the MSD search fits per evaluation")
+    parser.add_argument("--refine-margin", type=float, default=0.02,
+                        help="keep a changed MSD cut-off or constraint weight only if it lowers the calibration error by more "
+                             "than this fraction (default 0.02); negative: do not search them")
     args = parser.parse_args(argv)
 
     from running_load.calibration import (
@@ -65,6 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         settings = CalibrationSettings(
             msd_mode=args.msd_mode, cv_folds=args.cv_folds, max_evaluations=args.max_evaluations,
             max_msd_stances=args.max_msd_stances,
+            refine_margin=None if args.refine_margin < 0 else args.refine_margin,
         )
         models = [m.strip() for m in args.models.split(",") if m.strip()]
     except SettingsError as exc:

@@ -127,7 +127,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=2, help="folds calibrated in parallel")
     parser.add_argument("--max-msd-stances", type=int, default=60)
     parser.add_argument("--max-evaluations", type=int, default=60)
-    parser.add_argument("--schemes", default="all", help="comma-separated scheme names, or all")
+    parser.add_argument("--schemes", default="all", help="semicolon-separated scheme names (they contain commas), or all")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     trials = load_trials(args.data)
@@ -140,7 +140,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ]
     plan.append(("end to end, 4 folds by trial", by_detector, schemes["4 folds by trial"]))
     if args.schemes != "all":
-        wanted = set(args.schemes.split(","))
+        wanted = {s.strip() for s in args.schemes.split(";")}
+        unknown = wanted - {p[0] for p in plan}
+        if unknown:
+            parser.error(f"unknown scheme(s) {sorted(unknown)}; choose from {[p[0] for p in plan]}")
         plan = [p for p in plan if p[0] in wanted]
     jobs, keys = [], []
     for name, source, folds in plan:
