@@ -173,35 +173,49 @@ REFINE_WEIGHT_FACTORS: tuple[float, ...] = (0.3, 3.0)
 _REFINE_WEIGHTS = ("impulse_weight", "edges_weight")
 
 
+def _halves(stances: Sequence[ReferenceStance]) -> tuple[list[ReferenceStance], list[ReferenceStance]]:
+    """Two halves that share no recording: alternate trials (bags), or the two halves in time of one."""
+    labels = list(dict.fromkeys(str(s.trial) for s in stances))
+    if len(labels) >= 2:
+        first = set(labels[0::2])
+        return [s for s in stances if str(s.trial) in first], [s for s in stances if str(s.trial) not in first]
+    mid = len(stances) // 2
+    return list(stances[:mid]), list(stances[mid:])
+
+
 def refine_fit_settings(
     values: dict[str, Any], stances: Sequence[ReferenceStance], margin: float
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Choose the MSD fit's cut-off, then its constraint weights, for these stances.
 
-    A coordinate search scored, like the rest of the calibration, by the mean stance RMSE of the
-    full per-step fit against the force. A candidate replaces the current setting only when it
-    lowers that cost by more than ``margin`` (relative): on the shared recordings every gain
-    found was below 1 % and, kept, made unseen trials slightly worse (4 folds by trial: median
-    0.177 -> 0.179 BW), so small gains are noise; a sensor whose noise or bandwidth differs from
-    the literature defaults' gets the larger ones.
+    A coordinate search (every option of one setting, then the next) scored, like the rest of the
+    calibration, by the mean stance RMSE of the full per-step fit against the force. An option
+    replaces the current setting only when it lowers that cost by more than ``margin``
+    (relative) on *each* of two halves of the stances that share no recording
+    (:func:`_halves`): a gain that one set of trials shows and the other does not is a fit to
+    those trials. Scored on the whole set instead, the refinement made unseen trials worse on
+    the shared recordings (leave one slope out: median 0.176 -> 0.185 BW with a 2 % margin).
 
     Returns:
         The values (changed where it helped) and a record of what was tried and kept.
     """
     p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(values)
-    best_cost = _mean_rmse(values, stances)
-    record: dict[str, Any] = {"cost_before": best_cost, "changed": {}}
+    halves = [h for h in _halves(stances) if h]
+    best_cost = [_mean_rmse(values, h) for h in halves]
+    record: dict[str, Any] = {"cost_before": list(best_cost), "changed": {}}
     best = dict(values)
-    candidates: list[tuple[str, float]] = [("cutoff_hz", c) for c in REFINE_CUTOFFS_HZ if c != p["cutoff_hz"]]
+    coordinates: list[tuple[str, list[float]]] = [("cutoff_hz", [c for c in REFINE_CUTOFFS_HZ if c != p["cutoff_hz"]])]
     if p["objective"] == "constrained":
-        candidates += [(k, p[k] * f) for k in _REFINE_WEIGHTS for f in REFINE_WEIGHT_FACTORS if p[k] > 0]
-    for key, value in candidates:
-        trial = dict(best, **{key: float(value)})
-        cost = _mean_rmse(trial, stances)
-        if cost < best_cost * (1.0 - margin):
-            best, best_cost = trial, cost
-            record["changed"][key] = float(value)
-    record["cost_after"] = best_cost
+        coordinates += [(k, [p[k] * f for f in REFINE_WEIGHT_FACTORS]) for k in _REFINE_WEIGHTS if p[k] > 0]
+    for key, options in coordinates:
+        # every option of this setting is scored; the best of those that pay on both halves wins
+        scored = [(float(v), [_mean_rmse(dict(best, **{key: float(v)}), h) for h in halves]) for v in options]
+        paying = [(v, c) for v, c in scored if all(ci < bi * (1.0 - margin) for ci, bi in zip(c, best_cost))]
+        if paying:
+            value, best_cost = min(paying, key=lambda vc: sum(vc[1]))
+            best = dict(best, **{key: value})
+            record["changed"][key] = value
+    record["cost_after"] = list(best_cost)
     return best, record
 
 

@@ -208,14 +208,43 @@ def test_stances_from_bag_pairs_detector_and_force(sample_bags: list[Path]) -> N
 
 
 def test_refinement_keeps_only_the_changes_that_pay(sample_bags: list[Path]) -> None:
-    """The fit's cut-off and constraint weights change only when the force error drops by the margin."""
+    """The fit's cut-off and constraint weights change only when the force error drops by the margin on both trials."""
     stances = [s for b in sample_bags for s in stances_from_bag(b, "force_plate", MASS, detector_settings({}))[0]]
-    values, record = refine_fit_settings({"model": "msd"}, stances, 0.02)
-    # on the bundled real sample the detector's stances are better fitted with a higher cut-off
-    # than the 10 Hz default (measured: mean stance RMSE 0.395 -> 0.325 BW)
-    assert record["changed"], record
-    assert record["cost_after"] < 0.98 * record["cost_before"]
+    # a parameter file with a cut-off that smears the impact (4 Hz): the refinement repairs it
+    values, record = refine_fit_settings({"model": "msd", "cutoff_hz": 4.0}, stances, 0.02)
+    assert 6.0 <= record["changed"]["cutoff_hz"] <= 20.0, record
+    assert len(record["cost_after"]) == 2  # the two trials of the sample are the two halves
+    assert all(a < 0.98 * b for a, b in zip(record["cost_after"], record["cost_before"]))
     assert {k: v for k, v in values.items() if k != "model"} == record["changed"]
-    unchanged, none = refine_fit_settings({"model": "msd"}, stances, 0.9)
-    assert none["changed"] == {} and unchanged == {"model": "msd"}
+    # the default settings: on these two trials nothing pays on both (measured), so nothing moves
+    same, default = refine_fit_settings({"model": "msd"}, stances, 0.02)
+    assert default["changed"] == {} and same == {"model": "msd"}
+    unchanged, none = refine_fit_settings({"model": "msd", "cutoff_hz": 4.0}, stances, 0.9)
+    assert none["changed"] == {} and unchanged == {"model": "msd", "cutoff_hz": 4.0}
     assert none["cost_after"] == none["cost_before"] == pytest.approx(record["cost_before"])
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda p: p.update(model="msd2"), "model must be one of"),
+        (lambda p: p.update(lt_half_taps=p["lt_half_taps"] + 1, model="linear_transfer"), "coefficients for half_taps="),
+        (lambda p: p.update(lt_coefficients=[float("nan")] * len(p["lt_coefficients"]), model="linear_transfer"), "must be a list of finite numbers"),
+        (lambda p: p.pop("calibration_body_mass_kg"), "no calibration_body_mass_kg"),
+        (lambda p: p.update(prior_zeta=1e9), "prior_zeta=1000000000.0 is outside"),
+        (lambda p: p.update(cutoff_hz="ten"), "cutoff_hz must be a float"),
+    ],
+    ids=["model", "coefficient-count", "nan-coefficient", "no-body-mass", "range", "type"],
+)
+def test_a_damaged_athlete_file_is_refused_with_its_reason(
+    edit, message: str, athlete_file: Path, sample_bags: list[Path], tmp_path: Path, capsys
+) -> None:
+    data = yaml.safe_load(athlete_file.read_text())
+    edit(data["load_estimator"]["ros__parameters"])
+    damaged = tmp_path / "damaged.yaml"
+    damaged.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    rc = reprocess_bag.main([str(sample_bags[0]), "-o", str(out), "--params-file", str(damaged)])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and not out.exists()

@@ -78,7 +78,7 @@ def _run_fold(job: dict[str, Any]) -> dict[str, Any]:
             values = calibrate_linear_transfer(train, {}, settings)
         out["seconds"][label] = time.perf_counter() - start
         out["scores"][label] = score_model(label, load_model(values), test)
-        out["params"][label] = {k: v for k, v in values.items() if k.startswith("prior_") or k == "fixed_dynamics"}
+        out["params"][label] = {k: v for k, v in values.items() if k.startswith("prior_") or k in ("fixed_dynamics", "cutoff_hz", "impulse_weight", "edges_weight")}
     return out
 
 
@@ -158,7 +158,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     with concurrent.futures.ProcessPoolExecutor(max_workers=max(1, args.jobs)) as pool:
         results = list(pool.map(_run_fold, jobs))
     tables: dict[str, list[dict[str, Any]]] = {}
-    notes = ["Calibrated prior centres per fold (lam, w1_sq, w2_sq, zeta; weight):", ""]
+    notes = ["Calibrated prior centres per fold (lam, w1_sq, w2_sq, zeta; weight; the fit settings the "
+             "refinement changed, if any):", ""]
     for name, source, _folds in plan:
         mine = [r for k, r in zip(keys, results) if k == name]
         rows = []
@@ -177,8 +178,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         if name == "4 folds by trial":
             for r in mine:
                 p = r["params"]["**msd, calibrated prior (per-step fit)**"]
+                changed = ", ".join(f"{k} {p[k]:g}" for k in ("cutoff_hz", "impulse_weight", "edges_weight") if k in p) or "none"
                 notes.append(
-                    f"- {p['prior_lam']:.2f}, {p['prior_w1_sq']:.0f}, {p['prior_w2_sq']:.0f}, {p['prior_zeta']:.2f}; {p.get('prior_weight', float('nan')):.3f}"
+                    f"- {p['prior_lam']:.2f}, {p['prior_w1_sq']:.0f}, {p['prior_w2_sq']:.0f}, {p['prior_zeta']:.2f}; "
+                    f"{p.get('prior_weight', float('nan')):.3f}; {changed}"
                 )
     notes.append("")
     text = render(tables, notes, time.perf_counter() - start)
