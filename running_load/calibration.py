@@ -511,6 +511,8 @@ def calibration_yaml(result: CalibrationResult, body_mass_kg: float, provenance:
         lines.append(f"# {k}: {record[k]}")
     for k, v in provenance.items():
         lines.append(f"# {k}: {v}")
+    refined = ", ".join(f"{k} {v:g}" for k, v in result.refined.items()) or "none"
+    lines.append(f"# msd fit settings changed by the calibration: {refined}")
     for m, row in result.cv.items():
         lines.append(
             f"# cross-validated {m}: median {row['rmse_bw_median']:.3f} BW, mean {row['rmse_bw_mean']:.3f} BW, "

@@ -126,6 +126,7 @@ def test_athlete_file_holds_models_and_provenance(athlete_file: Path, sample_bag
     assert record["n_stances"] >= 28 and record["created_utc"].startswith("20")
     for key, value in record["fit_settings_refined"].items():  # what the refinement changed is in the file
         assert p[key] == value
+    assert "# msd fit settings changed by the calibration: " in athlete_file.read_text()
     cv = record["cross_validated"]
     assert set(cv) == {"msd", "linear_transfer", "uncalibrated msd"}
     for row in cv.values():
