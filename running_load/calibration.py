@@ -171,6 +171,8 @@ REFINE_CUTOFFS_HZ: tuple[float, ...] = (6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 #: factors the refinement tries on each constraint weight of the constrained objective
 REFINE_WEIGHT_FACTORS: tuple[float, ...] = (0.3, 3.0)
 _REFINE_WEIGHTS = ("impulse_weight", "edges_weight")
+#: the estimator parameters the refinement may change
+REFINED_KEYS: tuple[str, ...] = ("cutoff_hz", *_REFINE_WEIGHTS)
 
 
 def _halves(stances: Sequence[ReferenceStance]) -> tuple[list[ReferenceStance], list[ReferenceStance]]:
@@ -363,8 +365,7 @@ def calibrate(
         result.train[m] = summarise(stances, fitted[m])
     if "msd" in fitted:
         start = {s.name: s.default for s in ESTIMATOR_PARAMS} | base
-        result.refined = {k: float(fitted["msd"][k]) for k in ("cutoff_hz", *_REFINE_WEIGHTS)
-                          if k in fitted["msd"] and fitted["msd"][k] != start[k]}
+        result.refined = {k: float(fitted["msd"][k]) for k in REFINED_KEYS if k in fitted["msd"] and fitted["msd"][k] != start[k]}
         if result.refined:
             log(f"msd fit settings changed by the calibration: {result.refined}")
     if settings.cv_folds >= 2:
@@ -530,6 +531,7 @@ __all__ = [
     "CalibrationError",
     "CalibrationResult",
     "CalibrationSettings",
+    "REFINED_KEYS",
     "calibrate",
     "calibrate_linear_transfer",
     "calibrate_msd",

@@ -3,10 +3,11 @@
 Reads each BAG (any rosbags storage), detects the stances in the IMU topic as the live node does,
 pairs them (±20 ms) with the contacts of the reference force (geometry_msgs/WrenchStamped,
 force.z in N, 20 N threshold), calibrates the MSD fit (its prior, or fixed dynamics, then its
-cut-off and constraint weights where that pays) and the linear_transfer model on them, cross-validates both (by bag when there are several, else by
-blocks of consecutive stances) and writes a load_estimator parameter file that the nodes
-(--ros-args --params-file) and reprocess_bag (--params-file) load. The file records its inputs,
-stance count, date and the cross-validated figures.
+cut-off and constraint weights where that pays) and the linear_transfer model on them,
+cross-validates both (by bag when there are several, else by blocks of consecutive stances) and
+writes a load_estimator parameter file that the nodes (--ros-args --params-file) and
+reprocess_bag (--params-file) load. The file records its inputs, stance count, date, the fit
+settings it changed and the cross-validated figures.
 
 Exit codes: 0 done; 2 usage or settings; 3 an input cannot calibrate (unreadable bag, missing
 topic, no force contacts, no overlap, too few stances); 4 the output exists.

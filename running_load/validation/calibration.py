@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from running_load.calibration import (
+    REFINED_KEYS,
     CalibrationSettings,
     calibrate_linear_transfer,
     calibrate_msd,
@@ -78,7 +79,7 @@ def _run_fold(job: dict[str, Any]) -> dict[str, Any]:
             values = calibrate_linear_transfer(train, {}, settings)
         out["seconds"][label] = time.perf_counter() - start
         out["scores"][label] = score_model(label, load_model(values), test)
-        out["params"][label] = {k: v for k, v in values.items() if k.startswith("prior_") or k in ("fixed_dynamics", "cutoff_hz", "impulse_weight", "edges_weight")}
+        out["params"][label] = {k: v for k, v in values.items() if k.startswith("prior_") or k in ("fixed_dynamics", *REFINED_KEYS)}
     return out
 
 
@@ -178,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if name == "4 folds by trial":
             for r in mine:
                 p = r["params"]["**msd, calibrated prior (per-step fit)**"]
-                changed = ", ".join(f"{k} {p[k]:g}" for k in ("cutoff_hz", "impulse_weight", "edges_weight") if k in p) or "none"
+                changed = ", ".join(f"{k} {p[k]:g}" for k in REFINED_KEYS if k in p) or "none"
                 notes.append(
                     f"- {p['prior_lam']:.2f}, {p['prior_w1_sq']:.0f}, {p['prior_w2_sq']:.0f}, {p['prior_zeta']:.2f}; "
                     f"{p.get('prior_weight', float('nan')):.3f}; {changed}"
