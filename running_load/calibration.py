@@ -175,14 +175,9 @@ _REFINE_WEIGHTS = ("impulse_weight", "edges_weight")
 REFINED_KEYS: tuple[str, ...] = ("cutoff_hz", *_REFINE_WEIGHTS)
 
 
-def _halves(stances: Sequence[ReferenceStance]) -> tuple[list[ReferenceStance], list[ReferenceStance]]:
-    """Two halves that share no recording: alternate trials (bags), or the two halves in time of one."""
-    labels = list(dict.fromkeys(str(s.trial) for s in stances))
-    if len(labels) >= 2:
-        first = set(labels[0::2])
-        return [s for s in stances if str(s.trial) in first], [s for s in stances if str(s.trial) not in first]
-    mid = len(stances) // 2
-    return list(stances[:mid]), list(stances[mid:])
+def _halves(stances: Sequence[ReferenceStance]) -> list[list[ReferenceStance]]:
+    """Two halves that share no recording: the cross-validation's two folds (:func:`_folds`)."""
+    return [[s for s, keep in zip(stances, mask) if keep] for mask in _folds([s.trial for s in stances], 2)]
 
 
 def refine_fit_settings(
@@ -202,9 +197,12 @@ def refine_fit_settings(
         The values (changed where it helped) and a record of what was tried and kept.
     """
     p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(values)
-    halves = [h for h in _halves(stances) if h]
+    halves = _halves(stances)
     best_cost = [_mean_rmse(values, h) for h in halves]
     record: dict[str, Any] = {"cost_before": list(best_cost), "changed": {}}
+    if len(halves) < 2:  # one stance: nothing to confirm a gain on
+        record["cost_after"] = list(best_cost)
+        return dict(values), record
     best = dict(values)
     coordinates: list[tuple[str, list[float]]] = [("cutoff_hz", [c for c in REFINE_CUTOFFS_HZ if c != p["cutoff_hz"]])]
     if p["objective"] == "constrained":
