@@ -175,6 +175,11 @@ _REFINE_WEIGHTS = ("impulse_weight", "edges_weight")
 REFINED_KEYS: tuple[str, ...] = ("cutoff_hz", *_REFINE_WEIGHTS)
 
 
+def _with_defaults(values: dict[str, Any]) -> dict[str, Any]:
+    """Every estimator parameter: the given values over the catalogue's defaults."""
+    return {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(values)
+
+
 def _halves(stances: Sequence[ReferenceStance]) -> list[list[ReferenceStance]]:
     """Two halves that share no recording: the cross-validation's two folds (:func:`_folds`)."""
     return [[s for s, keep in zip(stances, mask) if keep] for mask in _folds([s.trial for s in stances], 2)]
@@ -196,7 +201,7 @@ def refine_fit_settings(
     Returns:
         The values (changed where it helped) and a record of what was tried and kept.
     """
-    p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(values)
+    p = _with_defaults(values)
     halves = _halves(stances)
     best_cost = [_mean_rmse(values, h) for h in halves]
     record: dict[str, Any] = {"cost_before": list(best_cost), "changed": {}}
@@ -250,7 +255,7 @@ def calibrate_msd(
     cut-off and constraint weights are then refined (:func:`refine_fit_settings`).
     """
     subset = _spread(stances, settings.max_msd_stances)
-    p = {s.name: s.default for s in ESTIMATOR_PARAMS} | dict(base)
+    p = _with_defaults(base)
     lower, upper = _bounds_of(p)
     literature = np.log([ParameterPrior().lam, ParameterPrior().w1_sq, ParameterPrior().w2_sq, ParameterPrior().zeta])
     if settings.msd_mode == "fixed":
@@ -362,7 +367,7 @@ def calibrate(
         fitted[m] = _CALIBRATORS[m](stances, base, settings)
         result.train[m] = summarise(stances, fitted[m])
     if "msd" in fitted:
-        start = {s.name: s.default for s in ESTIMATOR_PARAMS} | base
+        start = _with_defaults(base)
         result.refined = {k: float(fitted["msd"][k]) for k in REFINED_KEYS if k in fitted["msd"] and fitted["msd"][k] != start[k]}
         if result.refined:
             log(f"msd fit settings changed by the calibration: {result.refined}")
