@@ -15,8 +15,18 @@ stance_detector:
     vertical_axis: "auto"
     # auto: principal horizontal axis, signed by braking; or the sensor axis pointing forward. one of: auto, x, -x, y, -y, z, -z.
     ap_axis: "auto"
-    # ap_extrema: events from the AP signal; vertical_levels: from vertical crossings. one of: ap_extrema, vertical_levels.
-    event_method: "ap_extrema"
+    # free_fall_edges: tangents of the vertical loading edges to free fall; ap_extrema: AP extrema; vertical_levels: vertical crossings. one of: free_fall_edges, ap_extrema, vertical_levels.
+    event_method: "free_fall_edges"
+    # added to the free_fall_edges touch-down (s): the trunk's lag behind the force (population default; calibrate_athlete fits the athlete's). [-0.15, 0.15]
+    td_offset_s: -0.013
+    # added to the free_fall_edges toe-off (s) (population default; calibrate_athlete fits the athlete's). [-0.15, 0.15]
+    to_offset_s: 0.025
+    # free_fall_edges: the loading edge is the first rise through this fraction of the stance peak. [0.05, 0.95]
+    td_edge_fraction: 0.3
+    # free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak. [0.05, 0.95]
+    to_edge_fraction: 0.4
+    # where the IMU is worn, for the foot labels: pelvis (sacrum, lower back), upper_back, or auto (label only where both rules agree). one of: auto, pelvis, upper_back.
+    sensor_site: "auto"
     # samples used to learn units, rate, gravity and levels (s). [0.2, 10.0]
     warmup_s: 1.0
     # time constant of the gravity estimate (s). [0.5, 60.0]

@@ -17,6 +17,8 @@ from running_load.errors import SettingsError
 from running_load.model import ConstraintWeights, MsdBounds, ParameterPrior, make_model
 from running_load.model.estimators import MODEL_NAMES, LoadModel
 from running_load.segmentation import DetectorSettings
+from running_load.segmentation.detector import EVENT_METHODS
+from running_load.segmentation.foot import SITES
 
 AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 
@@ -76,7 +78,12 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("use_orientation", _D.use_orientation, "take the vertical from the Imu orientation (when its covariance is reported) instead of the signal"),
     ParamSpec("vertical_axis", _D.vertical_axis, "auto: gravity estimated from the signal; or the sensor axis along the trunk", choices=AXES),
     ParamSpec("ap_axis", _D.ap_axis, "auto: principal horizontal axis, signed by braking; or the sensor axis pointing forward", choices=AXES),
-    ParamSpec("event_method", _D.event_method, "ap_extrema: events from the AP signal; vertical_levels: from vertical crossings", choices=("ap_extrema", "vertical_levels")),
+    ParamSpec("event_method", _D.event_method, "free_fall_edges: tangents of the vertical loading edges to free fall; ap_extrema: AP extrema; vertical_levels: vertical crossings", choices=EVENT_METHODS),
+    ParamSpec("td_offset_s", _D.td_offset_s, "added to the free_fall_edges touch-down (s): the trunk's lag behind the force (population default; calibrate_athlete fits the athlete's)", -0.15, 0.15),
+    ParamSpec("to_offset_s", _D.to_offset_s, "added to the free_fall_edges toe-off (s) (population default; calibrate_athlete fits the athlete's)", -0.15, 0.15),
+    ParamSpec("td_edge_fraction", _D.td_edge_fraction, "free_fall_edges: the loading edge is the first rise through this fraction of the stance peak", 0.05, 0.95),
+    ParamSpec("to_edge_fraction", _D.to_edge_fraction, "free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak", 0.05, 0.95),
+    ParamSpec("sensor_site", _D.sensor_site, "where the IMU is worn, for the foot labels: pelvis (sacrum, lower back), upper_back, or auto (label only where both rules agree)", choices=SITES),
     ParamSpec("warmup_s", _D.warmup_s, "samples used to learn units, rate, gravity and levels (s)", 0.2, 10.0),
     ParamSpec("gravity_tau_s", _D.gravity_tau_s, "time constant of the gravity estimate (s)", 0.5, 60.0),
     ParamSpec("detect_cutoff_hz", _D.detect_cutoff_hz, "causal low-pass for detection (Hz)", 2.0, 100.0),

@@ -40,6 +40,8 @@ STANCE_META: tuple[str, ...] = (
     "tilt_deg",
     "index",
     "declared_from_touchdown_s",
+    "foot_left",
+    "foot_confidence",
 )
 #: fixed leading fields of a step summary
 SUMMARY_FIELDS: tuple[str, ...] = (
@@ -68,6 +70,8 @@ SUMMARY_FIELDS: tuple[str, ...] = (
     "flags",
     "toeoff_stamp_s",
     "declared_stamp_s",
+    "foot_left",
+    "foot_confidence",
 )
 
 
@@ -116,6 +120,8 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
         float(tilt_deg),
         float(index),
         float(stance.extra.get("declared_at_s", math.nan)) - stance.touchdown_s,
+        float(stance.extra.get("foot_left", math.nan)),
+        float(stance.extra.get("foot_confidence", 0.0)),
     ]
     return StanceWire(td_ns, offsets, [float(v) for v in stance.f_vertical_mps2], meta)
 
@@ -146,8 +152,17 @@ def stance_from_wire(wire: StanceWire) -> Stance:
         extra={
             "saturated_fraction": float(wire.meta[3]) if len(wire.meta) > 3 else 0.0,
             "declared_at_s": td_s + float(wire.meta[6]) if len(wire.meta) > 6 else math.nan,
+            # older writers had no foot fields: unknown
+            "foot_left": float(wire.meta[7]) if len(wire.meta) > 7 else math.nan,
+            "foot_confidence": float(wire.meta[8]) if len(wire.meta) > 8 else 0.0,
         },
     )
+
+
+def foot_letter(stance: Stance) -> str:
+    """``L``, ``R``, or empty when the foot is unknown (the ``foot`` column of ``steps.csv``)."""
+    v = stance.extra.get("foot_left", math.nan)
+    return "" if not math.isfinite(v) else ("L" if v >= 0.5 else "R")
 
 
 def summary_fields(
@@ -162,6 +177,8 @@ def summary_fields(
         "flags": float(int(flags)),
         "toeoff_stamp_s": features.toeoff_s,
         "declared_stamp_s": stance.extra.get("declared_at_s", math.nan) if stance is not None else math.nan,
+        "foot_left": stance.extra.get("foot_left", math.nan) if stance is not None else math.nan,
+        "foot_confidence": stance.extra.get("foot_confidence", 0.0) if stance is not None else 0.0,
     }
     names = list(SUMMARY_FIELDS)
     values = [float(f[n]) if n in f else float(extra[n]) for n in names]

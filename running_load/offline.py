@@ -239,7 +239,7 @@ def reprocess(
                         detector.counters.samples_received += 1
                         continue
                     q = s.orientation if detector.settings.use_orientation else None
-                    emit(detector.push(s.stamp_ns * 1e-9, s.accel, q))
+                    emit(detector.push(s.stamp_ns * 1e-9, s.accel, q, s.gyro))
                     if on_imu_stamp is not None and counters["imu_messages"] % 256 == 0:
                         on_imu_stamp(s.stamp_ns * 1e-9)
                 # a recording ends: release what the detector still holds (a live node never ends)

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from running_load.encoding import SUMMARY_FIELDS, summary_fields
+from running_load.encoding import SUMMARY_FIELDS, foot_letter, summary_fields
 from running_load.metrics import bland_altman
 from running_load.offline import ReprocessResult
 from running_load.pipeline import StepResult
@@ -66,7 +66,7 @@ class SessionReport:
         (folder / "report").mkdir(exist_ok=True)
         self._csv_fh = open(folder / "steps.csv", "w", newline="")
         self._csv = csv.writer(self._csv_fh)
-        self._csv.writerow(["step", "touchdown_s", *SUMMARY_FIELDS, "error"])
+        self._csv.writerow(["step", "touchdown_s", "foot", *SUMMARY_FIELDS, "error"])
         self.table: dict[str, array.array] = {c: array.array("d") for c in _COLUMNS}
         self.n_steps = 0
         self.n_failed = 0
@@ -80,11 +80,13 @@ class SessionReport:
         s = step
         if s.features is None or s.estimate is None:
             self.n_failed += 1
-            self._csv.writerow([self.n_steps, f"{s.stance.touchdown_s:.6f}", *([""] * len(SUMMARY_FIELDS)), s.error])
+            self._csv.writerow([self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *([""] * len(SUMMARY_FIELDS)), s.error])
         else:
             names, values = summary_fields(s.features, s.estimate, s.flags, s.stance)
             row = dict(zip(names, values))
-            self._csv.writerow([self.n_steps, f"{s.stance.touchdown_s:.6f}", *(_fmt(row[n]) for n in SUMMARY_FIELDS), ""])
+            self._csv.writerow(
+                [self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *(_fmt(row[n]) for n in SUMMARY_FIELDS), ""]
+            )
             f = s.features
             for c, v in zip(_COLUMNS, (
                 s.stance.touchdown_s, s.stance.toeoff_s, f.contact_time_s, f.impact_peak_bw, f.active_peak_bw,

@@ -14,3 +14,12 @@ def tree_digest(folder: Path) -> str:
             h.update(p.name.encode())
             h.update(p.read_bytes())
     return h.hexdigest()
+
+
+# The synthetic trunk signal is the force itself: it has no lag behind the force, so the
+# population offsets the detector adds to the real trunk's edges (td_offset_s, to_offset_s) are
+# zero when a test compares events with the synthetic stream's truth.
+def zero_lag_settings(**kw: object) -> "DetectorSettings":
+    from running_load.segmentation import DetectorSettings
+
+    return DetectorSettings(td_offset_s=0.0, to_offset_s=0.0, **kw)  # type: ignore[arg-type]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from helpers import zero_lag_settings
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
@@ -18,7 +19,7 @@ from running_load.synthetic import (
 
 
 def _run(t, acc, settings=None, chunk=None):
-    det = StanceDetector(settings or DetectorSettings())
+    det = StanceDetector(settings or zero_lag_settings())
     if chunk is None:
         out = det.push_many(t, acc)
     else:
@@ -208,10 +209,13 @@ def test_real_recordings(shared_trials) -> None:
     for tr in shared_trials:
         score.add_trial(tr, detect(tr, DetectorSettings()))
     row = score.row()
-    assert row["f1"] >= 0.90
-    assert row["td_medabs"] <= 10.0
-    assert row["to_medabs"] <= 15.0
-    assert row["ct_mape"] <= 7.0
+    # free_fall_edges (the default since the generalisation work): F1 0.987, touch-down 5.9 ms and
+    # toe-off 10.1 ms median error, contact-time MAPE 7.5 % (ap_extrema, tuned on this runner:
+    # 0.922, 6.5 ms, 9.2 ms, 5.7 %)
+    assert row["f1"] >= 0.97
+    assert row["td_medabs"] <= 8.0
+    assert row["to_medabs"] <= 12.0
+    assert row["ct_mape"] <= 8.5
     assert row["latency_median"] <= 40.0
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import tree_digest
+from helpers import tree_digest, zero_lag_settings
 
 from running_load.cli import reprocess_bag
 from running_load.config import detector_settings, load_model
@@ -85,7 +85,7 @@ def test_a_10_mb_frame_id_is_carried_cut_to_256_characters(stream, tmp_path: Pat
 @pytest.mark.parametrize("rate_hz", [100.0, 200.0, 1000.0, 2000.0])
 def test_other_sample_rates_find_every_step(rate_hz: float) -> None:
     s = running_stream(duration_s=15.0, rate_hz=rate_hz, seed=3)
-    found = np.array(_touchdowns(s.t_s, s.accel_mps2))
+    found = np.array(_touchdowns(s.t_s, s.accel_mps2, zero_lag_settings()))
     truth = s.touchdowns_s[(s.touchdowns_s > 1.5) & (s.touchdowns_s < 14.5)]
     err = np.array([np.min(np.abs(found - x)) for x in truth])
     assert len(truth) >= 35 and np.all(err < (0.06 if rate_hz < 200 else 0.01)), err.max()
@@ -96,7 +96,7 @@ def test_jitter_and_dropped_messages_lose_no_step() -> None:
     rng = np.random.default_rng(0)
     t = s.t_s + rng.uniform(-0.0008, 0.0008, len(s.t_s))  # arrival-order jitter of stamps, < 1 ms
     keep = rng.random(len(t)) > 0.05  # 5 % of the messages lost
-    det = StanceDetector(DetectorSettings())
+    det = StanceDetector(zero_lag_settings())
     found = np.array([d.stance.touchdown_s for d in det.push_many(t[keep], s.accel_mps2[keep]) + det.flush()])
     truth = s.touchdowns_s[(s.touchdowns_s > 1.5) & (s.touchdowns_s < 14.5)]
     assert all(np.min(np.abs(found - x)) < 0.01 for x in truth)
@@ -108,7 +108,7 @@ def test_gaps_drop_only_the_stance_they_cut(gap_s: float) -> None:
     s = running_stream(duration_s=15.0, seed=5)
     at = 8.0
     keep = (s.t_s < at) | (s.t_s >= at + gap_s)
-    det = StanceDetector(DetectorSettings())
+    det = StanceDetector(zero_lag_settings())
     found = np.array([d.stance.touchdown_s for d in det.push_many(s.t_s[keep], s.accel_mps2[keep]) + det.flush()])
     truth = s.touchdowns_s[(s.touchdowns_s > 1.5) & (s.touchdowns_s < 14.5)]
     # every contact that lies clear of the gap (and of the detector's 1 s re-learning after a long one) is found

@@ -135,10 +135,14 @@ def test_contact_stream_finds_the_batch_contacts_for_any_chunking() -> None:
 
 
 def _peak_rss_kb(bag: Path, out: Path) -> int:
+    # the synthetic trunk signal is the force itself: no trunk lag, so no population offsets
+    params = out.parent / "zero_lag.yaml"
+    params.write_text("stance_detector:\n  ros__parameters:\n    td_offset_s: 0.0\n    to_offset_s: 0.0\n")
     code = (
         "import resource, sys\n"
         "from running_load.cli.reprocess_bag import main\n"
-        f"rc = main([{str(bag)!r}, '-o', {str(out)!r}, '--reference-topic', 'force_plate', '--body-mass-kg', '70', '--no-plots'])\n"
+        f"rc = main([{str(bag)!r}, '-o', {str(out)!r}, '--reference-topic', 'force_plate', '--body-mass-kg', '70', '--no-plots',"
+        f" '--params-file', {str(params)!r}])\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
         "sys.exit(rc)\n"
     )

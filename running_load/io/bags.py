@@ -6,6 +6,7 @@ interrupted run leaves no half bag under the output name.
 
 from __future__ import annotations
 
+import heapq
 import math
 import os
 import shutil
@@ -159,3 +160,113 @@ def bag_topics(path: str | Path) -> list[TopicInfo]:
             return [TopicInfo(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
     except (AnyReaderError, OSError, ValueError, KeyError) as exc:
         raise BagError(f"cannot read bag {path}: {exc}") from exc
+
+
+def imu_full_message(
+    stamp_ns: int,
+    accel: tuple[float, float, float],
+    gyro: tuple[float, float, float] | None,
+    orientation_xyzw: tuple[float, float, float, float] | None,
+    frame_id: str,
+    accel_var: float = 0.0,
+    gyro_var: float = 0.0,
+    orientation_var: float = 0.0,
+) -> Any:
+    """A sensor_msgs/Imu with acceleration, and angular velocity and orientation where given.
+
+    A field not given is marked not reported (covariance[0] = -1, REP-145); a given one carries a
+    diagonal covariance of the stated variance (0: unknown).
+    """
+    t = TYPESTORE.types
+    v3 = t["geometry_msgs/msg/Vector3"]
+
+    def cov(var: float | None) -> Any:
+        c = np.zeros(9)
+        if var is None:
+            c[0] = -1.0
+        else:
+            c[0] = c[4] = c[8] = var
+        return c
+
+    q = orientation_xyzw if orientation_xyzw is not None else (0.0, 0.0, 0.0, 1.0)
+    w = gyro if gyro is not None else (0.0, 0.0, 0.0)
+    return t[IMU_TYPE](
+        header=header_message(stamp_ns, frame_id),
+        orientation=t["geometry_msgs/msg/Quaternion"](x=float(q[0]), y=float(q[1]), z=float(q[2]), w=float(q[3])),
+        orientation_covariance=cov(orientation_var if orientation_xyzw is not None else None),
+        angular_velocity=v3(x=float(w[0]), y=float(w[1]), z=float(w[2])),
+        angular_velocity_covariance=cov(gyro_var if gyro is not None else None),
+        linear_acceleration=v3(x=float(accel[0]), y=float(accel[1]), z=float(accel[2])),
+        linear_acceleration_covariance=cov(accel_var),
+    )
+
+
+@dataclass(frozen=True)
+class ForceSeries:
+    """A vertical force to write as ``geometry_msgs/WrenchStamped`` (``force.z``, N) on ``topic``."""
+
+    topic: str
+    t_s: npt.NDArray[np.float64]
+    force_n: npt.NDArray[np.float64]
+    frame_id: str = "force_plate"
+
+
+def write_lab_bag(
+    output: str | Path,
+    t_s: npt.ArrayLike,
+    accel_mps2: npt.ArrayLike,
+    gyro_radps: npt.ArrayLike | None = None,
+    orientation_xyzw: npt.ArrayLike | None = None,
+    forces: list[ForceSeries] | None = None,
+    frame_id: str = "imu",
+    storage: str = "mcap",
+    imu_topic: str = "imu",
+    variances: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> int:
+    """Write an IMU stream (optionally with angular velocity and orientation) and force series.
+
+    Messages are written in stamp order across topics; record time = header stamp. ``variances``:
+    the diagonal covariance of acceleration, angular velocity and orientation.
+
+    Returns:
+        The number of messages written.
+    """
+    t = np.asarray(t_s, dtype=float)
+    acc = np.asarray(accel_mps2, dtype=float).reshape(-1, 3)
+    gyr = None if gyro_radps is None else np.asarray(gyro_radps, dtype=float).reshape(-1, 3)
+    quat = None if orientation_xyzw is None else np.asarray(orientation_xyzw, dtype=float).reshape(-1, 4)
+    for name, arr in (("accel", acc), ("gyro", gyr), ("orientation", quat)):
+        if arr is not None and len(arr) != len(t):
+            raise DataFormatError(f"{len(t)} stamps but {len(arr)} {name} samples")
+    forces = forces or []
+    def stamps(src: int, t_src: npt.NDArray[np.float64]) -> Iterator[tuple[int, int, int]]:
+        return ((int(round(v * 1e9)), src, k) for k, v in enumerate(t_src.tolist()))
+
+    streams = [stamps(0, t)]
+    for j, fs in enumerate(forces):
+        if len(fs.t_s) != len(fs.force_n):
+            raise DataFormatError(f"{fs.topic}: {len(fs.t_s)} stamps but {len(fs.force_n)} values")
+        streams.append(stamps(j + 1, np.asarray(fs.t_s, dtype=float)))
+    n = 0
+    with atomic_bag_writer(output, storage) as w:
+        c_imu = w.add_connection(imu_topic, IMU_TYPE, typestore=TYPESTORE)
+        c_force = [w.add_connection(fs.topic, WRENCH_TYPE, typestore=TYPESTORE) for fs in forces]
+        for ns, src, k in heapq.merge(*streams):
+            if src == 0:
+                msg = imu_full_message(
+                    ns,
+                    tuple(acc[k]),
+                    None if gyr is None else tuple(gyr[k]),
+                    None if quat is None else tuple(quat[k]),
+                    frame_id,
+                    *variances,
+                )
+                w.write(c_imu, ns, TYPESTORE.serialize_cdr(msg, IMU_TYPE))
+            else:
+                fs = forces[src - 1]
+                value = float(fs.force_n[k])
+                if not math.isfinite(value):
+                    continue
+                w.write(c_force[src - 1], ns, TYPESTORE.serialize_cdr(wrench_message(ns, value, fs.frame_id), WRENCH_TYPE))
+            n += 1
+    return n

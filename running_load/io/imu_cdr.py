@@ -19,6 +19,8 @@ _N_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9  # orientation, cov, angular velocity, cov, l
 _ORIENT = struct.Struct("<5d")  # orientation x y z w, orientation_covariance[0]
 _ACCEL = struct.Struct("<4d")  # linear_acceleration x y z, linear_acceleration_covariance[0]
 _ACCEL_OFFSET = 8 * 25
+_GYRO = struct.Struct("<4d")  # angular_velocity x y z, angular_velocity_covariance[0]
+_GYRO_OFFSET = 8 * 13
 
 
 @dataclass(frozen=True)
@@ -30,12 +32,14 @@ class ImuSample:
         accel: linear acceleration (x, y, z).
         accel_cov0: ``linear_acceleration_covariance[0]`` (-1: not reported).
         orientation: (x, y, z, w), or None when its covariance says "not reported".
+        gyro: angular velocity (x, y, z, rad/s), or None when its covariance says "not reported".
     """
 
     stamp_ns: int
     accel: tuple[float, float, float]
     accel_cov0: float
     orientation: tuple[float, float, float, float] | None
+    gyro: tuple[float, float, float] | None = None
 
 
 class ImuDecodeError(ValueError):
@@ -63,17 +67,23 @@ def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
         if start + 8 * _N_DOUBLES == len(buf):
             ox, oy, oz, ow, ocov = _ORIENT.unpack_from(buf, start)
             ax, ay, az, acov = _ACCEL.unpack_from(buf, start + _ACCEL_OFFSET)
+            wx, wy, wz, wcov = _GYRO.unpack_from(buf, start + _GYRO_OFFSET)
             return ImuSample(
-                sec * 1_000_000_000 + nsec, (ax, ay, az), acov, None if ocov == -1.0 else (ox, oy, oz, ow)
+                sec * 1_000_000_000 + nsec,
+                (ax, ay, az),
+                acov,
+                None if ocov == -1.0 else (ox, oy, oz, ow),
+                None if wcov == -1.0 else (wx, wy, wz),
             )
     try:
         msg = typestore.deserialize_cdr(buf, "sensor_msgs/msg/Imu")
     except Exception as exc:  # rosbags raises several types for malformed bytes
         raise ImuDecodeError(f"not a sensor_msgs/Imu ({type(exc).__name__}: {exc})") from exc
-    a, o = msg.linear_acceleration, msg.orientation
+    a, o, w = msg.linear_acceleration, msg.orientation, msg.angular_velocity
     return ImuSample(
         stamp_ns=msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
         accel=(float(a.x), float(a.y), float(a.z)),
         accel_cov0=float(msg.linear_acceleration_covariance[0]),
         orientation=None if msg.orientation_covariance[0] == -1.0 else (o.x, o.y, o.z, o.w),
+        gyro=None if msg.angular_velocity_covariance[0] == -1.0 else (float(w.x), float(w.y), float(w.z)),
     )

@@ -131,9 +131,13 @@ class StanceDetectorNode(Node):
         if self.detector.settings.use_orientation and msg.orientation_covariance[0] != -1.0:
             o = msg.orientation
             q = (o.x, o.y, o.z, o.w)
+        w = None
+        if msg.angular_velocity_covariance[0] != -1.0:
+            g = msg.angular_velocity
+            w = (g.x, g.y, g.z)
         t_s = stamp_ns * 1e-9
         self._rate_window.append(t_s)
-        for detected in self.detector.push(t_s, (a.x, a.y, a.z), q):
+        for detected in self.detector.push(t_s, (a.x, a.y, a.z), q, w):
             self._publish(detected)
 
     def _publish(self, d: DetectedStance) -> None:

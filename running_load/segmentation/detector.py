@@ -42,16 +42,21 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
+from running_load.segmentation.foot import SITES, FootLabel, FootLabeller
 from running_load.stance import Stance, StanceFlag, _lowpass_sos
 
 FloatArray = npt.NDArray[np.float64]
 
 ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
-EVENT_METHODS = ("ap_extrema", "vertical_levels")
+EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 #: data kept past the toe-off search window for the zero-phase event filter, in its periods
 #: (0.05 / 20 Hz = 2.5 ms; on the 21 shared trials 0.05 and 0.1 give the same events, 0.03 moves toe-off)
 _SETTLE_PERIODS = 0.05
+#: a fall below the OFF level this early in a contact ends it only if the signal stays low this long (s)
+_DIP_MAX_S = 0.03
+#: stances over which the toe-off cues' consistency is compared
+_CUE_WINDOW = 10
 
 
 @dataclass(frozen=True)
@@ -71,7 +76,14 @@ class DetectorSettings:
         off_fraction: hysteresis OFF level (below ``on_fraction``).
         td_level_fraction: ``vertical_levels`` touch-down level (fraction of the range).
         to_level_fraction: ``vertical_levels`` toe-off level (fraction of the range).
-        event_method: ``ap_extrema`` or ``vertical_levels``.
+        event_method: ``free_fall_edges`` (default), ``ap_extrema`` or ``vertical_levels``.
+        td_edge_fraction / to_edge_fraction: ``free_fall_edges``: the loading edge is the first
+            rise through ``td_edge_fraction`` of the stance's peak, the unloading edge the last fall
+            through ``to_edge_fraction`` of it (above the late-stance bump of a sacral sensor).
+        td_offset_s / to_offset_s: added to the ``free_fall_edges`` touch-down / toe-off (s): the
+            population's lag between the trunk's edges and the force's 20 N contact (defaults
+            fitted on 7 runners, 2-5 m/s, sacrum and upper back; ``calibrate_athlete`` fits an
+            athlete's own).
         ap_axis: ``auto`` (the principal horizontal axis, signed by braking: any mounting) or the
             sensor axis that points forward when the mounting is known (``x``, ``-x``, ``y``, ...),
             used as recorded.
@@ -97,6 +109,8 @@ class DetectorSettings:
         time_jump_reset_s: a stamp this much older than the newest one resets the detector (s).
         buffer_s: samples kept in memory (s): memory is bounded by time, not by session length.
         running_timeout_s: no valid stance for this long and the ``running`` flag drops (s).
+        sensor_site: where the IMU is worn, for the foot labels: ``pelvis`` (sacrum, lower back),
+            ``upper_back``, or ``auto`` (label only where the two sites' rules agree).
     """
 
     accel_units: str = "auto"
@@ -110,7 +124,11 @@ class DetectorSettings:
     off_fraction: float = 0.25
     td_level_fraction: float = 0.05
     to_level_fraction: float = 0.08
-    event_method: str = "ap_extrema"
+    event_method: str = "free_fall_edges"
+    td_edge_fraction: float = 0.3
+    to_edge_fraction: float = 0.4
+    td_offset_s: float = -0.013
+    to_offset_s: float = 0.025
     ap_axis: str = "auto"
     vertical_axis: str = "auto"
     min_contact_s: float = 0.08
@@ -128,6 +146,7 @@ class DetectorSettings:
     time_jump_reset_s: float = 0.5
     buffer_s: float = 3.0
     running_timeout_s: float = 2.0
+    sensor_site: str = "auto"
 
     def __post_init__(self) -> None:
         if self.accel_units not in ACCEL_UNITS:
@@ -136,6 +155,8 @@ class DetectorSettings:
             raise SettingsError(f"vertical_axis must be one of {AP_AXES}, got {self.vertical_axis!r}")
         if self.ap_axis not in AP_AXES:
             raise SettingsError(f"ap_axis must be one of {AP_AXES}, got {self.ap_axis!r}")
+        if self.sensor_site not in SITES:
+            raise SettingsError(f"sensor_site must be one of {SITES}, got {self.sensor_site!r}")
         if self.event_method not in EVENT_METHODS:
             raise SettingsError(f"event_method must be one of {EVENT_METHODS}, got {self.event_method!r}")
         positive = (
@@ -149,7 +170,11 @@ class DetectorSettings:
                 raise SettingsError(f"{name} must be finite and > 0, got {value!r}")
         if not (math.isfinite(self.reorder_window_s) and self.reorder_window_s >= 0):
             raise SettingsError(f"reorder_window_s must be finite and >= 0, got {self.reorder_window_s!r}")
-        for name in ("on_fraction", "off_fraction", "td_level_fraction", "to_level_fraction"):
+        for name in ("td_offset_s", "to_offset_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and abs(value) <= 0.15):
+                raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
+        for name in ("on_fraction", "off_fraction", "td_level_fraction", "to_level_fraction", "td_edge_fraction", "to_edge_fraction"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0 < value < 1):
                 raise SettingsError(f"{name} must be within (0, 1), got {value!r}")
@@ -220,6 +245,7 @@ class _Sample(NamedTuple):
     t: float
     a: tuple[float, float, float]
     q: tuple[float, float, float, float] | None
+    w: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -231,12 +257,14 @@ class DetectedStance:
         index: running count of emitted stances.
         declared_at_s: sensor stamp of the sample that completed it.
         tilt_deg: sensor tilt at that time.
+        foot: left or right foot, with its confidence (empty without angular velocity).
     """
 
     stance: Stance
     index: int
     declared_at_s: float
     tilt_deg: float
+    foot: FootLabel = FootLabel(None, 0.0, math.nan)
 
 
 def _up_from_quaternion(q: tuple[float, float, float, float]) -> FloatArray:
@@ -295,6 +323,7 @@ class StanceDetector:
         self._in_contact = False
         self._rise_t = math.nan
         self._fall_t = math.nan
+        self._dip_t = math.nan  # OFF crossing of a stance still too short to have ended
         self._open_clipped = 0
         self._open_gap = False
         self._prev_fv = math.nan
@@ -312,6 +341,8 @@ class StanceDetector:
         self._open_started_after_flight = False
         self._gap_end_t = -math.inf  # first sample after the last gap: no stance window may reach before it
         self._ap_axis: FloatArray | None = None
+        self._feet = FootLabeller()
+        self._cue_ct: Deque[tuple[float, float]] = collections.deque(maxlen=_CUE_WINDOW)  # contact time by each toe-off cue
         self.status = DetectorStatus()
 
     def reset(self) -> None:
@@ -336,8 +367,13 @@ class StanceDetector:
         t_s: float,
         accel: tuple[float, float, float] | npt.ArrayLike,
         orientation: tuple[float, float, float, float] | None = None,
+        gyro: tuple[float, float, float] | None = None,
     ) -> list[DetectedStance]:
-        """Feed one sample; return the stances it completed (usually none)."""
+        """Feed one sample; return the stances it completed (usually none).
+
+        ``gyro`` is the angular velocity (rad/s, sensor frame) when the IMU reports it: it labels
+        the feet.
+        """
         self.counters.samples_received += 1
         if isinstance(accel, (tuple, list)) and len(accel) == 3:
             ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
@@ -349,6 +385,10 @@ class StanceDetector:
             return []
         if orientation is not None and not all(math.isfinite(v) for v in orientation):
             orientation = None
+        if gyro is not None:
+            gyro = (float(gyro[0]), float(gyro[1]), float(gyro[2]))
+            if not all(math.isfinite(v) for v in gyro):
+                gyro = None
         out: list[DetectedStance] = []
         if t < self._newest_t - self.settings.time_jump_reset_s:
             # looped replay, /clock reset: the open step is dropped, the stream starts again
@@ -364,7 +404,7 @@ class StanceDetector:
             self.counters.dropped_duplicate += 1
             return out
         self._newest_t = max(self._newest_t, t)
-        heapq.heappush(self._reorder, (t, self._seq, _Sample(t, (ax, ay, az), orientation)))
+        heapq.heappush(self._reorder, (t, self._seq, _Sample(t, (ax, ay, az), orientation, gyro)))
         self._seq += 1
         while self._reorder and self._reorder[0][0] <= self._newest_t - self.settings.reorder_window_s:
             _, _, s = heapq.heappop(self._reorder)
@@ -372,9 +412,13 @@ class StanceDetector:
         return out
 
     def push_many(
-        self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None
+        self,
+        t_s: npt.ArrayLike,
+        accel: npt.ArrayLike,
+        orientation: npt.ArrayLike | None = None,
+        gyro: npt.ArrayLike | None = None,
     ) -> list[DetectedStance]:
-        """Feed a chunk of samples (stamps (N,), accel (N, 3), orientation (N, 4) or None)."""
+        """Feed a chunk of samples (stamps (N,), accel (N, 3), orientation (N, 4), gyro (N, 3) or None)."""
         t = np.asarray(t_s, dtype=float).reshape(-1)
         a = np.asarray(accel, dtype=float).reshape(-1, 3)
         if len(t) != len(a):
@@ -382,8 +426,11 @@ class StanceDetector:
         q = None if orientation is None else np.asarray(orientation, dtype=float).reshape(-1, 4)
         out: list[DetectedStance] = []
         qs = [None] * len(t) if q is None else [tuple(row) for row in q.tolist()]
-        for tk, ak, qk in zip(t.tolist(), a.tolist(), qs):
-            out.extend(self.push(tk, ak, qk))
+        ws = [None] * len(t) if gyro is None else [tuple(row) for row in np.asarray(gyro, dtype=float).reshape(-1, 3).tolist()]
+        if len(ws) != len(t):
+            raise SettingsError(f"push_many needs as many gyro rows as samples, got {len(ws)} and {len(t)}")
+        for tk, ak, qk, wk in zip(t.tolist(), a.tolist(), qs, ws):
+            out.extend(self.push(tk, ak, qk, wk))
         return out
 
     def flush(self) -> list[DetectedStance]:
@@ -475,8 +522,13 @@ class StanceDetector:
         self.status.upside_down = bool(up[axis] < 0)
 
     def _levels(self) -> tuple[float, float]:
+        """Flight baseline and stance peak of the filtered vertical signal.
+
+        The baseline is not taken below free fall (0): the dips a rotating pelvis or upper trunk
+        adds in flight would lower the hysteresis levels until the flight's bumps cross them.
+        """
         if self._levels_cache is None:
-            self._levels_cache = (float(np.median(self._mins)), float(np.median(self._maxs)))
+            self._levels_cache = (max(float(np.median(self._mins)), 0.0), float(np.median(self._maxs)))
         return self._levels_cache
 
     @property
@@ -535,6 +587,7 @@ class StanceDetector:
                 self._last_td = math.nan  # no step time across a gap
                 self._zi = []
                 self._buf.clear()
+                self._feet.reset()  # the feet cannot be counted across a gap
             # running gravity estimate: exponential mean over whole strides
             alpha = min(1.0, dt / st.gravity_tau_s)
             gx += alpha * (ax - gx)
@@ -563,7 +616,9 @@ class StanceDetector:
             if self._in_contact:
                 self._open_clipped += 1
         buf = self._buf
-        buf.append((s.t, ax, ay, az, fv))
+        # angular velocity (NaN without a gyro), for the foot labels
+        w = s.w if s.w is not None else (math.nan, math.nan, math.nan)
+        buf.append((s.t, ax, ay, az, fv, w[0], w[1], w[2]))
         horizon = s.t - st.buffer_s
         while buf[0][0] < horizon:
             buf.popleft()
@@ -597,14 +652,30 @@ class StanceDetector:
                 self._fall_t = math.nan
                 out.extend(self._complete(pending, s.t))
             if moving and f > on_level and (self._last_td != self._last_td or s.t - self._rise_t >= st.min_step_s):
+                if self._fall_t == self._fall_t:
+                    # the next contact began before the toe-off search ended (a short flight): the
+                    # pending stance is complete with what has arrived (it used to be lost)
+                    pending = self._fall_t
+                    self._fall_t = math.nan
+                    out.extend(self._complete(pending, s.t))
                 self._in_contact = True
+                self._dip_t = math.nan
                 self._rise_t = self._crossing_time(on_level, t_now=s.t, f_now=f)
                 self._open_clipped = 0
                 self._open_started_after_flight = self._seen_flight
         else:
             if f < off_level:
-                self._in_contact = False
-                self._fall_t = self._crossing_time(off_level, t_now=s.t, f_now=f)
+                if self._dip_t != self._dip_t:
+                    self._dip_t = self._crossing_time(off_level, t_now=s.t, f_now=f)
+                # no running contact is shorter than min_contact_s: an earlier fall is the dip after
+                # an impact transient (a real sacral sensor dips to ~0 there), unless the signal stays
+                # low for _DIP_MAX_S
+                if self._dip_t - self._rise_t >= st.min_contact_s or s.t - self._dip_t >= _DIP_MAX_S:
+                    self._in_contact = False
+                    self._fall_t = self._dip_t
+                    self._dip_t = math.nan
+            elif self._dip_t == self._dip_t:
+                self._dip_t = math.nan  # back up: the dip was inside the stance
             elif s.t - self._rise_t > st.max_contact_s + st.td_search_s:
                 # too long for a running contact (walking, standing up): not a step
                 self._in_contact = False
@@ -648,7 +719,7 @@ class StanceDetector:
             self.counters.stances_rejected_partial += 1
             return []
         buf = np.array(rows[::-1])
-        t, acc, fv = buf[:, 0], buf[:, 1:4], buf[:, 4]
+        t, acc, fv, gyro = buf[:, 0], buf[:, 1:4], buf[:, 4], buf[:, 5:8]
         rate = self.status.rate_hz
         nyq = 0.5 * rate
         sos = _lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
@@ -658,8 +729,17 @@ class StanceDetector:
         rise_t = _last_crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, rising=True, default=rise_t)
         fall_t = _last_crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, rising=False, default=fall_t)
         td, to = math.nan, math.nan
-        if st.event_method == "ap_extrema":
-            self._update_ap_sign(t, acc, fv, rise_t, fall_t)
+        self._update_ap_sign(t, acc, fv, rise_t, fall_t)  # the forward axis: AP events and foot labels
+        if st.event_method == "free_fall_edges":
+            td, to = _free_fall_edges(
+                t, fv_f, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
+            )
+            td += st.td_offset_s
+            to += st.to_offset_s
+            ap = self._ap_signal(acc, fv)
+            if ap is not None and math.isfinite(td) and math.isfinite(to):
+                to = self._pick_toeoff(td, to, t, scipy.signal.sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
+        elif st.event_method == "ap_extrema":
             ap = self._ap_signal(acc, fv)
             if ap is not None:
                 ap_f = scipy.signal.sosfiltfilt(sos, ap) if len(ap) > 15 else ap
@@ -700,6 +780,7 @@ class StanceDetector:
         self._update_tilt(self._gravity / (np.linalg.norm(self._gravity) or 1.0))
         self._last_valid_t = t_now
         self.status.running = True
+        foot = self._foot_label(t, gyro, td, to)
         stance = Stance(
             t_s=t[win].copy(),
             f_vertical_mps2=fv[win].copy(),
@@ -707,11 +788,52 @@ class StanceDetector:
             toeoff_s=float(to),
             step_time_s=step_time,
             flags=flags,
-            extra={"saturated_fraction": self._open_clipped / max(n_win, 1), "declared_at_s": float(t_now)},
+            extra={
+                "saturated_fraction": self._open_clipped / max(n_win, 1),
+                "declared_at_s": float(t_now),
+                "foot_left": foot.foot_left,
+                "foot_confidence": foot.confidence,
+            },
         )
         idx = self.counters.stances_emitted
         self.counters.stances_emitted += 1
-        return [DetectedStance(stance, idx, t_now, self.status.tilt_deg)]
+        return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot)]
+
+    def _pick_toeoff(self, td: float, to_edge: float, t: FloatArray, ap_f: FloatArray, fall_t: float) -> float:
+        """The toe-off cue of this stream: the unloading edge's, or the AP minimum at the end of propulsion.
+
+        Per stream, not per file: the cue whose contact times varied less over the last
+        ``_CUE_WINDOW`` stances is used. On a real sacral accelerometer the AP minimum is the
+        sharper cue (the vertical carries a late-stance bump there); on marker-derived and
+        upper-back signals the unloading edge is (the AP swings of a rotating trunk blur its
+        minimum).
+        """
+        to_ap = _extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, maximum=False, allow_edge=False)
+        self._cue_ct.append((to_edge - td, to_ap - td))
+        ct = np.array(self._cue_ct)
+        ok = np.isfinite(ct[:, 1])
+        if not math.isfinite(to_ap) or ok.sum() < 4 or len(ct) < 4:
+            return to_edge
+        return to_ap if float(np.std(ct[ok, 1])) < float(np.std(ct[:, 0])) else to_edge
+
+    def _foot_label(self, t: FloatArray, gyro: FloatArray, td: float, to: float) -> FootLabel:
+        """Stance-mean yaw (about the vertical) and roll (about the forward axis) rates -> the foot."""
+        in_stance = (t >= td) & (t <= to)
+        forward = self._forward()
+        if not in_stance.any() or forward is None:
+            return self._feet.label(td, math.nan, math.nan, self.settings.sensor_site)
+        w = np.mean(gyro[in_stance], axis=0)
+        return self._feet.label(td, float(w @ self._up()), float(w @ forward), self.settings.sensor_site)
+
+    def _forward(self) -> FloatArray | None:
+        """Unit forward direction in the sensor frame (horizontal in auto mode), or None while unknown."""
+        if self.settings.ap_axis != "auto":
+            unit = np.zeros(3)
+            unit["xyz".index(self.settings.ap_axis[-1])] = -1.0 if self.settings.ap_axis.startswith("-") else 1.0
+            return unit
+        if self._ap_axis is None or self._ap_sign == 0:
+            return None
+        return self._ap_sign * self._ap_axis
 
     def _ap_signal(self, acc: FloatArray, fv: FloatArray) -> FloatArray | None:
         """Specific force along the AP axis: a fixed sensor axis, or the principal horizontal axis
@@ -740,6 +862,61 @@ class StanceDetector:
             vote = 1.0 if np.mean(second) > np.mean(first) else -1.0
             self._ap_vote = vote if self._ap_vote == 0 else 0.8 * self._ap_vote + 0.2 * vote
             self._ap_sign = 1.0 if self._ap_vote > 0 else -1.0
+
+
+def _free_fall_edges(
+    t: FloatArray,
+    f: FloatArray,
+    rise_t: float,
+    fall_t: float,
+    before_s: float,
+    after_s: float,
+    fraction: float,
+    to_fraction: float | None = None,
+) -> tuple[float, float]:
+    """Touch-down and toe-off from the stance's loading and unloading edges (NaN where absent).
+
+    In flight the body falls freely, so the specific force of any trunk point is close to zero
+    whatever the mounting; in stance it carries the ground reaction force. Each edge's tangent at
+    its steepest point is extrapolated to that free-fall zero. A zero-phase low-pass keeps a
+    linear edge linear, so the tangent's foot does not move with the filter's cut-off, and the
+    steepest point of the main edge ignores the flight-phase bumps of a rotating pelvis, which
+    the low crossings and the AP extrema of the other methods mistake for contact (those ran
+    20-50 ms early at 4-5 m/s on the sacrum). The loading edge is the first rise through
+    ``fraction`` of the stance's peak (an impact transient, where there is one), the unloading
+    edge the last fall through it.
+    """
+    inside = (t >= rise_t) & (t <= fall_t)
+    if not inside.any():
+        return math.nan, math.nan
+    peak = float(np.max(f[inside]))
+    level = fraction * peak
+    slope = np.gradient(f, t)
+    n = len(f)
+    td = to = math.nan
+    up = np.flatnonzero((t[1:] >= rise_t - before_s) & (t[1:] <= fall_t) & (f[:-1] <= level) & (f[1:] > level)) + 1
+    if len(up):
+        i = j = int(up[0])
+        while j + 1 < n and f[j + 1] >= f[j]:
+            j += 1  # to the edge's top
+        k = max(i - 2, 0) + int(np.argmax(slope[max(i - 2, 0) : j + 1]))
+        if slope[k] > 0:
+            td = float(t[k] - max(f[k], 0.0) / slope[k])
+    level = (fraction if to_fraction is None else to_fraction) * peak
+    down = np.flatnonzero((t[1:] >= rise_t) & (t[1:] <= fall_t + after_s) & (f[:-1] > level) & (f[1:] <= level)) + 1
+    if len(down):
+        i = j = int(down[-1])
+        while j - 1 >= 0 and f[j - 1] >= f[j]:
+            j -= 1  # back to the edge's top
+        k = j + int(np.argmin(slope[j : min(i + 2, n)]))
+        if slope[k] < 0:
+            to = float(t[k] - max(f[k], 0.0) / slope[k])
+    # a tangent's foot is within one edge's length of its steepest point (a flat edge is no edge)
+    if math.isfinite(td) and not (t[0] <= td and td >= rise_t - 2 * before_s):
+        td = math.nan
+    if math.isfinite(to) and not (to <= fall_t + 2 * after_s):
+        to = math.nan
+    return td, to
 
 
 def _extremum(t: FloatArray, x: FloatArray, lo: float, hi: float, maximum: bool, allow_edge: bool) -> float:

@@ -1,0 +1,294 @@
+"""OpenSim marker (``.trc``) and force (``.mot``) files, and a virtual trunk IMU built from markers.
+
+A lab without a wearable validates with what it has: marker trajectories and a force plate (the
+seed paper fitted the MSD model to marker-based trunk accelerations). :func:`virtual_imu` turns
+the markers of one site into what an IMU fixed there would report:
+
+- the segment frame from the site's markers (x forward, y left, z up of the segment): ``sacrum``
+  from the ASIS/PSIS markers, ``c7`` (upper back) from C7, the clavicle and the acromions;
+- the sensor's position: the mid-PSIS point (sacrum) or the C7 marker;
+- positions low-passed (4th-order zero-lag Butterworth, ``cutoff_hz``, default 12 Hz: marker noise
+  is amplified by f^2 by the double differentiation; 10-15 Hz keeps the running step's harmonics
+  up to the fifth at 3 Hz step frequency), then differentiated twice by central differences;
+- the specific force ``a - g`` rotated into the sensor frame (REP-145: +9.81 m/s^2 up at rest);
+  the angular velocity from consecutive orientations (``log(R_k^T R_k+1) / dt``, sensor frame);
+  the orientation (sensor to a z-up world: x forward, y left) as a quaternion.
+
+Lab frame of these files (OpenSim): X forward (running direction), Y up, Z right, millimetres.
+Short marker gaps (NaN or missing frames, at most ``max_gap_s``) are filled by cubic interpolation;
+longer ones are reported and the samples there are left out of the output.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import scipy.interpolate
+import scipy.signal
+from scipy.spatial.transform import Rotation
+
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.errors import DataFormatError
+
+FloatArray = npt.NDArray[np.float64]
+
+#: markers of each site: the sensor's position, and the markers its frame is built from
+SITE_MARKERS: dict[str, tuple[str, ...]] = {
+    "sacrum": ("RASI", "LASI", "RPSI", "LPSI"),
+    "c7": ("C7", "CLAV", "RACR", "LACR"),
+}
+# the lab's axes in the z-up world of the output (x forward, y left, z up): world = LAB_TO_WORLD @ lab
+LAB_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+@dataclass
+class MarkerData:
+    """Marker trajectories of a ``.trc`` file.
+
+    Attributes:
+        t_s: frame times (s).
+        rate_hz: the file's data rate.
+        markers: name -> (N, 3) positions in metres, lab frame (NaN where missing).
+        units: the file's length unit.
+    """
+
+    t_s: FloatArray
+    rate_hz: float
+    markers: dict[str, FloatArray]
+    units: str
+
+
+@dataclass
+class ForceData:
+    """Ground reaction forces of a ``_grf.mot`` file (vertical, N).
+
+    Attributes:
+        t_s: sample times (s).
+        right_n / left_n: vertical force under each foot (None when the file has one plate).
+        total_n: their sum.
+    """
+
+    t_s: FloatArray
+    total_n: FloatArray
+    right_n: FloatArray | None = None
+    left_n: FloatArray | None = None
+
+
+@dataclass
+class VirtualImu:
+    """What an IMU fixed to the site would report, at the marker rate.
+
+    Attributes:
+        t_s: sample times (s).
+        accel_mps2: (N, 3) specific force in the sensor frame.
+        gyro_radps: (N, 3) angular velocity in the sensor frame.
+        orientation_xyzw: (N, 4) sensor-to-world quaternion (world: x forward, y left, z up).
+        site: ``sacrum`` or ``c7``.
+        gaps: ``(start_s, stop_s)`` of marker gaps too long to fill (their samples are left out).
+    """
+
+    t_s: FloatArray
+    accel_mps2: FloatArray
+    gyro_radps: FloatArray
+    orientation_xyzw: FloatArray
+    site: str
+    gaps: list[tuple[float, float]] = field(default_factory=list)
+
+
+def read_trc(path: str | Path) -> MarkerData:
+    """Read an OpenSim ``.trc`` marker file (tab-separated; names on header line 4).
+
+    Raises:
+        DataFormatError: not a marker file, or a header that does not match its data.
+    """
+    p = Path(path)
+    try:
+        lines = p.read_text(errors="replace").splitlines()
+    except OSError as exc:
+        raise DataFormatError(f"cannot read {p}: {exc}") from exc
+    if len(lines) < 6 or not lines[0].startswith("PathFileType"):
+        raise DataFormatError(f"{p} is not a .trc marker file (no PathFileType header)")
+    keys = lines[1].split("\t")
+    vals = lines[2].split("\t")
+    head = dict(zip((k.strip() for k in keys), (v.strip() for v in vals)))
+    try:
+        rate = float(head["DataRate"])
+        units = head.get("Units", "mm")
+    except (KeyError, ValueError) as exc:
+        raise DataFormatError(f"{p}: header line 3 has no DataRate") from exc
+    scale = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}.get(units.lower())
+    if scale is None:
+        raise DataFormatError(f"{p}: unknown length unit {units!r} (mm, cm or m)")
+    names = [n.strip() for n in lines[3].split("\t")[2:] if n.strip()]
+    rows = []
+    for k, line in enumerate(lines[5:], start=6):
+        if not line.strip():
+            continue
+        cells = line.split("\t")
+        row = [float(c) if c.strip() else math.nan for c in cells[: 2 + 3 * len(names)]]
+        row += [math.nan] * (2 + 3 * len(names) - len(row))  # trailing empty cells: missing markers
+        rows.append(row)
+    if not rows:
+        raise DataFormatError(f"{p}: no frames")
+    data = np.array(rows)
+    t = data[:, 1]
+    markers = {n: data[:, 2 + 3 * i : 5 + 3 * i] * scale for i, n in enumerate(names)}
+    return MarkerData(t_s=t, rate_hz=rate, markers=markers, units=units)
+
+
+def read_mot_grf(path: str | Path) -> ForceData:
+    """Read the vertical GRF of an OpenSim ``_grf.mot`` file (``*_ground_force_vy`` columns, Y up).
+
+    Raises:
+        DataFormatError: no ``endheader`` or no vertical force column.
+    """
+    p = Path(path)
+    try:
+        lines = p.read_text(errors="replace").splitlines()
+    except OSError as exc:
+        raise DataFormatError(f"cannot read {p}: {exc}") from exc
+    try:
+        end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
+    except StopIteration as exc:
+        raise DataFormatError(f"{p} is not an OpenSim storage file (no endheader)") from exc
+    cols = lines[end + 1].split()
+    try:
+        data = np.loadtxt(lines[end + 2 :], ndmin=2)
+    except ValueError as exc:
+        raise DataFormatError(f"{p}: non-numeric data ({exc})") from exc
+    if data.shape[1] != len(cols):
+        raise DataFormatError(f"{p}: {len(cols)} column names but {data.shape[1]} columns")
+    vy = [i for i, c in enumerate(cols) if c.endswith("ground_force_vy")]
+    if not vy:
+        raise DataFormatError(f"{p}: no *_ground_force_vy column (columns: {', '.join(cols[:6])}, ...)")
+    t = data[:, cols.index("time")] if "time" in cols else data[:, 0]
+    right = next((data[:, i] for i in vy if cols[i].startswith(("R_", "r_", "1_"))), None)
+    left = next((data[:, i] for i in vy if cols[i].startswith(("L_", "l_", "2_"))), None)
+    total = np.sum(data[:, vy], axis=1)
+    if right is None or left is None or len(vy) != 2:
+        right = left = None
+    return ForceData(t_s=t, total_n=total, right_n=right, left_n=left)
+
+
+def _fill_gaps(t: FloatArray, x: FloatArray, max_gap_s: float) -> tuple[FloatArray, FloatArray]:
+    """Cubic interpolation across NaN runs up to ``max_gap_s``; returns (filled, still-missing mask)."""
+    bad = ~np.all(np.isfinite(x), axis=1)
+    if not bad.any():
+        return x, bad
+    good = ~bad
+    if good.sum() < 4:
+        return x, bad
+    spline = scipy.interpolate.CubicSpline(t[good], x[good], axis=0, extrapolate=False)
+    out = x.copy()
+    missing = bad.copy()
+    # runs of missing frames
+    edges = np.flatnonzero(np.diff(np.r_[0, bad.astype(int), 0]))
+    for start, stop in zip(edges[::2], edges[1::2]):
+        inside = start > 0 and stop < len(t)
+        if inside and t[stop] - t[start - 1] <= max_gap_s:
+            out[start:stop] = spline(t[start:stop])
+            missing[start:stop] = False
+    return out, missing
+
+
+def _frames(site: str, m: dict[str, FloatArray]) -> tuple[FloatArray, FloatArray]:
+    """Sensor position (N, 3) and rotation matrices (N, 3, 3), columns = sensor axes in lab coordinates."""
+    if site == "sacrum":
+        mid_asis = 0.5 * (m["RASI"] + m["LASI"])
+        mid_psis = 0.5 * (m["RPSI"] + m["LPSI"])
+        pos = mid_psis
+        fwd = mid_asis - mid_psis
+        left = m["LASI"] - m["RASI"]
+    else:
+        pos = m["C7"]
+        fwd = m["CLAV"] - m["C7"]
+        left = m["LACR"] - m["RACR"]
+    y = left / np.linalg.norm(left, axis=1, keepdims=True)
+    z = np.cross(fwd, y)
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    x = np.cross(y, z)
+    return pos, np.stack([x, y, z], axis=2)
+
+
+def virtual_imu(
+    markers: MarkerData,
+    site: str = "sacrum",
+    cutoff_hz: float = 12.0,
+    max_gap_s: float = 0.1,
+    marker_names: dict[str, str] | None = None,
+) -> VirtualImu:
+    """The specific force, angular velocity and orientation an IMU at ``site`` would report.
+
+    Args:
+        markers: the marker file's content.
+        site: ``sacrum`` (mid-PSIS, pelvis frame) or ``c7`` (upper back, upper-trunk frame).
+        cutoff_hz: zero-lag low-pass of the positions before differentiation (Hz).
+        max_gap_s: longest marker gap filled by interpolation (s).
+        marker_names: the site's standard marker names -> the file's names, for other marker sets.
+
+    Raises:
+        DataFormatError: a marker of the site is missing (named), or too few frames.
+    """
+    if site not in SITE_MARKERS:
+        raise DataFormatError(f"site must be one of {sorted(SITE_MARKERS)}, got {site!r}")
+    alias = marker_names or {}
+    wanted = {std: alias.get(std, std) for std in SITE_MARKERS[site]}
+    missing = [f"{std}" + (f" (as {name})" if name != std else "") for std, name in wanted.items() if name not in markers.markers]
+    if missing:
+        have = ", ".join(sorted(markers.markers))
+        raise DataFormatError(f"site {site} needs markers {', '.join(missing)}, not in the file (it has: {have})")
+    t = markers.t_s
+    if len(t) < 16:
+        raise DataFormatError(f"{len(t)} frames: too few for a virtual IMU")
+    dt = 1.0 / markers.rate_hz
+    lost = np.zeros(len(t), dtype=bool)
+    m = {}
+    for std, name in wanted.items():
+        filled, miss = _fill_gaps(t, markers.markers[name], max_gap_s)
+        m[std] = filled
+        lost |= miss
+    # long gaps: filter and differentiate each complete run separately, leave the gap out
+    edges = np.flatnonzero(np.diff(np.r_[1, lost.astype(int), 1]))  # starts and stops of good runs
+    runs = [(a, b) for a, b in zip(edges[::2], edges[1::2]) if b - a >= 16]
+    gaps = []
+    prev = 0
+    for a, b in runs:
+        if a > prev:
+            gaps.append((float(t[max(prev - 1, 0)]), float(t[min(a, len(t) - 1)])))
+        prev = b
+    if prev < len(t):
+        gaps.append((float(t[max(prev - 1, 0)]), float(t[-1])))
+    if not runs:
+        raise DataFormatError(f"site {site}: no run of 16 frames with every marker present")
+    nyq = 0.5 * markers.rate_hz
+    sos = scipy.signal.butter(2, min(cutoff_hz, 0.9 * nyq) / nyq, output="sos")  # 2nd order twice = 4th, zero lag
+    out_t, out_f, out_w, out_q = [], [], [], []
+    for a, b in runs:
+        seg = {k: scipy.signal.sosfiltfilt(sos, v[a:b], axis=0) for k, v in m.items()}
+        pos, rot = _frames(site, seg)
+        acc = np.gradient(np.gradient(pos, dt, axis=0), dt, axis=0)
+        f_lab = acc + np.array([0.0, G, 0.0])  # specific force: a - g, with g = -G along lab Y
+        f_sensor = np.einsum("nji,nj->ni", rot, f_lab)  # R^T f
+        # angular velocity in the sensor frame: log(R_k^T R_k+1)/dt at midpoints, then to the samples
+        r = Rotation.from_matrix(rot)
+        rel = (r[:-1].inv() * r[1:]).as_rotvec() / dt
+        w = np.empty((len(pos), 3))
+        w[1:-1] = 0.5 * (rel[:-1] + rel[1:])
+        w[0], w[-1] = rel[0], rel[-1]
+        world = Rotation.from_matrix(np.einsum("ij,njk->nik", LAB_TO_WORLD, rot))
+        out_t.append(t[a:b])
+        out_f.append(f_sensor)
+        out_w.append(w)
+        out_q.append(world.as_quat())
+    return VirtualImu(
+        t_s=np.concatenate(out_t),
+        accel_mps2=np.concatenate(out_f),
+        gyro_radps=np.concatenate(out_w),
+        orientation_xyzw=np.concatenate(out_q),
+        site=site,
+        gaps=gaps,
+    )
