@@ -19,8 +19,12 @@ stance_detector:
     event_method: "free_fall_edges"
     # added to the free_fall_edges touch-down (s): the trunk's lag behind the force (population default; calibrate_athlete fits the athlete's). [-0.15, 0.15]
     td_offset_s: -0.013
-    # added to the free_fall_edges toe-off (s) (population default; calibrate_athlete fits the athlete's). [-0.15, 0.15]
-    to_offset_s: 0.025
+    # added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete. [-0.15, 0.15]
+    to_offset_s: 0.0
+    # free_fall_edges: the unloading edge's foot lies this much before the force's toe-off (s, population). [-0.15, 0.15]
+    edge_toeoff_lag_s: 0.025
+    # free_fall_edges toe-off: auto (per stream, the cue with steadier contact times), edge (unloading edge) or ap_minimum (AP minimum). one of: auto, edge, ap_minimum.
+    toeoff_cue: "auto"
     # free_fall_edges: the loading edge is the first rise through this fraction of the stance peak. [0.05, 0.95]
     td_edge_fraction: 0.3
     # free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak. [0.05, 0.95]

@@ -21,6 +21,7 @@ its provenance.
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import json
 from collections.abc import Callable, Sequence
@@ -475,6 +476,86 @@ def stances_from_bag(
     return out, summary
 
 
+#: the trunk's events are paired with the force's contacts this far apart before the offsets are known
+TIMING_WINDOW_S = 0.15
+#: fewest paired stances for a timing calibration
+MIN_TIMING_STANCES = 10
+
+
+@dataclass(frozen=True)
+class TimingCalibration:
+    """The athlete's lag between the trunk's events and the force's contacts.
+
+    Attributes:
+        td_offset_s / to_offset_s: the detector's offsets with the athlete's lag applied.
+        td_shift_s / to_shift_s: what the calibration added to the starting offsets (median of
+            force minus trunk over the paired stances).
+        td_spread_s / to_spread_s: median absolute deviation of those differences.
+        n_paired: stances paired within :data:`TIMING_WINDOW_S`.
+    """
+
+    td_offset_s: float
+    to_offset_s: float
+    td_shift_s: float
+    to_shift_s: float
+    td_spread_s: float
+    to_spread_s: float
+    n_paired: int
+
+    def settings(self, detector: DetectorSettings) -> DetectorSettings:
+        """``detector`` with the athlete's offsets."""
+        return dataclasses.replace(detector, td_offset_s=self.td_offset_s, to_offset_s=self.to_offset_s)
+
+
+def calibrate_timing(
+    bags: Sequence[Path],
+    reference_topic: str,
+    body_mass_kg: float,
+    detector: DetectorSettings,
+    imu_topic: str | None = None,
+    threshold_n: float = 20.0,
+) -> TimingCalibration:
+    """The offsets that put the detector's events on the force's contacts, for this athlete.
+
+    The detector's stances are paired with the force's contacts over a wide window
+    (:data:`TIMING_WINDOW_S`: a touch-down 40 ms off is still paired), the median difference of
+    touch-downs and of toe-offs is added to the starting offsets, and the result is clipped to the
+    parameters' range. Only ``free_fall_edges`` applies offsets.
+
+    Raises:
+        CalibrationError: another event method, or fewer than :data:`MIN_TIMING_STANCES` pairs.
+    """
+    if detector.event_method != "free_fall_edges":
+        raise CalibrationError(f"timing calibration needs event_method free_fall_edges, not {detector.event_method}")
+    d_td: list[float] = []
+    d_to: list[float] = []
+    for bag in bags:
+        res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
+        if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
+            raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
+        contacts = reference_contacts(res.reference_t_s, res.reference_force_n, threshold_n=threshold_n)
+        match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts, TIMING_WINDOW_S)
+        for i, j in match.pairs:
+            d_td.append(contacts[j].touchdown_s - res.steps[i].stance.touchdown_s)
+            d_to.append(contacts[j].toeoff_s - res.steps[i].stance.toeoff_s)
+    if len(d_td) < MIN_TIMING_STANCES:
+        raise CalibrationError(
+            f"{len(d_td)} detected stances lie within {TIMING_WINDOW_S * 1e3:.0f} ms of a force contact; "
+            f"at least {MIN_TIMING_STANCES} are needed to calibrate the timing"
+        )
+    td_shift, to_shift = float(np.median(d_td)), float(np.median(d_to))
+    limit = 0.15  # the offsets' parameter range
+    return TimingCalibration(
+        td_offset_s=float(np.clip(detector.td_offset_s + td_shift, -limit, limit)),
+        to_offset_s=float(np.clip(detector.to_offset_s + to_shift, -limit, limit)),
+        td_shift_s=td_shift,
+        to_shift_s=to_shift,
+        td_spread_s=float(np.median(np.abs(np.asarray(d_td) - td_shift))),
+        to_spread_s=float(np.median(np.abs(np.asarray(d_to) - to_shift))),
+        n_paired=len(d_td),
+    )
+
+
 def _yaml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
@@ -487,7 +568,13 @@ def _yaml_value(v: Any) -> str:
     return json.dumps(str(v))
 
 
-def calibration_yaml(result: CalibrationResult, body_mass_kg: float, provenance: dict[str, Any]) -> str:
+def calibration_yaml(
+    result: CalibrationResult,
+    body_mass_kg: float,
+    provenance: dict[str, Any],
+    timing: TimingCalibration | None = None,
+    detector_params: dict[str, Any] | None = None,
+) -> str:
     """The athlete file: ``load_estimator`` parameters with the calibration's provenance.
 
     Only parameters of the catalogue are written (so the nodes and ``reprocess_bag`` accept the
@@ -522,6 +609,18 @@ def calibration_yaml(result: CalibrationResult, body_mass_kg: float, provenance:
             f"# cross-validated {m}: median {row['rmse_bw_median']:.3f} BW, mean {row['rmse_bw_mean']:.3f} BW, "
             f"active-peak MAPE {row['active_peak_mape']:.1f} %, impulse MAPE {row['impulse_mape']:.1f} %"
         )
+    if timing is not None:
+        lines.append(
+            f"# event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms, toe-off {timing.to_shift_s * 1e3:+.1f} ms "
+            f"from {timing.n_paired} stances paired within {TIMING_WINDOW_S * 1e3:.0f} ms"
+        )
+    # the detector as it ran for the calibration: the starting parameters and the athlete's timing
+    det = dict(detector_params or {})
+    if timing is not None:
+        det.update(td_offset_s=timing.td_offset_s, to_offset_s=timing.to_offset_s)
+    if det:
+        lines += ["stance_detector:", "  ros__parameters:"]
+        lines += [f"    {k}: {_yaml_value(v)}" for k, v in det.items()]
     lines += ["load_estimator:", "  ros__parameters:"]
     for k in known:
         if k in params:
@@ -535,8 +634,10 @@ __all__ = [
     "CalibrationResult",
     "CalibrationSettings",
     "REFINED_KEYS",
+    "TimingCalibration",
     "calibrate",
     "calibrate_linear_transfer",
+    "calibrate_timing",
     "calibrate_msd",
     "calibration_yaml",
     "merge_scores",

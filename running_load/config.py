@@ -17,7 +17,7 @@ from running_load.errors import SettingsError
 from running_load.model import ConstraintWeights, MsdBounds, ParameterPrior, make_model
 from running_load.model.estimators import MODEL_NAMES, LoadModel
 from running_load.segmentation import DetectorSettings
-from running_load.segmentation.detector import EVENT_METHODS
+from running_load.segmentation.detector import EVENT_METHODS, TOEOFF_CUES
 from running_load.segmentation.foot import SITES
 
 AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
@@ -80,7 +80,9 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("ap_axis", _D.ap_axis, "auto: principal horizontal axis, signed by braking; or the sensor axis pointing forward", choices=AXES),
     ParamSpec("event_method", _D.event_method, "free_fall_edges: tangents of the vertical loading edges to free fall; ap_extrema: AP extrema; vertical_levels: vertical crossings", choices=EVENT_METHODS),
     ParamSpec("td_offset_s", _D.td_offset_s, "added to the free_fall_edges touch-down (s): the trunk's lag behind the force (population default; calibrate_athlete fits the athlete's)", -0.15, 0.15),
-    ParamSpec("to_offset_s", _D.to_offset_s, "added to the free_fall_edges toe-off (s) (population default; calibrate_athlete fits the athlete's)", -0.15, 0.15),
+    ParamSpec("to_offset_s", _D.to_offset_s, "added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete", -0.15, 0.15),
+    ParamSpec("edge_toeoff_lag_s", _D.edge_toeoff_lag_s, "free_fall_edges: the unloading edge's foot lies this much before the force's toe-off (s, population)", -0.15, 0.15),
+    ParamSpec("toeoff_cue", _D.toeoff_cue, "free_fall_edges toe-off: auto (per stream, the cue with steadier contact times), edge (unloading edge) or ap_minimum (AP minimum)", choices=TOEOFF_CUES),
     ParamSpec("td_edge_fraction", _D.td_edge_fraction, "free_fall_edges: the loading edge is the first rise through this fraction of the stance peak", 0.05, 0.95),
     ParamSpec("to_edge_fraction", _D.to_edge_fraction, "free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak", 0.05, 0.95),
     ParamSpec("sensor_site", _D.sensor_site, "where the IMU is worn, for the foot labels: pelvis (sacrum, lower back), upper_back, or auto (label only where both rules agree)", choices=SITES),

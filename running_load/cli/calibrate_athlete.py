@@ -44,12 +44,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--refine-margin", type=float, default=0.02,
                         help="keep a changed MSD cut-off or constraint weight only if it lowers the calibration error by more "
                              "than this fraction (default 0.02); negative: do not search them")
+    parser.add_argument("--no-timing", action="store_true",
+                        help="keep the detector's touch-down and toe-off offsets (default: fit the athlete's, stored in the file)")
     args = parser.parse_args(argv)
 
     from running_load.calibration import (
         CalibrationError,
         CalibrationSettings,
         calibrate,
+        calibrate_timing,
         calibration_yaml,
         stances_from_bag,
     )
@@ -77,6 +80,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     base = {k: v for k, v in params["load_estimator"].items() if not k.startswith("calibration_")}
     base["body_mass_kg"] = float(args.body_mass_kg)
+    timing = None
+    if det.event_method == "free_fall_edges" and not args.no_timing:
+        try:
+            timing = calibrate_timing(args.inputs, args.reference_topic, args.body_mass_kg, det, args.imu_topic)
+        except RunningLoadError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return EXIT_INPUT
+        det = timing.settings(det)
+        print(
+            f"event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms (spread {timing.td_spread_s * 1e3:.1f}), "
+            f"toe-off {timing.to_shift_s * 1e3:+.1f} ms (spread {timing.to_spread_s * 1e3:.1f}) from {timing.n_paired} stances",
+            file=sys.stderr,
+        )
     stances, groups, inputs = [], [], []
     for bag in args.inputs:
         try:
@@ -97,7 +113,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     provenance = {"inputs": inputs, "msd_mode": args.msd_mode, "body_mass_kg": args.body_mass_kg}
-    text = calibration_yaml(result, args.body_mass_kg, provenance)
+    if timing is not None:
+        provenance["event_timing"] = {
+            "td_shift_s": round(timing.td_shift_s, 4), "to_shift_s": round(timing.to_shift_s, 4), "paired_stances": timing.n_paired
+        }
+    text = calibration_yaml(result, args.body_mass_kg, provenance, timing, params["stance_detector"])
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, out)

@@ -50,6 +50,7 @@ FloatArray = npt.NDArray[np.float64]
 ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
+TOEOFF_CUES = ("auto", "edge", "ap_minimum")
 #: data kept past the toe-off search window for the zero-phase event filter, in its periods
 #: (0.05 / 20 Hz = 2.5 ms; on the 21 shared trials 0.05 and 0.1 give the same events, 0.03 moves toe-off)
 _SETTLE_PERIODS = 0.05
@@ -80,10 +81,15 @@ class DetectorSettings:
         td_edge_fraction / to_edge_fraction: ``free_fall_edges``: the loading edge is the first
             rise through ``td_edge_fraction`` of the stance's peak, the unloading edge the last fall
             through ``to_edge_fraction`` of it (above the late-stance bump of a sacral sensor).
-        td_offset_s / to_offset_s: added to the ``free_fall_edges`` touch-down / toe-off (s): the
-            population's lag between the trunk's edges and the force's 20 N contact (defaults
-            fitted on 7 runners, 2-5 m/s, sacrum and upper back; ``calibrate_athlete`` fits an
-            athlete's own).
+        td_offset_s: added to the ``free_fall_edges`` touch-down (s): the lag between the trunk's
+            loading edge and the force's 20 N contact (default: the median over 7 runners, 2-5 m/s,
+            sacrum and upper back; ``calibrate_athlete`` fits the athlete's).
+        to_offset_s: added to the ``free_fall_edges`` toe-off, whichever cue gave it (s): 0 for
+            the population, the athlete's from ``calibrate_athlete``.
+        edge_toeoff_lag_s: the unloading edge's tangent foot lies this much before the force's
+            20 N toe-off (population median over the same 7 runners; the AP cue needs none).
+        toeoff_cue: ``free_fall_edges`` toe-off from ``auto`` (per stream, the cue whose contact
+            times vary less), ``edge`` (the unloading edge) or ``ap_minimum`` (the AP minimum).
         ap_axis: ``auto`` (the principal horizontal axis, signed by braking: any mounting) or the
             sensor axis that points forward when the mounting is known (``x``, ``-x``, ``y``, ...),
             used as recorded.
@@ -128,7 +134,9 @@ class DetectorSettings:
     td_edge_fraction: float = 0.3
     to_edge_fraction: float = 0.4
     td_offset_s: float = -0.013
-    to_offset_s: float = 0.025
+    to_offset_s: float = 0.0
+    edge_toeoff_lag_s: float = 0.025
+    toeoff_cue: str = "auto"
     ap_axis: str = "auto"
     vertical_axis: str = "auto"
     min_contact_s: float = 0.08
@@ -157,6 +165,8 @@ class DetectorSettings:
             raise SettingsError(f"ap_axis must be one of {AP_AXES}, got {self.ap_axis!r}")
         if self.sensor_site not in SITES:
             raise SettingsError(f"sensor_site must be one of {SITES}, got {self.sensor_site!r}")
+        if self.toeoff_cue not in TOEOFF_CUES:
+            raise SettingsError(f"toeoff_cue must be one of {TOEOFF_CUES}, got {self.toeoff_cue!r}")
         if self.event_method not in EVENT_METHODS:
             raise SettingsError(f"event_method must be one of {EVENT_METHODS}, got {self.event_method!r}")
         positive = (
@@ -170,7 +180,7 @@ class DetectorSettings:
                 raise SettingsError(f"{name} must be finite and > 0, got {value!r}")
         if not (math.isfinite(self.reorder_window_s) and self.reorder_window_s >= 0):
             raise SettingsError(f"reorder_window_s must be finite and >= 0, got {self.reorder_window_s!r}")
-        for name in ("td_offset_s", "to_offset_s"):
+        for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 0.15):
                 raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
@@ -734,11 +744,12 @@ class StanceDetector:
             td, to = _free_fall_edges(
                 t, fv_f, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
             )
+            to += st.edge_toeoff_lag_s
+            ap = self._ap_signal(acc, fv)
+            if ap is not None and math.isfinite(td) and math.isfinite(to) and st.toeoff_cue != "edge":
+                to = self._pick_toeoff(td, to, t, scipy.signal.sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
             td += st.td_offset_s
             to += st.to_offset_s
-            ap = self._ap_signal(acc, fv)
-            if ap is not None and math.isfinite(td) and math.isfinite(to):
-                to = self._pick_toeoff(td, to, t, scipy.signal.sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
         elif st.event_method == "ap_extrema":
             ap = self._ap_signal(acc, fv)
             if ap is not None:
@@ -812,6 +823,8 @@ class StanceDetector:
         self._cue_ct.append((to_edge - td, to_ap - td))
         ct = np.array(self._cue_ct)
         ok = np.isfinite(ct[:, 1])
+        if self.settings.toeoff_cue == "ap_minimum":
+            return to_ap if math.isfinite(to_ap) else to_edge
         if not math.isfinite(to_ap) or ok.sum() < 4 or len(ct) < 4:
             return to_edge
         return to_ap if float(np.std(ct[ok, 1])) < float(np.std(ct[:, 0])) else to_edge
