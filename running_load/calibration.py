@@ -39,8 +39,8 @@ from running_load.matching import match_contacts
 from running_load.model import make_model
 from running_load.model.fitting import MsdBounds, ParameterPrior
 from running_load.model.linear_transfer import fit_linear_transfer
-from running_load.offline import reprocess
-from running_load.reference import reference_contacts
+from running_load.offline import ReprocessResult, reprocess
+from running_load.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectorSettings
 from running_load.validation.grf import ModelScore, ReferenceStance, score_model
 
@@ -415,6 +415,31 @@ def _pooled_summary(folds: list[tuple[dict[str, Any], list[ReferenceStance]]]) -
     return _figures(merge_scores([score_model("cv", load_model(values), test) for values, test in folds]))
 
 
+def _detected_and_contacts(
+    bag: Path, reference_topic: str, body_mass_kg: float, detector: DetectorSettings, imu_topic: str | None, threshold_n: float
+) -> tuple[ReprocessResult, list[ReferenceContact]]:
+    """The bag through the detector, and the force's contacts; the checks both calibrations need."""
+    res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
+    if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
+        raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
+    ref_t, ref_f = res.reference_t_s, res.reference_force_n
+    contacts = reference_contacts(ref_t, ref_f, threshold_n=threshold_n)
+    if not contacts:
+        raise CalibrationError(
+            f"{bag}: the force on {reference_topic!r} has no contact above {threshold_n:g} N "
+            f"(largest value {float(np.nanmax(ref_f)):.1f} N): is force.z in newtons?"
+        )
+    imu_span = (res.steps[0].stance.t_s[0], res.steps[-1].stance.t_s[-1]) if res.steps else None
+    if imu_span is None:
+        raise CalibrationError(f"{bag}: the detector found no stance in {res.imu_topic} (is the runner running?)")
+    if imu_span[1] < ref_t[0] or imu_span[0] > ref_t[-1]:
+        raise CalibrationError(
+            f"{bag}: no overlap between the IMU stances ({imu_span[0]:.3f}-{imu_span[1]:.3f} s) and the force "
+            f"({ref_t[0]:.3f}-{ref_t[-1]:.3f} s, header stamps): are both stamped on the same clock?"
+        )
+    return res, contacts
+
+
 def stances_from_bag(
     bag: Path,
     reference_topic: str,
@@ -437,24 +462,9 @@ def stances_from_bag(
             the IMU and the force, or no detected stance matching a contact.
         BagError / InputError: the bag or a topic cannot be read (see :func:`reprocess`).
     """
-    res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
-    if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
-        raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
+    res, contacts = _detected_and_contacts(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n)
     ref_t, ref_f = res.reference_t_s, res.reference_force_n
-    contacts = reference_contacts(ref_t, ref_f, threshold_n=threshold_n)
-    if not contacts:
-        raise CalibrationError(
-            f"{bag}: the force on {reference_topic!r} has no contact above {threshold_n:g} N "
-            f"(largest value {float(np.nanmax(ref_f)):.1f} N): is force.z in newtons?"
-        )
-    imu_span = (res.steps[0].stance.t_s[0], res.steps[-1].stance.t_s[-1]) if res.steps else None
-    if imu_span is None:
-        raise CalibrationError(f"{bag}: the detector found no stance in {res.imu_topic} (is the runner running?)")
-    if imu_span[1] < ref_t[0] or imu_span[0] > ref_t[-1]:
-        raise CalibrationError(
-            f"{bag}: no overlap between the IMU stances ({imu_span[0]:.3f}-{imu_span[1]:.3f} s) and the force "
-            f"({ref_t[0]:.3f}-{ref_t[-1]:.3f} s, header stamps): are both stamped on the same clock?"
-        )
+    assert ref_t is not None and ref_f is not None
     match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts)
     out = []
     for i, j in match.pairs:
@@ -530,10 +540,7 @@ def calibrate_timing(
     d_td: list[float] = []
     d_to: list[float] = []
     for bag in bags:
-        res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
-        if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
-            raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
-        contacts = reference_contacts(res.reference_t_s, res.reference_force_n, threshold_n=threshold_n)
+        res, contacts = _detected_and_contacts(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n)
         match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts, TIMING_WINDOW_S)
         for i, j in match.pairs:
             d_td.append(contacts[j].touchdown_s - res.steps[i].stance.touchdown_s)

@@ -172,6 +172,9 @@ class StanceDetectorNode(Node):
             level, message = DiagnosticStatus.WARN, "no IMU data"
         elif st.units_converted:
             level, message = DiagnosticStatus.WARN, message + "; input in g converted to m/s^2 (REP-145 wants m/s^2)"
+        elif st.running and not st.rhythm_trusted:
+            # steps are still published, each with its rhythm_trusted value; none is invented
+            level, message = DiagnosticStatus.WARN, message + "; irregular rhythm: the steps are not to be trusted"
         cb = np.array(self._callback_ms) if self._callback_ms else np.array([math.nan])
         values: dict[str, Any] = {
             "input_rate_hz": rate,
@@ -184,6 +187,8 @@ class StanceDetectorNode(Node):
             "units": st.units or "unknown",
             "tilt_deg": st.tilt_deg,
             "upside_down": st.upside_down,
+            "rhythm_trusted": st.rhythm_trusted,
+            "rhythm_step_time_cv": st.rhythm_cv,
             **{f"rejected_{k}": v for k, v in self.rejected.items()},
             **c,
         }

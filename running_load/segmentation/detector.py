@@ -58,6 +58,10 @@ _SETTLE_PERIODS = 0.05
 _DIP_MAX_S = 0.03
 #: stances over which the toe-off cues' consistency is compared
 _CUE_WINDOW = 10
+#: stances over which the rhythm is judged, and its limits
+_RHYTHM_WINDOW = 8
+_RHYTHM_MAX_CV = 0.25
+_RHYTHM_MAX_REJECTED = 0.25
 
 
 @dataclass(frozen=True)
@@ -238,6 +242,11 @@ class DetectorStatus:
         tilt_deg: angle between "up" and the sensor's most aligned axis.
         upside_down: "up" points along that axis' negative direction.
         running: a valid stance was seen within ``running_timeout_s``.
+        rhythm_trusted: the last stances make a steady rhythm: step times within 25 % of their
+            median (coefficient of variation below ``_RHYTHM_MAX_CV``) and at most one in four
+            candidate contacts rejected. A stream that is not steady (walking, stumbling, a
+            loose sensor, a signal the detector misreads) keeps its steps but says so.
+        rhythm_cv: coefficient of variation of the recent step times (NaN before 4 steps).
     """
 
     warmed_up: bool = False
@@ -249,6 +258,8 @@ class DetectorStatus:
     tilt_deg: float = float("nan")
     upside_down: bool = False
     running: bool = False
+    rhythm_trusted: bool = False
+    rhythm_cv: float = float("nan")
 
 
 class _Sample(NamedTuple):
@@ -352,6 +363,7 @@ class StanceDetector:
         self._gap_end_t = -math.inf  # first sample after the last gap: no stance window may reach before it
         self._ap_axis: FloatArray | None = None
         self._feet = FootLabeller()
+        self._rhythm: Deque[float] = collections.deque(maxlen=_RHYTHM_WINDOW)  # step time, or NaN: a rejected contact
         self._cue_ct: Deque[tuple[float, float]] = collections.deque(maxlen=_CUE_WINDOW)  # contact time by each toe-off cue
         self.status = DetectorStatus()
 
@@ -690,6 +702,7 @@ class StanceDetector:
                 # too long for a running contact (walking, standing up): not a step
                 self._in_contact = False
                 self.counters.stances_rejected_contact += 1
+                self._judge_rhythm(math.nan)
         self._prev_fv = f
         if self.status.running and s.t - self._last_valid_t > st.running_timeout_s:
             self.status.running = False
@@ -721,6 +734,7 @@ class StanceDetector:
         base, peak = self._levels()
         if peak - base < st.min_range_g * G:
             self.counters.stances_rejected_amplitude += 1
+            self._judge_rhythm(math.nan)
             return []
         lo_t = rise_t - st.td_search_s - st.pad_s - 0.1
         # the window only, from the right: converting the whole buffer_s deque cost ~1 ms a stance
@@ -770,10 +784,12 @@ class StanceDetector:
         contact = to - td
         if not (math.isfinite(contact) and st.min_contact_s <= contact <= st.max_contact_s):
             self.counters.stances_rejected_contact += 1
+            self._judge_rhythm(math.nan)
             return []
         step = td - self._last_td if math.isfinite(self._last_td) else math.nan
         if math.isfinite(step) and step < st.min_step_s:
             self.counters.stances_rejected_step += 1
+            self._judge_rhythm(math.nan)
             return []
         self._last_td = td
         step_time = step if math.isfinite(step) and step <= st.max_step_s else None
@@ -791,6 +807,7 @@ class StanceDetector:
         self._update_tilt(self._gravity / (np.linalg.norm(self._gravity) or 1.0))
         self._last_valid_t = t_now
         self.status.running = True
+        self._judge_rhythm(step if math.isfinite(step) else 0.0)
         foot = self._foot_label(t, gyro, td, to)
         stance = Stance(
             t_s=t[win].copy(),
@@ -804,11 +821,25 @@ class StanceDetector:
                 "declared_at_s": float(t_now),
                 "foot_left": foot.foot_left,
                 "foot_confidence": foot.confidence,
+                "rhythm_trusted": float(self.status.rhythm_trusted),
             },
         )
         idx = self.counters.stances_emitted
         self.counters.stances_emitted += 1
         return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot)]
+
+    def _judge_rhythm(self, step_s: float) -> None:
+        """Update :attr:`DetectorStatus.rhythm_trusted` with a stance's step time (NaN: rejected; 0: unknown)."""
+        self._rhythm.append(step_s)
+        r = np.array(self._rhythm)
+        steps = r[np.isfinite(r) & (r > 0)]
+        rejected = float(np.mean(~np.isfinite(r)))
+        if len(steps) < 4:
+            self.status.rhythm_cv = math.nan
+            self.status.rhythm_trusted = False
+            return
+        self.status.rhythm_cv = float(np.std(steps) / np.mean(steps))
+        self.status.rhythm_trusted = self.status.rhythm_cv <= _RHYTHM_MAX_CV and rejected <= _RHYTHM_MAX_REJECTED
 
     def _pick_toeoff(self, td: float, to_edge: float, t: FloatArray, ap_f: FloatArray, fall_t: float) -> float:
         """The toe-off cue of this stream: the unloading edge's, or the AP minimum at the end of propulsion.

@@ -1,0 +1,343 @@
+"""Every runner, speed and site, with one runner left out: stance events, foot labels, load.
+
+Writes the ``generalisation`` section of ``docs/validation.md``. Data: the six Hamner & Delp
+(2013) runners at 2-5 m/s (a virtual IMU from the pelvis markers, ``sacrum``, and from the upper
+trunk, ``c7``, see :mod:`running_load.io.trc`; per-foot force) and the Alcantara et al. (2022)
+runner (a real sacral accelerometer, 21 trials; one force plate).
+
+What is tuned, and how it is held out: the detector's population offsets (``td_offset_s``,
+``edge_toeoff_lag_s``) are the median over runners of each runner's median lag; every runner's
+figures here use the offsets of the *other six* runners. The calibrated figures calibrate on the
+first half of a runner's trials (Hamner: 2 and 3 m/s; Alcantara: trials 0-9) and score the rest.
+
+Usage::
+
+    python -m running_load.validation.generalisation --hamner ../shared/data/hamner2013_running \
+        --alcantara ../shared/data/alcantara2022_sacral_accel_grf --out docs/validation.md
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import csv
+import dataclasses
+import math
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from running_load.calibration import CalibrationSettings, calibrate
+from running_load.config import load_model
+from running_load.errors import RunningLoadError
+from running_load.io.alcantara import load_trials
+from running_load.io.trc import read_mot_grf, read_trc, virtual_imu
+from running_load.matching import match_contacts
+from running_load.model import make_model
+from running_load.reference import ReferenceContact, reference_contacts
+from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
+from running_load.validation.grf import ModelScore, ReferenceStance, score_model
+from running_load.validation.report import replace_section
+
+TOLERANCE_S = 0.02
+#: events this far from a contact still tell the lag when the offsets are fitted
+LAG_PAIRING_S = 0.08
+#: contacts longer than this in a single-plate force are two merged contacts (no flight between)
+MAX_REFERENCE_CONTACT_S = 0.45
+SITE_OF = {"sacrum": "pelvis", "c7": "upper_back"}
+
+
+@dataclass
+class Recording:
+    """One trial at one sensor site, with its reference contacts.
+
+    Attributes:
+        runner / speed_mps / site: what it is (site ``sacrum`` or ``c7``).
+        t_s / accel_mps2 / gyro_radps: the IMU stream (gyro None: accelerometer only).
+        body_mass_kg: the runner's mass.
+        contacts: reference contacts with the foot (``L``, ``R``, None: one plate) and the
+            force over the contact per kg.
+        label: trial label for the tables.
+    """
+
+    runner: str
+    speed_mps: float
+    site: str
+    t_s: np.ndarray
+    accel_mps2: np.ndarray
+    gyro_radps: np.ndarray | None
+    body_mass_kg: float
+    contacts: list[tuple[ReferenceContact, str | None, np.ndarray, np.ndarray]]
+    label: str
+    first_half: bool = False
+
+
+def hamner_recordings(folder: Path) -> list[Recording]:
+    """Both sites of every Hamner trial (per-foot contacts from each belt, 20 N)."""
+    masses = {}
+    with open(folder / "subjects.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            masses[row["subject"]] = float(row["body_mass_kg_scaled_model"])
+    out = []
+    for sub in sorted(masses):
+        for speed in (2, 3, 4, 5):
+            trc, mot = folder / sub / f"Run_{speed}.trc", folder / sub / f"Run_{speed}_grf.mot"
+            if not trc.exists():
+                continue
+            markers, force = read_trc(trc), read_mot_grf(mot)
+            contacts = []
+            for foot, f in (("L", force.left_n), ("R", force.right_n)):
+                assert f is not None
+                for c in reference_contacts(force.t_s, f, threshold_n=20.0):
+                    sl = slice(c.start_index, c.stop_index)
+                    contacts.append((c, foot, force.t_s[sl], f[sl] / masses[sub]))
+            contacts.sort(key=lambda x: x[0].touchdown_s)
+            for site in ("sacrum", "c7"):
+                imu = virtual_imu(markers, site)
+                out.append(Recording(sub, float(speed), site, imu.t_s, imu.accel_mps2, imu.gyro_radps, masses[sub],
+                                     contacts, f"{sub} {speed} m/s {site}", first_half=speed <= 3))
+    return out
+
+
+def alcantara_recordings(folder: Path) -> list[Recording]:
+    """The Alcantara trials (sacral accelerometer, vertical and AP; one force plate)."""
+    out = []
+    for tr in load_trials(folder):
+        contacts = []
+        for c in reference_contacts(tr.t_s, tr.force_n, threshold_n=20.0):
+            sl = slice(c.start_index, c.stop_index)
+            contacts.append((c, None, tr.t_s[sl], tr.force_n[sl] / tr.body_mass_kg))
+        acc = np.c_[tr.ap_mps2, np.zeros_like(tr.ap_mps2), tr.vertical_mps2]
+        out.append(Recording("alcantara", tr.speed_mps, "sacrum", tr.t_s, acc, None, tr.body_mass_kg, contacts,
+                             f"alcantara trial {tr.index} {tr.speed_mps:.2f} m/s {tr.slope_deg:+.0f} deg", first_half=tr.index < 10))
+    return out
+
+
+def detect(rec: Recording, settings: DetectorSettings) -> list[DetectedStance]:
+    """Stream the recording through the detector (site declared for the foot labels)."""
+    det = StanceDetector(dataclasses.replace(settings, sensor_site=SITE_OF[rec.site]) if settings.sensor_site != "auto" else settings)
+    return det.push_many(rec.t_s, rec.accel_mps2, gyro=rec.gyro_radps) + det.flush()
+
+
+def _timed(rec: Recording) -> list[ReferenceContact]:
+    """Reference contacts that can time events (a merged double contact of one plate cannot)."""
+    return [c for c, *_ in rec.contacts if c.contact_time_s <= MAX_REFERENCE_CONTACT_S]
+
+
+def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, tuple[float, float]]:
+    """Each runner's median (force minus raw event) lag of touch-down and of the unloading edge."""
+    raw = dataclasses.replace(base, td_offset_s=0.0, to_offset_s=0.0, edge_toeoff_lag_s=0.0, toeoff_cue="edge")
+    lags: dict[str, tuple[list[float], list[float]]] = collections.defaultdict(lambda: ([], []))
+    for rec in recs:
+        found = detect(rec, raw)
+        refs = _timed(rec)
+        for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, LAG_PAIRING_S).pairs:
+            lags[rec.runner][0].append(refs[j].touchdown_s - found[i].stance.touchdown_s)
+            lags[rec.runner][1].append(refs[j].toeoff_s - found[i].stance.toeoff_s)
+    return {r: (float(np.median(a)), float(np.median(b))) for r, (a, b) in lags.items()}
+
+
+def held_out_settings(lags: dict[str, tuple[float, float]], runner: str, base: DetectorSettings) -> DetectorSettings:
+    """The detector with the population offsets of every runner but ``runner``."""
+    others = [v for r, v in lags.items() if r != runner]
+    return dataclasses.replace(
+        base, td_offset_s=float(np.median([v[0] for v in others])), edge_toeoff_lag_s=float(np.median([v[1] for v in others]))
+    )
+
+
+@dataclass
+class EventRow:
+    """Event, foot and load figures of a group of recordings."""
+
+    label: str
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    td: list[float] = field(default_factory=list)
+    to: list[float] = field(default_factory=list)
+    ct_ape: list[float] = field(default_factory=list)
+    foot_ok: int = 0
+    foot_labelled: int = 0
+    foot_total: int = 0
+    f1_trials: list[float] = field(default_factory=list)
+
+    def add(self, rec: Recording, found: list[DetectedStance]) -> list[tuple[int, int]]:
+        refs = [c for c, *_ in rec.contacts]
+        match = match_contacts([d.stance.touchdown_s for d in found], refs, TOLERANCE_S)
+        self.tp += len(match.pairs)
+        self.fp += match.false_positives
+        self.fn += match.false_negatives
+        p = len(match.pairs) / max(len(match.pairs) + match.false_positives, 1)
+        r = len(match.pairs) / max(len(match.pairs) + match.false_negatives, 1)
+        self.f1_trials.append(2 * p * r / max(p + r, 1e-12))
+        for i, j in match.pairs:
+            c, foot = rec.contacts[j][0], rec.contacts[j][1]
+            if c.contact_time_s <= MAX_REFERENCE_CONTACT_S:
+                st = found[i].stance
+                self.td.append((st.touchdown_s - c.touchdown_s) * 1e3)
+                self.to.append((st.toeoff_s - c.toeoff_s) * 1e3)
+                self.ct_ape.append(abs(st.contact_time_s - c.contact_time_s) / c.contact_time_s * 100)
+            if foot is not None:
+                self.foot_total += 1
+                if found[i].foot.foot is not None:
+                    self.foot_labelled += 1
+                    self.foot_ok += int(found[i].foot.foot == foot)
+        return match.pairs
+
+    @property
+    def f1(self) -> float:
+        p = self.tp / max(self.tp + self.fp, 1)
+        r = self.tp / max(self.tp + self.fn, 1)
+        return 2 * p * r / max(p + r, 1e-12)
+
+
+def _stats(x: list[float]) -> tuple[float, float, float]:
+    a = np.asarray(x)
+    if a.size < 2:
+        return math.nan, math.nan, math.nan
+    bias, sd = float(np.mean(a)), float(np.std(a, ddof=1))
+    return bias, bias - 1.96 * sd, bias + 1.96 * sd
+
+
+def _load_stances(rec: Recording, found: list[DetectedStance], pairs: list[tuple[int, int]]) -> list[ReferenceStance]:
+    out = []
+    for i, j in pairs:
+        c, _, t_ref, f_ref = rec.contacts[j]
+        if c.contact_time_s <= MAX_REFERENCE_CONTACT_S:
+            out.append(ReferenceStance(0, c, found[i].stance, t_ref, f_ref))
+    return out
+
+
+def _fmt(v: float, nd: int = 1) -> str:
+    return "n/a" if not np.isfinite(v) else f"{v:.{nd}f}"
+
+
+def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool = True, log: Any = print) -> dict[str, Any]:
+    """Every figure of the section, leave one runner out."""
+    lags = runner_lags(recs, base)
+    log(f"per-runner lags (touch-down, unloading edge; ms): " + ", ".join(f"{r} {a * 1e3:+.1f}/{b * 1e3:+.1f}" for r, (a, b) in lags.items()))
+    msd, baseline = make_model("msd"), make_model("direct_balanced")
+    per_trial: list[dict[str, Any]] = []
+    groups: dict[tuple[str, str], EventRow] = {}
+    old_groups: dict[tuple[str, str], EventRow] = {}
+    by_runner_site: dict[tuple[str, str], dict[str, list[ReferenceStance]]] = collections.defaultdict(lambda: {"first": [], "rest": [], "all": []})
+    old = dataclasses.replace(base, event_method="ap_extrema")
+    for rec in recs:
+        settings = held_out_settings(lags, rec.runner, base)
+        found = detect(rec, settings)
+        row = EventRow(rec.label)
+        pairs = row.add(rec, found)
+        key = (rec.site if rec.runner != "alcantara" else "alcantara sacrum", f"{rec.speed_mps:.0f}" if rec.runner != "alcantara" else "all")
+        groups.setdefault(key, EventRow(" ".join(key))).add(rec, found)
+        old_groups.setdefault(key, EventRow(" ".join(key))).add(rec, detect(rec, old))
+        stances = _load_stances(rec, found, pairs)
+        uncal, base_score = score_model("msd", msd, stances), score_model("baseline", baseline, stances)
+        rs = by_runner_site[(rec.runner, rec.site)]
+        rs["all"] += stances
+        rs["first" if rec.first_half else "rest"] += stances
+        td, to = _stats(row.td), _stats(row.to)
+        per_trial.append({
+            "label": rec.label, "runner": rec.runner, "site": rec.site, "speed": rec.speed_mps, "f1": row.f1, "n_ref": len(rec.contacts),
+            "td": td, "to": to, "ct_mape": float(np.mean(row.ct_ape)) if row.ct_ape else math.nan,
+            "foot_acc": row.foot_ok / row.foot_labelled * 100 if row.foot_labelled else math.nan,
+            "foot_cov": row.foot_labelled / row.foot_total * 100 if row.foot_total else math.nan,
+            "rmse": uncal.row()["rmse_median"], "rmse_base": base_score.row()["rmse_median"],
+            "active_mape": uncal.row()["active_mape"], "impulse_mape": uncal.row()["impulse_mape"],
+        })
+    runner_load: list[dict[str, Any]] = []
+    for (runner, site), rs in sorted(by_runner_site.items()):
+        u, b = score_model("msd", msd, rs["all"]).row(), score_model("baseline", baseline, rs["all"]).row()
+        cal_row: dict[str, Any] = {"rmse_median": math.nan, "chosen": "n/a", "n": 0}
+        if calibrate_load and len(rs["first"]) >= 20 and rs["rest"]:
+            try:
+                result = calibrate(
+                    rs["first"], None,
+                    CalibrationSettings(cv_folds=0, refine_margin=None, max_evaluations=20, max_msd_stances=30),
+                    {"body_mass_kg": 70.0},
+                )
+                cal_row = score_model("calibrated", load_model(result.params), rs["rest"]).row() | {"chosen": result.chosen_model}
+                unc_rest = score_model("msd", msd, rs["rest"]).row()
+                cal_row["uncal_rest"] = unc_rest["rmse_median"]
+            except RunningLoadError as exc:
+                log(f"{runner} {site}: calibration failed: {exc}")
+        runner_load.append({"runner": runner, "site": site, "n": u["n"], "rmse": u["rmse_median"], "rmse_base": b["rmse_median"],
+                            "active_mape": u["active_mape"], "impulse_mape": u["impulse_mape"], "cal": cal_row})
+        log(f"{runner} {site}: uncalibrated {u['rmse_median']:.3f} BW, baseline {b['rmse_median']:.3f}, calibrated {cal_row['rmse_median']:.3f}")
+    return {"lags": lags, "trials": per_trial, "groups": groups, "old_groups": old_groups, "runner_load": runner_load}
+
+
+def render(res: dict[str, Any]) -> str:
+    lines = [
+        "## Generalisation: every runner, speed and site (leave one runner out)",
+        "",
+        "Generated by `python -m running_load.validation.generalisation` (`make validate`). Six Hamner & Delp (2013) "
+        "runners at 2-5 m/s with a virtual IMU from the pelvis markers (`sacrum`) and from the upper trunk (`c7`), "
+        "per-foot force; and the Alcantara runner's 21 trials (real sacral accelerometer, one plate). Every runner's "
+        "figures use the detector offsets fitted on the other six runners (the defaults are the median over all seven: "
+        "touch-down -13 ms, unloading-edge lag +25 ms). Events match a reference contact within 20 ms (F1); bias and "
+        "95 % limits of agreement (bias +- 1.96 SD) of matched events, in ms; contact-time MAPE; foot labels with the "
+        "site declared (`sensor_site`), accuracy over the labelled stances and the share labelled (the first two "
+        "stances of a stream have no label: three are needed). Load: median stance RMSE of the default `msd` model "
+        "(uncalibrated) and of the impulse-scaled baseline (`direct_balanced`) on the same detected stances, in BW.",
+        "",
+        "Held-out runner's lags (force minus the raw event; ms): "
+        + ", ".join(f"{r} {a * 1e3:+.1f} / {b * 1e3:+.1f}" for r, (a, b) in res["lags"].items()) + ".",
+        "",
+        "### By site and speed (pooled over runners)",
+        "",
+        "| group | F1 (min per trial) | touch-down bias [95 % LoA] | toe-off bias [95 % LoA] | contact-time MAPE | feet correct / labelled | F1 of `ap_extrema` (the old default) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for key in sorted(res["groups"]):
+        g, o = res["groups"][key], res["old_groups"][key]
+        td, to = _stats(g.td), _stats(g.to)
+        foot = f"{g.foot_ok / g.foot_labelled * 100:.1f} % / {g.foot_labelled / g.foot_total * 100:.0f} %" if g.foot_total and g.foot_labelled else "n/a (no gyro)"
+        lines.append(
+            f"| {g.label} | {g.f1:.3f} ({min(g.f1_trials):.2f}) | {_fmt(td[0])} [{_fmt(td[1])}, {_fmt(td[2])}] | "
+            f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
+        )
+    lines += ["", "### Load by runner and site", "",
+              "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE | calibrated (first half -> rest) | uncalibrated on the same rest |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for r in res["runner_load"]:
+        cal = r["cal"]
+        cal_txt = f"{_fmt(cal['rmse_median'], 3)} BW ({cal['chosen']})" if np.isfinite(cal["rmse_median"]) else "n/a"
+        lines.append(
+            f"| {r['runner']} | {r['site']} | {r['n']} | {_fmt(r['rmse'], 3)} BW | {_fmt(r['rmse_base'], 3)} BW | {_fmt(r['active_mape'])} % | "
+            f"{_fmt(r['impulse_mape'])} % | {cal_txt} | {_fmt(cal.get('uncal_rest', math.nan), 3)} BW |"
+        )
+    lines += ["", "### Every trial", "",
+              "| trial | F1 | contacts | touch-down bias [LoA] | toe-off bias [LoA] | CT MAPE | feet correct / labelled | msd RMSE | baseline |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for t in res["trials"]:
+        foot = f"{_fmt(t['foot_acc'], 0)} % / {_fmt(t['foot_cov'], 0)} %" if np.isfinite(t["foot_cov"]) else "n/a"
+        lines.append(
+            f"| {t['label']} | {t['f1']:.2f} | {t['n_ref']} | {_fmt(t['td'][0])} [{_fmt(t['td'][1])}, {_fmt(t['td'][2])}] | "
+            f"{_fmt(t['to'][0])} [{_fmt(t['to'][1])}, {_fmt(t['to'][2])}] | {_fmt(t['ct_mape'])} % | {foot} | {_fmt(t['rmse'], 3)} | {_fmt(t['rmse_base'], 3)} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hamner", type=Path, required=True)
+    parser.add_argument("--alcantara", type=Path, required=True)
+    parser.add_argument("--out", type=Path, default=None, help="markdown file whose generalisation section is replaced")
+    parser.add_argument("--no-calibration", action="store_true", help="skip the calibrated load figures (faster)")
+    args = parser.parse_args(argv)
+    recs = hamner_recordings(args.hamner) + alcantara_recordings(args.alcantara)
+    res = run(recs, DetectorSettings(sensor_site="pelvis"), calibrate_load=not args.no_calibration, log=lambda m: print(m, file=sys.stderr))
+    text = render(res)
+    if args.out:
+        replace_section(args.out, "generalisation", text)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,240 @@
+"""Every runner, speed and site: marker import, stance events, foot labels, event timing calibration."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from running_load.cli import calibrate_athlete, import_csv, import_trc, reprocess_bag
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.io.bags import bag_topics
+from running_load.io.trc import read_trc, virtual_imu
+from running_load.matching import match_contacts
+from running_load.segmentation import DetectorSettings, StanceDetector
+from running_load.segmentation.foot import FootLabeller
+from running_load.synthetic import running_stream
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLES = sorted((REPO / "data" / "sample").glob("*.csv"))
+
+
+@pytest.fixture(scope="session")
+def hamner() -> Path:
+    env = os.environ.get("RUNNING_LOAD_SHARED_DATA")
+    path = (Path(env) if env else REPO.parent / "shared" / "data") / "hamner2013_running"
+    if not (path / "subjects.csv").exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"shared recordings not found at {path} (CI must have them)")
+        pytest.skip(f"shared recordings not found at {path}")
+    return path
+
+
+def _write_trc(path: Path, t: np.ndarray, markers: dict[str, np.ndarray]) -> None:
+    """An OpenSim .trc (mm, lab X forward, Y up, Z right)."""
+    names = list(markers)
+    head = [
+        "PathFileType\t4\t(X/Y/Z)\tsynthetic",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"{1 / (t[1] - t[0]):.0f}\t{1 / (t[1] - t[0]):.0f}\t{len(t)}\t{len(names)}\tmm\t100\t1\t{len(t)}",
+        "Frame#\tTime\t" + "\t\t\t".join(names),
+        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(names))),
+    ]
+    rows = []
+    for k in range(len(t)):
+        cells = [str(k + 1), f"{t[k]:.5f}"]
+        for n in names:
+            cells += ["" if not np.isfinite(v) else f"{v * 1e3:.4f}" for v in markers[n][k]]
+        rows.append("\t".join(cells))
+    path.write_text("\n".join(head + [""] + rows) + "\n")
+
+
+def _pelvis(t: np.ndarray, bounce_m: float, freq_hz: float, yaw_radps: float) -> dict[str, np.ndarray]:
+    """Four pelvis markers of a pelvis that bounces vertically and turns about the vertical at a constant rate."""
+    yaw = yaw_radps * t
+    centre = np.c_[np.zeros_like(t), 1.0 + bounce_m * np.sin(2 * np.pi * freq_hz * t), np.zeros_like(t)]
+    local = {"RASI": (0.1, 0.0, 0.12), "LASI": (0.1, 0.0, -0.12), "RPSI": (-0.08, 0.02, 0.05), "LPSI": (-0.08, 0.02, -0.05)}
+    out = {}
+    for name, (x, y, z) in local.items():
+        # yaw about lab Y (up): x' = x cos + z sin, z' = -x sin + z cos (right-handed: +yaw turns X toward -Z, i.e. left)
+        out[name] = centre + np.c_[x * np.cos(yaw) + z * np.sin(yaw), np.full_like(t, y), -x * np.sin(yaw) + z * np.cos(yaw)]
+    return out
+
+
+def test_virtual_imu_is_the_markers_physics(tmp_path: Path) -> None:
+    """Specific force = g + the marker acceleration, in the pelvis frame; yaw rate from the frames."""
+    t = np.arange(0, 4.0, 0.01)
+    bounce, freq, yaw_rate = 0.04, 2.0, 0.5
+    path = tmp_path / "p.trc"
+    _write_trc(path, t, _pelvis(t, bounce, freq, yaw_rate))
+    imu = virtual_imu(read_trc(path), "sacrum", cutoff_hz=12.0)
+    inner = (imu.t_s > 0.5) & (imu.t_s < 3.5)  # away from the filter's edges
+    expected_z = G - bounce * (2 * np.pi * freq) ** 2 * np.sin(2 * np.pi * freq * imu.t_s)
+    # the pelvis frame is tilted by the PSIS being 2 cm above the ASIS: the vertical splits over x and z
+    vertical = np.linalg.norm(imu.accel_mps2[inner][:, [0, 2]], axis=1) * np.sign(imu.accel_mps2[inner][:, 2])
+    np.testing.assert_allclose(vertical, expected_z[inner], atol=0.05)
+    assert np.max(np.abs(imu.accel_mps2[inner, 1])) < 0.05  # nothing sideways
+    up = np.mean(imu.accel_mps2[inner], axis=0) / np.linalg.norm(np.mean(imu.accel_mps2[inner], axis=0))
+    np.testing.assert_allclose(imu.gyro_radps[inner] @ up, yaw_rate, atol=1e-3)  # yaw rate about the vertical
+    # the orientation maps the sensor's specific force to +g along world z
+    from scipy.spatial.transform import Rotation
+
+    world = Rotation.from_quat(imu.orientation_xyzw[inner]).apply(imu.accel_mps2[inner])
+    np.testing.assert_allclose(world[:, 2], expected_z[inner], atol=0.05)
+
+
+def test_marker_gaps_short_filled_long_reported(tmp_path: Path, capsys) -> None:
+    t = np.arange(0, 4.0, 0.01)
+    markers = _pelvis(t, 0.04, 2.0, 0.0)
+    markers["RASI"][100:105] = np.nan  # 50 ms: filled
+    markers["LPSI"][250:300] = np.nan  # 0.5 s: left out
+    trc = tmp_path / "g.trc"
+    _write_trc(trc, t, markers)
+    imu = virtual_imu(read_trc(trc), "sacrum")
+    assert len(imu.gaps) == 1 and imu.gaps[0][0] == pytest.approx(2.49, abs=0.011) and imu.gaps[0][1] == pytest.approx(3.0, abs=0.011)
+    assert np.any((imu.t_s > 1.0) & (imu.t_s < 1.05)) and not np.any((imu.t_s > 2.5) & (imu.t_s < 2.99))
+    # the tool names a missing marker in one line and writes nothing
+    del markers["LASI"]
+    _write_trc(trc, t, markers)
+    mot = tmp_path / "f.mot"
+    mot.write_text("name x\nendheader\ntime\tR_ground_force_vy\tL_ground_force_vy\n0.0\t700\t0\n1.0\t0\t700\n")
+    rc = import_trc.main([str(trc), str(mot), "-o", str(tmp_path / "bag"), "--body-mass-kg", "70"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "needs markers LASI" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bag").exists()
+
+
+def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) -> None:
+    bag = tmp_path / "run"
+    rc = import_trc.main([str(hamner / "subject01" / "Run_4.trc"), str(hamner / "subject01" / "Run_4_grf.mot"),
+                          "-o", str(bag), "--site", "c7", "--body-mass-kg", "72.84"])
+    assert rc == 0
+    topics = {t.name: t for t in bag_topics(bag)}
+    assert set(topics) == {"imu", "force_plate", "force_plate/left", "force_plate/right"}
+    assert topics["imu"].count > 400 and topics["force_plate"].count == topics["force_plate/left"].count > 4000
+    out = tmp_path / "out"
+    assert reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "72.84"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["stance_f1"] >= 0.95 and metrics["grf_rmse_bw_median"] < 0.2
+
+
+def _hamner_runs(hamner: Path):
+    import csv
+
+    masses = {r["subject"]: float(r["body_mass_kg_scaled_model"]) for r in csv.DictReader(open(hamner / "subjects.csv"))}
+    from running_load.io.trc import read_mot_grf
+    from running_load.reference import reference_contacts
+
+    for sub in sorted(masses):
+        for speed in (2, 3, 4, 5):
+            markers = read_trc(hamner / sub / f"Run_{speed}.trc")
+            force = read_mot_grf(hamner / sub / f"Run_{speed}_grf.mot")
+            refs = sorted(
+                [(c, "L") for c in reference_contacts(force.t_s, force.left_n, 20.0)]
+                + [(c, "R") for c in reference_contacts(force.t_s, force.right_n, 20.0)],
+                key=lambda x: x[0].touchdown_s,
+            )
+            for site in ("sacrum", "c7"):
+                yield sub, speed, site, virtual_imu(markers, site), refs
+
+
+def test_events_and_feet_hold_for_every_hamner_runner_speed_and_site(hamner: Path) -> None:
+    """Regression guard at the measured level (docs/validation.md has the held-out table)."""
+    worst_f1, td_err, feet = 1.0, {"sacrum": [], "c7": []}, [0, 0]
+    for sub, speed, site, imu, refs in _hamner_runs(hamner):
+        det = StanceDetector(DetectorSettings(sensor_site="pelvis" if site == "sacrum" else "upper_back"))
+        found = det.push_many(imu.t_s, imu.accel_mps2, gyro=imu.gyro_radps) + det.flush()
+        m = match_contacts([d.stance.touchdown_s for d in found], [c for c, _ in refs], 0.02)
+        p = len(m.pairs) / max(len(m.pairs) + m.false_positives, 1)
+        r = len(m.pairs) / max(len(m.pairs) + m.false_negatives, 1)
+        f1 = 2 * p * r / max(p + r, 1e-12)
+        if speed >= 3:
+            worst_f1 = min(worst_f1, f1)
+        for i, j in m.pairs:
+            td_err[site].append(found[i].stance.touchdown_s - refs[j][0].touchdown_s)
+            if found[i].foot.foot is not None:
+                feet[0] += found[i].foot.foot == refs[j][1]
+                feet[1] += 1
+    assert worst_f1 >= 0.75, worst_f1  # 0.76 measured (subject11 5 m/s sacrum); every other trial >= 0.94
+    for site, e in td_err.items():
+        assert abs(np.mean(e)) < 0.008 and 1.96 * np.std(e) < 0.02, site  # bias and 95 % spread of touch-down
+    assert feet[0] / feet[1] >= 0.99 and feet[1] > 500  # labelled stances: measured 100 % of 570
+
+
+def test_foot_labels_need_the_angular_velocity_and_agreement() -> None:
+    lab = FootLabeller()
+    # alternating right (positive roll and yaw at the pelvis) and left stances
+    labels = [lab.label(0.35 * k, 0.3 * (-1) ** k, 0.5 * (-1) ** k, "pelvis") for k in range(8)]
+    assert [x.foot for x in labels[:2]] == [None, None]  # three stances needed
+    assert [x.foot for x in labels[2:]] == ["R", "L"] * 3 and all(x.confidence > 0.95 for x in labels[2:])
+    # a missed step (one step time twice as long) keeps the parity
+    after = lab.label(0.35 * 9, 0.3 * (-1) ** 9, 0.5 * (-1) ** 9, "pelvis")
+    assert after.foot == "L"
+    # auto: the pelvis rule (roll) and the upper-back rule (yaw) disagree -> no label
+    auto = FootLabeller()
+    assert all(auto.label(0.35 * k, -0.3 * (-1) ** k, 0.5 * (-1) ** k, "auto").foot is None for k in range(8))
+    # no gyro: no label
+    assert FootLabeller().label(0.0, math.nan, math.nan).foot is None
+    s = running_stream(duration_s=6.0)
+    det = StanceDetector()
+    assert all(d.foot.foot is None for d in det.push_many(s.t_s, s.accel_mps2) + det.flush())
+
+
+def test_rhythm_is_trusted_only_when_steady() -> None:
+    s = running_stream(duration_s=12.0)
+    det = StanceDetector()
+    out = det.push_many(s.t_s, s.accel_mps2) + det.flush()
+    assert det.status.rhythm_trusted and det.status.rhythm_cv < 0.05
+    assert out[-1].stance.extra["rhythm_trusted"] == 1.0
+    # stumbling: step times of 0.25 or 0.6 s at random (coefficient of variation about 0.4)
+    rng = np.random.default_rng(1)
+    parts, t0 = [], 0.0
+    for _ in range(30):
+        step = float(rng.choice([0.25, 0.6]))
+        seg = running_stream(duration_s=step, step_s=step, contact_s=0.2, seed=int(rng.integers(1000)), jitter_s=0.0)
+        parts.append((seg.t_s + t0, seg.accel_mps2))
+        t0 += step
+    t = np.concatenate([p[0] for p in parts])
+    a = np.concatenate([p[1] for p in parts])
+    keep = np.r_[True, np.diff(t) > 0]
+    det = StanceDetector()
+    found = det.push_many(t[keep], a[keep]) + det.flush()
+    assert found and not det.status.rhythm_trusted
+    assert np.mean([d.stance.extra["rhythm_trusted"] for d in found]) < 0.5
+
+
+@pytest.fixture(scope="module")
+def sample_bags(tmp_path_factory) -> list[Path]:
+    root = tmp_path_factory.mktemp("bags")
+    bags = []
+    for csv in SAMPLES:
+        assert import_csv.main([str(csv), "-o", str(root / csv.stem)]) == 0
+        bags.append(root / csv.stem)
+    return bags
+
+
+def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_path: Path, capsys) -> None:
+    start = tmp_path / "shifted.yaml"
+    shifted = DetectorSettings().td_offset_s - 0.040  # every touch-down 40 ms early
+    start.write_text(f"stance_detector:\n  ros__parameters:\n    td_offset_s: {shifted}\n")
+    common = ["--reference-topic", "force_plate", "--body-mass-kg", "76.8", "--params-file", str(start), "--cv-folds", "0",
+              "--models", "msd", "--max-evaluations", "5", "--max-msd-stances", "10", "--refine-margin", "-1"]
+    out = tmp_path / "athlete.yaml"
+    assert calibrate_athlete.main([*map(str, sample_bags), "-o", str(out), *common]) == 0
+    det = yaml.safe_load(out.read_text())["stance_detector"]["ros__parameters"]
+    assert det["td_offset_s"] == pytest.approx(shifted + 0.040, abs=0.01)
+    record = json.loads(yaml.safe_load(out.read_text())["load_estimator"]["ros__parameters"]["calibration_provenance"])
+    assert record["n_stances"] >= 28 and record["event_timing"]["td_shift_s"] == pytest.approx(0.040, abs=0.01)
+    capsys.readouterr()
+    # without the timing step the same start cannot calibrate
+    rc = calibrate_athlete.main([*map(str, sample_bags), "-o", str(tmp_path / "no.yaml"), *common, "--no-timing"])
+    assert rc == 3 and "within 20 ms" in capsys.readouterr().err
+    # the athlete file carries the timing into reprocessing
+    res = tmp_path / "res"
+    assert reprocess_bag.main([str(sample_bags[0]), "-o", str(res), "--params-file", str(out), "--reference-topic", "force_plate"]) == 0
+    assert json.loads((res / "metrics.json").read_text())["stance_f1"] >= 0.95
