@@ -325,7 +325,6 @@ class StanceDetector:
         self._buf: Deque[tuple[float, float, float, float, float]] = collections.deque()  # t, ax, ay, az, fv
         self._scale = 1.0
         self._gvec: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._hc: list[float] = [0.0] * 6  # horizontal covariance xx, xy, xz, yy, yz, zz
         self._levels_cache: tuple[float, float] | None = None
         self._sos_rows: list[tuple[float, ...]] | None = None
         self._sos_init: list[tuple[float, float]] = []
@@ -339,7 +338,7 @@ class StanceDetector:
             unit["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
             self._fixed_up = (unit[0], unit[1], unit[2])
         self._ap_sign = 0.0
-        self._ap_vote = 0.0
+        self._ap_drift: FloatArray | None = None  # propulsion minus braking, mean over stances
         self._zi: list[list[float]] | None = []
         self._in_contact = False
         self._rise_t = math.nan
@@ -562,11 +561,6 @@ class StanceDetector:
         gx, gy, gz = (float(v) for v in np.asarray(value, dtype=float).reshape(3))
         self._gvec = (gx, gy, gz)
 
-    @property
-    def _hcov(self) -> FloatArray:
-        xx, xy, xz, yy, yz, zz = self._hc
-        return np.array([[xx, xy, xz], [xy, yy, yz], [xz, yz, zz]])
-
     def _lowpass(self, x: float) -> float:
         """The detection low-pass, one sample: ``sosfilt``'s transposed direct form II, written out.
 
@@ -624,15 +618,6 @@ class StanceDetector:
             n = math.sqrt(gx * gx + gy * gy + gz * gz) or 1.0
             ux, uy, uz = gx / n, gy / n, gz / n
         fv = ax * ux + ay * uy + az * uz
-        hx, hy, hz = ax - fv * ux, ay - fv * uy, az - fv * uz
-        c = self._hc
-        k = 0.002
-        c[0] += k * (hx * hx - c[0])
-        c[1] += k * (hx * hy - c[1])
-        c[2] += k * (hx * hz - c[2])
-        c[3] += k * (hy * hy - c[3])
-        c[4] += k * (hy * hz - c[4])
-        c[5] += k * (hz * hz - c[5])
         if max(abs(ax), abs(ay), abs(az)) >= self._saturation_mps2:
             self.counters.saturated_samples += 1
             if self._in_contact:
@@ -890,22 +875,27 @@ class StanceDetector:
         return self._ap_sign * ((acc - fv[:, None] * self._up()) @ self._ap_axis)
 
     def _update_ap_sign(self, t: FloatArray, acc: FloatArray, fv: FloatArray, td: float, to: float) -> None:
-        """Braking then propulsion: the stance's AP mean is lower in its first half than in its second."""
-        w, v = np.linalg.eigh(self._hcov)
-        if w[-1] <= (0.05 * G) ** 2:
-            return
-        axis = v[:, -1]
-        if self._ap_axis is not None and float(axis @ self._ap_axis) < 0:
-            axis = -axis  # eigh's sign is arbitrary: keep the axis continuous
-        self._ap_axis = axis
-        ap = (acc - fv[:, None] * self._up()) @ axis
+        """The forward axis, signed: the horizontal force of a stance brakes first and propels second.
+
+        The mean horizontal specific force of a stance's second half minus its first half points
+        forward in every stance, while its sideways part changes sign with the foot; averaged
+        over stances it is the forward direction. (The principal axis of the horizontal signal,
+        used before, is the sideways sway at the upper back and at slow speeds.)
+        """
+        up = self._up()
+        h = acc - fv[:, None] * up
         mid = 0.5 * (td + to)
-        first = ap[(t >= td) & (t < mid)]
-        second = ap[(t >= mid) & (t <= to)]
-        if len(first) and len(second):
-            vote = 1.0 if np.mean(second) > np.mean(first) else -1.0
-            self._ap_vote = vote if self._ap_vote == 0 else 0.8 * self._ap_vote + 0.2 * vote
-            self._ap_sign = 1.0 if self._ap_vote > 0 else -1.0
+        first = h[(t >= td) & (t < mid)]
+        second = h[(t >= mid) & (t <= to)]
+        if not (len(first) and len(second)):
+            return
+        d = np.mean(second, axis=0) - np.mean(first, axis=0)
+        d -= (d @ up) * up
+        self._ap_drift = d if self._ap_drift is None else 0.8 * self._ap_drift + 0.2 * d
+        n = float(np.linalg.norm(self._ap_drift))
+        if n > 0.05 * G:
+            self._ap_axis = self._ap_drift / n
+            self._ap_sign = 1.0
 
 
 def _free_fall_edges(
