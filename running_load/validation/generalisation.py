@@ -8,7 +8,8 @@ runner (a real sacral accelerometer, 21 trials; one force plate).
 What is tuned, and how it is held out: the detector's population offsets (``td_offset_s``,
 ``edge_toeoff_lag_s``) are the median over runners of each runner's median lag; every runner's
 figures here use the offsets of the *other six* runners. The calibrated figures calibrate on the
-first half of a runner's trials (Hamner: 2 and 3 m/s; Alcantara: trials 0-9) and score the rest.
+first half of the stances of each of a runner's trials (every speed, as a lab session would) and
+score the second half.
 
 Usage::
 
@@ -73,7 +74,6 @@ class Recording:
     body_mass_kg: float
     contacts: list[tuple[ReferenceContact, str | None, np.ndarray, np.ndarray]]
     label: str
-    first_half: bool = False
 
 
 def hamner_recordings(folder: Path) -> list[Recording]:
@@ -99,7 +99,7 @@ def hamner_recordings(folder: Path) -> list[Recording]:
             for site in ("sacrum", "c7"):
                 imu = virtual_imu(markers, site)
                 out.append(Recording(sub, float(speed), site, imu.t_s, imu.accel_mps2, imu.gyro_radps, masses[sub],
-                                     contacts, f"{sub} {speed} m/s {site}", first_half=speed <= 3))
+                                     contacts, f"{sub} {speed} m/s {site}"))
     return out
 
 
@@ -113,7 +113,7 @@ def alcantara_recordings(folder: Path) -> list[Recording]:
             contacts.append((c, None, tr.t_s[sl], tr.force_n[sl] / tr.body_mass_kg))
         acc = np.c_[tr.ap_mps2, np.zeros_like(tr.ap_mps2), tr.vertical_mps2]
         out.append(Recording("alcantara", tr.speed_mps, "sacrum", tr.t_s, acc, None, tr.body_mass_kg, contacts,
-                             f"alcantara trial {tr.index} {tr.speed_mps:.2f} m/s {tr.slope_deg:+.0f} deg", first_half=tr.index < 10))
+                             f"alcantara trial {tr.index} {tr.speed_mps:.2f} m/s {tr.slope_deg:+.0f} deg"))
     return out
 
 
@@ -238,7 +238,11 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         uncal, base_score = score_model("msd", msd, stances), score_model("baseline", baseline, stances)
         rs = by_runner_site[(rec.runner, rec.site)]
         rs["all"] += stances
-        rs["first" if rec.first_half else "rest"] += stances
+        # calibration protocol: the first half of every trial's stances (all speeds, as a lab session
+        # would cover them) calibrates, the second half is scored
+        half = len(stances) // 2
+        rs["first"] += stances[:half]
+        rs["rest"] += stances[half:]
         td, to = _stats(row.td), _stats(row.to)
         per_trial.append({
             "label": rec.label, "runner": rec.runner, "site": rec.site, "speed": rec.speed_mps, "f1": row.f1, "n_ref": len(rec.contacts),
@@ -287,6 +291,32 @@ def render(res: dict[str, Any]) -> str:
         "Held-out runner's lags (force minus the raw event; ms): "
         + ", ".join(f"{r} {a * 1e3:+.1f} / {b * 1e3:+.1f}" for r, (a, b) in res["lags"].items()) + ".",
         "",
+        "### What was wrong, and what changed",
+        "",
+        "- **Touch-down 20-50 ms early at 4-5 m/s on the sacrum.** In flight, the pelvis point of a fast runner is not "
+        "in clean free fall: the pelvis rotates, and the PSIS point swings about the hips, so its vertical specific "
+        "force carries a 5-8 m/s^2 bump before contact and a dip to -10 m/s^2 after toe-off. The old detector took its "
+        "flight baseline from the 5th percentile (the dips), which put its hysteresis levels low enough for the bumps, "
+        "and its events (the AP maximum before braking, low vertical crossings) fell on the bump, before the contact, "
+        "on every step of such a runner. Now the flight baseline is never below free fall (0 m/s^2: whatever the "
+        "mounting, a body in flight reads zero) and touch-down is the tangent of the main loading edge (the first rise "
+        "through 30 % of the stance peak, at its steepest point) extrapolated to free fall. A zero-phase low-pass keeps "
+        "a linear edge linear, so the tangent's foot does not move with the filter's cut-off or the sample rate. It lies "
+        "11-20 ms after the force's 20 N contact for every runner (the force's first rise is concave): that lag is "
+        "the population offset (`td_offset_s`), and `calibrate_athlete` fits the athlete's own.",
+        "- **F1 0.07-0.42.** The same bumps opened spurious contacts whose refractory time then blocked the real "
+        "touch-down (C7 at 5 m/s); stances whose next contact began before the toe-off search ended (little flight) "
+        "were lost; and a real sensor's dip after the impact transient split a stance. Fixed in the detector "
+        "(baseline, a pending stance completed at the next touch-down, no contact shorter than `min_contact_s` ends).",
+        "- **Toe-off** is the weak event: the force's last 50-80 ms at 2 m/s carry under 3 m/s^2 per kg, which no trunk "
+        "signal resolves, so toe-off runs 20-30 ms early at 2 m/s and 15 ms late at 5 m/s on the pelvis (the unloading "
+        "edge's lag depends on speed; no trunk feature tested predicted it across runners). Per stream the detector "
+        "takes the toe-off cue whose contact times vary less: the AP minimum on the real sacral accelerometer, the "
+        "unloading edge on the marker-derived and upper-back signals.",
+        "- **Feet**: the pelvis rolls toward the swing side in a right-foot stance and the upper trunk turns left; "
+        "each held for every runner and speed; the pelvis' yaw and the sideways acceleration do not (see "
+        "`running_load/segmentation/foot.py`). Without a gyro (the Alcantara sensor) there are no labels.",
+        "",
         "### By site and speed (pooled over runners)",
         "",
         "| group | F1 (min per trial) | touch-down bias [95 % LoA] | toe-off bias [95 % LoA] | contact-time MAPE | feet correct / labelled | F1 of `ap_extrema` (the old default) |",
@@ -301,7 +331,7 @@ def render(res: dict[str, Any]) -> str:
             f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
         )
     lines += ["", "### Load by runner and site", "",
-              "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE | calibrated (first half -> rest) | uncalibrated on the same rest |",
+              "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE | calibrated (first half of each trial -> second half) | uncalibrated on the same second halves |",
               "|---|---|---|---|---|---|---|---|---|"]
     for r in res["runner_load"]:
         cal = r["cal"]
