@@ -21,8 +21,7 @@ import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray, level_crossing
 
 IMPACT_WINDOW = (0.0, 0.25)
 ACTIVE_WINDOW = (0.25, 0.75)
@@ -168,5 +167,4 @@ def _first_crossing(t: FloatArray, f: FloatArray, level: float) -> float:
     k = int(above[0])
     if k == 0:
         return float(t[0])
-    w = (level - f[k - 1]) / (f[k] - f[k - 1])
-    return float(t[k - 1] + w * (t[k] - t[k - 1]))
+    return level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)

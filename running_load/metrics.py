@@ -9,8 +9,7 @@ import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 
 @dataclass(frozen=True)

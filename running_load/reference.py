@@ -8,8 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from running_load.errors import SettingsError
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import level_crossing
 
 
 @dataclass(frozen=True)
@@ -78,16 +77,9 @@ def reference_contacts(
     for a, b in runs:
         if a == 0 or b >= n:
             continue
-        td = _crossing(t, f, a - 1, a, threshold_n)
-        to = _crossing(t, f, b - 1, b, threshold_n)
+        td = level_crossing(t[a - 1], t[a], f[a - 1], f[a], threshold_n)
+        to = level_crossing(t[b - 1], t[b], f[b - 1], f[b], threshold_n)
         if to - td >= min_contact_s:
             out.append(ReferenceContact(td, to, int(a), int(b)))
     return out
 
-
-def _crossing(t: FloatArray, f: FloatArray, i: int, j: int, level: float) -> float:
-    fi, fj = f[i], f[j]
-    if fj == fi:
-        return float(t[j])
-    w = (level - fi) / (fj - fi)
-    return float(t[i] + np.clip(w, 0.0, 1.0) * (t[j] - t[i]))

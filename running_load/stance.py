@@ -3,11 +3,9 @@
 from __future__ import annotations
 
 import enum
-import functools
 from dataclasses import dataclass, field
 
 import numpy as np
-import numpy.typing as npt
 import scipy.signal
 
 from running_load.errors import (
@@ -18,8 +16,7 @@ from running_load.errors import (
     StanceTooShortError,
     TooFewSamplesError,
 )
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray, lowpass_sos
 
 
 class StanceFlag(enum.IntFlag):
@@ -137,12 +134,6 @@ def check_saturation(stance: Stance, max_fraction: float) -> None:
         )
 
 
-@functools.lru_cache(maxsize=32)
-def _lowpass_sos(order: int, cutoff_hz: float, rate_hz: float) -> FloatArray:
-    """Butterworth design, cached: designing costs more than filtering a stance (measured 1.2 ms)."""
-    return scipy.signal.butter(order, cutoff_hz / (0.5 * rate_hz), output="sos")
-
-
 def prepare_stance(stance: Stance, cutoff_hz: float, grid_rate_hz: float, filter_order: int = 4) -> PreparedStance:
     """Resample a stance's window on a uniform grid anchored at touch-down, then low-pass it.
 
@@ -172,7 +163,7 @@ def prepare_stance(stance: Stance, cutoff_hz: float, grid_rate_hz: float, filter
     fg = np.interp(grid, t, f)
     nyq = 0.5 * grid_rate_hz
     if cutoff_hz < nyq and len(grid) > 3 * (2 * filter_order + 1):
-        fg = scipy.signal.sosfiltfilt(_lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
+        fg = scipy.signal.sosfiltfilt(lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
     rel = grid - td
     tc = stance.contact_time_s
     keep = (rel >= -1e-12) & (rel < tc - 1e-9)

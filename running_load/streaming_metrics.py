@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, TypeVar
 
 import numpy as np
-import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.features import compute_features
@@ -28,8 +27,8 @@ from running_load.matching import match_contacts
 from running_load.metrics import bland_altman, mape, stance_agreement
 from running_load.pipeline import StepResult
 from running_load.reference import ReferenceContact, reference_contacts
+from running_load.signal import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 T = TypeVar("T")
 
 FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s")

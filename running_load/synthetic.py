@@ -12,11 +12,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 
 @dataclass(frozen=True)

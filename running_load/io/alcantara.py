@@ -16,12 +16,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 RATE_HZ = 500.0
 

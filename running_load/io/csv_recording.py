@@ -12,12 +12,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 REQUIRED_COLUMNS = ("time_s", "acc_x", "acc_y", "acc_z")
 

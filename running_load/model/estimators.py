@@ -23,15 +23,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Protocol
 
 import numpy as np
-import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
 from running_load.model.fitting import ConstraintWeights, MsdBounds, MsdFitter
 from running_load.model.linear_transfer import LinearTransferModel
 from running_load.stance import PreparedStance, Stance, StanceFlag, check_saturation, check_stance_samples, prepare_stance
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 MODEL_NAMES: tuple[str, ...] = ("msd", "direct", "direct_balanced", "spring_mass", "linear_transfer")
 

@@ -46,8 +46,7 @@ from running_load.model.msd import (
     simulate,
 )
 from running_load.stance import PreparedStance
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 OBJECTIVES: tuple[str, ...] = ("constrained", "seed")
 

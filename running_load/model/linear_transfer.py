@@ -29,17 +29,15 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-import numpy.typing as npt
 import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
-from running_load.stance import Stance, StanceFlag, _lowpass_sos, check_saturation, check_stance_samples
+from running_load.stance import Stance, StanceFlag, check_saturation, check_stance_samples
+from running_load.signal import FloatArray, lowpass_sos
 
 if TYPE_CHECKING:
     from running_load.model.estimators import StepEstimate
-
-FloatArray = npt.NDArray[np.float64]
 
 
 def n_coefficients(half_taps: int, harmonics: int) -> int:
@@ -185,7 +183,7 @@ def transfer_design(
     grid_rel = dt * np.arange(lo, hi + 1)
     fg = np.interp(stance.touchdown_s + grid_rel, t, f)
     if cutoff_hz < 0.5 * grid_rate_hz and len(fg) > 3 * (2 * filter_order + 1):
-        fg = scipy.signal.sosfiltfilt(_lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
+        fg = scipy.signal.sosfiltfilt(lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
     x = fg - G
     pos = (rel / dt) - lo  # fractional index of each row in the window grid
     cols = []

@@ -37,8 +37,7 @@ import scipy.linalg
 
 from running_load.constants import STANDARD_GRAVITY_MPS2
 from running_load.errors import SettingsError
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 #: Above this condition number of the eigenvector matrix the modal form loses digits; use expm.
 _MODAL_COND_LIMIT = 1e8

@@ -13,8 +13,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 import scipy.signal
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray
 
 
 def _window_extremum(t: FloatArray, x: FloatArray, lo: float, hi: float, maximum: bool) -> float:

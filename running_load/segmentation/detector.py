@@ -42,9 +42,8 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
-from running_load.stance import Stance, StanceFlag, _lowpass_sos
-
-FloatArray = npt.NDArray[np.float64]
+from running_load.signal import FloatArray, lowpass_sos as _lowpass_sos
+from running_load.stance import Stance, StanceFlag
 
 ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
