@@ -23,7 +23,7 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.io.alcantara import load_trials
 from running_load.model import MsdBounds, make_model
 from running_load.model.msd import state_matrix
-from running_load.validation.grf import reference_stances
+from running_load.evaluation import reference_stances
 
 
 def plain_paper_fit(t: np.ndarray, f_vertical: np.ndarray) -> scipy.optimize.OptimizeResult:

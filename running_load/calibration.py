@@ -32,16 +32,14 @@ import numpy as np
 import scipy.optimize
 
 from running_load.config import ESTIMATOR_PARAMS, load_model
-from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import RunningLoadError, SettingsError
-from running_load.matching import match_contacts
+from running_load.evaluation import ModelScore, ReferenceStance, match_reference, merge_scores, score_model
 from running_load.model import make_model
 from running_load.model.fitting import MsdBounds, ParameterPrior
 from running_load.model.linear_transfer import fit_linear_transfer
 from running_load.offline import reprocess
-from running_load.reference import reference_contacts
 from running_load.segmentation import DetectorSettings
-from running_load.validation.grf import ModelScore, ReferenceStance, score_model
 
 CALIBRATED_MODELS: tuple[str, ...] = ("msd", "linear_transfer")
 MSD_MODES: tuple[str, ...] = ("prior", "fixed")
@@ -397,18 +395,6 @@ def calibrate(
     return result
 
 
-def merge_scores(scores: Sequence[ModelScore]) -> ModelScore:
-    """One score over the stances of several (each stance scored once, by its own fold)."""
-    merged = ModelScore(scores[0].label if scores else "")
-    for s in scores:
-        for name in ("rmse_bw", "mse_nkg2", "trunk_mse", "fit_ms", "failures"):
-            getattr(merged, name).extend(getattr(s, name))
-        for key in merged.est:
-            merged.est[key].extend(s.est[key])
-            merged.ref[key].extend(s.ref[key])
-    return merged
-
-
 def _pooled_summary(folds: list[tuple[dict[str, Any], list[ReferenceStance]]]) -> dict[str, float]:
     """Figures over every held-out stance, each scored by the calibration that did not see it."""
     return _figures(merge_scores([score_model("cv", load_model(values), test) for values, test in folds]))
@@ -420,7 +406,7 @@ def stances_from_bag(
     body_mass_kg: float,
     detector: DetectorSettings,
     imu_topic: str | None = None,
-    threshold_n: float = 20.0,
+    threshold_n: float = CONTACT_THRESHOLD_N,
 ) -> tuple[list[ReferenceStance], dict[str, Any]]:
     """Calibration stances of one bag: the detector's stances matched (±20 ms) to the force's contacts.
 
@@ -440,7 +426,8 @@ def stances_from_bag(
     if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
         raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
     ref_t, ref_f = res.reference_t_s, res.reference_force_n
-    contacts = reference_contacts(ref_t, ref_f, threshold_n=threshold_n)
+    matched = match_reference([s.stance.touchdown_s for s in res.steps], ref_t, ref_f, body_mass_kg, threshold_n)
+    contacts = matched.contacts
     if not contacts:
         raise CalibrationError(
             f"{bag}: the force on {reference_topic!r} has no contact above {threshold_n:g} N "
@@ -454,15 +441,11 @@ def stances_from_bag(
             f"{bag}: no overlap between the IMU stances ({imu_span[0]:.3f}-{imu_span[1]:.3f} s) and the force "
             f"({ref_t[0]:.3f}-{ref_t[-1]:.3f} s, header stamps): are both stamped on the same clock?"
         )
-    match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts)
-    out = []
-    for i, j in match.pairs:
-        c = contacts[j]
-        sl = slice(c.start_index, c.stop_index)
-        out.append(ReferenceStance(str(bag), c, res.steps[i].stance, ref_t[sl], ref_f[sl] / body_mass_kg))  # type: ignore[arg-type]
+    out = matched.stances(str(bag), [s.stance for s in res.steps])
     if not out:
         raise CalibrationError(
-            f"{bag}: none of {len(res.steps)} detected stances lies within 20 ms of one of the {len(contacts)} force contacts"
+            f"{bag}: none of {len(res.steps)} detected stances lies within {MATCH_TOLERANCE_S * 1e3:g} ms of one of "
+            f"the {len(contacts)} force contacts"
         )
     summary = {
         "bag": str(bag),
@@ -539,7 +522,6 @@ __all__ = [
     "calibrate_linear_transfer",
     "calibrate_msd",
     "calibration_yaml",
-    "merge_scores",
     "refine_fit_settings",
     "stances_from_bag",
     "summarise",

@@ -29,10 +29,10 @@ from typing import Any
 import numpy as np
 
 from running_load.encoding import SUMMARY_FIELDS, summary_fields
-from running_load.metrics import bland_altman
+from running_load.evaluation.metrics import bland_altman
 from running_load.offline import ReprocessResult
 from running_load.pipeline import StepResult
-from running_load.streaming_metrics import EvenlySpread, ReferenceScorer
+from running_load.evaluation.streaming import EvenlySpread, ReferenceScorer
 
 
 #: per-step columns the plots and the summary draw (float64 arrays: ~80 bytes per step)

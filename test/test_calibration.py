@@ -37,9 +37,9 @@ from running_load.io.bags import (
 from running_load.io.csv_recording import read_csv_recording
 from running_load.model.msd import MsdParameters, simulate
 from running_load.offline import reprocess
-from running_load.reference import ReferenceContact
+from running_load.evaluation.reference import ReferenceContact
 from running_load.stance import Stance
-from running_load.validation.grf import ReferenceStance
+from running_load.evaluation import ReferenceStance
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLES = sorted((REPO / "data" / "sample").glob("alcantara2022_trial*.csv"))

@@ -8,7 +8,7 @@ import pytest
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
 from running_load.features import compute_features
-from running_load.metrics import bland_altman, mape, stance_agreement
+from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
 
 
 def test_half_sine_peak_impulse_and_times() -> None:

@@ -67,7 +67,7 @@ def test_noise_free_fit_recovers_trunk_and_force() -> None:
 
 
 def test_constrained_fit_honours_its_constraints(shared_trials) -> None:
-    from running_load.validation.grf import reference_stances
+    from running_load.evaluation import reference_stances
 
     stances = reference_stances(shared_trials[3])[:6]
     con = make_model("msd")
@@ -88,7 +88,7 @@ def test_constrained_fit_honours_its_constraints(shared_trials) -> None:
 
 
 def test_result_does_not_depend_on_one_lucky_start(shared_trials) -> None:
-    from running_load.validation.grf import reference_stances
+    from running_load.evaluation import reference_stances
 
     """The grid's best point starts the local search near the optimum that more starts find."""
     for rs in reference_stances(shared_trials[6])[:6]:

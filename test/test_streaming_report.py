@@ -18,11 +18,11 @@ from running_load.config import detector_settings, load_model
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.features import compute_features
 from running_load.io.bags import write_recording_bag
-from running_load.matching import match_contacts
-from running_load.metrics import stance_agreement
+from running_load.evaluation.matching import match_contacts
+from running_load.evaluation.metrics import stance_agreement
 from running_load.offline import reprocess
-from running_load.reference import reference_contacts
-from running_load.streaming_metrics import ContactStream, ReferenceScorer
+from running_load.evaluation.reference import reference_contacts
+from running_load.evaluation.streaming import ContactStream, ReferenceScorer
 from running_load.synthetic import running_stream
 
 MASS = 76.8
@@ -206,7 +206,7 @@ def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path
 
 
 def test_evenly_spread_keeps_a_bounded_even_subset() -> None:
-    from running_load.streaming_metrics import EvenlySpread
+    from running_load.evaluation.streaming import EvenlySpread
 
     kept = EvenlySpread[int](12)
     built = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from running_load.model import ParameterPrior, make_model
-from running_load.validation.grf import reference_stances, score_model
+from running_load.evaluation import reference_stances, score_model
 
 
 def test_constrained_msd_meets_the_targets_on_real_data(shared_trials) -> None:

@@ -14,11 +14,9 @@ import numpy as np
 
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.csv_recording import read_csv_recording
-from running_load.matching import match_contacts
-from running_load.metrics import stance_agreement
+from running_load.evaluation import match_reference
 from running_load.model import MODEL_NAMES, make_model
 from running_load.pipeline import StepPipeline, StepResult
-from running_load.reference import reference_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
@@ -96,14 +94,10 @@ def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass
         f"active peak {np.mean([f.active_peak_bw for f in feats]):.2f} BW, impulse {np.mean([f.impulse_bws for f in feats]):.3f} BW s"
     )
     if rec.force_n is not None and body_mass_kg:
-        refs = reference_contacts(rec.t_s, rec.force_n, threshold_n=20.0)
-        rmse = []
-        for i, j in match_contacts([r.stance.touchdown_s for r in ok], refs).pairs:
-            sl = slice(refs[j].start_index, refs[j].stop_index)
-            est = ok[i].estimate.evaluate(rec.t_s[sl])
-            rmse.append(stance_agreement(est, rec.force_n[sl] / body_mass_kg).rmse_bw)
+        matched = match_reference([r.stance.touchdown_s for r in ok], rec.t_s, rec.force_n, body_mass_kg)
+        rmse = matched.score("csv", [r.estimate for r in ok]).rmse_bw
         print(
-            f"  against the reference force: {len(rmse)} of {len(refs)} reference stances matched, "
+            f"  against the reference force: {len(rmse)} of {len(matched.contacts)} reference stances matched, "
             f"stance RMSE median {np.median(rmse):.3f} BW" if rmse else "  no stance matched the reference force"
         )
 

@@ -132,9 +132,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
+    from running_load.constants import MATCH_TOLERANCE_S
+    from running_load.evaluation import match_reference
     from running_load.features import compute_features
-    from running_load.matching import match_contacts
-    from running_load.reference import reference_contacts
 
     print(f"\nsummary: {len(steps)} steps received over DDS in {wall_s:.1f} s")
     if not steps:
@@ -149,18 +149,18 @@ def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
     )
     if rec.force_n is None:
         return
-    refs = reference_contacts(rec.t_s, rec.force_n, threshold_n=20.0)
+    matched = match_reference([s["touchdown_s"] for s in steps], rec.t_s, rec.force_n, body_mass_kg)
     ap_err, imp_err, ct_err = [], [], []
-    for i, j in match_contacts([s["touchdown_s"] for s in steps], refs).pairs:
-        s, c = steps[i], refs[j]
-        sl = slice(c.start_index, c.stop_index)
-        ref = compute_features(rec.t_s[sl] - c.touchdown_s, rec.force_n[sl] / body_mass_kg, c.contact_time_s)
+    for m in matched.forces:
+        s, c = steps[m.detection], m.contact
+        ref = compute_features(m.t_s - c.touchdown_s, m.force_per_kg, c.contact_time_s)
         ap_err.append(abs(s["active_peak_bw"] - ref.active_peak_bw) / ref.active_peak_bw * 100)
         imp_err.append(abs(s["impulse_bws"] - ref.impulse_bws) / ref.impulse_bws * 100)
         ct_err.append(abs(s["contact_time_s"] - c.contact_time_s) / c.contact_time_s * 100)
     if ap_err:
         print(
-            f"  against the treadmill force ({len(ap_err)} of {len(refs)} contacts matched within 20 ms): "
+            f"  against the treadmill force ({len(ap_err)} of {len(matched.contacts)} contacts matched "
+            f"within {MATCH_TOLERANCE_S * 1e3:.0f} ms): "
             f"active-peak error {np.mean(ap_err):.1f} %, impulse error {np.mean(imp_err):.1f} %, "
             f"contact-time error {np.mean(ct_err):.1f} % (mean absolute)"
         )

@@ -27,19 +27,12 @@ from running_load.calibration import (
     CalibrationSettings,
     calibrate_linear_transfer,
     calibrate_msd,
-    merge_scores,
 )
 from running_load.config import load_model
 from running_load.io.alcantara import Trial, load_trials
-from running_load.metrics import mape
 from running_load.segmentation import DetectorSettings
-from running_load.validation.grf import (
-    ModelScore,
-    ReferenceStance,
-    detected_stances,
-    reference_stances,
-    score_model,
-)
+from running_load.evaluation import ModelScore, ReferenceStance, mape, merge_scores, reference_stances, score_model
+from running_load.validation.grf import detected_stances
 from running_load.validation.report import replace_section
 
 #: what each row calibrates: (label, calibrator, settings)

@@ -15,116 +15,18 @@ import argparse
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from running_load.errors import FitError, StanceInputError
-from running_load.features import compute_features
+from running_load.constants import CONTACT_MERGE_GAP_S, CONTACT_THRESHOLD_N
+from running_load.evaluation import WINDOW_PAD_S, ReferenceStance, match_reference, reference_stances, score_model
 from running_load.io.alcantara import Trial, load_trials
-from running_load.metrics import bland_altman, mape, stance_agreement
 from running_load.model import ConstraintWeights, ParameterPrior, make_model
 from running_load.model.estimators import LoadModel
-from running_load.matching import match_contacts
-from running_load.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.stance import Stance
 from running_load.validation.report import replace_section
-
-#: samples kept on each side of a contact, so the zero-phase filter settles before touch-down
-WINDOW_PAD_S = 0.04
-
-
-@dataclass
-class ReferenceStance:
-    """A stance built from the force, with the measured force to compare against."""
-
-    trial: int
-    contact: ReferenceContact
-    stance: Stance
-    t_ref_s: np.ndarray
-    force_ref_per_kg: np.ndarray
-
-
-def reference_stances(trial: Trial, step_time: str = "next") -> list[ReferenceStance]:
-    """Stances of one trial from its force (20 N), with the step time for the impulse balance.
-
-    Args:
-        trial: the trial.
-        step_time: ``"next"`` (this touch-down to the next, as in the issue; the last stance uses
-            the previous step) or ``"previous"`` (the previous touch-down to this one, as a live
-            detector knows it at toe-off; the first stance then has none).
-    """
-    contacts = reference_contacts(trial.t_s, trial.force_n, threshold_n=20.0)
-    out = []
-    for k, c in enumerate(contacts):
-        prev = c.touchdown_s - contacts[k - 1].touchdown_s if k > 0 else None
-        nxt = contacts[k + 1].touchdown_s - c.touchdown_s if k + 1 < len(contacts) else None
-        step = (nxt if nxt is not None else prev) if step_time == "next" else prev
-        m = (trial.t_s >= c.touchdown_s - WINDOW_PAD_S) & (trial.t_s <= c.toeoff_s + WINDOW_PAD_S)
-        stance = Stance(trial.t_s[m], trial.vertical_mps2[m], c.touchdown_s, c.toeoff_s, step)
-        sl = slice(c.start_index, c.stop_index)
-        out.append(ReferenceStance(trial.index, c, stance, trial.t_s[sl], trial.force_n[sl] / trial.body_mass_kg))
-    return out
-
-
-@dataclass
-class ModelScore:
-    """Per-stance results of one model over the data set."""
-
-    label: str
-    rmse_bw: list[float] = field(default_factory=list)
-    mse_nkg2: list[float] = field(default_factory=list)
-    trunk_mse: list[float] = field(default_factory=list)
-    fit_ms: list[float] = field(default_factory=list)
-    est: dict[str, list[float]] = field(default_factory=lambda: {"impact": [], "active": [], "impulse": []})
-    ref: dict[str, list[float]] = field(default_factory=lambda: {"impact": [], "active": [], "impulse": []})
-    failures: list[str] = field(default_factory=list)
-
-    def row(self) -> dict[str, Any]:
-        r = np.asarray(self.rmse_bw)
-        e = {k: np.asarray(v) for k, v in self.est.items()}
-        f = {k: np.asarray(v) for k, v in self.ref.items()}
-        return {
-            "label": self.label,
-            "n": len(r),
-            "failed": len(self.failures),
-            "rmse_median": float(np.median(r)) if r.size else float("nan"),
-            "rmse_mean": float(np.mean(r)) if r.size else float("nan"),
-            "active_mape": mape(e["active"], f["active"]),
-            "impulse_mape": mape(e["impulse"], f["impulse"]),
-            "impact_bias": float(np.mean(e["impact"] - f["impact"])) if r.size else float("nan"),
-            "mse_nkg2": float(np.mean(self.mse_nkg2)) if r.size else float("nan"),
-            "trunk_mse": float(np.nanmean(self.trunk_mse)) if np.any(np.isfinite(self.trunk_mse)) else float("nan"),
-            "fit_ms_median": float(np.median(self.fit_ms)) if self.fit_ms else float("nan"),
-            "ba": {k: bland_altman(e[k], f[k]) for k in e},
-        }
-
-
-def score_model(label: str, model: LoadModel, stances: Sequence[ReferenceStance]) -> ModelScore:
-    """Run one model on every stance; failures are counted and named, never dropped."""
-    score = ModelScore(label)
-    for rs in stances:
-        try:
-            est = model.estimate(rs.stance)
-        except (StanceInputError, FitError) as exc:
-            score.failures.append(f"trial {rs.trial} @ {rs.contact.touchdown_s:.3f} s: {exc}")
-            continue
-        e = est.evaluate(rs.t_ref_s)
-        score.rmse_bw.append(stance_agreement(e, rs.force_ref_per_kg).rmse_bw)
-        score.mse_nkg2.append(stance_agreement(e, rs.force_ref_per_kg).mse_nkg2)
-        score.trunk_mse.append(est.trunk_mse_mps2sq)
-        score.fit_ms.append(est.fit_time_s * 1e3)
-        tc = rs.contact.contact_time_s
-        t_rel = rs.t_ref_s - rs.contact.touchdown_s
-        fe = compute_features(t_rel, e, tc)
-        fr = compute_features(t_rel, rs.force_ref_per_kg, tc)
-        for key, attr in (("impact", "impact_peak_bw"), ("active", "active_peak_bw"), ("impulse", "impulse_bws")):
-            score.est[key].append(getattr(fe, attr))
-            score.ref[key].append(getattr(fr, attr))
-    return score
 
 
 def detected_stances(trial: Trial, settings: DetectorSettings) -> tuple[list[ReferenceStance], int]:
@@ -133,16 +35,11 @@ def detected_stances(trial: Trial, settings: DetectorSettings) -> tuple[list[Ref
     Returns the matched stances (the detector's events and signal, the reference's force over the
     reference contact) and the number of reference contacts.
     """
-    contacts = reference_contacts(trial.t_s, trial.force_n, threshold_n=20.0)
     acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
     det = StanceDetector(settings)
     found = det.push_many(trial.t_s, acc) + det.flush()
-    out = []
-    for i, j in match_contacts([d.stance.touchdown_s for d in found], contacts).pairs:
-        c = contacts[j]
-        sl = slice(c.start_index, c.stop_index)
-        out.append(ReferenceStance(trial.index, c, found[i].stance, trial.t_s[sl], trial.force_n[sl] / trial.body_mass_kg))
-    return out, len(contacts)
+    matched = match_reference([d.stance.touchdown_s for d in found], trial.t_s, trial.force_n, trial.body_mass_kg)
+    return matched.stances(trial.index, [d.stance for d in found]), len(matched.contacts)
 
 
 def model_table() -> list[tuple[str, LoadModel, str]]:
@@ -183,7 +80,7 @@ def render(rows: list[dict[str, Any]], n_trials: int, n_stances: int, elapsed_s:
         "",
         f"Generated by `make validate` (`python -m running_load.validation.grf`) in {elapsed_s:.0f} s. "
         f"Data: `alcantara2022_sacral_accel_grf`, {n_trials} trials, {n_stances} complete stances "
-        "(treadmill force > 20 N, runs closer than 30 ms merged, stances touching a trial's ends "
+        f"(treadmill force > {CONTACT_THRESHOLD_N:.0f} N, runs closer than {CONTACT_MERGE_GAP_S * 1e3:.0f} ms merged, stances touching a trial's ends "
         "left out). Input: the sensor's vertical axis as recorded (in g, 20 Hz low-passed and "
         "clipped at 0 by the authors, no tilt correction) times g; each stance window is padded "
         f"by {WINDOW_PAD_S * 1e3:.0f} ms for the zero-phase filter. Step time for the impulse "
@@ -268,4 +165,4 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["ReferenceStance", "main", "reference_stances", "score_model"]
+__all__ = ["detected_stances", "main", "model_table", "render"]

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from running_load.constants import CONTACT_MERGE_GAP_S, CONTACT_THRESHOLD_N, MIN_REFERENCE_CONTACT_S
 from running_load.errors import SettingsError
 from running_load.signal import level_crossing
 
@@ -35,9 +36,9 @@ class ReferenceContact:
 def reference_contacts(
     t_s: npt.ArrayLike,
     force_n: npt.ArrayLike,
-    threshold_n: float = 20.0,
-    min_contact_s: float = 0.08,
-    merge_gap_s: float = 0.03,
+    threshold_n: float = CONTACT_THRESHOLD_N,
+    min_contact_s: float = MIN_REFERENCE_CONTACT_S,
+    merge_gap_s: float = CONTACT_MERGE_GAP_S,
 ) -> list[ReferenceContact]:
     """Find the complete contacts in a force signal.
 

@@ -6,7 +6,8 @@ import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from running_load.reference import ReferenceContact
+from running_load.constants import MATCH_TOLERANCE_S
+from running_load.evaluation.reference import ReferenceContact
 
 
 @dataclass(frozen=True)
@@ -25,7 +26,7 @@ class ContactMatch:
     false_negatives: int
 
 
-def match_contacts(touchdowns_s: Sequence[float], refs: Sequence[ReferenceContact], tolerance_s: float = 0.02) -> ContactMatch:
+def match_contacts(touchdowns_s: Sequence[float], refs: Sequence[ReferenceContact], tolerance_s: float = MATCH_TOLERANCE_S) -> ContactMatch:
     """Pair detections (their touch-downs) with reference contacts."""
     # candidates from the references near each detection (touch-downs in time order): O(n log m),
     # where all pairs cost 3 million comparisons for a 10-minute run

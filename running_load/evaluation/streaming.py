@@ -5,7 +5,7 @@ and holds only what is not settled yet: reference samples newer than the settlin
 streams' progress minus ``horizon_s``), the reference contact still open, and the steps waiting
 for their contact. The keys of ``metrics.json`` are documented in :mod:`running_load.report`.
 
-Definitions (as in the papers and :func:`running_load.reference.reference_contacts`): reference
+Definitions (as in the papers and :func:`running_load.evaluation.reference.reference_contacts`): reference
 contacts are runs of force above 20 N, runs closer than 30 ms merged, shorter than 80 ms dropped,
 runs touching the recording's first or last sample left out; a detection matches a contact when
 their touch-downs are within 20 ms (nearest first, one to one).
@@ -17,21 +17,38 @@ import collections
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
-from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.constants import (
+    CONTACT_MERGE_GAP_S,
+    CONTACT_THRESHOLD_N,
+    MATCH_TOLERANCE_S,
+    MIN_REFERENCE_CONTACT_S,
+    STANDARD_GRAVITY_MPS2 as G,
+)
+from running_load.evaluation.matching import match_contacts
+from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
+from running_load.evaluation.reference import ReferenceContact, reference_contacts
 from running_load.features import compute_features
-from running_load.matching import match_contacts
-from running_load.metrics import bland_altman, mape, stance_agreement
-from running_load.pipeline import StepResult
-from running_load.reference import ReferenceContact, reference_contacts
+from running_load.model.estimators import StepEstimate
+from running_load.stance import Stance
 from running_load.signal import FloatArray
 
 T = TypeVar("T")
 
 FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s")
+
+
+class ScoredStep(Protocol):
+    """What the scorer reads of a step: the pipeline's ``StepResult`` is one."""
+
+    @property
+    def stance(self) -> Stance: ...
+
+    @property
+    def estimate(self) -> StepEstimate | None: ...
 
 
 @dataclass(frozen=True)
@@ -57,7 +74,12 @@ class ContactStream:
     is not final yet.
     """
 
-    def __init__(self, threshold_n: float = 20.0, min_contact_s: float = 0.08, merge_gap_s: float = 0.03) -> None:
+    def __init__(
+        self,
+        threshold_n: float = CONTACT_THRESHOLD_N,
+        min_contact_s: float = MIN_REFERENCE_CONTACT_S,
+        merge_gap_s: float = CONTACT_MERGE_GAP_S,
+    ) -> None:
         self.threshold_n = threshold_n
         self.min_contact_s = min_contact_s
         self.merge_gap_s = merge_gap_s
@@ -153,7 +175,7 @@ class ReferenceScorer:
 
     MAX_OVERLAYS = 12
 
-    def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = 0.02, lag_limit_s: float = 30.0) -> None:
+    def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = MATCH_TOLERANCE_S, lag_limit_s: float = 30.0) -> None:
         self.body_mass_kg = body_mass_kg
         self.horizon_s = horizon_s
         self.lag_limit_s = lag_limit_s
@@ -165,8 +187,8 @@ class ReferenceScorer:
         self._last_ref_t = -math.inf
         self._imu_t = -math.inf
         self._refs: collections.deque[ContactSamples] = collections.deque()
-        self._steps: collections.deque[StepResult] = collections.deque()  # ok steps not matched yet
-        self._cover: collections.deque[StepResult] = collections.deque()  # ok steps the whole-trial sum still needs
+        self._steps: collections.deque[ScoredStep] = collections.deque()  # ok steps not matched yet
+        self._cover: collections.deque[ScoredStep] = collections.deque()  # ok steps the whole-trial sum still needs
         self._first_ref_td = math.nan
         self._last_ref_td = math.nan
         self.n_reference = 0
@@ -198,7 +220,7 @@ class ReferenceScorer:
         if len(self._raw.t) - self._fed >= 4096:
             self._settle()
 
-    def add_step(self, step: StepResult) -> None:
+    def add_step(self, step: ScoredStep) -> None:
         """A step, in time order (failed fits are not detections here, as in the batch figures)."""
         if step.estimate is None:
             return
@@ -257,7 +279,7 @@ class ReferenceScorer:
         self._whole_trial(*self._raw.take_before(cut))
         self._fed = len(self._raw.t)  # the contact finder saw them all just above
 
-    def _score(self, refs: list[ContactSamples], steps: list[StepResult]) -> None:
+    def _score(self, refs: list[ContactSamples], steps: list[ScoredStep]) -> None:
         match = match_contacts([s.stance.touchdown_s for s in steps], [c.contact for c in refs], self.tolerance_s)
         paired_steps = {i for i, _ in match.pairs}
         self._unmatched_step_td += [s.stance.touchdown_s for i, s in enumerate(steps) if i not in paired_steps]
