@@ -56,14 +56,14 @@ load_estimator:
   ros__parameters:
     # load model. one of: msd, direct, direct_balanced, spring_mass, linear_transfer.
     model: "msd"
-    # msd objective: constrained (physics added) or seed (the paper's). one of: constrained, seed.
-    objective: "constrained"
     # runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published. [0.0, 300.0]
     body_mass_kg: 0.0
     # zero-phase low-pass of the trunk signal before fitting (Hz). [1.0, 100.0]
     cutoff_hz: 10.0
     # rate of the model's uniform grid and of the grf output (Hz). [20.0, 2000.0]
     grid_rate_hz: 250.0
+    # msd objective: constrained (physics added) or seed (the paper's). one of: constrained, seed.
+    objective: "constrained"
     # grid points refined by the local fit. [1, 20]
     n_starts: 1
     # evaluation budget of each local fit: bounds a step's worst-case fit time. [4, 200]

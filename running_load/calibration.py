@@ -35,13 +35,14 @@ from running_load.config import ESTIMATOR_PARAMS, load_model
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import RunningLoadError, SettingsError
 from running_load.evaluation import ModelScore, ReferenceStance, match_reference, merge_scores, score_model
-from running_load.model import make_model
+from running_load.model import REGISTRY, make_model
 from running_load.model.fitting import MsdBounds, ParameterPrior
 from running_load.model.linear_transfer import fit_linear_transfer
 from running_load.offline import reprocess
 from running_load.segmentation import DetectorSettings
 
-CALIBRATED_MODELS: tuple[str, ...] = ("msd", "linear_transfer")
+#: the registered models that the calibration fits per athlete (each has a calibrator below)
+CALIBRATED_MODELS: tuple[str, ...] = tuple(e.name for e in REGISTRY if e.calibrated)
 MSD_MODES: tuple[str, ...] = ("prior", "fixed")
 _PRIOR_KEYS = ("prior_lam", "prior_w1_sq", "prior_w2_sq", "prior_zeta")
 

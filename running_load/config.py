@@ -6,67 +6,19 @@ offline tools read the same YAML, so a parameter file means the same thing live 
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from running_load.errors import SettingsError
-from running_load.model import ConstraintWeights, MsdBounds, ParameterPrior, make_model
-from running_load.model.estimators import MODEL_NAMES, LoadModel
+from running_load.model.base import LoadModel
+from running_load.model.registry import DEFAULT_MODEL, MODEL_NAMES, REGISTRY, model_entry, model_params
+from running_load.parameters import ParamSpec
 from running_load.segmentation import DetectorSettings
 
 AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
-
-
-@dataclass(frozen=True)
-class ParamSpec:
-    """One node parameter.
-
-    Attributes:
-        name: parameter name.
-        default: default value (its Python type is the parameter's type).
-        description: what it does, with its unit.
-        low / high: inclusive range for numbers (None: unbounded).
-        choices: allowed strings (None: any).
-        read_only: a change needs a restart.
-    """
-
-    name: str
-    default: Any
-    description: str
-    low: float | None = None
-    high: float | None = None
-    choices: tuple[str, ...] | None = None
-    read_only: bool = False
-
-    def check(self, value: Any) -> Any:
-        """Return the value if valid, else raise :class:`SettingsError` naming it."""
-        kind = type(self.default)
-        if kind is tuple:
-            if value is None:
-                return self.default
-            if not isinstance(value, (str, bytes)) and hasattr(value, "__len__"):
-                value = list(value)  # rclpy hands DOUBLE_ARRAY values over as array.array
-            if not isinstance(value, list) or not all(
-                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
-            ):
-                raise SettingsError(f"{self.name} must be a list of finite numbers, got {str(value)[:80]!r}")
-            return tuple(float(v) for v in value)
-        if kind is float and isinstance(value, int) and not isinstance(value, bool):
-            value = float(value)
-        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-            raise SettingsError(f"{self.name} must be a {kind.__name__}, got {value!r}")
-        if kind in (int, float):
-            if not math.isfinite(value):
-                raise SettingsError(f"{self.name} must be finite, got {value!r}")
-            if self.low is not None and value < self.low or self.high is not None and value > self.high:
-                raise SettingsError(f"{self.name}={value!r} is outside [{self.low}, {self.high}]")
-        if self.choices is not None and value not in self.choices:
-            raise SettingsError(f"{self.name} must be one of {self.choices}, got {value!r}")
-        return value
 
 
 _D = DetectorSettings()
@@ -92,41 +44,12 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("time_jump_reset_s", _D.time_jump_reset_s, "a stamp this much older than the newest resets the detector (s)", 0.01, 60.0),
 )
 
-_W, _P, _B = ConstraintWeights(), ParameterPrior(), MsdBounds()
+#: the estimator's parameters: the model, the body mass, every registered model's own
+#: (:func:`running_load.model.registry.model_params`), the calibration's record
 ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("model", "msd", "load model", choices=MODEL_NAMES),
-    ParamSpec("objective", "constrained", "msd objective: constrained (physics added) or seed (the paper's)", choices=("constrained", "seed")),
+    ParamSpec("model", DEFAULT_MODEL, "load model", choices=MODEL_NAMES),
     ParamSpec("body_mass_kg", 0.0, "runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published", 0.0, 300.0),
-    ParamSpec("cutoff_hz", 10.0, "zero-phase low-pass of the trunk signal before fitting (Hz)", 1.0, 100.0),
-    ParamSpec("grid_rate_hz", 250.0, "rate of the model's uniform grid and of the grf output (Hz)", 20.0, 2000.0),
-    ParamSpec("n_starts", 1, "grid points refined by the local fit", 1, 20),
-    ParamSpec("max_nfev", 12, "evaluation budget of each local fit: bounds a step's worst-case fit time", 4, 200),
-    ParamSpec("impulse_weight", _W.impulse, "weight of the impulse balance (constrained)", 0.0, 1000.0),
-    ParamSpec("edges_weight", _W.edges, "weight of zero force at touch-down and toe-off (constrained)", 0.0, 1000.0),
-    ParamSpec("nonnegativity_weight", _W.nonnegativity, "weight of negative force while searching (constrained)", 0.0, 1000.0),
-    ParamSpec("nonnegativity_final_weight", _W.nonnegativity_final, "weight of negative force in the final solve (constrained)", 0.0, 10000.0),
-    ParamSpec("prior_weight", _P.weight, "weight of the prior on the dynamic parameters (0: none)", 0.0, 100.0),
-    ParamSpec("prior_lam", _P.lam, "prior centre of m1/m2 (literature default; calibrate_athlete sets the athlete's)", 0.01, 1000.0),
-    ParamSpec("prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (s^-2)", 1.0, 1e6),
-    ParamSpec("prior_w2_sq", _P.w2_sq, "prior centre of k2/m2 (s^-2)", 1.0, 1e7),
-    ParamSpec("prior_zeta", _P.zeta, "prior centre of the damping ratio", 0.001, 100.0),
-    ParamSpec("prior_log_sd", _P.log_sd, "prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0)"),
-    ParamSpec("fixed_dynamics", False, "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)"),
-    ParamSpec("lam_min", _B.lam[0], "lower bound of m1/m2", 0.01, 1000.0),
-    ParamSpec("lam_max", _B.lam[1], "upper bound of m1/m2", 0.01, 1000.0),
-    ParamSpec("w1_sq_min", _B.w1_sq[0], "lower bound of k1/m1 (s^-2)", 1.0, 1e6),
-    ParamSpec("w1_sq_max", _B.w1_sq[1], "upper bound of k1/m1 (s^-2)", 1.0, 1e6),
-    ParamSpec("w2_sq_min", _B.w2_sq[0], "lower bound of k2/m2 (s^-2)", 1.0, 1e7),
-    ParamSpec("w2_sq_max", _B.w2_sq[1], "upper bound of k2/m2 (s^-2)", 1.0, 1e7),
-    ParamSpec("zeta_min", _B.zeta[0], "lower bound of the damping ratio", 0.001, 100.0),
-    ParamSpec("zeta_max", _B.zeta[1], "upper bound of the damping ratio", 0.001, 100.0),
-    ParamSpec("lt_coefficients", (), "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)"),
-    ParamSpec("lt_half_taps", 10, "linear_transfer: FIR taps on each side of a sample", 0, 200),
-    ParamSpec("lt_harmonics", 6, "linear_transfer: sine harmonics of the stance shape", 0, 50),
-    ParamSpec("lt_step_ratio_nominal", 2.5, "linear_transfer: step time over contact time when no step time is known", 1.01, 20.0),
-    ParamSpec("lt_balance_impulse", False, "linear_transfer: rescale each step so its impulse balances body weight"),
-    ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal (Hz)", 1.0, 100.0),
-    ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at (Hz)", 20.0, 2000.0),
+    *model_params(),
     ParamSpec("calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file", 0.0, 300.0),
     ParamSpec("calibration_provenance", "", "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)"),
 )
@@ -152,47 +75,11 @@ def detector_settings(values: dict[str, Any]) -> DetectorSettings:
 def load_model(values: dict[str, Any]) -> LoadModel:
     """The load model from parameters; raises SettingsError (also for inconsistent pairs)."""
     p = _checked(ESTIMATOR_PARAMS, values)
-    for name in ("lam", "w1_sq", "w2_sq", "zeta"):
-        lo, hi = p[f"{name}_min"], p[f"{name}_max"]
-        if lo >= hi:
-            raise SettingsError(f"{name}_min={lo} must be < {name}_max={hi}")
-    settings: dict[str, Any] = {"cutoff_hz": p["cutoff_hz"], "grid_rate_hz": p["grid_rate_hz"]}
-    if p["model"] == "linear_transfer":
-        if not p["lt_coefficients"]:
-            raise SettingsError("model linear_transfer needs lt_coefficients: load an athlete file from calibrate_athlete")
-        settings = {
-            "coefficients": p["lt_coefficients"],
-            "half_taps": p["lt_half_taps"],
-            "harmonics": p["lt_harmonics"],
-            "step_ratio_nominal": p["lt_step_ratio_nominal"],
-            "balance_impulse": p["lt_balance_impulse"],
-            "cutoff_hz": p["lt_cutoff_hz"],
-            "grid_rate_hz": p["lt_grid_rate_hz"],
-        }
-    if p["model"] == "msd":
-        settings.update(
-            objective=p["objective"],
-            n_starts=p["n_starts"],
-            max_nfev=p["max_nfev"],
-            weights=ConstraintWeights(
-                impulse=p["impulse_weight"],
-                edges=p["edges_weight"],
-                nonnegativity=p["nonnegativity_weight"],
-                nonnegativity_final=p["nonnegativity_final_weight"],
-            ),
-            prior=ParameterPrior(
-                lam=p["prior_lam"], w1_sq=p["prior_w1_sq"], w2_sq=p["prior_w2_sq"], zeta=p["prior_zeta"],
-                log_sd=p["prior_log_sd"], weight=p["prior_weight"],
-            ),
-            fixed_dynamics=p["fixed_dynamics"],
-            bounds=MsdBounds(
-                lam=(p["lam_min"], p["lam_max"]),
-                w1_sq=(p["w1_sq_min"], p["w1_sq_max"]),
-                w2_sq=(p["w2_sq_min"], p["w2_sq_max"]),
-                zeta=(p["zeta_min"], p["zeta_max"]),
-            ),
-        )
-    return make_model(p["model"], **settings)
+    for entry in REGISTRY:
+        if entry.check_params is not None:
+            entry.check_params(p)
+    entry = model_entry(p["model"])
+    return entry.build(**entry.from_params(p))
 
 
 def calibration_warnings(values: dict[str, Any]) -> list[str]:

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from running_load.features import StepFeatures
-from running_load.model.estimators import StepEstimate
+from running_load.model.base import StepEstimate
 from running_load.stance import Stance, StanceFlag
 
 STANCE_JOINT = "f_vertical_mps2"

@@ -28,7 +28,7 @@ from running_load.io.bags import (
 from running_load.io.fast_cdr import encode_stance
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
-from running_load.model.estimators import LoadModel
+from running_load.model.base import LoadModel
 from running_load.pipeline import StepResult, estimate_detected, step_messages
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
 

@@ -12,7 +12,7 @@ from running_load.encoding import grf_samples, stance_from_wire, stance_to_wire,
 from running_load.errors import FitError, StanceInputError
 from running_load.features import StepFeatures, compute_features
 from running_load.io.fast_cdr import encode_joint_state, encode_wrench
-from running_load.model.estimators import LoadModel, StepEstimate
+from running_load.model.base import LoadModel, StepEstimate
 from running_load.segmentation import DetectedStance, StanceDetector
 from running_load.stance import Stance, StanceFlag
 

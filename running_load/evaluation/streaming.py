@@ -32,7 +32,7 @@ from running_load.evaluation.matching import match_contacts
 from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
 from running_load.evaluation.reference import ReferenceContact, reference_contacts
 from running_load.features import compute_features
-from running_load.model.estimators import StepEstimate
+from running_load.model.base import StepEstimate
 from running_load.stance import Stance
 from running_load.signal import FloatArray
 

@@ -24,20 +24,19 @@ impulse error but to raise the active-peak error, so it is off by default.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
-from running_load.stance import Stance, StanceFlag, check_saturation, check_stance_samples
+from running_load.model.base import PREPROCESSING_KEYS, ModelEntry, Preprocessing, StepEstimate, interp_evaluator
+from running_load.parameters import ParamSpec
 from running_load.signal import FloatArray, lowpass_sos
-
-if TYPE_CHECKING:
-    from running_load.model.estimators import StepEstimate
+from running_load.stance import Stance, StanceFlag, check_stance_samples
 
 
 def n_coefficients(half_taps: int, harmonics: int) -> int:
@@ -77,7 +76,8 @@ class LinearTransferModel:
         cutoff_hz: zero-phase low-pass of the trunk signal (Hz).
         grid_rate_hz: rate the coefficients were fitted at (Hz).
         filter_order: Butterworth order (doubled by the zero-phase pass).
-        min_contact_s / min_samples: the shared stance checks.
+        preprocessing: the shared stance checks and the signal's cut-off (Hz) and grid rate
+            (the rate the coefficients were fitted at, Hz); its own filter is ``filter_order``.
     """
 
     coefficients: tuple[float, ...]
@@ -85,12 +85,8 @@ class LinearTransferModel:
     harmonics: int = 6
     step_ratio_nominal: float = 2.5
     balance_impulse: bool = False
-    cutoff_hz: float = 10.0
-    grid_rate_hz: float = 250.0
     filter_order: int = 2
-    min_contact_s: float = 0.06
-    min_samples: int = 8
-    saturation_fraction_max: float = 0.2
+    preprocessing: Preprocessing = field(default_factory=Preprocessing)
     name: str = field(default="linear_transfer", init=False)
 
     def __post_init__(self) -> None:
@@ -107,25 +103,20 @@ class LinearTransferModel:
             raise SettingsError("linear_transfer coefficients must all be finite")
         if not (np.isfinite(self.step_ratio_nominal) and self.step_ratio_nominal > 1.0):
             raise SettingsError(f"step_ratio_nominal must be > 1 (a step is longer than its contact), got {self.step_ratio_nominal!r}")
-        if not (np.isfinite(self.cutoff_hz) and self.cutoff_hz > 0):
-            raise SettingsError(f"cutoff_hz must be finite and > 0, got {self.cutoff_hz!r}")
-        if not (np.isfinite(self.grid_rate_hz) and 20.0 <= self.grid_rate_hz <= 5000.0):
-            raise SettingsError(f"grid_rate_hz must be within [20, 5000], got {self.grid_rate_hz!r}")
         self._coef = coef
 
     def design(self, stance: Stance) -> TransferDesign:
         """The regressors of a stance (raises :class:`StanceInputError` on unusable input)."""
+        pre = self.preprocessing
         return transfer_design(
-            stance, self.half_taps, self.harmonics, self.step_ratio_nominal, self.cutoff_hz, self.grid_rate_hz,
-            self.filter_order, self.min_contact_s, self.min_samples,
+            stance, self.half_taps, self.harmonics, self.step_ratio_nominal, pre.cutoff_hz, pre.grid_rate_hz,
+            self.filter_order, pre.min_contact_s, pre.min_samples,
         )
 
     def estimate(self, stance: Stance) -> StepEstimate:
         """The force of one stance (raises :class:`StanceInputError` on unusable input)."""
-        from running_load.model.estimators import StepEstimate, _interp_evaluator  # estimators imports this module
-
         start = time.perf_counter()
-        check_saturation(stance, self.saturation_fraction_max)
+        self.preprocessing.check_saturation(stance)
         d = self.design(stance)
         force = np.maximum(d.matrix @ self._coef, 0.0)
         step = stance.step_time_s if d.measured_step else None
@@ -149,7 +140,7 @@ class LinearTransferModel:
             params={"impulse_ratio": ratio, "step_ratio": d.step_ratio},
             flags=flags,
             fit_time_s=time.perf_counter() - start,
-            evaluate=_interp_evaluator(stance.touchdown_s, d.t_s, force),
+            evaluate=interp_evaluator(stance.touchdown_s, d.t_s, force),
         )
 
 
@@ -261,4 +252,53 @@ def fit_linear_transfer(
     return TransferFit(tuple(float(c) for c in coef), nominal, len(stances), rmse)
 
 
-__all__ = ["LinearTransferModel", "TransferDesign", "TransferFit", "fit_linear_transfer", "n_coefficients", "transfer_design"]
+#: the settings that ``make_model("linear_transfer", ...)`` accepts besides the preparation's
+LT_KEYS: frozenset[str] = frozenset({"coefficients", "half_taps", "harmonics", "step_ratio_nominal", "balance_impulse"})
+
+
+def _build(**settings: Any) -> LinearTransferModel:
+    if "coefficients" not in settings:
+        raise SettingsError("linear_transfer needs the coefficients of a calibration (calibrate_athlete)")
+    own = {k: v for k, v in settings.items() if k in LT_KEYS}
+    return LinearTransferModel(**own, preprocessing=Preprocessing.from_settings(settings))
+
+
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("lt_coefficients", (), "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)"),
+    ParamSpec("lt_half_taps", 10, "linear_transfer: FIR taps on each side of a sample", 0, 200),
+    ParamSpec("lt_harmonics", 6, "linear_transfer: sine harmonics of the stance shape", 0, 50),
+    ParamSpec("lt_step_ratio_nominal", 2.5, "linear_transfer: step time over contact time when no step time is known", 1.01, 20.0),
+    ParamSpec("lt_balance_impulse", False, "linear_transfer: rescale each step so its impulse balances body weight"),
+    ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal (Hz)", 1.0, 100.0),
+    ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at (Hz)", 20.0, 2000.0),
+)
+
+
+def from_params(p: Mapping[str, Any]) -> dict[str, Any]:
+    """The builder's settings from checked parameter values (a calibration's coefficients needed)."""
+    if not p["lt_coefficients"]:
+        raise SettingsError("model linear_transfer needs lt_coefficients: load an athlete file from calibrate_athlete")
+    return {
+        "coefficients": p["lt_coefficients"],
+        "half_taps": p["lt_half_taps"],
+        "harmonics": p["lt_harmonics"],
+        "step_ratio_nominal": p["lt_step_ratio_nominal"],
+        "balance_impulse": p["lt_balance_impulse"],
+        "cutoff_hz": p["lt_cutoff_hz"],
+        "grid_rate_hz": p["lt_grid_rate_hz"],
+    }
+
+
+LINEAR_TRANSFER = ModelEntry(
+    name="linear_transfer",
+    build=_build,
+    settings=LT_KEYS | PREPROCESSING_KEYS,
+    params=PARAMS,
+    from_params=from_params,
+    calibrated=True,
+    # the default sizes with only the constant: a flat g over the contact (the contract test's instance)
+    example_params={"lt_coefficients": (0.0,) * (n_coefficients(10, 6) - 1) + (G,)},
+)
+
+
+__all__ = ["LINEAR_TRANSFER", "LinearTransferModel", "TransferDesign", "TransferFit", "fit_linear_transfer", "n_coefficients", "transfer_design"]

@@ -23,8 +23,7 @@ import numpy as np
 from running_load.constants import CONTACT_MERGE_GAP_S, CONTACT_THRESHOLD_N
 from running_load.evaluation import WINDOW_PAD_S, ReferenceStance, match_reference, reference_stances, score_model
 from running_load.io.alcantara import Trial, load_trials
-from running_load.model import ConstraintWeights, ParameterPrior, make_model
-from running_load.model.estimators import LoadModel
+from running_load.model import REGISTRY, LoadModel, make_model
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.validation.report import replace_section
 
@@ -43,31 +42,12 @@ def detected_stances(trial: Trial, settings: DetectorSettings) -> tuple[list[Ref
 
 
 def model_table() -> list[tuple[str, LoadModel, str]]:
-    """The models and variants compared: (label, model, which step time they get)."""
-    default = make_model("msd")
-    return [
-        ("direct (10 Hz)", make_model("direct"), "next"),
-        ("direct_balanced (10 Hz)", make_model("direct_balanced"), "next"),
-        ("direct_balanced (6 Hz)", make_model("direct_balanced", cutoff_hz=6.0), "next"),
-        ("spring_mass (Morin 2005)", make_model("spring_mass"), "next"),
-        # the paper's objective converges slowly: given 40 evaluations, so that it is compared at its best
-        ("msd seed (paper objective, 40 evaluations)", make_model("msd", objective="seed", prior=ParameterPrior(weight=0.0), max_nfev=40), "next"),
-        ("msd seed + prior", make_model("msd", objective="seed"), "next"),
-        ("msd constrained, no prior", make_model("msd", prior=ParameterPrior(weight=0.0)), "next"),
-        ("**msd constrained (default)**", default, "next"),
-        ("msd constrained, previous step time (live)", default, "previous"),
-        ("msd constrained, prior weight 0.03", make_model("msd", prior=ParameterPrior(weight=0.03)), "next"),
-        ("msd constrained, prior weight 0.3", make_model("msd", prior=ParameterPrior(weight=0.3)), "next"),
-        ("msd constrained, 3 starts", make_model("msd", n_starts=3), "next"),
-        ("msd constrained, 40 evaluations (default 12)", make_model("msd", max_nfev=40), "next"),
-        ("msd constrained, 6 Hz", make_model("msd", cutoff_hz=6.0), "next"),
-        ("msd constrained, 14 Hz", make_model("msd", cutoff_hz=14.0), "next"),
-        (
-            "msd constrained, no impulse term",
-            make_model("msd", weights=ConstraintWeights(impulse=0.0)),
-            "next",
-        ),
-    ]
+    """The models and variants compared: (label, model, which step time they get).
+
+    Every registered model's rows (:attr:`ModelEntry.variants`), the baselines first.
+    """
+    entries = [e for e in REGISTRY if e.baseline] + [e for e in REGISTRY if not e.baseline]
+    return [(v.label, make_model(e.name, **v.settings), v.step_time) for e in entries for v in e.variants]
 
 
 def _fmt(v: float, nd: int = 3) -> str:

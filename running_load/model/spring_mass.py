@@ -1,0 +1,87 @@
+"""``spring_mass``: the spring-mass / half-sine estimate of Morin et al. (2005).
+
+From contact and flight time only: ``F(t) = F_max sin(pi t / t_c)`` with
+``F_max = M g (pi/2)(t_f/t_c + 1)``, ``t_f = T_step - t_c``; its impulse is ``M g T_step`` by
+construction.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.errors import StanceInputError
+from running_load.model.base import (
+    PREPROCESSING_KEYS,
+    PREPROCESSING_PARAMS,
+    ModelEntry,
+    Preprocessing,
+    StepEstimate,
+    Variant,
+    flags_for,
+    preprocessing_settings,
+)
+from running_load.signal import FloatArray
+from running_load.stance import Stance
+
+
+@dataclass
+class SpringMassModel:
+    """``spring_mass``: a half-sine whose peak follows Morin et al. (2005).
+
+    Without a step time the flight time is unknown and a ``StanceInputError`` is raised.
+    """
+
+    preprocessing: Preprocessing = field(default_factory=Preprocessing)
+    name: str = "spring_mass"
+
+    def estimate(self, stance: Stance) -> StepEstimate:
+        start = time.perf_counter()
+        prep = self.preprocessing.prepare(stance)
+        step = stance.step_time_s
+        if step is None:
+            raise StanceInputError("spring_mass needs the step time (flight time) of the stance; none is known")
+        tc = prep.contact_time_s
+        tf = step - tc
+        fmax = G * 0.5 * np.pi * (tf / tc + 1.0)
+
+        def per_kg(t_rel: FloatArray) -> FloatArray:
+            t_rel = np.asarray(t_rel, dtype=float)
+            inside = (t_rel >= 0) & (t_rel <= tc)
+            return np.where(inside, fmax * np.sin(np.pi * np.clip(t_rel, 0, tc) / tc), 0.0)
+
+        return StepEstimate(
+            model=self.name,
+            touchdown_s=stance.touchdown_s,
+            toeoff_s=stance.toeoff_s,
+            step_time_s=step,
+            t_s=stance.touchdown_s + prep.t_s,
+            grf_per_kg=per_kg(prep.t_s),
+            trunk_measured_mps2=prep.f_vertical_mps2,
+            trunk_model_mps2=None,
+            params={"peak_per_kg": float(fmax), "flight_time_s": float(tf)},
+            flags=flags_for(stance, True, step),
+            fit_time_s=time.perf_counter() - start,
+            evaluate=lambda t_abs: per_kg(np.asarray(t_abs, dtype=float) - stance.touchdown_s),
+        )
+
+
+def _build(**settings: Any) -> SpringMassModel:
+    return SpringMassModel(preprocessing=Preprocessing.from_settings(settings))
+
+
+SPRING_MASS = ModelEntry(
+    name="spring_mass",
+    build=_build,
+    settings=PREPROCESSING_KEYS,
+    params=PREPROCESSING_PARAMS,
+    from_params=preprocessing_settings,
+    baseline=True,
+    variants=(Variant("spring_mass (Morin 2005)"),),
+)
+
+__all__ = ["SPRING_MASS", "SpringMassModel"]

@@ -1,0 +1,65 @@
+"""One parameter of a node or a model: name, default, range, description (no ROS import).
+
+The models declare theirs beside their code (:mod:`running_load.model.registry`), the detector's
+and the nodes' own are in :mod:`running_load.config`; the nodes build their ``ParameterDescriptor``
+from them and ``config/params.yaml`` documents them.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from running_load.errors import SettingsError
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One node parameter.
+
+    Attributes:
+        name: parameter name.
+        default: default value (its Python type is the parameter's type).
+        description: what it does, with its unit.
+        low / high: inclusive range for numbers (None: unbounded).
+        choices: allowed strings (None: any).
+        read_only: a change needs a restart.
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] | None = None
+    read_only: bool = False
+
+    def check(self, value: Any) -> Any:
+        """Return the value if valid, else raise :class:`SettingsError` naming it."""
+        kind = type(self.default)
+        if kind is tuple:
+            if value is None:
+                return self.default
+            if not isinstance(value, (str, bytes)) and hasattr(value, "__len__"):
+                value = list(value)  # rclpy hands DOUBLE_ARRAY values over as array.array
+            if not isinstance(value, list) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
+            ):
+                raise SettingsError(f"{self.name} must be a list of finite numbers, got {str(value)[:80]!r}")
+            return tuple(float(v) for v in value)
+        if kind is float and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise SettingsError(f"{self.name} must be a {kind.__name__}, got {value!r}")
+        if kind in (int, float):
+            if not math.isfinite(value):
+                raise SettingsError(f"{self.name} must be finite, got {value!r}")
+            if self.low is not None and value < self.low or self.high is not None and value > self.high:
+                raise SettingsError(f"{self.name}={value!r} is outside [{self.low}, {self.high}]")
+        if self.choices is not None and value not in self.choices:
+            raise SettingsError(f"{self.name} must be one of {self.choices}, got {value!r}")
+        return value
+
+
+__all__ = ["ParamSpec"]
