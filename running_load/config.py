@@ -1,7 +1,10 @@
 """The parameters of both nodes, in one catalogue (no ROS import).
 
-The nodes build their ``ParameterDescriptor`` from it, ``config/params.yaml`` documents it, and the
-offline tools read the same YAML, so a parameter file means the same thing live and offline.
+The detector's settings, the estimator's (the models declare theirs in their own modules, read
+through :mod:`running_load.model.registry`) and those of the nodes themselves (QoS, diagnostics,
+batching). The nodes build their ``ParameterDescriptor`` from it, ``config/params.yaml``
+documents it, and the offline tools read the same YAML, so a parameter file means the same
+thing live and offline.
 """
 
 from __future__ import annotations
@@ -52,6 +55,40 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     *model_params(),
     ParamSpec("calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file", 0.0, 300.0),
     ParamSpec("calibration_provenance", "", "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)"),
+)
+
+
+#: parameters that every node declares besides its own catalogue
+NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec("qos_depth", 1000, "subscription queue depth (a 500-1000 Hz stream needs about 1 s)", 1, 100000, read_only=True),
+    ParamSpec("qos_reliability", "best_effort", "subscription reliability", choices=("best_effort", "reliable"), read_only=True),
+    ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics (s)", 0.1, 60.0, read_only=True),
+)
+
+#: the stance detector's input batching
+DETECTOR_NODE_PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "batch_period_s",
+        0.002,
+        "after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message",
+        0.0,
+        0.05,
+        read_only=True,
+    ),
+)
+
+#: the algorithm's parameters of each node (what the offline tools apply from a parameter file)
+ALGORITHM_PARAMS: dict[str, tuple[ParamSpec, ...]] = {"stance_detector": DETECTOR_PARAMS, "load_estimator": ESTIMATOR_PARAMS}
+#: everything each node declares, in declaration order
+NODE_DECLARED_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
+    "stance_detector": DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS,
+    "load_estimator": ESTIMATOR_PARAMS + NODE_PARAMS,
+}
+#: keys a parameter file may hold that the offline tools do not apply: rclpy's own, and the
+#: nodes' QoS, diagnostics and batching
+NOT_APPLIED_OFFLINE: frozenset[str] = frozenset(
+    {"use_sim_time", "provenance"} | {s.name for specs in NODE_DECLARED_PARAMS.values() for s in specs}
+    - {s.name for specs in ALGORITHM_PARAMS.values() for s in specs}
 )
 
 
@@ -127,27 +164,25 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         raise SettingsError(f"cannot read parameter file {path}: {exc}") from exc
     if not isinstance(data, dict):
         raise SettingsError(f"parameter file {path} must map node names to ros__parameters")
-    out: dict[str, dict[str, Any]] = {"stance_detector": {}, "load_estimator": {}}
-    known = {"stance_detector": {s.name for s in DETECTOR_PARAMS}, "load_estimator": {s.name for s in ESTIMATOR_PARAMS}}
-    ros_builtin = {"use_sim_time", "qos_depth", "qos_reliability", "diagnostics_period_s", "batch_period_s", "provenance"}
+    out: dict[str, dict[str, Any]] = {node: {} for node in ALGORITHM_PARAMS}
+    known = {node: {s.name for s in specs} for node, specs in ALGORITHM_PARAMS.items()}
     for node_key, body in data.items():
         name = str(node_key).strip("/").split("/")[-1]
         params = (body or {}).get("ros__parameters", {}) if isinstance(body, dict) else {}
-        targets = ["stance_detector", "load_estimator"] if name in ("**", "*") else [name]
+        targets = list(ALGORITHM_PARAMS) if name in ("**", "*") else [name]
         for target in targets:
             if target not in out:
                 raise SettingsError(f"parameter file {path}: no node named {node_key!r}")
             for k, v in params.items():
                 if k in known[target]:
                     out[target][k] = v
-                elif k not in ros_builtin and not any(k in known[o] for o in targets):
+                elif k not in NOT_APPLIED_OFFLINE and not any(k in known[o] for o in targets):
                     raise SettingsError(f"parameter file {path}: {k!r} matches no parameter of {target}")
     return out
 
 
 def render_params_yaml() -> str:
     """The documented ``config/params.yaml``: every parameter of both nodes with its default."""
-    from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS
 
     def block(node: str, specs: tuple[ParamSpec, ...]) -> list[str]:
         lines = [f"{node}:", "  ros__parameters:"]
@@ -175,7 +210,8 @@ def render_params_yaml() -> str:
         "# Offline tools (reprocess_bag --params-file) read the same file.",
         "",
     ]
-    out += block("stance_detector", DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS)
-    out.append("")
-    out += block("load_estimator", ESTIMATOR_PARAMS + NODE_PARAMS)
+    for k, (node, specs) in enumerate(NODE_DECLARED_PARAMS.items()):
+        if k:
+            out.append("")
+        out += block(node, specs)
     return "\n".join(out) + "\n"

@@ -19,9 +19,8 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from running_load.config import DETECTOR_PARAMS, ESTIMATOR_PARAMS, detector_settings  # noqa: E402
+from running_load.config import NODE_DECLARED_PARAMS, detector_settings  # noqa: E402
 from running_load.nodes.common import ns_to_stamp  # noqa: E402
-from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS  # noqa: E402
 from running_load.segmentation import StanceDetector  # noqa: E402
 from running_load.synthetic import running_stream  # noqa: E402
 
@@ -228,10 +227,7 @@ def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing
     tried = 0
     try:
         harness.wait_for_graph()
-        for node, specs in (
-            ("stance_detector", DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS),
-            ("load_estimator", ESTIMATOR_PARAMS + NODE_PARAMS),
-        ):
+        for node, specs in NODE_DECLARED_PARAMS.items():
             names = [s.name for s in specs]
             before = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
             for spec in specs:

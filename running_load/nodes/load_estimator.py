@@ -26,12 +26,11 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from running_load.config import ESTIMATOR_PARAMS, body_mass, calibration_warnings, load_model
+from running_load.config import ESTIMATOR_PARAMS, NODE_DECLARED_PARAMS, body_mass, calibration_warnings, load_model
 from running_load.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
 from running_load.io.fast_cdr import decode_stance
 from running_load.nodes.common import declare, run_node, make_param_callback, report_unknown_overrides, status
-from running_load.nodes_catalogue import NODE_PARAMS
 from running_load.pipeline import estimate_step, step_messages
 
 
@@ -40,7 +39,7 @@ class LoadEstimatorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("load_estimator", **kwargs)
-        specs = ESTIMATOR_PARAMS + NODE_PARAMS
+        specs = NODE_DECLARED_PARAMS["load_estimator"]
         self._params = declare(self, specs)
         report_unknown_overrides(self, specs)
         est_values = {s.name: self._params[s.name] for s in ESTIMATOR_PARAMS}

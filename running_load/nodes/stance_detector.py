@@ -23,7 +23,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory
 
-from running_load.config import DETECTOR_PARAMS, detector_settings
+from running_load.config import DETECTOR_PARAMS, NODE_DECLARED_PARAMS, detector_settings
 from running_load.encoding import stance_to_wire
 from running_load.io.fast_cdr import encode_stance
 from running_load.nodes.common import (
@@ -36,7 +36,6 @@ from running_load.nodes.common import (
     stamp_to_ns,
     status,
 )
-from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS
 from running_load.segmentation import DetectedStance, StanceDetector
 
 
@@ -48,7 +47,7 @@ class StanceDetectorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("stance_detector", **kwargs)
-        specs = DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS
+        specs = NODE_DECLARED_PARAMS["stance_detector"]
         self._params = declare(self, specs)
         report_unknown_overrides(self, specs)
         self.detector = StanceDetector(detector_settings({s.name: self._params[s.name] for s in DETECTOR_PARAMS}))
