@@ -23,7 +23,7 @@ $(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.
 venv: $(VENV)/.installed
 
 demo: venv
-	$(PY) -m running_load.nodes.live_demo data/sample/alcantara2022_trial03_3.33mps_0deg.csv \
+	$(PY) -m running_load.cli.live_demo data/sample/alcantara2022_trial03_3.33mps_0deg.csv \
 		--body-mass-kg 76.8 --vertical-axis z --ap-axis x
 
 test: venv

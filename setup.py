@@ -31,7 +31,7 @@ setup(
             "import_csv = running_load.cli.import_csv:main",
             "reprocess_bag = running_load.cli.reprocess_bag:main",
             "calibrate_athlete = running_load.cli.calibrate_athlete:main",
-            "live_demo = running_load.nodes.live_demo:main",
+            "live_demo = running_load.cli.live_demo:main",
         ],
     },
 )

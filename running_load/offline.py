@@ -18,29 +18,15 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from running_load.encoding import stance_to_wire, to_ns
 from running_load.errors import RunningLoadError
-from running_load.io.bags import (
-    IMU_TYPE,
-    TYPESTORE,
-    WRENCH_TYPE,
-    BagError,
-    atomic_bag_writer,
-)
+from running_load.input_gate import ImuGate
+from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, STANCE, WRENCH_TYPE
+from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer
 from running_load.io.fast_cdr import encode_stance
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.base import LoadModel
 from running_load.pipeline import StepResult, estimate_detected, step_messages
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
-
-JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
-JOINT_STATE = "sensor_msgs/msg/JointState"
-OUTPUT_TOPICS = {
-    "stance": JOINT_TRAJECTORY,
-    "grf": WRENCH_TYPE,
-    "grf/impact_peak": WRENCH_TYPE,
-    "grf/active_peak": WRENCH_TYPE,
-    "step": JOINT_STATE,
-}
 
 
 class InputError(RunningLoadError):
@@ -147,11 +133,11 @@ def reprocess(
         InputError: no usable IMU topic, or a message that does not decode (unless ``keep_going``).
     """
     res = ReprocessResult()
-    counters = {
-        "imu_messages": 0, "rejected_zero_stamp": 0, "rejected_covariance_not_reported": 0, "undecodable_messages": 0,
-        "read_errors": 0, "salvaged_truncated_bag": 0,
-    }
     detector = StanceDetector(detector_settings)
+    gate = ImuGate(detector)
+    counters = {
+        "imu_messages": 0, **gate.counters(), "undecodable_messages": 0, "read_errors": 0, "salvaged_truncated_bag": 0,
+    }
     ref_t: list[float] = []
     ref_f: list[float] = []
     try:
@@ -171,8 +157,8 @@ def reprocess(
                 out_conns = {}
                 if writer is not None:
                     out_conns["imu"] = writer.add_connection(res.imu_topic, IMU_TYPE, typestore=TYPESTORE)
-                    for topic, msgtype in OUTPUT_TOPICS.items():
-                        out_conns[topic] = writer.add_connection(topic, msgtype, typestore=TYPESTORE)
+                    for topic in OUTPUT_TOPICS:
+                        out_conns[topic.name] = writer.add_connection(topic.name, topic.msgtype, typestore=TYPESTORE)
 
                 def emit(detected: list[DetectedStance]) -> None:
                     for d in detected:
@@ -185,7 +171,7 @@ def reprocess(
                             continue
                         frame = res.frame_id
                         td_ns = to_ns(d.stance.touchdown_s)
-                        writer.write(out_conns["stance"], td_ns, encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame))
+                        writer.write(out_conns[STANCE.name], td_ns, encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame))
                         for topic, ns, data in step_messages(step, td_ns, frame, body_mass_kg):
                             writer.write(out_conns[topic], ns, data)
 
@@ -229,16 +215,9 @@ def reprocess(
                         writer.write(out_conns["imu"], t_rec, raw)
                     if not res.frame_id:
                         res.frame_id = imu_frame_id(raw)
-                    # the node's checks, in the node's order
-                    if s.stamp_ns == 0:
-                        counters["rejected_zero_stamp"] += 1
-                        detector.counters.samples_received += 1
+                    if not gate.admit(s.stamp_ns, s.accel_cov0):  # the node's gate
                         continue
-                    if s.accel_cov0 == -1.0:
-                        counters["rejected_covariance_not_reported"] += 1
-                        detector.counters.samples_received += 1
-                        continue
-                    q = s.orientation if detector.settings.use_orientation else None
+                    q = s.orientation if gate.uses_orientation(s.orientation_cov0) else None
                     emit(detector.push(s.stamp_ns * 1e-9, s.accel, q))
                     if on_imu_stamp is not None and counters["imu_messages"] % 256 == 0:
                         on_imu_stamp(s.stamp_ns * 1e-9)
@@ -248,6 +227,7 @@ def reprocess(
         raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from exc
     if counters["imu_messages"] == 0:
         raise BagError(f"bag {bag} holds no message on {res.imu_topic}")
+    counters.update(gate.counters())
     counters.update(detector.counters.as_dict())
     res.counters = counters
     if ref_t:

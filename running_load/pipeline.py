@@ -11,6 +11,7 @@ import numpy.typing as npt
 from running_load.encoding import grf_samples, stance_from_wire, stance_to_wire, summary_fields, to_ns
 from running_load.errors import FitError, StanceInputError
 from running_load.features import StepFeatures, compute_features
+from running_load.interface import ACTIVE_PEAK, GRF, IMPACT_PEAK, STEP
 from running_load.io.fast_cdr import encode_joint_state, encode_wrench
 from running_load.model.base import LoadModel, StepEstimate
 from running_load.segmentation import DetectedStance, StanceDetector
@@ -120,15 +121,16 @@ def step_messages(
     if step.estimate is None or step.features is None:
         return
     names, values = summary_fields(step.features, step.estimate, step.flags, step.stance)
-    yield "step", touchdown_ns, encode_joint_state(touchdown_ns, frame_id, names, np.asarray(values))
+    yield STEP.name, touchdown_ns, encode_joint_state(touchdown_ns, frame_id, names, np.asarray(values))
     if body_mass_kg is None:
         return
     f = step.features
     for topic, t_rel, value in (
-        ("grf/impact_peak", f.impact_peak_time_s, f.impact_peak_n),
-        ("grf/active_peak", f.active_peak_time_s, f.active_peak_n),
+        (IMPACT_PEAK, f.impact_peak_time_s, f.impact_peak_n),
+        (ACTIVE_PEAK, f.active_peak_time_s, f.active_peak_n),
     ):
         ns = to_ns(step.stance.touchdown_s + t_rel)
-        yield topic, ns, encode_wrench(ns, value, frame_id)
+        yield topic.name, ns, encode_wrench(ns, value, frame_id)
+    grf = GRF.name
     for ns, force_n in grf_samples(step.estimate, body_mass_kg):
-        yield "grf", ns, encode_wrench(ns, force_n, frame_id)
+        yield grf, ns, encode_wrench(ns, force_n, frame_id)

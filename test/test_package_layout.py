@@ -49,10 +49,11 @@ def test_setup_cfg_installs_into_lib_package() -> None:
 
 
 def test_core_imports_no_ros() -> None:
-    """The core must run without ROS: no module outside running_load/nodes imports rclpy."""
+    """The core must run without ROS: no module outside running_load/nodes (and the live demo,
+    a tool that listens to the nodes over DDS) imports rclpy."""
     offenders = []
     for path in (REPO / "running_load").rglob("*.py"):
-        if "nodes" in path.parts:
+        if "nodes" in path.parts or path.name == "live_demo.py":
             continue
         text = path.read_text()
         if "import rclpy" in text or "from rclpy" in text:

@@ -23,10 +23,9 @@ from rosbags.typesys import Stores, get_typestore
 
 from running_load.encoding import split_ns
 from running_load.errors import DataFormatError, RunningLoadError
+from running_load.interface import IMU_TYPE, WRENCH_TYPE
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
-IMU_TYPE = "sensor_msgs/msg/Imu"
-WRENCH_TYPE = "geometry_msgs/msg/WrenchStamped"
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
 
 

@@ -29,13 +29,16 @@ class ImuSample:
         stamp_ns: header stamp (ns).
         accel: linear acceleration (x, y, z).
         accel_cov0: ``linear_acceleration_covariance[0]`` (-1: not reported).
-        orientation: (x, y, z, w), or None when its covariance says "not reported".
+        orientation: (x, y, z, w).
+        orientation_cov0: ``orientation_covariance[0]`` (-1: not reported; see
+            :mod:`running_load.input_gate`).
     """
 
     stamp_ns: int
     accel: tuple[float, float, float]
     accel_cov0: float
-    orientation: tuple[float, float, float, float] | None
+    orientation: tuple[float, float, float, float]
+    orientation_cov0: float
 
 
 class ImuDecodeError(ValueError):
@@ -63,9 +66,7 @@ def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
         if start + 8 * _N_DOUBLES == len(buf):
             ox, oy, oz, ow, ocov = _ORIENT.unpack_from(buf, start)
             ax, ay, az, acov = _ACCEL.unpack_from(buf, start + _ACCEL_OFFSET)
-            return ImuSample(
-                sec * 1_000_000_000 + nsec, (ax, ay, az), acov, None if ocov == -1.0 else (ox, oy, oz, ow)
-            )
+            return ImuSample(sec * 1_000_000_000 + nsec, (ax, ay, az), acov, (ox, oy, oz, ow), ocov)
     try:
         msg = typestore.deserialize_cdr(buf, "sensor_msgs/msg/Imu")
     except Exception as exc:  # rosbags raises several types for malformed bytes
@@ -75,5 +76,6 @@ def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
         stamp_ns=msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
         accel=(float(a.x), float(a.y), float(a.z)),
         accel_cov0=float(msg.linear_acceleration_covariance[0]),
-        orientation=None if msg.orientation_covariance[0] == -1.0 else (o.x, o.y, o.z, o.w),
+        orientation=(float(o.x), float(o.y), float(o.z), float(o.w)),
+        orientation_cov0=float(msg.orientation_covariance[0]),
     )

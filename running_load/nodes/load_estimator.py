@@ -29,9 +29,13 @@ from trajectory_msgs.msg import JointTrajectory
 from running_load.config import ESTIMATOR_PARAMS, NODE_DECLARED_PARAMS, body_mass, calibration_warnings, load_model
 from running_load.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
+from running_load.interface import ESTIMATOR_OUTPUTS, JOINT_STATE_TYPE, STANCE, WRENCH_TYPE
 from running_load.io.fast_cdr import decode_stance
 from running_load.nodes.common import declare, run_node, make_param_callback, report_unknown_overrides, status
 from running_load.pipeline import estimate_step, step_messages
+
+#: the rclpy class of each output's message type
+_MESSAGES = {JOINT_STATE_TYPE: JointState, WRENCH_TYPE: WrenchStamped}
 
 
 class LoadEstimatorNode(Node):
@@ -54,13 +58,14 @@ class LoadEstimatorNode(Node):
                 "body_mass_kg is not set: publishing 'step' in N/kg and BW only; 'grf' and the peaks "
                 "(newtons) stay silent until body_mass_kg is set"
             )
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.sub = self.create_subscription(JointTrajectory, "stance", self._on_stance, reliable, raw=True)
-        self.pub_grf = self.create_publisher(WrenchStamped, "grf", QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
-        self.pub_impact = self.create_publisher(WrenchStamped, "grf/impact_peak", reliable)
-        self.pub_active = self.create_publisher(WrenchStamped, "grf/active_peak", reliable)
-        self.pub_step = self.create_publisher(JointState, "step", reliable)
-        self._output_pubs = {"step": self.pub_step, "grf": self.pub_grf, "grf/impact_peak": self.pub_impact, "grf/active_peak": self.pub_active}
+        self.sub = self.create_subscription(
+            JointTrajectory, STANCE.name, self._on_stance, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE), raw=True
+        )
+        # the outputs of interface.ESTIMATOR_OUTPUTS, by topic name (what step_messages yields)
+        self._output_pubs = {
+            t.name: self.create_publisher(_MESSAGES[t.msgtype], t.name, QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE))
+            for t in ESTIMATOR_OUTPUTS
+        }
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self.counts = {"stances": 0, "steps": 0, "fit_failures": 0, "bad_messages": 0, "time_resets": 0}

@@ -25,6 +25,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from running_load.config import DETECTOR_PARAMS, NODE_DECLARED_PARAMS, detector_settings
 from running_load.encoding import stance_to_wire
+from running_load.input_gate import ImuGate
+from running_load.interface import IMU, STANCE
 from running_load.io.fast_cdr import encode_stance
 from running_load.nodes.common import (
     drain,
@@ -52,7 +54,8 @@ class StanceDetectorNode(Node):
         report_unknown_overrides(self, specs)
         self.detector = StanceDetector(detector_settings({s.name: self._params[s.name] for s in DETECTOR_PARAMS}))
         self.add_on_set_parameters_callback(make_param_callback(specs, self._params, self._apply))
-        self.rejected: dict[str, int] = {"zero_stamp": 0, "covariance_not_reported": 0, "incompatible_qos": 0}
+        self.gate = ImuGate(self.detector)
+        self.incompatible_qos = 0
         self._frame_id = ""
         self._rate_window: list[float] = []
         self._last_diag_count = 0
@@ -68,12 +71,12 @@ class StanceDetectorNode(Node):
         self._batch_period_s = float(self._params["batch_period_s"])
         self.sub = self.io_node.create_subscription(
             Imu,
-            "imu",
+            IMU.name,
             self._on_imu_batch,
             qos,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
         )
-        self.pub = self.create_publisher(JointTrajectory, "stance", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub = self.create_publisher(JointTrajectory, STANCE.name, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self._diag_wall = time.monotonic()
@@ -94,8 +97,13 @@ class StanceDetectorNode(Node):
             self.detector.update_settings(settings)
 
     # ------------------------------------------------------------------------------------ input
+    @property
+    def rejected(self) -> dict[str, int]:
+        """Refused input by reason: the gate's, and offers of an incompatible QoS."""
+        return {**self.gate.rejected, "incompatible_qos": self.incompatible_qos}
+
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
-        self.rejected["incompatible_qos"] += 1
+        self.incompatible_qos += 1
         self.get_logger().warning(
             f"incompatible QoS offered on '{self.sub.topic_name}' (policy id {info.last_policy_kind}); "
             f"this node asks for {self._params['qos_reliability']}: no data will arrive"
@@ -114,20 +122,13 @@ class StanceDetectorNode(Node):
 
     def _on_imu(self, msg: Imu) -> None:
         stamp_ns = stamp_to_ns(msg.header.stamp)
-        if stamp_ns == 0:
-            self.rejected["zero_stamp"] += 1
-            self.detector.counters.samples_received += 1
-            return
-        if msg.linear_acceleration_covariance[0] == -1.0:
-            # REP-145: -1 in the first element means "no linear acceleration in this message"
-            self.rejected["covariance_not_reported"] += 1
-            self.detector.counters.samples_received += 1
+        if not self.gate.admit(stamp_ns, msg.linear_acceleration_covariance[0]):
             return
         if not self._frame_id:
             self._frame_id = msg.header.frame_id[:MAX_FRAME_ID]
         a = msg.linear_acceleration
         q = None
-        if self.detector.settings.use_orientation and msg.orientation_covariance[0] != -1.0:
+        if self.gate.uses_orientation(msg.orientation_covariance[0]):
             o = msg.orientation
             q = (o.x, o.y, o.z, o.w)
         t_s = stamp_ns * 1e-9

@@ -49,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
+    from running_load.interface import IMU, STEP
     from running_load.io.bags import write_recording_bag
     from running_load.io.csv_recording import read_csv_recording
     rec = read_csv_recording(args.csv)
@@ -87,7 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             flush=True,
         )
 
-    node.create_subscription(JointState, "step", on_step, QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_subscription(JointState, STEP.name, on_step, QoSProfile(depth=STEP.depth, reliability=ReliabilityPolicy.RELIABLE))
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     spinner = threading.Thread(target=ex.spin, daemon=True)
@@ -95,9 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     code = 0
     try:
         deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and (node.count_subscribers("imu") < 1 or node.count_publishers("step") < 1):
+        while time.monotonic() < deadline and (node.count_subscribers(IMU.name) < 1 or node.count_publishers(STEP.name) < 1):
             time.sleep(0.1)
-        if node.count_subscribers("imu") < 1:
+        if node.count_subscribers(IMU.name) < 1:
             print("error: the nodes did not come up within 30 s", file=sys.stderr)
             return 1
         print(f"demo: nodes up; replaying at {args.rate}x", flush=True)
