@@ -1,4 +1,7 @@
-"""The ament_python layout: package.xml and setup.py agree, setup.cfg installs where ros2 run looks."""
+"""The ament_python layout: package.xml and setup.py agree, setup.cfg installs where ros2 run looks.
+
+(That the core imports no ROS module is checked with the layers, in ``test_architecture.py``.)
+"""
 
 from __future__ import annotations
 
@@ -46,16 +49,3 @@ def test_setup_cfg_installs_into_lib_package() -> None:
     assert cfg["develop"]["script_dir"] == "$base/lib/running_load"
     assert cfg["install"]["install_scripts"] == "$base/lib/running_load"
     assert (REPO / "resource" / "running_load").exists()
-
-
-def test_core_imports_no_ros() -> None:
-    """The core must run without ROS: no module outside running_load/nodes (and the live demo,
-    a tool that listens to the nodes over DDS) imports rclpy."""
-    offenders = []
-    for path in (REPO / "running_load").rglob("*.py"):
-        if "nodes" in path.parts or path.name == "live_demo.py":
-            continue
-        text = path.read_text()
-        if "import rclpy" in text or "from rclpy" in text:
-            offenders.append(str(path.relative_to(REPO)))
-    assert offenders == []
