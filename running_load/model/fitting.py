@@ -340,7 +340,7 @@ class _Objective:
     batched basis evaluation and keeps the Jacobian for the ``jac(x)`` call that follows an
     accepted step. On this machine a numpy call costs 5-10 us, so one batch of five costs about
     1.5 single evaluations, where scipy's ``jac='2-point'`` costs five (measured: 3x fewer seconds
-    per fit). The optimiser itself stays scipy's ``trf``.
+    per fit). The optimiser is MINPACK's ``lm`` either way; only the Jacobian is computed here.
     """
 
     _STEP = 1e-6
@@ -402,7 +402,7 @@ def _grid_bases(
 
 @dataclass
 class MsdFitter:
-    """Fits the two-mass model to prepared stances (gaitmap-style: settings in, results out).
+    """Fits the two-mass model to prepared stances: the settings at construction, one stance per :meth:`fit`.
 
     Attributes:
         objective: ``"constrained"`` (default) or ``"seed"`` (the paper's).
