@@ -40,4 +40,5 @@ __all__ = [
     "reference_contacts",
     "reference_stances",
     "score_model",
+    "stance_agreement",
 ]

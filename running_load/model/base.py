@@ -7,6 +7,7 @@ holds one algorithm behind :class:`LoadModel`, declares its parameters (:class:`
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -72,6 +73,41 @@ class StepEstimate:
     def grf_bw(self) -> FloatArray:
         """Force in body weights."""
         return self.grf_per_kg / G
+
+    @classmethod
+    def without_trunk_model(
+        cls,
+        model: str,
+        stance: Stance,
+        step_time_s: float | None,
+        t_rel_s: FloatArray,
+        grf_per_kg: FloatArray,
+        trunk_measured_mps2: FloatArray,
+        params: dict[str, float],
+        flags: StanceFlag,
+        start: float,
+        evaluate: Callable[[FloatArray], FloatArray] | None = None,
+    ) -> StepEstimate:
+        """The estimate of a model without a trunk prediction, on times from touch-down ``t_rel_s``.
+
+        ``start`` is the ``time.perf_counter()`` at which the estimate began (for ``fit_time_s``);
+        ``evaluate`` defaults to linear interpolation of the samples, zero outside the contact.
+        """
+        td = stance.touchdown_s
+        return cls(
+            model=model,
+            touchdown_s=td,
+            toeoff_s=stance.toeoff_s,
+            step_time_s=step_time_s,
+            t_s=td + t_rel_s,
+            grf_per_kg=grf_per_kg,
+            trunk_measured_mps2=trunk_measured_mps2,
+            trunk_model_mps2=None,
+            params=params,
+            flags=flags,
+            fit_time_s=time.perf_counter() - start,
+            evaluate=evaluate if evaluate is not None else interp_evaluator(td, t_rel_s, grf_per_kg),
+        )
 
 
 class LoadModel(Protocol):
@@ -189,10 +225,13 @@ class ModelEntry:
     Attributes:
         name: the name that ``make_model``, the ``model`` parameter and the CLIs use.
         build: keyword settings -> model; raises :class:`SettingsError` for an invalid value.
-        settings: the names ``build`` accepts (besides none other: ``make_model`` refuses the rest).
-        params: the estimator parameters the model reads (names, defaults, ranges, descriptions).
+        settings: the names ``build`` accepts (``make_model`` refuses the rest); default: the
+            preparation's.
+        params: the estimator parameters the model reads (names, defaults, ranges,
+            descriptions); default: the preparation's.
         from_params: checked parameter values (every estimator parameter) -> ``build``'s settings;
-            raises :class:`SettingsError` when they cannot build the model.
+            raises :class:`SettingsError` when they cannot build the model; default: the
+            preparation's.
         check_params: consistency of a parameter set (min < max ...), run whichever model is
             chosen, so that a node refuses an inconsistent set at once; None: nothing to check.
         baseline: a comparison model (its validation rows come first).
@@ -204,9 +243,9 @@ class ModelEntry:
 
     name: str
     build: Callable[..., LoadModel]
-    settings: frozenset[str]
-    params: tuple[ParamSpec, ...]
-    from_params: Callable[[Mapping[str, Any]], dict[str, Any]]
+    settings: frozenset[str] = PREPROCESSING_KEYS
+    params: tuple[ParamSpec, ...] = PREPROCESSING_PARAMS
+    from_params: Callable[[Mapping[str, Any]], dict[str, Any]] = preprocessing_settings
     check_params: Callable[[Mapping[str, Any]], None] | None = None
     baseline: bool = False
     calibrated: bool = False

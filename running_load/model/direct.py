@@ -15,17 +15,7 @@ import numpy as np
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
-from running_load.model.base import (
-    PREPROCESSING_KEYS,
-    PREPROCESSING_PARAMS,
-    ModelEntry,
-    Preprocessing,
-    StepEstimate,
-    Variant,
-    flags_for,
-    interp_evaluator,
-    preprocessing_settings,
-)
+from running_load.model.base import ModelEntry, Preprocessing, StepEstimate, Variant, flags_for
 from running_load.stance import Stance
 
 
@@ -55,46 +45,18 @@ class DirectModel:
             if impulse <= 0:
                 raise StanceInputError("trunk signal has no positive impulse over the stance; cannot balance it")
             force = force * (G * step / impulse)
-        return StepEstimate(
-            model=self.name,
-            touchdown_s=stance.touchdown_s,
-            toeoff_s=stance.toeoff_s,
-            step_time_s=step,
-            t_s=stance.touchdown_s + prep.t_s,
-            grf_per_kg=force,
-            trunk_measured_mps2=prep.f_vertical_mps2,
-            trunk_model_mps2=None,
-            params={},
-            flags=flags_for(stance, self.balance_impulse, step),
-            fit_time_s=time.perf_counter() - start,
-            evaluate=interp_evaluator(stance.touchdown_s, prep.t_s, force),
-        )
+        flags = flags_for(stance, self.balance_impulse, step)
+        return StepEstimate.without_trunk_model(self.name, stance, step, prep.t_s, force, prep.f_vertical_mps2, {}, flags, start)
 
 
-def _builder(balance_impulse: bool) -> Any:
+def _entry(balance_impulse: bool, *variants: Variant) -> ModelEntry:
     def build(**settings: Any) -> DirectModel:
         return DirectModel(balance_impulse=balance_impulse, preprocessing=Preprocessing.from_settings(settings))
 
-    return build
+    return ModelEntry(name=DirectModel(balance_impulse).name, build=build, baseline=True, variants=variants)
 
 
-DIRECT = ModelEntry(
-    name="direct",
-    build=_builder(False),
-    settings=PREPROCESSING_KEYS,
-    params=PREPROCESSING_PARAMS,
-    from_params=preprocessing_settings,
-    baseline=True,
-    variants=(Variant("direct (10 Hz)"),),
-)
-DIRECT_BALANCED = ModelEntry(
-    name="direct_balanced",
-    build=_builder(True),
-    settings=PREPROCESSING_KEYS,
-    params=PREPROCESSING_PARAMS,
-    from_params=preprocessing_settings,
-    baseline=True,
-    variants=(Variant("direct_balanced (10 Hz)"), Variant("direct_balanced (6 Hz)", {"cutoff_hz": 6.0})),
-)
+DIRECT = _entry(False, Variant("direct (10 Hz)"))
+DIRECT_BALANCED = _entry(True, Variant("direct_balanced (10 Hz)"), Variant("direct_balanced (6 Hz)", {"cutoff_hz": 6.0}))
 
 __all__ = ["DIRECT", "DIRECT_BALANCED", "DirectModel"]

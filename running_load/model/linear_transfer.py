@@ -33,7 +33,7 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
-from running_load.model.base import PREPROCESSING_KEYS, ModelEntry, Preprocessing, StepEstimate, interp_evaluator
+from running_load.model.base import PREPROCESSING_KEYS, ModelEntry, Preprocessing, StepEstimate
 from running_load.parameters import ParamSpec
 from running_load.signal import FloatArray, lowpass_sos
 from running_load.stance import Stance, StanceFlag, check_stance_samples
@@ -128,20 +128,8 @@ class LinearTransferModel:
         if self.balance_impulse and step is not None:
             force = force / ratio
         flags = stance.flags | (StanceFlag.NONE if d.measured_step else StanceFlag.NO_STEP_TIME)
-        return StepEstimate(
-            model=self.name,
-            touchdown_s=stance.touchdown_s,
-            toeoff_s=stance.toeoff_s,
-            step_time_s=step,
-            t_s=stance.touchdown_s + d.t_s,
-            grf_per_kg=force,
-            trunk_measured_mps2=d.trunk_mps2,
-            trunk_model_mps2=None,
-            params={"impulse_ratio": ratio, "step_ratio": d.step_ratio},
-            flags=flags,
-            fit_time_s=time.perf_counter() - start,
-            evaluate=interp_evaluator(stance.touchdown_s, d.t_s, force),
-        )
+        params = {"impulse_ratio": ratio, "step_ratio": d.step_ratio}
+        return StepEstimate.without_trunk_model(self.name, stance, step, d.t_s, force, d.trunk_mps2, params, flags, start)
 
 
 def transfer_design(

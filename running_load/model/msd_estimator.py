@@ -14,16 +14,8 @@ from typing import Any
 import numpy as np
 
 from running_load.errors import SettingsError
-from running_load.model.base import (
-    PREPROCESSING_KEYS,
-    PREPROCESSING_PARAMS,
-    ModelEntry,
-    Preprocessing,
-    StepEstimate,
-    Variant,
-    flags_for,
-    preprocessing_settings,
-)
+from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, ModelEntry, Preprocessing, StepEstimate, Variant
+from running_load.model.base import flags_for, preprocessing_settings
 from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter, ParameterPrior
 from running_load.parameters import ParamSpec
 from running_load.stance import Stance, StanceFlag

@@ -15,16 +15,7 @@ import numpy as np
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
-from running_load.model.base import (
-    PREPROCESSING_KEYS,
-    PREPROCESSING_PARAMS,
-    ModelEntry,
-    Preprocessing,
-    StepEstimate,
-    Variant,
-    flags_for,
-    preprocessing_settings,
-)
+from running_load.model.base import ModelEntry, Preprocessing, StepEstimate, Variant, flags_for
 from running_load.signal import FloatArray
 from running_load.stance import Stance
 
@@ -54,18 +45,9 @@ class SpringMassModel:
             inside = (t_rel >= 0) & (t_rel <= tc)
             return np.where(inside, fmax * np.sin(np.pi * np.clip(t_rel, 0, tc) / tc), 0.0)
 
-        return StepEstimate(
-            model=self.name,
-            touchdown_s=stance.touchdown_s,
-            toeoff_s=stance.toeoff_s,
-            step_time_s=step,
-            t_s=stance.touchdown_s + prep.t_s,
-            grf_per_kg=per_kg(prep.t_s),
-            trunk_measured_mps2=prep.f_vertical_mps2,
-            trunk_model_mps2=None,
-            params={"peak_per_kg": float(fmax), "flight_time_s": float(tf)},
-            flags=flags_for(stance, True, step),
-            fit_time_s=time.perf_counter() - start,
+        return StepEstimate.without_trunk_model(
+            self.name, stance, step, prep.t_s, per_kg(prep.t_s), prep.f_vertical_mps2,
+            {"peak_per_kg": float(fmax), "flight_time_s": float(tf)}, flags_for(stance, True, step), start,
             evaluate=lambda t_abs: per_kg(np.asarray(t_abs, dtype=float) - stance.touchdown_s),
         )
 
@@ -74,14 +56,6 @@ def _build(**settings: Any) -> SpringMassModel:
     return SpringMassModel(preprocessing=Preprocessing.from_settings(settings))
 
 
-SPRING_MASS = ModelEntry(
-    name="spring_mass",
-    build=_build,
-    settings=PREPROCESSING_KEYS,
-    params=PREPROCESSING_PARAMS,
-    from_params=preprocessing_settings,
-    baseline=True,
-    variants=(Variant("spring_mass (Morin 2005)"),),
-)
+SPRING_MASS = ModelEntry(name="spring_mass", build=_build, baseline=True, variants=(Variant("spring_mass (Morin 2005)"),))
 
 __all__ = ["SPRING_MASS", "SpringMassModel"]
