@@ -32,7 +32,7 @@ setup(
             "reprocess_bag = running_load.cli.reprocess_bag:main",
             "calibrate_athlete = running_load.cli.calibrate_athlete:main",
             "import_trc = running_load.cli.import_trc:main",
-            "live_demo = running_load.nodes.live_demo:main",
+            "live_demo = running_load.cli.live_demo:main",
         ],
     },
 )

@@ -33,18 +33,18 @@ import numpy as np
 import scipy.optimize
 
 from running_load.config import ESTIMATOR_PARAMS, load_model
-from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import RunningLoadError, SettingsError
-from running_load.matching import match_contacts
-from running_load.model import make_model
+from running_load.evaluation import ModelScore, ReferenceStance, match_reference, merge_scores, score_model
+from running_load.model import REGISTRY, make_model
 from running_load.model.fitting import MsdBounds, ParameterPrior
 from running_load.model.linear_transfer import fit_linear_transfer
+from running_load.evaluation.scoring import ReferenceMatch
 from running_load.offline import ReprocessResult, reprocess
-from running_load.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectorSettings
-from running_load.validation.grf import ModelScore, ReferenceStance, score_model
 
-CALIBRATED_MODELS: tuple[str, ...] = ("msd", "linear_transfer")
+#: the registered models that the calibration fits per athlete (each has a calibrator below)
+CALIBRATED_MODELS: tuple[str, ...] = tuple(e.name for e in REGISTRY if e.calibrated)
 MSD_MODES: tuple[str, ...] = ("prior", "fixed")
 _PRIOR_KEYS = ("prior_lam", "prior_w1_sq", "prior_w2_sq", "prior_zeta")
 
@@ -398,33 +398,27 @@ def calibrate(
     return result
 
 
-def merge_scores(scores: Sequence[ModelScore]) -> ModelScore:
-    """One score over the stances of several (each stance scored once, by its own fold)."""
-    merged = ModelScore(scores[0].label if scores else "")
-    for s in scores:
-        for name in ("rmse_bw", "mse_nkg2", "trunk_mse", "fit_ms", "failures"):
-            getattr(merged, name).extend(getattr(s, name))
-        for key in merged.est:
-            merged.est[key].extend(s.est[key])
-            merged.ref[key].extend(s.ref[key])
-    return merged
-
-
 def _pooled_summary(folds: list[tuple[dict[str, Any], list[ReferenceStance]]]) -> dict[str, float]:
     """Figures over every held-out stance, each scored by the calibration that did not see it."""
     return _figures(merge_scores([score_model("cv", load_model(values), test) for values, test in folds]))
 
 
-def _detected_and_contacts(
-    bag: Path, reference_topic: str, body_mass_kg: float, detector: DetectorSettings, imu_topic: str | None, threshold_n: float
-) -> tuple[ReprocessResult, list[ReferenceContact]]:
-    """The bag through the detector, and the force's contacts; the checks both calibrations need."""
+def _detected_and_matched(
+    bag: Path,
+    reference_topic: str,
+    body_mass_kg: float,
+    detector: DetectorSettings,
+    imu_topic: str | None,
+    threshold_n: float,
+    tolerance_s: float,
+) -> tuple[ReprocessResult, ReferenceMatch]:
+    """The bag through the detector, paired with the force's contacts; the checks both calibrations need."""
     res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
     if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
         raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
     ref_t, ref_f = res.reference_t_s, res.reference_force_n
-    contacts = reference_contacts(ref_t, ref_f, threshold_n=threshold_n)
-    if not contacts:
+    matched = match_reference([s.stance.touchdown_s for s in res.steps], ref_t, ref_f, body_mass_kg, threshold_n, tolerance_s)
+    if not matched.contacts:
         raise CalibrationError(
             f"{bag}: the force on {reference_topic!r} has no contact above {threshold_n:g} N "
             f"(largest value {float(np.nanmax(ref_f)):.1f} N): is force.z in newtons?"
@@ -437,7 +431,7 @@ def _detected_and_contacts(
             f"{bag}: no overlap between the IMU stances ({imu_span[0]:.3f}-{imu_span[1]:.3f} s) and the force "
             f"({ref_t[0]:.3f}-{ref_t[-1]:.3f} s, header stamps): are both stamped on the same clock?"
         )
-    return res, contacts
+    return res, matched
 
 
 def stances_from_bag(
@@ -446,7 +440,7 @@ def stances_from_bag(
     body_mass_kg: float,
     detector: DetectorSettings,
     imu_topic: str | None = None,
-    threshold_n: float = 20.0,
+    threshold_n: float = CONTACT_THRESHOLD_N,
 ) -> tuple[list[ReferenceStance], dict[str, Any]]:
     """Calibration stances of one bag: the detector's stances matched (±20 ms) to the force's contacts.
 
@@ -462,18 +456,13 @@ def stances_from_bag(
             the IMU and the force, or no detected stance matching a contact.
         BagError / InputError: the bag or a topic cannot be read (see :func:`reprocess`).
     """
-    res, contacts = _detected_and_contacts(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n)
-    ref_t, ref_f = res.reference_t_s, res.reference_force_n
-    assert ref_t is not None and ref_f is not None
-    match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts)
-    out = []
-    for i, j in match.pairs:
-        c = contacts[j]
-        sl = slice(c.start_index, c.stop_index)
-        out.append(ReferenceStance(str(bag), c, res.steps[i].stance, ref_t[sl], ref_f[sl] / body_mass_kg))  # type: ignore[arg-type]
+    res, matched = _detected_and_matched(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, MATCH_TOLERANCE_S)
+    contacts = matched.contacts
+    out = matched.stances(str(bag), [s.stance for s in res.steps])
     if not out:
         raise CalibrationError(
-            f"{bag}: none of {len(res.steps)} detected stances lies within 20 ms of one of the {len(contacts)} force contacts"
+            f"{bag}: none of {len(res.steps)} detected stances lies within {MATCH_TOLERANCE_S * 1e3:g} ms of one of "
+            f"the {len(contacts)} force contacts"
         )
     summary = {
         "bag": str(bag),
@@ -523,7 +512,7 @@ def calibrate_timing(
     body_mass_kg: float,
     detector: DetectorSettings,
     imu_topic: str | None = None,
-    threshold_n: float = 20.0,
+    threshold_n: float = CONTACT_THRESHOLD_N,
 ) -> TimingCalibration:
     """The offsets that put the detector's events on the force's contacts, for this athlete.
 
@@ -540,11 +529,10 @@ def calibrate_timing(
     d_td: list[float] = []
     d_to: list[float] = []
     for bag in bags:
-        res, contacts = _detected_and_contacts(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n)
-        match = match_contacts([s.stance.touchdown_s for s in res.steps], contacts, TIMING_WINDOW_S)
-        for i, j in match.pairs:
-            d_td.append(contacts[j].touchdown_s - res.steps[i].stance.touchdown_s)
-            d_to.append(contacts[j].toeoff_s - res.steps[i].stance.toeoff_s)
+        res, matched = _detected_and_matched(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, TIMING_WINDOW_S)
+        for i, j in matched.match.pairs:
+            d_td.append(matched.contacts[j].touchdown_s - res.steps[i].stance.touchdown_s)
+            d_to.append(matched.contacts[j].toeoff_s - res.steps[i].stance.toeoff_s)
     if len(d_td) < MIN_TIMING_STANCES:
         raise CalibrationError(
             f"{len(d_td)} detected stances lie within {TIMING_WINDOW_S * 1e3:.0f} ms of a force contact; "
@@ -647,7 +635,6 @@ __all__ = [
     "calibrate_timing",
     "calibrate_msd",
     "calibration_yaml",
-    "merge_scores",
     "refine_fit_settings",
     "stances_from_bag",
     "summarise",

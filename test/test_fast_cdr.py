@@ -104,3 +104,19 @@ def test_malformed_bytes_raise_only_the_decode_error() -> None:
     other = _rosbags_stance(StanceWire(5, [0], [1.0], [0.2]), "imu").replace(STANCE_JOINT.encode(), b"x" * len(STANCE_JOINT))
     with pytest.raises(StanceDecodeError, match="joint_names"):
         decode_stance(other)
+
+
+def test_imu_fast_path_reads_the_angular_velocity_and_its_covariance() -> None:
+    from running_load.io.bags import IMU_TYPE, TYPESTORE, imu_full_message
+    from running_load.io.imu_cdr import decode_imu
+
+    for gyro in ((0.1, -0.2, 0.3), None):
+        raw = TYPESTORE.serialize_cdr(imu_full_message(5, (1.0, 2.0, 9.8), gyro, None, "imu", 0.1, 0.01, 0.0), IMU_TYPE)
+        s = decode_imu(raw, TYPESTORE)
+        if gyro is None:
+            assert s.gyro_cov0 == -1.0
+        else:
+            assert s.gyro == gyro and s.gyro_cov0 == 0.01
+        msg = TYPESTORE.deserialize_cdr(raw, IMU_TYPE)  # what rosbags reads from the same bytes
+        w = msg.angular_velocity
+        assert s.gyro == (w.x, w.y, w.z) and s.gyro_cov0 == msg.angular_velocity_covariance[0]

@@ -15,7 +15,7 @@ from running_load.cli import calibrate_athlete, import_csv, import_trc, reproces
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.io.bags import bag_topics
 from running_load.io.trc import read_trc, virtual_imu
-from running_load.matching import match_contacts
+from running_load.evaluation.matching import match_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.segmentation.foot import FootLabeller
 from running_load.synthetic import running_stream
@@ -128,7 +128,7 @@ def _hamner_runs(hamner: Path):
 
     masses = {r["subject"]: float(r["body_mass_kg_scaled_model"]) for r in csv.DictReader(open(hamner / "subjects.csv"))}
     from running_load.io.trc import read_mot_grf
-    from running_load.reference import reference_contacts
+    from running_load.evaluation.reference import reference_contacts
 
     for sub in sorted(masses):
         for speed in (2, 3, 4, 5):

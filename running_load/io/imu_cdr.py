@@ -31,15 +31,20 @@ class ImuSample:
         stamp_ns: header stamp (ns).
         accel: linear acceleration (x, y, z).
         accel_cov0: ``linear_acceleration_covariance[0]`` (-1: not reported).
-        orientation: (x, y, z, w), or None when its covariance says "not reported".
-        gyro: angular velocity (x, y, z, rad/s), or None when its covariance says "not reported".
+        orientation: (x, y, z, w).
+        orientation_cov0: ``orientation_covariance[0]`` (-1: not reported; see
+            :mod:`running_load.input_gate`).
+        gyro: angular velocity (x, y, z, rad/s).
+        gyro_cov0: ``angular_velocity_covariance[0]`` (-1: not reported).
     """
 
     stamp_ns: int
     accel: tuple[float, float, float]
     accel_cov0: float
-    orientation: tuple[float, float, float, float] | None
-    gyro: tuple[float, float, float] | None = None
+    orientation: tuple[float, float, float, float]
+    orientation_cov0: float
+    gyro: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gyro_cov0: float = -1.0
 
 
 class ImuDecodeError(ValueError):
@@ -68,13 +73,7 @@ def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
             ox, oy, oz, ow, ocov = _ORIENT.unpack_from(buf, start)
             ax, ay, az, acov = _ACCEL.unpack_from(buf, start + _ACCEL_OFFSET)
             wx, wy, wz, wcov = _GYRO.unpack_from(buf, start + _GYRO_OFFSET)
-            return ImuSample(
-                sec * 1_000_000_000 + nsec,
-                (ax, ay, az),
-                acov,
-                None if ocov == -1.0 else (ox, oy, oz, ow),
-                None if wcov == -1.0 else (wx, wy, wz),
-            )
+            return ImuSample(sec * 1_000_000_000 + nsec, (ax, ay, az), acov, (ox, oy, oz, ow), ocov, (wx, wy, wz), wcov)
     try:
         msg = typestore.deserialize_cdr(buf, "sensor_msgs/msg/Imu")
     except Exception as exc:  # rosbags raises several types for malformed bytes
@@ -84,6 +83,8 @@ def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
         stamp_ns=msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
         accel=(float(a.x), float(a.y), float(a.z)),
         accel_cov0=float(msg.linear_acceleration_covariance[0]),
-        orientation=None if msg.orientation_covariance[0] == -1.0 else (o.x, o.y, o.z, o.w),
-        gyro=None if msg.angular_velocity_covariance[0] == -1.0 else (float(w.x), float(w.y), float(w.z)),
+        orientation=(float(o.x), float(o.y), float(o.z), float(o.w)),
+        orientation_cov0=float(msg.orientation_covariance[0]),
+        gyro=(float(w.x), float(w.y), float(w.z)),
+        gyro_cov0=float(msg.angular_velocity_covariance[0]),
     )

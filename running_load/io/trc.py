@@ -26,15 +26,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import numpy.typing as npt
 import scipy.interpolate
 import scipy.signal
 from scipy.spatial.transform import Rotation
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
+from running_load.signal import FloatArray
 
-FloatArray = npt.NDArray[np.float64]
 
 #: markers of each site: the sensor's position, and the markers its frame is built from
 SITE_MARKERS: dict[str, tuple[str, ...]] = {

@@ -34,17 +34,17 @@ import numpy as np
 
 from running_load.calibration import CalibrationSettings, calibrate
 from running_load.config import load_model
+from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S
 from running_load.errors import RunningLoadError
 from running_load.io.alcantara import load_trials
 from running_load.io.trc import read_mot_grf, read_trc, virtual_imu
-from running_load.matching import match_contacts
+from running_load.evaluation.matching import match_contacts
 from running_load.model import make_model
-from running_load.reference import ReferenceContact, reference_contacts
+from running_load.evaluation.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
-from running_load.validation.grf import ModelScore, ReferenceStance, score_model
+from running_load.evaluation import ModelScore, ReferenceStance, score_model
 from running_load.validation.report import replace_section
 
-TOLERANCE_S = 0.02
 #: events this far from a contact still tell the lag when the offsets are fitted
 LAG_PAIRING_S = 0.08
 #: contacts longer than this in a single-plate force are two merged contacts (no flight between)
@@ -92,7 +92,7 @@ def hamner_recordings(folder: Path) -> list[Recording]:
             contacts = []
             for foot, f in (("L", force.left_n), ("R", force.right_n)):
                 assert f is not None
-                for c in reference_contacts(force.t_s, f, threshold_n=20.0):
+                for c in reference_contacts(force.t_s, f, threshold_n=CONTACT_THRESHOLD_N):
                     sl = slice(c.start_index, c.stop_index)
                     contacts.append((c, foot, force.t_s[sl], f[sl] / masses[sub]))
             contacts.sort(key=lambda x: x[0].touchdown_s)
@@ -108,7 +108,7 @@ def alcantara_recordings(folder: Path) -> list[Recording]:
     out = []
     for tr in load_trials(folder):
         contacts = []
-        for c in reference_contacts(tr.t_s, tr.force_n, threshold_n=20.0):
+        for c in reference_contacts(tr.t_s, tr.force_n, threshold_n=CONTACT_THRESHOLD_N):
             sl = slice(c.start_index, c.stop_index)
             contacts.append((c, None, tr.t_s[sl], tr.force_n[sl] / tr.body_mass_kg))
         acc = np.c_[tr.ap_mps2, np.zeros_like(tr.ap_mps2), tr.vertical_mps2]
@@ -167,7 +167,7 @@ class EventRow:
 
     def add(self, rec: Recording, found: list[DetectedStance]) -> list[tuple[int, int]]:
         refs = [c for c, *_ in rec.contacts]
-        match = match_contacts([d.stance.touchdown_s for d in found], refs, TOLERANCE_S)
+        match = match_contacts([d.stance.touchdown_s for d in found], refs, MATCH_TOLERANCE_S)
         self.tp += len(match.pairs)
         self.fp += match.false_positives
         self.fn += match.false_negatives
