@@ -112,6 +112,7 @@ def reprocess(
     keep: bool = True,
     on_step: Callable[[StepResult], None] | None = None,
     on_reference: Callable[[float, float], None] | None = None,
+    on_foot_reference: Callable[[str, float, float], None] | None = None,
     on_imu_stamp: Callable[[float], None] | None = None,
 ) -> ReprocessResult:
     """Run the live pipeline over a bag and write the outputs.
@@ -145,6 +146,7 @@ def reprocess(
             imu_conns = choose_imu_topic(reader, imu_topic)
             res.imu_topic = imu_conns[0].topic
             ref_conns = []
+            foot_of: dict[str, str] = {}
             if reference_topic is not None:
                 ref_conns = [c for c in reader.connections if c.topic == reference_topic]
                 if not ref_conns:
@@ -152,6 +154,13 @@ def reprocess(
                     raise InputError(f"no reference topic {reference_topic!r} in the bag; topics: {listing}")
                 if ref_conns[0].msgtype != WRENCH_TYPE:
                     raise InputError(f"reference topic {reference_topic!r} is {ref_conns[0].msgtype}, not {WRENCH_TYPE}")
+                if on_foot_reference is not None:
+                    # a split plate: each foot's force beside the total (import_trc, import_csv write them)
+                    feet = {f"{reference_topic}/left": "L", f"{reference_topic}/right": "R"}
+                    foot_conns = [c for c in reader.connections if c.topic in feet and c.msgtype == WRENCH_TYPE]
+                    if len(foot_conns) == 2:
+                        foot_of = {c.topic: feet[c.topic] for c in foot_conns}
+                        ref_conns = [*ref_conns, *foot_conns]
             sink = atomic_bag_writer(output_bag, storage) if output_bag is not None else contextlib.nullcontext()
             with sink as writer:
                 out_conns = {}
@@ -195,6 +204,10 @@ def reprocess(
                                 raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
                             continue
                         t_ref = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9
+                        if conn.topic in foot_of:
+                            if on_foot_reference is not None:
+                                on_foot_reference(foot_of[conn.topic], t_ref, float(msg.wrench.force.z))
+                            continue
                         if keep:
                             ref_t.append(t_ref)
                             ref_f.append(float(msg.wrench.force.z))

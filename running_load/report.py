@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from running_load.encoding import SUMMARY_FIELDS, foot_letter, summary_fields
+from running_load.evaluation.feet import FootScorer
 from running_load.evaluation.metrics import bland_altman
 from running_load.offline import ReprocessResult
 from running_load.pipeline import StepResult
@@ -73,6 +74,8 @@ class SessionReport:
         # (ms from touch-down, BW, step index) of an evenly spread subset, for grf_steps.png
         self.curves: EvenlySpread[tuple[np.ndarray, np.ndarray, int]] = EvenlySpread(self.MAX_CURVES)
         self.scorer = ReferenceScorer(body_mass_kg) if reference and body_mass_kg is not None else None
+        self.feet = FootScorer() if self.scorer is not None else None
+        self.n_rhythm_untrusted = 0
 
     def add_step(self, step: StepResult) -> None:
         """One step (time order): a CSV row, a table row, maybe a curve, the scorer."""
@@ -96,8 +99,17 @@ class SessionReport:
             k = len(self.table["touchdown_s"]) - 1
             est = s.estimate
             self.curves.offer(lambda: ((est.t_s - s.stance.touchdown_s) * 1e3, np.asarray(est.grf_bw), k))
+        if s.stance.extra.get("rhythm_trusted", 1.0) < 0.5:
+            self.n_rhythm_untrusted += 1
         if self.scorer is not None:
             self.scorer.add_step(step)
+        if self.feet is not None and s.estimate is not None:
+            self.feet.add_step(s.stance.touchdown_s, foot_letter(s.stance))
+
+    def add_foot_reference(self, foot: str, t_s: float, force_n: float) -> None:
+        """One sample of one foot's force (``L``/``R``, a split plate), for the foot-label agreement."""
+        if self.feet is not None:
+            self.feet.add_reference(foot, t_s, force_n)
 
     def add_reference(self, t_s: float, force_n: float) -> None:
         """One reference force sample (sensor stamp, N), in bag order."""
@@ -152,6 +164,8 @@ class SessionReport:
         metrics = None
         if self.scorer is not None:
             metrics = self.scorer.finish()
+            if self.feet is not None:
+                metrics.update(self.feet.finish())
             if self.scorer.out_of_order:
                 result.counters["reference_out_of_order"] = self.scorer.out_of_order
             (self.folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")

@@ -118,9 +118,17 @@ def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) 
     assert set(topics) == {"imu", "force_plate", "force_plate/left", "force_plate/right"}
     assert topics["imu"].count > 400 and topics["force_plate"].count == topics["force_plate/left"].count > 4000
     out = tmp_path / "out"
-    assert reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "72.84"]) == 0
+    params = tmp_path / "site.yaml"
+    params.write_text("stance_detector:\n  ros__parameters:\n    sensor_site: upper_back\n")
+    assert reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "72.84",
+                               "--params-file", str(params)]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stance_f1"] >= 0.95 and metrics["grf_rmse_bw_median"] < 0.2
+    # the split plate's feet against the labels (the first two steps are never labelled)
+    assert metrics["n_foot_reference_contacts"] >= 12 and metrics["foot_label_accuracy"] == 1.0
+    assert metrics["foot_label_coverage"] >= 0.8
+    feet = [row.split(",")[2] for row in (out / "steps.csv").read_text().splitlines()[1:]]
+    assert feet[:2] == ["", ""] and set(feet[2:]) == {"L", "R"}
 
 
 def _hamner_runs(hamner: Path):

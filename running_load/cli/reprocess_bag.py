@@ -85,6 +85,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         result = reprocess(
             src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress,
             keep=False, on_step=report.add_step, on_reference=report.add_reference, on_imu_stamp=report.progress,
+            on_foot_reference=report.add_foot_reference,
         )
         report.progress(float("inf"))
         metrics = report.finish(result, model.name, src.name)
