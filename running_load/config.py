@@ -20,7 +20,7 @@ from running_load.model.base import LoadModel
 from running_load.model.registry import DEFAULT_MODEL, MODEL_NAMES, REGISTRY, model_entry, model_params
 from running_load.parameters import ParamSpec
 from running_load.segmentation import DetectorSettings
-from running_load.segmentation.detector import EVENT_METHODS, TOEOFF_CUES
+from running_load.segmentation.settings import EVENT_METHODS, TOEOFF_CUES
 from running_load.segmentation.foot import SITES
 
 AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")

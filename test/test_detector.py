@@ -227,8 +227,9 @@ def test_scalar_lowpass_equals_sosfilt() -> None:
     det = StanceDetector()
     det.push_many(s.t_s[:600], s.accel_mps2[:600])  # warmed up: filter designed
     x = np.random.default_rng(0).normal(10, 5, 400)
-    det._zi = []
-    mine = np.array([det._lowpass(v) for v in x])
-    sos = np.array(det._sos_rows)
+    lowpass = det._lowpass
+    lowpass.restart()
+    mine = np.array([lowpass(v) for v in x])
+    sos = np.array(lowpass.rows)
     ref, _ = scipy.signal.sosfilt(sos, x, zi=scipy.signal.sosfilt_zi(sos) * x[0])
     np.testing.assert_allclose(mine, ref, rtol=1e-12, atol=1e-12)

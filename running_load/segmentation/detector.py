@@ -30,7 +30,6 @@ Pipeline, per accepted sample:
 from __future__ import annotations
 
 import collections
-import heapq
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -42,14 +41,12 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
-from running_load.segmentation.foot import SITES, FootLabel, FootLabeller
-from running_load.signal import FloatArray, lowpass_sos as _lowpass_sos
+from running_load.segmentation.foot import FootLabel, FootLabeller
+from running_load.segmentation.settings import DetectorSettings
+from running_load.signal import FloatArray, level_crossing, lowpass_sos
+from running_load.segmentation.state import AdaptiveLevels, CausalLowpass, ForwardAxis, ReorderBuffer
 from running_load.stance import Stance, StanceFlag
 
-ACCEL_UNITS = ("auto", "mps2", "g")
-AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
-EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
-TOEOFF_CUES = ("auto", "edge", "ap_minimum")
 #: data kept past the toe-off search window for the zero-phase event filter, in its periods
 #: (0.05 / 20 Hz = 2.5 ms; on the 21 shared trials 0.05 and 0.1 give the same events, 0.03 moves toe-off)
 _SETTLE_PERIODS = 0.05
@@ -61,146 +58,6 @@ _CUE_WINDOW = 10
 _RHYTHM_WINDOW = 8
 _RHYTHM_MAX_CV = 0.25
 _RHYTHM_MAX_REJECTED = 0.25
-
-
-@dataclass(frozen=True)
-class DetectorSettings:
-    """Settings of the stance detector (SI units; documented ranges are checked).
-
-    Attributes:
-        accel_units: ``auto`` (detect g at start and convert, with a warning), ``mps2`` (REP-145;
-            a stream that looks like g is refused) or ``g`` (always converted).
-        accel_range_g: the sensor's range; samples within 1 % of it count as saturated.
-        use_orientation: take the vertical from the samples' orientation instead of the signal.
-        warmup_s: samples used to estimate units, rate, gravity and levels before detecting.
-        gravity_tau_s: time constant of the running gravity estimate (s).
-        detect_cutoff_hz: causal low-pass of the vertical signal used for detection (Hz).
-        event_cutoff_hz: zero-phase low-pass used to time the events (Hz).
-        on_fraction: hysteresis ON level, as a fraction of the flight-to-peak range.
-        off_fraction: hysteresis OFF level (below ``on_fraction``).
-        td_level_fraction: ``vertical_levels`` touch-down level (fraction of the range).
-        to_level_fraction: ``vertical_levels`` toe-off level (fraction of the range).
-        event_method: ``free_fall_edges`` (default), ``ap_extrema`` or ``vertical_levels``.
-        td_edge_fraction / to_edge_fraction: ``free_fall_edges``: the loading edge is the first
-            rise through ``td_edge_fraction`` of the stance's peak, the unloading edge the last fall
-            through ``to_edge_fraction`` of it (above the late-stance bump of a sacral sensor).
-        td_offset_s: added to the ``free_fall_edges`` touch-down (s): the lag between the trunk's
-            loading edge and the force's 20 N contact (default: the median over 7 runners, 2-5 m/s,
-            sacrum and upper back; ``calibrate_athlete`` fits the athlete's).
-        to_offset_s: added to the ``free_fall_edges`` toe-off, whichever cue gave it (s): 0 for
-            the population, the athlete's from ``calibrate_athlete``.
-        edge_toeoff_lag_s: the unloading edge's tangent foot lies this much before the force's
-            20 N toe-off (population median over the same 7 runners; the AP cue needs none).
-        toeoff_cue: ``free_fall_edges`` toe-off from ``auto`` (per stream, the cue whose contact
-            times vary less), ``edge`` (the unloading edge) or ``ap_minimum`` (the AP minimum).
-        ap_axis: ``auto`` (the principal horizontal axis, signed by braking: any mounting) or the
-            sensor axis that points forward when the mounting is known (``x``, ``-x``, ``y``, ...),
-            used as recorded.
-        vertical_axis: ``auto`` (the gravity direction estimated from the signal, or the
-            orientation) or the sensor axis along the trunk when the mounting is known (``z``,
-            ``-x``, ...), used as recorded: no tilt correction.
-        min_contact_s / max_contact_s: plausible contact times (s).
-        min_step_s / max_step_s: plausible touch-down to touch-down times (s); ``min_step_s`` is
-            also the refractory time after a touch-down.
-        min_range_g: smallest flight-to-peak range of the vertical signal that counts as running (g).
-        level_block_s: block over which the flight minimum and stance maximum are taken (s); a
-            block must hold a whole step, so running cadence must exceed 60/level_block_s steps/min.
-        pad_s: samples kept before touch-down in the stance window (for the models' filter).
-        td_search_s: how far before the rising anchor touch-down may lie (s).
-        td_search_after_s: how far after it (s): the vertical impact follows within ~10 ms.
-        to_search_s: how far after the OFF crossing toe-off may lie (s). A stance is declared
-            ``to_search_s + 0.05 / event_cutoff_hz`` after the OFF crossing of the zero-phase
-            signal: this sets the detection latency (about 13 ms after toe-off by default).
-        reorder_window_s: samples may arrive this much out of order and are still used (s); each
-            sample waits this long before it is processed, so it adds as much to the latency
-            (4 ms: two samples at 500 Hz, four at 1 kHz).
-        gap_factor: a gap longer than this many nominal sample periods (and 20 ms) is a gap.
-        time_jump_reset_s: a stamp this much older than the newest one resets the detector (s).
-        buffer_s: samples kept in memory (s): memory is bounded by time, not by session length.
-        running_timeout_s: no valid stance for this long and the ``running`` flag drops (s).
-        sensor_site: where the IMU is worn, for the foot labels: ``pelvis`` (sacrum, lower back),
-            ``upper_back``, or ``auto`` (label only where the two sites' rules agree).
-    """
-
-    accel_units: str = "auto"
-    accel_range_g: float = 16.0
-    use_orientation: bool = False
-    warmup_s: float = 1.0
-    gravity_tau_s: float = 4.0
-    detect_cutoff_hz: float = 15.0
-    event_cutoff_hz: float = 20.0
-    on_fraction: float = 0.35
-    off_fraction: float = 0.25
-    td_level_fraction: float = 0.05
-    to_level_fraction: float = 0.08
-    event_method: str = "free_fall_edges"
-    td_edge_fraction: float = 0.3
-    to_edge_fraction: float = 0.4
-    td_offset_s: float = -0.013
-    to_offset_s: float = 0.0
-    edge_toeoff_lag_s: float = 0.025
-    toeoff_cue: str = "auto"
-    ap_axis: str = "auto"
-    vertical_axis: str = "auto"
-    min_contact_s: float = 0.08
-    max_contact_s: float = 0.45
-    min_step_s: float = 0.2
-    max_step_s: float = 1.0
-    min_range_g: float = 0.8
-    level_block_s: float = 0.5
-    pad_s: float = 0.04
-    td_search_s: float = 0.05
-    td_search_after_s: float = 0.01
-    to_search_s: float = 0.04
-    reorder_window_s: float = 0.004
-    gap_factor: float = 5.0
-    time_jump_reset_s: float = 0.5
-    buffer_s: float = 3.0
-    running_timeout_s: float = 2.0
-    sensor_site: str = "auto"
-
-    def __post_init__(self) -> None:
-        if self.accel_units not in ACCEL_UNITS:
-            raise SettingsError(f"accel_units must be one of {ACCEL_UNITS}, got {self.accel_units!r}")
-        if self.vertical_axis not in AP_AXES:
-            raise SettingsError(f"vertical_axis must be one of {AP_AXES}, got {self.vertical_axis!r}")
-        if self.ap_axis not in AP_AXES:
-            raise SettingsError(f"ap_axis must be one of {AP_AXES}, got {self.ap_axis!r}")
-        if self.sensor_site not in SITES:
-            raise SettingsError(f"sensor_site must be one of {SITES}, got {self.sensor_site!r}")
-        if self.toeoff_cue not in TOEOFF_CUES:
-            raise SettingsError(f"toeoff_cue must be one of {TOEOFF_CUES}, got {self.toeoff_cue!r}")
-        if self.event_method not in EVENT_METHODS:
-            raise SettingsError(f"event_method must be one of {EVENT_METHODS}, got {self.event_method!r}")
-        positive = (
-            "accel_range_g warmup_s gravity_tau_s detect_cutoff_hz event_cutoff_hz min_contact_s "
-            "max_contact_s min_step_s max_step_s min_range_g level_block_s pad_s td_search_s to_search_s "
-            "gap_factor time_jump_reset_s buffer_s running_timeout_s"
-        ).split()
-        for name in positive:
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise SettingsError(f"{name} must be finite and > 0, got {value!r}")
-        if not (math.isfinite(self.reorder_window_s) and self.reorder_window_s >= 0):
-            raise SettingsError(f"reorder_window_s must be finite and >= 0, got {self.reorder_window_s!r}")
-        for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and abs(value) <= 0.15):
-                raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
-        for name in ("on_fraction", "off_fraction", "td_level_fraction", "to_level_fraction", "td_edge_fraction", "to_edge_fraction"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and 0 < value < 1):
-                raise SettingsError(f"{name} must be within (0, 1), got {value!r}")
-        pairs = [
-            ("off_fraction", "on_fraction"),
-            ("min_contact_s", "max_contact_s"),
-            ("min_step_s", "max_step_s"),
-        ]
-        for lo, hi in pairs:
-            if getattr(self, lo) >= getattr(self, hi):
-                raise SettingsError(f"{lo}={getattr(self, lo)} must be < {hi}={getattr(self, hi)}")
-        if self.buffer_s < self.max_contact_s + self.pad_s + self.td_search_s + 0.5:
-            raise SettingsError(f"buffer_s={self.buffer_s} is too short to hold the longest stance window")
 
 
 @dataclass
@@ -316,18 +173,14 @@ class StanceDetector:
     # ----------------------------------------------------------------------------------- state
     def _reset_stream(self) -> None:
         """Forget the stream (start, backwards time jump): counters are kept."""
-        self._reorder: list[tuple[float, int, _Sample]] = []
-        self._seq = 0
-        self._newest_t = -math.inf
+        self._reorder = ReorderBuffer()
         self._last_t = -math.inf
         self._warm: list[_Sample] = []
         self._buf: Deque[tuple[float, float, float, float, float]] = collections.deque()  # t, ax, ay, az, fv
         self._scale = 1.0
         self._gvec: tuple[float, float, float] = (0.0, 0.0, 0.0)
-        self._levels_cache: tuple[float, float] | None = None
-        self._sos_rows: list[tuple[float, ...]] | None = None
-        self._sos_init: list[tuple[float, float]] = []
-        self._lag_s = 0.0
+        self._levels = AdaptiveLevels()
+        self._lowpass = CausalLowpass()  # the detection filter, designed at the end of the warm-up
         self._gap_s = math.inf
         self._saturation_mps2 = math.inf
         self._fixed_up: tuple[float, float, float] | None = None
@@ -336,9 +189,7 @@ class StanceDetector:
             unit = [0.0, 0.0, 0.0]
             unit["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
             self._fixed_up = (unit[0], unit[1], unit[2])
-        self._ap_sign = 0.0
-        self._ap_drift: FloatArray | None = None  # propulsion minus braking, mean over stances
-        self._zi: list[list[float]] | None = []
+        self._forward_axis = ForwardAxis()
         self._in_contact = False
         self._rise_t = math.nan
         self._fall_t = math.nan
@@ -347,19 +198,11 @@ class StanceDetector:
         self._open_gap = False
         self._prev_fv = math.nan
         self._prev_t = math.nan
-        # flight baseline and stance peak: min and max of the filtered vertical per block of
-        # level_block_s, median over the last three blocks (independent of the detection itself)
-        self._mins: Deque[float] = collections.deque(maxlen=3)
-        self._maxs: Deque[float] = collections.deque(maxlen=3)
-        self._block_start = math.nan
-        self._block_min = math.inf
-        self._block_max = -math.inf
         self._last_td = math.nan
         self._last_valid_t = -math.inf
         self._seen_flight = False
         self._open_started_after_flight = False
         self._gap_end_t = -math.inf  # first sample after the last gap: no stance window may reach before it
-        self._ap_axis: FloatArray | None = None
         self._feet = FootLabeller()
         self._rhythm: Deque[float] = collections.deque(maxlen=_RHYTHM_WINDOW)  # step time, or NaN: a rejected contact
         self._cue_ct: Deque[tuple[float, float]] = collections.deque(maxlen=_CUE_WINDOW)  # contact time by each toe-off cue
@@ -410,7 +253,7 @@ class StanceDetector:
             if not all(math.isfinite(v) for v in gyro):
                 gyro = None
         out: list[DetectedStance] = []
-        if t < self._newest_t - self.settings.time_jump_reset_s:
+        if t < self._reorder.newest_t - self.settings.time_jump_reset_s:
             # looped replay, /clock reset: the open step is dropped, the stream starts again
             self.counters.time_resets += 1
             self._reset_stream()
@@ -420,14 +263,11 @@ class StanceDetector:
             else:
                 self.counters.dropped_out_of_order += 1
             return out
-        if any(t == s[0] for s in self._reorder):
+        if self._reorder.holds(t):
             self.counters.dropped_duplicate += 1
             return out
-        self._newest_t = max(self._newest_t, t)
-        heapq.heappush(self._reorder, (t, self._seq, _Sample(t, (ax, ay, az), orientation, gyro)))
-        self._seq += 1
-        while self._reorder and self._reorder[0][0] <= self._newest_t - self.settings.reorder_window_s:
-            _, _, s = heapq.heappop(self._reorder)
+        self._reorder.offer(t, _Sample(t, (ax, ay, az), orientation, gyro))
+        for s in self._reorder.ready(self.settings.reorder_window_s):
             out.extend(self._release(s))
         return out
 
@@ -459,8 +299,7 @@ class StanceDetector:
         A stance still in contact at the end is incomplete and is counted, not emitted.
         """
         out: list[DetectedStance] = []
-        while self._reorder:
-            _, _, s = heapq.heappop(self._reorder)
+        for s in self._reorder.drain():
             out.extend(self._release(s))
         if self.status.warmed_up and math.isfinite(self._fall_t):
             pending, self._fall_t = self._fall_t, math.nan
@@ -506,22 +345,14 @@ class StanceDetector:
         dts = np.diff(stamps)
         self.status.rate_hz = float(1.0 / np.median(dts)) if len(dts) else float("nan")
         self._gravity = np.mean(acc, axis=0) * self._scale
-        nyq = 0.5 * self.status.rate_hz
-        sos = scipy.signal.butter(2, min(st.detect_cutoff_hz, 0.9 * nyq) / nyq, output="sos")
-        self._sos_rows = [tuple(float(v) for v in row) for row in sos]
-        # group delay at low frequency of the 2nd-order Butterworth: sqrt(2) / (2 pi fc)
-        self._lag_s = math.sqrt(2.0) / (2.0 * math.pi * min(st.detect_cutoff_hz, 0.9 * nyq))
-        self._sos_init = [(float(r[0]), float(r[1])) for r in scipy.signal.sosfilt_zi(sos)]
-        self._zi = []
+        self._lowpass.design(st.detect_cutoff_hz, self.status.rate_hz)
         self._gap_s = max(st.gap_factor / self.status.rate_hz, 0.02)
         self._saturation_mps2 = 0.99 * st.accel_range_g * G
         self.status.warmed_up = True
         # levels from the warm-up window: flight baseline and stance peak of the vertical signal
         up = self._up()
         fv = acc @ up * self._scale
-        self._mins.append(float(np.percentile(fv, 5)))
-        self._maxs.append(float(np.percentile(fv, 95)))
-        self._levels_cache = None
+        self._levels.seed(float(np.percentile(fv, 5)), float(np.percentile(fv, 95)))
         self._update_tilt(up)
         warm, self._warm = self._warm, []
         out: list[DetectedStance] = []
@@ -541,16 +372,6 @@ class StanceDetector:
         self.status.tilt_deg = float(np.degrees(np.arccos(min(1.0, abs(up[axis])))))
         self.status.upside_down = bool(up[axis] < 0)
 
-    def _levels(self) -> tuple[float, float]:
-        """Flight baseline and stance peak of the filtered vertical signal.
-
-        The baseline is not taken below free fall (0): the dips a rotating pelvis or upper trunk
-        adds in flight would lower the hysteresis levels until the flight's bumps cross them.
-        """
-        if self._levels_cache is None:
-            self._levels_cache = (max(float(np.median(self._mins)), 0.0), float(np.median(self._maxs)))
-        return self._levels_cache
-
     @property
     def _gravity(self) -> FloatArray:
         return np.array(self._gvec)
@@ -560,38 +381,18 @@ class StanceDetector:
         gx, gy, gz = (float(v) for v in np.asarray(value, dtype=float).reshape(3))
         self._gvec = (gx, gy, gz)
 
-    def _lowpass(self, x: float) -> float:
-        """The detection low-pass, one sample: ``sosfilt``'s transposed direct form II, written out.
-
-        ``scipy.signal.sosfilt`` costs about 220 us per call for one sample (measured here, most
-        of it argument handling); this loop over the same scipy-designed sections costs about 2 us
-        and gives the same numbers (test_detector.py checks it against ``sosfilt``).
-        """
-        zi = self._zi
-        assert zi is not None and self._sos_rows is not None
-        if not zi:
-            for row in self._sos_init:
-                zi.append([row[0] * x, row[1] * x])
-        y = x
-        for (b0, b1, b2, _a0, a1, a2), z in zip(self._sos_rows, zi):
-            out = b0 * y + z[0]
-            z[0] = b1 * y - a1 * out + z[1]
-            z[1] = b2 * y - a2 * out
-            y = out
-        return y
-
     def _process(self, s: _Sample) -> list[DetectedStance]:
         """One accepted sample, in scalar Python (numpy's per-call overhead dominates at one sample)."""
         st = self.settings
         sc = self._scale
         ax, ay, az = s.a[0] * sc, s.a[1] * sc, s.a[2] * sc
-        dt = s.t - self._prev_t if self._prev_t == self._prev_t else math.nan
+        dt = s.t - self._prev_t if not math.isnan(self._prev_t) else math.nan
         out: list[DetectedStance] = []
         gx, gy, gz = self._gvec
-        if dt == dt:
+        if not math.isnan(dt):
             if dt > self._gap_s:
                 self.counters.gaps += 1
-                if self._in_contact or self._fall_t == self._fall_t:
+                if self._in_contact or not math.isnan(self._fall_t):
                     # the open stance, or one waiting for its toe-off search, lost samples
                     self.counters.stances_aborted_gap += 1
                 self._in_contact = False
@@ -600,7 +401,7 @@ class StanceDetector:
                 self._gap_end_t = s.t
                 self._open_gap = True
                 self._last_td = math.nan  # no step time across a gap
-                self._zi = []
+                self._lowpass.restart()
                 self._buf.clear()
                 self._feet.reset()  # the feet cannot be counted across a gap
             # running gravity estimate: exponential mean over whole strides
@@ -630,18 +431,9 @@ class StanceDetector:
             buf.popleft()
         self._prev_t = s.t
         f = self._lowpass(fv)  # causal low-pass with kept state, for the hysteresis
-        if self._block_start != self._block_start:
-            self._block_start = s.t
-        if f < self._block_min:
-            self._block_min = f
-        if f > self._block_max:
-            self._block_max = f
-        if s.t - self._block_start >= st.level_block_s:
-            self._mins.append(self._block_min)
-            self._maxs.append(self._block_max)
-            self._levels_cache = None
-            self._block_start, self._block_min, self._block_max = s.t, math.inf, -math.inf
-        base, peak = self._levels()
+        levels = self._levels
+        levels.update(s.t, f, st.level_block_s)
+        base, peak = levels.levels()
         rng = max(peak - base, 1e-9)
         moving = rng >= st.min_range_g * G
         on_level = base + st.on_fraction * rng
@@ -653,12 +445,12 @@ class StanceDetector:
             # group delay of the causal filter before this one's; the zero-phase event filter then
             # needs a little data beyond that (measured on the shared trials: the events are
             # unchanged, the stance is declared 12.5 ms sooner than at to_search_s)
-            if self._fall_t == self._fall_t and s.t - self._fall_t >= st.to_search_s + _SETTLE_PERIODS / st.event_cutoff_hz - self._lag_s:
+            if not math.isnan(self._fall_t) and s.t - self._fall_t >= st.to_search_s + _SETTLE_PERIODS / st.event_cutoff_hz - self._lowpass.lag_s:
                 pending = self._fall_t
                 self._fall_t = math.nan
                 out.extend(self._complete(pending, s.t))
-            if moving and f > on_level and (self._last_td != self._last_td or s.t - self._rise_t >= st.min_step_s):
-                if self._fall_t == self._fall_t:
+            if moving and f > on_level and (math.isnan(self._last_td) or s.t - self._rise_t >= st.min_step_s):
+                if not math.isnan(self._fall_t):
                     # the next contact began before the toe-off search ended (a short flight): the
                     # pending stance is complete with what has arrived (it used to be lost)
                     pending = self._fall_t
@@ -671,7 +463,7 @@ class StanceDetector:
                 self._open_started_after_flight = self._seen_flight
         else:
             if f < off_level:
-                if self._dip_t != self._dip_t:
+                if math.isnan(self._dip_t):
                     self._dip_t = self._crossing_time(off_level, t_now=s.t, f_now=f)
                 # no running contact is shorter than min_contact_s: an earlier fall is the dip after
                 # an impact transient (a real sacral sensor dips to ~0 there), unless the signal stays
@@ -680,7 +472,7 @@ class StanceDetector:
                     self._in_contact = False
                     self._fall_t = self._dip_t
                     self._dip_t = math.nan
-            elif self._dip_t == self._dip_t:
+            elif not math.isnan(self._dip_t):
                 self._dip_t = math.nan  # back up: the dip was inside the stance
             elif s.t - self._rise_t > st.max_contact_s + st.td_search_s:
                 # too long for a running contact (walking, standing up): not a step
@@ -696,12 +488,7 @@ class StanceDetector:
         """Interpolated crossing stamp between the previous and this filtered sample."""
         if not math.isfinite(self._prev_fv) or len(self._buf) < 2:
             return t_now
-        t_prev = self._buf[-2][0]
-        f_prev = self._prev_fv
-        if f_now == f_prev:
-            return t_now
-        w = (level - f_prev) / (f_now - f_prev)
-        return t_prev + min(max(w, 0.0), 1.0) * (t_now - t_prev)
+        return level_crossing(self._buf[-2][0], t_now, self._prev_fv, f_now, level)
 
     # ------------------------------------------------------------------------------ completion
     def _complete(self, fall_t: float, t_now: float) -> list[DetectedStance]:
@@ -715,7 +502,7 @@ class StanceDetector:
             # its touch-down search would reach into the gap: a touch-down there cannot be timed
             self.counters.stances_aborted_gap += 1
             return []
-        base, peak = self._levels()
+        base, peak = self._levels.levels()
         if peak - base < st.min_range_g * G:
             self.counters.stances_rejected_amplitude += 1
             self._judge_rhythm(math.nan)
@@ -730,14 +517,14 @@ class StanceDetector:
         t, acc, fv, gyro = buf[:, 0], buf[:, 1:4], buf[:, 4], buf[:, 5:8]
         rate = self.status.rate_hz
         nyq = 0.5 * rate
-        sos = _lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
+        sos = lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
         fv_f = scipy.signal.sosfiltfilt(sos, fv) if len(fv) > 15 else fv
         # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
         anchor = base + st.off_fraction * (peak - base)
         rise_t = _last_crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, rising=True, default=rise_t)
         fall_t = _last_crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, rising=False, default=fall_t)
         td, to = math.nan, math.nan
-        self._update_ap_sign(t, acc, fv, rise_t, fall_t)  # the forward axis: AP events and foot labels
+        self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
         if st.event_method == "free_fall_edges":
             td, to = _free_fall_edges(
                 t, fv_f, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
@@ -859,42 +646,17 @@ class StanceDetector:
             unit = np.zeros(3)
             unit["xyz".index(self.settings.ap_axis[-1])] = -1.0 if self.settings.ap_axis.startswith("-") else 1.0
             return unit
-        if self._ap_axis is None or self._ap_sign == 0:
-            return None
-        return self._ap_sign * self._ap_axis
+        return self._forward_axis.axis
 
     def _ap_signal(self, acc: FloatArray, fv: FloatArray) -> FloatArray | None:
-        """Specific force along the AP axis: a fixed sensor axis, or the principal horizontal axis
-        signed so that braking comes first."""
+        """Specific force along the AP axis: a fixed sensor axis, or the horizontal forward axis."""
         if self.settings.ap_axis != "auto":
             name = self.settings.ap_axis
             return (-1.0 if name.startswith("-") else 1.0) * acc[:, "xyz".index(name[-1])]
-        if self._ap_axis is None or self._ap_sign == 0:
+        axis = self._forward_axis.axis
+        if axis is None:
             return None  # no horizontal signal (vertical-only sensor or not moving)
-        return self._ap_sign * ((acc - fv[:, None] * self._up()) @ self._ap_axis)
-
-    def _update_ap_sign(self, t: FloatArray, acc: FloatArray, fv: FloatArray, td: float, to: float) -> None:
-        """The forward axis, signed: the horizontal force of a stance brakes first and propels second.
-
-        The mean horizontal specific force of a stance's second half minus its first half points
-        forward in every stance, while its sideways part changes sign with the foot; averaged
-        over stances it is the forward direction. (The principal axis of the horizontal signal,
-        used before, is the sideways sway at the upper back and at slow speeds.)
-        """
-        up = self._up()
-        h = acc - fv[:, None] * up
-        mid = 0.5 * (td + to)
-        first = h[(t >= td) & (t < mid)]
-        second = h[(t >= mid) & (t <= to)]
-        if not (len(first) and len(second)):
-            return
-        d = np.mean(second, axis=0) - np.mean(first, axis=0)
-        d -= (d @ up) * up
-        self._ap_drift = d if self._ap_drift is None else 0.8 * self._ap_drift + 0.2 * d
-        n = float(np.linalg.norm(self._ap_drift))
-        if n > 0.05 * G:
-            self._ap_axis = self._ap_drift / n
-            self._ap_sign = 1.0
+        return (acc - fv[:, None] * self._up()) @ axis
 
 
 def _free_fall_edges(
@@ -981,7 +743,7 @@ def _last_crossing_before(
     idx = np.flatnonzero((t <= before) & (t >= not_before))
     for k in idx[::-1]:
         if k > 0 and ((f[k - 1] <= level < f[k]) if rising else (f[k - 1] > level >= f[k])):
-            return float(t[k - 1] + (level - f[k - 1]) / (f[k] - f[k - 1]) * (t[k] - t[k - 1]))
+            return level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
     return float(default)
 
 
@@ -989,5 +751,5 @@ def _first_crossing_after(t: FloatArray, f: FloatArray, level: float, after: flo
     idx = np.flatnonzero((t >= after) & (t <= not_after))
     for k in idx:
         if k > 0 and f[k - 1] > level >= f[k]:
-            return float(t[k - 1] + (level - f[k - 1]) / (f[k] - f[k - 1]) * (t[k] - t[k - 1]))
+            return level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
     return float(not_after) if len(idx) else math.nan
