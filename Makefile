@@ -14,10 +14,11 @@ export MPLBACKEND := Agg
 
 .PHONY: venv demo test validate bench soak clean
 
-$(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.xml
+$(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.xml $(wildcard bin/*)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt -c constraints.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	install -m 755 bin/* $(VENV)/bin/  # the console scripts on PATH (they run $(VENV)/lib/running_load/*)
 	touch $@
 
 venv: $(VENV)/.installed

@@ -14,6 +14,10 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+        # wrappers of lib/running_load's console scripts, so that they are on PATH too (colcon's
+        # setup adds <prefix>/bin to PATH; `make venv` copies them to .venv/bin)
+        ("bin", sorted(glob("bin/*"))),
     ],
     install_requires=["setuptools"],
     zip_safe=True,
