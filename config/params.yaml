@@ -49,6 +49,8 @@ stance_detector:
     qos_reliability: "best_effort"
     # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
     diagnostics_period_s: 1.0
+    # log one INFO line per stance or step (at most one per second); false: start and exit lines only.
+    log_steps: true
     # after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message. [0.0, 0.05] Read-only (restart to change).
     batch_period_s: 0.002
 
@@ -58,7 +60,7 @@ load_estimator:
     model: "msd"
     # msd objective: constrained (physics added) or seed (the paper's). one of: constrained, seed.
     objective: "constrained"
-    # runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published. [0.0, 300.0]
+    # runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published. [20.0, 300.0] or 0 (unknown)
     body_mass_kg: 0.0
     # zero-phase low-pass of the trunk signal before fitting (Hz). [1.0, 100.0]
     cutoff_hz: 10.0
@@ -120,7 +122,7 @@ load_estimator:
     lt_cutoff_hz: 10.0
     # linear_transfer: rate the coefficients were fitted at (Hz). [20.0, 2000.0]
     lt_grid_rate_hz: 250.0
-    # body mass at calibration (kg); 0: not a calibration file. [0.0, 300.0]
+    # body mass at calibration (kg); 0: not a calibration file. [20.0, 300.0] or 0 (unknown)
     calibration_body_mass_kg: 0.0
     # calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON).
     calibration_provenance: ""
@@ -130,3 +132,5 @@ load_estimator:
     qos_reliability: "best_effort"
     # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
     diagnostics_period_s: 1.0
+    # log one INFO line per stance or step (at most one per second); false: start and exit lines only.
+    log_steps: true

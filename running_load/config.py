@@ -18,6 +18,9 @@ from running_load.model import ConstraintWeights, MsdBounds, ParameterPrior, mak
 from running_load.model.estimators import MODEL_NAMES, LoadModel
 from running_load.segmentation import DetectorSettings
 
+#: a runner's plausible body mass (kg): the one limit of body_mass_kg and of every --body-mass-kg
+BODY_MASS_RANGE_KG = (20.0, 300.0)
+_KIND_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
 AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 
 
@@ -32,6 +35,7 @@ class ParamSpec:
         low / high: inclusive range for numbers (None: unbounded).
         choices: allowed strings (None: any).
         read_only: a change needs a restart.
+        zero_means_unset: 0 is also allowed, meaning "not known" (``body_mass_kg``).
     """
 
     name: str
@@ -41,6 +45,7 @@ class ParamSpec:
     high: float | None = None
     choices: tuple[str, ...] | None = None
     read_only: bool = False
+    zero_means_unset: bool = False
 
     def check(self, value: Any) -> Any:
         """Return the value if valid, else raise :class:`SettingsError` naming it."""
@@ -58,12 +63,15 @@ class ParamSpec:
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-            raise SettingsError(f"{self.name} must be a {kind.__name__}, got {value!r}")
+            raise SettingsError(f"{self.name} must be {_KIND_NAMES.get(kind, kind.__name__)}, got {value!r}")
         if kind in (int, float):
             if not math.isfinite(value):
                 raise SettingsError(f"{self.name} must be finite, got {value!r}")
+            if self.zero_means_unset and value == 0:
+                return value
             if self.low is not None and value < self.low or self.high is not None and value > self.high:
-                raise SettingsError(f"{self.name}={value!r} is outside [{self.low}, {self.high}]")
+                unset = " (0: unknown)" if self.zero_means_unset else ""
+                raise SettingsError(f"{self.name}={value!r} is outside [{self.low}, {self.high}]{unset}")
         if self.choices is not None and value not in self.choices:
             raise SettingsError(f"{self.name} must be one of {self.choices}, got {value!r}")
         return value
@@ -96,7 +104,10 @@ _W, _P, _B = ConstraintWeights(), ParameterPrior(), MsdBounds()
 ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("model", "msd", "load model", choices=MODEL_NAMES),
     ParamSpec("objective", "constrained", "msd objective: constrained (physics added) or seed (the paper's)", choices=("constrained", "seed")),
-    ParamSpec("body_mass_kg", 0.0, "runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published", 0.0, 300.0),
+    ParamSpec(
+        "body_mass_kg", 0.0, "runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published",
+        *BODY_MASS_RANGE_KG, zero_means_unset=True,
+    ),
     ParamSpec("cutoff_hz", 10.0, "zero-phase low-pass of the trunk signal before fitting (Hz)", 1.0, 100.0),
     ParamSpec("grid_rate_hz", 250.0, "rate of the model's uniform grid and of the grf output (Hz)", 20.0, 2000.0),
     ParamSpec("n_starts", 1, "grid points refined by the local fit", 1, 20),
@@ -127,7 +138,10 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("lt_balance_impulse", False, "linear_transfer: rescale each step so its impulse balances body weight"),
     ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal (Hz)", 1.0, 100.0),
     ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at (Hz)", 20.0, 2000.0),
-    ParamSpec("calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file", 0.0, 300.0),
+    ParamSpec(
+        "calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file",
+        *BODY_MASS_RANGE_KG, zero_means_unset=True,
+    ),
     ParamSpec("calibration_provenance", "", "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)"),
 )
 
@@ -222,6 +236,17 @@ def calibration_warnings(values: dict[str, Any]) -> list[str]:
     return []
 
 
+def check_body_mass(value: float | None) -> float | None:
+    """A body mass given on a command line: the kg, or None for unknown (None or 0).
+
+    Raises:
+        SettingsError: outside :data:`BODY_MASS_RANGE_KG`, with the same message as the parameter's.
+    """
+    if value is None:
+        return None
+    return body_mass({"body_mass_kg": float(value)})
+
+
 def body_mass(values: dict[str, Any]) -> float | None:
     """``body_mass_kg`` or None when unknown (0)."""
     m = _checked(ESTIMATOR_PARAMS, {k: v for k, v in values.items() if k == "body_mass_kg"})["body_mass_kg"]
@@ -242,10 +267,22 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         raise SettingsError(f"parameter file {path} must map node names to ros__parameters")
     out: dict[str, dict[str, Any]] = {"stance_detector": {}, "load_estimator": {}}
     known = {"stance_detector": {s.name for s in DETECTOR_PARAMS}, "load_estimator": {s.name for s in ESTIMATOR_PARAMS}}
-    ros_builtin = {"use_sim_time", "qos_depth", "qos_reliability", "diagnostics_period_s", "batch_period_s", "provenance"}
+    from running_load.nodes_catalogue import DETECTOR_NODE_PARAMS, NODE_PARAMS
+
+    ros_builtin = {"use_sim_time", "provenance"} | {s.name for s in NODE_PARAMS + DETECTOR_NODE_PARAMS}
     for node_key, body in data.items():
         name = str(node_key).strip("/").split("/")[-1]
-        params = (body or {}).get("ros__parameters", {}) if isinstance(body, dict) else {}
+        if body is None:
+            continue
+        if not isinstance(body, dict) or "ros__parameters" not in body:
+            found = ", ".join(repr(str(k)) for k in body) if isinstance(body, dict) else repr(body)[:40]
+            raise SettingsError(
+                f"parameter file {path}: {node_key!r} has no 'ros__parameters' key (found {found}): "
+                "nothing of it would be applied"
+            )
+        params = body["ros__parameters"] or {}
+        if not isinstance(params, dict):
+            raise SettingsError(f"parameter file {path}: {node_key!r}: ros__parameters must map names to values")
         targets = ["stance_detector", "load_estimator"] if name in ("**", "*") else [name]
         for target in targets:
             if target not in out:
@@ -265,7 +302,7 @@ def render_params_yaml() -> str:
     def block(node: str, specs: tuple[ParamSpec, ...]) -> list[str]:
         lines = [f"{node}:", "  ros__parameters:"]
         for s in specs:
-            rng = f" [{s.low}, {s.high}]" if s.low is not None else ""
+            rng = f" [{s.low}, {s.high}]{' or 0 (unknown)' if s.zero_means_unset else ''}" if s.low is not None else ""
             ch = f" one of: {', '.join(s.choices)}." if s.choices else ""
             ro = " Read-only (restart to change)." if s.read_only else ""
             lines.append(f"    # {s.description}.{rng}{ch}{ro}")

@@ -233,7 +233,7 @@ def test_refinement_keeps_only_the_changes_that_pay(sample_bags: list[Path]) -> 
         (lambda p: p.update(lt_coefficients=[float("nan")] * len(p["lt_coefficients"]), model="linear_transfer"), "must be a list of finite numbers"),
         (lambda p: p.pop("calibration_body_mass_kg"), "no calibration_body_mass_kg"),
         (lambda p: p.update(prior_zeta=1e9), "prior_zeta=1000000000.0 is outside"),
-        (lambda p: p.update(cutoff_hz="ten"), "cutoff_hz must be a float"),
+        (lambda p: p.update(cutoff_hz="ten"), "cutoff_hz must be a number"),
     ],
     ids=["model", "coefficient-count", "nan-coefficient", "no-body-mass", "range", "type"],
 )

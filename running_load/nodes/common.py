@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import gc
 import math
+import os
+import re
 import sys
+import tempfile
 import threading
 from typing import Any, Callable
 
@@ -12,7 +15,12 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 import rclpy
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterUninitializedException,
+)
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -29,26 +37,73 @@ def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     desc = spec.description + (f" (one of: {', '.join(spec.choices)})" if spec.choices else "")
     d = ParameterDescriptor(description=desc, read_only=spec.read_only)
     if isinstance(spec.default, float) and spec.low is not None and spec.high is not None:
-        d.floating_point_range = [FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)]
+        low = 0.0 if spec.zero_means_unset else float(spec.low)  # the check refuses (0, low)
+        d.floating_point_range = [FloatingPointRange(from_value=low, to_value=float(spec.high), step=0.0)]
     elif isinstance(spec.default, int) and not isinstance(spec.default, bool) and spec.low is not None:
         d.integer_range = [IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)]
     return d
 
 
+def _as_declared(spec: ParamSpec, param: Parameter) -> Parameter:
+    """``param`` with an integer value as a double where the parameter is a float (``-p body_mass_kg:=72``)."""
+    value = param.value
+    if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return Parameter(param.name, Parameter.Type.DOUBLE, float(value))
+    if isinstance(spec.default, tuple) and isinstance(value, (list, tuple)) and value and all(
+        isinstance(v, int) and not isinstance(v, bool) for v in value
+    ):
+        return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
+    return param
+
+
 def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
-    """Declare the parameters and return their values (overrides from --params-file applied)."""
+    """Declare the parameters and return their values (overrides from --params-file applied).
+
+    An integer where a float is declared is taken as that float (``-p body_mass_kg:=72``, a YAML
+    ``72``, a SetParameters request alike). Every override is checked against the catalogue
+    first, so that a bad one is a :class:`SettingsError` naming it (one line, exit code 2 in
+    :func:`run_node`), not rclpy's traceback.
+    """
+    by_name = {s.name: s for s in specs}
+    overrides = getattr(node, "_parameter_overrides", {})  # rclpy keeps the -p / --params-file values here
+    for name, param in list(overrides.items()):
+        if name in by_name:
+            overrides[name] = _as_declared(by_name[name], param)
+            by_name[name].check(overrides[name].value)  # raises SettingsError naming the parameter
+    node.add_pre_set_parameters_callback(
+        lambda params: [_as_declared(by_name[p.name], p) if p.name in by_name else p for p in params]
+    )
     values: dict[str, Any] = {}
     for spec in specs:
         is_array = isinstance(spec.default, tuple)
         # an empty array has no ROS type: declare the type, unset until a parameter file sets it
         default = Parameter.Type.DOUBLE_ARRAY if spec.default == () else list(spec.default) if is_array else spec.default
-        node.declare_parameter(spec.name, default, descriptor(spec))
+        try:
+            node.declare_parameter(spec.name, default, descriptor(spec))
+        except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
+            raise SettingsError(f"{spec.name}: {exc}") from exc
         try:
             value = node.get_parameter(spec.name).value
         except ParameterUninitializedException:
             value = None  # the array's check gives its (empty) default
         values[spec.name] = spec.check(value) if is_array else value
     return values
+
+
+def changed_from_defaults(specs: tuple[ParamSpec, ...], values: dict[str, Any]) -> str:
+    """``name=value`` of every parameter that differs from the catalogue's default (the start line's)."""
+    out = []
+    for spec in specs:
+        value = values.get(spec.name, spec.default)
+        if isinstance(spec.default, tuple):
+            differs = tuple(value or ()) != spec.default
+        else:
+            differs = value != spec.default
+        if differs and spec.name not in ("lt_coefficients", "calibration_provenance"):
+            out.append(f"{spec.name}={value}")
+        elif differs:
+            out.append(f"{spec.name}=(set)")
+    return ", ".join(out)
 
 
 def report_unknown_overrides(node: Node, specs: tuple[ParamSpec, ...]) -> list[str]:
@@ -138,6 +193,8 @@ def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None
     """
     try:
         executor.spin()
+    except ExternalShutdownException:
+        pass  # Ctrl-C shut the context down while this executor waited (the side thread of spin_pair)
     except RuntimeError:
         if context.ok():
             raise
@@ -159,7 +216,13 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
     A node with an ``io_node`` attribute (a bare sensor subscription node) is spun with it by
     :func:`spin_pair`.
     """
-    rclpy.init(args=args)
+    try:
+        _init_quietly(args)
+    except RCLError as exc:
+        # rcl parses --ros-args (-p values, --params-file) here: a YAML without ros__parameters,
+        # a malformed -p; one line and exit code 2, as for a bad value
+        print(f"error: invalid parameters: {_rcl_reason(exc)}", file=sys.stderr)
+        sys.exit(2)
     node = None
     try:
         try:
@@ -169,6 +232,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
             print(f"error: invalid parameters: {exc}", file=sys.stderr)
             rclpy.try_shutdown()
             sys.exit(2)
+        node.get_logger().info(node.start_line() if hasattr(node, "start_line") else "started")
         # a full collection over everything imported (numpy, scipy, rclpy: ~78 000 objects) takes
         # ~39 ms here, a latency spike of a whole step budget: move them out of the collector's reach
         gc.collect()
@@ -182,11 +246,42 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
         pass
     finally:
         if node is not None:
+            if hasattr(node, "exit_line"):
+                # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
+                print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
             io_node = getattr(node, "io_node", None)
             if io_node is not None:
                 io_node.destroy_node()
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+def _init_quietly(args: list[str] | None) -> None:
+    """``rclpy.init``; what rcl prints to stderr meanwhile is shown only if init succeeds.
+
+    On a bad argument rcl logs its own "[ERROR] [rcl]: Failed to parse global arguments" before
+    raising: the error line of :func:`run_node` says the same with the reason.
+    """
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            rclpy.init(args=args)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        held.seek(0)
+        text = held.read()
+    if text:
+        sys.stderr.buffer.write(text)
+        sys.stderr.flush()
+
+
+def _rcl_reason(exc: Exception) -> str:
+    """rcl's argument error without its C source locations (``, at /project/src/...``)."""
+    text = str(exc).replace("failed to initialize rcl: ", "")
+    return re.sub(r", at /\S+:\d+", "", text).strip()
 
 
 def spin_pair(node: Node, io_node: Node) -> None:

@@ -30,7 +30,14 @@ from running_load.config import ESTIMATOR_PARAMS, body_mass, calibration_warning
 from running_load.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
 from running_load.io.fast_cdr import decode_stance
-from running_load.nodes.common import declare, run_node, make_param_callback, report_unknown_overrides, status
+from running_load.nodes.common import (
+    changed_from_defaults,
+    declare,
+    make_param_callback,
+    report_unknown_overrides,
+    run_node,
+    status,
+)
 from running_load.nodes_catalogue import NODE_PARAMS
 from running_load.pipeline import estimate_step, step_messages
 
@@ -71,9 +78,24 @@ class LoadEstimatorNode(Node):
         self._last_td_ns: int | None = None
         self._steps_window = 0
         self._diag_wall = time.monotonic()
-        self.get_logger().info(
-            "load_estimator: model %s; parameters: %s"
-            % (self.model.name, ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
+        self.get_logger().debug("parameters: " + ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
+
+    def start_line(self) -> str:
+        """The INFO line at start: topics, model, body mass, what differs from the defaults."""
+        changed = changed_from_defaults(ESTIMATOR_PARAMS + NODE_PARAMS, self._params)
+        mass = f"body mass {self.body_mass_kg:.1f} kg" if self.body_mass_kg else "body mass not set (N/kg and BW only)"
+        return (
+            f"listening on {self.sub.topic_name}, publishing {self.pub_step.topic_name}, {self.pub_grf.topic_name} "
+            f"and its peaks; model {self.model.name}, {mass}; "
+            + (f"parameters changed: {changed}" if changed else "default parameters")
+        )
+
+    def exit_line(self) -> str:
+        """The line at exit: stances in, steps out, what failed."""
+        c = self.counts
+        return (
+            f"stopped: {c['stances']} stances received, {c['steps']} steps published, "
+            f"{c['fit_failures']} without an estimate, {c['bad_messages']} undecodable, {c['time_resets']} time resets"
         )
 
     def _apply(self, merged: dict[str, Any]) -> None:
@@ -116,6 +138,17 @@ class LoadEstimatorNode(Node):
                 self.counts["steps"] += 1
                 self._steps_window += 1
                 self._latency_ms.append((time.perf_counter() - received) * 1e3)
+        if self._params["log_steps"]:
+            f = result.features
+            self.get_logger().info(
+                f"step {self.counts['steps']}: contact {f.contact_time_s * 1e3:.0f} ms, impact {f.impact_peak_bw:.2f} BW, "
+                f"active {f.active_peak_bw:.2f} BW"
+                + (f" ({f.active_peak_n:.0f} N)" if self.body_mass_kg else "")
+                + (f", loading rate {f.loading_rate_avg_bwps:.0f} BW/s" if math.isfinite(f.loading_rate_avg_bwps) else "")
+                + (f", flags {int(result.flags)}" if result.flags else "")
+                + f", fit {result.estimate.fit_time_s * 1e3:.0f} ms",
+                throttle_duration_sec=1.0,
+            )
 
     def _publish_diagnostics(self) -> None:
         now = time.monotonic()

@@ -30,6 +30,7 @@ from running_load.nodes.common import (
     drain,
     run_node,
     declare,
+    changed_from_defaults,
     make_param_callback,
     report_unknown_overrides,
     sensor_qos,
@@ -78,14 +79,26 @@ class StanceDetectorNode(Node):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self._diag_wall = time.monotonic()
-        self.get_logger().info(
-            "stance_detector: subscribing '%s' (%s, depth %d); parameters: %s"
-            % (
-                self.sub.topic_name,
-                self._params["qos_reliability"],
-                self._params["qos_depth"],
-                ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())),
-            )
+        self.get_logger().debug("parameters: " + ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
+
+    def start_line(self) -> str:
+        """The INFO line at start: topics, QoS, the settings that decide detection, what differs from the defaults."""
+        changed = changed_from_defaults(DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS, self._params)
+        return (
+            f"listening on {self.sub.topic_name} ({self._params['qos_reliability']}, depth {self._params['qos_depth']}), "
+            f"publishing {self.pub.topic_name}; units {self._params['accel_units']}, vertical axis "
+            f"{self._params['vertical_axis']}, AP axis {self._params['ap_axis']}; "
+            + (f"parameters changed: {changed}" if changed else "default parameters")
+        )
+
+    def exit_line(self) -> str:
+        """The line at exit: samples, stances, what was dropped or rejected."""
+        c = self.detector.counters.as_dict()
+        lost = {k: v for k, v in {**c, **{f"rejected_{k}": v for k, v in self.rejected.items()}}.items()
+                if v and k.startswith(("dropped", "rejected", "stances_r"))}
+        return (
+            f"stopped: {c.get('samples_received', 0)} IMU samples, {self._published} stances published; "
+            + ("dropped or rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(lost.items())) if lost else "nothing dropped")
         )
 
     # ------------------------------------------------------------------------------ parameters
@@ -140,6 +153,14 @@ class StanceDetectorNode(Node):
         # the CDR bytes directly: one rclpy object per sample would cost ~3 ms here (fast_cdr)
         self.pub.publish(encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), self._frame_id))
         self._published += 1
+        if self._params["log_steps"]:
+            st = d.stance
+            self.get_logger().info(
+                f"stance {self._published}: touch-down {st.touchdown_s:.3f} s, contact {st.contact_time_s * 1e3:.0f} ms"
+                + (f", step {st.step_time_s * 1e3:.0f} ms" if st.step_time_s is not None else "")
+                + (f", flags {int(st.flags)}" if st.flags else ""),
+                throttle_duration_sec=1.0,
+            )
 
     # ------------------------------------------------------------------------------ diagnostics
     def _publish_diagnostics(self) -> None:

@@ -1,0 +1,109 @@
+"""Starting the nodes as a ROS user does: integers for floats, one-line startup errors, the log lines.
+
+Each bad parameter (a wrong type, out of range, not a choice, a parameter file without
+``ros__parameters``, a malformed ``-p``) ends the node with one line naming it and exit code 2;
+``-p body_mass_kg:=72`` runs; the nodes log a start line, a throttled line per step and an exit line.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+from live_harness import Harness, _start_pair, _stop, parameter_msg  # noqa: E402
+from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
+
+from running_load.synthetic import running_stream  # noqa: E402
+
+NO_ROS_PARAMETERS = "load_estimator:\n  ros_parameters:\n    body_mass_kg: 70.0\n"
+NOT_A_MAPPING = "load_estimator:\n  ros__parameters: 3\n"
+
+BAD = [
+    ("load_estimator", ["-p", "body_mass_kg:=-5.0"], "body_mass_kg"),
+    ("load_estimator", ["-p", "body_mass_kg:=5.0"], "body_mass_kg"),  # below a runner's mass
+    ("load_estimator", ["-p", "body_mass_kg:=abc"], "body_mass_kg"),
+    ("load_estimator", ["-p", "model:=msdd"], "model"),
+    ("load_estimator", ["-p", "n_starts:=2.5"], "n_starts"),
+    ("load_estimator", ["-p", "body_mass_kg"], "body_mass_kg"),  # no value
+    ("load_estimator", ["--params-file", "{no_ros_parameters}"], "ros__parameters"),
+    ("load_estimator", ["--params-file", "{not_a_mapping}"], "params file"),
+    ("stance_detector", ["-p", "accel_units:=G"], "accel_units"),
+    ("stance_detector", ["-p", "min_contact_s:=true"], "min_contact_s"),
+]
+
+
+@pytest.mark.parametrize(("node", "args", "named"), BAD, ids=[" ".join(a) for _, a, _ in BAD])
+def test_a_bad_parameter_is_one_line_and_exit_2(tmp_path: Path, node: str, args: list[str], named: str) -> None:
+    files = {"no_ros_parameters": tmp_path / "no_ros.yaml", "not_a_mapping": tmp_path / "not_map.yaml"}
+    files["no_ros_parameters"].write_text(NO_ROS_PARAMETERS)
+    files["not_a_mapping"].write_text(NOT_A_MAPPING)
+    args = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
+    res = subprocess.run(
+        [sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", *args],
+        capture_output=True, text=True, timeout=60,
+    )
+    out = (res.stdout + res.stderr).strip()
+    assert res.returncode == 2, out
+    assert len(out.splitlines()) == 1, out
+    assert out.startswith("error: invalid parameters:") and named in out and "Traceback" not in out
+
+
+def _stream():
+    s = running_stream(duration_s=6.0, start_s=1_700_000_000.0, seed=7)
+    return (s.t_s * 1e9).round().astype("int64"), s.accel_mps2
+
+
+def test_integer_for_float_runs_and_the_nodes_say_what_they_do(harness: Harness, tmp_path: Path) -> None:
+    """``-p body_mass_kg:=72`` (and a YAML 16, a SetParameters integer) is taken as the float."""
+    params = tmp_path / "params.yaml"
+    params.write_text("stance_detector:\n  ros__parameters:\n    accel_range_g: 16\n    qos_reliability: reliable\n")
+    procs = _start_pair(tmp_path, ["--params-file", str(params)], ["-p", "body_mass_kg:=72"])
+    try:
+        harness.wait_for_graph()
+        got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg"]))
+        assert got.values[0].double_value == 72.0
+        res = harness.call(
+            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("body_mass_kg", 73)])
+        )
+        assert res.results[0].successful, res.results[0].reason
+        t_ns, acc = _stream()
+        harness.publish(t_ns, acc, rate_factor=3.0)
+        assert harness.wait_for(lambda: len(harness.steps) >= 8, 60)
+        time.sleep(0.5)
+    finally:
+        codes = _stop(procs)
+    det, est = (tmp_path / "det.log").read_text(), (tmp_path / "est.log").read_text()
+    assert codes == [0, 0], det[-2000:] + est[-2000:]
+    assert dict(zip(harness.steps[-1].name, harness.steps[-1].position))["body_mass_kg"] == 73.0
+    # start: topics, model, body mass; per step (throttled to 1/s: fewer lines than steps); exit
+    assert "listening on /imu" in det and "publishing /stance" in det
+    assert "listening on /stance" in est and "model msd:constrained" in est and "body mass 72.0 kg" in est
+    step_lines = [line for line in est.splitlines() if "]: step " in line]
+    assert 1 <= len(step_lines) < len(harness.steps), est
+    assert "contact" in step_lines[0] and "active" in step_lines[0]
+    assert any("]: stance " in line for line in det.splitlines())
+    assert "stopped:" in det and "stances published" in det
+    assert f"{len(harness.steps)} steps published" in est
+    assert "Traceback" not in det + est
+
+
+def test_log_steps_false_keeps_only_start_and_exit(harness: Harness, tmp_path: Path) -> None:
+    quiet = ["-p", "log_steps:=false"]
+    procs = _start_pair(tmp_path, [*quiet, "-p", "qos_reliability:=reliable"], [*quiet, "-p", "model:=direct"])
+    try:
+        harness.wait_for_graph()
+        t_ns, acc = _stream()
+        harness.publish(t_ns[:2000], acc[:2000], rate_factor=3.0)
+        assert harness.wait_for(lambda: len(harness.steps) >= 3)
+        time.sleep(0.3)
+    finally:
+        _stop(procs)
+    est = (tmp_path / "est.log").read_text()
+    assert "listening on" in est and "stopped:" in est
+    assert not [line for line in est.splitlines() if "]: step " in line]
