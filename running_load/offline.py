@@ -24,12 +24,13 @@ from running_load.io.bags import (
     WRENCH_TYPE,
     BagError,
     atomic_bag_writer,
+    bag_reader,
 )
 from running_load.io.fast_cdr import encode_stance
 from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.estimators import LoadModel
-from running_load.pipeline import StepResult, estimate_detected, step_messages
+from running_load.pipeline import StepResult, end_of_recording, estimate_detected, step_messages
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
 
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
@@ -67,6 +68,97 @@ class ReprocessResult:
     frame_id: str = ""
 
 
+#: why a sample is dropped or rejected, for the one line of a run that kept none
+_SAMPLE_REFUSALS = {
+    "dropped_units_refused": "the stream is in g while accel_units is mps2",
+    "dropped_non_finite": "non-finite values",
+    "dropped_duplicate": "duplicate stamps",
+    "dropped_out_of_order": "stamps out of order",
+    "rejected_zero_stamp": "header stamps of 0 (unset)",
+    "rejected_covariance_not_reported": "linear_acceleration_covariance[0] = -1 (acceleration not reported)",
+}
+#: why a stance is rejected
+_STANCE_REFUSALS = {
+    "stances_rejected_contact": "contact time outside [min_contact_s, max_contact_s]",
+    "stances_rejected_amplitude": "flight-to-peak range below min_range_g",
+    "stances_rejected_step": "step time outside [min_step_s, max_step_s]",
+    "stances_aborted_gap": "a gap in the samples",
+    "stances_rejected_partial": "cut by the end of the recording",
+}
+
+
+def refusal(counters: dict[str, int], n_steps: int, n_estimated: int, first_error: str = "") -> str | None:
+    """Why a run gave no usable step although it had data, in one line; None when it did, or refused nothing.
+
+    A run without a step whose samples or stances were refused, or whose every fit failed, is an
+    error of its input or settings (the tools exit non-zero with this line), not "0 steps". A
+    recording without running in it (nothing refused) is not.
+    """
+    if n_steps and not n_estimated:
+        return f"every one of the {n_steps} stances failed to give an estimate (first: {first_error or 'unknown'})"
+    if n_steps:
+        return None
+    received = counters.get("samples_received", 0)
+    refused = {k: counters.get(k, 0) for k in _SAMPLE_REFUSALS if counters.get(k, 0)}
+    if refused:
+        main = max(refused, key=lambda k: refused[k])
+        return f"no step: the samples were refused: {_SAMPLE_REFUSALS[main]} ({main} {refused[main]} of {received})"
+    rejected = {k: counters.get(k, 0) for k in _STANCE_REFUSALS if counters.get(k, 0)}
+    if rejected:
+        main = max(rejected, key=lambda k: rejected[k])
+        listed = ", ".join(f"{k} {v}" for k, v in rejected.items())
+        return f"no step: every stance was rejected: {_STANCE_REFUSALS[main]} ({listed})"
+    return None
+
+
+def body_mass_from_reference(
+    bag: Path, reference_topic: str, threshold_n: float = 20.0, keep_going: bool = False
+) -> tuple[float, int]:
+    """The runner's mass from a force plate: over whole steps the mean vertical GRF is M g.
+
+    Streams the reference topic once (constant memory): the force is integrated (trapezoids,
+    header stamps) from the first contact's loading (the force rising through ten times
+    ``threshold_n`` after a flight below it) to the last one's: a whole number of steps.
+
+    Returns:
+        (mass in kg, number of whole steps averaged).
+
+    Raises:
+        InputError: no such topic, or fewer than two contacts in the force.
+    """
+    from running_load.constants import STANDARD_GRAVITY_MPS2
+
+    counters: dict[str, int] = {}
+    rises: list[tuple[float, float]] = []  # (stamp, integral so far) at the first and the latest rise
+    n_rises = 0
+    integral = 0.0
+    armed = False
+    last: tuple[float, float] | None = None
+    with _open_bag(bag, keep_going, counters) as reader:
+        conns = [c for c in reader.connections if c.topic == reference_topic]
+        if not conns or conns[0].msgtype != WRENCH_TYPE:
+            raise InputError(f"no {WRENCH_TYPE} topic {reference_topic!r} in the bag to estimate the body mass from")
+        for conn, _t, raw in reader.messages(connections=conns):
+            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+            t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
+            f = float(msg.wrench.force.z)
+            if last is not None and t > last[0]:
+                integral += 0.5 * (f + last[1]) * (t - last[0])
+                if f < threshold_n:
+                    armed = True  # in flight: the next loading is a new contact
+                elif armed and f >= 10 * threshold_n:
+                    # the same point of every contact (the rise through 10x the threshold): whole steps between
+                    armed = False
+                    n_rises += 1
+                    mark = (t, integral)
+                    rises = [rises[0], mark] if rises else [mark]
+            last = (t, f)
+    if n_rises < 2 or len(rises) < 2 or rises[1][0] <= rises[0][0]:
+        raise InputError(f"{reference_topic!r} has {n_rises} contacts: too few to estimate the body mass (give --body-mass-kg)")
+    mean_n = (rises[1][1] - rises[0][1]) / (rises[1][0] - rises[0][0])
+    return mean_n / STANDARD_GRAVITY_MPS2, n_rises - 1
+
+
 def choose_imu_topic(reader: AnyReader, topic: str | None) -> Any:
     """The IMU connection: the named topic, or the only sensor_msgs/Imu one."""
     listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
@@ -93,7 +185,7 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
     failure of the open becomes a :class:`BagError` naming its type.
     """
     try:
-        reader = AnyReader([bag], default_typestore=TYPESTORE)
+        reader = bag_reader(bag)
         reader.open()
     except Exception as exc:  # rosbags' open-time failure types on damaged files are open-ended
         error = BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}")
@@ -149,7 +241,7 @@ def reprocess(
     res = ReprocessResult()
     counters = {
         "imu_messages": 0, "rejected_zero_stamp": 0, "rejected_covariance_not_reported": 0, "undecodable_messages": 0,
-        "read_errors": 0, "salvaged_truncated_bag": 0,
+        "read_errors": 0, "salvaged_truncated_bag": 0, "stances_unfinished_at_end": 0,
     }
     detector = StanceDetector(detector_settings)
     ref_t: list[float] = []
@@ -242,8 +334,9 @@ def reprocess(
                     emit(detector.push(s.stamp_ns * 1e-9, s.accel, q))
                     if on_imu_stamp is not None and counters["imu_messages"] % 256 == 0:
                         on_imu_stamp(s.stamp_ns * 1e-9)
-                # a recording ends: release what the detector still holds (a live node never ends)
-                emit(detector.flush())
+                # a recording ends: a live node never ends, so it never emits what only the
+                # detector's flush would complete; neither does this (same steps live and offline)
+                counters["stances_unfinished_at_end"] = end_of_recording(detector)
     except (AnyReaderError, OSError) as exc:
         raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from exc
     if counters["imu_messages"] == 0:

@@ -49,9 +49,31 @@ def estimate_step(stance: Stance, model: LoadModel, body_mass_kg: float | None) 
     flags = est.flags
     if not feats.has_impact_transient:
         flags |= StanceFlag.NO_IMPACT_TRANSIENT
+    if implausible(feats):
+        flags |= StanceFlag.IMPLAUSIBLE
     if not (np.all(np.isfinite(est.grf_per_kg)) and all(np.isfinite(v) or k in _MAY_BE_NAN for k, v in feats.as_dict().items())):
         return StepResult(stance, None, None, "non-finite estimate", stance.flags | StanceFlag.FIT_FAILED)
     return StepResult(stance, est, feats, "", flags)
+
+
+#: what running produces (BW, BW/s): a step's feature outside its range flags the step IMPLAUSIBLE,
+#: and the summaries leave it out. Running at 2-7 m/s on the level or on slopes gives impact peaks of
+#: 1-3 BW, active peaks of 1.5-3.5 BW and average loading rates of 20-200 BW/s; the limits leave
+#: room around that. (A stance window cut short, such as a recording's last, fits a fast spike.)
+PLAUSIBLE: dict[str, tuple[float, float]] = {
+    "impact_peak_bw": (0.0, 4.5),
+    "active_peak_bw": (0.8, 5.0),
+    "loading_rate_avg_bwps": (0.0, 400.0),
+}
+
+
+def implausible(features: StepFeatures) -> list[str]:
+    """The features of a step outside :data:`PLAUSIBLE` (empty: plausible); NaN is not judged."""
+    values = features.as_dict()
+    return [
+        k for k, (lo, hi) in PLAUSIBLE.items()
+        if np.isfinite(values.get(k, np.nan)) and not lo <= values[k] <= hi
+    ]
 
 
 #: features that are NaN by definition in some steps (first step, no body mass, no rising edge)
@@ -102,8 +124,34 @@ class StepPipeline:
         return self._fit(self.detector.push_many(t_s, accel, orientation))
 
     def flush(self) -> list[StepResult]:
-        """End of stream."""
+        """End of stream: the detector's flush (what a live node, which never ends, never emits).
+
+        The tools that must give a live node's steps call :meth:`end` instead.
+        """
         return self._fit(self.detector.flush())
+
+    def end(self) -> int:
+        """End of a recording as the live nodes see it: nothing more is emitted.
+
+        A stance whose declaration the recording's end cut off is not fitted (its window is cut
+        short: trial 13 of the bundled sample fitted such a one to a 4.9 BW, 573 BW/s spike);
+        returns how many there were (see :func:`end_of_recording`).
+        """
+        return end_of_recording(self.detector)
+
+
+def end_of_recording(detector: StanceDetector) -> int:
+    """The recording ended: count (``stances_unfinished_at_end``) and drop what the detector still holds.
+
+    A live node never ends its stream, so it never emits the stances that only the detector's
+    end-of-stream flush would complete; offline runs drop them too, so that both give the same
+    steps. The detector's other counters stay as they were before the flush.
+    """
+    before = detector.counters.as_dict()
+    pending = detector.flush()
+    for k, v in before.items():
+        setattr(detector.counters, k, v)
+    return len(pending)
 
 
 def step_messages(

@@ -38,6 +38,8 @@ class StanceFlag(enum.IntFlag):
     FIT_FAILED = 16
     #: the maximum in 0-25 % of stance lies on the window's edge: no impact transient
     NO_IMPACT_TRANSIENT = 32
+    #: a feature lies outside what running produces (``pipeline.PLAUSIBLE``): kept out of summaries
+    IMPLAUSIBLE = 64
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,11 @@ from running_load.synthetic import running_stream
 START = 1_700_000_000.0
 
 
-def _touchdowns(t: np.ndarray, acc: np.ndarray, settings: DetectorSettings | None = None) -> list[float]:
+def _touchdowns(t: np.ndarray, acc: np.ndarray, settings: DetectorSettings | None = None, flush: bool = True) -> list[float]:
+    """The detector's touch-downs; ``flush=False``: as a live node and the offline tools (nothing at the end)."""
     det = StanceDetector(settings or DetectorSettings())
-    return [d.stance.touchdown_s for d in det.push_many(t, acc) + det.flush()]
+    found = det.push_many(t, acc)
+    return [d.stance.touchdown_s for d in found + (det.flush() if flush else [])]
 
 
 def _write_imu(path: Path, t_ns: np.ndarray, acc: np.ndarray, cov0: np.ndarray | None = None, frames: dict[int, str] | None = None,
@@ -69,7 +71,7 @@ def test_zero_stamps_and_unreported_covariance_are_refused_and_counted(stream, t
     cov[n1:n2] = -1.0  # REP-145: this sensor does not report acceleration
     res = reprocess(_write_imu(tmp_path / "b", stamps, s.accel_mps2, cov), None, DetectorSettings(), load_model({"model": "direct"}), 70.0)
     assert res.counters["rejected_zero_stamp"] == n1 and res.counters["rejected_covariance_not_reported"] == n2 - n1
-    clean = _touchdowns(t_ns[n2:] * 1e-9, s.accel_mps2[n2:])
+    clean = _touchdowns(t_ns[n2:] * 1e-9, s.accel_mps2[n2:], flush=False)
     assert [st.stance.touchdown_s for st in res.steps] == pytest.approx(clean, abs=1e-6) and len(clean) >= 30
 
 
@@ -78,7 +80,7 @@ def test_a_10_mb_frame_id_is_carried_cut_to_256_characters(stream, tmp_path: Pat
     bag = _write_imu(tmp_path / "b", t_ns[:3000], s.accel_mps2[:3000], frames={0: "x" * 10_000_000})
     res = reprocess(bag, tmp_path / "out", DetectorSettings(), load_model({"model": "direct"}), 70.0)
     assert res.frame_id == "x" * 256
-    assert len(res.steps) == len(_touchdowns(t_ns[:3000] * 1e-9, s.accel_mps2[:3000])) >= 5
+    assert len(res.steps) == len(_touchdowns(t_ns[:3000] * 1e-9, s.accel_mps2[:3000], flush=False)) >= 5
     assert (tmp_path / "out").stat().st_size < 10_000_000 or sum(p.stat().st_size for p in (tmp_path / "out").rglob("*")) > 0
 
 
@@ -214,7 +216,7 @@ def test_a_dead_recorders_mcap_is_salvaged_with_keep_going(stream, tmp_path: Pat
     assert rc == 0, err
     res = reprocess(bag, None, DetectorSettings(), load_model({"model": "direct"}), 70.0, keep_going=True)
     assert res.counters["salvaged_truncated_bag"] == 1
-    clean = _touchdowns(t_ns * 1e-9, s.accel_mps2)
+    clean = _touchdowns(t_ns * 1e-9, s.accel_mps2, flush=False)
     got = [st.stance.touchdown_s for st in res.steps]
     assert got == pytest.approx(clean[: len(got)], abs=1e-6)  # the same steps, up to the cut
     assert len(got) >= 0.6 * len(clean)

@@ -53,11 +53,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         calibration_yaml,
         stances_from_bag,
     )
-    from running_load.config import detector_settings, read_params_file
+    from running_load.config import check_body_mass, detector_settings, read_params_file
     from running_load.errors import RunningLoadError, SettingsError
 
-    if not (0 < args.body_mass_kg <= 300):
-        print(f"error: --body-mass-kg must be within (0, 300] kg, got {args.body_mass_kg}", file=sys.stderr)
+    try:
+        if check_body_mass(args.body_mass_kg) is None:
+            raise SettingsError("a calibration needs the athlete's body mass, got 0")
+    except SettingsError as exc:
+        print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
         return EXIT_USAGE
     out = args.output.resolve()
     if out.exists():

@@ -12,14 +12,17 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from running_load.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.csv_recording import read_csv_recording
 from running_load.matching import match_contacts
 from running_load.metrics import stance_agreement
 from running_load.model import MODEL_NAMES, make_model
-from running_load.pipeline import StepPipeline, StepResult
+from running_load.offline import refusal
+from running_load.pipeline import PLAUSIBLE, StepPipeline, StepResult
 from running_load.reference import reference_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
+from running_load.stance import StanceFlag
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
 
@@ -36,6 +39,20 @@ def _line(k: int, r: StepResult) -> str:
     )
 
 
+def fits_failed_text(results: list[StepResult]) -> str:
+    """The one meaning of "fits failed": steps whose flags carry FIT_FAILED (16)."""
+    failed = [r for r in results if r.flags & StanceFlag.FIT_FAILED]
+    no_est = sum(r.features is None for r in failed)
+    return (
+        f"fits failed (flag 16): {len(failed)} of {len(results)}"
+        + (f" ({len(failed) - no_est} not converged within max_nfev, estimate kept; {no_est} without an estimate)" if failed else "")
+    )
+
+
+def _limits_text() -> str:
+    return ", ".join(f"{k} [{lo:g}, {hi:g}]" for k, (lo, hi) in PLAUSIBLE.items())
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("csv", help="the recording")
@@ -47,8 +64,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--vertical-axis", choices=axes, default="auto", help="sensor axis along the trunk, if known")
     parser.add_argument("--ap-axis", choices=axes, default="auto", help="sensor axis pointing forward, if known")
     args = parser.parse_args(argv)
-    if args.body_mass_kg is not None and not (np.isfinite(args.body_mass_kg) and 20 <= args.body_mass_kg <= 250):
-        print(f"error: --body-mass-kg must be within [20, 250], got {args.body_mass_kg}", file=sys.stderr)
+    try:
+        args.body_mass_kg = check_body_mass(args.body_mass_kg)
+    except SettingsError as exc:
+        print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
         return EXIT_USAGE
     try:
         rec = read_csv_recording(args.csv)
@@ -70,23 +89,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         for r in pipe.push_many(rec.t_s[k0 : k0 + 250], rec.accel_mps2[k0 : k0 + 250]):
             results.append(r)
             print(_line(len(results), r), flush=True)
-    for r in pipe.flush():
-        results.append(r)
-        print(_line(len(results), r), flush=True)
-    _summary(results, detector, rec, args.body_mass_kg)
+    unfinished = pipe.end()  # as a live node: the recording's end completes no stance
+    _summary(results, detector, rec, args.body_mass_kg, unfinished)
+    why = refusal(detector.counters.as_dict(), len(results), sum(r.features is not None for r in results),
+                  next((r.error for r in results if r.error), ""))
+    if why:
+        print(f"error: {args.csv}: {why}", file=sys.stderr)
+        return EXIT_DATA
     return EXIT_OK
 
 
-def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass_kg: float | None) -> None:
-    ok = [r for r in results if r.features is not None]
+def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass_kg: float | None, unfinished: int = 0) -> None:
+    estimated = [r for r in results if r.features is not None]
+    ok = [r for r in estimated if not r.flags & StanceFlag.IMPLAUSIBLE]
     st = detector.status
-    print(f"\nsummary: {len(results)} steps, {len(results) - len(ok)} fit failures")
+    print(f"\nsummary: {len(results)} steps; {fits_failed_text(results)}")
+    if len(ok) < len(estimated):
+        print(f"  {len(estimated) - len(ok)} step(s) flagged implausible (flag 64: a feature outside {_limits_text()}), left out of the means")
+    if unfinished:
+        print(f"  {unfinished} stance(s) cut off by the end of the recording, not estimated (a live node would not see them end)")
     print(
         f"  units {st.units} (converted: {st.units_converted}), rate {st.rate_hz:.0f} Hz, "
         f"tilt {st.tilt_deg:.1f} deg, upside down: {st.upside_down}"
     )
     dropped = {k: v for k, v in detector.counters.as_dict().items() if v and k.startswith(("dropped", "stances_r", "stances_a", "gaps", "time"))}
-    print(f"  counters: {dropped or 'nothing dropped'}")
+    print("  counters: " + (", ".join(f"{k} {v}" for k, v in dropped.items()) if dropped else "nothing dropped"))
     if not ok:
         return
     feats = [r.features for r in ok]

@@ -2,7 +2,9 @@
 
 Columns: ``time_s, acc_x, acc_y, acc_z`` (specific force, gravity included) and an optional
 ``force_z`` (N) reference. Bad rows (non-numeric, non-finite, time not increasing) are reported
-with their line numbers and left out; more than 1 % of them is an error.
+with their line numbers and left out; more than 1 % of them is an error. Other columns are named in
+a warning and left out. Acceleration whose mean is not gravity's size in the units claimed (a file in
+g imported as m/s^2, or the reverse) is refused: exit code 3 with the reason.
 """
 
 from __future__ import annotations
@@ -13,9 +15,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from running_load.errors import DataFormatError
+from running_load.config import check_body_mass
+from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, write_recording_bag
-from running_load.io.csv_recording import read_csv_recording
+from running_load.io.csv_recording import read_csv_recording, units_mismatch
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
 
@@ -36,12 +39,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
+        args.body_mass_kg = check_body_mass(args.body_mass_kg)
+    except SettingsError as exc:
+        print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
         rec = read_csv_recording(args.csv, accel_units=args.accel_units)
     except DataFormatError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_DATA
     for line_no, why in rec.bad_rows:
         print(f"warning: {args.csv} line {line_no} left out: {why}", file=sys.stderr)
+    if rec.extra_columns:
+        print(f"warning: {args.csv}: column(s) {', '.join(rec.extra_columns)} not imported (only time_s, acc_x, acc_y, acc_z, force_z are)", file=sys.stderr)
+    mismatch = units_mismatch(rec.accel_mps2, args.accel_units)
+    if mismatch:
+        print(f"error: {args.csv}: {mismatch}", file=sys.stderr)
+        return EXIT_DATA
     try:
         n = write_recording_bag(
             args.output, rec.t_s + args.start_stamp_s, rec.accel_mps2, rec.force_n, args.frame_id, args.storage

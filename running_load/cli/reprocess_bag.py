@@ -3,13 +3,14 @@
 The algorithm uses the messages' header stamps (sensor time), never the record time, exactly as
 the live nodes do. For each INPUT, OUTPUT holds ``bag/`` (the IMU topic and every output topic of
 the nodes, same types, names and stamps), ``steps.csv``, ``report/`` (PNG plots and summary.md) and,
-with ``--reference-topic`` and a body mass, ``metrics.json``. With several inputs OUTPUT is a folder
+with ``--reference-topic``, ``metrics.json`` (without a body mass, the mass is estimated from the
+reference force, and said so). With several inputs OUTPUT is a folder
 with one such folder per input. The output is written under a temporary name and renamed when
 complete; the input is only read. The bag is streamed: memory does not grow with its length.
 
 Exit codes: 0 done; 2 usage or settings; 3 an input cannot be processed (unreadable, truncated or
 empty bag, missing or ambiguous topic, wrong type, a message that does not decode without
---keep-going); 4 the output exists or would overwrite an input; 130/143 interrupted (Ctrl-C /
+--keep-going, no step because its samples or stances were all refused or every fit failed); 4 the output exists or would overwrite an input; 130/143 interrupted (Ctrl-C /
 SIGTERM: nothing is left under OUTPUT). With --keep-going, undecodable messages are skipped and
 counted, a bag unreadable past a damaged record keeps what came before, and an MCAP bag whose
 recorder died (no footer) is salvaged up to its last complete chunk.
@@ -56,7 +57,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     from running_load.config import body_mass, detector_settings, load_model
     from running_load.errors import RunningLoadError, SettingsError
     from running_load.io.bags import BagError
-    from running_load.offline import InputError, reprocess
+    from running_load.offline import InputError, body_mass_from_reference, refusal, reprocess
     from running_load.report import SessionReport
 
     src, out = Path(job["input"]), Path(job["output"])
@@ -66,6 +67,17 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         mass = body_mass(job["estimator"])
     except SettingsError as exc:
         return str(src), EXIT_USAGE, f"error: {exc}"
+    mass_note = ""
+    if mass is None and job["reference_topic"] is not None:
+        # the metrics compare newtons per kilogram: without a mass, take the force plate's
+        try:
+            mass, n_whole = body_mass_from_reference(src, job["reference_topic"], keep_going=job["keep_going"])
+        except (BagError, InputError) as exc:
+            return str(src), EXIT_INPUT, f"error: {src}: {exc}"
+        mass_note = (
+            f"body mass {mass:.1f} kg estimated from {job['reference_topic']} (over {n_whole} whole steps the mean "
+            "vertical force is M g; give --body-mass-kg to set it)"
+        )
     remove_stale_partials(out)
     tmp_root = out.parent / f".{out.name}.partial-{os.getpid()}"
     shutil.rmtree(tmp_root, ignore_errors=True)
@@ -82,6 +94,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     try:
         # streamed: steps and reference go to the report as they come (memory bounded by time)
         report = SessionReport(tmp, mass, job["reference_topic"] is not None, plots=job.get("plots", True))
+        report.mass_note = mass_note
         result = reprocess(
             src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress,
             keep=False, on_step=report.add_step, on_reference=report.add_reference, on_imu_stamp=report.progress,
@@ -100,7 +113,12 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
             bar.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
     ok = report.n_steps - report.n_failed
+    why = refusal(result.counters, report.n_steps, ok, report.first_error)
+    if why:
+        return str(src), EXIT_INPUT, f"error: {src}: {why} (report in {out})"
     msg = f"{src}: {ok} steps -> {out}"
+    if mass_note:
+        msg += f"; {mass_note}"
     if result.counters.get("undecodable_messages"):
         msg += f" ({result.counters['undecodable_messages']} undecodable messages skipped)"
     if result.counters.get("salvaged_truncated_bag"):
@@ -108,7 +126,11 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     if result.counters.get("read_errors"):
         msg += " (the bag is unreadable past a damaged record: processed what came before)"
     if metrics:
-        msg += f"; against {job['reference_topic']}: stance RMSE median {metrics['grf_rmse_bw_median']:.3f} BW, F1 {metrics['stance_f1']:.3f}"
+        rmse, f1 = metrics["grf_rmse_bw_median"], metrics["stance_f1"]
+        msg += (
+            f"; against {job['reference_topic']}: stance RMSE median "
+            + (f"{rmse:.3f} BW" if rmse == rmse else "n/a (no stance matched)") + f", F1 {f1:.3f}"
+        )
     return str(src), EXIT_OK, msg
 
 
@@ -139,15 +161,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SettingsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if args.body_mass_kg is not None:
-        params["load_estimator"]["body_mass_kg"] = float(args.body_mass_kg)
-    from running_load.config import calibration_warnings
+    from running_load.config import calibration_warnings, check_body_mass
 
+    if args.body_mass_kg is not None:
+        try:
+            check_body_mass(args.body_mass_kg)
+        except SettingsError as exc:
+            print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+        params["load_estimator"]["body_mass_kg"] = float(args.body_mass_kg)
     try:
         for warning in calibration_warnings(params["load_estimator"]):
             print(f"warning: {warning}", file=sys.stderr)
     except SettingsError as exc:
-        print(f"error: {args.params_file}: {exc}", file=sys.stderr)
+        print(f"error: {args.params_file}: {exc}" if args.params_file else f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     out = args.output.resolve()
     for src in args.inputs:

@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.rosbag2 import Reader as Rosbag2Reader
+from rosbags.rosbag2 import ReaderError as Rosbag2ReaderError
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
@@ -143,6 +145,27 @@ def write_recording_bag(
     return n
 
 
+def bag_reader(path: str | Path) -> AnyReader:
+    """rosbags' AnyReader on a bag (not opened), a rosbag2 folder whatever its name.
+
+    AnyReader takes every ``*.bag`` path for a ROS 1 bag file; ``import_csv -o run.bag`` and
+    ``reprocess_bag`` write rosbag2 folders under the name they are given, so a folder is
+    read as rosbag2 here (``run.bag/metadata.yaml``).
+
+    Raises:
+        AnyReaderError, FileNotFoundError: as AnyReader.
+    """
+    p = Path(path)
+    reader = AnyReader([p], default_typestore=TYPESTORE)
+    if not reader.is2 and p.is_dir():
+        try:
+            reader.readers = [Rosbag2Reader(p)]
+        except Rosbag2ReaderError as exc:
+            raise AnyReaderError(*exc.args) from None
+        reader.is2 = True
+    return reader
+
+
 @dataclass(frozen=True)
 class TopicInfo:
     """A topic of a bag."""
@@ -155,7 +178,7 @@ class TopicInfo:
 def bag_topics(path: str | Path) -> list[TopicInfo]:
     """List a bag's topics (raises BagError for an unreadable bag)."""
     try:
-        with AnyReader([Path(path)], default_typestore=TYPESTORE) as reader:
+        with bag_reader(path) as reader:
             return [TopicInfo(c.topic, c.msgtype, c.msgcount) for c in reader.connections]
     except (AnyReaderError, OSError, ValueError, KeyError) as exc:
         raise BagError(f"cannot read bag {path}: {exc}") from exc

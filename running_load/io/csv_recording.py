@@ -1,7 +1,8 @@
 """Generic wearable CSV export: ``time_s, acc_x, acc_y, acc_z[, force_z]``.
 
 ``time_s`` in seconds, strictly increasing; ``acc_*`` the sensor-frame specific force (m/s^2 or g,
-gravity included); ``force_z`` an optional reference vertical force (N). Extra columns are ignored.
+gravity included); ``force_z`` an optional reference vertical force (N). Extra columns are ignored
+(and named in :attr:`CsvRecording.extra_columns`, so that the tools can say so).
 """
 
 from __future__ import annotations
@@ -31,12 +32,43 @@ class CsvRecording:
         accel_mps2: specific force (m/s^2), shape (N, 3), sensor frame.
         force_n: reference vertical force (N), or None.
         bad_rows: ``(line number, reason)`` of every row left out.
+        extra_columns: header names that are neither required nor ``force_z`` (not read).
     """
 
     t_s: FloatArray
     accel_mps2: FloatArray
     force_n: FloatArray | None
     bad_rows: list[tuple[int, str]] = field(default_factory=list)
+    extra_columns: tuple[str, ...] = ()
+
+
+#: over whole strides the mean specific force is g straight up, whatever the gait or mounting: a
+#: norm of the mean below this (m/s^2) is a recording in g, above ``G * G_UNITS_LIMIT`` one in m/s^2
+#: read as g (the stance detector's own test of the units uses the same 3.5)
+G_UNITS_LIMIT = 3.5
+
+
+def units_mismatch(accel_mps2: npt.ArrayLike, claimed: str) -> str | None:
+    """Why acceleration converted from ``claimed`` units cannot be a body's specific force, or None.
+
+    ``accel_mps2`` is already in m/s^2 (converted from ``claimed``); the norm of its mean over the
+    recording is ~9.81 for a moving body in any orientation.
+    """
+    acc = np.asarray(accel_mps2, dtype=float).reshape(-1, 3)
+    if not len(acc):
+        return None
+    norm = float(np.linalg.norm(np.mean(acc, axis=0)))
+    if norm < G_UNITS_LIMIT:
+        return (
+            f"the mean specific force is {norm:.2f} m/s^2 read as {claimed}, gravity is {G:.2f}: "
+            + ("the values are in g (use --accel-units g)" if claimed == "mps2" and abs(norm - 1.0) < 0.5 else "not a body's acceleration")
+        )
+    if norm > G * G_UNITS_LIMIT:
+        return (
+            f"the mean specific force is {norm:.1f} m/s^2 read as {claimed}, gravity is {G:.2f}: "
+            + ("the values are in m/s^2 (use --accel-units mps2)" if claimed == "g" and abs(norm / G - G) < 0.5 * G else "not a body's acceleration")
+        )
+    return None
 
 
 def read_csv_recording(path: str | Path, accel_units: str = "mps2", max_bad_fraction: float = 0.01) -> CsvRecording:
@@ -96,6 +128,8 @@ def read_csv_recording(path: str | Path, accel_units: str = "mps2", max_bad_frac
         raise DataFormatError(f"{p}: {len(bad)} of {n_total} rows are bad ({listed})")
     arr = np.asarray(rows, dtype=float)
     acc = arr[:, 1:4] * (G if accel_units == "g" else 1.0)
+    extra = tuple(h for h in header if h not in REQUIRED_COLUMNS and h != "force_z")
     return CsvRecording(
-        t_s=arr[:, 0], accel_mps2=acc, force_n=arr[:, 4] if fidx is not None else None, bad_rows=bad
+        t_s=arr[:, 0], accel_mps2=acc, force_n=arr[:, 4] if fidx is not None else None, bad_rows=bad,
+        extra_columns=extra,
     )

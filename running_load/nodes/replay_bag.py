@@ -16,11 +16,11 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from rosbags.highlevel import AnyReader, AnyReaderError
+from rosbags.highlevel import AnyReaderError
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
-from running_load.io.bags import IMU_TYPE, TYPESTORE
+from running_load.io.bags import IMU_TYPE, bag_reader
 from running_load.nodes.common import ns_to_stamp
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
@@ -31,7 +31,7 @@ def replay(node: Node, bag: Path, topic: str | None, rate: float, clock: bool, o
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT)
     pub = node.create_publisher(Imu, out_topic, qos)
     clock_pub = node.create_publisher(Clock, "/clock", 10) if clock else None
-    with AnyReader([bag], default_typestore=TYPESTORE) as reader:
+    with bag_reader(bag) as reader:
         conns = [c for c in reader.connections if c.msgtype == IMU_TYPE and (topic is None or c.topic == topic)]
         if not conns:
             listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections)
