@@ -14,7 +14,7 @@ when their touch-downs are within 20 ms):
   estimate against the reference's, on the matched stances.
 * ``trunk_mse_mps2_mean``: mean squared trunk-acceleration residual of the fit ((m/s^2)^2).
 * ``bland_altman``: per feature (``impact_peak_bw``, ``active_peak_bw``, ``impulse_bws``,
-  ``contact_time_s``): ``n``, ``bias``, ``loa_low``, ``loa_high`` (estimate - reference).
+  ``contact_time_s``, ``loading_rate_avg_bwps``): ``n``, ``bias``, ``loa_low``, ``loa_high`` (estimate - reference).
 """
 
 from __future__ import annotations
@@ -31,7 +31,8 @@ import numpy as np
 from running_load.encoding import SUMMARY_FIELDS, summary_fields
 from running_load.metrics import bland_altman
 from running_load.offline import ReprocessResult
-from running_load.pipeline import StepResult
+from running_load.pipeline import PLAUSIBLE, StepResult
+from running_load.stance import StanceFlag
 from running_load.streaming_metrics import EvenlySpread, ReferenceScorer
 
 
@@ -69,7 +70,12 @@ class SessionReport:
         self._csv.writerow(["step", "touchdown_s", *SUMMARY_FIELDS, "error"])
         self.table: dict[str, array.array] = {c: array.array("d") for c in _COLUMNS}
         self.n_steps = 0
-        self.n_failed = 0
+        self.n_failed = 0  # steps without an estimate
+        self.n_fit_failed = 0  # steps whose flags carry FIT_FAILED (with or without an estimate)
+        self.n_implausible = 0  # estimated, flagged IMPLAUSIBLE: left out of the summary
+        self.first_error = ""
+        #: where the body mass comes from when it was not given (said in summary.md)
+        self.mass_note = ""
         # (ms from touch-down, BW, step index) of an evenly spread subset, for grf_steps.png
         self.curves: EvenlySpread[tuple[np.ndarray, np.ndarray, int]] = EvenlySpread(self.MAX_CURVES)
         self.scorer = ReferenceScorer(body_mass_kg) if reference and body_mass_kg is not None else None
@@ -78,9 +84,18 @@ class SessionReport:
         """One step (time order): a CSV row, a table row, maybe a curve, the scorer."""
         self.n_steps += 1
         s = step
+        if s.flags & StanceFlag.FIT_FAILED:
+            self.n_fit_failed += 1
         if s.features is None or s.estimate is None:
             self.n_failed += 1
+            self.first_error = self.first_error or s.error
             self._csv.writerow([self.n_steps, f"{s.stance.touchdown_s:.6f}", *([""] * len(SUMMARY_FIELDS)), s.error])
+        elif s.flags & StanceFlag.IMPLAUSIBLE:
+            # in steps.csv with its flag, out of the table, the curves and the summary
+            self.n_implausible += 1
+            names, values = summary_fields(s.features, s.estimate, s.flags, s.stance)
+            row = dict(zip(names, values))
+            self._csv.writerow([self.n_steps, f"{s.stance.touchdown_s:.6f}", *(_fmt(row[n]) for n in SUMMARY_FIELDS), "implausible"])
         else:
             names, values = summary_fields(s.features, s.estimate, s.flags, s.stance)
             row = dict(zip(names, values))
@@ -124,13 +139,15 @@ class SessionReport:
         col = {c: np.frombuffer(a, dtype=float) if len(a) else np.empty(0) for c, a in self.table.items()}
         n_ok = len(col["touchdown_s"])
         if self.plots:
-            fig, ax = plt.subplots(figsize=(8, 4.5))
+            fig, ax = plt.subplots(figsize=(8.5, 4.5))
             cmap = plt.get_cmap("viridis")
+            norm = matplotlib.colors.Normalize(vmin=1, vmax=max(n_ok, 2))
             for t_ms, bw, k in self.curves.items:
-                ax.plot(t_ms, bw, color=cmap(k / max(n_ok - 1, 1)), lw=0.8, alpha=0.6)
+                ax.plot(t_ms, bw, color=cmap(norm(k + 1)), lw=0.8, alpha=0.6)
             kept = len(self.curves.items)
             shown = f"{n_ok} steps" if kept == n_ok else f"{kept} of {n_ok} steps, evenly spread"
-            ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown}; early dark, late light)")
+            ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown})")
+            fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="step number (session order)")
             ax.grid(alpha=0.3)
             fig.tight_layout()
             fig.savefig(rep / "grf_steps.png", dpi=110)
@@ -155,7 +172,7 @@ class SessionReport:
             (self.folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
             if self.plots:
                 _reference_plots(self.scorer, rep, plt)
-        _summary_md(result, col, self.n_failed, rep / "summary.md", self.body_mass_kg, model_name, source, metrics)
+        _summary_md(result, col, self, rep / "summary.md", model_name, source, metrics)
         return metrics
 
 
@@ -196,84 +213,161 @@ def _two_panels(plt, path: Path, t: np.ndarray, top: list, top_label: str, botto
     plt.close(fig)
 
 
+#: the features' names in the reports, with their units
+FEATURE_NAMES = {
+    "impact_peak_bw": ("impact peak", "BW"),
+    "active_peak_bw": ("active peak", "BW"),
+    "impulse_bws": ("stance impulse", "BW s"),
+    "contact_time_s": ("contact time", "s"),
+    "loading_rate_avg_bwps": ("average loading rate", "BW/s"),
+}
+OVERLAY_PANELS = 12
+
+
 def _reference_plots(scorer: ReferenceScorer, rep: Path, plt) -> None:
     overlays = scorer.overlays.items
-    show = overlays[:: max(1, len(overlays) // 6)][:6]
+    n_matched = len(scorer.est_features["contact_time_s"])
+    show = overlays[:: max(1, len(overlays) // OVERLAY_PANELS)][:OVERLAY_PANELS]
     if show:
-        fig, axes = plt.subplots(1, len(show), figsize=(3 * len(show), 3), sharey=True, squeeze=False)
-        for ax, (t_ms, measured_bw, estimated_bw) in zip(axes[0], show):
+        cols = min(len(show), 6)
+        rows = -(-len(show) // cols)
+        fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.6 * rows + 0.6), sharey=True, squeeze=False)
+        for ax, (t_ms, measured_bw, estimated_bw) in zip(axes.flat, show):
             ax.plot(t_ms, measured_bw, "k", label="measured")
             ax.plot(t_ms, estimated_bw, "C3", label="estimated")
-            ax.set(xlabel="ms from touch-down")
             ax.grid(alpha=0.3)
-        axes[0][0].set(ylabel="GRF (BW)")
+        for ax in axes.flat[len(show):]:
+            ax.set_visible(False)
+        for ax in axes[-1]:
+            ax.set(xlabel="ms from touch-down")
+        for row in axes:
+            row[0].set(ylabel="GRF (BW)")
         axes[0][0].legend(fontsize=7)
+        fig.suptitle(f"measured and estimated vertical force: {len(show)} of {n_matched} matched stances, evenly spread")
         fig.tight_layout()
         fig.savefig(rep / "overlay.png", dpi=110)
         plt.close(fig)
-    fig, axes = plt.subplots(1, 3, figsize=(12, 3.5))
-    for ax, key, unit in zip(axes, ("impact_peak_bw", "active_peak_bw", "impulse_bws"), ("BW", "BW", "BW s")):
+    keys = [k for k in FEATURE_NAMES if len(scorer.est_features.get(k, ())) >= 2]
+    if not keys:
+        return
+    fig, axes = plt.subplots(1, len(keys), figsize=(3.6 * len(keys), 3.8), squeeze=False)
+    for ax, key in zip(axes[0], keys):
+        name, unit = FEATURE_NAMES[key]
         e, r = np.asarray(scorer.est_features[key]), np.asarray(scorer.ref_features[key])
-        if len(e) < 2:
-            continue
         mean, diff = (e + r) / 2, e - r
         b = bland_altman(e, r)
-        ax.plot(mean, diff, ".")
-        for y, ls in ((b.bias, "-"), (b.loa_low, "--"), (b.loa_high, "--")):
-            ax.axhline(y, color="k", ls=ls, lw=0.8)
-        ax.set(title=key, xlabel=f"mean of the two ({unit})", ylabel=f"estimate - measured ({unit})")
+        ax.plot(mean, diff, ".", label="one stance")
+        ax.axhline(b.bias, color="k", ls="-", lw=0.9, label=f"bias {b.bias:+.3g} {unit}")
+        ax.axhline(b.loa_low, color="k", ls="--", lw=0.8, label=f"95 % limits {b.loa_low:+.3g} / {b.loa_high:+.3g}")
+        ax.axhline(b.loa_high, color="k", ls="--", lw=0.8)
+        ax.set(title=name, xlabel=f"mean of the two ({unit})", ylabel=f"estimated - measured ({unit})")
+        ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
+    fig.suptitle(f"Bland-Altman: estimate against the force plate on {len(scorer.est_features[keys[0]])} matched stances")
     fig.tight_layout()
     fig.savefig(rep / "bland_altman.png", dpi=110)
     plt.close(fig)
 
 
-def _summary_md(result, col: dict[str, np.ndarray], failed: int, path: Path, mass, model_name: str, source: str, metrics) -> None:
+def _num(value: float, spec: str, unit: str = "") -> str:
+    """A number for a text report: 'n/a' where it is not known (never nan or None)."""
+    if value is None or not math.isfinite(value):
+        return "n/a"
+    return f"{value:{spec}}{unit}"
+
+
+def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path: Path, model_name: str, source: str, metrics) -> None:
+    mass = report.body_mass_kg
     lines = [f"# Running load: {source}", ""]
     n = len(col["touchdown_s"])
+    mass_text = (
+        f", {report.mass_note}." if report.mass_note and mass else f", body mass {mass:.1f} kg." if mass
+        else " (no body mass: loads in body weights only)."
+    )
+    if report.n_implausible:
+        limits = ", ".join(f"{FEATURE_NAMES.get(k, (k, ''))[0]} {lo:g}-{hi:g}" for k, (lo, hi) in PLAUSIBLE.items())
+        implausible = (
+            f"{report.n_implausible} step(s) flagged implausible (flag 64: a feature outside {limits}) are "
+            "left out of every figure below (they are in steps.csv)."
+        )
+    else:
+        implausible = ""
     if not n:
-        lines += ["No running step was found in this recording.", ""]
+        lines += ["No running step was found in this recording." + (f" {implausible}" if implausible else ""), ""]
     else:
         dur = col["toeoff_s"][-1] - col["touchdown_s"][0]
         step_f = col["step_frequency_hz"][np.isfinite(col["step_frequency_hz"])]
         third = max(1, n // 3)
 
-        def m(name: str, part: slice = slice(None)) -> float:
-            return float(np.mean(col[name][part]))
+        def m(name: str, part: slice = slice(None), scale: float = 1.0, spec: str = ".2f") -> str:
+            values = col[name][part]
+            values = values[np.isfinite(values)]
+            return _num(float(np.mean(values)) * scale, spec) if len(values) else "n/a"
 
         first, last = slice(None, third), slice(n - third, None)
+        lines += [f"{n} steps over {dur / 60:.1f} min, model `{model_name}`" + mass_text, ""]
+        if implausible:
+            lines += [implausible, ""]
         lines += [
-            f"{n} steps over {dur / 60:.1f} min, model `{model_name}`"
-            + (f", body mass {mass:.1f} kg." if mass else " (no body mass: loads in body weights only)."),
+            "Every figure is the mean over the steps, except the cadence (median step frequency).",
             "",
-            "| | whole session | first third | last third |",
+            "| per step | whole session | first third | last third |",
             "|---|---|---|---|",
-            f"| cadence (steps/min) | {60 * np.median(step_f):.0f} | | |" if len(step_f) else "| cadence | n/a | | |",
-            f"| contact time (ms) | {m('contact_time_s') * 1e3:.0f} | {m('contact_time_s', first) * 1e3:.0f} | {m('contact_time_s', last) * 1e3:.0f} |",
-            f"| active peak (BW) | {m('active_peak_bw'):.2f} | {m('active_peak_bw', first):.2f} | {m('active_peak_bw', last):.2f} |",
-            f"| impact peak (BW) | {m('impact_peak_bw'):.2f} | {m('impact_peak_bw', first):.2f} | {m('impact_peak_bw', last):.2f} |",
-            f"| impulse per step (BW s) | {m('impulse_bws'):.3f} | {m('impulse_bws', first):.3f} | {m('impulse_bws', last):.3f} |",
-            f"| average loading rate (BW/s) | {np.nanmean(col['loading_rate_avg_bwps']):.0f} | | |",
+            f"| cadence (steps/min, median) | {_num(60 * float(np.median(step_f)), '.0f') if len(step_f) else 'n/a'} | | |",
+            f"| contact time (ms, mean) | {m('contact_time_s', scale=1e3, spec='.0f')} | {m('contact_time_s', first, 1e3, '.0f')} | {m('contact_time_s', last, 1e3, '.0f')} |",
+            f"| impact peak (BW, mean) | {m('impact_peak_bw')} | {m('impact_peak_bw', first)} | {m('impact_peak_bw', last)} |",
+            f"| active peak (BW, mean) | {m('active_peak_bw')} | {m('active_peak_bw', first)} | {m('active_peak_bw', last)} |",
+            f"| impulse (BW s, mean) | {m('impulse_bws', spec='.3f')} | {m('impulse_bws', first, spec='.3f')} | {m('impulse_bws', last, spec='.3f')} |",
+            f"| average loading rate (BW/s, mean) | {m('loading_rate_avg_bwps', spec='.0f')} | {m('loading_rate_avg_bwps', first, spec='.0f')} | {m('loading_rate_avg_bwps', last, spec='.0f')} |",
         ]
         if mass:
-            lines.append(f"| active peak (N) | {m('active_peak_n'):.0f} | | |")
+            lines.append(f"| active peak (N, mean) | {m('active_peak_n', spec='.0f')} | {m('active_peak_n', first, spec='.0f')} | {m('active_peak_n', last, spec='.0f')} |")
         lines += [
             "",
-            f"Cumulative vertical impulse: {float(np.sum(col['impulse_bws'])):.1f} BW s over {n} steps.",
+            f"Cumulative vertical impulse: {float(np.sum(col['impulse_bws'])):.1f} BW s over {n} steps (the sum).",
             "",
             "Plots: `grf_steps.png` (every step's force), `loads_over_time.png`, `contact_cadence.png`"
             + (", `overlay.png` and `bland_altman.png` (against the reference)." if metrics else "."),
         ]
     c = result.counters
-    dropped = {k: v for k, v in c.items() if v and (k.startswith(("dropped", "rejected", "stances_r", "stances_a", "undecodable", "reference_out")) or k in ("gaps", "time_resets"))}
-    lines += ["", "## Data quality", "", f"- IMU messages: {c.get('imu_messages', 0)} on `{result.imu_topic}`; fits failed: {failed}.",
-              f"- Dropped or rejected: {dropped or 'nothing'}."]
+    dropped = {
+        k: v for k, v in c.items()
+        if v and (k.startswith(("dropped", "rejected", "stances_r", "stances_a", "undecodable", "reference_out")) or k in ("gaps", "time_resets"))
+    }
+    n_all = report.n_steps
+    fits = f"fits failed (flag 16): {report.n_fit_failed} of {n_all} steps"
+    if report.n_fit_failed:
+        kept = report.n_fit_failed - report.n_failed
+        fits += f" ({kept} not converged within max_nfev, estimate kept; {report.n_failed} without an estimate)"
+    lines += ["", "## Data quality", "", f"- IMU messages: {c.get('imu_messages', 0)} on `{result.imu_topic}`; {fits}.",
+              "- Dropped or rejected: " + (", ".join(f"{k} {v}" for k, v in dropped.items()) if dropped else "nothing") + "."]
+    if c.get("stances_unfinished_at_end"):
+        lines.append(f"- {c['stances_unfinished_at_end']} stance(s) cut off by the end of the recording: not estimated, as a live node would not see them end.")
     if c.get("salvaged_truncated_bag"):
         lines.append("- The bag was truncated (no MCAP footer: the recorder stopped abruptly); its complete chunks were salvaged.")
     if c.get("read_errors"):
         lines.append("- The bag is damaged past some record: what came before it was processed, the rest could not be read.")
-    if metrics:
+    if metrics and report.scorer is not None:
+        sc = report.scorer
         lines += ["", "## Against the reference force", "",
-                  f"- {metrics['n_detected_stances']} stances detected, {metrics['n_reference_stances']} in the reference (F1 {metrics['stance_f1']:.3f}).",
-                  f"- Stance force RMSE: median {metrics['grf_rmse_bw_median']:.3f} BW; active-peak error {metrics['active_peak_mape']:.1f} %; impulse error {metrics['impulse_mape']:.1f} %."]
+                  f"- {metrics['n_detected_stances']} stances detected, {metrics['n_reference_stances']} in the reference (F1 {_num(metrics['stance_f1'], '.3f')}).",
+                  f"- Stance force RMSE: median {_num(metrics['grf_rmse_bw_median'], '.3f')} BW over the matched stances.",
+                  "",
+                  "Every feature on the matched stances (means; error = estimate - reference):",
+                  "",
+                  "| feature | estimate (mean) | reference (mean) | mean error | mean absolute error |",
+                  "|---|---|---|---|---|"]
+        for key, (name, unit) in FEATURE_NAMES.items():
+            e, r = np.asarray(sc.est_features.get(key, ()), float), np.asarray(sc.ref_features.get(key, ()), float)
+            scale, unit_shown, spec = (1e3, "ms", ".0f") if unit == "s" else (1.0, unit, ".0f" if unit == "BW/s" else ".3f" if unit == "BW s" else ".2f")
+            if not len(e):
+                lines.append(f"| {name} ({unit_shown}) | n/a | n/a | n/a | n/a |")
+                continue
+            err = (e - r) * scale
+            rel = np.abs(e - r) / np.abs(r) * 100 if np.all(r != 0) else np.full(len(r), np.nan)
+            lines.append(
+                f"| {name} ({unit_shown}) | {_num(float(np.mean(e)) * scale, spec)} | {_num(float(np.mean(r)) * scale, spec)} | "
+                f"{_num(float(np.mean(err)), '+' + spec)} | {_num(float(np.mean(np.abs(err))), spec)} ({_num(float(np.mean(rel)), '.1f', ' %')}) |"
+            )
+        lines += ["", "Cadence has no reference figure (the force gives contacts, not which foot)."]
     path.write_text("\n".join(lines) + "\n")

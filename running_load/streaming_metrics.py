@@ -32,7 +32,7 @@ from running_load.reference import ReferenceContact, reference_contacts
 FloatArray = npt.NDArray[np.float64]
 T = TypeVar("T")
 
-FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s")
+FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s", "loading_rate_avg_bwps")
 
 
 @dataclass(frozen=True)
@@ -284,6 +284,10 @@ class ReferenceScorer:
                 for key in ("impact_peak_bw", "active_peak_bw", "impulse_bws"):
                     self.est_features[key].append(getattr(fe, key))
                     self.ref_features[key].append(getattr(fr, key))
+                if math.isfinite(fe.loading_rate_avg_bwps) and math.isfinite(fr.loading_rate_avg_bwps):
+                    # NaN where a curve has no rising edge to measure
+                    self.est_features["loading_rate_avg_bwps"].append(fe.loading_rate_avg_bwps)
+                    self.ref_features["loading_rate_avg_bwps"].append(fr.loading_rate_avg_bwps)
                 self.est_features["contact_time_s"].append(s.stance.contact_time_s)
                 self.ref_features["contact_time_s"].append(r.contact_time_s)
             self.overlays.offer(lambda: ((c.t_s - r.touchdown_s) * 1e3, c.force_n / (m * G), est / G))
