@@ -179,7 +179,7 @@ def choose_imu_topic(reader: AnyReader, topic: str | None) -> Any:
 
 @contextlib.contextmanager
 def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator[Any]:
-    """rosbags' AnyReader on the bag; with ``keep_going``, an MCAP bag it refuses is salvaged.
+    """Open rosbags' AnyReader on the bag; with ``keep_going``, an MCAP bag it refuses is salvaged.
 
     Opening parses metadata, summaries and indices that may be damaged in any way, so every
     failure of the open becomes a :class:`BagError` naming its type.
@@ -348,4 +348,3 @@ def reprocess(
         res.reference_t_s = np.asarray(ref_t)[order]
         res.reference_force_n = np.asarray(ref_f)[order]
     return res
-

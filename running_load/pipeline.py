@@ -124,7 +124,7 @@ class StepPipeline:
         return self._fit(self.detector.push_many(t_s, accel, orientation))
 
     def flush(self) -> list[StepResult]:
-        """End of stream: the detector's flush (what a live node, which never ends, never emits).
+        """Release what the detector holds at the end of a stream (what a live node never emits).
 
         The tools that must give a live node's steps call :meth:`end` instead.
         """

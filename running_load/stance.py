@@ -129,8 +129,11 @@ def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int)
 
 
 def check_saturation(stance: Stance, max_fraction: float) -> None:
-    """Raise :class:`~running_load.errors.SaturatedSignalError` when more than ``max_fraction`` of
-    the stance's samples sit at the sensor range (the detector's ``extra["saturated_fraction"]``)."""
+    """Raise :class:`~running_load.errors.SaturatedSignalError` for a stance at the sensor range.
+
+    That is, when more than ``max_fraction`` of the stance's samples sit at the sensor range (the
+    detector's ``extra["saturated_fraction"]``).
+    """
     sat = stance.extra.get("saturated_fraction", 0.0)
     if sat > max_fraction:
         raise SaturatedSignalError(

@@ -102,8 +102,10 @@ class ContactStream:
 
 
 class EvenlySpread(Generic[T]):
-    """At most ``limit`` items of a stream, evenly spread over it: every k-th is kept, and k
-    doubles (every other kept item dropped) when the list is full. Bounded however long the stream.
+    """At most ``limit`` items of a stream, evenly spread over it.
+
+    Every k-th is kept, and k doubles (every other kept item dropped) when the list is full.
+    Bounded however long the stream.
     """
 
     def __init__(self, limit: int) -> None:

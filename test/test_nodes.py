@@ -144,8 +144,10 @@ def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
 
 
 def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
-    """replay_bag --clock drives nodes run with use_sim_time: outputs stay in sensor time and equal
-    reprocess_bag's on the same bag; /diagnostics follows /clock."""
+    """Replay_bag --clock drives nodes run with use_sim_time.
+
+    Outputs stay in sensor time and equal reprocess_bag's on the same bag; /diagnostics follows /clock.
+    """
     from diagnostic_msgs.msg import DiagnosticArray
 
     from running_load.io.bags import write_recording_bag
@@ -227,8 +229,11 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
 
 
 def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp_path: Path) -> None:
-    """calibrate_athlete's file, loaded with --params-file (its coefficient array included), gives the
-    live nodes the steps that reprocess_bag's core computes from the same bag with the same file."""
+    """An athlete file drives the live nodes as it drives reprocess_bag.
+
+    calibrate_athlete's file, loaded with --params-file (its coefficient array included), gives the
+    live nodes the steps that reprocess_bag's core computes from the same bag with the same file.
+    """
     from running_load.cli import calibrate_athlete, import_csv
     from running_load.config import read_params_file
     from running_load.offline import reprocess

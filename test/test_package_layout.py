@@ -58,3 +58,26 @@ def test_core_imports_no_ros() -> None:
         if "import rclpy" in text or "from rclpy" in text:
             offenders.append(str(path.relative_to(REPO)))
     assert offenders == []
+
+
+def test_bin_wrappers_put_every_console_script_on_path() -> None:
+    """bin/ holds one wrapper per console script (setup.py installs them to <prefix>/bin, make venv to .venv/bin)."""
+    import os
+
+    scripts = {s.split("=")[0].strip() for s in _setup_kwargs_entry_points()}
+    wrappers = {p.name for p in (REPO / "bin").iterdir()}
+    assert wrappers == scripts
+    for name in wrappers:
+        path = REPO / "bin" / name
+        assert os.access(path, os.X_OK), name
+        assert 'lib/running_load/$(basename "$0")' in path.read_text()
+    assert '("bin", sorted(glob("bin/*")))' in (REPO / "setup.py").read_text()
+    assert "bin/* $(VENV)/bin/" in (REPO / "Makefile").read_text()
+
+
+def _setup_kwargs_entry_points() -> list[str]:
+    tree = ast.parse((REPO / "setup.py").read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.keyword) and node.arg == "entry_points":
+            return ast.literal_eval(node.value)["console_scripts"]
+    raise AssertionError("no entry_points")

@@ -146,7 +146,7 @@ def write_recording_bag(
 
 
 def bag_reader(path: str | Path) -> AnyReader:
-    """rosbags' AnyReader on a bag (not opened), a rosbag2 folder whatever its name.
+    """Return rosbags' AnyReader on a bag (not opened), a rosbag2 folder whatever its name.
 
     AnyReader takes every ``*.bag`` path for a ROS 1 bag file; ``import_csv -o run.bag`` and
     ``reprocess_bag`` write rosbag2 folders under the name they are given, so a folder is

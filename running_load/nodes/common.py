@@ -31,7 +31,6 @@ from running_load.encoding import join_ns, split_ns
 from running_load.errors import SettingsError
 
 
-
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
     """The ROS descriptor of a catalogue entry (range, read-only, choices in the description)."""
     desc = spec.description + (f" (one of: {', '.join(spec.choices)})" if spec.choices else "")
@@ -182,7 +181,6 @@ def status(name: str, hardware_id: str, level: int, message: str, values: dict[s
     )
 
 
-
 def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None:
     """``executor.spin()``; a shutdown that lands while a message is being taken ends it quietly.
 
@@ -279,7 +277,7 @@ def _init_quietly(args: list[str] | None) -> None:
 
 
 def _rcl_reason(exc: Exception) -> str:
-    """rcl's argument error without its C source locations (``, at /project/src/...``)."""
+    """Return rcl's argument error without its C source locations (``, at /project/src/...``)."""
     text = str(exc).replace("failed to initialize rcl: ", "")
     return re.sub(r", at /\S+:\d+", "", text).strip()
 
