@@ -317,7 +317,7 @@ def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path:
             f"| contact time (ms, mean) | {m('contact_time_s', scale=1e3, spec='.0f')} | {m('contact_time_s', first, 1e3, '.0f')} | {m('contact_time_s', last, 1e3, '.0f')} |",
             f"| impact peak (BW, mean) | {m('impact_peak_bw')} | {m('impact_peak_bw', first)} | {m('impact_peak_bw', last)} |",
             f"| active peak (BW, mean) | {m('active_peak_bw')} | {m('active_peak_bw', first)} | {m('active_peak_bw', last)} |",
-            f"| impulse (BW s, mean) | {m('impulse_bws', spec='.3f')} | {m('impulse_bws', first, spec='.3f')} | {m('impulse_bws', last, spec='.3f')} |",
+            f"| stance impulse (BW s, mean) | {m('impulse_bws', spec='.3f')} | {m('impulse_bws', first, spec='.3f')} | {m('impulse_bws', last, spec='.3f')} |",
             f"| average loading rate (BW/s, mean) | {m('loading_rate_avg_bwps', spec='.0f')} | {m('loading_rate_avg_bwps', first, spec='.0f')} | {m('loading_rate_avg_bwps', last, spec='.0f')} |",
         ]
         if mass:

@@ -30,12 +30,17 @@ EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
 def _line(k: int, r: StepResult) -> str:
     st = r.stance
     if r.features is None:
-        return f"{k:4d} {st.touchdown_s:8.3f}  fit failed: {r.error}"
+        return f"{k:4d} {st.touchdown_s:8.3f}  no estimate: {r.error}"
     f = r.features
+
+    def num(value: float, width: int, spec: str) -> str:
+        return f"{value:{width}{spec}}" if np.isfinite(value) else "n/a".rjust(width)
+
     return (
-        f"{k:4d} {st.touchdown_s:8.3f} {f.contact_time_s * 1e3:7.0f} {f.step_time_s * 1e3:7.0f} "
-        f"{f.impact_peak_bw:6.2f} {f.active_peak_bw:6.2f} {f.active_peak_n:8.0f} {f.impulse_bws:7.3f} "
-        f"{f.loading_rate_avg_bwps:7.1f}"
+        f"{k:4d} {st.touchdown_s:8.3f} {num(f.contact_time_s * 1e3, 7, '.0f')} {num(f.step_time_s * 1e3, 7, '.0f')} "
+        f"{num(f.impact_peak_bw, 6, '.2f')} {num(f.active_peak_bw, 6, '.2f')} {num(f.active_peak_n, 8, '.0f')} "
+        f"{num(f.impulse_bws, 7, '.3f')} {num(f.loading_rate_avg_bwps, 7, '.1f')}"
+        + ("  implausible (flag 64)" if r.flags & StanceFlag.IMPLAUSIBLE else "")
     )
 
 

@@ -1,0 +1,156 @@
+"""A user's mistakes get one line and a non-zero exit, never a silent wrong result.
+
+Unit mismatches at import, a misspelt ``ros__parameters``, a run whose every sample was refused,
+a ``.bag``-named rosbag2 folder, unknown CSV columns, ``--reference-topic`` without a body mass,
+one body-mass limit with one message, and the text reports free of dicts, None and nan.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from running_load.cli import estimate_csv, import_csv, reprocess_bag
+from running_load.config import BODY_MASS_RANGE_KG, read_params_file
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.errors import SettingsError
+from running_load.io.bags import write_recording_bag
+from running_load.io.csv_recording import read_csv_recording
+
+REPO = Path(__file__).resolve().parents[1]
+SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+MASS = 76.8
+
+
+def _csv_in_g(path: Path, extra_column: bool = False) -> Path:
+    rows = list(csv.reader(SAMPLE.open()))
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(rows[0] + (["temperature_c"] if extra_column else []))
+        for r in rows[1:]:
+            w.writerow([r[0], *(f"{float(v) / G:.6f}" for v in r[1:4]), r[4], *(["21.5"] if extra_column else [])])
+    return path
+
+
+def test_import_refuses_g_data_claimed_as_mps2(tmp_path: Path, capsys) -> None:
+    rc = import_csv.main([str(_csv_in_g(tmp_path / "g.csv")), "-o", str(tmp_path / "bag")])
+    err = capsys.readouterr().err
+    assert rc == 3 and "in g" in err and "--accel-units g" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "bag").exists()
+    # the same file, declared in g, is imported (and its values converted)
+    assert import_csv.main([str(tmp_path / "g.csv"), "-o", str(tmp_path / "bag"), "--accel-units", "g"]) == 0
+
+
+def test_import_refuses_mps2_data_claimed_as_g(tmp_path: Path, capsys) -> None:
+    rc = import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag"), "--accel-units", "g"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "m/s^2" in err and "--accel-units mps2" in err and not (tmp_path / "bag").exists()
+
+
+def test_import_names_unknown_columns(tmp_path: Path, capsys) -> None:
+    src = _csv_in_g(tmp_path / "extra.csv", extra_column=True)
+    assert read_csv_recording(src).extra_columns == ("temperature_c",)
+    assert import_csv.main([str(src), "-o", str(tmp_path / "bag"), "--accel-units", "g"]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "temperature_c" in err
+    assert read_csv_recording(SAMPLE).extra_columns == ()
+
+
+def test_a_bag_named_dot_bag_is_opened(tmp_path: Path, capsys) -> None:
+    assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "run.bag")]) == 0
+    assert reprocess_bag.main([str(tmp_path / "run.bag"), "-o", str(tmp_path / "out"), "--no-plots"]) == 0
+    assert "15 steps" in capsys.readouterr().out
+
+
+def test_params_file_without_ros__parameters_is_refused(tmp_path: Path, capsys) -> None:
+    bad = tmp_path / "p.yaml"
+    bad.write_text("load_estimator:\n  ros_parameters:\n    body_mass_kg: 70.0\n")
+    with pytest.raises(SettingsError, match="ros__parameters"):
+        read_params_file(bad)
+    assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
+    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--params-file", str(bad)])
+    err = capsys.readouterr().err
+    assert rc == 2 and "ros_parameters" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_run_whose_every_sample_is_refused_exits_non_zero(tmp_path: Path, capsys) -> None:
+    rec = read_csv_recording(SAMPLE)
+    write_recording_bag(tmp_path / "g_bag", rec.t_s + 1.0, rec.accel_mps2 / G)  # a sensor in g
+    params = tmp_path / "mps2.yaml"
+    params.write_text("stance_detector:\n  ros__parameters:\n    accel_units: mps2\n")
+    rc = reprocess_bag.main([str(tmp_path / "g_bag"), "-o", str(tmp_path / "out"), "--params-file", str(params), "--no-plots"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "dropped_units_refused" in err and "in g while accel_units is mps2" in err
+    assert len(err.strip().splitlines()) == 1
+    # estimate_csv says the same of a CSV
+    rows = np.column_stack([rec.t_s, rec.accel_mps2 / G])
+    g_csv = tmp_path / "g.csv"
+    np.savetxt(g_csv, rows, delimiter=",", header="time_s,acc_x,acc_y,acc_z", comments="")
+    assert estimate_csv.main([str(g_csv), "--accel-units", "mps2"]) == 3
+    assert "dropped_units_refused" in capsys.readouterr().err
+
+
+def test_every_fit_failing_exits_non_zero(tmp_path: Path, capsys) -> None:
+    rec = read_csv_recording(SAMPLE)
+    write_recording_bag(tmp_path / "bag", rec.t_s + 1.0, rec.accel_mps2)
+    params = tmp_path / "p.yaml"
+    # a sensor range at 1 g: every stance clipped, every fit refused (SaturatedSignalError)
+    params.write_text("stance_detector:\n  ros__parameters:\n    accel_range_g: 1.0\n")
+    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--params-file", str(params), "--no-plots"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "failed to give an estimate" in err, err
+
+
+def test_reference_without_body_mass_estimates_it(tmp_path: Path, capsys) -> None:
+    assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
+    capsys.readouterr()
+    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--no-plots"])
+    out = capsys.readouterr().out
+    assert rc == 0 and "estimated from force_plate" in out and "M g" in out
+    mass = float(out.split("body mass ")[1].split(" kg")[0])
+    assert mass == pytest.approx(MASS, rel=0.02)  # the runner weighed 76.8 kg
+    metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert metrics["stance_f1"] > 0.9
+    assert "estimated from force_plate" in (tmp_path / "out" / "report" / "summary.md").read_text()
+
+
+@pytest.mark.parametrize("value", ["-70", "5", "301", "nan"])
+def test_one_body_mass_limit_one_message(tmp_path: Path, capsys, value: str) -> None:
+    from running_load.cli import calibrate_athlete
+
+    lo, hi = BODY_MASS_RANGE_KG
+    runs = [
+        estimate_csv.main([str(SAMPLE), "--body-mass-kg", value]),
+        import_csv.main([str(SAMPLE), "-o", str(tmp_path / "b"), "--body-mass-kg", value]),
+        reprocess_bag.main([str(tmp_path / "none"), "-o", str(tmp_path / "o"), "--body-mass-kg", value]),
+        calibrate_athlete.main([str(tmp_path / "none"), "-o", str(tmp_path / "a.yaml"), "--reference-topic", "f", "--body-mass-kg", value]),
+    ]
+    errors = capsys.readouterr().err.strip().splitlines()
+    assert runs == [2, 2, 2, 2] and len(errors) == 4
+    assert len({e for e in errors}) == 1, errors  # word for word the same line
+    assert errors[0].startswith("error: --body-mass-kg: body_mass_kg")
+    assert value == "nan" or f"[{lo}, {hi}]" in errors[0]
+    assert "None" not in errors[0]
+
+
+def test_text_reports_hold_no_dict_none_or_nan_and_compare_every_feature(tmp_path: Path, capsys) -> None:
+    assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
+    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--body-mass-kg", "76.8"])
+    assert rc == 0
+    summary = (tmp_path / "out" / "report" / "summary.md").read_text()
+    for bad in ("{", "}", "None", "nan", "NaN"):
+        assert bad not in summary, bad
+    against = summary.split("## Against the reference force")[1].splitlines()
+    for feature in ("impact peak", "active peak", "stance impulse", "contact time", "average loading rate"):
+        row = next(line for line in against if line.startswith(f"| {feature} ("))
+        assert row.count("|") == 6 and "n/a" not in row, row
+    assert "mean" in summary and "fits failed (flag 16)" in summary
+    capsys.readouterr()
+    assert estimate_csv.main([str(SAMPLE), "--body-mass-kg", "76.8"]) == 0
+    printed = capsys.readouterr().out
+    assert "{" not in printed and "None" not in printed and "nan" not in printed
