@@ -43,6 +43,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", "57")
 
+    from running_load.io.csv_recording import read_csv_recording
+
+    rec = read_csv_recording(args.csv)
+    # the bag lives as long as the demo: nothing is left in the temporary folder afterwards
+    workdir = tempfile.TemporaryDirectory(prefix="running_load_demo_")
+    try:
+        return _run(args, rec, Path(workdir.name) / "recording")
+    finally:
+        workdir.cleanup()
+
+
+def _run(args: argparse.Namespace, rec, bag: Path) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
@@ -50,10 +62,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from sensor_msgs.msg import JointState
 
     from running_load.io.bags import write_recording_bag
-    from running_load.io.csv_recording import read_csv_recording
-    rec = read_csv_recording(args.csv)
-    tmp = Path(tempfile.mkdtemp(prefix="running_load_demo_"))
-    bag = tmp / "recording"
+
     start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
     write_recording_bag(bag, rec.t_s + start_stamp_s, rec.accel_mps2, rec.force_n)
     print(f"demo: {args.csv.name} -> {bag} ({len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.1f} s); "
@@ -137,12 +146,16 @@ def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
     from running_load.reference import reference_contacts
 
     print(f"\nsummary: {len(steps)} steps received over DDS in {wall_s:.1f} s")
+    kept = [s for s in steps if not int(s.get("flags", 0)) & 64]  # IMPLAUSIBLE: out of the means
+    if len(kept) < len(steps):
+        print(f"  {len(steps) - len(kept)} step(s) flagged implausible (flag 64), left out of the means")
+    steps = kept
     if not steps:
         return
     ct = np.array([s["contact_time_s"] for s in steps])
     st = np.array([s["step_time_s"] for s in steps])
     print(
-        f"  cadence {60 / np.nanmedian(st):.0f} steps/min, contact {np.mean(ct) * 1e3:.0f} ms, "
+        f"  means over the steps: cadence {60 / np.nanmedian(st):.0f} steps/min (median), contact {np.mean(ct) * 1e3:.0f} ms, "
         f"active peak {np.mean([s['active_peak_bw'] for s in steps]):.2f} BW, "
         f"impulse {np.mean([s['impulse_bws'] for s in steps]):.3f} BW s, "
         f"fit {np.median([s['fit_time_s'] for s in steps]) * 1e3:.1f} ms (median)"
