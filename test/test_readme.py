@@ -144,4 +144,3 @@ def test_every_readme_command_runs_as_typed(tmp_path: Path) -> None:
     assert list((tmp_path / "tmp").iterdir()) == []
     # and the outputs the README names are there
     assert (work / "athlete.yaml").is_file() and (work / "session" / "metrics.json").is_file()
-
