@@ -5,6 +5,15 @@ from __future__ import annotations
 from pathlib import Path
 
 
+def timings_path(report: Path) -> Path:
+    """Where the run times of a report's sections go: beside it, untracked (``*_timings.md`` in .gitignore).
+
+    Times change from run to run; kept out of the report, a ``make validate`` that changes no
+    figure leaves the tracked report as it was.
+    """
+    return report.with_name(f"{report.stem}_timings.md")
+
+
 def replace_section(path: Path, name: str, text: str) -> None:
     """Replace (or append) the block between ``<!-- BEGIN name -->`` and ``<!-- END name -->``."""
     begin, end = f"<!-- BEGIN {name} -->", f"<!-- END {name} -->"
