@@ -130,3 +130,22 @@ def test_params_file_reaches_the_offline_pipeline(sample_bag: Path, tmp_path: Pa
     assert "active_peak_n" in header
     p.write_text("load_estimator:\n  ros__parameters:\n    model: knee\n")
     assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o2"), "--params-file", str(p)]) == 2
+
+
+def test_progress_bar_knows_its_total(tmp_path: Path, capsys) -> None:
+    """The bar's total is the bag's IMU message count (so tqdm shows an ETA), and it ends full."""
+    from running_load.cli import import_csv
+    from running_load.cli.reprocess_bag import _imu_message_count, _process_one
+
+    sample = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+    assert import_csv.main([str(sample), "-o", str(tmp_path / "bag")]) == 0
+    assert _imu_message_count(tmp_path / "bag", None) == 2480
+    assert _imu_message_count(tmp_path / "bag", "imu") == 2480
+    capsys.readouterr()
+    job = {
+        "input": str(tmp_path / "bag"), "output": str(tmp_path / "out"), "detector": {}, "estimator": {"model": "direct"},
+        "imu_topic": None, "reference_topic": None, "storage": "mcap", "keep_going": False, "progress": True, "plots": False,
+    }
+    _, rc, _ = _process_one(job)
+    err = capsys.readouterr().err
+    assert rc == 0 and "2.48k/2.48k" in err, err

@@ -52,6 +52,18 @@ def _terminate(signum: int, _frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
+def _imu_message_count(bag: Path, imu_topic: str | None) -> int | None:
+    """The IMU messages the bag's index announces (the progress bar's total), None if it cannot tell."""
+    from running_load.io.bags import IMU_TYPE, BagError, bag_topics
+
+    try:
+        topics = bag_topics(bag)
+    except BagError:
+        return None  # a damaged bag: --keep-going may still read it, without a total
+    counts = [t.count for t in topics if (t.name == imu_topic if imu_topic else t.msgtype == IMU_TYPE)]
+    return sum(counts) or None
+
+
 def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     """Run one input; returns (input, exit code, one-line message)."""
     from running_load.config import body_mass, detector_settings, load_model
@@ -88,7 +100,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     if job["progress"]:
         from tqdm import tqdm
 
-        bar = tqdm(desc=src.name, unit="msg", unit_scale=True, leave=False)
+        bar = tqdm(desc=src.name, unit="msg", unit_scale=True, leave=False, total=_imu_message_count(src, job["imu_topic"]))
         progress = bar.update
     report = None
     try:
@@ -100,6 +112,8 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
             keep=False, on_step=report.add_step, on_reference=report.add_reference, on_imu_stamp=report.progress,
         )
         report.progress(float("inf"))
+        if bar is not None:
+            bar.update(max(0, result.counters.get("imu_messages", 0) - bar.n))
         metrics = report.finish(result, model.name, src.name)
         os.replace(tmp, out)
     except (BagError, InputError) as exc:
