@@ -12,7 +12,7 @@ export ROS_DOMAIN_ID ?= 57
 export PYTHONDONTWRITEBYTECODE := 1
 export MPLBACKEND := Agg
 
-.PHONY: venv demo test validate bench soak clean
+.PHONY: venv demo test test-fast validate bench soak clean
 
 $(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.xml $(wildcard bin/*)
 	$(PYTHON) -m venv $(VENV)
@@ -29,6 +29,11 @@ demo: venv
 
 test: venv
 	$(PY) -m pytest -q -p no:cacheprovider test
+
+# the quick loop while working (under 2 minutes here): the slowest tests left out (SLOW_TESTS in
+# test/conftest.py), the property test on 20 streams; `make test` before a commit
+test-fast: venv
+	RUNNING_LOAD_FAST=1 RUNNING_LOAD_PROPERTY_EXAMPLES=20 $(PY) -m pytest -q -p no:cacheprovider test
 
 validate: venv
 	$(PY) -m running_load.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
