@@ -130,8 +130,11 @@ def test_one_body_mass_limit_one_message(tmp_path: Path, capsys, value: str) -> 
         reprocess_bag.main([str(tmp_path / "none"), "-o", str(tmp_path / "o"), "--body-mass-kg", value]),
         calibrate_athlete.main([str(tmp_path / "none"), "-o", str(tmp_path / "a.yaml"), "--reference-topic", "f", "--body-mass-kg", value]),
     ]
+    from running_load.nodes import live_demo
+
+    runs.append(live_demo.main([str(SAMPLE), "--body-mass-kg", value]))
     errors = capsys.readouterr().err.strip().splitlines()
-    assert runs == [2, 2, 2, 2] and len(errors) == 4
+    assert runs == [2, 2, 2, 2, 2] and len(errors) == 5
     assert len({e for e in errors}) == 1, errors  # word for word the same line
     assert errors[0].startswith("error: --body-mass-kg: body_mass_kg")
     assert value == "nan" or f"[{lo}, {hi}]" in errors[0]

@@ -40,6 +40,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--vertical-axis", default="auto")
     parser.add_argument("--ap-axis", default="auto")
     args = parser.parse_args(argv)
+    from running_load.config import check_body_mass
+    from running_load.errors import SettingsError
+
+    try:
+        if check_body_mass(args.body_mass_kg) is None:
+            raise SettingsError("the demo needs the runner's body mass, got 0")
+    except SettingsError as exc:
+        print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
+        return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", "57")
 
