@@ -238,7 +238,7 @@ def _reference_plots(scorer: ReferenceScorer, rep: Path, plt) -> None:
             ax.grid(alpha=0.3)
         for ax in axes.flat[len(show):]:
             ax.set_visible(False)
-        for ax in axes[-1]:
+        for ax in axes.flat[: len(show)]:
             ax.set(xlabel="ms from touch-down")
         for row in axes:
             row[0].set(ylabel="GRF (BW)")

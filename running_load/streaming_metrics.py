@@ -154,7 +154,7 @@ class ReferenceScorer:
         out_of_order: reference samples dropped for an older stamp than the previous one.
     """
 
-    MAX_OVERLAYS = 12
+    MAX_OVERLAYS = 24  # twice the overlay picture's 12 panels: at least 12 stay after a halving
 
     def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = 0.02, lag_limit_s: float = 30.0) -> None:
         self.body_mass_kg = body_mass_kg

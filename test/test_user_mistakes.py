@@ -157,3 +157,33 @@ def test_text_reports_hold_no_dict_none_or_nan_and_compare_every_feature(tmp_pat
     assert estimate_csv.main([str(SAMPLE), "--body-mass-kg", "76.8"]) == 0
     printed = capsys.readouterr().out
     assert "{" not in printed and "None" not in printed and "nan" not in printed
+
+
+def test_report_figures_have_their_colour_bar_titles_and_panels(tmp_path: Path, monkeypatch) -> None:
+    """grf_steps.png has a colour bar, overlay.png a title and more than 6 stances, the Bland-Altman panels names and labelled lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.figure
+
+    saved: dict[str, matplotlib.figure.Figure] = {}
+    original = matplotlib.figure.Figure.savefig
+
+    def keep(fig, path, *args, **kwargs):
+        saved[Path(path).name] = fig
+        return original(fig, path, *args, **kwargs)
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
+    assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--body-mass-kg", "76.8"]) == 0
+    grf = saved["grf_steps.png"]
+    assert any(ax.get_ylabel().startswith("step number") for ax in grf.axes)  # the colour bar's axis
+    overlay = saved["overlay.png"]
+    shown = [ax for ax in overlay.axes if ax.get_visible() and ax.lines]
+    assert len(shown) > 6 and overlay._suptitle is not None and "matched stances" in overlay._suptitle.get_text()
+    ba = saved["bland_altman.png"]
+    titles = {ax.get_title() for ax in ba.axes}
+    assert {"impact peak", "active peak", "stance impulse", "contact time", "average loading rate"} <= titles
+    for ax in ba.axes:
+        labels = [t.get_text() for t in ax.get_legend().get_texts()]
+        assert any(t.startswith("bias") for t in labels) and any("limits" in t for t in labels)
