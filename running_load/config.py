@@ -23,6 +23,8 @@ from running_load.segmentation import DetectorSettings
 from running_load.segmentation.settings import EVENT_METHODS, TOEOFF_CUES
 from running_load.segmentation.foot import SITES
 
+#: a runner's plausible body mass (kg): the one limit of body_mass_kg and of every --body-mass-kg
+BODY_MASS_RANGE_KG = (20.0, 300.0)
 AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 
 
@@ -60,9 +62,15 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
 #: (:func:`running_load.model.registry.model_params`), the calibration's record
 ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("model", DEFAULT_MODEL, "load model", choices=MODEL_NAMES),
-    ParamSpec("body_mass_kg", 0.0, "runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published", 0.0, 300.0),
+    ParamSpec(
+        "body_mass_kg", 0.0, "runner's mass (kg) for newtons; 0 = unknown: only N/kg and BW are published",
+        *BODY_MASS_RANGE_KG, zero_means_unset=True,
+    ),
     *model_params(),
-    ParamSpec("calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file", 0.0, 300.0),
+    ParamSpec(
+        "calibration_body_mass_kg", 0.0, "body mass at calibration (kg); 0: not a calibration file",
+        *BODY_MASS_RANGE_KG, zero_means_unset=True,
+    ),
     ParamSpec("calibration_provenance", "", "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)"),
 )
 
@@ -72,6 +80,7 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("qos_depth", 1000, "subscription queue depth (a 500-1000 Hz stream needs about 1 s)", 1, 100000, read_only=True),
     ParamSpec("qos_reliability", "best_effort", "subscription reliability", choices=("best_effort", "reliable"), read_only=True),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics (s)", 0.1, 60.0, read_only=True),
+    ParamSpec("log_steps", True, "log one INFO line per stance or step (at most one per second); false: start and exit lines only"),
 )
 
 #: the stance detector's input batching
@@ -155,6 +164,17 @@ def calibration_warnings(values: dict[str, Any]) -> list[str]:
     return []
 
 
+def check_body_mass(value: float | None) -> float | None:
+    """A body mass given on a command line: the kg, or None for unknown (None or 0).
+
+    Raises:
+        SettingsError: outside :data:`BODY_MASS_RANGE_KG`, with the same message as the parameter's.
+    """
+    if value is None:
+        return None
+    return body_mass({"body_mass_kg": float(value)})
+
+
 def body_mass(values: dict[str, Any]) -> float | None:
     """``body_mass_kg`` or None when unknown (0)."""
     m = _checked(ESTIMATOR_PARAMS, {k: v for k, v in values.items() if k == "body_mass_kg"})["body_mass_kg"]
@@ -177,7 +197,17 @@ def read_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
     known = {node: {s.name for s in specs} for node, specs in ALGORITHM_PARAMS.items()}
     for node_key, body in data.items():
         name = str(node_key).strip("/").split("/")[-1]
-        params = (body or {}).get("ros__parameters", {}) if isinstance(body, dict) else {}
+        if body is None:
+            continue
+        if not isinstance(body, dict) or "ros__parameters" not in body:
+            found = ", ".join(repr(str(k)) for k in body) if isinstance(body, dict) else repr(body)[:40]
+            raise SettingsError(
+                f"parameter file {path}: {node_key!r} has no 'ros__parameters' key (found {found}): "
+                "nothing of it would be applied"
+            )
+        params = body["ros__parameters"] or {}
+        if not isinstance(params, dict):
+            raise SettingsError(f"parameter file {path}: {node_key!r}: ros__parameters must map names to values")
         targets = list(ALGORITHM_PARAMS) if name in ("**", "*") else [name]
         for target in targets:
             if target not in out:
@@ -196,7 +226,7 @@ def render_params_yaml() -> str:
     def block(node: str, specs: tuple[ParamSpec, ...]) -> list[str]:
         lines = [f"{node}:", "  ros__parameters:"]
         for s in specs:
-            rng = f" [{s.low}, {s.high}]" if s.low is not None else ""
+            rng = f" [{s.low}, {s.high}]{' or 0 (unknown)' if s.zero_means_unset else ''}" if s.low is not None else ""
             ch = f" one of: {', '.join(s.choices)}." if s.choices else ""
             ro = " Read-only (restart to change)." if s.read_only else ""
             lines.append(f"    # {s.description}.{rng}{ch}{ro}")

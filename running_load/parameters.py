@@ -14,6 +14,9 @@ from typing import Any
 from running_load.errors import SettingsError
 
 
+_KIND_NAMES = {float: "a number", int: "an integer", str: "a string", bool: "true or false"}
+
+
 @dataclass(frozen=True)
 class ParamSpec:
     """One node parameter.
@@ -25,6 +28,7 @@ class ParamSpec:
         low / high: inclusive range for numbers (None: unbounded).
         choices: allowed strings (None: any).
         read_only: a change needs a restart.
+        zero_means_unset: 0 is also allowed, meaning "not known" (``body_mass_kg``).
     """
 
     name: str
@@ -34,6 +38,7 @@ class ParamSpec:
     high: float | None = None
     choices: tuple[str, ...] | None = None
     read_only: bool = False
+    zero_means_unset: bool = False
 
     def check(self, value: Any) -> Any:
         """Return the value if valid, else raise :class:`SettingsError` naming it."""
@@ -51,12 +56,15 @@ class ParamSpec:
         if kind is float and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
-            raise SettingsError(f"{self.name} must be a {kind.__name__}, got {value!r}")
+            raise SettingsError(f"{self.name} must be {_KIND_NAMES.get(kind, kind.__name__)}, got {value!r}")
         if kind in (int, float):
             if not math.isfinite(value):
                 raise SettingsError(f"{self.name} must be finite, got {value!r}")
+            if self.zero_means_unset and value == 0:
+                return value
             if self.low is not None and value < self.low or self.high is not None and value > self.high:
-                raise SettingsError(f"{self.name}={value!r} is outside [{self.low}, {self.high}]")
+                unset = " (0: unknown)" if self.zero_means_unset else ""
+                raise SettingsError(f"{self.name}={value!r} is outside [{self.low}, {self.high}]{unset}")
         if self.choices is not None and value not in self.choices:
             raise SettingsError(f"{self.name} must be one of {self.choices}, got {value!r}")
         return value

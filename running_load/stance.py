@@ -35,6 +35,8 @@ class StanceFlag(enum.IntFlag):
     FIT_FAILED = 16
     #: the maximum in 0-25 % of stance lies on the window's edge: no impact transient
     NO_IMPACT_TRANSIENT = 32
+    #: a feature lies outside what running produces (``pipeline.PLAUSIBLE``): kept out of summaries
+    IMPLAUSIBLE = 64
 
 
 @dataclass(frozen=True)
@@ -124,8 +126,11 @@ def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int)
 
 
 def check_saturation(stance: Stance, max_fraction: float) -> None:
-    """Raise :class:`~running_load.errors.SaturatedSignalError` when more than ``max_fraction`` of
-    the stance's samples sit at the sensor range (the detector's ``extra["saturated_fraction"]``)."""
+    """Raise :class:`~running_load.errors.SaturatedSignalError` for a stance at the sensor range.
+
+    That is, when more than ``max_fraction`` of the stance's samples sit at the sensor range (the
+    detector's ``extra["saturated_fraction"]``).
+    """
     sat = stance.extra.get("saturated_fraction", 0.0)
     if sat > max_fraction:
         raise SaturatedSignalError(

@@ -19,7 +19,7 @@ def tree_digest(folder: Path) -> str:
 # The synthetic trunk signal is the force itself: it has no lag behind the force, so the
 # population offsets the detector adds to the real trunk's edges (td_offset_s, to_offset_s) are
 # zero when a test compares events with the synthetic stream's truth.
-def zero_lag_settings(**kw: object) -> "DetectorSettings":
+def zero_lag_settings(**kw: object) -> "DetectorSettings":  # noqa: F821 (imported inside)
     from running_load.segmentation import DetectorSettings
 
     return DetectorSettings(td_offset_s=0.0, edge_toeoff_lag_s=0.0, **kw)  # type: ignore[arg-type]

@@ -38,7 +38,7 @@ from running_load.signal import FloatArray
 
 T = TypeVar("T")
 
-FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s")
+FEATURE_KEYS = ("impact_peak_bw", "active_peak_bw", "impulse_bws", "contact_time_s", "loading_rate_avg_bwps")
 
 
 class ScoredStep(Protocol):
@@ -123,8 +123,10 @@ class ContactStream:
 
 
 class EvenlySpread(Generic[T]):
-    """At most ``limit`` items of a stream, evenly spread over it: every k-th is kept, and k
-    doubles (every other kept item dropped) when the list is full. Bounded however long the stream.
+    """At most ``limit`` items of a stream, evenly spread over it.
+
+    Every k-th is kept, and k doubles (every other kept item dropped) when the list is full.
+    Bounded however long the stream.
     """
 
     def __init__(self, limit: int) -> None:
@@ -173,7 +175,7 @@ class ReferenceScorer:
         out_of_order: reference samples dropped for an older stamp than the previous one.
     """
 
-    MAX_OVERLAYS = 12
+    MAX_OVERLAYS = 24  # twice the overlay picture's 12 panels: at least 12 stay after a halving
 
     def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = MATCH_TOLERANCE_S, lag_limit_s: float = 30.0) -> None:
         self.body_mass_kg = body_mass_kg
@@ -305,6 +307,10 @@ class ReferenceScorer:
                 for key in ("impact_peak_bw", "active_peak_bw", "impulse_bws"):
                     self.est_features[key].append(getattr(fe, key))
                     self.ref_features[key].append(getattr(fr, key))
+                if math.isfinite(fe.loading_rate_avg_bwps) and math.isfinite(fr.loading_rate_avg_bwps):
+                    # NaN where a curve has no rising edge to measure
+                    self.est_features["loading_rate_avg_bwps"].append(fe.loading_rate_avg_bwps)
+                    self.ref_features["loading_rate_avg_bwps"].append(fr.loading_rate_avg_bwps)
                 self.est_features["contact_time_s"].append(s.stance.contact_time_s)
                 self.ref_features["contact_time_s"].append(r.contact_time_s)
             self.overlays.offer(lambda: ((c.t_s - r.touchdown_s) * 1e3, c.force_n / (m * G), est / G))

@@ -42,7 +42,7 @@ from running_load.evaluation.matching import match_contacts
 from running_load.model import make_model
 from running_load.evaluation.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
-from running_load.evaluation import ModelScore, ReferenceStance, score_model
+from running_load.evaluation import ReferenceStance, score_model
 from running_load.validation.report import replace_section
 
 #: events this far from a contact still tell the lag when the offsets are fitted
@@ -219,7 +219,7 @@ def _fmt(v: float, nd: int = 1) -> str:
 def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool = True, log: Any = print) -> dict[str, Any]:
     """Every figure of the section, leave one runner out."""
     lags = runner_lags(recs, base)
-    log(f"per-runner lags (touch-down, unloading edge; ms): " + ", ".join(f"{r} {a * 1e3:+.1f}/{b * 1e3:+.1f}" for r, (a, b) in lags.items()))
+    log("per-runner lags (touch-down, unloading edge; ms): " + ", ".join(f"{r} {a * 1e3:+.1f}/{b * 1e3:+.1f}" for r, (a, b) in lags.items()))
     msd, baseline = make_model("msd"), make_model("direct_balanced")
     per_trial: list[dict[str, Any]] = []
     groups: dict[tuple[str, str], EventRow] = {}
