@@ -60,7 +60,7 @@ class ImuGate:
         return gyro_cov0 != NOT_REPORTED
 
     def counters(self) -> dict[str, int]:
-        """The refusals as counters (``rejected_zero_stamp``, ...)."""
+        """Return the refusals by counter name: ``rejected_zero_stamp``, ..."""
         return {f"rejected_{k}": v for k, v in self.rejected.items()}
 
 

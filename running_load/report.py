@@ -82,6 +82,7 @@ class SessionReport:
         self.scorer = ReferenceScorer(body_mass_kg) if reference and body_mass_kg is not None else None
         self.feet = FootScorer() if self.scorer is not None else None
         self.n_rhythm_untrusted = 0
+        self.feet_count = {"L": 0, "R": 0, "": 0}
 
     def add_step(self, step: StepResult) -> None:
         """One step (time order): a CSV row, a table row, maybe a curve, the scorer."""
@@ -116,8 +117,9 @@ class SessionReport:
             k = len(self.table["touchdown_s"]) - 1
             est = s.estimate
             self.curves.offer(lambda: ((est.t_s - s.stance.touchdown_s) * 1e3, np.asarray(est.grf_bw), k))
-        if s.stance.extra.get("rhythm_trusted", 1.0) < 0.5:
+        if s.stance.extra.get("rhythm_trusted", math.nan) == 0.0:
             self.n_rhythm_untrusted += 1
+        self.feet_count[foot_letter(s.stance)] += 1
         if self.scorer is not None:
             self.scorer.add_step(step)
         if self.feet is not None and s.estimate is not None:
@@ -326,6 +328,19 @@ def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path:
         lines += [f"{n} steps over {dur / 60:.1f} min, model `{model_name}`" + mass_text, ""]
         if implausible:
             lines += [implausible, ""]
+        if report.n_rhythm_untrusted:
+            lines += [
+                f"**Irregular rhythm**: {report.n_rhythm_untrusted} step(s) came while the step times varied by more than "
+                "25 % or many candidate contacts were rejected (walking, stumbling, a loose sensor): read them with care "
+                "(`rhythm_trusted` in the detector's status and /diagnostics).",
+                "",
+            ]
+        feet = report.feet_count
+        lines += [
+            f"Feet: {feet['L']} left, {feet['R']} right, {feet['']} unlabelled"
+            + (" (no angular velocity, or `sensor_site` auto where the pelvis and upper-back rules disagree)." if feet[""] > 2 else "."),
+            "",
+        ]
         lines += [
             "Every figure is the mean over the steps, except the cadence (median step frequency).",
             "",

@@ -1,5 +1,7 @@
-"""The layers of ``docs/architecture.md``: every module has one, nothing imports a higher layer,
-no import circle, and nothing below the nodes imports ROS.
+"""The layers of ``docs/architecture.md``.
+
+Every module has one, nothing imports a higher layer, no import circle, and nothing below the
+nodes imports ROS.
 
 Imports are read from the source (every ``import`` statement, inside functions too), so a lazy
 import counts like any other.

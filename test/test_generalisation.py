@@ -246,3 +246,21 @@ def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_p
     res = tmp_path / "res"
     assert reprocess_bag.main([str(sample_bags[0]), "-o", str(res), "--params-file", str(out), "--reference-topic", "force_plate"]) == 0
     assert json.loads((res / "metrics.json").read_text())["stance_f1"] >= 0.95
+
+
+def test_import_csv_writes_each_foot_force(tmp_path: Path, capsys) -> None:
+    s = running_stream(duration_s=6.0)
+    left = np.where(np.arange(len(s.t_s)) % 2 == 0, s.grf_per_kg * 70.0, 0.0)
+    rows = ["time_s,acc_x,acc_y,acc_z,force_z,force_left_z,force_right_z"]
+    rows += [f"{t:.4f},{a[0]:.4f},{a[1]:.4f},{a[2]:.4f},{f * 70:.3f},{fl:.3f},{f * 70 - fl:.3f}"
+             for t, a, f, fl in zip(s.t_s, s.accel_mps2, s.grf_per_kg, left)]
+    csv = tmp_path / "feet.csv"
+    csv.write_text("\n".join(rows) + "\n")
+    assert import_csv.main([str(csv), "-o", str(tmp_path / "bag")]) == 0
+    topics = {t.name: t.count for t in bag_topics(tmp_path / "bag")}
+    assert topics == {"imu": len(s.t_s), "force_plate": len(s.t_s), "force_plate/left": len(s.t_s), "force_plate/right": len(s.t_s)}
+    assert "force_plate/left" in capsys.readouterr().out
+    # one foot column alone is refused with the reason
+    (tmp_path / "one.csv").write_text("time_s,acc_x,acc_y,acc_z,force_left_z\n0,0,0,9.8,0\n0.002,0,0,9.8,0\n")
+    assert import_csv.main([str(tmp_path / "one.csv"), "-o", str(tmp_path / "b2")]) == 3
+    assert "force_left_z without its pair" in capsys.readouterr().err

@@ -86,5 +86,8 @@ def test_launch_file_starts_the_real_executables_with_the_real_params_file(monke
     }
     assert {(a, repr(b)) for a, b in est["remappings"]} == {("stance", "LaunchConfiguration('stance_topic')")}
     # the topics remapped are the nodes' real ones
-    assert '"imu"' in (REPO / "running_load/nodes/stance_detector.py").read_text()
-    assert '"stance"' in (REPO / "running_load/nodes/load_estimator.py").read_text()
+    from running_load.interface import IMU, STANCE
+
+    assert (IMU.name, STANCE.name) == ("imu", "stance")
+    assert "IMU.name" in (REPO / "running_load/nodes/stance_detector.py").read_text()
+    assert "STANCE.name" in (REPO / "running_load/nodes/load_estimator.py").read_text()

@@ -11,9 +11,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PATHS = ("running_load", "test", "launch", "benchmarks", "setup.py")
-#: the stance detector is being rewritten on another branch: its one docstring finding (D205,
-#: D209, D415 on ``_ap_signal``) is fixed there
-EXCLUDE = ("running_load/segmentation/detector.py",)
+#: nothing is left out
+EXCLUDE: tuple[str, ...] = ()
 
 
 def test_pep257() -> None:

@@ -1,7 +1,8 @@
 """Every command of the README's shell blocks runs as typed, so that the README cannot drift from the code.
 
 The blocks run in the README's order, in a temporary folder holding the repository's ``data/`` and
-``config/`` (the README's commands are typed at the repository's root), after the README's setup:
+``config/``, with ``../shared`` beside it as beside the repository (the README's commands are typed
+at the repository's root), after the README's setup:
 ``make venv`` and ``source .venv/bin/activate`` (the venv's ``bin/`` first on PATH). The colcon
 block runs in a temporary workspace whose ``src/`` holds a copy of the repository, and the tools must
 then be on PATH from its ``install/setup.bash``. A node (``stance_detector``, ``load_estimator``) is
@@ -105,6 +106,9 @@ def test_every_readme_command_runs_as_typed(tmp_path: Path) -> None:
     work.mkdir()
     for name in ("data", "config"):
         (work / name).symlink_to(REPO / name)
+    # ../shared beside the repository (CI lays it there): the lab-data example reads its marker files
+    if (REPO.parent / "shared").is_dir():
+        (tmp_path / "shared").symlink_to(REPO.parent / "shared")
     env = _env(tmp_path / "tmp")
     (tmp_path / "tmp").mkdir()
     ran: list[str] = []

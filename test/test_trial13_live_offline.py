@@ -57,13 +57,21 @@ def test_trial13_same_steps_live_and_offline(harness: Harness, tmp_path: Path) -
 
 
 def test_the_cut_off_stance_is_flagged_implausible_where_it_is_still_fitted() -> None:
-    """StepPipeline.flush() still completes it (the detector's own end of stream): the flag catches it."""
+    """StepPipeline.flush() still completes it (the detector's own end of stream): the flag says whether it is plausible.
+
+    (With the ap_extrema events this last stance was 168 ms long with 4.87 BW of impact; the
+    free_fall_edges events time it within the limits, and offline drops it anyway.)
+    """
     rec = read_csv_recording(TRIAL13)
     pipe = StepPipeline(StanceDetector(detector_settings({})), load_model({}), MASS)
     steps = pipe.push_many(rec.t_s, rec.accel_mps2)
     last = pipe.flush()
     assert len(steps) == 14 and len(last) == 1
-    assert last[0].flags & StanceFlag.IMPLAUSIBLE
     f = last[0].features.as_dict()
-    assert any(not lo <= f[k] <= hi for k, (lo, hi) in PLAUSIBLE.items())
+    assert bool(last[0].flags & StanceFlag.IMPLAUSIBLE) == any(not lo <= f[k] <= hi for k, (lo, hi) in PLAUSIBLE.items())
+    # the flag itself: the same stance with the old events is outside the limits and flagged
+    old = StepPipeline(StanceDetector(detector_settings({"event_method": "ap_extrema"})), load_model({}), MASS)
+    old.push_many(rec.t_s, rec.accel_mps2)
+    (cut,) = old.flush()
+    assert cut.flags & StanceFlag.IMPLAUSIBLE
     assert not any(s.flags & StanceFlag.IMPLAUSIBLE for s in steps)

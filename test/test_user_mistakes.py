@@ -130,7 +130,7 @@ def test_one_body_mass_limit_one_message(tmp_path: Path, capsys, value: str) -> 
         reprocess_bag.main([str(tmp_path / "none"), "-o", str(tmp_path / "o"), "--body-mass-kg", value]),
         calibrate_athlete.main([str(tmp_path / "none"), "-o", str(tmp_path / "a.yaml"), "--reference-topic", "f", "--body-mass-kg", value]),
     ]
-    from running_load.nodes import live_demo
+    from running_load.cli import live_demo
 
     runs.append(live_demo.main([str(SAMPLE), "--body-mass-kg", value]))
     errors = capsys.readouterr().err.strip().splitlines()

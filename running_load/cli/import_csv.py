@@ -1,7 +1,8 @@
 """Turn a wearable CSV export into a rosbag2: ``imu`` (sensor_msgs/Imu) and ``force_plate`` (WrenchStamped).
 
 Columns: ``time_s, acc_x, acc_y, acc_z`` (specific force, gravity included) and an optional
-``force_z`` (N) reference. Bad rows (non-numeric, non-finite, time not increasing) are reported
+``force_z`` (N) reference; ``force_left_z`` and ``force_right_z`` (each foot's, a split treadmill)
+become ``force_plate/left`` and ``force_plate/right``. Bad rows (non-numeric, non-finite, time not increasing) are reported
 with their line numbers and left out; more than 1 % of them is an error. Other columns are named in
 a warning and left out. Acceleration whose mean is not gravity's size in the units claimed (a file in
 g imported as m/s^2, or the reverse) is refused: exit code 3 with the reason.
@@ -17,7 +18,7 @@ import numpy as np
 
 from running_load.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
-from running_load.io.bags import BagError, write_recording_bag
+from running_load.io.bags import BagError, ForceSeries, write_lab_bag
 from running_load.io.csv_recording import read_csv_recording, units_mismatch
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
@@ -51,22 +52,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line_no, why in rec.bad_rows:
         print(f"warning: {args.csv} line {line_no} left out: {why}", file=sys.stderr)
     if rec.extra_columns:
-        print(f"warning: {args.csv}: column(s) {', '.join(rec.extra_columns)} not imported (only time_s, acc_x, acc_y, acc_z, force_z are)", file=sys.stderr)
+        print(f"warning: {args.csv}: column(s) {', '.join(rec.extra_columns)} not imported (only time_s, acc_x, acc_y, acc_z, force_z, force_left_z, force_right_z are)", file=sys.stderr)
     mismatch = units_mismatch(rec.accel_mps2, args.accel_units)
     if mismatch:
         print(f"error: {args.csv}: {mismatch}", file=sys.stderr)
         return EXIT_DATA
     try:
-        n = write_recording_bag(
-            args.output, rec.t_s + args.start_stamp_s, rec.accel_mps2, rec.force_n, args.frame_id, args.storage
-        )
+        t = rec.t_s + args.start_stamp_s
+        forces = [] if rec.force_n is None else [ForceSeries("force_plate", t, rec.force_n, args.frame_id)]
+        if rec.force_left_n is not None and rec.force_right_n is not None:
+            forces += [ForceSeries("force_plate/left", t, rec.force_left_n, args.frame_id),
+                       ForceSeries("force_plate/right", t, rec.force_right_n, args.frame_id)]
+        n = write_lab_bag(args.output, t, rec.accel_mps2, forces=forces, frame_id=args.frame_id, storage=args.storage)
     except BagError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_OUTPUT
     rate = 1.0 / float(np.median(np.diff(rec.t_s))) if len(rec.t_s) > 1 else float("nan")
     print(
         f"wrote {args.output}: {n} messages, {len(rec.t_s)} IMU samples at {rate:.0f} Hz"
-        + (", with force_plate" if rec.force_n is not None else "")
+        + (f", with {', '.join(f.topic for f in forces)}" if forces else "")
         + (f", body mass {args.body_mass_kg} kg" if args.body_mass_kg else "")
         + f"; stamps = time_s + {args.start_stamp_s} s"
     )

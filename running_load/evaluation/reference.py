@@ -83,4 +83,3 @@ def reference_contacts(
         if to - td >= min_contact_s:
             out.append(ReferenceContact(td, to, int(a), int(b)))
     return out
-

@@ -82,7 +82,7 @@ class ReferenceMatch:
     forces: list[MatchedForce]
 
     def stances(self, trial: Any, stances: Sequence[Stance]) -> list[ReferenceStance]:
-        """The matched detections' stances (``stances[k]`` belongs to touch-down ``k``) with their force."""
+        """Return each matched detection's stance with its force; ``stances[k]`` belongs to touch-down ``k``."""
         return [ReferenceStance(trial, m.contact, stances[m.detection], m.t_s, m.force_per_kg) for m in self.forces]
 
     def score(self, label: str, estimates: Sequence[StepEstimate]) -> ModelScore:
@@ -105,7 +105,8 @@ def match_reference(
 
     Args:
         touchdowns_s: the detections' touch-downs (s, the force's clock).
-        t_s / force_n: the measured vertical force (s, N).
+        t_s: the measured vertical force's stamps (s).
+        force_n: the measured vertical force (N).
         body_mass_kg: for the force per kg of the pairs.
         threshold_n: contact threshold (N).
         tolerance_s: largest touch-down difference of a pair (s).

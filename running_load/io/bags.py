@@ -121,28 +121,14 @@ def write_recording_bag(
     imu_topic: str = "imu",
     force_topic: str = "force_plate",
 ) -> int:
-    """Write an IMU recording (and a reference force) as a bag; record time = header stamp.
+    """Write an IMU recording (and a reference force at the same stamps) as a bag; record time = header stamp.
 
     Returns:
         The number of messages written.
     """
     t = np.asarray(t_s, dtype=float)
-    acc = np.asarray(accel_mps2, dtype=float).reshape(-1, 3)
-    if len(t) != len(acc):
-        raise DataFormatError(f"{len(t)} stamps but {len(acc)} samples")
-    n = 0
-    with atomic_bag_writer(output, storage) as w:
-        c_imu = w.add_connection(imu_topic, IMU_TYPE, typestore=TYPESTORE)
-        c_f = w.add_connection(force_topic, WRENCH_TYPE, typestore=TYPESTORE) if force_n is not None else None
-        f = None if force_n is None else np.asarray(force_n, dtype=float)
-        for k in range(len(t)):
-            ns = int(round(t[k] * 1e9))
-            w.write(c_imu, ns, TYPESTORE.serialize_cdr(imu_message(ns, tuple(acc[k]), frame_id), IMU_TYPE))
-            n += 1
-            if c_f is not None and f is not None and math.isfinite(f[k]):
-                w.write(c_f, ns, TYPESTORE.serialize_cdr(wrench_message(ns, f[k], frame_id), WRENCH_TYPE))
-                n += 1
-    return n
+    forces = [] if force_n is None else [ForceSeries(force_topic, t, np.asarray(force_n, dtype=float), frame_id)]
+    return write_lab_bag(output, t, accel_mps2, forces=forces, frame_id=frame_id, storage=storage, imu_topic=imu_topic)
 
 
 def bag_reader(path: str | Path) -> AnyReader:
@@ -261,6 +247,7 @@ def write_lab_bag(
         if arr is not None and len(arr) != len(t):
             raise DataFormatError(f"{len(t)} stamps but {len(arr)} {name} samples")
     forces = forces or []
+
     def stamps(src: int, t_src: npt.NDArray[np.float64]) -> Iterator[tuple[int, int, int]]:
         return ((int(round(v * 1e9)), src, k) for k, v in enumerate(t_src.tolist()))
 

@@ -1,7 +1,8 @@
-"""Generic wearable CSV export: ``time_s, acc_x, acc_y, acc_z[, force_z]``.
+"""Generic wearable CSV export: ``time_s, acc_x, acc_y, acc_z[, force_z][, force_left_z, force_right_z]``.
 
 ``time_s`` in seconds, strictly increasing; ``acc_*`` the sensor-frame specific force (m/s^2 or g,
-gravity included); ``force_z`` an optional reference vertical force (N). Extra columns are ignored
+gravity included); ``force_z`` an optional reference vertical force (N), ``force_left_z`` and
+``force_right_z`` each foot's (a split treadmill; both or neither). Extra columns are ignored
 (and named in :attr:`CsvRecording.extra_columns`, so that the tools can say so).
 """
 
@@ -19,6 +20,8 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
 from running_load.signal import FloatArray
 
+#: each foot's vertical force (N), both or neither
+FOOT_COLUMNS = ("force_left_z", "force_right_z")
 REQUIRED_COLUMNS = ("time_s", "acc_x", "acc_y", "acc_z")
 
 
@@ -31,7 +34,8 @@ class CsvRecording:
         accel_mps2: specific force (m/s^2), shape (N, 3), sensor frame.
         force_n: reference vertical force (N), or None.
         bad_rows: ``(line number, reason)`` of every row left out.
-        extra_columns: header names that are neither required nor ``force_z`` (not read).
+        extra_columns: header names that are neither required nor a force column (not read).
+        force_left_n / force_right_n: each foot's vertical force (N), or None.
     """
 
     t_s: FloatArray
@@ -39,6 +43,8 @@ class CsvRecording:
     force_n: FloatArray | None
     bad_rows: list[tuple[int, str]] = field(default_factory=list)
     extra_columns: tuple[str, ...] = ()
+    force_left_n: FloatArray | None = None
+    force_right_n: FloatArray | None = None
 
 
 #: over whole strides the mean specific force is g straight up, whatever the gait or mounting: a
@@ -100,6 +106,10 @@ def read_csv_recording(path: str | Path, accel_units: str = "mps2", max_bad_frac
             raise DataFormatError(f"{p}: missing column(s) {missing}; header is {header}")
         idx = [header.index(c) for c in REQUIRED_COLUMNS]
         fidx = header.index("force_z") if "force_z" in header else None
+        feet = [c for c in FOOT_COLUMNS if c in header]
+        if len(feet) == 1:
+            raise DataFormatError(f"{p}: column {feet[0]} without its pair ({' and '.join(FOOT_COLUMNS)} go together)")
+        opt = ([fidx] if fidx is not None else []) + [header.index(c) for c in feet]
         rows: list[list[float]] = []
         bad: list[tuple[int, str]] = []
         last_t = -math.inf
@@ -107,7 +117,7 @@ def read_csv_recording(path: str | Path, accel_units: str = "mps2", max_bad_frac
             if not row or all(not c.strip() for c in row):
                 continue
             try:
-                vals = [float(row[i]) for i in idx] + ([float(row[fidx])] if fidx is not None else [])
+                vals = [float(row[i]) for i in idx + opt]
             except (ValueError, IndexError):
                 bad.append((line_no, f"non-numeric or missing value in {row!r}"))
                 continue
@@ -127,8 +137,11 @@ def read_csv_recording(path: str | Path, accel_units: str = "mps2", max_bad_frac
         raise DataFormatError(f"{p}: {len(bad)} of {n_total} rows are bad ({listed})")
     arr = np.asarray(rows, dtype=float)
     acc = arr[:, 1:4] * (G if accel_units == "g" else 1.0)
-    extra = tuple(h for h in header if h not in REQUIRED_COLUMNS and h != "force_z")
+    extra = tuple(h for h in header if h not in REQUIRED_COLUMNS and h not in ("force_z", *FOOT_COLUMNS))
+    k = 5 if fidx is not None else 4  # the first foot column in ``arr``
     return CsvRecording(
         t_s=arr[:, 0], accel_mps2=acc, force_n=arr[:, 4] if fidx is not None else None, bad_rows=bad,
         extra_columns=extra,
+        force_left_n=arr[:, k] if feet else None,
+        force_right_n=arr[:, k + 1] if feet else None,
     )

@@ -1,5 +1,6 @@
-"""The load models by name: one line per model, read by ``make_model``, the configuration, the
-calibration and the validation.
+"""The load models by name, one line per model.
+
+Read by ``make_model``, the configuration, the calibration and the validation.
 
 Adding a model: write its module (the class behind :class:`~running_load.model.base.LoadModel`,
 its :class:`~running_load.parameters.ParamSpec` list and its :class:`~running_load.model.base.ModelEntry`)
@@ -58,8 +59,10 @@ def make_model(name: str, **settings: Any) -> LoadModel:
 
 
 def model_params() -> tuple[ParamSpec, ...]:
-    """Every model's parameters, each name once, in registry order (a name shared by several
-    models, such as ``cutoff_hz``, must be declared alike by each)."""
+    """Return every model's parameters, each name once, in registry order.
+
+    A name shared by several models, such as ``cutoff_hz``, must be declared alike by each.
+    """
     out: dict[str, ParamSpec] = {}
     for entry in REGISTRY:
         for spec in entry.params:

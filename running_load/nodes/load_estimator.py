@@ -29,7 +29,7 @@ from trajectory_msgs.msg import JointTrajectory
 from running_load.config import ESTIMATOR_PARAMS, NODE_DECLARED_PARAMS, body_mass, calibration_warnings, load_model
 from running_load.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
-from running_load.interface import ESTIMATOR_OUTPUTS, JOINT_STATE_TYPE, STANCE, WRENCH_TYPE
+from running_load.interface import ESTIMATOR_OUTPUTS, GRF, JOINT_STATE_TYPE, STANCE, STEP, WRENCH_TYPE
 from running_load.io.fast_cdr import decode_stance
 from running_load.nodes.common import (
     changed_from_defaults,
@@ -90,8 +90,8 @@ class LoadEstimatorNode(Node):
         changed = changed_from_defaults(ESTIMATOR_PARAMS + NODE_PARAMS, self._params)
         mass = f"body mass {self.body_mass_kg:.1f} kg" if self.body_mass_kg else "body mass not set (N/kg and BW only)"
         return (
-            f"listening on {self.sub.topic_name}, publishing {self.pub_step.topic_name}, {self.pub_grf.topic_name} "
-            f"and its peaks; model {self.model.name}, {mass}; "
+            f"listening on {self.sub.topic_name}, publishing {self._output_pubs[STEP.name].topic_name}, "
+            f"{self._output_pubs[GRF.name].topic_name} and its peaks; model {self.model.name}, {mass}; "
             + (f"parameters changed: {changed}" if changed else "default parameters")
         )
 

@@ -592,7 +592,8 @@ class StanceDetector:
                 "declared_at_s": float(t_now),
                 "foot_left": foot.foot_left,
                 "foot_confidence": foot.confidence,
-                "rhythm_trusted": float(self.status.rhythm_trusted),
+                # NaN while too few steps tell the rhythm
+                "rhythm_trusted": math.nan if math.isnan(self.status.rhythm_cv) else float(self.status.rhythm_trusted),
             },
         )
         idx = self.counters.stances_emitted

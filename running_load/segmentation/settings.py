@@ -13,6 +13,7 @@ AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 TOEOFF_CUES = ("auto", "edge", "ap_minimum")
 
+
 @dataclass(frozen=True)
 class DetectorSettings:
     """Settings of the stance detector (SI units; documented ranges are checked).

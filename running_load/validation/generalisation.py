@@ -331,7 +331,8 @@ def render(res: dict[str, Any]) -> str:
             f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
         )
     lines += ["", "### Load by runner and site", "",
-              "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE | calibrated (first half of each trial -> second half) | uncalibrated on the same second halves |",
+              "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE "
+              "| calibrated (first half of each trial -> second half) | uncalibrated on the same second halves |",
               "|---|---|---|---|---|---|---|---|---|"]
     for r in res["runner_load"]:
         cal = r["cal"]

@@ -28,6 +28,7 @@ from running_load.segmentation.baseline import baseline_events
 from running_load.synthetic import rotation_matrix
 from running_load.validation.report import replace_section, timings_path
 
+
 @dataclass
 class EventScore:
     """Matched events of one method over the data set."""
