@@ -133,8 +133,11 @@ def test_one_body_mass_limit_one_message(tmp_path: Path, capsys, value: str) -> 
     from running_load.cli import live_demo
 
     runs.append(live_demo.main([str(SAMPLE), "--body-mass-kg", value]))
+    from running_load.cli import import_trc
+
+    runs.append(import_trc.main([str(tmp_path / "m.trc"), str(tmp_path / "f.mot"), "-o", str(tmp_path / "t"), "--body-mass-kg", value]))
     errors = capsys.readouterr().err.strip().splitlines()
-    assert runs == [2, 2, 2, 2, 2] and len(errors) == 5
+    assert runs == [2, 2, 2, 2, 2, 2] and len(errors) == 6
     assert len({e for e in errors}) == 1, errors  # word for word the same line
     assert errors[0].startswith("error: --body-mass-kg: body_mass_kg")
     assert value == "nan" or f"[{lo}, {hi}]" in errors[0]

@@ -15,8 +15,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from running_load.config import check_body_mass
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.errors import DataFormatError
+from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, ForceSeries, write_lab_bag
 from running_load.io.trc import SITE_MARKERS, read_mot_grf, read_trc, virtual_imu
 
@@ -48,8 +49,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--start-stamp-s", type=float, default=1.0, help="added to the files' time for the header stamps (a ROS stamp of 0 means unset)"
     )
     args = parser.parse_args(argv)
-    if not (np.isfinite(args.body_mass_kg) and 20.0 <= args.body_mass_kg <= 250.0):
-        parser.error(f"--body-mass-kg must be within [20, 250] kg, got {args.body_mass_kg}")
+    try:
+        mass = check_body_mass(args.body_mass_kg)
+    except SettingsError as exc:
+        print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    if mass is None:
+        print("error: --body-mass-kg must be the runner's mass (the force is checked against it), not 0", file=sys.stderr)
+        return EXIT_USAGE
+    args.body_mass_kg = mass
     if not (np.isfinite(args.cutoff_hz) and args.cutoff_hz > 0):
         parser.error(f"--cutoff-hz must be > 0, got {args.cutoff_hz}")
     alias = None
