@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import bisect
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 from running_load.constants import MATCH_TOLERANCE_S
 from running_load.evaluation.reference import ReferenceContact
@@ -56,3 +56,59 @@ def match_contacts(touchdowns_s: Sequence[float], refs: Sequence[ReferenceContac
         lo, hi = refs[0].touchdown_s - tolerance_s, refs[-1].touchdown_s + tolerance_s
         fp = sum(1 for i, td in enumerate(touchdowns_s) if i not in used_i and lo <= td <= hi)
     return ContactMatch(sorted(pairs), fp, len(refs) - len(used_j))
+
+
+@dataclass
+class EventTally:
+    """Detected events paired with reference contacts, pooled over recordings.
+
+    Attributes:
+        label: what is tallied.
+        tp / fp / fn: paired detections, unpaired detections within the references' span,
+            unpaired references (see :class:`ContactMatch`).
+        td_err / to_err: touch-down and toe-off of each timed pair minus the reference's (s).
+        ct_ape: absolute contact-time error of each timed pair, % of the reference's.
+    """
+
+    label: str
+    tp: int = 0
+    fp: int = 0
+    fn: int = 0
+    td_err: list[float] = field(default_factory=list)
+    to_err: list[float] = field(default_factory=list)
+    ct_ape: list[float] = field(default_factory=list)
+
+    def add_pairs(
+        self,
+        match: ContactMatch,
+        events: Sequence[tuple[float, float]],
+        refs: Sequence[ReferenceContact],
+        timed: Callable[[ReferenceContact], bool] = lambda _c: True,
+    ) -> None:
+        """Count one recording's pairing; ``events[i]`` is ``(touchdown, toeoff)`` of detection ``i``.
+
+        Pairs whose reference ``timed`` rejects (a merged double contact, say) count for F1 only.
+        """
+        self.tp += len(match.pairs)
+        self.fp += match.false_positives
+        self.fn += match.false_negatives
+        for i, j in match.pairs:
+            td, to = events[i]
+            r = refs[j]
+            if timed(r):
+                self.td_err.append(td - r.touchdown_s)
+                self.to_err.append(to - r.toeoff_s)
+                self.ct_ape.append(abs((to - td) - r.contact_time_s) / r.contact_time_s * 100)
+
+    @property
+    def precision(self) -> float:
+        return self.tp / max(self.tp + self.fp, 1)
+
+    @property
+    def recall(self) -> float:
+        return self.tp / max(self.tp + self.fn, 1)
+
+    @property
+    def f1(self) -> float:
+        p, r = self.precision, self.recall
+        return 2 * p * r / max(p + r, 1e-12)

@@ -38,7 +38,7 @@ from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S
 from running_load.errors import RunningLoadError
 from running_load.io.alcantara import load_trials
 from running_load.io.trc import read_mot_grf, read_trc, virtual_imu
-from running_load.evaluation.matching import match_contacts
+from running_load.evaluation.matching import EventTally, match_contacts
 from running_load.model import make_model
 from running_load.evaluation.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
@@ -150,16 +150,9 @@ def held_out_settings(lags: dict[str, tuple[float, float]], runner: str, base: D
 
 
 @dataclass
-class EventRow:
-    """Event, foot and load figures of a group of recordings."""
+class EventRow(EventTally):
+    """Event and foot figures of a group of recordings (F1 also per recording)."""
 
-    label: str
-    tp: int = 0
-    fp: int = 0
-    fn: int = 0
-    td: list[float] = field(default_factory=list)
-    to: list[float] = field(default_factory=list)
-    ct_ape: list[float] = field(default_factory=list)
     foot_ok: int = 0
     foot_labelled: int = 0
     foot_total: int = 0
@@ -168,19 +161,13 @@ class EventRow:
     def add(self, rec: Recording, found: list[DetectedStance]) -> list[tuple[int, int]]:
         refs = [c for c, *_ in rec.contacts]
         match = match_contacts([d.stance.touchdown_s for d in found], refs, MATCH_TOLERANCE_S)
-        self.tp += len(match.pairs)
-        self.fp += match.false_positives
-        self.fn += match.false_negatives
-        p = len(match.pairs) / max(len(match.pairs) + match.false_positives, 1)
-        r = len(match.pairs) / max(len(match.pairs) + match.false_negatives, 1)
-        self.f1_trials.append(2 * p * r / max(p + r, 1e-12))
+        one = EventTally(rec.label)
+        for tally in (self, one):
+            tally.add_pairs(match, [(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs,
+                            timed=lambda c: c.contact_time_s <= MAX_REFERENCE_CONTACT_S)
+        self.f1_trials.append(one.f1)
         for i, j in match.pairs:
-            c, foot = rec.contacts[j][0], rec.contacts[j][1]
-            if c.contact_time_s <= MAX_REFERENCE_CONTACT_S:
-                st = found[i].stance
-                self.td.append((st.touchdown_s - c.touchdown_s) * 1e3)
-                self.to.append((st.toeoff_s - c.toeoff_s) * 1e3)
-                self.ct_ape.append(abs(st.contact_time_s - c.contact_time_s) / c.contact_time_s * 100)
+            foot = rec.contacts[j][1]
             if foot is not None:
                 self.foot_total += 1
                 if found[i].foot.foot is not None:
@@ -188,15 +175,10 @@ class EventRow:
                     self.foot_ok += int(found[i].foot.foot == foot)
         return match.pairs
 
-    @property
-    def f1(self) -> float:
-        p = self.tp / max(self.tp + self.fp, 1)
-        r = self.tp / max(self.tp + self.fn, 1)
-        return 2 * p * r / max(p + r, 1e-12)
-
 
 def _stats(x: list[float]) -> tuple[float, float, float]:
-    a = np.asarray(x)
+    """Bias and 95 % limits of agreement, in ms, of errors in s."""
+    a = np.asarray(x) * 1e3
     if a.size < 2:
         return math.nan, math.nan, math.nan
     bias, sd = float(np.mean(a)), float(np.std(a, ddof=1))
@@ -243,7 +225,7 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         half = len(stances) // 2
         rs["first"] += stances[:half]
         rs["rest"] += stances[half:]
-        td, to = _stats(row.td), _stats(row.to)
+        td, to = _stats(row.td_err), _stats(row.to_err)
         per_trial.append({
             "label": rec.label, "runner": rec.runner, "site": rec.site, "speed": rec.speed_mps, "f1": row.f1, "n_ref": len(rec.contacts),
             "td": td, "to": to, "ct_mape": float(np.mean(row.ct_ape)) if row.ct_ape else math.nan,
@@ -324,7 +306,7 @@ def render(res: dict[str, Any]) -> str:
     ]
     for key in sorted(res["groups"]):
         g, o = res["groups"][key], res["old_groups"][key]
-        td, to = _stats(g.td), _stats(g.to)
+        td, to = _stats(g.td_err), _stats(g.to_err)
         foot = f"{g.foot_ok / g.foot_labelled * 100:.1f} % / {g.foot_labelled / g.foot_total * 100:.0f} %" if g.foot_total and g.foot_labelled else "n/a (no gyro)"
         lines.append(
             f"| {g.label} | {g.f1:.3f} ({min(g.f1_trials):.2f}) | {_fmt(td[0])} [{_fmt(td[1])}, {_fmt(td[2])}] | "

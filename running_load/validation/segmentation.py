@@ -23,6 +23,7 @@ import numpy as np
 from running_load.io.alcantara import Trial, load_trials
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S
 from running_load.evaluation import match_reference
+from running_load.evaluation.matching import EventTally
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.segmentation.baseline import baseline_events
 from running_load.synthetic import rotation_matrix
@@ -30,37 +31,21 @@ from running_load.validation.report import replace_section, timings_path
 
 
 @dataclass
-class EventScore:
-    """Matched events of one method over the data set."""
+class EventScore(EventTally):
+    """Matched events of one method over the data set, and the detection latency."""
 
-    label: str
-    tp: int = 0
-    fp: int = 0
-    fn: int = 0
-    td_err: list[float] = field(default_factory=list)
-    to_err: list[float] = field(default_factory=list)
-    ct_ape: list[float] = field(default_factory=list)
     latency: list[float] = field(default_factory=list)
 
     def add_trial(self, trial: Trial, events: list[tuple[float, float, float]]) -> None:
         """Score ``(touchdown, toeoff, declared_at)`` detections of one trial."""
         matched = match_reference([e[0] for e in events], trial.t_s, trial.force_n, trial.body_mass_kg)
-        refs, match = matched.contacts, matched.match
-        for i, j in match.pairs:
-            td, to, declared = events[i]
-            r = refs[j]
-            self.td_err.append(td - r.touchdown_s)
-            self.to_err.append(to - r.toeoff_s)
-            self.ct_ape.append(abs((to - td) - r.contact_time_s) / r.contact_time_s * 100)
-            if np.isfinite(declared):
-                self.latency.append(declared - r.toeoff_s)
-        self.tp += len(match.pairs)
-        self.fn += match.false_negatives
-        self.fp += match.false_positives
+        self.add_pairs(matched.match, [(td, to) for td, to, _ in events], matched.contacts)
+        for i, j in matched.match.pairs:
+            if np.isfinite(events[i][2]):
+                self.latency.append(events[i][2] - matched.contacts[j].toeoff_s)
 
     def row(self) -> dict[str, float]:
-        p = self.tp / max(self.tp + self.fp, 1)
-        r = self.tp / max(self.tp + self.fn, 1)
+        p, r = self.precision, self.recall
         td = np.asarray(self.td_err) * 1e3
         to = np.asarray(self.to_err) * 1e3
         lat = np.asarray(self.latency) * 1e3
@@ -71,7 +56,7 @@ class EventScore:
             "fn": self.fn,
             "precision": p,
             "recall": r,
-            "f1": 2 * p * r / max(p + r, 1e-12),
+            "f1": self.f1,
             "td_medabs": float(np.median(np.abs(td))),
             "td_bias": float(np.mean(td)),
             "td_loa": 1.96 * float(np.std(td, ddof=1)),
