@@ -13,7 +13,7 @@ stance_detector:
     use_orientation: false
     # auto: gravity estimated from the signal; or the sensor axis along the trunk. one of: auto, x, -x, y, -y, z, -z.
     vertical_axis: "auto"
-    # auto: principal horizontal axis, signed by braking; or the sensor axis pointing forward. one of: auto, x, -x, y, -y, z, -z.
+    # auto: the horizontal direction of propulsion minus braking; or the sensor axis pointing forward. one of: auto, x, -x, y, -y, z, -z.
     ap_axis: "auto"
     # free_fall_edges: tangents of the vertical loading edges to free fall; ap_extrema: AP extrema; vertical_levels: vertical crossings. one of: free_fall_edges, ap_extrema, vertical_levels.
     event_method: "free_fall_edges"

@@ -213,7 +213,7 @@ def test_rhythm_is_trusted_only_when_steady() -> None:
     det = StanceDetector()
     found = det.push_many(t[keep], a[keep]) + det.flush()
     assert found and not det.status.rhythm_trusted
-    assert np.mean([d.stance.extra["rhythm_trusted"] for d in found]) < 0.5
+    assert np.nanmean([d.stance.extra["rhythm_trusted"] for d in found]) < 0.5  # NaN: too few steps yet
 
 
 @pytest.fixture(scope="module")
