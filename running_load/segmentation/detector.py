@@ -185,10 +185,7 @@ class StanceDetector:
         self._saturation_mps2 = math.inf
         self._fixed_up: tuple[float, float, float] | None = None
         if self.settings.vertical_axis != "auto":
-            name = self.settings.vertical_axis
-            unit = [0.0, 0.0, 0.0]
-            unit["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
-            self._fixed_up = (unit[0], unit[1], unit[2])
+            self._fixed_up = _axis_unit(self.settings.vertical_axis)
         self._forward_axis = ForwardAxis()
         self._in_contact = False
         self._rise_t = math.nan
@@ -644,9 +641,7 @@ class StanceDetector:
     def _forward(self) -> FloatArray | None:
         """Unit forward direction in the sensor frame (horizontal in auto mode), or None while unknown."""
         if self.settings.ap_axis != "auto":
-            unit = np.zeros(3)
-            unit["xyz".index(self.settings.ap_axis[-1])] = -1.0 if self.settings.ap_axis.startswith("-") else 1.0
-            return unit
+            return np.array(_axis_unit(self.settings.ap_axis))
         return self._forward_axis.axis
 
     def _ap_signal(self, acc: FloatArray, fv: FloatArray) -> FloatArray | None:
@@ -658,6 +653,13 @@ class StanceDetector:
         if axis is None:
             return None  # no horizontal signal (vertical-only sensor or not moving)
         return (acc - fv[:, None] * self._up()) @ axis
+
+
+def _axis_unit(name: str) -> tuple[float, float, float]:
+    """The unit vector of a sensor axis named ``x``, ``-x``, ``y``, ... (the settings' ``AP_AXES``)."""
+    unit = [0.0, 0.0, 0.0]
+    unit["xyz".index(name[-1])] = -1.0 if name.startswith("-") else 1.0
+    return (unit[0], unit[1], unit[2])
 
 
 def _free_fall_edges(

@@ -118,8 +118,8 @@ def alcantara_recordings(folder: Path) -> list[Recording]:
 
 
 def detect(rec: Recording, settings: DetectorSettings) -> list[DetectedStance]:
-    """Stream the recording through the detector (site declared for the foot labels)."""
-    det = StanceDetector(dataclasses.replace(settings, sensor_site=SITE_OF[rec.site]) if settings.sensor_site != "auto" else settings)
+    """Stream the recording through the detector (its site declared for the foot labels)."""
+    det = StanceDetector(dataclasses.replace(settings, sensor_site=SITE_OF[rec.site]))
     return det.push_many(rec.t_s, rec.accel_mps2, gyro=rec.gyro_radps) + det.flush()
 
 
@@ -343,7 +343,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--no-calibration", action="store_true", help="skip the calibrated load figures (faster)")
     args = parser.parse_args(argv)
     recs = hamner_recordings(args.hamner) + alcantara_recordings(args.alcantara)
-    res = run(recs, DetectorSettings(sensor_site="pelvis"), calibrate_load=not args.no_calibration, log=lambda m: print(m, file=sys.stderr))
+    res = run(recs, DetectorSettings(), calibrate_load=not args.no_calibration, log=lambda m: print(m, file=sys.stderr))
     text = render(res)
     if args.out:
         replace_section(args.out, "generalisation", text)
