@@ -275,3 +275,57 @@ def test_a_merged_double_contact_holds_a_second_step() -> None:
     assert merged.pairs == plain.pairs  # the second step has no reference time
     missed = match_contacts([0.005, 0.352, 1.04], refs, 0.02, merged_longer_than_s=0.45)
     assert (missed.true_positives, missed.false_positives, missed.false_negatives) == (3, 0, 1)
+
+
+def _bag_arrays(bag: Path) -> dict[str, np.ndarray]:
+    from running_load.io.bags import bag_reader
+
+    out: dict[str, list] = {}
+    with bag_reader(bag) as reader:
+        for conn, _, raw in reader.messages():
+            msg = reader.deserialize(raw, conn.msgtype)
+            if conn.topic == "imu":
+                a, w, q = msg.linear_acceleration, msg.angular_velocity, msg.orientation
+                out.setdefault("imu", []).append([a.x, a.y, a.z, w.x, w.y, w.z, q.x, q.y, q.z, q.w])
+            else:
+                out.setdefault(conn.topic, []).append(msg.wrench.force.z)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def test_import_trc_reads_the_labs_axes_from_the_files(hamner: Path, tmp_path: Path, capsys) -> None:
+    """A Z-up lab, a runner facing -X and a plate reporting the action: the same bag as OpenSim's axes give."""
+    trc, mot = hamner / "subject01" / "Run_3.trc", hamner / "subject01" / "Run_3_grf.mot"
+    # new lab (x', y', z') = (-x, z, y) of OpenSim's (a proper rotation: forward is -X', up is +Z')
+    lines = trc.read_text().splitlines()
+    rows = []
+    for line in lines[5:]:
+        cells = line.split("\t")
+        for k in range(2, len(cells) - 2, 3):
+            x, y, z = cells[k : k + 3]
+            cells[k : k + 3] = [repr(-float(x)) if x.strip() else x, z, y]
+        rows.append("\t".join(cells))
+    (tmp_path / "z.trc").write_text("\n".join(lines[:5] + rows) + "\n")
+    text = mot.read_text().splitlines()
+    end = next(i for i, ln in enumerate(text) if ln.strip() == "endheader")
+    cols = text[end + 1].split()
+    data = np.loadtxt(text[end + 2 :], ndmin=2)
+    new = data.copy()
+    for i, c in enumerate(cols):
+        if "ground_force_v" in c:
+            base = c[:-1]
+            # the new lab's axes, and the plate's sign turned (it reports the force on it)
+            new[:, i] = -{"x": -data[:, cols.index(base + "x")], "y": data[:, cols.index(base + "z")], "z": data[:, cols.index(base + "y")]}[c[-1]]
+    np.savetxt(tmp_path / "z.mot", new, delimiter="\t", header="\n".join(text[: end + 1]) + "\n" + "\t".join(cols), comments="")
+    args = ["--site", "sacrum", "--body-mass-kg", "72.84"]
+    assert import_trc.main([str(trc), str(mot), "-o", str(tmp_path / "a"), *args]) == 0
+    capsys.readouterr()
+    assert import_trc.main([str(tmp_path / "z.trc"), str(tmp_path / "z.mot"), "-o", str(tmp_path / "b"), *args]) == 0
+    err = capsys.readouterr().err
+    assert "up is +Z and forward -X" in err and "its sign is turned" in err
+    a, b = _bag_arrays(tmp_path / "a"), _bag_arrays(tmp_path / "b")
+    assert set(a) == set(b) == {"imu", "force_plate", "force_plate/left", "force_plate/right"}
+    np.testing.assert_allclose(b["imu"][:, :6], a["imu"][:, :6], atol=1e-6)  # the sensor sees the same body
+    # the world frame (x forward, z up) is the same: the quaternions agree up to their sign
+    assert np.min(np.abs(np.sum(a["imu"][:, 6:] * b["imu"][:, 6:], axis=1))) > 1 - 1e-9
+    for topic in ("force_plate", "force_plate/left", "force_plate/right"):
+        np.testing.assert_allclose(b[topic], a[topic], atol=1e-3)

@@ -10,6 +10,7 @@ low-pass, differentiation) is documented in ``running_load/io/trc.py``.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Sequence
 
@@ -19,7 +20,7 @@ from running_load.config import check_body_mass
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, ForceSeries, write_lab_bag
-from running_load.io.trc import SITE_MARKERS, read_mot_grf, read_trc, virtual_imu
+from running_load.io.trc import SITE_MARKERS, ForceData, lab_axes, read_mot_grf, read_trc, vertical_force_axis, virtual_imu
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
 #: a force whose mean over the trial is this far from the body weight is reported (treadmill running)
@@ -28,10 +29,22 @@ MASS_CHECK_FRACTION = 0.10
 VARIANCES = (0.25, 0.01, 1e-4)  # (m/s^2)^2, (rad/s)^2, rad^2
 
 
+def _axis_name(unit: np.ndarray) -> str:
+    k = int(np.flatnonzero(unit)[0])
+    return ("+" if unit[k] > 0 else "-") + "XYZ"[k]
+
+
+def _negated(force: ForceData) -> ForceData:
+    def neg(x: np.ndarray | None) -> np.ndarray | None:
+        return None if x is None else -x
+
+    return dataclasses.replace(force, total_n=-force.total_n, right_n=neg(force.right_n), left_n=neg(force.left_n))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("trc", help="OpenSim marker file (.trc, lab frame X forward, Y up, Z right)")
-    parser.add_argument("mot", help="OpenSim force file (_grf.mot, *_ground_force_vy columns)")
+    parser.add_argument("trc", help="OpenSim marker file (.trc; the lab's up and forward axes are read from the site's markers)")
+    parser.add_argument("mot", help="OpenSim force file (_grf.mot, *_ground_force_vy columns, or _vz in a Z-up lab)")
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")
     parser.add_argument("--site", choices=sorted(SITE_MARKERS), default="sacrum", help="where the virtual IMU is worn")
     parser.add_argument(
@@ -69,11 +82,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         alias = dict(zip(std, names))
     try:
         markers = read_trc(args.trc)
-        force = read_mot_grf(args.mot)
-        imu = virtual_imu(markers, args.site, cutoff_hz=args.cutoff_hz, max_gap_s=args.max_gap_s, marker_names=alias)
+        # the plate tells which lab axis is vertical (its mean is the body weight), the markers its sign
+        up_index = vertical_force_axis(args.mot)
+        to_world = lab_axes(markers, args.site, alias, up_index=up_index)
+        force = read_mot_grf(args.mot, vertical_axis="xyz"[up_index])
+        imu = virtual_imu(
+            markers, args.site, cutoff_hz=args.cutoff_hz, max_gap_s=args.max_gap_s, marker_names=alias, lab_to_world=to_world
+        )
     except DataFormatError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_DATA
+    if to_world[2] @ np.array([0.0, 1.0, 0.0]) < 1.0 or to_world[0] @ np.array([1.0, 0.0, 0.0]) < 1.0:
+        print(f"note: the markers say the lab's up is {_axis_name(to_world[2])} and forward {_axis_name(to_world[0])} (not OpenSim's +Y, +X)", file=sys.stderr)
+    if to_world[2][up_index] < 0:
+        force = _negated(force)  # the force along the lab's -axis: up is its negative
+    if np.mean(force.total_n) < 0:
+        # a plate that reports the action on it, not the reaction: the force is read with its sign turned
+        print("warning: the vertical force is negative on average (the plate's sign convention): its sign is turned", file=sys.stderr)
+        force = _negated(force)
     for start, stop in imu.gaps:
         print(f"warning: markers missing from {start:.3f} to {stop:.3f} s (longer than {args.max_gap_s} s): left out", file=sys.stderr)
     mean_mass = float(np.mean(force.total_n)) / G

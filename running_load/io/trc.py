@@ -14,7 +14,11 @@ the markers of one site into what an IMU fixed there would report:
   the angular velocity from consecutive orientations (``log(R_k^T R_k+1) / dt``, sensor frame);
   the orientation (sensor to a z-up world: x forward, y left) as a quaternion.
 
-Lab frame of these files (OpenSim): X forward (running direction), Y up, Z right, millimetres.
+Lab frame: OpenSim's is X forward (running direction), Y up, Z right, millimetres; a lab's own
+export may be Z up, or the runner may face -X. :func:`lab_axes` reads the lab's up and forward axes
+from the site's own markers (the segment's mean up and forward directions: a standing or running
+trunk is upright within a few tens of degrees), so gravity and the world frame follow the file, and
+an ambiguous file is an error, not a silently wrong specific force.
 Short marker gaps (NaN or missing frames, at most ``max_gap_s``) are filled by cubic interpolation;
 longer ones are reported and the samples there are left out of the output.
 """
@@ -40,8 +44,10 @@ SITE_MARKERS: dict[str, tuple[str, ...]] = {
     "sacrum": ("RASI", "LASI", "RPSI", "LPSI"),
     "c7": ("C7", "CLAV", "RACR", "LACR"),
 }
-# the lab's axes in the z-up world of the output (x forward, y left, z up): world = LAB_TO_WORLD @ lab
+# OpenSim's lab axes in the z-up world of the output (x forward, y left, z up): world = LAB_TO_WORLD @ lab
 LAB_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+#: the segment's mean up (forward) direction must lie this close to one lab axis (cosine) to name it
+AXIS_MIN_COSINE = 0.7
 
 
 @dataclass
@@ -143,13 +149,27 @@ def read_trc(path: str | Path) -> MarkerData:
     return MarkerData(t_s=t, rate_hz=rate, markers=markers, units=units)
 
 
-def read_mot_grf(path: str | Path) -> ForceData:
-    """Read the vertical GRF of an OpenSim ``_grf.mot`` file (``*_ground_force_vy`` columns, Y up).
+def vertical_force_axis(path: str | Path) -> int:
+    """The lab axis (0, 1, 2 for X, Y, Z) of a force file's vertical: the component whose mean is largest.
+
+    Running or standing on a plate, the vertical force averages the body weight while the
+    horizontal ones (braking and propulsion, the sideways sway) average near zero.
 
     Raises:
-        DataFormatError: no ``endheader`` or no vertical force column.
+        DataFormatError: not a force file, or no ``*_ground_force_v[xyz]`` columns.
     """
-    p = Path(path)
+    cols, data = _read_storage(Path(path))
+    means = []
+    for axis in "xyz":
+        idx = [i for i, c in enumerate(cols) if c.endswith(f"ground_force_v{axis}")]
+        means.append(abs(float(np.mean(np.sum(data[:, idx], axis=1)))) if idx else 0.0)
+    if max(means) == 0.0:
+        raise DataFormatError(f"{path}: no *_ground_force_v[xyz] column (columns: {', '.join(cols[:6])}, ...)")
+    return int(np.argmax(means))
+
+
+def _read_storage(p: Path) -> tuple[list[str], FloatArray]:
+    """Column names and data of an OpenSim storage file."""
     try:
         lines = p.read_text(errors="replace").splitlines()
     except OSError as exc:
@@ -158,6 +178,8 @@ def read_mot_grf(path: str | Path) -> ForceData:
         end = next(i for i, ln in enumerate(lines) if ln.strip().lower() == "endheader")
     except StopIteration as exc:
         raise DataFormatError(f"{p} is not an OpenSim storage file (no endheader)") from exc
+    if len(lines) < end + 3:
+        raise DataFormatError(f"{p}: no data after endheader")
     cols = lines[end + 1].split()
     try:
         data = np.loadtxt(lines[end + 2 :], ndmin=2)
@@ -165,9 +187,26 @@ def read_mot_grf(path: str | Path) -> ForceData:
         raise DataFormatError(f"{p}: non-numeric data ({exc})") from exc
     if data.shape[1] != len(cols):
         raise DataFormatError(f"{p}: {len(cols)} column names but {data.shape[1]} columns")
-    vy = [i for i, c in enumerate(cols) if c.endswith("ground_force_vy")]
+    return cols, data
+
+
+def read_mot_grf(path: str | Path, vertical_axis: str = "y") -> ForceData:
+    """Read the vertical GRF of an OpenSim ``_grf.mot`` file (``*_ground_force_vy`` columns, Y up).
+
+    ``vertical_axis`` names the lab's up axis (``y``, OpenSim's, or ``z``: the ``*_ground_force_vz``
+    columns are read for a Z-up lab).
+
+    Raises:
+        DataFormatError: no ``endheader`` or no vertical force column.
+    """
+    p = Path(path)
+    cols, data = _read_storage(p)
+    axis = vertical_axis.lower()
+    if axis not in ("x", "y", "z"):
+        raise DataFormatError(f"vertical axis must be x, y or z, got {vertical_axis!r}")
+    vy = [i for i, c in enumerate(cols) if c.endswith(f"ground_force_v{axis}")]
     if not vy:
-        raise DataFormatError(f"{p}: no *_ground_force_vy column (columns: {', '.join(cols[:6])}, ...)")
+        raise DataFormatError(f"{p}: no *_ground_force_v{axis} column (columns: {', '.join(cols[:6])}, ...)")
     t = data[:, cols.index("time")] if "time" in cols else data[:, 0]
     right = next((data[:, i] for i in vy if cols[i].startswith(("R_", "r_", "1_"))), None)
     left = next((data[:, i] for i in vy if cols[i].startswith(("L_", "l_", "2_"))), None)
@@ -176,6 +215,60 @@ def read_mot_grf(path: str | Path) -> ForceData:
         right = left = None
     cop = {c[0].upper(): data[:, i] for i, c in enumerate(cols) if c.endswith("ground_force_px")}
     return ForceData(t_s=t, total_n=total, right_n=right, left_n=left, right_cop_x_m=cop.get("R"), left_cop_x_m=cop.get("L"))
+
+
+def lab_axes(
+    markers: MarkerData, site: str = "sacrum", marker_names: dict[str, str] | None = None, up_index: int | None = None
+) -> FloatArray:
+    """The lab-to-world rotation (world: x forward, y left, z up) read from the site's markers.
+
+    Up is the lab axis ``up_index`` (0, 1, 2 for X, Y, Z: the force plate's vertical, see
+    :func:`vertical_force_axis`) or, without one, the axis nearest the segment's mean up direction;
+    its sign, and forward (the horizontal lab axis nearest the segment's mean forward direction),
+    come from the markers.
+
+    Raises:
+        DataFormatError: a marker is missing, or the segment is not upright / not facing one lab axis
+            (then the file's axes cannot be told from it).
+    """
+    m = _site_markers(markers, site, marker_names)
+    ok = np.all([np.all(np.isfinite(v), axis=1) for v in m.values()], axis=0)
+    if ok.sum() < 16:
+        raise DataFormatError(f"site {site}: fewer than 16 frames with every marker present")
+    _, rot = _frames(site, {k: v[ok] for k, v in m.items()})
+
+    def axis(mean: FloatArray, what: str, exclude: int | None = None, index: int | None = None) -> FloatArray:
+        v = mean.copy()
+        if exclude is not None:
+            v[exclude] = 0.0
+        v /= np.linalg.norm(v) or 1.0
+        k = int(np.argmax(np.abs(v))) if index is None else index
+        # with the axis given, only its sign is asked of the markers (a trunk leaning 60 deg still tells it)
+        if abs(v[k]) < (AXIS_MIN_COSINE if index is None else 0.5):
+            raise DataFormatError(
+                f"site {site}: the segment's mean {what} direction ({', '.join(f'{c:+.2f}' for c in v)} in the lab's "
+                f"X, Y, Z) is near no lab axis: the file's axes cannot be told"
+            )
+        unit = np.zeros(3)
+        unit[k] = np.sign(v[k])
+        return unit
+
+    up = axis(rot[:, :, 2].mean(axis=0), "up", index=up_index)
+    fwd = axis(rot[:, :, 0].mean(axis=0), "forward", exclude=int(np.flatnonzero(up)[0]))
+    return np.stack([fwd, np.cross(up, fwd), up])
+
+
+def _site_markers(markers: MarkerData, site: str, marker_names: dict[str, str] | None) -> dict[str, FloatArray]:
+    """The site's markers under their standard names; the missing ones named in the error."""
+    if site not in SITE_MARKERS:
+        raise DataFormatError(f"site must be one of {sorted(SITE_MARKERS)}, got {site!r}")
+    alias = marker_names or {}
+    wanted = {std: alias.get(std, std) for std in SITE_MARKERS[site]}
+    missing = [f"{std}" + (f" (as {name})" if name != std else "") for std, name in wanted.items() if name not in markers.markers]
+    if missing:
+        have = ", ".join(sorted(markers.markers))
+        raise DataFormatError(f"site {site} needs markers {', '.join(missing)}, not in the file (it has: {have})")
+    return {std: markers.markers[name] for std, name in wanted.items()}
 
 
 def _fill_gaps(t: FloatArray, x: FloatArray, max_gap_s: float) -> tuple[FloatArray, FloatArray]:
@@ -224,6 +317,7 @@ def virtual_imu(
     cutoff_hz: float = 12.0,
     max_gap_s: float = 0.1,
     marker_names: dict[str, str] | None = None,
+    lab_to_world: FloatArray | None = None,
 ) -> VirtualImu:
     """The specific force, angular velocity and orientation an IMU at ``site`` would report.
 
@@ -233,26 +327,24 @@ def virtual_imu(
         cutoff_hz: zero-lag low-pass of the positions before differentiation (Hz).
         max_gap_s: longest marker gap filled by interpolation (s).
         marker_names: the site's standard marker names -> the file's names, for other marker sets.
+        lab_to_world: the lab's axes in the world (rows: forward, left, up); None reads them from
+            the markers (:func:`lab_axes`).
 
     Raises:
-        DataFormatError: a marker of the site is missing (named), or too few frames.
+        DataFormatError: a marker of the site is missing (named), too few frames, or the lab's axes
+            cannot be told from the markers.
     """
-    if site not in SITE_MARKERS:
-        raise DataFormatError(f"site must be one of {sorted(SITE_MARKERS)}, got {site!r}")
-    alias = marker_names or {}
-    wanted = {std: alias.get(std, std) for std in SITE_MARKERS[site]}
-    missing = [f"{std}" + (f" (as {name})" if name != std else "") for std, name in wanted.items() if name not in markers.markers]
-    if missing:
-        have = ", ".join(sorted(markers.markers))
-        raise DataFormatError(f"site {site} needs markers {', '.join(missing)}, not in the file (it has: {have})")
+    site_markers = _site_markers(markers, site, marker_names)
+    to_world = lab_axes(markers, site, marker_names) if lab_to_world is None else np.asarray(lab_to_world, dtype=float)
+    up_lab = to_world[2]
     t = markers.t_s
     if len(t) < 16:
         raise DataFormatError(f"{len(t)} frames: too few for a virtual IMU")
     dt = 1.0 / markers.rate_hz
     lost = np.zeros(len(t), dtype=bool)
     m = {}
-    for std, name in wanted.items():
-        filled, miss = _fill_gaps(t, markers.markers[name], max_gap_s)
+    for std, xyz in site_markers.items():
+        filled, miss = _fill_gaps(t, xyz, max_gap_s)
         m[std] = filled
         lost |= miss
     # long gaps: filter and differentiate each complete run separately, leave the gap out
@@ -275,7 +367,7 @@ def virtual_imu(
         seg = {k: scipy.signal.sosfiltfilt(sos, v[a:b], axis=0) for k, v in m.items()}
         pos, rot = _frames(site, seg)
         acc = np.gradient(np.gradient(pos, dt, axis=0), dt, axis=0)
-        f_lab = acc + np.array([0.0, G, 0.0])  # specific force: a - g, with g = -G along lab Y
+        f_lab = acc + G * up_lab  # specific force: a - g, with g = -G along the lab's up
         f_sensor = np.einsum("nji,nj->ni", rot, f_lab)  # R^T f
         # angular velocity in the sensor frame: log(R_k^T R_k+1)/dt at midpoints, then to the samples
         r = Rotation.from_matrix(rot)
@@ -283,7 +375,7 @@ def virtual_imu(
         w = np.empty((len(pos), 3))
         w[1:-1] = 0.5 * (rel[:-1] + rel[1:])
         w[0], w[-1] = rel[0], rel[-1]
-        world = Rotation.from_matrix(np.einsum("ij,njk->nik", LAB_TO_WORLD, rot))
+        world = Rotation.from_matrix(np.einsum("ij,njk->nik", to_world, rot))
         out_t.append(t[a:b])
         out_f.append(f_sensor)
         out_w.append(w)
