@@ -329,3 +329,22 @@ def test_import_trc_reads_the_labs_axes_from_the_files(hamner: Path, tmp_path: P
     assert np.min(np.abs(np.sum(a["imu"][:, 6:] * b["imu"][:, 6:], axis=1))) > 1 - 1e-9
     for topic in ("force_plate", "force_plate/left", "force_plate/right"):
         np.testing.assert_allclose(b[topic], a[topic], atol=1e-3)
+
+
+def test_hamner_recordings_leave_out_what_they_cannot_read(hamner: Path, tmp_path: Path, capsys) -> None:
+    """One odd trial does not stop a validation: a site without its markers is left out with a note."""
+    from running_load.validation.generalisation import hamner_recordings
+
+    (tmp_path / "subject01").mkdir()
+    lines = (hamner / "subjects.csv").read_text().splitlines()
+    (tmp_path / "subjects.csv").write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.startswith("subject01")]) + "\n")
+    for name in ("Run_4.trc", "Run_4_grf.mot", "Run_3_grf.mot"):
+        (tmp_path / "subject01" / name).symlink_to(hamner / "subject01" / name)
+    trc = (hamner / "subject01" / "Run_3.trc").read_text().splitlines()
+    trc[3] = trc[3].replace("\tC7\t", "\tC7x\t")  # the upper-back marker renamed: no c7 site in this trial
+    (tmp_path / "subject01" / "Run_3.trc").write_text("\n".join(trc) + "\n")
+    recs = hamner_recordings(tmp_path)
+    assert [r.label for r in recs] == ["subject01 3 m/s sacrum", "subject01 4 m/s sacrum", "subject01 4 m/s c7"]
+    err = capsys.readouterr().err
+    assert "subject01 3 m/s c7 left out" in err and "C7" in err
+    assert all(len(r.contacts) >= 10 and {c[1] for c in r.contacts} == {"L", "R"} for r in recs)

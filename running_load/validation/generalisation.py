@@ -35,7 +35,7 @@ import numpy as np
 from running_load.calibration import CalibrationSettings, calibrate
 from running_load.config import load_model
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S
-from running_load.errors import RunningLoadError
+from running_load.errors import DataFormatError, RunningLoadError
 from running_load.io.alcantara import load_trials
 from running_load.io.trc import read_mot_grf, read_trc, virtual_imu
 from running_load.evaluation.matching import EventTally, match_contacts
@@ -88,23 +88,48 @@ def hamner_masses(folder: Path) -> dict[str, float]:
     return masses
 
 
-def hamner_recordings(folder: Path, subjects: Sequence[str] | None = None, speeds: Sequence[int] = (2, 3, 4, 5)) -> list[Recording]:
-    """Both sites of every Hamner trial (per-foot contacts from each belt, 20 N); ``subjects``/``speeds`` select some."""
+def hamner_recordings(folder: Path, subjects: Sequence[str] | None = None, speeds: Sequence[float] | None = None) -> list[Recording]:
+    """Both sites of every Hamner trial (per-foot contacts from each belt, 20 N); ``subjects``/``speeds`` select some.
+
+    Trials are the ``Run_<speed>.trc`` files beside their ``_grf.mot`` (every speed found, unless
+    ``speeds`` names some). A trial or site that cannot be read (a missing marker or file, a header
+    that does not match) is left out with a one-line note on stderr, so one odd file does not stop
+    a validation; a force file without the split per belt gives contacts without a foot.
+    """
     masses = hamner_masses(folder)
     out = []
     for sub in sorted(masses):
         if subjects is not None and sub not in subjects:
             continue
-        for speed in speeds:
-            trc, mot = folder / sub / f"Run_{speed}.trc", folder / sub / f"Run_{speed}_grf.mot"
-            if not trc.exists():
+        found = {}
+        for trc in sorted((folder / sub).glob("Run_*.trc")):
+            try:
+                found[float(trc.stem.split("_", 1)[1])] = trc
+            except ValueError:
                 continue
-            markers, force = read_trc(trc), read_mot_grf(mot)
-            contacts = _per_foot_contacts(force.t_s, force.left_n, force.right_n, masses[sub])
+        for speed in sorted(found) if speeds is None else [float(v) for v in speeds]:
+            if speed not in found:
+                continue
+            trc = found[speed]
+            mot = trc.with_name(trc.stem + "_grf.mot")
+            try:
+                markers, force = read_trc(trc), read_mot_grf(mot)
+            except DataFormatError as exc:
+                print(f"note: {sub} {speed:g} m/s left out: {exc}", file=sys.stderr)
+                continue
+            if force.left_n is not None and force.right_n is not None:
+                contacts = _per_foot_contacts(force.t_s, force.left_n, force.right_n, masses[sub])
+            else:
+                contacts = [(c, None, force.t_s[c.start_index:c.stop_index], force.total_n[c.start_index:c.stop_index] / masses[sub])
+                            for c in reference_contacts(force.t_s, force.total_n, threshold_n=CONTACT_THRESHOLD_N)]
             for site in ("sacrum", "c7"):
-                imu = virtual_imu(markers, site)
-                out.append(Recording(sub, float(speed), site, imu.t_s, imu.accel_mps2, imu.gyro_radps, masses[sub],
-                                     _within(contacts, imu.t_s), f"{sub} {speed} m/s {site}"))
+                try:
+                    imu = virtual_imu(markers, site)
+                except DataFormatError as exc:
+                    print(f"note: {sub} {speed:g} m/s {site} left out: {exc}", file=sys.stderr)
+                    continue
+                out.append(Recording(sub, speed, site, imu.t_s, imu.accel_mps2, imu.gyro_radps, masses[sub],
+                                     _within(contacts, imu.t_s), f"{sub} {speed:g} m/s {site}"))
     return out
 
 
