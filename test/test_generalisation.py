@@ -96,6 +96,13 @@ def test_marker_gaps_short_filled_long_reported(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert rc == 3 and "needs markers LASI" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "bag").exists()
+    # a cell that is no number: one line naming the line of the file
+    lines = trc.read_text().splitlines()
+    lines[20] = lines[20].replace("\t", "\tx", 1)
+    trc.write_text("\n".join(lines) + "\n")
+    rc = import_trc.main([str(trc), str(mot), "-o", str(tmp_path / "bag"), "--body-mass-kg", "70"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "line 21 is not numeric" in err and len(err.strip().splitlines()) == 1
 
 
 def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) -> None:

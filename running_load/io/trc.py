@@ -133,12 +133,17 @@ def read_trc(path: str | Path) -> MarkerData:
     if scale is None:
         raise DataFormatError(f"{p}: unknown length unit {units!r} (mm, cm or m)")
     names = [n.strip() for n in lines[3].split("\t")[2:] if n.strip()]
+    # row by row, not numpy's loaders: exporters leave a missing marker's cells empty and drop the
+    # trailing ones, so rows are shorter than the header, which loadtxt/genfromtxt refuse or skip
     rows = []
     for k, line in enumerate(lines[5:], start=6):
         if not line.strip():
             continue
         cells = line.split("\t")
-        row = [float(c) if c.strip() else math.nan for c in cells[: 2 + 3 * len(names)]]
+        try:
+            row = [float(c) if c.strip() else math.nan for c in cells[: 2 + 3 * len(names)]]
+        except ValueError:
+            raise DataFormatError(f"{p}: line {k} is not numeric: {line[:60]!r}") from None
         row += [math.nan] * (2 + 3 * len(names) - len(row))  # trailing empty cells: missing markers
         rows.append(row)
     if not rows:
