@@ -103,6 +103,9 @@ def test_marker_gaps_short_filled_long_reported(tmp_path: Path, capsys) -> None:
     rc = import_trc.main([str(trc), str(mot), "-o", str(tmp_path / "bag"), "--body-mass-kg", "70"])
     err = capsys.readouterr().err
     assert rc == 3 and "line 21 is not numeric" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit) as exc:
+        import_trc.main([str(trc), str(mot), "-o", str(tmp_path / "bag"), "--body-mass-kg", "70", "--max-gap-s", "-1"])
+    assert exc.value.code == 2 and "--max-gap-s must be >= 0" in capsys.readouterr().err
 
 
 def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) -> None:

@@ -73,6 +73,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args.body_mass_kg = mass
     if not (np.isfinite(args.cutoff_hz) and args.cutoff_hz > 0):
         parser.error(f"--cutoff-hz must be > 0, got {args.cutoff_hz}")
+    if not (np.isfinite(args.max_gap_s) and args.max_gap_s >= 0):
+        parser.error(f"--max-gap-s must be >= 0 (0: no gap filled), got {args.max_gap_s}")
     alias = None
     if args.markers:
         names = [n.strip() for n in args.markers.split(",")]
