@@ -21,10 +21,14 @@ stance_detector:
     td_offset_s: -0.012
     # added to td_offset_s when sensor_site is upper_back (s): the force reaches the upper trunk later (population). [-0.15, 0.15]
     upper_back_td_shift_s: -0.006
+    # free_fall_edges at the pelvis, with a gyro: time the events at the point this far forward of the sensor (m), the pelvis' centre; 0: at the sensor. [0.0, 0.3]
+    pelvis_lever_arm_m: 0.08
+    # added to td_offset_s when the events are timed at the pelvis' centre (s, population). [-0.15, 0.15]
+    pelvis_centre_td_shift_s: -0.003
     # added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete. [-0.15, 0.15]
     to_offset_s: 0.0
     # free_fall_edges: the unloading edge's foot lies this much before the force's toe-off (s, population). [-0.15, 0.15]
-    edge_toeoff_lag_s: 0.025
+    edge_toeoff_lag_s: 0.024
     # free_fall_edges toe-off: auto (per stream, the cue with steadier contact times), edge (unloading edge) or ap_minimum (AP minimum). one of: auto, edge, ap_minimum.
     toeoff_cue: "auto"
     # free_fall_edges: the loading edge is the first rise through this fraction of the stance peak. [0.05, 0.95]

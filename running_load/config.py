@@ -44,6 +44,12 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec("td_offset_s", _D.td_offset_s, "added to the free_fall_edges touch-down (s): the pelvis lag behind the force (population default; calibrate_athlete fits the athlete's)", -0.15, 0.15),
     ParamSpec("upper_back_td_shift_s", _D.upper_back_td_shift_s, "added to td_offset_s when sensor_site is upper_back (s): the force reaches the upper trunk later (population)", -0.15, 0.15),
+    ParamSpec(
+        "pelvis_lever_arm_m", _D.pelvis_lever_arm_m,
+        "free_fall_edges at the pelvis, with a gyro: time the events at the point this far forward of the sensor (m), the pelvis' centre; 0: at the sensor",
+        0.0, 0.3,
+    ),
+    ParamSpec("pelvis_centre_td_shift_s", _D.pelvis_centre_td_shift_s, "added to td_offset_s when the events are timed at the pelvis' centre (s, population)", -0.15, 0.15),
     ParamSpec("to_offset_s", _D.to_offset_s, "added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete", -0.15, 0.15),
     ParamSpec("edge_toeoff_lag_s", _D.edge_toeoff_lag_s, "free_fall_edges: the unloading edge's foot lies this much before the force's toe-off (s, population)", -0.15, 0.15),
     ParamSpec("toeoff_cue", _D.toeoff_cue, "free_fall_edges toe-off: auto (per stream, the cue with steadier contact times), edge (unloading edge) or ap_minimum (AP minimum)", choices=TOEOFF_CUES),

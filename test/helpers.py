@@ -22,7 +22,10 @@ def tree_digest(folder: Path) -> str:
 def zero_lag_settings(**kw: object) -> "DetectorSettings":  # noqa: F821 (imported inside)
     from running_load.segmentation import DetectorSettings
 
-    return DetectorSettings(td_offset_s=0.0, upper_back_td_shift_s=0.0, edge_toeoff_lag_s=0.0, **kw)  # type: ignore[arg-type]
+    # and the events at the sensor itself (its synthetic gyro, where a test gives one, moves no lever arm)
+    settings: dict[str, object] = dict(td_offset_s=0.0, upper_back_td_shift_s=0.0, edge_toeoff_lag_s=0.0,
+                                       pelvis_centre_td_shift_s=0.0, pelvis_lever_arm_m=0.0)
+    return DetectorSettings(**{**settings, **kw})  # type: ignore[arg-type]
 
 
 def stumbling_stream(n_steps: int = 30, seed: int = 1, start_s: float = 0.0) -> tuple["np.ndarray", "np.ndarray"]:  # noqa: F821

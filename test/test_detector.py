@@ -233,3 +233,31 @@ def test_scalar_lowpass_equals_sosfilt() -> None:
     sos = np.array(lowpass.rows)
     ref, _ = scipy.signal.sosfilt(sos, x, zi=scipy.signal.sosfilt_zi(sos) * x[0])
     np.testing.assert_allclose(mine, ref, rtol=1e-12, atol=1e-12)
+
+
+def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
+    """A sensor 8 cm behind the pelvis' centre, the pelvis pitching: the gyro's rigid-body transfer gives the centre's events."""
+    from running_load.synthetic import running_stream
+
+    s = running_stream(duration_s=12.0, noise_g=0.0, seed=3, jitter_s=0.0)
+    t, centre = s.t_s, s.accel_mps2
+    theta = 0.12 * np.sin(2 * np.pi * t / 0.36 + 2.4)  # pitch (about y, left), once per step
+    gyro = np.zeros_like(centre)
+    gyro[:, 1] = np.gradient(theta, t)
+    alpha = np.gradient(gyro, t, axis=0)
+    r = np.array([-0.08, 0.0, 0.0])  # the sensor from the centre: 8 cm behind it
+    sensor = centre + np.cross(alpha, r) + np.cross(gyro, np.cross(gyro, r))
+
+    def events(acc: np.ndarray, lever_m: float, site: str = "pelvis", with_gyro: bool = True) -> np.ndarray:
+        det = StanceDetector(zero_lag_settings(pelvis_lever_arm_m=lever_m, sensor_site=site, toeoff_cue="edge"))
+        out = det.push_many(t, acc, gyro=gyro if with_gyro else None) + det.flush()
+        return np.array([[d.stance.touchdown_s, d.stance.toeoff_s] for d in out])
+
+    at_centre, transferred, at_sensor = events(centre, 0.0), events(sensor, 0.08), events(sensor, 0.0)
+    assert len(at_centre) == len(transferred) == len(at_sensor) == 33
+    assert np.max(np.abs(transferred - at_centre)) < 0.5e-3  # the centre's events, from the sensor's reading
+    td_moved, to_moved = np.mean(np.abs(at_sensor - at_centre), axis=0)
+    assert td_moved > 2e-3 and to_moved > 5e-3  # the sensor's own edges are elsewhere
+    # not at the upper back, and not without a gyro: there the sensor's own events
+    np.testing.assert_array_equal(events(sensor, 0.08, site="upper_back"), events(sensor, 0.0, site="upper_back"))
+    np.testing.assert_array_equal(events(sensor, 0.08, with_gyro=False), events(sensor, 0.0, with_gyro=False))

@@ -522,14 +522,18 @@ class StanceDetector:
         td, to = math.nan, math.nan
         self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
         if st.event_method == "free_fall_edges":
+            fv_e = self._at_pelvis_centre(t, fv, gyro)
+            fv_e = fv_f if fv_e is None else (sosfiltfilt(sos, fv_e) if len(fv_e) > 15 else fv_e)
             td, to = _free_fall_edges(
-                t, fv_f, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
+                t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
             )
             to += st.edge_toeoff_lag_s
             ap = self._ap_signal(acc, fv)
             if ap is not None and math.isfinite(td) and math.isfinite(to) and st.toeoff_cue != "edge":
                 to = self._pick_toeoff(td, to, t, sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
             td += st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
+            if fv_e is not fv_f:
+                td += st.pelvis_centre_td_shift_s
             to += st.to_offset_s
         elif st.event_method == "ap_extrema":
             ap = self._ap_signal(acc, fv)
@@ -645,6 +649,25 @@ class StanceDetector:
             return self._feet.label(td, math.nan, math.nan, self.settings.sensor_site)
         w = np.mean(gyro[in_stance], axis=0)
         return self._feet.label(td, float(w @ self._up()), float(w @ forward), self.settings.sensor_site)
+
+    def _at_pelvis_centre(self, t: FloatArray, fv: FloatArray, gyro: FloatArray) -> FloatArray | None:
+        """The vertical specific force of the pelvis' centre, ``pelvis_lever_arm_m`` forward of the sensor.
+
+        A rigid body's point P = S + r: f_P = f_S + alpha x r + omega x (omega x r), r fixed in the
+        sensor frame, alpha the derivative of the gyro's reading (the body frame's components of
+        the angular acceleration). None where it does not apply: another site, no gyro, or the
+        forward axis not yet known.
+        """
+        lever = self.settings.pelvis_lever_arm_m
+        if lever <= 0 or self.settings.sensor_site == "upper_back" or not np.all(np.isfinite(gyro)) or len(t) < 3:
+            return None
+        forward = self._forward()
+        if forward is None:
+            return None
+        r = lever * forward
+        alpha = np.gradient(gyro, t, axis=0)
+        extra = np.cross(alpha, r) + np.cross(gyro, np.cross(gyro, r))
+        return fv + extra @ self._up()
 
     def _forward(self) -> FloatArray | None:
         """Unit forward direction in the sensor frame (horizontal in auto mode), or None while unknown."""

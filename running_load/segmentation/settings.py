@@ -75,6 +75,16 @@ class DetectorSettings:
         running_timeout_s: no valid stance for this long and the ``running`` flag drops (s).
         sensor_site: where the IMU is worn, for the foot labels: ``pelvis`` (sacrum, lower back),
             ``upper_back``, or ``auto`` (label only where the two sites' rules agree).
+        pelvis_lever_arm_m: ``free_fall_edges`` at the pelvis (``sensor_site`` ``pelvis`` or
+            ``auto``), with the angular velocity: the events are timed on the specific force of the
+            point this far forward of the sensor (m), the pelvis' centre (half the PSIS-ASIS
+            distance), not on the sensor's own. A sensor on the sacrum sits behind the hips, and
+            the pelvis' tilt and roll add their tangential and centripetal accelerations to it;
+            the centre is nearer the body's centre of mass, whose specific force is the force.
+            0 times them on the sensor. Not used at the upper back.
+        pelvis_centre_td_shift_s: added to ``td_offset_s`` when the events are timed at the pelvis'
+            centre (``pelvis_lever_arm_m``): its loading edge's lag behind the force minus the
+            sensor's (median over 6 runners).
     """
 
     accel_units: str = "auto"
@@ -94,7 +104,7 @@ class DetectorSettings:
     td_offset_s: float = -0.012
     upper_back_td_shift_s: float = -0.006
     to_offset_s: float = 0.0
-    edge_toeoff_lag_s: float = 0.025
+    edge_toeoff_lag_s: float = 0.024
     toeoff_cue: str = "auto"
     ap_axis: str = "auto"
     vertical_axis: str = "auto"
@@ -114,6 +124,8 @@ class DetectorSettings:
     buffer_s: float = 3.0
     running_timeout_s: float = 2.0
     sensor_site: str = "auto"
+    pelvis_lever_arm_m: float = 0.08
+    pelvis_centre_td_shift_s: float = -0.003
 
     def __post_init__(self) -> None:
         if self.accel_units not in ACCEL_UNITS:
@@ -139,10 +151,12 @@ class DetectorSettings:
                 raise SettingsError(f"{name} must be finite and > 0, got {value!r}")
         if not (math.isfinite(self.reorder_window_s) and self.reorder_window_s >= 0):
             raise SettingsError(f"reorder_window_s must be finite and >= 0, got {self.reorder_window_s!r}")
-        for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s", "upper_back_td_shift_s"):
+        for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s", "upper_back_td_shift_s", "pelvis_centre_td_shift_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 0.15):
                 raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
+        if not (math.isfinite(self.pelvis_lever_arm_m) and 0 <= self.pelvis_lever_arm_m <= 0.3):
+            raise SettingsError(f"pelvis_lever_arm_m must be finite and within [0, 0.3] m, got {self.pelvis_lever_arm_m!r}")
         for name in ("on_fraction", "off_fraction", "td_level_fraction", "to_level_fraction", "td_edge_fraction", "to_edge_fraction"):
             value = getattr(self, name)
             if not (math.isfinite(value) and 0 < value < 1):

@@ -203,17 +203,31 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
     ``td_sacrum`` / ``td_c7``: the touch-down lag at each site (absent without that site).
     """
     raw = dataclasses.replace(base, td_offset_s=0.0, upper_back_td_shift_s=0.0, to_offset_s=0.0, edge_toeoff_lag_s=0.0,
-                              toeoff_cue="edge")
+                              toeoff_cue="edge", pelvis_centre_td_shift_s=0.0)
+    at_sensor = dataclasses.replace(raw, pelvis_lever_arm_m=0.0)
     lags: dict[str, dict[str, list[float]]] = collections.defaultdict(lambda: collections.defaultdict(list))
     for rec in recs:
-        found = detect(rec, raw)
         refs = _timed(rec)
+        found = detect(rec, raw)
         for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, LAG_PAIRING_S).pairs:
             td_lag = refs[j].touchdown_s - found[i].stance.touchdown_s
             lags[rec.runner]["td"].append(td_lag)
-            lags[rec.runner][f"td_{rec.site}"].append(td_lag)
             lags[rec.runner]["to"].append(refs[j].toeoff_s - found[i].stance.toeoff_s)
-    return {r: {k: float(np.median(v)) for k, v in d.items()} for r, d in lags.items()}
+            if rec.site == "c7":
+                lags[rec.runner]["td_c7"].append(td_lag)
+        centre = rec.site == "sacrum" and rec.gyro_radps is not None and base.pelvis_lever_arm_m > 0
+        # the pelvis offset is the sensor's own lag; the centre's differs by pelvis_centre_td_shift_s
+        found_s = detect(rec, at_sensor) if centre else found if rec.site == "sacrum" else []
+        for i, j in match_contacts([d.stance.touchdown_s for d in found_s], refs, LAG_PAIRING_S).pairs:
+            lags[rec.runner]["td_sacrum"].append(refs[j].touchdown_s - found_s[i].stance.touchdown_s)
+        if centre:
+            for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, LAG_PAIRING_S).pairs:
+                lags[rec.runner]["td_centre"].append(refs[j].touchdown_s - found[i].stance.touchdown_s)
+    out = {r: {k: float(np.median(v)) for k, v in d.items()} for r, d in lags.items()}
+    for v in out.values():
+        if "td_centre" in v:
+            v["centre_shift"] = v.pop("td_centre") - v["td_sacrum"]
+    return out
 
 
 def held_out_settings(lags: dict[str, dict[str, float]], runner: str, base: DetectorSettings) -> DetectorSettings:
@@ -225,8 +239,10 @@ def held_out_settings(lags: dict[str, dict[str, float]], runner: str, base: Dete
     others = [v for r, v in lags.items() if r != runner]
     sacrum = float(np.median([v["td_sacrum"] for v in others if "td_sacrum" in v]))
     c7 = float(np.median([v["td_c7"] for v in others if "td_c7" in v]))
+    shifts = [v["centre_shift"] for v in others if "centre_shift" in v]
     return dataclasses.replace(
-        base, td_offset_s=sacrum, upper_back_td_shift_s=c7 - sacrum, edge_toeoff_lag_s=float(np.median([v["to"] for v in others]))
+        base, td_offset_s=sacrum, upper_back_td_shift_s=c7 - sacrum, edge_toeoff_lag_s=float(np.median([v["to"] for v in others])),
+        pelvis_centre_td_shift_s=float(np.median(shifts)) if shifts else 0.0,
     )
 
 
@@ -345,7 +361,9 @@ def render(res: dict[str, Any]) -> str:
         "runners at 2-5 m/s with a virtual IMU from the pelvis markers (`sacrum`) and from the upper trunk (`c7`), "
         "per-foot force; and the Alcantara runner's 21 trials (real sacral accelerometer, one plate). Every runner's "
         "figures use the detector offsets fitted on the other six runners (the defaults are the median over all seven: "
-        "touch-down -12 ms at the sacrum and 6 ms more at C7, unloading-edge lag +25 ms). Events match a reference contact within 20 ms (F1); bias and "
+        "touch-down -12 ms at the sacrum, 3 ms more at the pelvis' centre and 6 ms more at C7, unloading-edge lag +24 ms). "
+        "At the sacrum the events are timed at the pelvis' centre (`pelvis_lever_arm_m`, 8 cm forward of the sensor, "
+        "from the gyro); the Alcantara sensor has no gyro and is timed at the sensor. Events match a reference contact within 20 ms (F1); bias and "
         "95 % limits of agreement (bias +- 1.96 SD) of matched events, in ms; contact-time MAPE. Reference contacts: "
         "those the IMU stream holds whole (50 ms from either end); a foot on both belts (overlapping left and right "
         "contacts) is one contact without a foot; a single-plate contact longer than 0.45 s is two steps without "
@@ -354,8 +372,10 @@ def render(res: dict[str, Any]) -> str:
         "stances of a stream have no label: three are needed). Load: median stance RMSE of the default `msd` model "
         "(uncalibrated) and of the impulse-scaled baseline (`direct_balanced`) on the same detected stances, in BW.",
         "",
-        "Held-out runner's lags (force minus the raw event, ms: touch-down at the sacrum / at C7 / the unloading edge): "
-        + ", ".join(f"{r} {_fmt(v.get('td_sacrum', math.nan) * 1e3)} / {_fmt(v.get('td_c7', math.nan) * 1e3)} / {v['to'] * 1e3:+.1f}"
+        "Held-out runner's lags (force minus the raw event, ms: touch-down at the sacral sensor / the pelvis' centre "
+        "minus the sensor / at C7 / the unloading edge): "
+        + ", ".join(f"{r} {_fmt(v.get('td_sacrum', math.nan) * 1e3)} / {_fmt(v.get('centre_shift', math.nan) * 1e3)} / "
+                    f"{_fmt(v.get('td_c7', math.nan) * 1e3)} / {v['to'] * 1e3:+.1f}"
                     for r, v in res["lags"].items()) + ".",
         "",
         "### What was wrong, and what changed",
@@ -372,13 +392,23 @@ def render(res: dict[str, Any]) -> str:
         "8-24 ms after the force's 20 N contact for every runner (the force's first rise is concave): that lag is "
         "the population offset, per site (`td_offset_s` at the pelvis, 12 ms; `upper_back_td_shift_s`, a further 6 ms "
         "at C7, where the force arrives later through the spine), and `calibrate_athlete` fits the athlete's own.",
+        "- **The sensor sits behind the hips.** A sacral sensor is 8-9 cm behind the pelvis' centre (half the "
+        "PSIS-ASIS distance, 8.4-8.9 cm on the six runners). The pelvis tilts and rolls through each stance, and that "
+        "adds tangential and centripetal accelerations to the sensor's reading that the body's centre of mass, whose "
+        "specific force is the force, does not have. With the gyro, the detector times the edges on the specific force "
+        "of the pelvis' centre (rigid-body transfer: f_P = f_S + alpha x r + omega x (omega x r), r = 8 cm along the "
+        "learned forward axis). Held out by runner, the Hamner pelvis trials below F1 0.98 went from 5 to 1, and the "
+        "toe-off bias at 5 m/s from +16 to +6 ms. At C7 the same transfer toward the trunk's centre made the events "
+        "worse, so it applies only at the pelvis.",
         "- **F1 0.07-0.42.** The same bumps opened spurious contacts whose refractory time then blocked the real "
         "touch-down (C7 at 5 m/s); stances whose next contact began before the toe-off search ended (little flight) "
         "were lost; and a real sensor's dip after the impact transient split a stance. Fixed in the detector "
         "(baseline, a pending stance completed at the next touch-down, no contact shorter than `min_contact_s` ends).",
         "- **Toe-off** is the weak event: the force's last 50-80 ms at 2 m/s carry under 3 m/s^2 per kg, which no trunk "
-        "signal resolves, so toe-off runs 20-30 ms early at 2 m/s and 15 ms late at 5 m/s on the pelvis (the unloading "
-        "edge's lag depends on speed; no trunk feature tested predicted it across runners). Per stream the detector "
+        "signal resolves, so toe-off runs 20-25 ms early at 2 m/s on the pelvis and at C7 (the unloading edge's lag "
+        "depends on speed; no trunk feature tested predicted it across runners: the stance's timing and shape, the "
+        "Morin impulse relation with the trunk's peak (its scale differs between the marker-derived and the real "
+        "sensor's peaks), the curvature at the end of unloading). Per stream the detector "
         "takes the toe-off cue whose contact times vary less: the AP minimum on the real sacral accelerometer, the "
         "unloading edge on the marker-derived and upper-back signals.",
         "- **Feet**: the pelvis rolls toward the swing side in a right-foot stance and the upper trunk turns left; "
