@@ -47,7 +47,9 @@ class Stance:
 
     Attributes:
         t_s: sample stamps (s, sensor time), strictly increasing, shape (N,).
-        f_vertical_mps2: gravity-aligned upward specific force at ``t_s`` (m/s^2; ``+g`` at rest).
+        f_vertical_mps2: gravity-aligned upward specific force at ``t_s`` (m/s^2; ``+g`` at rest): the
+            sensor's, or the pelvis centre's when the detector transfers a pelvis-worn sensor's
+            reading there (``pelvis_lever_arm_m``).
         touchdown_s: touch-down stamp (s, sensor time).
         toeoff_s: toe-off stamp (s, sensor time).
         step_time_s: step period used for the impulse balance (s), or None when unknown.

@@ -78,7 +78,8 @@ class DetectorSettings:
         pelvis_lever_arm_m: ``free_fall_edges`` at the pelvis (``sensor_site`` ``pelvis`` or
             ``auto``), with the angular velocity: the events are timed on the specific force of the
             point this far forward of the sensor (m), the pelvis' centre (half the PSIS-ASIS
-            distance), not on the sensor's own. A sensor on the sacrum sits behind the hips, and
+            distance), not on the sensor's own, and the stance carries that point's vertical
+            specific force to the models. A sensor on the sacrum sits behind the hips, and
             the pelvis' tilt and roll add their tangential and centripetal accelerations to it;
             the centre is nearer the body's centre of mass, whose specific force is the force.
             0 times them on the sensor. Not used at the upper back.

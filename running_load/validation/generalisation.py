@@ -397,8 +397,9 @@ def render(res: dict[str, Any]) -> str:
         "adds tangential and centripetal accelerations to the sensor's reading that the body's centre of mass, whose "
         "specific force is the force, does not have. With the gyro, the detector times the edges on the specific force "
         "of the pelvis' centre (rigid-body transfer: f_P = f_S + alpha x r + omega x (omega x r), r = 8 cm along the "
-        "learned forward axis). Held out by runner, the Hamner pelvis trials below F1 0.98 went from 5 to 1, and the "
-        "toe-off bias at 5 m/s from +16 to +6 ms. At C7 the same transfer toward the trunk's centre made the events "
+        "learned forward axis), and the stance carries that point's signal to the models. Held out by runner, the "
+        "Hamner pelvis trials below F1 0.98 went from 5 to 1, the toe-off bias at 5 m/s from +16 to +6 ms, and the "
+        "default model's median stance RMSE per runner from 0.155-0.207 to 0.126-0.173 BW. At C7 the same transfer toward the trunk's centre made the events "
         "worse, so it applies only at the pelvis.",
         "- **F1 0.07-0.42.** The same bumps opened spurious contacts whose refractory time then blocked the real "
         "touch-down (C7 at 5 m/s); stances whose next contact began before the toe-off search ended (little flight) "
