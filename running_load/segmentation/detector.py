@@ -523,7 +523,7 @@ class StanceDetector:
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
         self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
         if st.event_method == "free_fall_edges":
-            centre = self._at_pelvis_centre(t, fv, gyro)
+            centre = self._at_pelvis_centre(t, fv, gyro, sos)
             if centre is not None:
                 fv_stance = centre
             fv_e = fv_f if centre is None else (sosfiltfilt(sos, centre) if len(centre) > 15 else centre)
@@ -653,7 +653,7 @@ class StanceDetector:
         w = np.mean(gyro[in_stance], axis=0)
         return self._feet.label(td, float(w @ self._up()), float(w @ forward), self.settings.sensor_site)
 
-    def _at_pelvis_centre(self, t: FloatArray, fv: FloatArray, gyro: FloatArray) -> FloatArray | None:
+    def _at_pelvis_centre(self, t: FloatArray, fv: FloatArray, gyro: FloatArray, sos: FloatArray) -> FloatArray | None:
         """The vertical specific force of the pelvis' centre, ``pelvis_lever_arm_m`` forward of the sensor.
 
         It times the events and is what the stance carries to the models: the centre is nearer the
@@ -662,8 +662,9 @@ class StanceDetector:
 
         A rigid body's point P = S + r: f_P = f_S + alpha x r + omega x (omega x r), r fixed in the
         sensor frame, alpha the derivative of the gyro's reading (the body frame's components of
-        the angular acceleration). None where it does not apply: another site, no gyro, or the
-        forward axis not yet known.
+        the angular acceleration), differentiated after the events' zero-phase low-pass (``sos``:
+        a derivative amplifies a real gyro's noise with frequency). None where it does not apply:
+        another site, no gyro, or the forward axis not yet known.
         """
         lever = self.settings.pelvis_lever_arm_m
         if lever <= 0 or self.settings.sensor_site == "upper_back" or not np.all(np.isfinite(gyro)) or len(t) < 3:
@@ -672,7 +673,8 @@ class StanceDetector:
         if forward is None:
             return None
         r = lever * forward
-        alpha = np.gradient(gyro, t, axis=0)
+        smooth = np.column_stack([sosfiltfilt(sos, gyro[:, k]) for k in range(3)]) if len(t) > 15 else gyro
+        alpha = np.gradient(smooth, t, axis=0)
         extra = np.cross(alpha, r) + np.cross(gyro, np.cross(gyro, r))
         return fv + extra @ self._up()
 
