@@ -170,6 +170,8 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
     Opening parses metadata, summaries and indices that may be damaged in any way, so every
     failure of the open becomes a :class:`BagError` naming its type.
     """
+    if not Path(bag).exists():
+        raise BagError(f"no such bag (file or folder): {bag}")
     try:
         reader = bag_reader(bag)
         reader.open()

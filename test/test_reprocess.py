@@ -97,6 +97,10 @@ def test_no_imu_topic_and_empty_bag(tmp_path: Path, capsys) -> None:
     write_recording_bag(empty, np.array([]), np.zeros((0, 3)))
     assert reprocess_bag.main([str(empty), "-o", str(tmp_path / "o2")]) == 3
     assert "no message" in capsys.readouterr().err
+    assert reprocess_bag.main([str(tmp_path / "typo"), "-o", str(tmp_path / "o3")]) == 3
+    err = capsys.readouterr().err
+    assert err.strip().endswith(f"no such bag (file or folder): {tmp_path / 'typo'}") and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o3").exists()
 
 
 def test_truncated_bag_is_a_one_line_error_and_leaves_nothing(sample_bag: Path, tmp_path: Path, capsys) -> None:
