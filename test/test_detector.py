@@ -261,3 +261,9 @@ def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
     # not at the upper back, and not without a gyro: there the sensor's own events
     np.testing.assert_array_equal(events(sensor, 0.08, site="upper_back"), events(sensor, 0.0, site="upper_back"))
     np.testing.assert_array_equal(events(sensor, 0.08, with_gyro=False), events(sensor, 0.0, with_gyro=False))
+    # a gyro field that reads exactly zero (a driver without a gyro filling it) is no gyro: no transfer, no shift
+    det = StanceDetector(DetectorSettings(sensor_site="pelvis"))
+    zeros = det.push_many(t, sensor, gyro=np.zeros_like(gyro)) + det.flush()
+    det = StanceDetector(DetectorSettings(sensor_site="pelvis"))
+    none = det.push_many(t, sensor) + det.flush()
+    assert [d.stance.touchdown_s for d in zeros] == [d.stance.touchdown_s for d in none] and len(none) == 33

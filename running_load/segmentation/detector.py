@@ -664,11 +664,14 @@ class StanceDetector:
         sensor frame, alpha the derivative of the gyro's reading (the body frame's components of
         the angular acceleration), differentiated after the events' zero-phase low-pass (``sos``:
         a derivative amplifies a real gyro's noise with frequency). None where it does not apply:
-        another site, no gyro, or the forward axis not yet known.
+        another site, no gyro (or one that reads exactly zero throughout), or the forward axis not
+        yet known.
         """
         lever = self.settings.pelvis_lever_arm_m
         if lever <= 0 or self.settings.sensor_site == "upper_back" or not np.all(np.isfinite(gyro)) or len(t) < 3:
             return None
+        if not np.any(gyro):
+            return None  # exact zeros over a stance: a driver that fills the field, not a gyro (it has noise)
         forward = self._forward()
         if forward is None:
             return None
