@@ -190,6 +190,12 @@ def test_foot_labels_need_the_angular_velocity_and_agreement() -> None:
     s = running_stream(duration_s=6.0)
     det = StanceDetector()
     assert all(d.foot.foot is None for d in det.push_many(s.t_s, s.accel_mps2) + det.flush())
+    # a gyro field of exact zeros (a driver without a gyro filling it) labels nothing either (it once read as all "L")
+    for site in ("pelvis", "upper_back", "auto"):
+        det = StanceDetector(DetectorSettings(sensor_site=site))
+        found = det.push_many(s.t_s, s.accel_mps2, gyro=np.zeros_like(s.accel_mps2)) + det.flush()
+        assert len(found) >= 10 and all(d.foot.foot is None and d.foot.confidence == 0.0 for d in found)
+    assert FootLabeller().label(0.0, 0.0, 0.0).confidence == 0.0
 
 
 def test_rhythm_is_trusted_only_when_steady() -> None:

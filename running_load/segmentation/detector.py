@@ -648,7 +648,8 @@ class StanceDetector:
         """Stance-mean yaw (about the vertical) and roll (about the forward axis) rates -> the foot."""
         in_stance = (t >= td) & (t <= to)
         forward = self._forward()
-        if not in_stance.any() or forward is None:
+        # a gyro field of exact zeros is a driver filling it, not a gyro: no cue (it would read as one foot)
+        if not in_stance.any() or forward is None or not np.any(gyro[in_stance]):
             return self._feet.label(td, math.nan, math.nan, self.settings.sensor_site)
         w = np.mean(gyro[in_stance], axis=0)
         return self._feet.label(td, float(w @ self._up()), float(w @ forward), self.settings.sensor_site)

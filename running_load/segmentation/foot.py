@@ -117,6 +117,8 @@ def _pooled(z: np.ndarray) -> tuple[bool, float]:
     n = len(z)
     sd = float(np.std(z, ddof=1))
     mean = float(np.mean(z))
+    if sd == 0 and mean == 0:
+        return False, 0.0  # no cue at all: no side
     t_stat = abs(mean) / (sd / math.sqrt(n)) if sd > 0 else math.inf
     confidence = float(1.0 - 2.0 * scipy.stats.t.sf(t_stat, n - 1)) if math.isfinite(t_stat) else 1.0
     return mean > 0, confidence
