@@ -82,13 +82,20 @@ def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_tr
     from running_load.pipeline import estimate_step
 
     calls = []
-    kernel = fitting.residuals_from_modes
-    monkeypatch.setattr(fitting, "residuals_from_modes", lambda *a: calls.append(1) or kernel(*a))
+    kernel = fitting.residuals_and_jacobian
+
+    def counted(*a):
+        out = kernel(*a)
+        calls.append(out[0])
+        return out
+
+    monkeypatch.setattr(fitting, "residuals_and_jacobian", counted)
     model = make_model("msd")
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)][::4]
     assert len(stances) > 70
     fast = [estimate_step(s, model, 76.8) for s in stances]
-    assert len(calls) > 5 * len(stances)  # the kernel ran (no silent fallback to the plain path)
+    # the local stage's kernel ran and took its compiled modes (no silent fallback to the plain path)
+    assert len(calls) > 5 * len(stances) and sum(calls) > 0.99 * len(calls)
     n_fast = len(calls)
     plain = [reference_path(estimate_step, s, model, 76.8) for s in stances]
     assert len(calls) == n_fast

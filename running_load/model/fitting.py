@@ -48,9 +48,14 @@ from running_load.model.msd import (
     equilibrium_state,
     response_basis,
     simulate,
-    state_matrix,
 )
-from running_load.model.msd_kernels import grid_costs, residuals_from_modes
+from running_load.model.msd_kernels import (
+    basis_from_modes,
+    grid_costs,
+    modes,
+    residuals_and_jacobian,
+    residuals_from_modes,
+)
 from running_load.stance import PreparedStance
 from running_load.signal import FloatArray
 
@@ -324,10 +329,8 @@ def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray,
     """
     if compiled.ENABLED and prob.system is TWO_MASS:  # the kernel knows the two-mass model's modes
         theta = np.exp(log_theta)
-        mu, v = np.linalg.eig(state_matrix(theta))
-        v_inv = np.linalg.inv(v)
-        cond = 4.0 * np.max(np.abs(v_inv), axis=(-2, -1))  # the test of msd.response_basis
-        if np.all(np.isfinite(cond) & (cond < MODAL_COND_LIMIT)):
+        mu, v, v_inv, ok = modes(theta, MODAL_COND_LIMIT)  # with msd.response_basis' conditioning test
+        if ok:
             cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
             return residuals_from_modes(
                 mu, v, v_inv, theta, log_theta, prob.t, prob.trunk_scale, cons, prob.rhs, prob.hinge_scale,
@@ -361,15 +364,27 @@ def _residuals_batch_plain(log_theta: FloatArray, prob: _Problem) -> tuple[Float
     return np.concatenate(parts, axis=1), y
 
 
-def _final_initial_state(prob: _Problem, log_theta: FloatArray, y0: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _one_basis(prob: _Problem, log_theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The response basis ``(trunk, grf)``, each ``(N, S)``, at one parameter set (the kernel's where it applies)."""
+    theta = np.exp(log_theta)
+    if compiled.ENABLED and prob.system is TWO_MASS:
+        mu, v, v_inv, ok = modes(theta[None, :], MODAL_COND_LIMIT)
+        if ok:
+            return basis_from_modes(mu[0], v[0], v_inv[0], theta, prob.t)
+    trunk, grf = prob.system.response_basis(theta[None, :], prob.t)
+    return trunk[0], grf[0]
+
+
+def _final_initial_state(
+    prob: _Problem, log_theta: FloatArray, y0: FloatArray, basis: tuple[FloatArray, FloatArray] | None = None
+) -> tuple[FloatArray, FloatArray]:
     """Re-solve the initial offset at fixed dynamics with the final non-negativity weight.
 
     For fixed dynamics the objective is convex in ``y`` (linear rows plus a squared hinge), so
     Levenberg-Marquardt from the search's ``y`` with the exact Jacobian converges in a few steps.
     Returns the new ``y`` and the residual vector in the search's weighting (for the cost).
     """
-    trunk, grf = prob.system.response_basis(np.exp(log_theta)[None, :], prob.t)
-    trunk, grf = trunk[0], grf[0]
+    trunk, grf = basis if basis is not None else _one_basis(prob, log_theta)
     rows = [trunk * prob.trunk_scale]
     if prob.constraint_matrix is not None:
         rows.append(prob.constraint_matrix @ grf)
@@ -411,6 +426,11 @@ _LM_OUTCOME = {
 }
 
 
+#: MINPACK's ``lmder`` as ``scipy.optimize.leastsq`` calls it (private to scipy, pinned in requirements.txt);
+#: None if a scipy without it is installed: then through ``leastsq``
+_LMDER: Callable[..., Any] | None = getattr(getattr(scipy.optimize, "_minpack", None), "_lmder", None)
+
+
 def minpack_lm(
     fun: Callable[[FloatArray], FloatArray],
     jac: Callable[[FloatArray], FloatArray],
@@ -432,9 +452,18 @@ def minpack_lm(
     Raises:
         ValueError: MINPACK refused the input (``info`` 0), as ``least_squares`` does.
     """
-    x, _cov, info, _msg, ier = scipy.optimize.leastsq(
-        fun, x0, Dfun=jac, full_output=True, ftol=ftol, xtol=xtol, gtol=gtol, maxfev=max_nfev, factor=100.0
-    )
+    if _LMDER is not None:
+        # leastsq's own wrapping (input checks that call fun and jac once more, the covariance from
+        # the final QR, the messages' formatting) cost 0.45 ms a call here, with two calls a fit:
+        # measured 3296 evaluations / 595 calls, leastsq 1.41 s against lmder 1.15 s cumulative.
+        # Its Fortran routine is called with leastsq's own arguments, so the iterates are the same.
+        x, info, ier = _LMDER(
+            fun, jac, np.asarray(x0, dtype=float).ravel(), (), 1, 0, ftol, xtol, gtol, max_nfev, 100.0, None
+        )
+    else:
+        x, _cov, info, _msg, ier = scipy.optimize.leastsq(
+            fun, x0, Dfun=jac, full_output=True, ftol=ftol, xtol=xtol, gtol=gtol, maxfev=max_nfev, factor=100.0
+        )
     if ier not in _LM_OUTCOME:
         raise ValueError(f"MINPACK lmder refused the problem (info {ier})")
     jac(x)  # least_squares evaluates the Jacobian at its answer: the same evaluations are counted
@@ -480,6 +509,17 @@ class _Objective:
 
     def _evaluate(self, x: FloatArray) -> None:
         self._x = np.array(x, dtype=float)
+        prob = self.prob
+        if compiled.ENABLED and prob.system is TWO_MASS:
+            cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
+            ok, r, j = residuals_and_jacobian(
+                self._x, self._STEP, self.log_lo, self.log_span, MODAL_COND_LIMIT, prob.t, prob.trunk_scale, cons,
+                prob.rhs, prob.hinge_scale, prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
+            )
+            if ok:
+                self._r, self._j = r, j
+                self.n_evaluations += 5
+                return
         h = self._STEP * np.maximum(1.0, np.abs(self._x))
         xs = np.vstack([self._x, self._x + np.diag(h)])
         rs = _residuals_batch(self.to_log_theta(xs), self.prob)[0]
@@ -667,12 +707,19 @@ class MsdFitter:
         """Solve the initial state at the chosen dynamics and build the result."""
         r_all, y_all = _residuals_batch(log_theta[None, :], prob)
         res, y = r_all[0], y_all[0]
+        fast = compiled.ENABLED and prob.system is TWO_MASS
+        basis = _one_basis(prob, log_theta) if fast else None
         if prob.constrained:
-            y, res = _final_initial_state(prob, log_theta, y)
+            y, res = _final_initial_state(prob, log_theta, y, basis)
         theta = np.exp(log_theta)
         system = self.system
         x0_state = y + system.equilibrium_state(theta)
-        trunk_sf, grf_per_kg = system.simulate(theta, x0_state, prob.t)
+        if basis is not None:
+            # the exact response from the basis the fit used: simulate()'s eig, SVD and solve again
+            # gave the same curves to rounding for 0.2 ms a fit of numpy overhead
+            trunk_sf, grf_per_kg = G - basis[0] @ y, G + basis[1] @ y
+        else:
+            trunk_sf, grf_per_kg = system.simulate(theta, x0_state, prob.t)
         trunk_res = trunk_sf - prepared.f_vertical_mps2
         mse = float(np.mean(trunk_res**2))
         return MsdFitResult(

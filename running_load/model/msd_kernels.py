@@ -23,6 +23,43 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 
 
 @njit
+def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x = b`` for a small square ``a`` (4 to 6 here) by LU with partial pivoting, as LAPACK's ``gesv``.
+
+    Why: numba's ``np.linalg.solve`` copies, checks and calls LAPACK with a workspace for each
+    solve; the grid stage makes ~180 of them per fit: the grid's kernel went from 0.36 to 0.28 ms
+    a fit with this (cProfile, the 319 shared stances). The elimination is LAPACK's algorithm;
+    its rounding may differ in the last bit.
+    """
+    n = a.shape[0]
+    lu = a.copy()
+    x = b.copy()
+    for k in range(n):
+        p = k
+        big = abs(lu[k, k])
+        for i in range(k + 1, n):
+            if abs(lu[i, k]) > big:
+                big = abs(lu[i, k])
+                p = i
+        if p != k:
+            for j in range(n):
+                lu[k, j], lu[p, j] = lu[p, j], lu[k, j]
+            x[k], x[p] = x[p], x[k]
+        piv = lu[k, k]
+        for i in range(k + 1, n):
+            f = lu[i, k] / piv
+            for j in range(k + 1, n):
+                lu[i, j] -= f * lu[k, j]
+            x[i] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        s = x[k]
+        for j in range(k + 1, n):
+            s -= lu[k, j] * x[j]
+        x[k] = s / lu[k, k]
+    return x
+
+
+@njit
 def residuals_from_modes(
     mu: np.ndarray,
     v: np.ndarray,
@@ -54,8 +91,14 @@ def residuals_from_modes(
     grf = np.empty((n, 4))
     cv_t = np.empty(4, dtype=np.complex128)
     cv_f = np.empty(4, dtype=np.complex128)
-    e = np.empty(4, dtype=np.complex128)
+    p_t = np.empty((4, 4), dtype=np.complex128)
+    p_f = np.empty((4, 4), dtype=np.complex128)
+    e_re = np.empty(4)
+    e_im = np.empty(4)
+    z_re = np.empty(4)
+    z_im = np.empty(4)
     col = np.empty(4)
+    a_s = np.empty((n_rows, 4))
     ata = np.empty((4, 4))
     atb = np.empty(4)
     for b in range(n_sets):
@@ -63,17 +106,45 @@ def residuals_from_modes(
         for j in range(4):
             cv_t[j] = -w1_sq * (v[b, 0, j] - v[b, 2, j])
             cv_f[j] = (w2_sq * v[b, 2, j] + 2.0 * zeta * math.sqrt(w2_sq) * v[b, 3, j]) / (1.0 + lam)
-        for k in range(n):
-            for j in range(4):
-                e[j] = np.exp(mu[b, j] * t[k])
             for c in range(4):
-                st = 0j
-                sg = 0j
+                # the output rows through each mode, once per set rather than once per sample
+                p_t[j, c] = cv_t[j] * v_inv[b, j, c]
+                p_f[j, c] = cv_f[j] * v_inv[b, j, c]
+        dt_prev = np.nan
+        for k in range(n):
+            # exp(mu t_k) = exp(mu t_(k-1)) exp(mu (t_k - t_(k-1))): on the fit's uniform grid one
+            # complex product per sample instead of an exp, a cos and a sin (these were 80 % of the
+            # kernel's time); relative rounding grows as k eps (1e-14 at the stance's end)
+            dt_k = t[k] - t[k - 1] if k > 0 else 0.0
+            if k == 0 or dt_k != dt_prev:
                 for j in range(4):
-                    st += cv_t[j] * e[j] * v_inv[b, j, c]
-                    sg += cv_f[j] * e[j] * v_inv[b, j, c]
-                a[k, c] = st.real * trunk_scale
-                grf[k, c] = sg.real
+                    if k == 0:
+                        mag = math.exp(mu[b, j].real * t[0])
+                        ph = mu[b, j].imag * t[0]
+                    else:
+                        mag = math.exp(mu[b, j].real * dt_k)
+                        ph = mu[b, j].imag * dt_k
+                    z_re[j] = mag * math.cos(ph)
+                    z_im[j] = mag * math.sin(ph)
+                dt_prev = dt_k
+            for j in range(4):
+                if k == 0:
+                    e_re[j] = z_re[j]
+                    e_im[j] = z_im[j]
+                    if t[0] != 0.0:
+                        dt_prev = np.nan  # z holds exp(mu t_0), not a step's factor
+                else:
+                    re = e_re[j] * z_re[j] - e_im[j] * z_im[j]
+                    e_im[j] = e_re[j] * z_im[j] + e_im[j] * z_re[j]
+                    e_re[j] = re
+            for c in range(4):
+                st = 0.0
+                sg = 0.0
+                for j in range(4):  # the real part only: the imaginary parts cancel over conjugate modes
+                    st += p_t[j, c].real * e_re[j] - p_t[j, c].imag * e_im[j]
+                    sg += p_f[j, c].real * e_re[j] - p_f[j, c].imag * e_im[j]
+                a[k, c] = st * trunk_scale
+                grf[k, c] = sg
         for r in range(m_c):
             for c in range(4):
                 s = 0.0
@@ -85,18 +156,21 @@ def residuals_from_modes(
             for k in range(n_rows):
                 s += a[k, c] * a[k, c]
             col[c] = math.sqrt(s) + 1e-300
+            for k in range(n_rows):
+                a_s[k, c] = a[k, c] / col[c]
         for i in range(4):
             s = 0.0
             for k in range(n_rows):
-                s += a[k, i] / col[i] * rhs[k]
+                s += a_s[k, i] * rhs[k]
             atb[i] = s
-            for j in range(4):
+            for j in range(i, 4):  # symmetric
                 s = 0.0
                 for k in range(n_rows):
-                    s += (a[k, i] / col[i]) * (a[k, j] / col[j])
+                    s += a_s[k, i] * a_s[k, j]
                 ata[i, j] = s
+                ata[j, i] = s
             ata[i, i] += 1e-12
-        y = np.linalg.solve(ata, atb)
+        y = solve_small(ata, atb)
         for c in range(4):
             ys[b, c] = y[c] / col[c]
         for k in range(n_rows):
@@ -161,7 +235,8 @@ def grid_costs(
             for c in range(ns):
                 s = 0.0
                 for k in range(n):
-                    s += cons[r, k] * grf_all[g, k, c]
+                    if cons[r, k] != 0.0:  # the edge rows have one non-zero: adding 0 x f changes no bit
+                        s += cons[r, k] * grf_all[g, k, c]
                 rows[r, c] = s
         for i in range(ns):
             for r in range(m_c):
@@ -169,7 +244,7 @@ def grid_costs(
                 for j in range(ns):
                     ata[i, j] += rows[r, i] * rows[r, j]
             ata[i, i] *= 1.0 + 1e-12
-        y = np.linalg.solve(ata, atb)
+        y = solve_small(ata, atb)
         c_g = btb
         for i in range(ns):
             q = 0.0
@@ -187,4 +262,136 @@ def grid_costs(
     return cost
 
 
-__all__ = ["grid_costs", "residuals_from_modes"]
+@njit
+def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Eigen-decompositions of the two-mass state matrices of ``B`` parameter sets, and whether all are well conditioned.
+
+    Why: numpy's ``eig`` and ``inv`` of a (5, 4, 4) batch, with the state matrices built around
+    them, were 40 % of a fit's time (about 150 us per residual evaluation, of which the LAPACK
+    work is a few microseconds: the rest is numpy's per-call checks). Here the same LAPACK
+    routine family runs on each matrix (complex ``zgeev``: numba's ``eig`` keeps the input's
+    domain; numpy used real ``dgeev``; the modes agree to rounding and, as numpy's, the
+    eigenvectors have unit norm, so the conditioning test of
+    :func:`running_load.model.msd.response_basis` is unchanged).
+    """
+    n_sets = theta.shape[0]
+    mu = np.empty((n_sets, 4), dtype=np.complex128)
+    v = np.empty((n_sets, 4, 4), dtype=np.complex128)
+    v_inv = np.empty((n_sets, 4, 4), dtype=np.complex128)
+    ok = True
+    a = np.zeros((4, 4), dtype=np.complex128)
+    for b in range(n_sets):
+        lam, w1_sq, w2_sq, zeta = theta[b, 0], theta[b, 1], theta[b, 2], theta[b, 3]
+        a[:, :] = 0.0
+        a[0, 1] = 1.0
+        a[2, 3] = 1.0
+        a[1, 0] = -w1_sq
+        a[1, 2] = w1_sq
+        a[3, 0] = lam * w1_sq
+        a[3, 2] = -lam * w1_sq - w2_sq
+        a[3, 3] = -2.0 * zeta * math.sqrt(w2_sq)
+        w, vv = np.linalg.eig(a)
+        vi = np.linalg.inv(vv)
+        cond = 0.0
+        for i in range(4):
+            for j in range(4):
+                cond = max(cond, abs(vi[i, j]))
+        cond *= 4.0
+        if not (math.isfinite(cond) and cond < cond_limit):
+            ok = False
+        mu[b] = w
+        v[b] = vv
+        v_inv[b] = vi
+    return mu, v, v_inv, ok
+
+
+@njit
+def basis_from_modes(
+    mu: np.ndarray, v: np.ndarray, v_inv: np.ndarray, theta: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The response basis ``(trunk, grf)``, each ``(N, 4)``, of one parameter set (``msd.response_basis``' algebra).
+
+    Why: the fit's final solve and its result used numpy's basis and ``simulate`` (``eig``, an
+    SVD for the condition number, a solve: about 0.4 ms a fit in per-call overhead).
+    """
+    n = t.shape[0]
+    lam, w1_sq, w2_sq, zeta = theta[0], theta[1], theta[2], theta[3]
+    trunk = np.empty((n, 4))
+    grf = np.empty((n, 4))
+    cv_t = np.empty(4, dtype=np.complex128)
+    cv_f = np.empty(4, dtype=np.complex128)
+    e = np.empty(4, dtype=np.complex128)
+    for j in range(4):
+        cv_t[j] = -w1_sq * (v[0, j] - v[2, j])
+        cv_f[j] = (w2_sq * v[2, j] + 2.0 * zeta * math.sqrt(w2_sq) * v[3, j]) / (1.0 + lam)
+    for k in range(n):
+        for j in range(4):
+            e[j] = np.exp(mu[j] * t[k])
+        for c in range(4):
+            st = 0j
+            sg = 0j
+            for j in range(4):
+                st += cv_t[j] * e[j] * v_inv[j, c]
+                sg += cv_f[j] * e[j] * v_inv[j, c]
+            trunk[k, c] = st.real
+            grf[k, c] = sg.real
+    return trunk, grf
+
+
+@njit
+def residuals_and_jacobian(
+    x: np.ndarray,
+    step: float,
+    log_lo: np.ndarray,
+    log_span: np.ndarray,
+    cond_limit: float,
+    t: np.ndarray,
+    trunk_scale: float,
+    cons: np.ndarray,
+    rhs: np.ndarray,
+    hinge_scale: float,
+    prior_centre: np.ndarray,
+    prior_scale: np.ndarray,
+    use_prior: bool,
+) -> tuple[bool, np.ndarray, np.ndarray]:
+    """One local-stage evaluation of :class:`running_load.model.fitting._Objective`: residuals at ``x`` and their forward-difference Jacobian.
+
+    The same five parameter sets as the plain path (``x`` and ``x + h e_i``, ``h = step max(1, |x|)``,
+    through the logistic bound transform), their modes (:func:`modes`) and
+    :func:`residuals_from_modes`, in one call: the Python around them (stacking, the transform,
+    the differences) cost as much as the arithmetic. Returns ``ok=False`` when a set's modes are
+    ill-conditioned (the caller then takes the plain path, scipy's ``expm``).
+    """
+    n_par = x.shape[0]
+    h = np.empty(n_par)
+    xs = np.empty((n_par + 1, n_par))
+    for i in range(n_par):
+        h[i] = step * max(1.0, abs(x[i]))
+    for b in range(n_par + 1):
+        for i in range(n_par):
+            xs[b, i] = x[i]
+        if b > 0:
+            xs[b, b - 1] = x[b - 1] + h[b - 1]
+    log_theta = np.empty_like(xs)
+    theta = np.empty_like(xs)
+    for b in range(n_par + 1):
+        for i in range(n_par):
+            log_theta[b, i] = log_lo[i] + log_span[i] * (1.0 / (1.0 + math.exp(-xs[b, i])))
+            theta[b, i] = math.exp(log_theta[b, i])
+    mu, v, v_inv, ok = modes(theta, cond_limit)
+    m = rhs.shape[0] + (t.shape[0] if hinge_scale > 0 else 0) + (n_par if use_prior else 0)
+    r = np.empty(m)
+    jac = np.empty((m, n_par))
+    if not ok:
+        return False, r, jac
+    res, _ys = residuals_from_modes(
+        mu, v, v_inv, theta, log_theta, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior
+    )
+    for k in range(m):
+        r[k] = res[0, k]
+        for i in range(n_par):
+            jac[k, i] = (res[i + 1, k] - res[0, k]) / h[i]
+    return True, r, jac
+
+
+__all__ = ["basis_from_modes", "grid_costs", "modes", "residuals_and_jacobian", "residuals_from_modes"]
