@@ -262,36 +262,125 @@ def grid_costs(
     return cost
 
 
+#: the modes' root iteration stops when no root moves by more than this, relative
+_ROOT_RTOL = 4.0 * 2.220446049250313e-16
+_ROOT_MAX_ITER = 200
+
+
+@njit
+def quartic_roots(c3: float, c2: float, c1: float, c0: float, z: np.ndarray) -> bool:
+    """The four roots of ``s^4 + c3 s^3 + c2 s^2 + c1 s + c0`` into ``z`` (Aberth-Ehrlich); False if not converged.
+
+    Why: see :func:`modes`. Simultaneous Newton steps with Aberth's correction converge
+    cubically to simple roots (a few iterations from a circle of the roots' geometric mean);
+    a double root (critical damping) converges slowly and ill-conditioned, as it does for
+    LAPACK, and the conditioning test then sends the set to the plain path anyway.
+    """
+    r = abs(c0) ** 0.25
+    if not (r > 0.0 and math.isfinite(r)):
+        return False
+    for k in range(4):
+        ang = 0.4 + 0.5 * math.pi * k
+        z[k] = complex(r * math.cos(ang), r * math.sin(ang))
+    for _ in range(_ROOT_MAX_ITER):
+        worst = 0.0
+        for k in range(4):
+            zk = z[k]
+            p = (((zk + c3) * zk + c2) * zk + c1) * zk + c0
+            if p == 0.0:
+                continue
+            dp = ((4.0 * zk + 3.0 * c3) * zk + 2.0 * c2) * zk + c1
+            ratio = p / dp
+            acc = 0j
+            for j in range(4):
+                if j != k:
+                    acc += 1.0 / (zk - z[j])
+            w = ratio / (1.0 - ratio * acc)
+            z[k] = zk - w
+            worst = max(worst, abs(w) / max(abs(z[k]), 1e-300))
+        if not math.isfinite(worst):
+            return False
+        if worst <= _ROOT_RTOL:
+            return True
+    return False
+
+
+@njit
+def _invert_small(a: np.ndarray, out: np.ndarray) -> bool:
+    """``out = a^-1`` for a small complex ``a`` (Gauss-Jordan, partial pivoting); False if singular."""
+    n = a.shape[0]
+    m = a.copy()
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
+    for k in range(n):
+        p = k
+        big = abs(m[k, k])
+        for i in range(k + 1, n):
+            if abs(m[i, k]) > big:
+                big = abs(m[i, k])
+                p = i
+        if big == 0.0 or not math.isfinite(big):
+            return False
+        if p != k:
+            for j in range(n):
+                m[k, j], m[p, j] = m[p, j], m[k, j]
+                out[k, j], out[p, j] = out[p, j], out[k, j]
+        piv = 1.0 / m[k, k]
+        for j in range(n):
+            m[k, j] *= piv
+            out[k, j] *= piv
+        for i in range(n):
+            if i != k:
+                f = m[i, k]
+                if f != 0.0:
+                    for j in range(n):
+                        m[i, j] -= f * m[k, j]
+                        out[i, j] -= f * out[k, j]
+    return True
+
+
 @njit
 def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
     """Eigen-decompositions of the two-mass state matrices of ``B`` parameter sets, and whether all are well conditioned.
 
     Why: numpy's ``eig`` and ``inv`` of a (5, 4, 4) batch, with the state matrices built around
-    them, were 40 % of a fit's time (about 150 us per residual evaluation, of which the LAPACK
-    work is a few microseconds: the rest is numpy's per-call checks). Here the same LAPACK
-    routine family runs on each matrix (complex ``zgeev``: numba's ``eig`` keeps the input's
-    domain; numpy used real ``dgeev``; the modes agree to rounding and, as numpy's, the
-    eigenvectors have unit norm, so the conditioning test of
-    :func:`running_load.model.msd.response_basis` is unchanged).
+    them, were 40 % of a fit's time (about 150 us per residual evaluation, mostly numpy's
+    per-call checks); numba's ``eig`` (complex ``zgeev``, a workspace query each call) still cost
+    17 us a matrix. The two-mass matrix's modes have a closed structure: an eigenvalue ``s`` is
+    a root of ``det(sI - A) = s^4 + c s^3 + (w1 (1 + lam) + w2) s^2 + c w1 s + w1 w2`` (``c = 2
+    zeta sqrt(w2)``; from eliminating ``p2 = (1 + s^2 / w1) p1`` in the equations of motion),
+    with eigenvector ``(1, s, q, s q)``, ``q = 1 + s^2 / w1``. Roots by :func:`quartic_roots`,
+    the vectors scaled to unit norm as LAPACK's (so the conditioning test of
+    :func:`running_load.model.msd.response_basis`, ``4 max |V^-1|``, reads the same), ``V^-1``
+    by Gauss-Jordan. A set whose roots do not converge or whose ``V`` is singular reports
+    ``ok=False`` (the caller takes the plain path).
     """
     n_sets = theta.shape[0]
     mu = np.empty((n_sets, 4), dtype=np.complex128)
     v = np.empty((n_sets, 4, 4), dtype=np.complex128)
     v_inv = np.empty((n_sets, 4, 4), dtype=np.complex128)
+    z = np.empty(4, dtype=np.complex128)
+    vv = np.empty((4, 4), dtype=np.complex128)
+    vi = np.empty((4, 4), dtype=np.complex128)
     ok = True
-    a = np.zeros((4, 4), dtype=np.complex128)
     for b in range(n_sets):
         lam, w1_sq, w2_sq, zeta = theta[b, 0], theta[b, 1], theta[b, 2], theta[b, 3]
-        a[:, :] = 0.0
-        a[0, 1] = 1.0
-        a[2, 3] = 1.0
-        a[1, 0] = -w1_sq
-        a[1, 2] = w1_sq
-        a[3, 0] = lam * w1_sq
-        a[3, 2] = -lam * w1_sq - w2_sq
-        a[3, 3] = -2.0 * zeta * math.sqrt(w2_sq)
-        w, vv = np.linalg.eig(a)
-        vi = np.linalg.inv(vv)
+        c = 2.0 * zeta * math.sqrt(w2_sq)
+        if not quartic_roots(c, w1_sq * (1.0 + lam) + w2_sq, c * w1_sq, w1_sq * w2_sq, z):
+            ok = False
+            continue
+        for j in range(4):
+            s_j = z[j]
+            q = 1.0 + s_j * s_j / w1_sq
+            norm = math.sqrt(1.0 + abs(s_j) ** 2 + abs(q) ** 2 + abs(s_j * q) ** 2)
+            vv[0, j] = 1.0 / norm
+            vv[1, j] = s_j / norm
+            vv[2, j] = q / norm
+            vv[3, j] = s_j * q / norm
+        if not _invert_small(vv, vi):
+            ok = False
+            continue
         cond = 0.0
         for i in range(4):
             for j in range(4):
@@ -299,7 +388,7 @@ def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
         cond *= 4.0
         if not (math.isfinite(cond) and cond < cond_limit):
             ok = False
-        mu[b] = w
+        mu[b] = z
         v[b] = vv
         v_inv[b] = vi
     return mu, v, v_inv, ok
@@ -394,4 +483,4 @@ def residuals_and_jacobian(
     return True, r, jac
 
 
-__all__ = ["basis_from_modes", "grid_costs", "modes", "residuals_and_jacobian", "residuals_from_modes"]
+__all__ = ["basis_from_modes", "grid_costs", "modes", "quartic_roots", "residuals_and_jacobian", "residuals_from_modes", "solve_small"]
