@@ -527,14 +527,19 @@ class _Objective:
         self._j = ((rs[1:] - rs[0]) / h[:, None]).T
         self.n_evaluations += 5
 
+    def _is_cached(self, x: FloatArray) -> bool:
+        # the bytes, not np.array_equal (5 us a call, two calls per evaluation): a -0.0 for 0.0
+        # only re-evaluates the same point
+        return self._x is not None and x.tobytes() == self._x.tobytes()
+
     def fun(self, x: FloatArray) -> FloatArray:
-        if self._x is None or not np.array_equal(x, self._x):
+        if not self._is_cached(x):
             self._evaluate(x)
         assert self._r is not None
         return self._r
 
     def jac(self, x: FloatArray) -> FloatArray:
-        if self._x is None or not np.array_equal(x, self._x):
+        if not self._is_cached(x):
             self._evaluate(x)
         assert self._j is not None
         return self._j

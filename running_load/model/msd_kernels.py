@@ -223,21 +223,37 @@ def grid_costs(
     ata = np.empty((ns, ns))
     atb = np.empty(ns)
     rows = np.empty((m_c, ns))
+    # the constraint rows' non-zero weights, row by row in sample order (the edge rows have one):
+    # the sums below run over the same terms in the same order as a dense loop, bit for bit
+    nz_r = np.empty(m_c * n, dtype=np.int64)
+    nz_k = np.empty(m_c * n, dtype=np.int64)
+    nnz = 0
+    for r in range(m_c):
+        for k in range(n):
+            if cons[r, k] != 0.0:
+                nz_r[nnz] = r
+                nz_k[nnz] = k
+                nnz += 1
     for g in range(n_grid):
+        # sample-major passes over the point's (n, S) bases (contiguous; each sum still runs over
+        # the samples in order, so the sums are the column-major loops' bit for bit)
         for i in range(ns):
-            s = 0.0
-            for k in range(n):
-                s += trunk_all[g, k, i] * trunk_accel[k]
-            atb[i] = s * scale2
+            atb[i] = 0.0
+        for k in range(n):
+            acc_k = trunk_accel[k]
+            for i in range(ns):
+                atb[i] += trunk_all[g, k, i] * acc_k
+        for i in range(ns):
+            atb[i] *= scale2
             for j in range(ns):
                 ata[i, j] = gram_all[g, n - 1, i, j] * scale2
-        for r in range(m_c):
+        rows[:, :] = 0.0
+        for q in range(nnz):
+            r = nz_r[q]
+            k = nz_k[q]
+            w = cons[r, k]
             for c in range(ns):
-                s = 0.0
-                for k in range(n):
-                    if cons[r, k] != 0.0:  # the edge rows have one non-zero: adding 0 x f changes no bit
-                        s += cons[r, k] * grf_all[g, k, c]
-                rows[r, c] = s
+                rows[r, c] += w * grf_all[g, k, c]
         for i in range(ns):
             for r in range(m_c):
                 atb[i] += rows[r, i] * targets[r]
