@@ -560,6 +560,31 @@ def _grid_bases(
     return log_grid, trunk, grf, gram
 
 
+@functools.lru_cache(maxsize=8)
+def _bounds_arrays(bounds: MsdBounds) -> tuple[FloatArray, FloatArray]:
+    """``bounds.arrays()`` once per (frozen) bounds: read-only arrays shared by the fits."""
+    lo, hi = bounds.arrays()
+    lo.flags.writeable = False
+    hi.flags.writeable = False
+    return lo, hi
+
+
+_PRIOR_COSTS: dict[tuple[int, ParameterPrior], tuple[FloatArray, FloatArray]] = {}
+
+
+def _grid_prior_cost(log_grid: FloatArray, prior: ParameterPrior) -> FloatArray:
+    """The prior's cost at every grid point (the plain path's arithmetic), kept with the cached grid."""
+    key = (id(log_grid), prior)
+    hit = _PRIOR_COSTS.get(key)
+    if hit is None or hit[0] is not log_grid:  # the id of a grid since freed may be reused
+        if len(_PRIOR_COSTS) > 16:
+            _PRIOR_COSTS.clear()
+        scale = prior.weight / np.asarray(prior.log_sd, dtype=float)
+        hit = (log_grid, np.sum(((log_grid - prior.log_centre()) * scale) ** 2, axis=1))
+        _PRIOR_COSTS[key] = hit
+    return hit[1]
+
+
 @dataclass
 class MsdFitter:
     """Fits the two-mass model to prepared stances: the settings at construction, one stance per :meth:`fit`.
@@ -607,7 +632,7 @@ class MsdFitter:
 
     def _global_stage(self, prob: _Problem, dt_s: float) -> FloatArray:
         """Score the grid; return the log-parameters of the best ``n_starts`` points."""
-        lo, hi = self.bounds.arrays()
+        lo, hi = _bounds_arrays(self.bounds)
         n_max = int(np.ceil(self.max_contact_s / dt_s)) + 2
         n = prob.n
         if n > n_max:
@@ -621,8 +646,8 @@ class MsdFitter:
             cost = grid_costs(
                 trunk_all, grf_all, gram_all, n, prob.trunk_accel, cons_w, prob.constraint_targets, prob.hinge_scale
             )
-            if prob.prior.weight > 0:
-                cost = cost + np.sum(((log_grid - prob.prior_centre) * prob.prior_scale) ** 2, axis=1)
+            if prob.prior.weight > 0:  # the same figures as the plain path's, once per grid and prior
+                cost = cost + _grid_prior_cost(log_grid, prob.prior)
             cost = np.where(np.isfinite(cost), cost, np.inf)
             return log_grid[np.argsort(cost)[: int(self.n_starts)]]
         trunk = trunk_all[:, :n]
@@ -678,7 +703,7 @@ class MsdFitter:
             prior=self.prior,
             system=self.system,
         )
-        lo, hi = self.bounds.arrays()
+        lo, hi = _bounds_arrays(self.bounds)
         log_lo, log_hi = np.log(lo), np.log(hi)
         best: scipy.optimize.OptimizeResult | None = None
         objective = _Objective(prob, log_lo, log_hi)

@@ -149,7 +149,9 @@ def residuals_from_modes(
             for c in range(4):
                 s = 0.0
                 for k in range(n):
-                    s += cons[r, k] * grf[k, c]
+                    w_rk = cons[r, k]
+                    if w_rk != 0.0:  # the edge rows have one non-zero: the same sum, in the same order
+                        s += w_rk * grf[k, c]
                 a[n + r, c] = s
         for c in range(4):
             s = 0.0
