@@ -115,7 +115,14 @@ class StanceWire:
 def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) -> StanceWire:
     """Encode a stance."""
     td_ns = to_ns(stance.touchdown_s)
-    offsets = [to_ns(t) - td_ns for t in np.asarray(stance.t_s, dtype=float)]
+    t_s = np.asarray(stance.t_s, dtype=float)
+    if np.all(np.isfinite(t_s)):
+        # to_ns per sample in one pass: np.rint rounds half to even as round() does, and the
+        # rounded float64 converts to int64 exactly (a 1.7e18 ns stamp included): the same ints
+        # (a per-sample to_ns was 10 % of a step's Python outside the fit)
+        offsets = (np.rint(t_s * 1e9).astype(np.int64) - td_ns).tolist()
+    else:
+        offsets = [to_ns(t) - td_ns for t in t_s]
     meta = [
         stance.toeoff_s - stance.touchdown_s,
         stance.step_time_s if stance.step_time_s is not None else math.nan,
@@ -128,7 +135,7 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
         float(stance.extra.get("foot_confidence", 0.0)),
         float(stance.extra.get("vertical_oscillation_m", math.nan)),
     ]
-    return StanceWire(td_ns, offsets, [float(v) for v in stance.f_vertical_mps2], meta)
+    return StanceWire(td_ns, offsets, np.asarray(stance.f_vertical_mps2, dtype=float).tolist(), meta)
 
 
 class StanceDecodeError(ValueError):
@@ -146,7 +153,11 @@ def stance_from_wire(wire: StanceWire) -> Stance:
     step = float(wire.meta[1])
     if not (math.isfinite(contact) and contact > 0):
         raise StanceDecodeError(f"toeoff_from_touchdown_s must be finite and > 0, got {contact!r}")
-    t = np.array([(wire.stamp_ns + o) * 1e-9 for o in wire.offsets_ns])
+    try:
+        # int64 sums, then to float64 (exact conversion, correctly rounded as Python's int -> float)
+        t = (np.asarray(wire.offsets_ns, dtype=np.int64) + np.int64(wire.stamp_ns)) * 1e-9
+    except (OverflowError, TypeError, ValueError):
+        t = np.array([(wire.stamp_ns + o) * 1e-9 for o in wire.offsets_ns])
     return Stance(
         t_s=t,
         f_vertical_mps2=np.asarray(wire.values, dtype=float),

@@ -19,7 +19,7 @@ Definitions (times from touch-down; ``Tc`` the contact time):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 import numpy.typing as npt
@@ -86,7 +86,12 @@ class StepFeatures:
 
     def as_dict(self) -> dict[str, float]:
         """Every feature by name (booleans as 0/1)."""
-        return {k: float(v) for k, v in asdict(self).items()}
+        # the fields are scalars: dataclasses.asdict's recursive deep copy cost 0.2 ms a call
+        return {k: float(getattr(self, k)) for k in _FEATURE_NAMES}
+
+
+#: the feature names in field order (:meth:`StepFeatures.as_dict`)
+_FEATURE_NAMES: tuple[str, ...] = tuple(f.name for f in fields(StepFeatures))
 
 
 def _window_max(t: FloatArray, f: FloatArray, lo: float, hi: float, closed_lo: bool) -> tuple[int, bool]:
