@@ -643,11 +643,14 @@ class MsdFitter:
         # the grid treats the last (toe-off) point as k = n-1: at most one grid step off
         if compiled.ENABLED:
             cons_w = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
+            # the prior's cost: the same figures as the plain path's, once per grid and prior
+            prior_cost = _grid_prior_cost(log_grid, prob.prior) if prob.prior.weight > 0 else np.zeros(len(log_grid))
             cost = grid_costs(
-                trunk_all, grf_all, gram_all, n, prob.trunk_accel, cons_w, prob.constraint_targets, prob.hinge_scale
+                trunk_all, grf_all, gram_all, n, prob.trunk_accel, cons_w, prob.constraint_targets, prob.hinge_scale,
+                prior_cost, int(self.n_starts),
             )
-            if prob.prior.weight > 0:  # the same figures as the plain path's, once per grid and prior
-                cost = cost + _grid_prior_cost(log_grid, prob.prior)
+            if prob.prior.weight > 0:
+                cost = cost + prior_cost
             cost = np.where(np.isfinite(cost), cost, np.inf)
             return log_grid[np.argsort(cost)[: int(self.n_starts)]]
         trunk = trunk_all[:, :n]

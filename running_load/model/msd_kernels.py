@@ -204,12 +204,20 @@ def grid_costs(
     cons: np.ndarray,
     targets: np.ndarray,
     hinge_scale: float,
+    prior_cost: np.ndarray,
+    n_keep: int,
 ) -> np.ndarray:
-    """The global stage's cost of every grid point but the prior (:meth:`MsdFitter._global_stage`), any state size.
+    """The global stage's cost of the grid points but the prior (:meth:`MsdFitter._global_stage`), any state size.
 
     Why: the plain path scores the ~180 grid points in a dozen batched numpy calls on
     (180, n, 4) arrays, allocating each intermediate; here one pass per point, same algebra
     (cached trunk Gram, constraint rows, an S x S solve, the quadratic cost, the hinge).
+
+    Only the ``n_keep`` lowest totals (with ``prior_cost``) are needed: the hinge (a third of the
+    work) is added in ascending order of quadratic cost plus prior, and a point whose quadratic
+    cost plus prior already exceeds the ``n_keep``-th best total cannot enter (the hinge is >= 0
+    and rounded addition is monotonic); such points get ``inf``. The kept points' costs are the
+    full ones, so the lowest ``n_keep`` are those of a full scoring.
     """
     n_grid = trunk_all.shape[0]
     ns = trunk_all.shape[2]  # the initial state's size: 4 for the two-mass model, any LtiSystem's
@@ -222,6 +230,7 @@ def grid_costs(
     for r in range(m_c):
         btb += targets[r] * targets[r]
     cost = np.empty(n_grid)
+    ys = np.empty((n_grid, ns))
     ata = np.empty((ns, ns))
     atb = np.empty(ns)
     rows = np.empty((m_c, ns))
@@ -269,14 +278,32 @@ def grid_costs(
             for j in range(ns):
                 q += ata[i, j] * y[j]
             c_g += y[i] * q - 2.0 * y[i] * atb[i]
-        if hinge_scale > 0:
-            for k in range(n):
-                f = G
-                for c in range(ns):
-                    f += grf_all[g, k, c] * y[c]
-                if f < 0.0:
-                    c_g += (hinge_scale * f) ** 2
         cost[g] = c_g
+        for c in range(ns):
+            ys[g, c] = y[c]
+    if hinge_scale <= 0:
+        return cost
+    order = np.argsort(cost + prior_cost)
+    best = np.full(max(n_keep, 1), np.inf)  # the n_keep lowest totals so far, ascending
+    for g in order:
+        if cost[g] + prior_cost[g] > best[-1]:
+            cost[g] = np.inf
+            continue
+        c_g = cost[g]
+        for k in range(n):
+            f = G
+            for c in range(ns):
+                f += grf_all[g, k, c] * ys[g, c]
+            if f < 0.0:
+                c_g += (hinge_scale * f) ** 2
+        cost[g] = c_g
+        total = c_g + prior_cost[g]
+        if total < best[-1]:
+            pos = best.shape[0] - 1
+            while pos > 0 and best[pos - 1] > total:
+                best[pos] = best[pos - 1]
+                pos -= 1
+            best[pos] = total
     return cost
 
 
