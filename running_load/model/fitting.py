@@ -52,6 +52,8 @@ from running_load.model.msd import (
 from running_load.model.msd_kernels import (
     basis_from_modes,
     grid_costs,
+    hinged_jacobian,
+    hinged_residuals,
     modes,
     residuals_and_jacobian,
     residuals_from_modes,
@@ -397,6 +399,16 @@ def _final_initial_state(
     def jac(y: FloatArray) -> FloatArray:
         active = (G + grf @ y) < 0.0
         return np.concatenate([a, w_final * grf * active[:, None]], axis=0)
+
+    if compiled.ENABLED:
+        a = np.ascontiguousarray(a)
+        grf = np.ascontiguousarray(grf)
+
+        def fun(y: FloatArray) -> FloatArray:  # noqa: F811 (the compiled twins of the two above)
+            return hinged_residuals(a, grf, y, prob.rhs, w_final)
+
+        def jac(y: FloatArray) -> FloatArray:  # noqa: F811
+            return hinged_jacobian(a, grf, y, w_final)
 
     y = y0
     if w_final > 0 and np.any(G + grf @ y0 < 0.0):

@@ -473,6 +473,50 @@ def basis_from_modes(
 
 
 @njit
+def hinged_residuals(a: np.ndarray, grf: np.ndarray, y: np.ndarray, rhs: np.ndarray, weight: float) -> np.ndarray:
+    """``[a y - rhs, weight min(g + grf y, 0)]``: the fit's final solve of the initial state (:func:`running_load.model.fitting._final_initial_state`).
+
+    Why: MINPACK calls it and :func:`hinged_jacobian` about four times each per fit; in numpy
+    each call is five array operations (about 10 us), here one.
+    """
+    m = a.shape[0]
+    n = grf.shape[0]
+    ns = a.shape[1]
+    out = np.empty(m + n)
+    for k in range(m):
+        s = 0.0
+        for c in range(ns):
+            s += a[k, c] * y[c]
+        out[k] = s - rhs[k]
+    for k in range(n):
+        f = G
+        for c in range(ns):
+            f += grf[k, c] * y[c]
+        out[m + k] = weight * min(f, 0.0)
+    return out
+
+
+@njit
+def hinged_jacobian(a: np.ndarray, grf: np.ndarray, y: np.ndarray, weight: float) -> np.ndarray:
+    """The Jacobian of :func:`hinged_residuals` in ``y`` (the hinge's rows where the force is negative)."""
+    m = a.shape[0]
+    n = grf.shape[0]
+    ns = a.shape[1]
+    out = np.zeros((m + n, ns))
+    for k in range(m):
+        for c in range(ns):
+            out[k, c] = a[k, c]
+    for k in range(n):
+        f = G
+        for c in range(ns):
+            f += grf[k, c] * y[c]
+        if f < 0.0:
+            for c in range(ns):
+                out[m + k, c] = weight * grf[k, c]
+    return out
+
+
+@njit
 def residuals_and_jacobian(
     x: np.ndarray,
     step: float,
@@ -528,4 +572,5 @@ def residuals_and_jacobian(
     return True, r, jac
 
 
-__all__ = ["basis_from_modes", "grid_costs", "modes", "quartic_roots", "residuals_and_jacobian", "residuals_from_modes", "solve_small"]
+__all__ = [
+    "basis_from_modes", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "quartic_roots", "residuals_and_jacobian", "residuals_from_modes", "solve_small"]
