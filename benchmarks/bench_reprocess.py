@@ -17,13 +17,37 @@ import tempfile
 import time
 from pathlib import Path
 
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
 from rosbags.highlevel import AnyReader
+from rosbags.rosbag2 import StoragePlugin, Writer
 
 from running_load import compiled
 from running_load.cli import reprocess_bag
 from running_load.io.bags import IMU_TYPE, TYPESTORE, write_recording_bag
 from running_load.io.imu_cdr import decode_imu
 from running_load.synthetic import running_stream
+
+
+def _write_rosbags(path: Path, raws: list[bytes]) -> None:
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conn = writer.add_connection("imu", IMU_TYPE, typestore=TYPESTORE)
+    for k, raw in enumerate(raws):
+        writer.write(conn, 1_700_000_000_000_000_000 + 2_000_000 * k, raw)
+    writer.close()
+
+
+def _write_mcap(path: Path, raws: list[bytes]) -> None:
+    with open(path.with_suffix(".mcap"), "wb") as fh:
+        writer = McapWriter(fh, compression=CompressionType.NONE, chunk_size=2**20)
+        writer.start(profile="ros2", library="bench")
+        schema = writer.register_schema(IMU_TYPE, "ros2msg", b"")
+        channel = writer.register_channel("imu", "cdr", schema, {})
+        for k, raw in enumerate(raws):
+            ns = 1_700_000_000_000_000_000 + 2_000_000 * k
+            writer.add_message(channel, ns, raw, ns, k)
+        writer.finish()
 
 
 def main() -> int:
@@ -48,6 +72,17 @@ def main() -> int:
             TYPESTORE.deserialize_cdr(raw, IMU_TYPE)
         plain = len(raws) / (time.perf_counter() - t0)
         print(f"Imu decoding: fast CDR path {fast:,.0f} msg/s, rosbags deserialize_cdr {plain:,.0f} msg/s, ratio {fast / plain:.1f}x")
+        # the output bag's writer: rosbags' (what reprocess_bag uses) against the mcap library's, the
+        # same raw messages into an uncompressed MCAP file, side by side
+        rates = {}
+        for label, write in (("rosbags Writer", _write_rosbags), ("mcap library Writer", _write_mcap)):
+            t0 = time.perf_counter()
+            write(tmp / label.replace(" ", "_"), raws)
+            rates[label] = len(raws) / (time.perf_counter() - t0)
+        print(
+            "output bag writes: " + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
+            + f"; rosbags / mcap {rates['rosbags Writer'] / rates['mcap library Writer']:.2f}"
+        )
         # the compiled kernels (as installed) and the plain path (RUNNING_LOAD_COMPILED=0), one after
         # the other in this process on the same bag: their ratio holds however loaded the machine is
         walls = {}

@@ -193,3 +193,44 @@ def test_read_only_package_puts_the_kernel_cache_in_the_user_cache(tmp_path: Pat
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.stdout.split()[0] == str(tmp_path / "mine")
+
+
+def test_modes_kernel_gives_the_exact_propagator_across_the_bounds() -> None:
+    # the closed-form modes (quartic roots, eigenvectors) against scipy's expm of the state matrix
+    import scipy.linalg
+
+    from running_load.model import MsdBounds
+    from running_load.model.msd import MODAL_COND_LIMIT, state_matrix
+    from running_load.model.msd_kernels import modes
+
+    lo, hi = (np.log(b) for b in MsdBounds().arrays())
+    rng = np.random.default_rng(7)
+    theta = np.exp(lo + (hi - lo) * rng.random((400, 4)))
+    checked = 0
+    for th in theta:
+        mu, v, v_inv, ok = modes(th[None, :], MODAL_COND_LIMIT)
+        if not ok:
+            continue
+        for t in (0.005, 0.1, 0.35):
+            ref = scipy.linalg.expm(state_matrix(th) * t)
+            got = ((v[0] * np.exp(mu[0] * t)) @ v_inv[0]).real
+            assert np.max(np.abs(got - ref)) <= 1e-10 * np.max(np.abs(ref))
+        checked += 1
+    assert checked > 390  # the rest (near-critical damping) take the plain path
+
+
+@pytest.mark.parametrize("n_starts", [1, 3])
+def test_pruned_grid_keeps_the_full_scorings_best_points(shared_trials, reference_path, n_starts: int) -> None:
+    from running_load.evaluation import reference_stances
+    from running_load.model import MsdFitter
+    from running_load.model.fitting import _Problem, ConstraintWeights, ParameterPrior
+    from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+    from running_load.stance import prepare_stance
+
+    fitter = MsdFitter(n_starts=n_starts)
+    stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)][::9]
+    for stance in stances:
+        prep = prepare_stance(stance, 10.0, 250.0)
+        prob = _Problem(prep.t_s, G - prep.f_vertical_mps2, stance.step_time_s, True, ConstraintWeights(), ParameterPrior())
+        fast = fitter._global_stage(prob, prep.dt_s)
+        assert np.array_equal(fast, reference_path(fitter._global_stage, prob, prep.dt_s))

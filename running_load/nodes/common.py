@@ -298,7 +298,7 @@ def spin_pair(node: Node, io_node: Node) -> None:
         thread.join(timeout=5)
 
 
-def drain(subscription: Any, msg_type: type, handle: Callable[[Any], None], limit: int = 10000) -> int:
+def drain(subscription: Any, msg_type: type, handle: Callable[[Any], None], limit: int = 10000, raw: bool = False) -> int:
     """Take and handle every message already queued on ``subscription``; return how many.
 
     rclpy's executor rebuilds its wait set for each message it dispatches: with a node's
@@ -306,11 +306,12 @@ def drain(subscription: Any, msg_type: type, handle: Callable[[Any], None], limi
     (measured: 48 % of a core at 500 Hz, steps lost at 5x). Taking the queued messages from the
     subscription callback with the same call the executor uses (``handle.take_message``) pays that
     cost once per burst. (rclpy's experimental EventsExecutor delivered no message here.)
+    ``raw``: take the CDR bytes (a subscription created with ``raw=True``).
     """
     n = 0
     while n < limit:
         with subscription.handle:
-            info = subscription.handle.take_message(msg_type, False)
+            info = subscription.handle.take_message(msg_type, raw)
         if info is None:
             break
         handle(info[0])

@@ -27,7 +27,9 @@ from running_load.config import DETECTOR_NODE_PARAMS, DETECTOR_PARAMS, NODE_DECL
 from running_load.encoding import stance_to_wire
 from running_load.input_gate import ImuGate
 from running_load.interface import IMU, STANCE
+from running_load.io.bags import TYPESTORE
 from running_load.io.fast_cdr import encode_stance
+from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.nodes.common import (
     drain,
     run_node,
@@ -36,7 +38,6 @@ from running_load.nodes.common import (
     make_param_callback,
     report_unknown_overrides,
     sensor_qos,
-    stamp_to_ns,
     status,
 )
 from running_load.pipeline import warm_up_detector
@@ -44,6 +45,13 @@ from running_load.segmentation import DetectedStance, StanceDetector
 
 
 MAX_FRAME_ID = 256  # a frame_id is copied to the outputs only up to this length
+
+
+def _frame_id(raw: bytes) -> str:
+    """The Imu's ``header.frame_id`` (up to :data:`MAX_FRAME_ID` characters) from its CDR bytes."""
+    if len(raw) >= 2 and raw[1] == 1:  # little-endian CDR: read in place
+        return imu_frame_id(raw, MAX_FRAME_ID)
+    return str(TYPESTORE.deserialize_cdr(bytes(raw), "sensor_msgs/msg/Imu").header.frame_id)[:MAX_FRAME_ID]
 
 
 class StanceDetectorNode(Node):
@@ -72,12 +80,17 @@ class StanceDetectorNode(Node):
         self.lock = threading.Lock()
         self._callback_ms: deque[float] = deque(maxlen=2000)  # per wake-up (one drained batch)
         self._batch_period_s = float(self._params["batch_period_s"])
+        # taken as CDR bytes (raw) and decoded by io.imu_cdr, as the offline reprocessing does:
+        # rclpy's Imu object (nested messages, three covariance arrays) cost 31 us a message
+        # against 3.6 us (measured in one process), at 500-1000 messages a second
+        self.undecodable = 0
         self.sub = self.io_node.create_subscription(
             Imu,
             IMU.name,
             self._on_imu_batch,
             qos,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
+            raw=True,
         )
         self.pub = self.create_publisher(JointTrajectory, STANCE.name, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -116,7 +129,7 @@ class StanceDetectorNode(Node):
     @property
     def rejected(self) -> dict[str, int]:
         """Refused input by reason: the gate's, and offers of an incompatible QoS."""
-        return {**self.gate.rejected, "incompatible_qos": self.incompatible_qos}
+        return {**self.gate.rejected, "incompatible_qos": self.incompatible_qos, "undecodable": self.undecodable}
 
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
         self.incompatible_qos += 1
@@ -125,35 +138,34 @@ class StanceDetectorNode(Node):
             f"this node asks for {self._params['qos_reliability']}: no data will arrive"
         )
 
-    def _on_imu_batch(self, msg: Imu) -> None:
+    def _on_imu_batch(self, raw: bytes) -> None:
         start = time.perf_counter()
         with self.lock:
-            self._on_imu(msg)
-            drain(self.sub, Imu, self._on_imu)
+            self._on_imu(raw)
+            drain(self.sub, Imu, self._on_imu, raw=True)
             self._callback_ms.append((time.perf_counter() - start) * 1e3)
         # let the next samples queue up: one wake-up then serves several (this thread only
         # serves the IMU subscription; parameters and diagnostics run in the other)
         if self._batch_period_s > 0:
             time.sleep(self._batch_period_s)
 
-    def _on_imu(self, msg: Imu) -> None:
-        stamp_ns = stamp_to_ns(msg.header.stamp)
-        if not self.gate.admit(stamp_ns, msg.linear_acceleration_covariance[0]):
+    def _on_imu(self, raw: bytes) -> None:
+        try:
+            s = decode_imu(raw, TYPESTORE)
+        except ImuDecodeError:
+            # DDS checks the type, so only a foreign writer's broken bytes land here: counted
+            self.undecodable += 1
+            return
+        stamp_ns = s.stamp_ns
+        if not self.gate.admit(stamp_ns, s.accel_cov0):
             return
         if not self._frame_id:
-            self._frame_id = msg.header.frame_id[:MAX_FRAME_ID]
-        a = msg.linear_acceleration
-        q = None
-        if self.gate.uses_orientation(msg.orientation_covariance[0]):
-            o = msg.orientation
-            q = (o.x, o.y, o.z, o.w)
-        w = None
-        if self.gate.uses_gyro(msg.angular_velocity_covariance[0]):
-            g = msg.angular_velocity
-            w = (g.x, g.y, g.z)
+            self._frame_id = _frame_id(raw)
+        q = s.orientation if self.gate.uses_orientation(s.orientation_cov0) else None
+        w = s.gyro if self.gate.uses_gyro(s.gyro_cov0) else None
         t_s = stamp_ns * 1e-9
         self._rate_window.append(t_s)
-        for detected in self.detector.push(t_s, (a.x, a.y, a.z), q, w):
+        for detected in self.detector.push(t_s, s.accel, q, w):
             self._publish(detected)
 
     def _publish(self, d: DetectedStance) -> None:
