@@ -91,10 +91,10 @@ def main() -> int:
         stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
         total = max(v[3] for v in stats.values())
         shares = {
-            "local stage (MINPACK lm, with its residual evaluations)": ("fitting.py", "minpack_lm"),
-            "residual evaluations (numpy eig + compiled kernel)": ("fitting.py", "_residuals_batch"),
-            "  of which numpy eig of the state matrices": ("_linalg.py", "eig"),
+            "local stages (MINPACK lm: the search and the final solve, with their callbacks)": ("fitting.py", "minpack_lm"),
+            "  of which the search's compiled evaluations (modes, residuals, Jacobian)": ("msd_kernels.py", "residuals_and_jacobian"),
             "global stage (grid scoring)": ("fitting.py", "_global_stage"),
+            "  of which the compiled grid kernel": ("msd_kernels.py", "grid_costs"),
             "final initial state and result (_finish)": ("fitting.py", "_finish"),
             "preprocessing (resampling, zero-phase filter)": ("base.py", "prepare"),
         }
