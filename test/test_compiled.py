@@ -8,8 +8,9 @@ differs by ~1e-14, and MINPACK, which stops at a tolerance of 1e-4 (``MsdFitter.
 carries that into where it stops. Documented tolerance: stamps, events, flags and errors equal;
 every feature and the force curve within 1e-6 relative (of the peak, for the curve); the fitted
 parameters within 1e-4 relative (0.1 m or m/s absolute scale for the initial state, which
-crosses zero). Measured over the 334 shared stances: features 4e-7, force 2.4e-7 of the peak,
-parameters 8e-6 at most.
+crosses zero). Measured over the 319 shared stances: features 6.3e-7, force 2.6e-7 of the peak,
+parameters 1.6e-5 at most (the closed-form modes of ``msd_kernels.modes``, the propagation by
+recurrence on the uniform grid).
 """
 
 from __future__ import annotations
@@ -91,8 +92,8 @@ def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_tr
 
     monkeypatch.setattr(fitting, "residuals_and_jacobian", counted)
     model = make_model("msd")
-    stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)][::4]
-    assert len(stances) > 70
+    stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]  # all 319
+    assert len(stances) > 300
     fast = [estimate_step(s, model, 76.8) for s in stances]
     # the local stage's kernel ran and took its compiled modes (no silent fallback to the plain path)
     assert len(calls) > 5 * len(stances) and sum(calls) > 0.99 * len(calls)
