@@ -68,7 +68,7 @@ stance_detector:
     # log one INFO line per stance or step (at most one per second); false: start and exit lines only.
     log_steps: true
     # after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message. [0.0, 0.05] Read-only (restart to change).
-    batch_period_s: 0.002
+    batch_period_s: 0.005
 
 load_estimator:
   ros__parameters:

@@ -106,7 +106,9 @@ NODE_PARAMS: tuple[ParamSpec, ...] = (
 DETECTOR_NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "batch_period_s",
-        0.002,
+        # 5 ms: the detector node takes 12-13 % of a core at 500 Hz against 21 % at 2 ms (rclpy's
+        # cost per wake-up), toe-off -> summary p99 29 ms against 28 ms (benchmarks/bench_live.py)
+        0.005,
         "after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message",
         0.0,
         0.05,
