@@ -23,6 +23,43 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 
 
 @njit
+def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x = b`` for a small square ``a`` (4 to 6 here) by LU with partial pivoting, as LAPACK's ``gesv``.
+
+    Why: numba's ``np.linalg.solve`` copies, checks and calls LAPACK with a workspace for each
+    solve; the grid stage makes ~180 of them per fit: the grid's kernel went from 0.36 to 0.28 ms
+    a fit with this (cProfile, the 319 shared stances). The elimination is LAPACK's algorithm;
+    its rounding may differ in the last bit.
+    """
+    n = a.shape[0]
+    lu = a.copy()
+    x = b.copy()
+    for k in range(n):
+        p = k
+        big = abs(lu[k, k])
+        for i in range(k + 1, n):
+            if abs(lu[i, k]) > big:
+                big = abs(lu[i, k])
+                p = i
+        if p != k:
+            for j in range(n):
+                lu[k, j], lu[p, j] = lu[p, j], lu[k, j]
+            x[k], x[p] = x[p], x[k]
+        piv = lu[k, k]
+        for i in range(k + 1, n):
+            f = lu[i, k] / piv
+            for j in range(k + 1, n):
+                lu[i, j] -= f * lu[k, j]
+            x[i] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        s = x[k]
+        for j in range(k + 1, n):
+            s -= lu[k, j] * x[j]
+        x[k] = s / lu[k, k]
+    return x
+
+
+@njit
 def residuals_from_modes(
     mu: np.ndarray,
     v: np.ndarray,
@@ -54,8 +91,14 @@ def residuals_from_modes(
     grf = np.empty((n, 4))
     cv_t = np.empty(4, dtype=np.complex128)
     cv_f = np.empty(4, dtype=np.complex128)
-    e = np.empty(4, dtype=np.complex128)
+    p_t = np.empty((4, 4), dtype=np.complex128)
+    p_f = np.empty((4, 4), dtype=np.complex128)
+    e_re = np.empty(4)
+    e_im = np.empty(4)
+    z_re = np.empty(4)
+    z_im = np.empty(4)
     col = np.empty(4)
+    a_s = np.empty((n_rows, 4))
     ata = np.empty((4, 4))
     atb = np.empty(4)
     for b in range(n_sets):
@@ -63,40 +106,73 @@ def residuals_from_modes(
         for j in range(4):
             cv_t[j] = -w1_sq * (v[b, 0, j] - v[b, 2, j])
             cv_f[j] = (w2_sq * v[b, 2, j] + 2.0 * zeta * math.sqrt(w2_sq) * v[b, 3, j]) / (1.0 + lam)
-        for k in range(n):
-            for j in range(4):
-                e[j] = np.exp(mu[b, j] * t[k])
             for c in range(4):
-                st = 0j
-                sg = 0j
+                # the output rows through each mode, once per set rather than once per sample
+                p_t[j, c] = cv_t[j] * v_inv[b, j, c]
+                p_f[j, c] = cv_f[j] * v_inv[b, j, c]
+        dt_prev = np.nan
+        for k in range(n):
+            # exp(mu t_k) = exp(mu t_(k-1)) exp(mu (t_k - t_(k-1))): on the fit's uniform grid one
+            # complex product per sample instead of an exp, a cos and a sin (these were 80 % of the
+            # kernel's time); relative rounding grows as k eps (1e-14 at the stance's end)
+            dt_k = t[k] - t[k - 1] if k > 0 else 0.0
+            if k == 0 or dt_k != dt_prev:
                 for j in range(4):
-                    st += cv_t[j] * e[j] * v_inv[b, j, c]
-                    sg += cv_f[j] * e[j] * v_inv[b, j, c]
-                a[k, c] = st.real * trunk_scale
-                grf[k, c] = sg.real
+                    if k == 0:
+                        mag = math.exp(mu[b, j].real * t[0])
+                        ph = mu[b, j].imag * t[0]
+                    else:
+                        mag = math.exp(mu[b, j].real * dt_k)
+                        ph = mu[b, j].imag * dt_k
+                    z_re[j] = mag * math.cos(ph)
+                    z_im[j] = mag * math.sin(ph)
+                dt_prev = dt_k
+            for j in range(4):
+                if k == 0:
+                    e_re[j] = z_re[j]
+                    e_im[j] = z_im[j]
+                    if t[0] != 0.0:
+                        dt_prev = np.nan  # z holds exp(mu t_0), not a step's factor
+                else:
+                    re = e_re[j] * z_re[j] - e_im[j] * z_im[j]
+                    e_im[j] = e_re[j] * z_im[j] + e_im[j] * z_re[j]
+                    e_re[j] = re
+            for c in range(4):
+                st = 0.0
+                sg = 0.0
+                for j in range(4):  # the real part only: the imaginary parts cancel over conjugate modes
+                    st += p_t[j, c].real * e_re[j] - p_t[j, c].imag * e_im[j]
+                    sg += p_f[j, c].real * e_re[j] - p_f[j, c].imag * e_im[j]
+                a[k, c] = st * trunk_scale
+                grf[k, c] = sg
         for r in range(m_c):
             for c in range(4):
                 s = 0.0
                 for k in range(n):
-                    s += cons[r, k] * grf[k, c]
+                    w_rk = cons[r, k]
+                    if w_rk != 0.0:  # the edge rows have one non-zero: the same sum, in the same order
+                        s += w_rk * grf[k, c]
                 a[n + r, c] = s
         for c in range(4):
             s = 0.0
             for k in range(n_rows):
                 s += a[k, c] * a[k, c]
             col[c] = math.sqrt(s) + 1e-300
+            for k in range(n_rows):
+                a_s[k, c] = a[k, c] / col[c]
         for i in range(4):
             s = 0.0
             for k in range(n_rows):
-                s += a[k, i] / col[i] * rhs[k]
+                s += a_s[k, i] * rhs[k]
             atb[i] = s
-            for j in range(4):
+            for j in range(i, 4):  # symmetric
                 s = 0.0
                 for k in range(n_rows):
-                    s += (a[k, i] / col[i]) * (a[k, j] / col[j])
+                    s += a_s[k, i] * a_s[k, j]
                 ata[i, j] = s
+                ata[j, i] = s
             ata[i, i] += 1e-12
-        y = np.linalg.solve(ata, atb)
+        y = solve_small(ata, atb)
         for c in range(4):
             ys[b, c] = y[c] / col[c]
         for k in range(n_rows):
@@ -128,12 +204,20 @@ def grid_costs(
     cons: np.ndarray,
     targets: np.ndarray,
     hinge_scale: float,
+    prior_cost: np.ndarray,
+    n_keep: int,
 ) -> np.ndarray:
-    """The global stage's cost of every grid point but the prior (:meth:`MsdFitter._global_stage`), any state size.
+    """The global stage's cost of the grid points but the prior (:meth:`MsdFitter._global_stage`), any state size.
 
     Why: the plain path scores the ~180 grid points in a dozen batched numpy calls on
     (180, n, 4) arrays, allocating each intermediate; here one pass per point, same algebra
     (cached trunk Gram, constraint rows, an S x S solve, the quadratic cost, the hinge).
+
+    Only the ``n_keep`` lowest totals (with ``prior_cost``) are needed: the hinge (a third of the
+    work) is added in ascending order of quadratic cost plus prior, and a point whose quadratic
+    cost plus prior already exceeds the ``n_keep``-th best total cannot enter (the hinge is >= 0
+    and rounded addition is monotonic); such points get ``inf``. The kept points' costs are the
+    full ones, so the lowest ``n_keep`` are those of a full scoring.
     """
     n_grid = trunk_all.shape[0]
     ns = trunk_all.shape[2]  # the initial state's size: 4 for the two-mass model, any LtiSystem's
@@ -146,45 +230,347 @@ def grid_costs(
     for r in range(m_c):
         btb += targets[r] * targets[r]
     cost = np.empty(n_grid)
+    ys = np.empty((n_grid, ns))
     ata = np.empty((ns, ns))
     atb = np.empty(ns)
     rows = np.empty((m_c, ns))
+    # the constraint rows' non-zero weights, row by row in sample order (the edge rows have one):
+    # the sums below run over the same terms in the same order as a dense loop, bit for bit
+    nz_r = np.empty(m_c * n, dtype=np.int64)
+    nz_k = np.empty(m_c * n, dtype=np.int64)
+    nnz = 0
+    for r in range(m_c):
+        for k in range(n):
+            if cons[r, k] != 0.0:
+                nz_r[nnz] = r
+                nz_k[nnz] = k
+                nnz += 1
     for g in range(n_grid):
+        # sample-major passes over the point's (n, S) bases (contiguous; each sum still runs over
+        # the samples in order, so the sums are the column-major loops' bit for bit)
         for i in range(ns):
-            s = 0.0
-            for k in range(n):
-                s += trunk_all[g, k, i] * trunk_accel[k]
-            atb[i] = s * scale2
+            atb[i] = 0.0
+        for k in range(n):
+            acc_k = trunk_accel[k]
+            for i in range(ns):
+                atb[i] += trunk_all[g, k, i] * acc_k
+        for i in range(ns):
+            atb[i] *= scale2
             for j in range(ns):
                 ata[i, j] = gram_all[g, n - 1, i, j] * scale2
-        for r in range(m_c):
+        rows[:, :] = 0.0
+        for q in range(nnz):
+            r = nz_r[q]
+            k = nz_k[q]
+            w = cons[r, k]
             for c in range(ns):
-                s = 0.0
-                for k in range(n):
-                    s += cons[r, k] * grf_all[g, k, c]
-                rows[r, c] = s
+                rows[r, c] += w * grf_all[g, k, c]
         for i in range(ns):
             for r in range(m_c):
                 atb[i] += rows[r, i] * targets[r]
                 for j in range(ns):
                     ata[i, j] += rows[r, i] * rows[r, j]
             ata[i, i] *= 1.0 + 1e-12
-        y = np.linalg.solve(ata, atb)
+        y = solve_small(ata, atb)
         c_g = btb
         for i in range(ns):
             q = 0.0
             for j in range(ns):
                 q += ata[i, j] * y[j]
             c_g += y[i] * q - 2.0 * y[i] * atb[i]
-        if hinge_scale > 0:
-            for k in range(n):
-                f = G
-                for c in range(ns):
-                    f += grf_all[g, k, c] * y[c]
-                if f < 0.0:
-                    c_g += (hinge_scale * f) ** 2
         cost[g] = c_g
+        for c in range(ns):
+            ys[g, c] = y[c]
+    if hinge_scale <= 0:
+        return cost
+    order = np.argsort(cost + prior_cost)
+    best = np.full(max(n_keep, 1), np.inf)  # the n_keep lowest totals so far, ascending
+    for g in order:
+        if cost[g] + prior_cost[g] > best[-1]:
+            cost[g] = np.inf
+            continue
+        c_g = cost[g]
+        for k in range(n):
+            f = G
+            for c in range(ns):
+                f += grf_all[g, k, c] * ys[g, c]
+            if f < 0.0:
+                c_g += (hinge_scale * f) ** 2
+        cost[g] = c_g
+        total = c_g + prior_cost[g]
+        if total < best[-1]:
+            pos = best.shape[0] - 1
+            while pos > 0 and best[pos - 1] > total:
+                best[pos] = best[pos - 1]
+                pos -= 1
+            best[pos] = total
     return cost
 
 
-__all__ = ["grid_costs", "residuals_from_modes"]
+#: the modes' root iteration stops when no root moves by more than this, relative
+_ROOT_RTOL = 4.0 * 2.220446049250313e-16
+_ROOT_MAX_ITER = 200
+
+
+@njit
+def quartic_roots(c3: float, c2: float, c1: float, c0: float, z: np.ndarray) -> bool:
+    """The four roots of ``s^4 + c3 s^3 + c2 s^2 + c1 s + c0`` into ``z`` (Aberth-Ehrlich); False if not converged.
+
+    Why: see :func:`modes`. Simultaneous Newton steps with Aberth's correction converge
+    cubically to simple roots (a few iterations from a circle of the roots' geometric mean);
+    a double root (critical damping) converges slowly and ill-conditioned, as it does for
+    LAPACK, and the conditioning test then sends the set to the plain path anyway.
+    """
+    r = abs(c0) ** 0.25
+    if not (r > 0.0 and math.isfinite(r)):
+        return False
+    for k in range(4):
+        ang = 0.4 + 0.5 * math.pi * k
+        z[k] = complex(r * math.cos(ang), r * math.sin(ang))
+    for _ in range(_ROOT_MAX_ITER):
+        worst = 0.0
+        for k in range(4):
+            zk = z[k]
+            p = (((zk + c3) * zk + c2) * zk + c1) * zk + c0
+            if p == 0.0:
+                continue
+            dp = ((4.0 * zk + 3.0 * c3) * zk + 2.0 * c2) * zk + c1
+            ratio = p / dp
+            acc = 0j
+            for j in range(4):
+                if j != k:
+                    acc += 1.0 / (zk - z[j])
+            w = ratio / (1.0 - ratio * acc)
+            z[k] = zk - w
+            worst = max(worst, abs(w) / max(abs(z[k]), 1e-300))
+        if not math.isfinite(worst):
+            return False
+        if worst <= _ROOT_RTOL:
+            return True
+    return False
+
+
+@njit
+def _invert_small(a: np.ndarray, out: np.ndarray) -> bool:
+    """``out = a^-1`` for a small complex ``a`` (Gauss-Jordan, partial pivoting); False if singular."""
+    n = a.shape[0]
+    m = a.copy()
+    for i in range(n):
+        for j in range(n):
+            out[i, j] = 1.0 if i == j else 0.0
+    for k in range(n):
+        p = k
+        big = abs(m[k, k])
+        for i in range(k + 1, n):
+            if abs(m[i, k]) > big:
+                big = abs(m[i, k])
+                p = i
+        if big == 0.0 or not math.isfinite(big):
+            return False
+        if p != k:
+            for j in range(n):
+                m[k, j], m[p, j] = m[p, j], m[k, j]
+                out[k, j], out[p, j] = out[p, j], out[k, j]
+        piv = 1.0 / m[k, k]
+        for j in range(n):
+            m[k, j] *= piv
+            out[k, j] *= piv
+        for i in range(n):
+            if i != k:
+                f = m[i, k]
+                if f != 0.0:
+                    for j in range(n):
+                        m[i, j] -= f * m[k, j]
+                        out[i, j] -= f * out[k, j]
+    return True
+
+
+@njit
+def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
+    """Eigen-decompositions of the two-mass state matrices of ``B`` parameter sets, and whether all are well conditioned.
+
+    Why: numpy's ``eig`` and ``inv`` of a (5, 4, 4) batch, with the state matrices built around
+    them, were 40 % of a fit's time (about 150 us per residual evaluation, mostly numpy's
+    per-call checks); numba's ``eig`` (complex ``zgeev``, a workspace query each call) still cost
+    17 us a matrix. The two-mass matrix's modes have a closed structure: an eigenvalue ``s`` is
+    a root of ``det(sI - A) = s^4 + c s^3 + (w1 (1 + lam) + w2) s^2 + c w1 s + w1 w2`` (``c = 2
+    zeta sqrt(w2)``; from eliminating ``p2 = (1 + s^2 / w1) p1`` in the equations of motion),
+    with eigenvector ``(1, s, q, s q)``, ``q = 1 + s^2 / w1``. Roots by :func:`quartic_roots`,
+    the vectors scaled to unit norm as LAPACK's (so the conditioning test of
+    :func:`running_load.model.msd.response_basis`, ``4 max |V^-1|``, reads the same), ``V^-1``
+    by Gauss-Jordan. A set whose roots do not converge or whose ``V`` is singular reports
+    ``ok=False`` (the caller takes the plain path).
+    """
+    n_sets = theta.shape[0]
+    mu = np.empty((n_sets, 4), dtype=np.complex128)
+    v = np.empty((n_sets, 4, 4), dtype=np.complex128)
+    v_inv = np.empty((n_sets, 4, 4), dtype=np.complex128)
+    z = np.empty(4, dtype=np.complex128)
+    vv = np.empty((4, 4), dtype=np.complex128)
+    vi = np.empty((4, 4), dtype=np.complex128)
+    ok = True
+    for b in range(n_sets):
+        lam, w1_sq, w2_sq, zeta = theta[b, 0], theta[b, 1], theta[b, 2], theta[b, 3]
+        c = 2.0 * zeta * math.sqrt(w2_sq)
+        if not quartic_roots(c, w1_sq * (1.0 + lam) + w2_sq, c * w1_sq, w1_sq * w2_sq, z):
+            ok = False
+            continue
+        for j in range(4):
+            s_j = z[j]
+            q = 1.0 + s_j * s_j / w1_sq
+            norm = math.sqrt(1.0 + abs(s_j) ** 2 + abs(q) ** 2 + abs(s_j * q) ** 2)
+            vv[0, j] = 1.0 / norm
+            vv[1, j] = s_j / norm
+            vv[2, j] = q / norm
+            vv[3, j] = s_j * q / norm
+        if not _invert_small(vv, vi):
+            ok = False
+            continue
+        cond = 0.0
+        for i in range(4):
+            for j in range(4):
+                cond = max(cond, abs(vi[i, j]))
+        cond *= 4.0
+        if not (math.isfinite(cond) and cond < cond_limit):
+            ok = False
+        mu[b] = z
+        v[b] = vv
+        v_inv[b] = vi
+    return mu, v, v_inv, ok
+
+
+@njit
+def basis_from_modes(
+    mu: np.ndarray, v: np.ndarray, v_inv: np.ndarray, theta: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The response basis ``(trunk, grf)``, each ``(N, 4)``, of one parameter set (``msd.response_basis``' algebra).
+
+    Why: the fit's final solve and its result used numpy's basis and ``simulate`` (``eig``, an
+    SVD for the condition number, a solve: about 0.4 ms a fit in per-call overhead).
+    """
+    n = t.shape[0]
+    lam, w1_sq, w2_sq, zeta = theta[0], theta[1], theta[2], theta[3]
+    trunk = np.empty((n, 4))
+    grf = np.empty((n, 4))
+    cv_t = np.empty(4, dtype=np.complex128)
+    cv_f = np.empty(4, dtype=np.complex128)
+    e = np.empty(4, dtype=np.complex128)
+    for j in range(4):
+        cv_t[j] = -w1_sq * (v[0, j] - v[2, j])
+        cv_f[j] = (w2_sq * v[2, j] + 2.0 * zeta * math.sqrt(w2_sq) * v[3, j]) / (1.0 + lam)
+    for k in range(n):
+        for j in range(4):
+            e[j] = np.exp(mu[j] * t[k])
+        for c in range(4):
+            st = 0j
+            sg = 0j
+            for j in range(4):
+                st += cv_t[j] * e[j] * v_inv[j, c]
+                sg += cv_f[j] * e[j] * v_inv[j, c]
+            trunk[k, c] = st.real
+            grf[k, c] = sg.real
+    return trunk, grf
+
+
+@njit
+def hinged_residuals(a: np.ndarray, grf: np.ndarray, y: np.ndarray, rhs: np.ndarray, weight: float) -> np.ndarray:
+    """``[a y - rhs, weight min(g + grf y, 0)]``: the fit's final solve of the initial state (:func:`running_load.model.fitting._final_initial_state`).
+
+    Why: MINPACK calls it and :func:`hinged_jacobian` about four times each per fit; in numpy
+    each call is five array operations (about 10 us), here one.
+    """
+    m = a.shape[0]
+    n = grf.shape[0]
+    ns = a.shape[1]
+    out = np.empty(m + n)
+    for k in range(m):
+        s = 0.0
+        for c in range(ns):
+            s += a[k, c] * y[c]
+        out[k] = s - rhs[k]
+    for k in range(n):
+        f = G
+        for c in range(ns):
+            f += grf[k, c] * y[c]
+        out[m + k] = weight * min(f, 0.0)
+    return out
+
+
+@njit
+def hinged_jacobian(a: np.ndarray, grf: np.ndarray, y: np.ndarray, weight: float) -> np.ndarray:
+    """The Jacobian of :func:`hinged_residuals` in ``y`` (the hinge's rows where the force is negative)."""
+    m = a.shape[0]
+    n = grf.shape[0]
+    ns = a.shape[1]
+    out = np.zeros((m + n, ns))
+    for k in range(m):
+        for c in range(ns):
+            out[k, c] = a[k, c]
+    for k in range(n):
+        f = G
+        for c in range(ns):
+            f += grf[k, c] * y[c]
+        if f < 0.0:
+            for c in range(ns):
+                out[m + k, c] = weight * grf[k, c]
+    return out
+
+
+@njit
+def residuals_and_jacobian(
+    x: np.ndarray,
+    step: float,
+    log_lo: np.ndarray,
+    log_span: np.ndarray,
+    cond_limit: float,
+    t: np.ndarray,
+    trunk_scale: float,
+    cons: np.ndarray,
+    rhs: np.ndarray,
+    hinge_scale: float,
+    prior_centre: np.ndarray,
+    prior_scale: np.ndarray,
+    use_prior: bool,
+) -> tuple[bool, np.ndarray, np.ndarray]:
+    """One local-stage evaluation of :class:`running_load.model.fitting._Objective`: residuals at ``x`` and their forward-difference Jacobian.
+
+    The same five parameter sets as the plain path (``x`` and ``x + h e_i``, ``h = step max(1, |x|)``,
+    through the logistic bound transform), their modes (:func:`modes`) and
+    :func:`residuals_from_modes`, in one call: the Python around them (stacking, the transform,
+    the differences) cost as much as the arithmetic. Returns ``ok=False`` when a set's modes are
+    ill-conditioned (the caller then takes the plain path, scipy's ``expm``).
+    """
+    n_par = x.shape[0]
+    h = np.empty(n_par)
+    xs = np.empty((n_par + 1, n_par))
+    for i in range(n_par):
+        h[i] = step * max(1.0, abs(x[i]))
+    for b in range(n_par + 1):
+        for i in range(n_par):
+            xs[b, i] = x[i]
+        if b > 0:
+            xs[b, b - 1] = x[b - 1] + h[b - 1]
+    log_theta = np.empty_like(xs)
+    theta = np.empty_like(xs)
+    for b in range(n_par + 1):
+        for i in range(n_par):
+            log_theta[b, i] = log_lo[i] + log_span[i] * (1.0 / (1.0 + math.exp(-xs[b, i])))
+            theta[b, i] = math.exp(log_theta[b, i])
+    mu, v, v_inv, ok = modes(theta, cond_limit)
+    m = rhs.shape[0] + (t.shape[0] if hinge_scale > 0 else 0) + (n_par if use_prior else 0)
+    r = np.empty(m)
+    jac = np.empty((m, n_par))
+    if not ok:
+        return False, r, jac
+    res, _ys = residuals_from_modes(
+        mu, v, v_inv, theta, log_theta, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior
+    )
+    for k in range(m):
+        r[k] = res[0, k]
+        for i in range(n_par):
+            jac[k, i] = (res[i + 1, k] - res[0, k]) / h[i]
+    return True, r, jac
+
+
+__all__ = [
+    "basis_from_modes", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "quartic_roots", "residuals_and_jacobian", "residuals_from_modes", "solve_small"]
