@@ -132,10 +132,10 @@ class StepPipeline:
         return [estimate_detected(d, self.model, self.body_mass_kg) for d in detected]
 
     def push_many(
-        self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None
+        self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None, gyro: npt.ArrayLike | None = None
     ) -> list[StepResult]:
-        """Feed samples; return the steps they completed."""
-        return self._fit(self.detector.push_many(t_s, accel, orientation))
+        """Feed samples (angular velocity, rad/s in the sensor frame, when the IMU has it); return the steps they completed."""
+        return self._fit(self.detector.push_many(t_s, accel, orientation, gyro))
 
     def flush(self) -> list[StepResult]:
         """Release what the detector holds at the end of a stream (what a live node never emits).

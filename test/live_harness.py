@@ -87,13 +87,16 @@ class Harness:
         ), "nodes did not come up"
         time.sleep(0.5)
 
-    def publish(self, t_ns: np.ndarray, acc: np.ndarray, rate_factor: float = 2.0, rate_hz: float = 500.0) -> None:
+    def publish(self, t_ns: np.ndarray, acc: np.ndarray, rate_factor: float = 2.0, rate_hz: float = 500.0,
+                gyro: np.ndarray | None = None) -> None:
         start = time.monotonic()
         for k in range(len(t_ns)):
             m = Imu()
             m.header.stamp = ns_to_stamp(int(t_ns[k]))
             m.header.frame_id = "imu_link"
             m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in acc[k])
+            if gyro is not None:
+                m.angular_velocity.x, m.angular_velocity.y, m.angular_velocity.z = (float(v) for v in gyro[k])
             self.pub.publish(m)
             delay = start + (k + 1) / (rate_hz * rate_factor) - time.monotonic()
             if delay > 0:

@@ -41,6 +41,35 @@ def _stream() -> tuple[np.ndarray, np.ndarray]:
     return t_ns, s.accel_mps2
 
 
+def test_live_nodes_time_a_pitching_pelvis_at_its_centre(harness: Harness, tmp_path: Path) -> None:
+    """With a gyro, live and offline both time a pelvis-worn sensor's events at the pelvis' centre: the same steps."""
+    s = running_stream(duration_s=8.0, start_s=1_700_000_000.0, seed=5, noise_g=0.0)
+    t_ns = np.round(s.t_s * 1e9).astype(np.int64)
+    t = t_ns * 1e-9
+    rel = s.t_s - s.t_s[0]
+    gyro = np.zeros_like(s.accel_mps2)
+    gyro[:, 1] = np.gradient(0.12 * np.sin(2 * np.pi * rel / 0.36 + 2.4), rel)  # pitch, once per step
+    r = np.array([-0.08, 0.0, 0.0])  # the sensor 8 cm behind the centre
+    acc = s.accel_mps2 + np.cross(np.gradient(gyro, rel, axis=0), r) + np.cross(gyro, np.cross(gyro, r))
+    procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
+    try:
+        harness.wait_for_graph()
+        harness.publish(t_ns, acc, rate_factor=2.0, gyro=gyro)
+        offline = StepPipeline(StanceDetector(detector_settings({})), load_model({}), 70.0).push_many(t, acc, gyro=gyro)
+        harness.wait_for(lambda: len(harness.steps) >= len(offline), 30)
+        time.sleep(0.5)
+    finally:
+        codes = _stop(procs)
+    assert codes == [0, 0], (tmp_path / "det.log").read_text()[-2000:]
+    at_sensor = StepPipeline(StanceDetector(detector_settings({})), load_model({}), 70.0).push_many(t, acc)
+    live = [(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec) * 1e-9 for m in harness.steps]
+    assert len(live) == len(offline) >= 16
+    assert live == [o.stance.touchdown_s for o in offline]  # as the offline test: the same encoded stamps
+    # the transfer is at work: the sensor's own toe-offs lie elsewhere
+    assert len(at_sensor) == len(offline)
+    assert np.mean(np.abs([a.stance.toeoff_s - o.stance.toeoff_s for a, o in zip(at_sensor, offline)])) > 5e-3
+
+
 def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
