@@ -267,3 +267,8 @@ def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
     det = StanceDetector(DetectorSettings(sensor_site="pelvis"))
     none = det.push_many(t, sensor) + det.flush()
     assert [d.stance.touchdown_s for d in zeros] == [d.stance.touchdown_s for d in none] and len(none) == 33
+    # a gyro in deg/s sent as rad/s (peaks of 120 "rad/s"): no transfer, each such stance counted
+    det = StanceDetector(DetectorSettings(sensor_site="pelvis"))
+    degrees = det.push_many(t, sensor, gyro=np.degrees(gyro)) + det.flush()
+    assert [d.stance.touchdown_s for d in degrees] == [d.stance.touchdown_s for d in none]
+    assert det.counters.stances_at_sensor_gyro_implausible == 33

@@ -113,7 +113,7 @@ class StanceDetectorNode(Node):
         """The line at exit: samples, stances, what was dropped or rejected."""
         c = self.detector.counters.as_dict()
         lost = {k: v for k, v in {**c, **{f"rejected_{k}": v for k, v in self.rejected.items()}}.items()
-                if v and k.startswith(("dropped", "rejected", "stances_r"))}
+                if v and k.startswith(("dropped", "rejected", "stances_r", "stances_at_sensor"))}
         return (
             f"stopped: {c.get('samples_received', 0)} IMU samples, {self._published} stances published; "
             + ("dropped or rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(lost.items())) if lost else "nothing dropped")
@@ -208,6 +208,10 @@ class StanceDetectorNode(Node):
             level, message = DiagnosticStatus.WARN, "no IMU data"
         elif st.units_converted:
             level, message = DiagnosticStatus.WARN, message + "; input in g converted to m/s^2 (REP-145 wants m/s^2)"
+        elif c["stances_at_sensor_gyro_implausible"]:
+            level, message = DiagnosticStatus.WARN, message + (
+                "; angular velocity faster than a trunk turns (deg/s sent as rad/s?): stances timed at the sensor"
+            )
         elif st.running and not st.rhythm_trusted:
             # steps are still published, each with its rhythm_trusted value; none is invented
             level, message = DiagnosticStatus.WARN, message + "; irregular rhythm: the steps are not to be trusted"

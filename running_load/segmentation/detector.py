@@ -59,6 +59,11 @@ _RHYTHM_MAX_CV = 0.25
 _RHYTHM_MAX_REJECTED = 0.25
 
 
+#: a trunk turns at a few rad/s in running (pelvis and upper trunk peaks 3-6 rad/s); a gyro reading above
+#: this (1150 deg/s) is not a trunk's: deg/s sent as rad/s, or a sensor shaking loose
+MAX_TRUNK_RATE_RADPS = 20.0
+
+
 @dataclass
 class DetectorCounters:
     """Everything the detector received, dropped or rejected (robot_localization style)."""
@@ -78,6 +83,7 @@ class DetectorCounters:
     stances_rejected_step: int = 0
     stances_rejected_amplitude: int = 0
     stances_rejected_partial: int = 0
+    stances_at_sensor_gyro_implausible: int = 0
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -673,6 +679,11 @@ class StanceDetector:
             return None
         if not np.any(gyro):
             return None  # exact zeros over a stance: a driver that fills the field, not a gyro (it has noise)
+        if float(np.max(np.abs(gyro))) > MAX_TRUNK_RATE_RADPS:
+            # faster than a trunk turns: deg/s sent as rad/s, or a loose sensor; the omega^2 term would
+            # swamp the reading, so the stance is timed at the sensor, and counted
+            self.counters.stances_at_sensor_gyro_implausible += 1
+            return None
         forward = self._forward()
         if forward is None:
             return None
