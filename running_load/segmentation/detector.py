@@ -530,9 +530,10 @@ class StanceDetector:
         self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
         if st.event_method == "free_fall_edges":
             centre = self._at_pelvis_centre(t, fv, gyro, sos)
+            fv_e = fv_f
             if centre is not None:
                 fv_stance = centre
-            fv_e = fv_f if centre is None else (sosfiltfilt(sos, centre) if len(centre) > 15 else centre)
+                fv_e = sosfiltfilt(sos, centre) if len(centre) > 15 else centre
             td, to = _free_fall_edges(
                 t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
             )
@@ -541,7 +542,7 @@ class StanceDetector:
             if ap is not None and math.isfinite(td) and math.isfinite(to) and st.toeoff_cue != "edge":
                 to = self._pick_toeoff(td, to, t, sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
             td += st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
-            if fv_e is not fv_f:
+            if centre is not None:
                 td += st.pelvis_centre_td_shift_s
             to += st.to_offset_s
         elif st.event_method == "ap_extrema":
