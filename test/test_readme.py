@@ -48,7 +48,9 @@ def test_readme_shows_the_setup_and_the_tools() -> None:
 
 
 def _env(tmp: Path) -> dict[str, str]:
-    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", MPLBACKEND="Agg", TMPDIR=str(tmp))
+    # PYTHONFAULTHANDLER: a node that does not end after Ctrl-C is sent SIGABRT, which then prints
+    # every thread's stack into its log (a node hung after its exit line in 2 of about 8 full runs today: where?)
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1", MPLBACKEND="Agg", TMPDIR=str(tmp), PYTHONFAULTHANDLER="1")
     # what `source .venv/bin/activate` does
     env["VIRTUAL_ENV"] = str(VENV_BIN.parent)
     env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"
@@ -81,10 +83,14 @@ def _stop_nodes(nodes: list[tuple[str, subprocess.Popen, Path]]) -> None:
         proc.send_signal(signal.SIGINT)
     for line, proc, log in nodes:
         try:
-            code = proc.wait(timeout=20)
+            code = proc.wait(timeout=40)
         except subprocess.TimeoutExpired:
-            proc.kill()
-            code = proc.wait()
+            proc.send_signal(signal.SIGABRT)  # the stacks into the log, for the message below
+            try:
+                code = proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                code = proc.wait()
         text = log.read_text()
         assert code == 0 and "Traceback" not in text, f"{line} ended with {code}:\n{text[-3000:]}"
         assert "stopped:" in text, text[-2000:]
