@@ -208,21 +208,19 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
     lags: dict[str, dict[str, list[float]]] = collections.defaultdict(lambda: collections.defaultdict(list))
     for rec in recs:
         refs = _timed(rec)
+        centre = rec.site == "sacrum" and rec.gyro_radps is not None and base.pelvis_lever_arm_m > 0
+        # the pelvis offset is the sensor's own lag; the centre's differs by pelvis_centre_td_shift_s
+        site_key = "td_c7" if rec.site == "c7" else "td_centre" if centre else "td_sacrum"
         found = detect(rec, raw)
         for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, LAG_PAIRING_S).pairs:
             td_lag = refs[j].touchdown_s - found[i].stance.touchdown_s
             lags[rec.runner]["td"].append(td_lag)
             lags[rec.runner]["to"].append(refs[j].toeoff_s - found[i].stance.toeoff_s)
-            if rec.site == "c7":
-                lags[rec.runner]["td_c7"].append(td_lag)
-        centre = rec.site == "sacrum" and rec.gyro_radps is not None and base.pelvis_lever_arm_m > 0
-        # the pelvis offset is the sensor's own lag; the centre's differs by pelvis_centre_td_shift_s
-        found_s = detect(rec, at_sensor) if centre else found if rec.site == "sacrum" else []
-        for i, j in match_contacts([d.stance.touchdown_s for d in found_s], refs, LAG_PAIRING_S).pairs:
-            lags[rec.runner]["td_sacrum"].append(refs[j].touchdown_s - found_s[i].stance.touchdown_s)
+            lags[rec.runner][site_key].append(td_lag)
         if centre:
-            for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, LAG_PAIRING_S).pairs:
-                lags[rec.runner]["td_centre"].append(refs[j].touchdown_s - found[i].stance.touchdown_s)
+            at_sensor_found = detect(rec, at_sensor)
+            for i, j in match_contacts([d.stance.touchdown_s for d in at_sensor_found], refs, LAG_PAIRING_S).pairs:
+                lags[rec.runner]["td_sacrum"].append(refs[j].touchdown_s - at_sensor_found[i].stance.touchdown_s)
     out = {r: {k: float(np.median(v)) for k, v in d.items()} for r, d in lags.items()}
     for v in out.values():
         if "td_centre" in v:
