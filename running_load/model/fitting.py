@@ -341,8 +341,9 @@ def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray,
     return _residuals_batch_plain(log_theta, prob)
 
 
-#: no constraint rows (the seed objective), in the kernel's shape
+#: no constraint rows (the seed objective), in the kernels' shapes
 _NO_ROWS = np.zeros((0, 0))
+_NO_GRID_ROWS = np.zeros((0, 0, 0))
 
 
 def _residuals_batch_plain(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray, FloatArray]:
@@ -560,16 +561,27 @@ class _Objective:
 @functools.lru_cache(maxsize=8)
 def _grid_bases(
     lo: tuple[float, ...], hi: tuple[float, ...], counts: tuple[int, ...], dt_s: float, n_max: int, system: LtiSystem = TWO_MASS
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Grid points (log) and their bases on ``k dt``, ``k < n_max``, with cumulative trunk Gram."""
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Grid points (log) and their bases on ``k dt``, ``k < n_max``, with cumulative trunk Gram.
+
+    Also the two bases as ``(G * S, n_max)`` rows (sample axis last, C order): a stance's
+    products over its first ``n`` samples are then one BLAS call each (``rows[:, :n] @ x``).
+    """
     axes = [
         np.log(l) + (np.arange(c) + 0.5) / c * (np.log(h) - np.log(l)) for l, h, c in zip(lo, hi, counts)
     ]
     log_grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
     t = dt_s * np.arange(n_max)
     trunk, grf = system.response_basis(np.exp(log_grid), t)
+    # C order: the basis comes back as a strided view, and the grid kernel's sample-major loops
+    # over a strided array ran 1.6x slower (375 against 238 us a stance, measured side by side)
+    trunk, grf = np.ascontiguousarray(trunk), np.ascontiguousarray(grf)
     gram = np.cumsum(trunk[..., :, None] * trunk[..., None, :], axis=1)
-    return log_grid, trunk, grf, gram
+    trunk_rows = np.ascontiguousarray(np.swapaxes(trunk, 1, 2)).reshape(-1, n_max)
+    grf_rows = np.ascontiguousarray(np.swapaxes(grf, 1, 2)).reshape(-1, n_max)
+    for a in (log_grid, trunk, grf, gram, trunk_rows, grf_rows):
+        a.flags.writeable = False  # shared by every fit through the cache
+    return log_grid, trunk, grf, gram, trunk_rows, grf_rows
 
 
 @functools.lru_cache(maxsize=8)
@@ -649,7 +661,7 @@ class MsdFitter:
         n = prob.n
         if n > n_max:
             n_max = n
-        log_grid, trunk_all, grf_all, gram_all = _grid_bases(
+        log_grid, trunk_all, grf_all, gram_all, trunk_rows, grf_rows = _grid_bases(
             tuple(lo), tuple(hi), tuple(int(c) for c in self.grid_counts), float(dt_s), n_max, self.system
         )
         # the grid treats the last (toe-off) point as k = n-1: at most one grid step off
@@ -657,8 +669,18 @@ class MsdFitter:
             cons_w = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
             # the prior's cost: the same figures as the plain path's, once per grid and prior
             prior_cost = _grid_prior_cost(log_grid, prob.prior) if prob.prior.weight > 0 else np.zeros(len(log_grid))
+            n_grid, n_state = len(log_grid), trunk_all.shape[2]
+            atb_all = (trunk_rows[:, :n] @ prob.trunk_accel).reshape(n_grid, n_state)
+            rows_all = _NO_GRID_ROWS
+            if len(cons_w):
+                rows = np.empty((len(grf_rows), len(cons_w)))
+                for r, w in enumerate(cons_w):
+                    nz = np.flatnonzero(w)
+                    # the edge rows weigh one sample: a column, not a product over the stance
+                    rows[:, r] = grf_rows[:, :n] @ w if len(nz) > 8 else grf_rows[:, nz] @ w[nz]
+                rows_all = rows.reshape(n_grid, n_state, -1)
             cost = grid_costs(
-                trunk_all, grf_all, gram_all, n, prob.trunk_accel, cons_w, prob.constraint_targets, prob.hinge_scale,
+                atb_all, rows_all, grf_all, gram_all, n, prob.trunk_accel, prob.constraint_targets, prob.hinge_scale,
                 prior_cost, int(self.n_starts),
             )
             if prob.prior.weight > 0:

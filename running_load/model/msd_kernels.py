@@ -196,12 +196,12 @@ def residuals_from_modes(
 
 @njit
 def grid_costs(
-    trunk_all: np.ndarray,
+    atb_all: np.ndarray,
+    rows_all: np.ndarray,
     grf_all: np.ndarray,
     gram_all: np.ndarray,
     n: int,
     trunk_accel: np.ndarray,
-    cons: np.ndarray,
     targets: np.ndarray,
     hinge_scale: float,
     prior_cost: np.ndarray,
@@ -211,7 +211,11 @@ def grid_costs(
 
     Why: the plain path scores the ~180 grid points in a dozen batched numpy calls on
     (180, n, 4) arrays, allocating each intermediate; here one pass per point, same algebra
-    (cached trunk Gram, constraint rows, an S x S solve, the quadratic cost, the hinge).
+    (cached trunk Gram, constraint rows, an S x S solve, the quadratic cost, the hinge). The two
+    products over the samples come in from BLAS (``atb_all`` ``(G, S)``: each point's basis
+    against the measured trunk signal, unscaled; ``rows_all`` ``(G, S, m_c)``: the constraint
+    rows): in this kernel's scalar loops they were 80 % of its time (258 against 80 us a stance,
+    the shared stances, measured side by side).
 
     Only the ``n_keep`` lowest totals (with ``prior_cost``) are needed: the hinge (a third of the
     work) is added in ascending order of quadratic cost plus prior, and a point whose quadratic
@@ -219,9 +223,9 @@ def grid_costs(
     and rounded addition is monotonic); such points get ``inf``. The kept points' costs are the
     full ones, so the lowest ``n_keep`` are those of a full scoring.
     """
-    n_grid = trunk_all.shape[0]
-    ns = trunk_all.shape[2]  # the initial state's size: 4 for the two-mass model, any LtiSystem's
-    m_c = cons.shape[0]
+    n_grid = atb_all.shape[0]
+    ns = atb_all.shape[1]  # the initial state's size: 4 for the two-mass model, any LtiSystem's
+    m_c = targets.shape[0]
     scale2 = 1.0 / (G * G * n)
     btb = 0.0
     for k in range(n):
@@ -233,43 +237,16 @@ def grid_costs(
     ys = np.empty((n_grid, ns))
     ata = np.empty((ns, ns))
     atb = np.empty(ns)
-    rows = np.empty((m_c, ns))
-    # the constraint rows' non-zero weights, row by row in sample order (the edge rows have one):
-    # the sums below run over the same terms in the same order as a dense loop, bit for bit
-    nz_r = np.empty(m_c * n, dtype=np.int64)
-    nz_k = np.empty(m_c * n, dtype=np.int64)
-    nnz = 0
-    for r in range(m_c):
-        for k in range(n):
-            if cons[r, k] != 0.0:
-                nz_r[nnz] = r
-                nz_k[nnz] = k
-                nnz += 1
     for g in range(n_grid):
-        # sample-major passes over the point's (n, S) bases (contiguous; each sum still runs over
-        # the samples in order, so the sums are the column-major loops' bit for bit)
         for i in range(ns):
-            atb[i] = 0.0
-        for k in range(n):
-            acc_k = trunk_accel[k]
-            for i in range(ns):
-                atb[i] += trunk_all[g, k, i] * acc_k
-        for i in range(ns):
-            atb[i] *= scale2
+            atb[i] = atb_all[g, i] * scale2
             for j in range(ns):
                 ata[i, j] = gram_all[g, n - 1, i, j] * scale2
-        rows[:, :] = 0.0
-        for q in range(nnz):
-            r = nz_r[q]
-            k = nz_k[q]
-            w = cons[r, k]
-            for c in range(ns):
-                rows[r, c] += w * grf_all[g, k, c]
         for i in range(ns):
             for r in range(m_c):
-                atb[i] += rows[r, i] * targets[r]
+                atb[i] += rows_all[g, i, r] * targets[r]
                 for j in range(ns):
-                    ata[i, j] += rows[r, i] * rows[r, j]
+                    ata[i, j] += rows_all[g, i, r] * rows_all[g, j, r]
             ata[i, i] *= 1.0 + 1e-12
         y = solve_small(ata, atb)
         c_g = btb
@@ -313,20 +290,22 @@ _ROOT_MAX_ITER = 200
 
 
 @njit
-def quartic_roots(c3: float, c2: float, c1: float, c0: float, z: np.ndarray) -> bool:
+def quartic_roots(c3: float, c2: float, c1: float, c0: float, z: np.ndarray, warm: bool = False) -> bool:
     """The four roots of ``s^4 + c3 s^3 + c2 s^2 + c1 s + c0`` into ``z`` (Aberth-Ehrlich); False if not converged.
 
     Why: see :func:`modes`. Simultaneous Newton steps with Aberth's correction converge
-    cubically to simple roots (a few iterations from a circle of the roots' geometric mean);
-    a double root (critical damping) converges slowly and ill-conditioned, as it does for
-    LAPACK, and the conditioning test then sends the set to the plain path anyway.
+    cubically to simple roots (a few iterations from a circle of the roots' geometric mean;
+    with ``warm``, from the four values ``z`` holds: a nearby set's roots, one or two
+    iterations); a double root (critical damping) converges slowly and ill-conditioned, as it
+    does for LAPACK, and the conditioning test then sends the set to the plain path anyway.
     """
     r = abs(c0) ** 0.25
     if not (r > 0.0 and math.isfinite(r)):
         return False
-    for k in range(4):
-        ang = 0.4 + 0.5 * math.pi * k
-        z[k] = complex(r * math.cos(ang), r * math.sin(ang))
+    if not warm:
+        for k in range(4):
+            ang = 0.4 + 0.5 * math.pi * k
+            z[k] = complex(r * math.cos(ang), r * math.sin(ang))
     for _ in range(_ROOT_MAX_ITER):
         worst = 0.0
         for k in range(4):
@@ -409,12 +388,19 @@ def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
     vv = np.empty((4, 4), dtype=np.complex128)
     vi = np.empty((4, 4), dtype=np.complex128)
     ok = True
+    warm = False
     for b in range(n_sets):
         lam, w1_sq, w2_sq, zeta = theta[b, 0], theta[b, 1], theta[b, 2], theta[b, 3]
         c = 2.0 * zeta * math.sqrt(w2_sq)
-        if not quartic_roots(c, w1_sq * (1.0 + lam) + w2_sq, c * w1_sq, w1_sq * w2_sq, z):
+        c2, c1, c0 = w1_sq * (1.0 + lam) + w2_sq, c * w1_sq, w1_sq * w2_sq
+        # the batches are a point and its forward-difference neighbours: from the previous set's
+        # roots the iteration takes one or two steps, not six to ten (modes of the five sets of a
+        # local-stage evaluation: 20 against 8 us); a warm start that fails is retried cold
+        if not (warm and quartic_roots(c, c2, c1, c0, z, True)) and not quartic_roots(c, c2, c1, c0, z, False):
             ok = False
+            warm = False
             continue
+        warm = True
         for j in range(4):
             s_j = z[j]
             q = 1.0 + s_j * s_j / w1_sq
