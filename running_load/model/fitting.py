@@ -660,7 +660,10 @@ class MsdFitter:
         n_max = int(np.ceil(self.max_contact_s / dt_s)) + 2
         n = prob.n
         if n > n_max:
-            n_max = n
+            # a longer contact: the bases on 64 more samples at a time, so that the cache holds a
+            # few lengths, not one per contact (each new one rebuilt the grid's bases: ~10 ms,
+            # the 3 slowest of the 319 shared stances; the bases at k dt do not depend on n_max)
+            n_max += 64 * int(np.ceil((n - n_max) / 64))
         log_grid, trunk_all, grf_all, gram_all, trunk_rows, grf_rows = _grid_bases(
             tuple(lo), tuple(hi), tuple(int(c) for c in self.grid_counts), float(dt_s), n_max, self.system
         )
