@@ -44,6 +44,7 @@ STANCE_META: tuple[str, ...] = (
     "foot_left",
     "foot_confidence",
     "vertical_oscillation_m",
+    "impulse_period_s",
 )
 #: fixed leading fields of a step summary
 SUMMARY_FIELDS: tuple[str, ...] = (
@@ -134,6 +135,7 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
         float(stance.extra.get("foot_left", math.nan)),
         float(stance.extra.get("foot_confidence", 0.0)),
         float(stance.extra.get("vertical_oscillation_m", math.nan)),
+        stance.impulse_period_s if stance.impulse_period_s is not None else math.nan,
     ]
     return StanceWire(td_ns, offsets, np.asarray(stance.f_vertical_mps2, dtype=float).tolist(), meta)
 
@@ -158,6 +160,8 @@ def stance_from_wire(wire: StanceWire) -> Stance:
         t = (np.asarray(wire.offsets_ns, dtype=np.int64) + np.int64(wire.stamp_ns)) * 1e-9
     except (OverflowError, TypeError, ValueError):
         t = np.array([(wire.stamp_ns + o) * 1e-9 for o in wire.offsets_ns])
+    # older writers had no impulse period: the models then balance over the step time
+    period = float(wire.meta[10]) if len(wire.meta) > 10 else math.nan
     return Stance(
         t_s=t,
         f_vertical_mps2=np.asarray(wire.values, dtype=float),
@@ -173,6 +177,7 @@ def stance_from_wire(wire: StanceWire) -> Stance:
             "foot_confidence": float(wire.meta[8]) if len(wire.meta) > 8 else 0.0,
             "vertical_oscillation_m": float(wire.meta[9]) if len(wire.meta) > 9 else math.nan,
         },
+        impulse_period_s=period if math.isfinite(period) and period > 0 else None,
     )
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from helpers import zero_lag_settings
@@ -272,3 +274,54 @@ def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
     degrees = det.push_many(t, sensor, gyro=np.degrees(gyro)) + det.flush()
     assert [d.stance.touchdown_s for d in degrees] == [d.stance.touchdown_s for d in none]
     assert det.counters.stances_at_sensor_gyro_implausible == 33
+
+
+def _limping_stream(steps: tuple[float, float] = (0.33, 0.39), n_steps: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """Steady running whose two feet's steps differ (touch-down to touch-down alternates ``steps``)."""
+    parts, t0 = [], 0.0
+    for k in range(n_steps):
+        step = steps[k % 2]
+        seg = running_stream(duration_s=1.0, step_s=0.7, contact_s=0.22, seed=k, jitter_s=0.0)
+        keep = (seg.t_s >= 0.13) & (seg.t_s < 0.13 + step)
+        parts.append((seg.t_s[keep] - 0.13 + t0, seg.accel_mps2[keep]))
+        t0 += step
+    t = np.concatenate([p[0] for p in parts])
+    keep = np.r_[True, np.diff(t) > 0]
+    return t[keep], np.concatenate([p[1] for p in parts])[keep]
+
+
+def test_impulse_period_is_half_the_stride_for_both_feet() -> None:
+    from running_load.model import make_model
+
+    t, acc = _limping_stream()
+    _, found = _run(t, acc)
+    assert len(found) >= 25
+    steps = np.array([d.stance.step_time_s for d in found[3:]], dtype=float)
+    periods = np.array([d.stance.impulse_period_s for d in found[3:]], dtype=float)
+    # the step alternates with the feet; the period the impulse balances over does not
+    assert np.ptp(steps) > 0.05
+    np.testing.assert_allclose(periods, 0.36, atol=0.004)
+    first = [d.stance for d in found if d.stance.step_time_s is None]
+    assert first and all(s.impulse_period_s is None and s.balance_period_s is None for s in first)
+    # so the two feet's estimated impulses agree (0.02 %), where touch-down to touch-down split them by 15 %
+    model = make_model("msd")
+    impulse = np.array([float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (model.estimate(d.stance) for d in found[3:])])
+    odd, even = impulse[1::2].mean(), impulse[0::2].mean()
+    assert abs(odd - even) / (0.5 * (odd + even)) < 0.03
+    by_step = np.array([float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (
+        model.estimate(dataclasses.replace(d.stance, impulse_period_s=None)) for d in found[3:])])
+    assert abs(by_step[1::2].mean() - by_step[0::2].mean()) / by_step.mean() > 0.08
+
+
+def test_impulse_period_crosses_the_wire_and_old_writers_fall_back_to_the_step() -> None:
+    from running_load.encoding import stance_from_wire, stance_to_wire
+
+    t, acc = _limping_stream(n_steps=8)
+    _, found = _run(t, acc)
+    stance = found[-1].stance
+    assert stance.impulse_period_s is not None
+    back = stance_from_wire(stance_to_wire(stance))
+    assert back.impulse_period_s == stance.impulse_period_s and back.balance_period_s == stance.impulse_period_s
+    wire = stance_to_wire(stance)
+    old = stance_from_wire(dataclasses.replace(wire, meta=wire.meta[:10]))  # a writer before the field
+    assert old.impulse_period_s is None and old.balance_period_s == back.step_time_s

@@ -18,7 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S
-from running_load.errors import FitError, StanceInputError
+from running_load.errors import FitError, SettingsError, StanceInputError
 from running_load.evaluation.impact import ImpactAgreement
 from running_load.evaluation.matching import ContactMatch, match_contacts
 from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
@@ -145,17 +145,24 @@ def reference_stances(trial: Recording, step_time: str = "next") -> list[Referen
     Args:
         trial: the recording (its ``index`` labels the stances).
         step_time: ``"next"`` (this touch-down to the next, as in the issue; the last stance uses
-            the previous step) or ``"previous"`` (the previous touch-down to this one, as a live
-            detector knows it at toe-off; the first stance then has none).
+            the previous step), ``"previous"`` (the previous touch-down to this one, as a live
+            detector knows it at toe-off; the first stance then has none) or ``"half_stride"``
+            (``"previous"``, with the impulse balanced over half the stride ending at this
+            touch-down, as the detector gives it: ``Stance.impulse_period_s``).
     """
+    if step_time not in ("next", "previous", "half_stride"):
+        raise SettingsError(f"step_time must be 'next', 'previous' or 'half_stride', got {step_time!r}")
     contacts = reference_contacts(trial.t_s, trial.force_n, threshold_n=CONTACT_THRESHOLD_N)
     out = []
     for k, c in enumerate(contacts):
         prev = c.touchdown_s - contacts[k - 1].touchdown_s if k > 0 else None
         nxt = contacts[k + 1].touchdown_s - c.touchdown_s if k + 1 < len(contacts) else None
         step = (nxt if nxt is not None else prev) if step_time == "next" else prev
+        period = None
+        if step_time == "half_stride" and prev is not None:
+            period = 0.5 * (c.touchdown_s - contacts[k - 2].touchdown_s) if k > 1 else prev
         m = (trial.t_s >= c.touchdown_s - WINDOW_PAD_S) & (trial.t_s <= c.toeoff_s + WINDOW_PAD_S)
-        stance = Stance(trial.t_s[m], trial.vertical_mps2[m], c.touchdown_s, c.toeoff_s, step)
+        stance = Stance(trial.t_s[m], trial.vertical_mps2[m], c.touchdown_s, c.toeoff_s, step, impulse_period_s=period)
         sl = slice(c.start_index, c.stop_index)
         out.append(ReferenceStance(trial.index, c, stance, trial.t_s[sl], trial.force_n[sl] / trial.body_mass_kg))
     return out

@@ -29,7 +29,7 @@ class StepEstimate:
         model: model name (``msd:constrained``, ``direct``, ...).
         touchdown_s: touch-down stamp (s, sensor time).
         toeoff_s: toe-off stamp (s, sensor time).
-        step_time_s: step period used (s), or None.
+        step_time_s: the period of the impulse balance used (s; ``Stance.balance_period_s``), or None.
         t_s: stamps of the estimate's samples (s, sensor time), touch-down to toe-off.
         grf_per_kg: estimated vertical GRF per body mass at ``t_s`` (N/kg).
         trunk_measured_mps2: the filtered trunk specific force on the same grid (m/s^2).
@@ -210,7 +210,7 @@ class Variant:
     Attributes:
         label: the row's label.
         settings: the builder's settings.
-        step_time: ``"next"`` or ``"previous"`` (see :func:`running_load.evaluation.reference_stances`).
+        step_time: ``"next"``, ``"previous"`` or ``"half_stride"`` (see :func:`running_load.evaluation.reference_stances`).
     """
 
     label: str

@@ -39,7 +39,7 @@ class DirectModel:
         start = time.perf_counter()
         prep = self.preprocessing.prepare(stance)
         force = np.maximum(prep.f_vertical_mps2, 0.0)
-        step = stance.step_time_s
+        step = stance.balance_period_s
         if self.balance_impulse and step is not None:
             impulse = float(np.trapezoid(force, prep.t_s))
             if impulse <= 0:

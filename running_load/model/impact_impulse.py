@@ -171,7 +171,7 @@ class ClarkImpulseModel:
             flags, step = base.flags, base.step_time_s
             params.update(base.params)
         else:
-            step = stance.step_time_s
+            step = stance.balance_period_s
             if step is None or step <= tc:
                 raise StanceInputError("clark_impulse needs the step time (longer than the contact); none is known")
             j_total = G * step

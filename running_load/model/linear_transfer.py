@@ -119,7 +119,7 @@ class LinearTransferModel:
         self.preprocessing.check_saturation(stance)
         d = self.design(stance)
         force = np.maximum(d.matrix @ self._coef, 0.0)
-        step = stance.step_time_s if d.measured_step else None
+        step = stance.balance_period_s if d.measured_step else None
         impulse = float(np.trapezoid(force, d.t_s))
         expected = G * d.step_ratio * stance.contact_time_s
         if impulse <= 0:
@@ -169,8 +169,9 @@ def transfer_design(
     for j in range(-k, k + 1):
         cols.append(np.interp(pos + j, np.arange(len(x)), x))
     s = rel / tc
-    measured = stance.step_time_s is not None and stance.step_time_s > tc
-    ratio = float(stance.step_time_s / tc) if measured else float(step_ratio_nominal)
+    period = stance.balance_period_s
+    measured = period is not None and period > tc
+    ratio = float(period / tc) if measured else float(step_ratio_nominal)
     shape = [G * np.sin((h + 1) * np.pi * s) for h in range(int(harmonics))]
     cols += shape + [ratio * c for c in shape] + [np.ones_like(s)]
     trunk = np.interp(pos, np.arange(len(fg)), fg)
@@ -221,7 +222,7 @@ def fit_linear_transfer(
         raise SettingsError(f"linear_transfer needs at least 10 calibration stances, got {len(stances)}")
     if not (np.isfinite(ridge) and ridge >= 0):
         raise SettingsError(f"ridge must be finite and >= 0, got {ridge!r}")
-    ratios = [s.step_time_s / s.contact_time_s for s in stances if s.step_time_s and s.step_time_s > s.contact_time_s]
+    ratios = [s.balance_period_s / s.contact_time_s for s in stances if s.balance_period_s and s.balance_period_s > s.contact_time_s]
     nominal = float(np.median(ratios)) if ratios else 2.5
     rows, targets = [], []
     for stance, (t_ref, f_ref) in zip(stances, forces_per_kg):

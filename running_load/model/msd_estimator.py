@@ -39,7 +39,7 @@ class MsdModel:
 
     def estimate(self, stance: Stance) -> StepEstimate:
         prep = self.preprocessing.prepare(stance)
-        step = stance.step_time_s
+        step = stance.balance_period_s
         if step is not None and step <= prep.contact_time_s:
             step = None  # a step shorter than its own contact is not a step period; fit without it
         fit = self.fitter.fit(prep, step)
@@ -150,7 +150,8 @@ MSD = ModelEntry(
         Variant("msd seed + prior", {"objective": "seed"}),
         Variant("msd constrained, no prior", {"prior": ParameterPrior(weight=0.0)}),
         Variant("**msd constrained (default)**"),
-        Variant("msd constrained, previous step time (live)", step_time="previous"),
+        Variant("msd constrained, previous step time", step_time="previous"),
+        Variant("msd constrained, half the last stride (live)", step_time="half_stride"),
         Variant("msd constrained, prior weight 0.03", {"prior": ParameterPrior(weight=0.03)}),
         Variant("msd constrained, prior weight 0.3", {"prior": ParameterPrior(weight=0.3)}),
         Variant("msd constrained, 3 starts", {"n_starts": 3}),

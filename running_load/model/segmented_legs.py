@@ -975,7 +975,7 @@ class SegmentedLegModel:
     def estimate(self, stance: Stance) -> StepEstimate:
         start = time.perf_counter()
         prep = self.preprocessing.prepare(stance)
-        step = stance.step_time_s
+        step = stance.balance_period_s
         res = fit_trunk(self.kind, prep.t_s, prep.f_vertical_mps2, prep.contact_time_s, step, float(self.leg_length_m),
                         contact=self.contact, max_nfev=int(self.max_nfev))
         per_kg = res.vertical_grf_n(prep.t_s) / NOMINAL_MASS_KG

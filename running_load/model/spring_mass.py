@@ -33,7 +33,7 @@ class SpringMassModel:
     def estimate(self, stance: Stance) -> StepEstimate:
         start = time.perf_counter()
         prep = self.preprocessing.prepare(stance)
-        step = stance.step_time_s
+        step = stance.balance_period_s
         if step is None:
             raise StanceInputError("spring_mass needs the step time (flight time) of the stance; none is known")
         tc = prep.contact_time_s

@@ -248,7 +248,7 @@ class ThreeMassModel:
 
     def estimate(self, stance: Stance) -> StepEstimate:
         prep = self.preprocessing.prepare(stance)
-        step = stance.step_time_s
+        step = stance.balance_period_s
         if step is not None and step <= prep.contact_time_s:
             step = None
         fit = self.fitter.fit(prep, step)

@@ -573,6 +573,7 @@ class StanceDetector:
             self._judge_rhythm(math.nan)
             return []
         step_time = step if math.isfinite(step) and step <= st.max_step_s else None
+        impulse_period = self._impulse_period(td, to, step_time)
         # the trunk's vertical excursion over the step that ends here (touch-down to touch-down):
         # the whole step is in the buffer only now, and the estimator sees the stance window alone
         oscillation = math.nan
@@ -604,6 +605,7 @@ class StanceDetector:
             touchdown_s=float(td),
             toeoff_s=float(to),
             step_time_s=step_time,
+            impulse_period_s=impulse_period,
             flags=flags,
             extra={
                 "saturated_fraction": self._open_clipped / max(n_win, 1),
@@ -618,6 +620,30 @@ class StanceDetector:
         idx = self.counters.stances_emitted
         self.counters.stances_emitted += 1
         return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot)]
+
+    #: touch-down, toe-off and whether a step time reached it, of the last two emitted stances
+    _recent: tuple[tuple[float, float, bool], ...] = ()
+
+    def _impulse_period(self, td: float, to: float, step_time: float | None) -> float | None:
+        """The period whose body-weight impulse this stance carries (``Stance.impulse_period_s``), or None.
+
+        Half the stride that ends at this touch-down (touch-down to touch-down over the last two
+        steps). The step ending here alone (``step_time_s``) holds the previous stance's contact
+        and the flight after it, so it gives each foot the other foot's step: half the stride is
+        the same for both feet. (Adding half the difference between this contact and the previous
+        one would centre the period on this stance exactly; with the detector's toe-offs it made
+        the Hamner runners' left/right balance worse, not better: impulse within 3 pp in 33 of
+        48 trials against 40 without it.) With one previous stance only: that step. None without
+        a step time (the first stance of a bout, after a gap) or when not longer than the contact.
+        """
+        recent = self._recent
+        consecutive = step_time is not None and bool(recent) and recent[-1][0] == self._last_td
+        self._recent = ((*recent[-1:], (td, to, consecutive)) if consecutive else ((td, to, False),))
+        if not consecutive:
+            return None
+        td1, _to1, had_step = recent[-1]
+        period = 0.5 * (td - recent[0][0]) if had_step and len(recent) == 2 else td - td1
+        return period if period > to - td else None
 
     def _judge_rhythm(self, step_s: float) -> None:
         """Update :attr:`DetectorStatus.rhythm_trusted` with a stance's step time (NaN: rejected; 0: unknown)."""

@@ -66,7 +66,7 @@ def render(rows: list[dict[str, Any]], n_trials: int, n_stances: int, elapsed_s:
         "clipped at 0 by the authors, no tilt correction) times g; each stance window is padded "
         f"by {WINDOW_PAD_S * 1e3:.0f} ms for the zero-phase filter. Step time for the impulse "
         "balance: touch-down to next touch-down unless the row says otherwise; the end-to-end rows use "
-        "the detector's events, its signal and its step time (from the previous touch-down, as live). Errors are over the "
+        "the detector's events, its signal and its impulse period (half the stride ending at the touch-down, as live). Errors are over the "
         "stance samples of the 500 Hz force. MAPE in %, RMSE and bias in BW. The impact peak is compared where both curves "
         "have an impact transient (`running_load.features`; none is drawn by a smooth curve), the transient agreement is the "
         "share of stances where both say the same, the average loading rate each curve's own (see the impact section).",
@@ -108,7 +108,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     start = time.perf_counter()
     trials = load_trials(args.data)[:: args.every]
-    by_step = {mode: [rs for tr in trials for rs in reference_stances(tr, mode)] for mode in ("next", "previous")}
+    by_step = {mode: [rs for tr in trials for rs in reference_stances(tr, mode)] for mode in ("next", "previous", "half_stride")}
     rows = []
     for label, model, mode in model_table():
         score = score_model(label, model, by_step[mode])
