@@ -38,8 +38,10 @@ from typing import Deque, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
+from running_load import compiled
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
+import running_load.segmentation.kernels as kn
 from running_load.segmentation.foot import FootLabel, FootLabeller
 from running_load.segmentation.settings import DetectorSettings
 from running_load.signal import FloatArray, level_crossing, lowpass_sos, sosfiltfilt, vertical_excursion_m
@@ -166,11 +168,14 @@ class StanceDetector:
         settings: the settings (replace with :meth:`update_settings` between steps).
         counters: drops and rejections so far.
         status: current units, rate, gravity and running state.
+        compiled_path: run the per-sample steps in the compiled kernel (``segmentation.kernels``);
+            False: the scalar Python path, the reference (the default follows ``RUNNING_LOAD_COMPILED``).
     """
 
     settings: DetectorSettings = field(default_factory=DetectorSettings)
     counters: DetectorCounters = field(default_factory=DetectorCounters)
     status: DetectorStatus = field(default_factory=DetectorStatus)
+    compiled_path: bool = field(default_factory=lambda: compiled.ENABLED, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self._reset_stream()
@@ -192,6 +197,16 @@ class StanceDetector:
         if self.settings.vertical_axis != "auto":
             self._fixed_up = _axis_unit(self.settings.vertical_axis)
         self._forward_axis = ForwardAxis()
+        # the compiled path keeps the per-sample state in arrays; the attributes here mirror its
+        # scalars between kernel calls (_kernel_in, _kernel_out), and it replaces the deque, the
+        # levels and the reorder buffer (the low-pass object only designs the filter)
+        self._ks: kn.KernelState | None = None
+        self._attrs_newer = True  # the kernel's scalars are to be loaded from the attributes
+        if self.compiled_path:
+            self._ks = kn.KernelState()
+            self._buf = self._ks  # type: ignore[assignment]
+            self._levels = self._ks  # type: ignore[assignment]
+            self._one = np.zeros((1, kn.IN_COLS))  # push's one-sample chunk
         self._in_contact = False
         self._rise_t = math.nan
         self._fall_t = math.nan
@@ -239,6 +254,19 @@ class StanceDetector:
         ``gyro`` is the angular velocity (rad/s, sensor frame) when the IMU reports it: it labels
         the feet.
         """
+        if self._ks is not None:
+            # one row through the kernel: cheaper than the scalar path (benchmarks/bench_reprocess.py)
+            if isinstance(accel, (tuple, list)) and len(accel) == 3:
+                ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
+            else:
+                ax, ay, az = (float(v) for v in np.asarray(accel, dtype=float).reshape(3))
+            row = self._one[0]
+            row[0:4] = (float(t_s), ax, ay, az)
+            if orientation is not None:
+                row[4:8] = orientation
+            if gyro is not None:
+                row[8:11] = gyro
+            return self._run_kernel(self._one, orientation is not None, gyro is not None)
         self.counters.samples_received += 1
         if isinstance(accel, (tuple, list)) and len(accel) == 3:
             ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
@@ -286,11 +314,21 @@ class StanceDetector:
         if len(t) != len(a):
             raise SettingsError(f"push_many needs as many stamps as samples, got {len(t)} and {len(a)}")
         q = None if orientation is None else np.asarray(orientation, dtype=float).reshape(-1, 4)
+        g = None if gyro is None else np.asarray(gyro, dtype=float).reshape(-1, 3)
+        if g is not None and len(g) != len(t):
+            raise SettingsError(f"push_many needs as many gyro rows as samples, got {len(g)} and {len(t)}")
+        if q is not None and len(q) != len(t):
+            raise SettingsError(f"push_many needs as many orientation rows as samples, got {len(q)} and {len(t)}")
+        if self._ks is not None:
+            x = np.empty((len(t), kn.IN_COLS))
+            x[:, 0] = t
+            x[:, 1:4] = a
+            x[:, 4:8] = math.nan if q is None else q
+            x[:, 8:11] = math.nan if g is None else g
+            return self._run_kernel(x, q is not None, g is not None)
         out: list[DetectedStance] = []
         qs = [None] * len(t) if q is None else [tuple(row) for row in q.tolist()]
-        ws = [None] * len(t) if gyro is None else [tuple(row) for row in np.asarray(gyro, dtype=float).reshape(-1, 3).tolist()]
-        if len(ws) != len(t):
-            raise SettingsError(f"push_many needs as many gyro rows as samples, got {len(ws)} and {len(t)}")
+        ws = [None] * len(t) if g is None else [tuple(row) for row in g.tolist()]
         for tk, ak, qk, wk in zip(t.tolist(), a.tolist(), qs, ws):
             out.extend(self.push(tk, ak, qk, wk))
         return out
@@ -300,9 +338,7 @@ class StanceDetector:
 
         A stance still in contact at the end is incomplete and is counted, not emitted.
         """
-        out: list[DetectedStance] = []
-        for s in self._reorder.drain():
-            out.extend(self._release(s))
+        out = self._drain_reorder()
         if self.status.warmed_up and math.isfinite(self._fall_t):
             pending, self._fall_t = self._fall_t, math.nan
             out.extend(self._complete(pending, self._last_t))
@@ -310,6 +346,166 @@ class StanceDetector:
             self.counters.stances_rejected_partial += 1
             self._in_contact = False
         return out
+
+    # ------------------------------------------------------------------------- compiled path
+    def _run_kernel(self, x: FloatArray, has_q: bool, has_w: bool, mirror: bool = False) -> list[DetectedStance]:
+        """Feed the rows of ``x`` (``kernels.IN_COLS`` columns) through the kernel; Python runs only at its events.
+
+        Between calls the kernel's arrays hold the per-sample state: the attributes mirror it
+        while Python code runs at an event (``_complete``, the warm-up, a reset) and, with
+        ``mirror``, after the call (the flush reads and writes them next); ``counters`` and
+        ``status`` are current after every call. Only the mirrored attributes may be changed
+        between calls, and only by code that sets ``_attrs_newer`` (the flush's drain does).
+        """
+        ks = self._ks
+        assert ks is not None
+        if ks.settings is not self.settings:
+            self._kernel_settings()
+        if self._attrs_newer:
+            self._kernel_in()
+        out: list[DetectedStance] = []
+        i0 = 0
+        while True:
+            code = kn.run(x, i0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm)
+            if code == kn.EV_END:
+                self._kernel_counts()
+                if mirror:
+                    self._kernel_out()
+                    self._attrs_newer = True
+                return out
+            self._kernel_out()
+            i0 = int(ks.ist[kn.I_CURSOR])
+            if code == kn.EV_COMPLETE:
+                out.extend(self._complete(float(ks.fs[kn.F_EV_PENDING]), float(ks.fs[kn.F_EV_TNOW])))
+            elif code == kn.EV_JUDGE_NAN:
+                self._judge_rhythm(math.nan)
+            elif code == kn.EV_RESET:
+                # looped replay, /clock reset: the open step is dropped, the stream starts again at row i0
+                self.counters.time_resets += 1
+                self._reset_stream()
+                ks = self._ks
+                assert ks is not None
+                self._kernel_settings()
+            elif code == kn.EV_WARM_DONE:
+                out.extend(self._finish_warmup())
+            else:
+                ks.grow(code)
+            self._kernel_in()
+
+    def _kernel_settings(self) -> None:
+        """The kernel's copy of the settings and of the detection filter (when they change)."""
+        ks = self._ks
+        assert ks is not None
+        st = self.settings
+        cs = ks.cs
+        cs[kn.C_REORDER_S] = st.reorder_window_s
+        cs[kn.C_TIME_JUMP_S] = st.time_jump_reset_s
+        cs[kn.C_GRAVITY_TAU_S] = st.gravity_tau_s
+        cs[kn.C_USE_ORIENTATION] = float(st.use_orientation)
+        cs[kn.C_BUFFER_S] = st.buffer_s
+        cs[kn.C_LEVEL_BLOCK_S] = st.level_block_s
+        cs[kn.C_MIN_RANGE] = st.min_range_g * G
+        cs[kn.C_ON_FRACTION] = st.on_fraction
+        cs[kn.C_OFF_FRACTION] = st.off_fraction
+        cs[kn.C_MIN_STEP_S] = st.min_step_s
+        cs[kn.C_MIN_CONTACT_S] = st.min_contact_s
+        cs[kn.C_DIP_MAX_S] = _DIP_MAX_S
+        # the same expressions as _process evaluates per sample: the same doubles
+        cs[kn.C_COMPLETE_AFTER_S] = st.to_search_s + _SETTLE_PERIODS / st.event_cutoff_hz - self._lowpass.lag_s
+        cs[kn.C_LONG_CONTACT_S] = st.max_contact_s + st.td_search_s
+        cs[kn.C_RUNNING_TIMEOUT_S] = st.running_timeout_s
+        cs[kn.C_WARMUP_S] = st.warmup_s
+        rows = self._lowpass.rows
+        if len(rows) > 8:
+            raise SettingsError(f"the detection filter has {len(rows)} sections, the kernel holds 8")
+        cs[kn.C_N_SECTIONS] = len(rows)
+        for k, row in enumerate(rows):
+            cs[kn.C_SOS + 6 * k : kn.C_SOS + 6 * k + 6] = row
+        for k, zi in enumerate(self._lowpass._init):
+            cs[kn.C_SOS + 6 * len(rows) + 2 * k : kn.C_SOS + 6 * len(rows) + 2 * k + 2] = zi
+        ks.settings = st
+
+    def _kernel_in(self) -> None:
+        """The attributes' scalars into the kernel's state (Python may have changed them)."""
+        ks = self._ks
+        assert ks is not None
+        up = self._fixed_up or (0.0, 0.0, 0.0)
+        ks.fs[: kn.F_GAP_END_T + 1] = (
+            self._last_t, self._scale, *self._gvec, self._gap_s, self._saturation_mps2, *up,
+            self._rise_t, self._fall_t, self._dip_t, self._prev_fv, self._prev_t, self._last_td,
+            self._last_valid_t, self._gap_end_t,
+        )  # fmt: skip
+        status = self.status
+        ks.ist[: kn.I_RUNNING + 1] = (
+            self._in_contact, self._open_clipped, self._open_gap, self._seen_flight,
+            self._open_started_after_flight, self._fixed_up is not None, status.warmed_up,
+            status.units_refused, status.running,
+        )  # fmt: skip
+        self._attrs_newer = False
+
+    def _kernel_out(self) -> None:
+        """The kernel's scalars into the attributes, its counts into the counters."""
+        ks = self._ks
+        assert ks is not None
+        f = ks.fs[: kn.F_GAP_END_T + 1].tolist()
+        (self._last_t, self._scale, gx, gy, gz, self._gap_s, self._saturation_mps2, _, _, _,
+         self._rise_t, self._fall_t, self._dip_t, self._prev_fv, self._prev_t, self._last_td,
+         self._last_valid_t, self._gap_end_t) = f  # fmt: skip
+        self._gvec = (gx, gy, gz)
+        i = ks.ist[: kn.I_RUNNING + 1].tolist()
+        self._in_contact, self._open_gap, self._seen_flight = bool(i[0]), bool(i[2]), bool(i[3])
+        self._open_clipped = i[1]
+        self._open_started_after_flight = bool(i[4])
+        self.status.warmed_up, self.status.units_refused = bool(i[6]), bool(i[7])
+        self._kernel_counts()
+
+    def _kernel_counts(self) -> None:
+        """What the kernel changes that others read between calls: the counters, ``status.running``, the feet."""
+        ks = self._ks
+        assert ks is not None
+        ist = ks.ist
+        running, feet_reset = ist[kn.I_RUNNING : kn.I_FEET_RESET + 1].tolist()
+        self.status.running = bool(running)
+        if feet_reset:
+            ist[kn.I_FEET_RESET] = 0
+            self._feet.reset()  # the feet cannot be counted across a gap
+        counts = ist[kn.I_COUNT :]
+        n = counts.tolist()
+        c = self.counters
+        c.samples_received += n[0]
+        c.samples_accepted += n[1]
+        if any(n[2:]):
+            for name, k in zip(kn.COUNTERS[2:], n[2:]):
+                if k:
+                    setattr(c, name, getattr(c, name) + k)
+        counts[:] = 0
+
+    def _drain_reorder(self) -> list[DetectedStance]:
+        """End of stream: every sample still in the reorder window, released and processed in time order."""
+        out: list[DetectedStance] = []
+        ks = self._ks
+        if ks is None:
+            for s in self._reorder.drain():
+                out.extend(self._release(s))
+            return out
+        try:
+            while ks is not None and ks.ist[kn.I_N_REORDER] > 0:
+                if ks.settings is not self.settings:
+                    self._kernel_settings()
+                ks.cs[kn.C_REORDER_S] = -math.inf  # every waiting sample is ready (the warm-up's end rebuilds cs)
+                out.extend(self._run_kernel(np.empty((0, kn.IN_COLS)), False, False, mirror=True))
+                ks = self._ks
+        finally:
+            if self._ks is not None:
+                self._ks.settings = None  # rebuilt, with the real window, at the next call
+        return out
+
+    def _window_since(self, lo_t: float) -> FloatArray:
+        """The buffered rows (t, ax, ay, az, fv, wx, wy, wz) with ``t >= lo_t``, oldest first, as a new (n, 8) array."""
+        if self._ks is not None:
+            return self._ks.window_since(lo_t)
+        # from the right: converting the whole buffer_s deque cost ~1 ms a stance
+        return np.array(list(itertools.takewhile(lambda row: row[0] >= lo_t, reversed(self._buf)))[::-1])
 
     # -------------------------------------------------------------------------------- pipeline
     def _release(self, s: _Sample) -> list[DetectedStance]:
@@ -329,8 +525,14 @@ class StanceDetector:
 
     def _finish_warmup(self) -> list[DetectedStance]:
         st = self.settings
-        acc = np.array([w.a for w in self._warm])
-        stamps = np.array([w.t for w in self._warm])
+        ks = self._ks
+        if ks is None:
+            acc = np.array([w.a for w in self._warm])
+            stamps = np.array([w.t for w in self._warm])
+        else:
+            n_warm = int(ks.ist[kn.I_N_WARM])
+            acc = ks.warm[:n_warm, 1:4].copy()
+            stamps = ks.warm[:n_warm, 0].copy()
         # over whole strides the mean specific force is g straight up: its norm is ~1 in g and
         # ~9.8 in m/s^2 whatever the gait (the median of |a| is not: flight reads ~0)
         looks_g = float(np.linalg.norm(np.mean(acc, axis=0))) < 3.5
@@ -340,9 +542,11 @@ class StanceDetector:
             self.status.units_converted = True
         elif st.accel_units == "mps2" and looks_g:
             self.status.units_refused = True
-            self.counters.dropped_units_refused += len(self._warm)
-            self.counters.samples_accepted -= len(self._warm)
+            self.counters.dropped_units_refused += len(stamps)
+            self.counters.samples_accepted -= len(stamps)
             self._warm = []
+            if ks is not None:
+                ks.ist[kn.I_N_WARM] = 0
             return []
         dts = np.diff(stamps)
         self.status.rate_hz = float(1.0 / np.median(dts)) if len(dts) else float("nan")
@@ -356,6 +560,13 @@ class StanceDetector:
         fv = acc @ up * self._scale
         self._levels.seed(float(np.percentile(fv, 5)), float(np.percentile(fv, 95)))
         self._update_tilt(up)
+        if ks is not None:
+            # the kernel processes the warm-up samples next (its events come back through _run_kernel)
+            self._kernel_settings()
+            ks.ist[kn.I_REPLAY_POS] = 0
+            ks.ist[kn.I_REPLAY_N] = ks.ist[kn.I_N_WARM]
+            ks.ist[kn.I_N_WARM] = 0
+            return []
         warm, self._warm = self._warm, []
         out: list[DetectedStance] = []
         for w in warm:
@@ -510,12 +721,10 @@ class StanceDetector:
             self._judge_rhythm(math.nan)
             return []
         lo_t = rise_t - st.td_search_s - st.pad_s - 0.1
-        # the window only, from the right: converting the whole buffer_s deque cost ~1 ms a stance
-        rows = list(itertools.takewhile(lambda row: row[0] >= lo_t, reversed(self._buf)))
-        if len(rows) < 16:
+        buf = self._window_since(lo_t)  # the window only
+        if len(buf) < 16:
             self.counters.stances_rejected_partial += 1
             return []
-        buf = np.array(rows[::-1])
         t, acc, fv, gyro = buf[:, 0], buf[:, 1:4], buf[:, 4], buf[:, 5:8]
         rate = self.status.rate_hz
         nyq = 0.5 * rate
@@ -578,7 +787,7 @@ class StanceDetector:
         oscillation = math.nan
         if step_time is not None and self._last_td - 0.01 >= self._gap_end_t:
             prev_td = self._last_td
-            step_rows = np.array(list(itertools.takewhile(lambda row: row[0] >= prev_td - 0.01, reversed(self._buf)))[::-1])
+            step_rows = self._window_since(prev_td - 0.01)
             if len(step_rows) >= 8:
                 oscillation = vertical_excursion_m(step_rows[:, 0], step_rows[:, 4], prev_td, td)
         self._last_td = td
