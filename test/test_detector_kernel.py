@@ -1,0 +1,210 @@
+"""The detector's compiled per-sample kernel against its scalar reference path: the same stances, the same counters.
+
+The kernel (``segmentation/kernels.py``) runs the scalar path's operations in the same order on
+the same doubles, so the comparison is exact: every stance's stamps, window samples, vertical
+signal, flags, step time, foot and extras, and every counter and status field. The compiled
+path is fed in chunks (as offline and the benchmarks feed it) and sample by sample (as the live
+node does); the reference path one sample at a time through the scalar ``push``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from running_load import compiled
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.segmentation import DetectorSettings, StanceDetector
+from running_load.segmentation import detector as detector_module
+from running_load.synthetic import rotation_matrix, running_stream, standing_stream, walking_stream
+
+pytestmark = pytest.mark.skipif(not compiled.ENABLED, reason="RUNNING_LOAD_COMPILED=0: no kernel to compare")
+
+
+def _key(out) -> list[tuple]:
+    rows = []
+    for d in out:
+        st = d.stance
+        extra = tuple((k, "nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in sorted(st.extra.items()))
+        rows.append((
+            st.touchdown_s, st.toeoff_s, d.declared_at_s, st.t_s.tobytes(), st.f_vertical_mps2.tobytes(), int(st.flags),
+            st.step_time_s, d.index, "nan" if math.isnan(d.tilt_deg) else d.tilt_deg, d.foot.foot, d.foot.confidence,
+            extra,
+        ))  # fmt: skip
+    return rows
+
+
+def _status(det: StanceDetector) -> str:
+    return repr(det.status)  # NaN fields compare equal as text
+
+
+def _feed(det, t, acc, q=None, gyro=None, chunk=None, flush=True):
+    if chunk is None:  # sample by sample, as the live node
+        out = []
+        for k in range(len(t)):
+            out += det.push(t[k], acc[k], None if q is None else tuple(q[k]), None if gyro is None else tuple(gyro[k]))
+    else:
+        out = []
+        for k in range(0, len(t), chunk):
+            sl = slice(k, k + chunk)
+            out += det.push_many(t[sl], acc[sl], None if q is None else q[sl], None if gyro is None else gyro[sl])
+    return out + (det.flush() if flush else [])
+
+
+def _assert_same(t, acc, settings=None, q=None, gyro=None, chunks=(1000, None)) -> int:
+    """The compiled path in each chunking equals the scalar path; returns the stance count."""
+    ref = StanceDetector(settings or DetectorSettings(), compiled_path=False)
+    want = _key(_feed(ref, t, acc, q, gyro))
+    for chunk in chunks:
+        det = StanceDetector(settings or DetectorSettings(), compiled_path=True)
+        got = _key(_feed(det, t, acc, q, gyro, chunk))
+        assert got == want, f"chunk {chunk}: {len(got)} stances against {len(want)}"
+        assert det.counters == ref.counters, chunk
+        assert _status(det) == _status(ref), chunk
+    return len(want)
+
+
+def test_the_default_follows_the_switch(monkeypatch) -> None:
+    assert StanceDetector().compiled_path
+    monkeypatch.setattr(detector_module, "compiled", type("Off", (), {"ENABLED": False}))
+    assert not StanceDetector().compiled_path
+
+
+def test_shared_recordings_identical(shared_trials) -> None:
+    n = 0
+    for trial in shared_trials:
+        acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
+        n += _assert_same(trial.t_s, acc, chunks=(1000,))
+    for trial in shared_trials[::5]:
+        acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
+        n += _assert_same(trial.t_s, acc, DetectorSettings(vertical_axis="z", ap_axis="x", event_method="ap_extrema"),
+                          chunks=(None, 7))
+    assert n > 300
+
+
+def test_raw_512_hz_recording_identical(shared_alcantara2022: Path) -> None:
+    with open(shared_alcantara2022 / "Sample_test_data.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    t = np.array([float(r["System_Timestamp_Plot_Zeroed"]) for r in rows]) / 1e3
+    acc = np.array([[float(r["Accel_LN_X"]), float(r["Accel_LN_Y"]), float(r["Accel_LN_Z"])] for r in rows])
+    n = _assert_same(t, acc, chunks=(1000, None, 1))
+    n += _assert_same(t, acc @ rotation_matrix("y", 30.0).T, chunks=(250,))
+    assert n > 20
+
+
+def test_hamner_virtual_imu_bag_reprocessed_identically(hamner: Path, tmp_path: Path, monkeypatch) -> None:
+    """A marker-derived sacral IMU with its gyro, as a bag, through reprocess_bag on both detector paths."""
+    import json
+
+    from running_load.cli import import_trc, reprocess_bag
+
+    bag = tmp_path / "run"
+    assert import_trc.main([str(hamner / "subject03" / "Run_4.trc"), str(hamner / "subject03" / "Run_4_grf.mot"),
+                            "-o", str(bag), "--site", "sacrum", "--body-mass-kg", "70"]) == 0
+    assert reprocess_bag.main([str(bag), "-o", str(tmp_path / "fast"), "--body-mass-kg", "70", "--no-plots", "--reference-topic", "force_plate"]) == 0
+    monkeypatch.setattr(detector_module, "compiled", type("Off", (), {"ENABLED": False}))  # the detector's path only
+    assert reprocess_bag.main([str(bag), "-o", str(tmp_path / "plain"), "--body-mass-kg", "70", "--no-plots", "--reference-topic", "force_plate"]) == 0
+
+    def steps(out: Path) -> list[list[str]]:
+        rows = list(csv.reader((out / "steps.csv").open()))
+        drop = [k for k, name in enumerate(rows[0]) if "wall" in name or name == "fit_time_s"]
+        return [[v for k, v in enumerate(r) if k not in drop] for r in rows]
+
+    fast, plain = steps(tmp_path / "fast"), steps(tmp_path / "plain")
+    assert fast == plain and len(fast) > 10
+    metrics = [json.loads((tmp_path / name / "metrics.json").read_text()) for name in ("fast", "plain")]
+    for m in metrics:
+        for k in [k for k in m if "wall" in k or k.endswith("_s_per_s") or "speed" in k]:
+            del m[k]
+    assert metrics[0] == metrics[1]
+
+
+def test_hamner_virtual_imu_with_gyro_identical(hamner: Path) -> None:
+    from running_load.io.trc import read_trc, virtual_imu
+
+    markers = read_trc(hamner / "subject01" / "Run_3.trc")
+    n = 0
+    for site in ("sacrum", "c7"):
+        imu = virtual_imu(markers, site)
+        settings = DetectorSettings(sensor_site="pelvis" if site == "sacrum" else "upper_back")
+        n += _assert_same(imu.t_s, imu.accel_mps2, settings, gyro=imu.gyro_radps, chunks=(64, None))
+    assert n > 20
+
+
+def _faulty(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A running stream with every fault the detector counts: NaN, duplicates, reordering, a gap, a late sample."""
+    s = running_stream(duration_s=8.0, seed=seed)
+    t, acc = s.t_s.copy(), s.accel_mps2.copy()
+    rng = np.random.default_rng(seed)
+    acc[rng.choice(len(t), 5, replace=False), rng.integers(0, 3)] = np.nan
+    acc[1500, 0] = np.inf
+    t[2000] = np.nan
+    idx = np.sort(rng.choice(len(t), 8, replace=False))
+    t, acc = np.insert(t, idx, t[idx]), np.insert(acc, idx, acc[idx], axis=0)  # duplicates
+    t[1000], t[1001] = t[1001], t[1000]  # within the reorder window
+    t[3000], t[3002] = t[3002], t[3000]
+    t, acc = np.insert(t, 2500, t[2400]), np.insert(acc, 2500, acc[2400], axis=0)  # 200 ms late
+    keep = np.ones(len(t), bool)
+    keep[3200:3260] = False  # a 120 ms gap
+    return t[keep], acc[keep]
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_fault_streams_identical(seed: int) -> None:
+    t, acc = _faulty(seed)
+    n = _assert_same(t, acc, chunks=(1000, 3, None))
+    ref = StanceDetector(compiled_path=False)
+    _feed(ref, t, acc)
+    c = ref.counters
+    assert n > 10 and c.dropped_non_finite >= 5 and c.dropped_duplicate >= 6 and c.dropped_out_of_order == 1 and c.gaps == 1
+
+
+def test_time_reset_saturation_and_units_identical() -> None:
+    s = running_stream(duration_s=5.0, peak_bw=2.6, seed=4)
+    t = np.concatenate([s.t_s, s.t_s, s.t_s[:1500] + 0.002])  # looped twice, then a partial third
+    acc = np.concatenate([s.accel_mps2] * 2 + [s.accel_mps2[:1500]])
+    clipped = np.clip(acc, -2.0 * G, 2.0 * G)
+    _assert_same(t, clipped, DetectorSettings(accel_range_g=2.0), chunks=(1000, 1))
+    _assert_same(t, acc / G, chunks=(499,))  # in g, converted
+    _assert_same(t, acc / G, DetectorSettings(accel_units="mps2"), chunks=(499,))  # in g, refused
+    ref = StanceDetector(DetectorSettings(accel_range_g=2.0), compiled_path=False)
+    _feed(ref, t, clipped)
+    assert ref.counters.time_resets == 2 and ref.counters.saturated_samples > 100
+
+
+def test_orientation_axes_and_non_running_identical() -> None:
+    s = running_stream(duration_s=6.0, seed=5)
+    rot = rotation_matrix("x", 25.0)
+    acc = s.accel_mps2 @ rot.T
+    # a sensor-to-world quaternion of that mounting (x, y, z, w), a few samples without one (NaN)
+    half = math.radians(-25.0) / 2
+    q = np.tile([math.sin(half), 0.0, 0.0, math.cos(half)], (len(s.t_s), 1))
+    q[100:110] = np.nan
+    _assert_same(s.t_s, acc, DetectorSettings(use_orientation=True), q=q, chunks=(333, None))
+    _assert_same(s.t_s, s.accel_mps2, DetectorSettings(vertical_axis="z", ap_axis="x"), chunks=(50,))
+    for other in (walking_stream(duration_s=8.0), standing_stream(duration_s=5.0)):
+        _assert_same(other.t_s, other.accel_mps2, chunks=(1000, None))
+
+
+def test_growing_buffers_mixed_feeding_and_settings_changes_identical() -> None:
+    """Longer windows than the preallocated arrays hold; push and push_many mixed; new settings mid-stream."""
+    s = running_stream(duration_s=16.0, seed=6)
+    t, acc = s.t_s.copy(), s.accel_mps2.copy()
+    for k in range(3000, 3400, 10):  # blocks reversed: 40 samples waiting at once in a 0.1 s window
+        t[k : k + 10] = t[k : k + 10][::-1]
+    settings = DetectorSettings(warmup_s=3.0, buffer_s=12.0, reorder_window_s=0.1)
+    _assert_same(t, acc, settings, chunks=(4000, None))
+    changed = DetectorSettings(warmup_s=3.0, buffer_s=12.0, reorder_window_s=0.1, on_fraction=0.5)
+    outs = []
+    for path in (False, True):
+        det = StanceDetector(settings, compiled_path=path)
+        out = _feed(det, t[:4000], acc[:4000], chunk=None if not path else 700, flush=False)
+        det.update_settings(changed)
+        out += [x for k in range(4000, 4100) for x in det.push(t[k], acc[k])]
+        out += _feed(det, t[4100:], acc[4100:], chunk=None if not path else 1000)
+        outs.append((_key(out), det.counters, _status(det)))
+    assert outs[0] == outs[1] and len(outs[0][0]) > 30
