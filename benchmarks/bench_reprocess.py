@@ -3,7 +3,8 @@
 Prints the real-time factor of the whole run (read, detect, fit, write the output bag, CSV and
 report) with the compiled kernels and on the plain path, one after the other, and, measured in
 the same run on the same messages, the Imu decoding rate of the fast CDR path against rosbags'
-per-message deserialisation; then where the time of a profiled 2-minute run goes.
+per-message deserialisation, and the stance detector alone (its compiled kernel against its scalar
+path, per sample, stance completions apart); then where the time of a profiled 2-minute run goes.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
 from rosbags.highlevel import AnyReader
@@ -26,6 +29,7 @@ from running_load import compiled
 from running_load.cli import reprocess_bag
 from running_load.io.bags import IMU_TYPE, TYPESTORE, write_recording_bag
 from running_load.io.imu_cdr import decode_imu
+from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.synthetic import running_stream
 
 
@@ -50,6 +54,48 @@ def _write_mcap(path: Path, raws: list[bytes]) -> None:
         writer.finish()
 
 
+def _detector_per_sample(t: np.ndarray, acc: np.ndarray) -> None:
+    """The detector alone on the recording: compiled kernel and scalar path, in chunks and sample by sample."""
+    spent = [0.0]
+    complete = StanceDetector._complete
+
+    def timed(self: StanceDetector, *args: float) -> object:
+        t0 = time.perf_counter()
+        try:
+            return complete(self, *args)
+        finally:
+            spent[0] += time.perf_counter() - t0
+
+    StanceDetector._complete = timed  # type: ignore[method-assign]
+    try:
+        StanceDetector().push_many(t[:5000], acc[:5000])  # the kernel loaded (numba's cache) before the clock
+        per_sample: dict[tuple[str, bool], float] = {}
+        rows = list(zip(t.tolist(), [tuple(a) for a in acc.tolist()]))
+        for feed in ("push_many (chunks of 1000)", "push (one sample a call)"):
+            for fast in (True, False):
+                if fast and not compiled.ENABLED:
+                    continue
+                det = StanceDetector(DetectorSettings(), compiled_path=fast)
+                spent[0] = 0.0
+                t0 = time.perf_counter()
+                n = 0
+                if feed.startswith("push_many"):
+                    for k in range(0, len(t), 1000):
+                        n += len(det.push_many(t[k : k + 1000], acc[k : k + 1000]))
+                else:
+                    for tk, ak in rows:
+                        n += len(det.push(tk, ak))
+                wall = time.perf_counter() - t0
+                per_sample[(feed, fast)] = wall - spent[0]
+                print(f"detector, {feed}, {'compiled kernel' if fast else 'scalar path'}: {wall:.2f} s for {len(t)} samples, "
+                      f"{n} stances; per-sample part {wall - spent[0]:.2f} s ({(wall - spent[0]) / len(t) * 1e6:.1f} us a sample), "
+                      f"stance completions {spent[0]:.2f} s ({spent[0] / max(n, 1) * 1e3:.2f} ms a stance)")
+            if (feed, True) in per_sample:
+                print(f"  per-sample part, scalar / compiled: {per_sample[(feed, False)] / per_sample[(feed, True)]:.1f}x")
+    finally:
+        StanceDetector._complete = complete  # type: ignore[method-assign]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--minutes", type=float, default=10.0)
@@ -72,6 +118,7 @@ def main() -> int:
             TYPESTORE.deserialize_cdr(raw, IMU_TYPE)
         plain = len(raws) / (time.perf_counter() - t0)
         print(f"Imu decoding: fast CDR path {fast:,.0f} msg/s, rosbags deserialize_cdr {plain:,.0f} msg/s, ratio {fast / plain:.1f}x")
+        _detector_per_sample(s.t_s, s.accel_mps2)
         # the output bag's writer: rosbags' (what reprocess_bag uses) against the mcap library's, the
         # same raw messages into an uncompressed MCAP file, side by side
         rates = {}
@@ -111,7 +158,9 @@ def main() -> int:
         total = max(v[3] for v in stats.values())
         stages = {
             "detector (push, per sample)": ("detector.py", "push"),
-            "  of which the per-sample state machine (_process, stance completions included)": ("detector.py", "_process"),
+            "  of which the compiled per-sample kernel (kernels.run)": ("kernels.py", "run"),
+            "  of which the scalar per-sample path (_process, stance completions included; RUNNING_LOAD_COMPILED=0)": (
+                "detector.py", "_process"),
             "  of which stance completions (event timing, windows)": ("detector.py", "_complete"),
             "fits and features (estimate_detected)": ("pipeline.py", "estimate_detected"),
             "  of which MINPACK's local stage (lm, residual evaluations)": ("fitting.py", "minpack_lm"),

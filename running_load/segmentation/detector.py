@@ -207,6 +207,7 @@ class StanceDetector:
             self._buf = self._ks  # type: ignore[assignment]
             self._levels = self._ks  # type: ignore[assignment]
             self._one = np.zeros((1, kn.IN_COLS))  # push's one-sample chunk
+            self._one_row = self._one[0]
         self._in_contact = False
         self._rise_t = math.nan
         self._fall_t = math.nan
@@ -260,13 +261,18 @@ class StanceDetector:
                 ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
             else:
                 ax, ay, az = (float(v) for v in np.asarray(accel, dtype=float).reshape(3))
-            row = self._one[0]
+            row = self._one_row
             row[0:4] = (float(t_s), ax, ay, az)
-            if orientation is not None:
+            has_q, has_w = orientation is not None, gyro is not None
+            if has_q:
                 row[4:8] = orientation
-            if gyro is not None:
+            if has_w:
                 row[8:11] = gyro
-            return self._run_kernel(self._one, orientation is not None, gyro is not None)
+            ks = self._ks
+            if ks.settings is not self.settings or self._attrs_newer:
+                return self._run_kernel(self._one, has_q, has_w)
+            code = self._kernel_counts(kn.run(self._one, 0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm))
+            return [] if code == kn.EV_END else self._run_kernel(self._one, has_q, has_w, code=code)
         self.counters.samples_received += 1
         if isinstance(accel, (tuple, list)) and len(accel) == 3:
             ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
@@ -348,7 +354,9 @@ class StanceDetector:
         return out
 
     # ------------------------------------------------------------------------- compiled path
-    def _run_kernel(self, x: FloatArray, has_q: bool, has_w: bool, mirror: bool = False) -> list[DetectedStance]:
+    def _run_kernel(
+        self, x: FloatArray, has_q: bool, has_w: bool, mirror: bool = False, code: int | None = None
+    ) -> list[DetectedStance]:
         """Feed the rows of ``x`` (``kernels.IN_COLS`` columns) through the kernel; Python runs only at its events.
 
         Between calls the kernel's arrays hold the per-sample state: the attributes mirror it
@@ -356,19 +364,19 @@ class StanceDetector:
         ``mirror``, after the call (the flush reads and writes them next); ``counters`` and
         ``status`` are current after every call. Only the mirrored attributes may be changed
         between calls, and only by code that sets ``_attrs_newer`` (the flush's drain does).
+        ``code``: the event of a first kernel call on ``x`` already made (``push``'s fast path).
         """
         ks = self._ks
         assert ks is not None
-        if ks.settings is not self.settings:
-            self._kernel_settings()
-        if self._attrs_newer:
-            self._kernel_in()
+        if code is None:
+            if ks.settings is not self.settings:
+                self._kernel_settings()
+            if self._attrs_newer:
+                self._kernel_in()
+            code = self._kernel_counts(kn.run(x, 0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm))
         out: list[DetectedStance] = []
-        i0 = 0
         while True:
-            code = kn.run(x, i0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm)
             if code == kn.EV_END:
-                self._kernel_counts()
                 if mirror:
                     self._kernel_out()
                     self._attrs_newer = True
@@ -391,6 +399,7 @@ class StanceDetector:
             else:
                 ks.grow(code)
             self._kernel_in()
+            code = self._kernel_counts(kn.run(x, i0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm))
 
     def _kernel_settings(self) -> None:
         """The kernel's copy of the settings and of the detection filter (when they change)."""
@@ -457,28 +466,28 @@ class StanceDetector:
         self._open_clipped = i[1]
         self._open_started_after_flight = bool(i[4])
         self.status.warmed_up, self.status.units_refused = bool(i[6]), bool(i[7])
-        self._kernel_counts()
 
-    def _kernel_counts(self) -> None:
-        """What the kernel changes that others read between calls: the counters, ``status.running``, the feet."""
-        ks = self._ks
-        assert ks is not None
-        ist = ks.ist
-        running, feet_reset = ist[kn.I_RUNNING : kn.I_FEET_RESET + 1].tolist()
-        self.status.running = bool(running)
-        if feet_reset:
-            ist[kn.I_FEET_RESET] = 0
-            self._feet.reset()  # the feet cannot be counted across a gap
-        counts = ist[kn.I_COUNT :]
-        n = counts.tolist()
+    def _kernel_counts(self, r: int) -> int:
+        """What the kernel changed that others read between calls (counters, ``status.running``, the feet); returns the event.
+
+        ``r`` is :func:`kernels.run`'s packed return value.
+        """
         c = self.counters
-        c.samples_received += n[0]
-        c.samples_accepted += n[1]
-        if any(n[2:]):
-            for name, k in zip(kn.COUNTERS[2:], n[2:]):
+        c.samples_received += r >> kn.RET_RECEIVED_SHIFT
+        c.samples_accepted += (r >> kn.RET_ACCEPTED_SHIFT) & (kn.RET_COUNT_MAX - 1)
+        if r & kn.RET_SYNC:
+            ks = self._ks
+            assert ks is not None
+            ist = ks.ist
+            self.status.running = bool(ist[kn.I_RUNNING])
+            if ist[kn.I_FEET_RESET]:
+                ist[kn.I_FEET_RESET] = 0
+                self._feet.reset()  # the feet cannot be counted across a gap
+            for name, k in zip(kn.COUNTERS, ist[kn.I_COUNT :].tolist()):
                 if k:
                     setattr(c, name, getattr(c, name) + k)
-        counts[:] = 0
+            ist[kn.I_COUNT :] = 0
+        return r & kn.EV_MASK
 
     def _drain_reorder(self) -> list[DetectedStance]:
         """End of stream: every sample still in the reorder window, released and processed in time order."""

@@ -26,7 +26,7 @@ import numpy as np
 
 from running_load.compiled import njit
 
-# ---- events (the kernel's return value)
+# ---- events (the kernel's return value: ``r & EV_MASK``; see :func:`run` for the rest of it)
 EV_END = 0  # the chunk is consumed
 EV_COMPLETE = 1  # call _complete(fs[F_EV_PENDING], fs[F_EV_TNOW]), then resume
 EV_JUDGE_NAN = 2  # a contact was too long: _judge_rhythm(nan), then resume
@@ -35,6 +35,12 @@ EV_WARM_DONE = 4  # the warm-up window is full: finish the warm-up, then resume
 EV_GROW_REORDER = 5
 EV_GROW_WARM = 6
 EV_GROW_RING = 7
+EV_MASK = 15
+#: set in the return value when counters other than received/accepted, ``running`` or the feet changed
+RET_SYNC = 16
+RET_ACCEPTED_SHIFT = 5
+RET_RECEIVED_SHIFT = 33
+RET_COUNT_MAX = 1 << 28
 
 # ---- input columns (one row per sample): t, ax, ay, az, qx, qy, qz, qw, wx, wy, wz
 IN_COLS = 11
@@ -395,6 +401,41 @@ def _crossing(fs: np.ndarray, ist: np.ndarray, ring: np.ndarray, level: float, t
 
 @njit
 def run(
+    x: np.ndarray,
+    i0: int,
+    has_q: bool,
+    has_w: bool,
+    cs: np.ndarray,
+    fs: np.ndarray,
+    ist: np.ndarray,
+    ring: np.ndarray,
+    reorder: np.ndarray,
+    warm: np.ndarray,
+) -> int:  # pragma: no cover (compiled)
+    """:func:`feed`, its event and the counts in one integer (reading them from ``ist`` cost the live node 2-3 us a sample).
+
+    ``event | RET_SYNC? | accepted << RET_ACCEPTED_SHIFT | received << RET_RECEIVED_SHIFT``:
+    the samples received and accepted during the call (taken out of ``ist``); ``RET_SYNC`` when
+    anything else Python mirrors changed (the other counts, ``running``, a gap's feet reset), or
+    when the counts are too large to pack (then they stay in ``ist``).
+    """
+    running = ist[I_RUNNING]
+    code = feed(x, i0, has_q, has_w, cs, fs, ist, ring, reorder, warm)
+    sync = ist[I_RUNNING] != running or ist[I_FEET_RESET] != 0
+    for k in range(K_NON_FINITE, I_SIZE):
+        if ist[k] != 0:
+            sync = True
+    received = ist[K_RECEIVED]
+    accepted = ist[K_ACCEPTED]
+    if received >= RET_COUNT_MAX or accepted >= RET_COUNT_MAX:
+        return code | RET_SYNC
+    ist[K_RECEIVED] = 0
+    ist[K_ACCEPTED] = 0
+    return code | (RET_SYNC if sync else 0) | (accepted << RET_ACCEPTED_SHIFT) | (received << RET_RECEIVED_SHIFT)
+
+
+@njit
+def feed(
     x: np.ndarray,
     i0: int,
     has_q: bool,
