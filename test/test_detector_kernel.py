@@ -208,3 +208,18 @@ def test_growing_buffers_mixed_feeding_and_settings_changes_identical() -> None:
         out += _feed(det, t[4100:], acc[4100:], chunk=None if not path else 1000)
         outs.append((_key(out), det.counters, _status(det)))
     assert outs[0] == outs[1] and len(outs[0][0]) > 30
+
+
+def test_hostile_streams_identical() -> None:
+    """The property tests' hostile streams (NaN/Inf bursts, duplicates, permutations, gaps, g, mountings, jumps)."""
+    from hypothesis import HealthCheck, given, settings
+    from test_properties import EXAMPLES, hostile_streams
+
+    @settings(max_examples=max(EXAMPLES // 20, 20), deadline=None,
+              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @given(hostile_streams())
+    def check(stream) -> None:
+        t, acc, chunk, _ = stream
+        _assert_same(t, acc, chunks=(chunk,))
+
+    check()
