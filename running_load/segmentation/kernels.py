@@ -1,14 +1,15 @@
 """The stance detector's per-sample path as one compiled kernel over a chunk (numba; no ROS import).
 
 Why: the scalar Python path (``StanceDetector._process`` and the parts of ``state.py``) costs
-about 20 us a sample, mostly interpreter overhead on a few dozen float operations: 5.8-11.6 s of
-a 10-minute 500 Hz recording (300 000 samples). This kernel runs the same steps for a whole
-chunk (the input checks, the reorder window, the gravity mean, the projection on the vertical,
-the saturation count, the causal low-pass, the adaptive levels and the hysteresis) and returns
-to Python only where Python has work: a stance to complete (``_complete``), a contact rejected
-as too long (the rhythm), the end of the warm-up, a backwards time jump (a reset), or an array to
-grow. The measured gain is printed by ``benchmarks/bench_reprocess.py`` (detector per sample,
-compiled and plain, side by side).
+10-21 us a sample, interpreter overhead on a few dozen float operations: 3.1-6.4 s of a 10-minute
+500 Hz recording (300 000 samples), stance completions apart. This kernel runs the same steps for
+a whole chunk (the input checks, the reorder window, the gravity mean, the projection on the
+vertical, the saturation count, the causal low-pass, the adaptive levels and the hysteresis) and
+returns to Python only where Python has work: a stance to complete (``_complete``), a contact
+rejected as too long (the rhythm), the end of the warm-up, a backwards time jump (a reset), or an
+array to grow. Measured side by side (``benchmarks/bench_reprocess.py``): 0.3-0.9 us a sample in
+chunks of 1000 (24-31x), 5-7 us one sample a call (``push``, the live node: 1.7-2.4x, the call's
+own cost).
 
 Same numbers as the scalar path: the operations are the same, in the same order, on the same
 doubles (no fast-math), so stamps and counters are identical (``test/test_detector_kernel.py``).
