@@ -32,7 +32,7 @@ def _key(out) -> list[tuple]:
         extra = tuple((k, "nan" if isinstance(v, float) and math.isnan(v) else v) for k, v in sorted(st.extra.items()))
         rows.append((
             st.touchdown_s, st.toeoff_s, d.declared_at_s, st.t_s.tobytes(), st.f_vertical_mps2.tobytes(), int(st.flags),
-            st.step_time_s, d.index, "nan" if math.isnan(d.tilt_deg) else d.tilt_deg, d.foot.foot, d.foot.confidence,
+            st.step_time_s, st.impulse_period_s, d.index, "nan" if math.isnan(d.tilt_deg) else d.tilt_deg, d.foot.foot, d.foot.confidence,
             extra,
         ))  # fmt: skip
     return rows
