@@ -18,11 +18,11 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 
 from running_load.encoding import stance_to_wire, to_ns
 from running_load.errors import RunningLoadError
-from running_load.input_gate import ImuGate
+from running_load.input_gate import NOT_REPORTED, ImuGate
 from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, STANCE, TWIST_TYPE, WRENCH_TYPE
-from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader
+from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, write_messages
 from running_load.io.fast_cdr import encode_stance
-from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
+from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.base import LoadModel
 from running_load.pipeline import StepResult, end_of_recording, estimate_detected, step_messages
@@ -192,6 +192,49 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
         reader.close()
 
 
+#: IMU messages decoded and pushed at once. Why chunks: one numpy decode and one ``push_many`` per
+#: chunk instead of a Python decode and push per message (measured in benchmarks/bench_reprocess.py).
+#: Why 256: ``on_imu_stamp`` hears the stream every 256 messages; chunks that end there keep every
+#: callback in the per-message order, and a chunk of 256 already makes the per-chunk cost small.
+IMU_CHUNK = 256
+
+
+def _decode_chunk(
+    chunk: list[tuple[Any, int, bytes]], counters: dict[str, int], keep_going: bool
+) -> tuple[np.ndarray, ImuBatch] | None:
+    """The chunk's samples (one numpy decode, :func:`decode_imu` for the rows it leaves) and which rows decoded.
+
+    A message that does not decode is counted (``undecodable_messages``) and, without
+    ``keep_going``, ends the run with its one line, as message by message.
+    """
+    raws = [raw for _, _, raw in chunk]
+    batch = decode_imu_batch(raws) if len(raws) > 1 else None
+    n = len(raws)
+    if batch is None:
+        batch = ImuBatch(
+            np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 4)),
+            np.zeros(n), np.zeros((n, 3)), np.zeros(n),
+        )
+    ok = batch.decoded.copy()
+    for k in np.flatnonzero(~ok).tolist():
+        conn, t_rec, raw = chunk[k]
+        try:
+            s = decode_imu(raw, TYPESTORE)
+        except ImuDecodeError as exc:
+            counters["undecodable_messages"] += 1
+            if not keep_going:
+                raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+            continue
+        ok[k] = True
+        batch.stamp_ns[k] = s.stamp_ns
+        batch.accel[k], batch.accel_cov0[k] = s.accel, s.accel_cov0
+        batch.orientation[k], batch.orientation_cov0[k] = s.orientation, s.orientation_cov0
+        batch.gyro[k], batch.gyro_cov0[k] = s.gyro, s.gyro_cov0
+    if not ok.any():
+        return None
+    return ok, batch
+
+
 def reprocess(
     bag: Path,
     output_bag: Path | None,
@@ -209,6 +252,7 @@ def reprocess(
     on_foot_reference: Callable[[str, float, float], None] | None = None,
     on_imu_stamp: Callable[[float], None] | None = None,
     geometry: RunnerGeometry | None = None,
+    chunk_messages: int = IMU_CHUNK,
 ) -> ReprocessResult:
     """Run the live pipeline over a bag and write the outputs.
 
@@ -225,10 +269,16 @@ def reprocess(
     before (``read_errors``); an MCAP bag that rosbags cannot open at all (no footer: the recorder
     died) is salvaged record by record (``salvaged_truncated_bag``, :mod:`running_load.io.salvage`).
 
+    IMU messages are decoded and fed to the detector in chunks of ``chunk_messages`` (a divisor of
+    256), cut before every other message: the steps, the callbacks' order and the output bag are
+    those of a message-by-message run (``chunk_messages=1``; ``test_bag_io.py`` compares them).
+
     Raises:
         BagError: the bag cannot be opened or read (truncated, corrupt, empty of messages).
         InputError: no usable IMU topic, or a message that does not decode (unless ``keep_going``).
     """
+    if chunk_messages < 1 or 256 % chunk_messages:
+        raise ValueError(f"chunk_messages must divide 256, got {chunk_messages}")
     res = ReprocessResult()
     detector = StanceDetector(detector_settings)
     gate = ImuGate(detector)
@@ -279,9 +329,60 @@ def reprocess(
                             continue
                         frame = res.frame_id
                         td_ns = to_ns(d.stance.touchdown_s)
-                        writer.write(out_conns[STANCE.name], td_ns, encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame))
-                        for topic, ns, data in step_messages(step, td_ns, frame, body_mass_kg):
-                            writer.write(out_conns[topic], ns, data)
+                        stance_bytes = encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame)
+                        write_messages(writer, [
+                            (out_conns[STANCE.name], td_ns, stance_bytes),
+                            *((out_conns[topic], ns, data) for topic, ns, data in step_messages(step, td_ns, frame, body_mass_kg)),
+                        ])
+
+                pending: list[tuple[Any, int, bytes]] = []  # IMU messages read, not yet decoded
+
+                def flush_imu() -> None:
+                    """Decode the pending IMU messages as one chunk and feed the admitted ones to the detector."""
+                    if not pending:
+                        return
+                    chunk = pending[:]
+                    pending.clear()
+                    feed(chunk, counters["imu_messages"])
+
+                def feed(chunk: list[tuple[Any, int, bytes]], n_end: int) -> None:
+                    """Decode a chunk (its last message the ``n_end``-th IMU message) and feed the detector."""
+                    if not res.frame_id and len(chunk) > 1 and not all(imu_frame_id(raw) for _, _, raw in chunk):
+                        # an empty frame_id: the first one that is not empty names the frame from its
+                        # message on, so this chunk goes message by message (a stream that never names one)
+                        for k, message in enumerate(chunk):
+                            feed([message], n_end - len(chunk) + 1 + k)
+                        return
+                    rows = _decode_chunk(chunk, counters, keep_going)
+                    if rows is None:
+                        return
+                    ok, b = rows
+                    first = int(np.argmax(ok))
+                    if writer is not None:
+                        write_messages(writer, [(out_conns["imu"], chunk[k][1], chunk[k][2]) for k in np.flatnonzero(ok).tolist()])
+                    if not res.frame_id:
+                        res.frame_id = imu_frame_id(chunk[first][2])
+                    # the node's gate: refused messages are counted by the gate itself, one by one (few)
+                    refused = ok & ((b.stamp_ns == 0) | (b.accel_cov0 == NOT_REPORTED))
+                    for k in np.flatnonzero(refused).tolist():
+                        gate.admit(int(b.stamp_ns[k]), float(b.accel_cov0[k]))
+                    admitted = ok & ~refused
+                    use_q = (b.orientation_cov0 != NOT_REPORTED) & detector.settings.use_orientation
+                    use_w = b.gyro_cov0 != NOT_REPORTED
+                    idx = np.flatnonzero(admitted)
+                    if len(idx):
+                        # runs of messages whose orientation and gyro are used alike: one push_many each
+                        kind = use_q[idx].astype(np.int8) * 2 + use_w[idx].astype(np.int8)
+                        cuts = np.flatnonzero(np.diff(kind)) + 1
+                        t_s = b.stamp_ns * 1e-9  # as the per-message path: int ns to float, times 1e-9
+                        for run in np.split(idx, cuts):
+                            q = b.orientation[run] if use_q[run[0]] else None
+                            w = b.gyro[run] if use_w[run[0]] else None
+                            emit(detector.push_many(t_s[run], b.accel[run], q, w))
+                    # the IMU stream's progress at every 256th message, as the per-message loop reported it
+                    last = len(chunk) - 1
+                    if on_imu_stamp is not None and n_end % 256 == 0 and admitted[last]:
+                        on_imu_stamp(int(b.stamp_ns[last]) * 1e-9)
 
                 speed_conns = [c for c in reader.connections if c.topic == SPEED.name and c.msgtype == TWIST_TYPE]
                 messages = guarded(reader.messages(connections=[*imu_conns, *ref_conns, *speed_conns]), bag)
@@ -295,6 +396,8 @@ def reprocess(
                             raise
                         counters["read_errors"] += 1  # the rest of the bag is unreadable: keep what came before
                         break
+                    if conn.msgtype != IMU_TYPE:
+                        flush_imu()  # the IMU samples before it go first: the time order of the bag is kept
                     if conn.msgtype == TWIST_TYPE:
                         try:
                             v = TYPESTORE.deserialize_cdr(raw, conn.msgtype).twist.linear
@@ -330,24 +433,10 @@ def reprocess(
                     counters["imu_messages"] += 1
                     if progress is not None and counters["imu_messages"] % 5000 == 0:
                         progress(5000)
-                    try:
-                        s = decode_imu(raw, TYPESTORE)
-                    except ImuDecodeError as exc:
-                        counters["undecodable_messages"] += 1
-                        if not keep_going:
-                            raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
-                        continue
-                    if writer is not None:
-                        writer.write(out_conns["imu"], t_rec, raw)
-                    if not res.frame_id:
-                        res.frame_id = imu_frame_id(raw)
-                    if not gate.admit(s.stamp_ns, s.accel_cov0):  # the node's gate
-                        continue
-                    q = s.orientation if gate.uses_orientation(s.orientation_cov0) else None
-                    w = s.gyro if gate.uses_gyro(s.gyro_cov0) else None
-                    emit(detector.push(s.stamp_ns * 1e-9, s.accel, q, w))
-                    if on_imu_stamp is not None and counters["imu_messages"] % 256 == 0:
-                        on_imu_stamp(s.stamp_ns * 1e-9)
+                    pending.append((conn, t_rec, raw))
+                    if counters["imu_messages"] % chunk_messages == 0:
+                        flush_imu()
+                flush_imu()
                 # a recording ends: a live node never ends, so it never emits what only the
                 # detector's flush would complete; neither does this (same steps live and offline)
                 counters["stances_unfinished_at_end"] = end_of_recording(detector)

@@ -10,7 +10,9 @@ import heapq
 import math
 import os
 import shutil
-from collections.abc import Iterator
+import struct
+from collections import Counter
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +23,8 @@ import numpy.typing as npt
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.rosbag2 import ReaderError as Rosbag2ReaderError
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.storage_mcap import McapWriter
 from rosbags.typesys import Stores, get_typestore
 
 from running_load.encoding import split_ns
@@ -109,6 +112,65 @@ def atomic_bag_writer(output: str | Path, storage: str = "mcap") -> Iterator[Wri
         raise
     finally:
         shutil.rmtree(tmp_root, ignore_errors=True)
+
+
+#: an MCAP message record's head: opcode 0x05, record length, channel id, sequence, log and publish time
+_MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+#: rosbags' McapWriter closes its chunk after the message that takes it past this many bytes
+_MCAP_CHUNK_BYTES = 2**20
+
+
+def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -> None:
+    """Write ``(connection, timestamp ns, CDR bytes)`` in order: the bag ``writer.write`` one by one would write.
+
+    Why: rosbags' per-message ``write`` builds each MCAP record through a ``BytesIO`` and five
+    small writes (about 10 us a message here; the output bag of a 10-minute reprocessing holds
+    418 000 messages). Into rosbags' own uncompressed MCAP storage (the pinned 0.11.9) this
+    appends the same records, index entries and statistics for many messages at once, closing
+    each chunk after the same message as ``write`` does, so the file is byte for byte the same
+    (``test_bag_io.py`` compares them); any other storage or compression goes through ``write``.
+    The measured gain is printed by ``benchmarks/bench_reprocess.py``.
+    """
+    storage = writer.storage
+    if type(storage) is not McapWriter or writer.compression_mode != CompressionMode.NONE:
+        for conn, ns, data in messages:
+            writer.write(conn, ns, data)
+        return
+    for conn in {id(c): c for c, _, _ in messages}.values():
+        if conn not in writer.connections:
+            raise WriterError(f"Tried to write to unknown connection {conn!r}.")  # as rosbags' write
+    head = _MCAP_MESSAGE_HEAD.pack
+    i, n = 0, len(messages)
+    while i < n:
+        chunk = storage.chunk
+        pos = chunk.bio.tell()
+        parts: list[bytes] = []
+        j = i
+        while j < n:
+            conn, ns, data = messages[j]
+            cid = conn.id
+            chunk.msgs[cid].append((ns, pos))
+            parts.append(head(0x05, 22 + len(data), cid, 0, ns, ns))
+            parts.append(data)
+            pos += 31 + len(data)
+            j += 1
+            if pos > _MCAP_CHUNK_BYTES:
+                break
+        chunk.bio.write(b"".join(parts))
+        stamps = [ns for _, ns, _ in messages[i:j]]
+        lo, hi = min(stamps), max(stamps)
+        chunk.message_start_time = min(lo, chunk.message_start_time)
+        chunk.message_end_time = max(hi, chunk.message_end_time)
+        storage.message_start_time = min(lo, storage.message_start_time)
+        storage.message_end_time = max(hi, storage.message_end_time)
+        writer.min_timestamp = min(lo, writer.min_timestamp)
+        writer.max_timestamp = max(hi, writer.max_timestamp)
+        for cid, count in Counter(conn.id for conn, _, _ in messages[i:j]).items():
+            storage.channel_stats[cid] += count
+            writer.counts[cid] += count
+        if pos > _MCAP_CHUNK_BYTES:
+            storage.close_chunk()
+        i = j
 
 
 def write_recording_bag(

@@ -14,6 +14,9 @@ import struct
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+import numpy.typing as npt
+
 _LE = struct.Struct("<iiI")  # header.stamp.sec, header.stamp.nanosec, frame_id length (after the 4-byte encapsulation)
 _N_DOUBLES = 4 + 9 + 3 + 9 + 3 + 9  # orientation, cov, angular velocity, cov, linear acceleration, cov
 _ORIENT = struct.Struct("<5d")  # orientation x y z w, orientation_covariance[0]
@@ -87,4 +90,66 @@ def decode_imu(raw: bytes | memoryview, typestore: Any) -> ImuSample:
         orientation_cov0=float(msg.orientation_covariance[0]),
         gyro=(float(w.x), float(w.y), float(w.z)),
         gyro_cov0=float(msg.angular_velocity_covariance[0]),
+    )
+
+
+@dataclass(frozen=True)
+class ImuBatch:
+    """The fields of a chunk of Imu messages, one row per message (what :class:`ImuSample` holds).
+
+    Attributes:
+        decoded: whether the row was read here; a False row needs :func:`decode_imu` (its other
+            fields are meaningless).
+        stamp_ns: header stamps (ns, int64).
+        accel, orientation, gyro: (N, 3), (N, 4), (N, 3) float64.
+        accel_cov0, orientation_cov0, gyro_cov0: the covariances' first elements (N,).
+    """
+
+    decoded: npt.NDArray[np.bool_]
+    stamp_ns: npt.NDArray[np.int64]
+    accel: npt.NDArray[np.float64]
+    accel_cov0: npt.NDArray[np.float64]
+    orientation: npt.NDArray[np.float64]
+    orientation_cov0: npt.NDArray[np.float64]
+    gyro: npt.NDArray[np.float64]
+    gyro_cov0: npt.NDArray[np.float64]
+
+
+def decode_imu_batch(raws: list[bytes]) -> ImuBatch | None:
+    """Decode a chunk of CDR Imu messages at once: one numpy view of their joined bytes.
+
+    Why: :func:`decode_imu` costs about 5-8 us a message in Python (struct calls and the sample's
+    object); a bag's messages almost always share one length (one ``frame_id``), and then the
+    chunk is one (N, length) byte array whose columns are the fields (measured on 300 000
+    messages: see ``benchmarks/bench_reprocess.py``). A row is read here under exactly the
+    conditions of :func:`decode_imu`'s fast path (little-endian encapsulation, the doubles ending
+    the message where its string length puts them), so it gives the same numbers; any other row
+    is marked not decoded for the caller to hand to :func:`decode_imu`.
+
+    Returns:
+        None when the messages differ in length or are too short (decode them one by one).
+    """
+    n = len(raws)
+    if n == 0:
+        return None
+    length = len(raws[0])
+    start = length - 8 * _N_DOUBLES
+    if start < 16 or any(len(r) != length for r in raws):
+        return None
+    rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, length)
+    slen = rows[:, 12:16].copy().view("<u4").reshape(n).astype(np.int64)
+    # decode_imu's test: the doubles start 8-aligned (from byte 4) after the string, and end the message
+    fast = (rows[:, 0] == 0) & (rows[:, 1] == 1) & (4 + ((8 + slen + 7) // 8) * 8 == start)
+    head = rows[:, 4:12].copy().view(np.dtype([("sec", "<i4"), ("nsec", "<u4")])).reshape(n)
+    d = rows[:, start:].copy().view("<f8").reshape(n, _N_DOUBLES)
+    stamp = head["sec"].astype(np.int64) * 1_000_000_000 + head["nsec"].astype(np.int64)
+    return ImuBatch(
+        decoded=fast,
+        stamp_ns=stamp,
+        accel=d[:, 25:28],
+        accel_cov0=d[:, 28],
+        orientation=d[:, 0:4],
+        orientation_cov0=d[:, 4],
+        gyro=d[:, 13:16],
+        gyro_cov0=d[:, 16],
     )
