@@ -75,7 +75,7 @@ def test_reads_what_rclpy_writes_including_other_point_layouts() -> None:
 
 
 def test_wrench_and_joint_state_bytes_equal_rosbags() -> None:
-    for ns, fz, frame in ((1_700_000_000_000_000_001, 812.25, "imu"), (5, -0.0, ""), (-1_500_000_000, 1e4, "a")):
+    for ns, fz, frame in ((1_700_000_000_000_000_001, 812.25, "imu"), (5, -0.0, ""), (-1_500_000_000, 1e4, "a"), (7, 1.5, "imu_link"), (8, 2.5, "ab")):
         assert encode_wrench(ns, fz, frame) == bytes(TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
     names, values = ["contact_time_s", "x", "param.w1_sq"], np.array([0.25, math.nan, 400.0])
     js = TYPESTORE.types["sensor_msgs/msg/JointState"](
