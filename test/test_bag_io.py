@@ -81,18 +81,19 @@ def _written(path: Path, storage: StoragePlugin, messages: list, batches: list[i
     return path
 
 
-def _messages(n: int) -> list[tuple[str, int, bytes]]:
+def _messages(n: int, every: int) -> list[tuple[str, int, bytes]]:
     out = []
     for k in range(n):
         out.append(("imu", T0_NS + 2_000_000 * k, _imu_raw(k % 50)))
-        if k % 9 == 0:  # another topic, stamped in the past, as the per-stance outputs are
+        if k % every == 0:  # another topic, stamped in the past, as the per-stance outputs are
             ns = T0_NS + 2_000_000 * k - 40_000_000
             out.append(("grf", ns, encode_wrench(ns, 700.0 + k, "imu")))
     return out
 
 
-def test_batched_writes_are_byte_for_byte_rosbags_writes(tmp_path: Path) -> None:
-    messages = _messages(7000)  # 2.6 MB: three MCAP chunks, closed mid-batch
+@pytest.mark.parametrize("every", [9, 3500], ids=["mixed", "one_topic_runs"])
+def test_batched_writes_are_byte_for_byte_rosbags_writes(every: int, tmp_path: Path) -> None:
+    messages = _messages(7000, every)  # 2.4-2.6 MB: three MCAP chunks, closed mid-batch
     rng = random.Random(5)
     batches = [rng.choice([1, 2, 255, 256, 3000]) for _ in range(40)]
     (tmp_path / "a").mkdir()
@@ -103,7 +104,7 @@ def test_batched_writes_are_byte_for_byte_rosbags_writes(tmp_path: Path) -> None
         assert (batched / name).read_bytes() == (one_by_one / name).read_bytes()
     with bag_reader(batched) as reader:
         assert reader.message_count == len(messages)
-        assert sum(1 for c, _, _ in reader.messages() if c.topic == "grf") == 778
+        assert sum(1 for c, _, _ in reader.messages() if c.topic == "grf") == -(-7000 // every)
     # sqlite3 goes message by message through rosbags: the same messages come back
     lite = _written(tmp_path / "lite", StoragePlugin.SQLITE3, messages, batches)
     with bag_reader(lite) as reader:

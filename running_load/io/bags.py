@@ -6,15 +6,17 @@ interrupted run leaves no half bag under the output name.
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
 import os
 import shutil
 import struct
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +26,15 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.rosbag2 import ReaderError as Rosbag2ReaderError
 from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
-from rosbags.rosbag2.storage_mcap import McapWriter
+from rosbags.rosbag2.storage_mcap import (
+    McapWriter,
+    PendingChunk,
+    write_record,
+    write_string,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
 from rosbags.typesys import Stores, get_typestore
 
 from running_load.encoding import split_ns
@@ -136,28 +146,46 @@ def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -
         for conn, ns, data in messages:
             writer.write(conn, ns, data)
         return
-    for conn in {id(c): c for c, _, _ in messages}.values():
+    n = len(messages)
+    conn0, _, data0 = messages[0] if n else (None, 0, b"")
+    # one topic and one length (a chunk of a sensor's messages): the records as one numpy array
+    uniform = n > 1 and all(c is conn0 and len(d) == len(data0) for c, _, d in messages)
+    for conn in [conn0] if uniform else {id(c): c for c, _, _ in messages}.values():
         if conn not in writer.connections:
             raise WriterError(f"Tried to write to unknown connection {conn!r}.")  # as rosbags' write
-    head = _MCAP_MESSAGE_HEAD.pack
-    i, n = 0, len(messages)
+    i = 0
     while i < n:
         chunk = storage.chunk
         pos = chunk.bio.tell()
-        parts: list[bytes] = []
-        j = i
-        while j < n:
-            conn, ns, data = messages[j]
-            cid = conn.id
-            chunk.msgs[cid].append((ns, pos))
-            parts.append(head(0x05, 22 + len(data), cid, 0, ns, ns))
-            parts.append(data)
-            pos += 31 + len(data)
-            j += 1
-            if pos > _MCAP_CHUNK_BYTES:
-                break
-        chunk.bio.write(b"".join(parts))
-        stamps = [ns for _, ns, _ in messages[i:j]]
+        if uniform:
+            size = 31 + len(data0)
+            # write() closes the chunk after the first message that ends past the limit
+            room = (_MCAP_CHUNK_BYTES - pos) // size + 1 if pos <= _MCAP_CHUNK_BYTES else 1
+            j = min(n, i + room)
+            stamps = [ns for _, ns, _ in messages[i:j]]
+            records = np.zeros(j - i, dtype=_mcap_message_dtype(len(data0)))
+            records["op"], records["length"], records["channel"] = 0x05, 22 + len(data0), conn0.id
+            records["log_time"] = records["publish_time"] = np.array(stamps, dtype="<u8")
+            records["data"] = np.frombuffer(b"".join([d for _, _, d in messages[i:j]]), dtype=records.dtype["data"])
+            chunk.bio.write(records.tobytes())
+            chunk.msgs[conn0.id].extend(zip(stamps, range(pos, pos + size * (j - i), size)))
+            pos += size * (j - i)
+            counts = {conn0.id: j - i}
+        else:
+            parts: list[bytes] = []
+            j = i
+            while j < n:
+                conn, ns, data = messages[j]
+                chunk.msgs[conn.id].append((ns, pos))
+                parts.append(_MCAP_MESSAGE_HEAD.pack(0x05, 22 + len(data), conn.id, 0, ns, ns))
+                parts.append(data)
+                pos += 31 + len(data)
+                j += 1
+                if pos > _MCAP_CHUNK_BYTES:
+                    break
+            chunk.bio.write(b"".join(parts))
+            stamps = [ns for _, ns, _ in messages[i:j]]
+            counts = Counter(conn.id for conn, _, _ in messages[i:j])
         lo, hi = min(stamps), max(stamps)
         chunk.message_start_time = min(lo, chunk.message_start_time)
         chunk.message_end_time = max(hi, chunk.message_end_time)
@@ -165,12 +193,64 @@ def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -
         storage.message_end_time = max(hi, storage.message_end_time)
         writer.min_timestamp = min(lo, writer.min_timestamp)
         writer.max_timestamp = max(hi, writer.max_timestamp)
-        for cid, count in Counter(conn.id for conn, _, _ in messages[i:j]).items():
+        for cid, count in counts.items():
             storage.channel_stats[cid] += count
             writer.counts[cid] += count
         if pos > _MCAP_CHUNK_BYTES:
-            storage.close_chunk()
+            _close_chunk(storage)
         i = j
+
+
+@functools.lru_cache(maxsize=8)
+def _mcap_message_dtype(data_bytes: int) -> np.dtype:
+    """An MCAP message record (packed, little endian) holding ``data_bytes`` of message."""
+    return np.dtype([
+        ("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8"),
+        ("data", np.void, data_bytes),
+    ])
+
+
+def _close_chunk(storage: McapWriter) -> None:
+    """The ``McapWriter.close_chunk`` of rosbags 0.11.9, each message index packed at once (the same bytes).
+
+    Its two small writes per indexed message were a quarter of the batched writes' time.
+    """
+    chunk = storage.chunk
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk.bio.tell())
+    write_uint32(rec, 0)
+    compressed = storage.compressor(chunk.bio.getvalue())
+    write_string(rec, storage.compression)
+    write_uint64(rec, len(compressed))
+    rec.write(compressed)
+    chunk_start = storage.bio.tell()
+    write_record(storage.bio, 0x06, rec)
+    chunk_end = storage.bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, storage.bio.tell()))
+        rec = BytesIO()
+        write_uint16(rec, cid)
+        write_uint32(rec, len(msgs) * 16)
+        rec.write(np.array(msgs, dtype="<u8").tobytes())  # (time, offset) pairs, as written one by one
+        write_record(storage.bio, 0x07, rec)
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk_start)
+    write_uint64(rec, chunk_end - chunk_start)
+    write_uint32(rec, len(offsets) * 10)
+    for cid, offset in offsets:
+        write_uint16(rec, cid)
+        write_uint64(rec, offset)
+    write_uint64(rec, storage.bio.tell() - chunk_end)
+    write_string(rec, storage.compression)
+    write_uint64(rec, len(compressed))
+    write_uint64(rec, chunk.bio.tell())
+    storage.chunks.append(rec)
+    storage.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
 
 
 def write_recording_bag(
