@@ -20,7 +20,7 @@ from running_load.encoding import stance_to_wire, to_ns
 from running_load.errors import RunningLoadError
 from running_load.input_gate import NOT_REPORTED, ImuGate
 from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, STANCE, TWIST_TYPE, WRENCH_TYPE
-from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, write_messages
+from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, write_messages
 from running_load.io.fast_cdr import encode_stance
 from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
@@ -385,7 +385,9 @@ def reprocess(
                         on_imu_stamp(int(b.stamp_ns[last]) * 1e-9)
 
                 speed_conns = [c for c in reader.connections if c.topic == SPEED.name and c.msgtype == TWIST_TYPE]
-                messages = guarded(reader.messages(connections=[*imu_conns, *ref_conns, *speed_conns]), bag)
+                wanted = [*imu_conns, *ref_conns, *speed_conns]
+                # the same messages in the same order, read chunk by chunk where the bag is a plain MCAP one
+                messages = guarded(fast_messages(reader, wanted) or reader.messages(connections=wanted), bag)
                 while True:
                     try:
                         conn, t_rec, raw = next(messages)

@@ -18,7 +18,16 @@ from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from running_load.cli import import_csv
 from running_load.config import load_model
-from running_load.io.bags import IMU_TYPE, TYPESTORE, WRENCH_TYPE, atomic_bag_writer, bag_reader, imu_full_message, write_messages
+from running_load.io.bags import (
+    IMU_TYPE,
+    TYPESTORE,
+    WRENCH_TYPE,
+    atomic_bag_writer,
+    bag_reader,
+    fast_messages,
+    imu_full_message,
+    write_messages,
+)
 from running_load.io.fast_cdr import encode_wrench
 from running_load.io.imu_cdr import decode_imu, decode_imu_batch
 from running_load.offline import InputError, reprocess
@@ -205,3 +214,65 @@ def test_a_malformed_message_without_keep_going_is_the_same_one_line_error(bags:
         errors.append(str(info.value))
         assert not (tmp_path / f"out{chunk}").exists()
     assert errors[0] == errors[1] and errors[0].startswith("an imu message at record time") and "\n" not in errors[0]
+
+
+def _read_all(messages) -> tuple[list, str]:
+    """Every (topic, time, bytes) an iterator yields, and how it ended ('' or the error's type and text)."""
+    out = []
+    try:
+        for c, t, raw in messages:
+            out.append((c.topic, t, bytes(raw)))
+    except Exception as exc:  # the readers' failure types are what is compared
+        return out, f"{type(exc).__name__}: {exc}"
+    return out, ""
+
+
+def _stream_bag(path: Path, compression: bool = False, n: int = 9000, lag_ns: int = 1_000_000) -> Path:
+    """IMU every 2 ms and, every 9th, a force stamped ``lag_ns`` before it (1 ms: unsorted within chunks, chunks in time order)."""
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    if compression:
+        from rosbags.rosbag2 import CompressionFormat, CompressionMode
+
+        writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    writer.open()
+    imu = writer.add_connection("imu", IMU_TYPE, typestore=TYPESTORE)
+    grf = writer.add_connection("grf", WRENCH_TYPE, typestore=TYPESTORE)
+    for k in range(n):
+        ns = T0_NS + 2_000_000 * k
+        writer.write(imu, ns, _imu_raw(k % 50))
+        if k % 9 == 0:
+            writer.write(grf, ns - lag_ns, encode_wrench(ns - lag_ns, float(k), "plate"))
+    writer.close()
+    return path
+
+
+@pytest.mark.parametrize("compression", [False, True], ids=["plain", "zstd"])
+def test_chunk_reading_yields_what_rosbags_yields(compression: bool, bags: dict[str, Path], tmp_path: Path) -> None:
+    stream = _stream_bag(tmp_path / "stream", compression)
+    for bag in (stream, bags["sample"]):
+        with bag_reader(bag) as reader:
+            for conns in (reader.connections, [c for c in reader.connections if c.topic == "imu"]):
+                fast = _read_all(fast_messages(reader, conns))
+                assert fast == _read_all(reader.messages(connections=conns)) and len(fast[0]) >= 2480 and fast[1] == ""
+    with bag_reader(stream) as reader:
+        got = _read_all(fast_messages(reader, reader.connections))[0]
+    # written out of time order within each chunk, read in time order (each chunk sorted, as rosbags does)
+    assert [t for _, t, _ in got] == sorted(t for _, t, _ in got)
+    assert sum(topic == "grf" for topic, _, _ in got) == 1000
+
+
+def test_chunk_reading_leaves_overlapping_chunks_and_damage_to_rosbags(bags: dict[str, Path], tmp_path: Path) -> None:
+    late = _stream_bag(tmp_path / "late", lag_ns=1_000_000_000)
+    with bag_reader(late) as reader:  # messages stamped a second in the past: the chunks overlap in time
+        assert fast_messages(reader, reader.connections) is None
+    # a message record whose length runs past its chunk, in the second chunk
+    bag = _stream_bag(tmp_path / "damaged")
+    data = bytearray((bag / "damaged.mcap").read_bytes())
+    at = data.find(_imu_raw(0), 1_200_000) - 31
+    assert at > 1_100_000 and data[at] == 0x05
+    data[at + 1 : at + 9] = (2**40).to_bytes(8, "little")
+    (bag / "damaged.mcap").write_bytes(bytes(data))
+    with bag_reader(bag) as reader:
+        fast = _read_all(fast_messages(reader, reader.connections))
+        plain = _read_all(reader.messages(connections=reader.connections))
+    assert fast == plain and plain[1] and len(plain[0]) > 2000

@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import heapq
 import math
+import operator
 import os
 import shutil
 import struct
@@ -26,9 +27,13 @@ from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.rosbag2 import ReaderError as Rosbag2ReaderError
 from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.reader import DirectoryReader
 from rosbags.rosbag2.storage_mcap import (
+    McapReader,
     McapWriter,
     PendingChunk,
+    decompress,
+    msgsrc,
     write_record,
     write_string,
     write_uint16,
@@ -292,6 +297,123 @@ def bag_reader(path: str | Path) -> AnyReader:
             raise AnyReaderError(*exc.args) from None
         reader.is2 = True
     return reader
+
+
+def fast_messages(reader: AnyReader, connections: Sequence[Any]) -> Iterator[tuple[Any, int, bytes]] | None:
+    """``reader.messages(connections=connections)`` of a plain rosbag2 MCAP bag, read chunk by chunk; None otherwise.
+
+    Why: rosbags reads a message through two ``BytesIO`` objects, a named tuple and three
+    generators (sort within the chunk, merge across chunks, merge across files, merge across
+    bags), about 6-9 us a message; the ``mcap`` library's reader is slower still (7.6 s in time
+    order, 4.0 s in file order against rosbags' 2.6 s for the 300 000 messages of the 10-minute
+    bag, one run side by side). Here each chunk is decompressed by rosbags and its message records
+    walked directly, runs of records of one size read as one numpy array; the order is rosbags':
+    each chunk's messages sorted by log time (stable), chunks concatenated, which equals rosbags'
+    merge when no chunk starts before the previous one ends (checked; otherwise None). A chunk
+    whose records do not parse goes through rosbags' own chunk reader, so a damaged chunk raises
+    rosbags' error at the same message. None (use ``reader.messages``): several bags or files,
+    per-message compression, no chunk index, overlapping chunks, another storage.
+    """
+    if not isinstance(reader, AnyReader) or len(reader.readers) != 1 or not isinstance(reader.readers[0], Rosbag2Reader):
+        return None
+    directory = getattr(reader.readers[0], "storage", None)
+    if type(directory) is not DirectoryReader or directory.metadata.compression_mode == "message" or len(directory.storages) != 1:
+        return None
+    storage = directory.storages[0]
+    if type(storage) is not McapReader or not storage.chunks or storage.bio is None:
+        return None
+    # the connection mapping of rosbags' DirectoryReader.messages
+    connmap: dict[int, Any] = {}
+    for x in storage.connections:
+        match = next((
+            y for y in connections
+            if y.topic == x.topic and y.msgtype == x.msgtype and y.ext == x.ext and (not x.digest or not y.digest or y.digest == x.digest)
+        ), None)
+        if match is not None:
+            connmap[x.id] = match
+    chunks = [c for c in storage.chunks if any(c.channel_count.get(cid, 0) for cid in connmap)]
+    for a, b in zip(chunks, chunks[1:]):
+        if b.message_start_time < a.message_end_time or b.chunk_start_offset <= a.chunk_start_offset:
+            return None
+    return _chunked_messages(storage, chunks, connmap)
+
+
+def _chunked_messages(storage: McapReader, chunks: list[Any], connmap: dict[int, Any]) -> Iterator[tuple[Any, int, bytes]]:
+    bio = storage.bio
+    for chunk in chunks:
+        bio.seek(chunk.chunk_start_offset + 9 + 24)
+        (crc,) = struct.unpack("<I", bio.read(4))
+        bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+        data = decompress(bio.read(chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc)
+        found = _chunk_records(data, connmap, chunk.message_start_time, chunk.message_end_time + 1)
+        if found is None:  # rosbags' reading of this chunk: its error, or what it reads
+            storage_conns = {storage_conn.id: storage_conn for storage_conn in storage.connections if storage_conn.id in connmap}
+            source = msgsrc(chunk, storage_conns, chunk.message_start_time, chunk.message_end_time + 1, bio)
+            yield from ((connmap[m.connection.id], m.timestamp, m.data) for m in source if m.offset)
+            continue
+        yield from zip(*found)
+
+
+_RECORD_HEAD = struct.Struct("<BQH4xQ")  # opcode, length, channel id, (sequence), log time
+
+
+def _same_record(data: bytes, pos: int, size: int) -> bool:
+    """Whether a message record of ``size`` may start at ``pos`` (a hint: the array's check is the proof)."""
+    return data[pos] == 0x05 and int.from_bytes(data[pos + 1 : pos + 9], "little") == size
+
+
+def _chunk_records(data: bytes, connmap: dict[int, Any], start: int, stop: int) -> tuple[list[Any], list[int], list[bytes]] | None:
+    """A chunk's wanted messages (connections, log times, bytes), sorted by log time (stable); None if it does not parse."""
+    conns: list[Any] = []
+    stamps: list[int] = []
+    raws: list[bytes] = []
+    n = len(data)
+    pos = 0
+    buf = np.frombuffer(data, dtype=np.uint8)
+    while pos < n:
+        if pos + 9 > n:
+            return None
+        op, size = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if pos + 9 + size > n:
+            return None
+        if op != 0x05:
+            pos += 9 + size
+            continue
+        if size < 22:
+            return None
+        stride = 9 + size
+        rows_left = (n - pos) // stride
+        if rows_left >= 8 and _same_record(data, pos + stride, size) and _same_record(data, pos + 7 * stride, size):
+            # the records that follow with the same length: one array (a sensor's run of messages)
+            rows = buf[pos : pos + rows_left * stride].reshape(rows_left, stride)
+            same = (rows[:, 0] == 0x05) & (rows[:, 1:9].copy().view("<u8").reshape(-1) == size)
+            m = rows_left if same.all() else int(np.argmin(same))
+            cids = rows[:m, 9:11].copy().view("<u2").reshape(-1)
+            times = rows[:m, 15:23].copy().view("<u8").reshape(-1)
+            conn = connmap.get(int(cids[0]))
+            bodies = range(pos + 31, pos + 31 + m * stride, stride)
+            if conn is not None and (cids == cids[0]).all() and start <= int(times.min()) and int(times.max()) < stop:
+                conns.extend([conn] * m)
+                stamps.extend(times.tolist())
+                raws.extend([data[b : b + size - 22] for b in bodies])
+            else:
+                for cid, t, b in zip(cids.tolist(), times.tolist(), bodies):
+                    if (c := connmap.get(cid)) is not None and start <= t < stop:
+                        conns.append(c)
+                        stamps.append(t)
+                        raws.append(data[b : b + size - 22])
+            pos += m * stride
+            continue
+        _, _, cid, t = _RECORD_HEAD.unpack_from(data, pos)
+        if (c := connmap.get(cid)) is not None and start <= t < stop:
+            conns.append(c)
+            stamps.append(t)
+            raws.append(data[pos + 31 : pos + stride])
+        pos += stride
+    if not all(map(operator.le, stamps, stamps[1:])):
+        order = sorted(range(len(stamps)), key=stamps.__getitem__)  # stable, as rosbags' sort
+        conns, stamps, raws = [conns[k] for k in order], [stamps[k] for k in order], [raws[k] for k in order]
+    return conns, stamps, raws
 
 
 @dataclass(frozen=True)
