@@ -180,8 +180,14 @@ class SessionReport:
             fig, ax = plt.subplots(figsize=(8.5, 4.5))
             cmap = plt.get_cmap("viridis")
             norm = matplotlib.colors.Normalize(vmin=1, vmax=max(n_ok, 2))
-            for t_ms, bw, k in self.curves.items:
-                ax.plot(t_ms, bw, color=cmap(norm(k + 1)), lw=0.8, alpha=0.6)
+            # the curves as one collection: 300 line artists took 0.5-0.6 s to build and draw, one
+            # collection of the same lines and colours 0.18 s (measured side by side, one process)
+            curves = self.curves.items
+            if curves:
+                segments = [np.column_stack([t_ms, bw]) for t_ms, bw, _ in curves]
+                colors = [cmap(norm(k + 1)) for _, _, k in curves]
+                ax.add_collection(matplotlib.collections.LineCollection(segments, colors=colors, linewidths=0.8, alpha=0.6))
+                ax.autoscale_view()
             kept = len(self.curves.items)
             shown = f"{n_ok} steps" if kept == n_ok else f"{kept} of {n_ok} steps, evenly spread"
             ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown})")
