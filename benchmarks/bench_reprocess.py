@@ -2,8 +2,10 @@
 
 Prints the real-time factor of the whole run (read, detect, fit, write the output bag, CSV and
 report) with the compiled kernels and on the plain path, one after the other, and, measured in
-the same run on the same messages, the Imu decoding rate of the fast CDR path against rosbags'
-per-message deserialisation; then where the time of a profiled 2-minute run goes.
+the same run on the same messages, each I/O stage against the message-by-message way it replaced:
+reading (rosbags' iteration against the chunk reader), Imu decoding (rosbags' deserialisation, the
+per-message fast path, the chunk decoder), output writes (rosbags' ``write`` one by one, the
+``mcap`` library's writer, the batched writes); then where the time of a profiled 2-minute run goes.
 """
 
 from __future__ import annotations
@@ -24,8 +26,9 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 
 from running_load import compiled
 from running_load.cli import reprocess_bag
-from running_load.io.bags import IMU_TYPE, TYPESTORE, write_recording_bag
-from running_load.io.imu_cdr import decode_imu
+from running_load.io.bags import IMU_TYPE, TYPESTORE, bag_reader, fast_messages, write_messages, write_recording_bag
+from running_load.io.imu_cdr import decode_imu, decode_imu_batch
+from running_load.offline import IMU_CHUNK
 from running_load.synthetic import running_stream
 
 
@@ -35,6 +38,15 @@ def _write_rosbags(path: Path, raws: list[bytes]) -> None:
     conn = writer.add_connection("imu", IMU_TYPE, typestore=TYPESTORE)
     for k, raw in enumerate(raws):
         writer.write(conn, 1_700_000_000_000_000_000 + 2_000_000 * k, raw)
+    writer.close()
+
+
+def _write_batched(path: Path, raws: list[bytes]) -> None:
+    writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.open()
+    conn = writer.add_connection("imu", IMU_TYPE, typestore=TYPESTORE)
+    for i in range(0, len(raws), IMU_CHUNK):
+        write_messages(writer, [(conn, 1_700_000_000_000_000_000 + 2_000_000 * k, raws[k]) for k in range(i, min(i + IMU_CHUNK, len(raws)))])
     writer.close()
 
 
@@ -61,27 +73,43 @@ def main() -> int:
         t0 = time.perf_counter()
         n = write_recording_bag(bag, s.t_s, s.accel_mps2)
         print(f"generated {n} Imu messages ({args.minutes:.0f} min at 500 Hz) in {time.perf_counter() - t0:.1f} s")
+        # reading the whole bag: rosbags' message iteration against the chunk reader (what reprocess uses)
+        rates = {}
+        with bag_reader(bag) as reader:
+            for label in ("rosbags messages()", "chunk reader"):
+                t0 = time.perf_counter()
+                source = reader.messages() if label.startswith("rosbags") else fast_messages(reader, reader.connections)
+                count = sum(1 for _ in source)
+                rates[label] = count / (time.perf_counter() - t0)
+        print("reading: " + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
+              + f"; chunk reader / rosbags {rates['chunk reader'] / rates['rosbags messages()']:.1f}x")
         with AnyReader([bag], default_typestore=TYPESTORE) as reader:
             raws = [bytes(raw) for _, _, raw in reader.messages()][:50_000]
-        t0 = time.perf_counter()
-        for raw in raws:
-            decode_imu(raw, TYPESTORE)
-        fast = len(raws) / (time.perf_counter() - t0)
+        rates = {}
         t0 = time.perf_counter()
         for raw in raws:
             TYPESTORE.deserialize_cdr(raw, IMU_TYPE)
-        plain = len(raws) / (time.perf_counter() - t0)
-        print(f"Imu decoding: fast CDR path {fast:,.0f} msg/s, rosbags deserialize_cdr {plain:,.0f} msg/s, ratio {fast / plain:.1f}x")
-        # the output bag's writer: rosbags' (what reprocess_bag uses) against the mcap library's, the
-        # same raw messages into an uncompressed MCAP file, side by side
+        rates["rosbags deserialize_cdr"] = len(raws) / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for raw in raws:
+            decode_imu(raw, TYPESTORE)
+        rates["fast CDR path, per message"] = len(raws) / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        for i in range(0, len(raws), IMU_CHUNK):
+            decode_imu_batch(raws[i : i + IMU_CHUNK])
+        rates[f"chunks of {IMU_CHUNK}"] = len(raws) / (time.perf_counter() - t0)
+        base = rates["fast CDR path, per message"]
+        print("Imu decoding: " + ", ".join(f"{k} {v:,.0f} msg/s ({v / base:.2g}x)" for k, v in rates.items()))
+        # the output bag's writer: rosbags' one by one, the mcap library's, and the batched writes (what
+        # reprocess_bag uses), the same raw messages into an uncompressed MCAP file, side by side
         rates = {}
-        for label, write in (("rosbags Writer", _write_rosbags), ("mcap library Writer", _write_mcap)):
+        for label, write in (("rosbags write()", _write_rosbags), ("mcap library Writer", _write_mcap), ("batched", _write_batched)):
             t0 = time.perf_counter()
-            write(tmp / label.replace(" ", "_"), raws)
+            write(tmp / label.replace(" ", "_").replace("()", ""), raws)
             rates[label] = len(raws) / (time.perf_counter() - t0)
         print(
             "output bag writes: " + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
-            + f"; rosbags / mcap {rates['rosbags Writer'] / rates['mcap library Writer']:.2f}"
+            + f"; batched / rosbags write() {rates['batched'] / rates['rosbags write()']:.1f}x"
         )
         # the compiled kernels (as installed) and the plain path (RUNNING_LOAD_COMPILED=0), one after
         # the other in this process on the same bag: their ratio holds however loaded the machine is
@@ -109,21 +137,26 @@ def main() -> int:
         prof.disable()
         stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
         total = max(v[3] for v in stats.values())
+
+        def cum(file: str, func: str) -> float:
+            return sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func)
+
         stages = {
-            "detector (push, per sample)": ("detector.py", "push"),
-            "  of which the per-sample state machine (_process, stance completions included)": ("detector.py", "_process"),
-            "  of which stance completions (event timing, windows)": ("detector.py", "_complete"),
-            "fits and features (estimate_detected)": ("pipeline.py", "estimate_detected"),
-            "  of which MINPACK's local stage (lm, residual evaluations)": ("fitting.py", "minpack_lm"),
-            "output bag writes (rosbags Writer.write)": ("writer.py", "write"),
-            "Imu decoding (fast CDR)": ("imu_cdr.py", "decode_imu"),
-            "reading the input bag (rosbags)": ("storage_mcap.py", "messages"),
-            "report (plots, summary, CSV close)": ("report.py", "finish"),
+            "reading the input bag (chunk reader; rosbags' where it does not apply)": cum("bags.py", "_chunked_messages")
+            + cum("storage_mcap.py", "messages"),
+            "Imu decoding (chunks)": cum("offline.py", "_decode_chunk"),
+            "detector (push_many)": cum("detector.py", "push_many"),
+            "fits and features (estimate_detected)": cum("pipeline.py", "estimate_detected"),
+            "  of which MINPACK's local stage (lm, residual evaluations)": cum("fitting.py", "minpack_lm"),
+            "output messages' encoding (step_messages, encode_stance)": cum("pipeline.py", "step_messages") + cum("fast_cdr.py", "encode_stance"),
+            "output bag writes (write_messages)": cum("bags.py", "write_messages"),
         }
+        own = cum("offline.py", "reprocess") - sum(v for k, v in stages.items() if not k.startswith(" "))
+        stages["reprocess's own loop (the rest of reprocess)"] = own
+        stages["report (plots, summary, CSV close)"] = cum("report.py", "finish")
         print("  share of the time of a profiled 2-minute run:")
-        for label, (file, func) in stages.items():
-            cum = sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func)
-            print(f"    {label}: {100 * cum / total:.0f} %")
+        for label, seconds in stages.items():
+            print(f"    {label}: {100 * seconds / total:.0f} %")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0
