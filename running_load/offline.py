@@ -2,7 +2,10 @@
 
 It reads with rosbags, runs exactly the path of the nodes (the same checks on each Imu message,
 the same detector, the stance through the same message encoding, the same model) and writes the
-nodes' output topics with the same types, names and stamps.
+nodes' output topics with the same types, names and stamps. The I/O goes in chunks where that
+gives the same result: a plain MCAP bag is read chunk by chunk (``io.bags.fast_messages``), the
+Imu messages are decoded 256 at a time as one numpy array and fed with ``push_many``, and the
+output messages are appended to rosbags' MCAP storage in batches (``io.bags.write_messages``).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ from running_load.errors import RunningLoadError
 from running_load.input_gate import NOT_REPORTED, ImuGate
 from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, STANCE, TWIST_TYPE, WRENCH_TYPE
 from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, write_messages
-from running_load.io.fast_cdr import encode_stance
+from running_load.io.fast_cdr import decode_wrench_force, encode_stance
 from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.base import LoadModel
@@ -124,7 +127,7 @@ def body_mass_from_reference(
         conns = [c for c in reader.connections if c.topic == reference_topic]
         if not conns or conns[0].msgtype != WRENCH_TYPE:
             raise InputError(f"no {WRENCH_TYPE} topic {reference_topic!r} in the bag to estimate the body mass from")
-        for conn, _t, raw in reader.messages(connections=conns):
+        for conn, _t, raw in fast_messages(reader, conns) or reader.messages(connections=conns):
             msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
             f = float(msg.wrench.force.z)
@@ -345,9 +348,33 @@ def reprocess(
                     pending.clear()
                     feed(chunk, counters["imu_messages"])
 
+                def feed_one(conn: Any, t_rec: int, raw: bytes, n_end: int) -> None:
+                    """One message (the ``n_end``-th IMU message) as the nodes take it: no array work for one row."""
+                    try:
+                        s = decode_imu(raw, TYPESTORE)
+                    except ImuDecodeError as exc:
+                        counters["undecodable_messages"] += 1
+                        if not keep_going:
+                            raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                        return
+                    if writer is not None:
+                        writer.write(out_conns["imu"], t_rec, raw)
+                    if not res.frame_id:
+                        res.frame_id = imu_frame_id(raw)
+                    if not gate.admit(s.stamp_ns, s.accel_cov0):  # the node's gate
+                        return
+                    q = s.orientation if gate.uses_orientation(s.orientation_cov0) else None
+                    w = s.gyro if gate.uses_gyro(s.gyro_cov0) else None
+                    emit(detector.push(s.stamp_ns * 1e-9, s.accel, q, w))
+                    if on_imu_stamp is not None and n_end % 256 == 0:
+                        on_imu_stamp(s.stamp_ns * 1e-9)
+
                 def feed(chunk: list[tuple[Any, int, bytes]], n_end: int) -> None:
                     """Decode a chunk (its last message the ``n_end``-th IMU message) and feed the detector."""
-                    if not res.frame_id and len(chunk) > 1 and not all(imu_frame_id(raw) for _, _, raw in chunk):
+                    if len(chunk) == 1:
+                        feed_one(*chunk[0], n_end)
+                        return
+                    if not res.frame_id and not all(imu_frame_id(raw) for _, _, raw in chunk):
                         # an empty frame_id: the first one that is not empty names the frame from its
                         # message on, so this chunk goes message by message (a stream that never names one)
                         for k, message in enumerate(chunk):
@@ -414,23 +441,26 @@ def reprocess(
                             current["geometry"] = RunnerGeometry(leg, speed)
                         continue
                     if conn.msgtype == WRENCH_TYPE:
-                        try:
-                            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-                        except Exception as exc:  # rosbags raises several types for malformed bytes
-                            counters["undecodable_messages"] += 1
-                            if not keep_going:
-                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
-                            continue
-                        t_ref = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec) * 1e-9
+                        decoded = decode_wrench_force(raw)
+                        if decoded is None:  # not the plain layout: rosbags decodes it or says why not
+                            try:
+                                msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+                            except Exception as exc:  # rosbags raises several types for malformed bytes
+                                counters["undecodable_messages"] += 1
+                                if not keep_going:
+                                    raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                                continue
+                            decoded = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, float(msg.wrench.force.z))
+                        t_ref, force_n = decoded[0] * 1e-9, decoded[1]
                         if conn.topic in foot_of:
                             if on_foot_reference is not None:
-                                on_foot_reference(foot_of[conn.topic], t_ref, float(msg.wrench.force.z))
+                                on_foot_reference(foot_of[conn.topic], t_ref, force_n)
                             continue
                         if keep:
                             ref_t.append(t_ref)
-                            ref_f.append(float(msg.wrench.force.z))
+                            ref_f.append(force_n)
                         if on_reference is not None:
-                            on_reference(t_ref, float(msg.wrench.force.z))
+                            on_reference(t_ref, force_n)
                         continue
                     counters["imu_messages"] += 1
                     if progress is not None and counters["imu_messages"] % 5000 == 0:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import random
+import struct
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ from builtin_interfaces.msg import Duration
 
 from running_load.encoding import STANCE_JOINT, StanceDecodeError, StanceWire, split_ns
 from running_load.io.bags import TYPESTORE, WRENCH_TYPE, header_message, wrench_message
-from running_load.io.fast_cdr import decode_stance, encode_joint_state, encode_stance, encode_wrench
+from running_load.io.fast_cdr import decode_stance, decode_wrench_force, encode_joint_state, encode_stance, encode_wrench
 
 JT = "trajectory_msgs/msg/JointTrajectory"
 
@@ -82,6 +83,27 @@ def test_wrench_and_joint_state_bytes_equal_rosbags() -> None:
         header=header_message(77, "imu"), name=names, position=values, velocity=np.array([]), effort=np.array([])
     )
     assert encode_joint_state(77, "imu", names, values) == bytes(TYPESTORE.serialize_cdr(js, "sensor_msgs/msg/JointState"))
+
+
+def test_wrench_force_decoding_reads_what_rosbags_reads_or_leaves_it_to_rosbags() -> None:
+    for ns, fz, frame in ((1_700_000_000_000_000_001, 812.25, "force_plate"), (5, -0.0, ""), (-1_500_000_000, 1e4, "a"), (9, 3.5, "imu")):
+        raw = bytes(TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
+        msg = TYPESTORE.deserialize_cdr(raw, WRENCH_TYPE)
+        assert decode_wrench_force(raw) == (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, msg.wrench.force.z) == (ns, fz)
+    # a full wrench: force.z is the third double, whatever the others hold
+    full = TYPESTORE.types[WRENCH_TYPE](
+        header=header_message(7, "plate"),
+        wrench=TYPESTORE.types["geometry_msgs/msg/Wrench"](
+            force=TYPESTORE.types["geometry_msgs/msg/Vector3"](x=1.0, y=2.0, z=3.0),
+            torque=TYPESTORE.types["geometry_msgs/msg/Vector3"](x=4.0, y=5.0, z=6.0),
+        ),
+    )
+    assert decode_wrench_force(bytes(TYPESTORE.serialize_cdr(full, WRENCH_TYPE))) == (7, 3.0)
+    raw = encode_wrench(11, 2.0, "imu")
+    assert decode_wrench_force(b"\x00\x00" + raw[2:]) is None  # big endian: rosbags' to read
+    assert decode_wrench_force(raw[:-1]) is None and decode_wrench_force(raw + b"\x00" * 8) is None
+    assert decode_wrench_force(raw[:12] + struct.pack("<I", 900) + raw[16:]) is None
+    assert decode_wrench_force(raw[:10]) is None
 
 
 def test_malformed_bytes_raise_only_the_decode_error() -> None:

@@ -1,7 +1,10 @@
 """rosbag2 reading and writing with rosbags (no ROS installation needed).
 
 Writes go through a temporary folder beside the output, renamed into place when complete, so an
-interrupted run leaves no half bag under the output name.
+interrupted run leaves no half bag under the output name. For the offline reprocessing's volume
+(hundreds of thousands of messages a bag) two paths skip rosbags' per-message work and give what
+it gives: :func:`fast_messages` reads a plain MCAP bag chunk by chunk, :func:`write_messages`
+appends many messages to rosbags' MCAP storage at once (the same file, byte for byte).
 """
 
 from __future__ import annotations

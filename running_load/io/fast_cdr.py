@@ -244,3 +244,27 @@ def encode_joint_state(stamp_ns: int, frame_id: str, names: list[str], values: n
     w.f64_seq(np.empty(0))
     w.f64_seq(np.empty(0))
     return bytes(w.buf)
+
+
+_STAMP_LEN = struct.Struct("<iII")  # header.stamp.sec, header.stamp.nanosec, frame_id length (after the encapsulation)
+_F64 = struct.Struct("<d")
+
+
+def decode_wrench_force(raw: bytes | memoryview) -> tuple[int, float] | None:
+    """``(header stamp ns, wrench.force.z)`` of little-endian CDR ``geometry_msgs/WrenchStamped`` bytes.
+
+    Why: a force plate's reference comes at the IMU's rate, and rosbags' ``deserialize_cdr`` of
+    a WrenchStamped (its message objects) costs 16.7 us a message against 1.6 us for these unpacks
+    (timeit, 100 000 calls each, side by side). Returns None for
+    anything but a little-endian message whose six doubles end it where its ``frame_id`` length
+    puts them: the caller then asks rosbags, so malformed bytes are rosbags' error, never a number
+    from here.
+    """
+    n = len(raw)
+    if n < 16 or raw[0] != 0 or raw[1] != 1:
+        return None
+    sec, nsec, slen = _STAMP_LEN.unpack_from(raw, 4)
+    start = 4 + ((12 + slen + 7) // 8) * 8  # the doubles, 8-aligned from byte 4, after the string
+    if start + 48 != n:
+        return None
+    return sec * 1_000_000_000 + nsec, _F64.unpack_from(raw, start + 16)[0]
