@@ -1,18 +1,26 @@
 """rosbag2 reading and writing with rosbags (no ROS installation needed).
 
 Writes go through a temporary folder beside the output, renamed into place when complete, so an
-interrupted run leaves no half bag under the output name.
+interrupted run leaves no half bag under the output name. For the offline reprocessing's volume
+(hundreds of thousands of messages a bag) two paths skip rosbags' per-message work and give what
+it gives: :func:`fast_messages` reads a plain MCAP bag chunk by chunk, :func:`write_messages`
+appends many messages to rosbags' MCAP storage at once (the same file, byte for byte).
 """
 
 from __future__ import annotations
 
+import functools
 import heapq
 import math
+import operator
 import os
 import shutil
-from collections.abc import Iterator
+import struct
+from collections import Counter, defaultdict
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from io import BytesIO
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +29,20 @@ import numpy.typing as npt
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.rosbag2 import Reader as Rosbag2Reader
 from rosbags.rosbag2 import ReaderError as Rosbag2ReaderError
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionMode, StoragePlugin, Writer, WriterError
+from rosbags.rosbag2.reader import DirectoryReader
+from rosbags.rosbag2.storage_mcap import (
+    McapReader,
+    McapWriter,
+    PendingChunk,
+    decompress,
+    msgsrc,
+    write_record,
+    write_string,
+    write_uint16,
+    write_uint32,
+    write_uint64,
+)
 from rosbags.typesys import Stores, get_typestore
 
 from running_load.encoding import split_ns
@@ -111,6 +132,135 @@ def atomic_bag_writer(output: str | Path, storage: str = "mcap") -> Iterator[Wri
         shutil.rmtree(tmp_root, ignore_errors=True)
 
 
+#: an MCAP message record's head: opcode 0x05, record length, channel id, sequence, log and publish time
+_MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+#: rosbags' McapWriter closes its chunk after the message that takes it past this many bytes
+_MCAP_CHUNK_BYTES = 2**20
+
+
+def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -> None:
+    """Write ``(connection, timestamp ns, CDR bytes)`` in order: the bag ``writer.write`` one by one would write.
+
+    Why: rosbags' per-message ``write`` builds each MCAP record through a ``BytesIO`` and five
+    small writes (about 10 us a message here; the output bag of a 10-minute reprocessing holds
+    418 000 messages). Into rosbags' own uncompressed MCAP storage (the pinned 0.11.9) this
+    appends the same records, index entries and statistics for many messages at once, closing
+    each chunk after the same message as ``write`` does, so the file is byte for byte the same
+    (``test_bag_io.py`` compares them); any other storage or compression goes through ``write``.
+    The measured gain is printed by ``benchmarks/bench_reprocess.py``.
+    """
+    storage = writer.storage
+    if type(storage) is not McapWriter or writer.compression_mode != CompressionMode.NONE:
+        for conn, ns, data in messages:
+            writer.write(conn, ns, data)
+        return
+    n = len(messages)
+    conn0, _, data0 = messages[0] if n else (None, 0, b"")
+    # one topic and one length (a chunk of a sensor's messages): the records as one numpy array
+    uniform = n > 1 and all(c is conn0 and len(d) == len(data0) for c, _, d in messages)
+    for conn in [conn0] if uniform else {id(c): c for c, _, _ in messages}.values():
+        if conn not in writer.connections:
+            raise WriterError(f"Tried to write to unknown connection {conn!r}.")  # as rosbags' write
+    i = 0
+    while i < n:
+        chunk = storage.chunk
+        pos = chunk.bio.tell()
+        if uniform:
+            size = 31 + len(data0)
+            # write() closes the chunk after the first message that ends past the limit
+            room = (_MCAP_CHUNK_BYTES - pos) // size + 1 if pos <= _MCAP_CHUNK_BYTES else 1
+            j = min(n, i + room)
+            stamps = [ns for _, ns, _ in messages[i:j]]
+            records = np.zeros(j - i, dtype=_mcap_message_dtype(len(data0)))
+            records["op"], records["length"], records["channel"] = 0x05, 22 + len(data0), conn0.id
+            records["log_time"] = records["publish_time"] = np.array(stamps, dtype="<u8")
+            records["data"] = np.frombuffer(b"".join([d for _, _, d in messages[i:j]]), dtype=records.dtype["data"])
+            chunk.bio.write(records.tobytes())
+            chunk.msgs[conn0.id].extend(zip(stamps, range(pos, pos + size * (j - i), size)))
+            pos += size * (j - i)
+            counts = {conn0.id: j - i}
+        else:
+            parts: list[bytes] = []
+            j = i
+            while j < n:
+                conn, ns, data = messages[j]
+                chunk.msgs[conn.id].append((ns, pos))
+                parts.append(_MCAP_MESSAGE_HEAD.pack(0x05, 22 + len(data), conn.id, 0, ns, ns))
+                parts.append(data)
+                pos += 31 + len(data)
+                j += 1
+                if pos > _MCAP_CHUNK_BYTES:
+                    break
+            chunk.bio.write(b"".join(parts))
+            stamps = [ns for _, ns, _ in messages[i:j]]
+            counts = Counter(conn.id for conn, _, _ in messages[i:j])
+        lo, hi = min(stamps), max(stamps)
+        chunk.message_start_time = min(lo, chunk.message_start_time)
+        chunk.message_end_time = max(hi, chunk.message_end_time)
+        storage.message_start_time = min(lo, storage.message_start_time)
+        storage.message_end_time = max(hi, storage.message_end_time)
+        writer.min_timestamp = min(lo, writer.min_timestamp)
+        writer.max_timestamp = max(hi, writer.max_timestamp)
+        for cid, count in counts.items():
+            storage.channel_stats[cid] += count
+            writer.counts[cid] += count
+        if pos > _MCAP_CHUNK_BYTES:
+            _close_chunk(storage)
+        i = j
+
+
+@functools.lru_cache(maxsize=8)
+def _mcap_message_dtype(data_bytes: int) -> np.dtype:
+    """An MCAP message record (packed, little endian) holding ``data_bytes`` of message."""
+    return np.dtype([
+        ("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8"),
+        ("data", np.void, data_bytes),
+    ])
+
+
+def _close_chunk(storage: McapWriter) -> None:
+    """The ``McapWriter.close_chunk`` of rosbags 0.11.9, each message index packed at once (the same bytes).
+
+    Its two small writes per indexed message were a quarter of the batched writes' time.
+    """
+    chunk = storage.chunk
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk.bio.tell())
+    write_uint32(rec, 0)
+    compressed = storage.compressor(chunk.bio.getvalue())
+    write_string(rec, storage.compression)
+    write_uint64(rec, len(compressed))
+    rec.write(compressed)
+    chunk_start = storage.bio.tell()
+    write_record(storage.bio, 0x06, rec)
+    chunk_end = storage.bio.tell()
+    offsets: list[tuple[int, int]] = []
+    for cid, msgs in chunk.msgs.items():
+        offsets.append((cid, storage.bio.tell()))
+        rec = BytesIO()
+        write_uint16(rec, cid)
+        write_uint32(rec, len(msgs) * 16)
+        rec.write(np.array(msgs, dtype="<u8").tobytes())  # (time, offset) pairs, as written one by one
+        write_record(storage.bio, 0x07, rec)
+    rec = BytesIO()
+    write_uint64(rec, chunk.message_start_time)
+    write_uint64(rec, chunk.message_end_time)
+    write_uint64(rec, chunk_start)
+    write_uint64(rec, chunk_end - chunk_start)
+    write_uint32(rec, len(offsets) * 10)
+    for cid, offset in offsets:
+        write_uint16(rec, cid)
+        write_uint64(rec, offset)
+    write_uint64(rec, storage.bio.tell() - chunk_end)
+    write_string(rec, storage.compression)
+    write_uint64(rec, len(compressed))
+    write_uint64(rec, chunk.bio.tell())
+    storage.chunks.append(rec)
+    storage.chunk = PendingChunk(2**63 - 1, 0, BytesIO(), defaultdict(list))
+
+
 def write_recording_bag(
     output: str | Path,
     t_s: npt.ArrayLike,
@@ -150,6 +300,123 @@ def bag_reader(path: str | Path) -> AnyReader:
             raise AnyReaderError(*exc.args) from None
         reader.is2 = True
     return reader
+
+
+def fast_messages(reader: AnyReader, connections: Sequence[Any]) -> Iterator[tuple[Any, int, bytes]] | None:
+    """``reader.messages(connections=connections)`` of a plain rosbag2 MCAP bag, read chunk by chunk; None otherwise.
+
+    Why: rosbags reads a message through two ``BytesIO`` objects, a named tuple and three
+    generators (sort within the chunk, merge across chunks, merge across files, merge across
+    bags), about 6-9 us a message; the ``mcap`` library's reader is slower still (7.6 s in time
+    order, 4.0 s in file order against rosbags' 2.6 s for the 300 000 messages of the 10-minute
+    bag, one run side by side). Here each chunk is decompressed by rosbags and its message records
+    walked directly, runs of records of one size read as one numpy array; the order is rosbags':
+    each chunk's messages sorted by log time (stable), chunks concatenated, which equals rosbags'
+    merge when no chunk starts before the previous one ends (checked; otherwise None). A chunk
+    whose records do not parse goes through rosbags' own chunk reader, so a damaged chunk raises
+    rosbags' error at the same message. None (use ``reader.messages``): several bags or files,
+    per-message compression, no chunk index, overlapping chunks, another storage.
+    """
+    if not isinstance(reader, AnyReader) or len(reader.readers) != 1 or not isinstance(reader.readers[0], Rosbag2Reader):
+        return None
+    directory = getattr(reader.readers[0], "storage", None)
+    if type(directory) is not DirectoryReader or directory.metadata.compression_mode == "message" or len(directory.storages) != 1:
+        return None
+    storage = directory.storages[0]
+    if type(storage) is not McapReader or not storage.chunks or storage.bio is None:
+        return None
+    # the connection mapping of rosbags' DirectoryReader.messages
+    connmap: dict[int, Any] = {}
+    for x in storage.connections:
+        match = next((
+            y for y in connections
+            if y.topic == x.topic and y.msgtype == x.msgtype and y.ext == x.ext and (not x.digest or not y.digest or y.digest == x.digest)
+        ), None)
+        if match is not None:
+            connmap[x.id] = match
+    chunks = [c for c in storage.chunks if any(c.channel_count.get(cid, 0) for cid in connmap)]
+    for a, b in zip(chunks, chunks[1:]):
+        if b.message_start_time < a.message_end_time or b.chunk_start_offset <= a.chunk_start_offset:
+            return None
+    return _chunked_messages(storage, chunks, connmap)
+
+
+def _chunked_messages(storage: McapReader, chunks: list[Any], connmap: dict[int, Any]) -> Iterator[tuple[Any, int, bytes]]:
+    bio = storage.bio
+    for chunk in chunks:
+        bio.seek(chunk.chunk_start_offset + 9 + 24)
+        (crc,) = struct.unpack("<I", bio.read(4))
+        bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
+        data = decompress(bio.read(chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc)
+        found = _chunk_records(data, connmap, chunk.message_start_time, chunk.message_end_time + 1)
+        if found is None:  # rosbags' reading of this chunk: its error, or what it reads
+            storage_conns = {storage_conn.id: storage_conn for storage_conn in storage.connections if storage_conn.id in connmap}
+            source = msgsrc(chunk, storage_conns, chunk.message_start_time, chunk.message_end_time + 1, bio)
+            yield from ((connmap[m.connection.id], m.timestamp, m.data) for m in source if m.offset)
+            continue
+        yield from zip(*found)
+
+
+_RECORD_HEAD = struct.Struct("<BQH4xQ")  # opcode, length, channel id, (sequence), log time
+
+
+def _same_record(data: bytes, pos: int, size: int) -> bool:
+    """Whether a message record of ``size`` may start at ``pos`` (a hint: the array's check is the proof)."""
+    return data[pos] == 0x05 and int.from_bytes(data[pos + 1 : pos + 9], "little") == size
+
+
+def _chunk_records(data: bytes, connmap: dict[int, Any], start: int, stop: int) -> tuple[list[Any], list[int], list[bytes]] | None:
+    """A chunk's wanted messages (connections, log times, bytes), sorted by log time (stable); None if it does not parse."""
+    conns: list[Any] = []
+    stamps: list[int] = []
+    raws: list[bytes] = []
+    n = len(data)
+    pos = 0
+    buf = np.frombuffer(data, dtype=np.uint8)
+    while pos < n:
+        if pos + 9 > n:
+            return None
+        op, size = data[pos], int.from_bytes(data[pos + 1 : pos + 9], "little")
+        if pos + 9 + size > n:
+            return None
+        if op != 0x05:
+            pos += 9 + size
+            continue
+        if size < 22:
+            return None
+        stride = 9 + size
+        rows_left = (n - pos) // stride
+        if rows_left >= 8 and _same_record(data, pos + stride, size) and _same_record(data, pos + 7 * stride, size):
+            # the records that follow with the same length: one array (a sensor's run of messages)
+            rows = buf[pos : pos + rows_left * stride].reshape(rows_left, stride)
+            same = (rows[:, 0] == 0x05) & (rows[:, 1:9].copy().view("<u8").reshape(-1) == size)
+            m = rows_left if same.all() else int(np.argmin(same))
+            cids = rows[:m, 9:11].copy().view("<u2").reshape(-1)
+            times = rows[:m, 15:23].copy().view("<u8").reshape(-1)
+            conn = connmap.get(int(cids[0]))
+            bodies = range(pos + 31, pos + 31 + m * stride, stride)
+            if conn is not None and (cids == cids[0]).all() and start <= int(times.min()) and int(times.max()) < stop:
+                conns.extend([conn] * m)
+                stamps.extend(times.tolist())
+                raws.extend([data[b : b + size - 22] for b in bodies])
+            else:
+                for cid, t, b in zip(cids.tolist(), times.tolist(), bodies):
+                    if (c := connmap.get(cid)) is not None and start <= t < stop:
+                        conns.append(c)
+                        stamps.append(t)
+                        raws.append(data[b : b + size - 22])
+            pos += m * stride
+            continue
+        _, _, cid, t = _RECORD_HEAD.unpack_from(data, pos)
+        if (c := connmap.get(cid)) is not None and start <= t < stop:
+            conns.append(c)
+            stamps.append(t)
+            raws.append(data[pos + 31 : pos + stride])
+        pos += stride
+    if not all(map(operator.le, stamps, stamps[1:])):
+        order = sorted(range(len(stamps)), key=stamps.__getitem__)  # stable, as rosbags' sort
+        conns, stamps, raws = [conns[k] for k in order], [stamps[k] for k in order], [raws[k] for k in order]
+    return conns, stamps, raws
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ every byte against rosbags' serialiser and rclpy's, and the reader against both.
 
 from __future__ import annotations
 
+import functools
 import math
 import struct
 
@@ -210,13 +211,26 @@ def decode_stance(raw: bytes) -> tuple[StanceWire, str]:
     return StanceWire(stamp_ns=stamp, offsets_ns=offsets, values=values, meta=meta), frame
 
 
+_WRENCH = struct.Struct("<6d")
+
+
+@functools.lru_cache(maxsize=16)
+def _frame_then_align8(frame_id: str) -> bytes:
+    """A header's ``frame_id`` string after its stamp, padded to the 8-byte alignment of the doubles that follow."""
+    data = frame_id.encode("utf-8")
+    string = _U32.pack(len(data) + 1) + data + b"\x00"
+    return string + b"\x00" * (-(8 + len(string)) % 8)  # 8: the stamp before it
+
+
 def encode_wrench(stamp_ns: int, force_z_n: float, frame_id: str) -> bytes:
-    """``geometry_msgs/WrenchStamped`` bytes with only ``force.z`` set (N)."""
-    w = _Writer()
-    w.header(stamp_ns, frame_id)
-    w.align(8)
-    w.buf += struct.pack("<6d", 0.0, 0.0, float(force_z_n), 0.0, 0.0, 0.0)
-    return bytes(w.buf)
+    """``geometry_msgs/WrenchStamped`` bytes with only ``force.z`` set (N).
+
+    One concatenation of fixed parts (the frame's string cached): an output bag holds one of these
+    per model sample (113 000 in a 10-minute reprocessing), and the general writer's alignment
+    steps cost 3.2 us a message against 1.05 us this way (timeit, 100 000 calls each, side by side).
+    """
+    sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+    return _HEADER + _I32U32.pack(sec, nsec) + _frame_then_align8(frame_id) + _WRENCH.pack(0.0, 0.0, float(force_z_n), 0.0, 0.0, 0.0)
 
 
 def encode_joint_state(stamp_ns: int, frame_id: str, names: list[str], values: np.ndarray) -> bytes:
@@ -230,3 +244,27 @@ def encode_joint_state(stamp_ns: int, frame_id: str, names: list[str], values: n
     w.f64_seq(np.empty(0))
     w.f64_seq(np.empty(0))
     return bytes(w.buf)
+
+
+_STAMP_LEN = struct.Struct("<iII")  # header.stamp.sec, header.stamp.nanosec, frame_id length (after the encapsulation)
+_F64 = struct.Struct("<d")
+
+
+def decode_wrench_force(raw: bytes | memoryview) -> tuple[int, float] | None:
+    """``(header stamp ns, wrench.force.z)`` of little-endian CDR ``geometry_msgs/WrenchStamped`` bytes.
+
+    Why: a force plate's reference comes at the IMU's rate, and rosbags' ``deserialize_cdr`` of
+    a WrenchStamped (its message objects) costs 16.7 us a message against 1.6 us for these unpacks
+    (timeit, 100 000 calls each, side by side). Returns None for
+    anything but a little-endian message whose six doubles end it where its ``frame_id`` length
+    puts them: the caller then asks rosbags, so malformed bytes are rosbags' error, never a number
+    from here.
+    """
+    n = len(raw)
+    if n < 16 or raw[0] != 0 or raw[1] != 1:
+        return None
+    sec, nsec, slen = _STAMP_LEN.unpack_from(raw, 4)
+    start = 4 + ((12 + slen + 7) // 8) * 8  # the doubles, 8-aligned from byte 4, after the string
+    if start + 48 != n:
+        return None
+    return sec * 1_000_000_000 + nsec, _F64.unpack_from(raw, start + 16)[0]
