@@ -58,7 +58,7 @@ class Harness:
         self.pub = self.node.create_publisher(Imu, "imu", RELIABLE)
         self.steps: list[JointState] = []
         self.grf: list[WrenchStamped] = []
-        self.node.create_subscription(JointState, "step", self.steps.append, RELIABLE)
+        self.step_sub = self.node.create_subscription(JointState, "step", self.steps.append, RELIABLE)
         self.node.create_subscription(WrenchStamped, "grf", self.grf.append, RELIABLE)
         self.impact_peaks: list[WrenchStamped] = []
         self.node.create_subscription(WrenchStamped, "grf/impact_peak", self.impact_peaks.append, RELIABLE)
@@ -82,8 +82,12 @@ class Harness:
         time.sleep(0.5)
 
     def wait_for_graph(self) -> None:
+        # the step subscription's own match too, not only the graph's listing: the graph can list
+        # the estimator's publisher before the two endpoints have matched, and the first steps of a
+        # short stream then went to no one (seen once in CI: 16 steps published, fewer than 8 received)
         assert self.wait_for(
             lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers("step") >= 1
+            and self.step_sub.get_publisher_count() >= 1
         ), "nodes did not come up"
         time.sleep(0.5)
 
