@@ -25,7 +25,7 @@ from running_load.input_gate import NOT_REPORTED, ImuGate
 from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, STANCE, TWIST_TYPE, WRENCH_TYPE
 from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, write_messages
 from running_load.io.fast_cdr import decode_wrench_force, encode_stance
-from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, decode_imu, decode_imu_batch, imu_frame_id
+from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, ImuSample, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.base import LoadModel
 from running_load.pipeline import StepResult, end_of_recording, estimate_detected, step_messages
@@ -202,6 +202,21 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
 IMU_CHUNK = 256
 
 
+def _decode_one(conn: Any, t_rec: int, raw: bytes, counters: dict[str, int], keep_going: bool) -> ImuSample | None:
+    """One Imu message by :func:`decode_imu`, or None.
+
+    A message that does not decode is counted (``undecodable_messages``) and, without
+    ``keep_going``, ends the run with its one line.
+    """
+    try:
+        return decode_imu(raw, TYPESTORE)
+    except ImuDecodeError as exc:
+        counters["undecodable_messages"] += 1
+        if not keep_going:
+            raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+        return None
+
+
 def _decode_chunk(
     chunk: list[tuple[Any, int, bytes]], counters: dict[str, int], keep_going: bool
 ) -> tuple[np.ndarray, ImuBatch] | None:
@@ -220,13 +235,8 @@ def _decode_chunk(
         )
     ok = batch.decoded.copy()
     for k in np.flatnonzero(~ok).tolist():
-        conn, t_rec, raw = chunk[k]
-        try:
-            s = decode_imu(raw, TYPESTORE)
-        except ImuDecodeError as exc:
-            counters["undecodable_messages"] += 1
-            if not keep_going:
-                raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+        s = _decode_one(*chunk[k], counters, keep_going)
+        if s is None:
             continue
         ok[k] = True
         batch.stamp_ns[k] = s.stamp_ns
@@ -350,12 +360,8 @@ def reprocess(
 
                 def feed_one(conn: Any, t_rec: int, raw: bytes, n_end: int) -> None:
                     """One message (the ``n_end``-th IMU message) as the nodes take it: no array work for one row."""
-                    try:
-                        s = decode_imu(raw, TYPESTORE)
-                    except ImuDecodeError as exc:
-                        counters["undecodable_messages"] += 1
-                        if not keep_going:
-                            raise InputError(f"an {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                    s = _decode_one(conn, t_rec, raw, counters, keep_going)
+                    if s is None:
                         return
                     if writer is not None:
                         writer.write(out_conns["imu"], t_rec, raw)
