@@ -573,8 +573,9 @@ def _grid_bases(
     log_grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
     t = dt_s * np.arange(n_max)
     trunk, grf = system.response_basis(np.exp(log_grid), t)
-    # C order: the basis comes back as a strided view, and the grid kernel's sample-major loops
-    # over a strided array ran 1.6x slower (375 against 238 us a stance, measured side by side)
+    # C order: the basis comes back as a strided view; the grid kernel's loops over it (now the
+    # hinge's over the force basis) ran 1.6x slower strided (375 against 238 us a stance, measured
+    # side by side before the products over the samples moved to BLAS)
     trunk, grf = np.ascontiguousarray(trunk), np.ascontiguousarray(grf)
     gram = np.cumsum(trunk[..., :, None] * trunk[..., None, :], axis=1)
     trunk_rows = np.ascontiguousarray(np.swapaxes(trunk, 1, 2)).reshape(-1, n_max)
