@@ -175,3 +175,19 @@ def test_equilibrium_signal_fits_to_standing_force() -> None:
     t = np.append(np.arange(0, 0.2, 1 / 250), 0.2)
     out = simulate(p, equilibrium_state(p.as_array()), t)
     assert np.allclose(out.grf_per_kg, G)
+
+
+def test_longer_contacts_share_the_grown_grid_bases() -> None:
+    """Contacts past ``max_contact_s`` of several lengths reuse one grown set of grid bases (a rebuild is ~10 ms)."""
+    from running_load.model.fitting import _grid_bases
+
+    prep, _, _ = _synthetic_stance(0.05)
+    fitter = MsdFitter(max_contact_s=0.1)  # shorter than the synthetic contact: every fit needs more samples
+    _grid_bases.cache_clear()
+    fits = []
+    for n_cut in (0, 3, 7, 11):  # four contact lengths, all past the cached span
+        n = len(prep.t_s) - n_cut
+        cut = PreparedStance(prep.t_s[:n], prep.f_vertical_mps2[:n], prep.dt_s, float(prep.t_s[n - 1]))
+        fits.append(fitter.fit(cut))
+    assert all(f.success or np.isfinite(f.cost) for f in fits)
+    assert _grid_bases.cache_info().misses == 1
