@@ -26,7 +26,9 @@ RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 def _start(module: str, *ros_args: str, log: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
-    return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env=dict(os.environ))
+    # the fault handler on: a node that has not ended after Ctrl-C is sent SIGABRT (see _stop), and its
+    # log then holds every thread's stack
+    return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env={**os.environ, "PYTHONFAULTHANDLER": "1"})
 
 
 def _start_pair(tmp_path: Path, detector_args: list[str], estimator_args: list[str]) -> list[subprocess.Popen]:
@@ -45,8 +47,14 @@ def _stop(procs: list[subprocess.Popen]) -> list[int]:
         try:
             codes.append(p.wait(timeout=15))
         except subprocess.TimeoutExpired:
-            p.kill()
-            codes.append(p.wait())
+            # a node that printed its exit line and still hangs (seen about once in 20 runs of
+            # test_trial13, after the exit line): its stacks go to its log, the test fails on the code
+            p.send_signal(signal.SIGABRT)
+            try:
+                codes.append(p.wait(timeout=10))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                codes.append(p.wait())
     return codes
 
 
