@@ -93,9 +93,11 @@ class Harness:
         # the step subscription's own match too, not only the graph's listing: the graph can list
         # the estimator's publisher before the two endpoints have matched, and the first steps of a
         # short stream then went to no one (seen once in CI: 16 steps published, fewer than 8 received)
+        # and the detector -> estimator link listed both ways (CI once: 11 stances published, 0 received)
         assert self.wait_for(
             lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers("step") >= 1
             and self.step_sub.get_publisher_count() >= 1
+            and self.node.count_publishers("stance") >= 1 and self.node.count_subscribers("stance") >= 1
         ), "nodes did not come up"
         time.sleep(0.5)
 
