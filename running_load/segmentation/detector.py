@@ -839,8 +839,8 @@ class StanceDetector:
         self.counters.stances_emitted += 1
         return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot)]
 
-    #: touch-down, toe-off and whether a step time reached it, of the last two emitted stances
-    _recent: tuple[tuple[float, float, bool], ...] = ()
+    #: touch-down and whether a step time reached it, of the last two emitted stances
+    _recent: tuple[tuple[float, bool], ...] = ()
 
     def _impulse_period(self, td: float, to: float, step_time: float | None) -> float | None:
         """The period whose body-weight impulse this stance carries (``Stance.impulse_period_s``), or None.
@@ -856,10 +856,10 @@ class StanceDetector:
         """
         recent = self._recent
         consecutive = step_time is not None and bool(recent) and recent[-1][0] == self._last_td
-        self._recent = ((*recent[-1:], (td, to, consecutive)) if consecutive else ((td, to, False),))
+        self._recent = ((*recent[-1:], (td, consecutive)) if consecutive else ((td, False),))
         if not consecutive:
             return None
-        td1, _to1, had_step = recent[-1]
+        td1, had_step = recent[-1]
         period = 0.5 * (td - recent[0][0]) if had_step and len(recent) == 2 else td - td1
         return period if period > to - td else None
 
