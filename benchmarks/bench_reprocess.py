@@ -1,7 +1,9 @@
 """reprocess_bag speed on a generated 10-minute 500 Hz IMU bag (300 000 messages), end to end.
 
 Prints the real-time factor of the whole run (read, detect, fit, write the output bag, CSV and
-report) with the compiled kernels and on the plain path, one after the other, and, measured in
+report) with the compiled kernels and the fits in a second process (the default), the same in one
+process, and on the plain path, one after the other, then as a command (the interpreter's start
+and imports included), and, measured in
 the same run on the same messages, each I/O stage against the message-by-message way it replaced:
 reading (rosbags' iteration against the chunk reader), Imu decoding (rosbags' deserialisation, the
 per-message fast path, the chunk decoder), output writes (rosbags' ``write`` one by one, the
@@ -16,6 +18,7 @@ import argparse
 import cProfile
 import pstats
 import shutil
+import subprocess
 import sys
 import tempfile
 import time
@@ -159,29 +162,46 @@ def main() -> int:
             "output bag writes: " + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
             + f"; batched / rosbags write() {rates['batched'] / rates['rosbags write()']:.1f}x"
         )
-        # the compiled kernels (as installed) and the plain path (RUNNING_LOAD_COMPILED=0), one after
-        # the other in this process on the same bag: their ratio holds however loaded the machine is
+        # the compiled kernels (as installed) with the fits in a second process (the default on a
+        # machine with two or more CPUs), the same in one process, and the plain path
+        # (RUNNING_LOAD_COMPILED=0), one after the other in this process on the same bag: their
+        # ratios hold however loaded the machine is
         walls = {}
-        for label, enabled in (("compiled kernels", True), ("plain path (RUNNING_LOAD_COMPILED=0)", False)):
+        runs = (
+            ("compiled kernels, fits in a second process (default)", True, 1),
+            ("compiled kernels, one process (--fit-processes 0)", True, 0),
+            ("plain path (RUNNING_LOAD_COMPILED=0), one process", False, 0),
+        )
+        for k, (label, enabled, processes) in enumerate(runs):
             if enabled and not compiled.ENABLED:
                 continue
             compiled.ENABLED = enabled
-            out = tmp / ("out" if enabled else "out_plain")
+            out = tmp / f"out{k}"
             t0 = time.perf_counter()
-            rc = reprocess_bag.main([str(bag), "-o", str(out), "--body-mass-kg", "70"])
-            walls[label] = wall = time.perf_counter() - t0
+            rc = reprocess_bag.main([str(bag), "-o", str(out), "--body-mass-kg", "70", "--fit-processes", str(processes)])
+            walls[k] = wall = time.perf_counter() - t0
             steps = sum(1 for _ in open(out / "steps.csv")) - 1
             print(f"reprocess_bag end to end, {label}: exit {rc}, {steps} steps, {wall:.1f} s for {args.minutes * 60:.0f} s "
                   f"of data: {args.minutes * 60 / wall:.1f}x real time (target >= 100x, goal 300x)")
-        compiled.ENABLED = "compiled kernels" in walls
-        if len(walls) == 2:
-            print(f"  plain / compiled wall time: {walls['plain path (RUNNING_LOAD_COMPILED=0)'] / walls['compiled kernels']:.2f}")
+        compiled.ENABLED = 0 in walls
+        if 0 in walls and 1 in walls:
+            print(f"  one process / two processes wall time: {walls[1] / walls[0]:.2f}")
+        if 1 in walls and 2 in walls:
+            print(f"  plain / compiled wall time (one process each): {walls[2] / walls[1]:.2f}")
+        # as a command: the interpreter's start and the imports (numpy, scipy, numba's cached
+        # kernels, rosbags) come on top, once per invocation (several bags share them)
+        t0 = time.perf_counter()
+        rc = subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", str(bag), "-o", str(tmp / "out_cmd"), "--body-mass-kg", "70"],
+                            capture_output=True).returncode
+        wall = time.perf_counter() - t0
+        print(f"reprocess_bag as a command (interpreter start and imports included): exit {rc}, {wall:.1f} s: {args.minutes * 60 / wall:.1f}x real time")
         # where the time goes: the same run under cProfile (slower; the shares are what matter)
         short = running_stream(duration_s=120.0, start_s=1_700_000_000.0, seed=3)
         write_recording_bag(tmp / "short", short.t_s, short.accel_mps2)
         prof = cProfile.Profile()
         prof.enable()
-        reprocess_bag.main([str(tmp / "short"), "-o", str(tmp / "out_profiled"), "--body-mass-kg", "70"])
+        # in one process: the profiler sees the fits only there
+        reprocess_bag.main([str(tmp / "short"), "-o", str(tmp / "out_profiled"), "--body-mass-kg", "70", "--fit-processes", "0"])
         prof.disable()
         stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
         total = max(v[3] for v in stats.values())
@@ -204,7 +224,7 @@ def main() -> int:
         own = cum("offline.py", "reprocess") - sum(v for k, v in stages.items() if not k.startswith(" "))
         stages["reprocess's own loop (the rest of reprocess)"] = own
         stages["report (plots, summary, CSV close)"] = cum("report.py", "finish")
-        print("  share of the time of a profiled 2-minute run:")
+        print("  share of the time of a profiled 2-minute run (one process):")
         for label, seconds in stages.items():
             print(f"    {label}: {100 * seconds / total:.0f} %")
     finally:

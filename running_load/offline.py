@@ -19,16 +19,16 @@ from typing import Any
 import numpy as np
 from rosbags.highlevel import AnyReader, AnyReaderError
 
-from running_load.encoding import stance_to_wire, to_ns
 from running_load.errors import RunningLoadError
+from running_load.fit_pool import FitPool
 from running_load.input_gate import NOT_REPORTED, ImuGate
-from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, STANCE, TWIST_TYPE, WRENCH_TYPE
+from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, TWIST_TYPE, WRENCH_TYPE
 from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, write_messages
-from running_load.io.fast_cdr import decode_wrench_force, encode_stance
+from running_load.io.fast_cdr import decode_wrench_force
 from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, ImuSample, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.base import LoadModel
-from running_load.pipeline import StepResult, end_of_recording, estimate_detected, step_messages
+from running_load.pipeline import StepResult, end_of_recording
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
 from running_load.step_metrics import RunnerGeometry
 
@@ -266,6 +266,7 @@ def reprocess(
     on_imu_stamp: Callable[[float], None] | None = None,
     geometry: RunnerGeometry | None = None,
     chunk_messages: int = IMU_CHUNK,
+    fit_processes: int = 0,
 ) -> ReprocessResult:
     """Run the live pipeline over a bag and write the outputs.
 
@@ -286,6 +287,10 @@ def reprocess(
     256), cut before every other message: the steps, the callbacks' order and the output bag are
     those of a message-by-message run (``chunk_messages=1``; ``test_bag_io.py`` compares them).
 
+    With ``fit_processes`` > 0 the fits run ahead in that many worker processes
+    (:class:`running_load.fit_pool.FitPool`); every output and callback comes in the serial run's
+    order, with the same values (``test_fit_pool.py`` compares them).
+
     Raises:
         BagError: the bag cannot be opened or read (truncated, corrupt, empty of messages).
         InputError: no usable IMU topic, or a message that does not decode (unless ``keep_going``).
@@ -303,6 +308,7 @@ def reprocess(
     ref_f: list[float] = []
     # the speed topic, where the bag has one, overrides the parameter from its first message (as live)
     current = {"geometry": geometry}
+    fits = FitPool(model, body_mass_kg, fit_processes)
     try:
         with _open_bag(bag, keep_going, counters) as reader:
             imu_conns = choose_imu_topic(reader, imu_topic)
@@ -331,22 +337,17 @@ def reprocess(
                     for topic in OUTPUT_TOPICS:
                         out_conns[topic.name] = writer.add_connection(topic.name, topic.msgtype, typestore=TYPESTORE)
 
+                def fitted(step: StepResult, messages: list[tuple[str, int, bytes]]) -> None:
+                    if keep:
+                        res.steps.append(step)
+                    if on_step is not None:
+                        on_step(step)
+                    if writer is not None:
+                        write_messages(writer, [(out_conns[topic], ns, data) for topic, ns, data in messages])
+
                 def emit(detected: list[DetectedStance]) -> None:
                     for d in detected:
-                        step = estimate_detected(d, model, body_mass_kg, current["geometry"])
-                        if keep:
-                            res.steps.append(step)
-                        if on_step is not None:
-                            on_step(step)
-                        if writer is None:
-                            continue
-                        frame = res.frame_id
-                        td_ns = to_ns(d.stance.touchdown_s)
-                        stance_bytes = encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), frame)
-                        write_messages(writer, [
-                            (out_conns[STANCE.name], td_ns, stance_bytes),
-                            *((out_conns[topic], ns, data) for topic, ns, data in step_messages(step, td_ns, frame, body_mass_kg)),
-                        ])
+                        fits.submit(d, current["geometry"], res.frame_id, writer is not None, fitted)
 
                 pending: list[tuple[Any, int, bytes]] = []  # IMU messages read, not yet decoded
 
@@ -364,7 +365,7 @@ def reprocess(
                     if s is None:
                         return
                     if writer is not None:
-                        writer.write(out_conns["imu"], t_rec, raw)
+                        fits.call(writer.write, out_conns["imu"], t_rec, raw)
                     if not res.frame_id:
                         res.frame_id = imu_frame_id(raw)
                     if not gate.admit(s.stamp_ns, s.accel_cov0):  # the node's gate
@@ -373,7 +374,7 @@ def reprocess(
                     w = s.gyro if gate.uses_gyro(s.gyro_cov0) else None
                     emit(detector.push(s.stamp_ns * 1e-9, s.accel, q, w))
                     if on_imu_stamp is not None and n_end % 256 == 0:
-                        on_imu_stamp(s.stamp_ns * 1e-9)
+                        fits.call(on_imu_stamp, s.stamp_ns * 1e-9)
 
                 def feed(chunk: list[tuple[Any, int, bytes]], n_end: int) -> None:
                     """Decode a chunk (its last message the ``n_end``-th IMU message) and feed the detector."""
@@ -392,7 +393,7 @@ def reprocess(
                     ok, b = rows
                     first = int(np.argmax(ok))
                     if writer is not None:
-                        write_messages(writer, [(out_conns["imu"], chunk[k][1], chunk[k][2]) for k in np.flatnonzero(ok).tolist()])
+                        fits.call(write_messages, writer, [(out_conns["imu"], chunk[k][1], chunk[k][2]) for k in np.flatnonzero(ok).tolist()])
                     if not res.frame_id:
                         res.frame_id = imu_frame_id(chunk[first][2])
                     # the node's gate: refused messages are counted by the gate itself, one by one (few)
@@ -415,7 +416,7 @@ def reprocess(
                     # the IMU stream's progress at every 256th message, as the per-message loop reported it
                     last = len(chunk) - 1
                     if on_imu_stamp is not None and n_end % 256 == 0 and admitted[last]:
-                        on_imu_stamp(int(b.stamp_ns[last]) * 1e-9)
+                        fits.call(on_imu_stamp, int(b.stamp_ns[last]) * 1e-9)
 
                 speed_conns = [c for c in reader.connections if c.topic == SPEED.name and c.msgtype == TWIST_TYPE]
                 wanted = [*imu_conns, *ref_conns, *speed_conns]
@@ -460,13 +461,13 @@ def reprocess(
                         t_ref, force_n = decoded[0] * 1e-9, decoded[1]
                         if conn.topic in foot_of:
                             if on_foot_reference is not None:
-                                on_foot_reference(foot_of[conn.topic], t_ref, force_n)
+                                fits.call(on_foot_reference, foot_of[conn.topic], t_ref, force_n)
                             continue
                         if keep:
                             ref_t.append(t_ref)
                             ref_f.append(force_n)
                         if on_reference is not None:
-                            on_reference(t_ref, force_n)
+                            fits.call(on_reference, t_ref, force_n)
                         continue
                     counters["imu_messages"] += 1
                     if progress is not None and counters["imu_messages"] % 5000 == 0:
@@ -475,11 +476,16 @@ def reprocess(
                     if counters["imu_messages"] % chunk_messages == 0:
                         flush_imu()
                 flush_imu()
+                fits.finish()
                 # a recording ends: a live node never ends, so it never emits what only the
                 # detector's flush would complete; neither does this (same steps live and offline)
                 counters["stances_unfinished_at_end"] = end_of_recording(detector)
     except (AnyReaderError, OSError) as exc:
         raise BagError(f"cannot read bag {bag}: {type(exc).__name__}: {exc}") from exc
+    finally:
+        fits.close()
+    if fits.lost_workers:
+        counters["fit_processes_lost"] = fits.lost_workers
     if counters["imu_messages"] == 0:
         raise BagError(f"bag {bag} holds no message on {res.imu_topic}")
     counters.update(gate.counters())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -39,6 +40,17 @@ class StepResult:
     error: str
     flags: StanceFlag
     metrics: StepMetrics | None = None
+
+    @functools.cached_property
+    def summary(self) -> tuple[list[str], list[float]] | None:
+        """The step summary's names and values (:func:`running_load.encoding.summary_fields`), None without an estimate.
+
+        Computed once (the ``step`` message, steps.csv and the session all read it; a fit
+        process computes it before the step is sent back). Read-only by contract.
+        """
+        if self.estimate is None or self.features is None:
+            return None
+        return summary_fields(self.features, self.estimate, self.flags, self.stance, self.metrics)
 
 
 def estimate_step(
@@ -202,10 +214,9 @@ def end_of_recording(detector: StanceDetector) -> int:
 
 def step_fields(step: StepResult) -> dict[str, float] | None:
     """The step summary by name (the ``step`` message's fields), None without an estimate."""
-    if step.estimate is None or step.features is None:
+    if step.summary is None:
         return None
-    names, values = summary_fields(step.features, step.estimate, step.flags, step.stance, step.metrics)
-    return dict(zip(names, values))
+    return dict(zip(*step.summary))
 
 
 def step_messages(
@@ -220,9 +231,9 @@ def step_messages(
     ``touchdown_ns`` stamps the summary: the stance message's own stamp (a float second of 1.7e9
     holds the nanoseconds only to about 240 ns).
     """
-    if step.estimate is None or step.features is None:
+    if step.summary is None:
         return
-    names, values = summary_fields(step.features, step.estimate, step.flags, step.stance, step.metrics)
+    names, values = step.summary
     yield STEP.name, touchdown_ns, encode_joint_state(touchdown_ns, frame_id, names, np.asarray(values))
     if body_mass_kg is None:
         return

@@ -31,14 +31,17 @@ import array
 import csv
 import json
 import math
+import os
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from running_load.encoding import SUMMARY_FIELDS, foot_letter, summary_fields
+from running_load.encoding import SUMMARY_FIELDS, foot_letter
 from running_load.evaluation.feet import FootScorer
 from running_load.evaluation.metrics import bland_altman
+from running_load.fit_pool import child_of
 from running_load.offline import ReprocessResult
 from running_load.pipeline import PLAUSIBLE, StepResult, step_fields
 from running_load.session import BALANCE_FEATURES, BONE_LOADING_EXPONENT, SessionSettings, SessionSummary
@@ -112,14 +115,12 @@ class SessionReport:
         elif s.flags & StanceFlag.IMPLAUSIBLE:
             # in steps.csv with its flag, out of the table, the curves and the summary
             self.n_implausible += 1
-            names, values = summary_fields(s.features, s.estimate, s.flags, s.stance, s.metrics)
-            row = dict(zip(names, values))
+            row = dict(zip(*s.summary))
             self._csv.writerow(
                 [self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *(_fmt(row[n]) for n in SUMMARY_FIELDS), "implausible"]
             )
         else:
-            names, values = summary_fields(s.features, s.estimate, s.flags, s.stance, s.metrics)
-            row = dict(zip(names, values))
+            row = dict(zip(*s.summary))
             self._csv.writerow(
                 [self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *(_fmt(row[n]) for n in SUMMARY_FIELDS), ""]
             )
@@ -166,48 +167,15 @@ class SessionReport:
             self._csv_fh.close()
 
     def finish(self, result: ReprocessResult, model_name: str, source: str) -> dict[str, Any] | None:
-        """Write the plots, metrics.json and summary.md; return the metrics (None without them)."""
-        import matplotlib
+        """Write the plots, metrics.json and summary.md; return the metrics (None without them).
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
+        The plots take most of this (about 2.5 s for a 10-minute session): where the platform
+        forks, the reference and session plots are drawn in a child process while this one draws
+        the per-step plots and writes the text files (:class:`_PlotsAside`).
+        """
         self.close()
         rep = self.folder / "report"
         col = {c: np.frombuffer(a, dtype=float) if len(a) else np.empty(0) for c, a in self.table.items()}
-        n_ok = len(col["touchdown_s"])
-        if self.plots:
-            fig, ax = plt.subplots(figsize=(8.5, 4.5))
-            cmap = plt.get_cmap("viridis")
-            norm = matplotlib.colors.Normalize(vmin=1, vmax=max(n_ok, 2))
-            # the curves as one collection: 300 line artists took 0.5-0.6 s to build and draw, one
-            # collection of the same lines and colours 0.18 s (measured side by side, one process)
-            curves = self.curves.items
-            if curves:
-                segments = [np.column_stack([t_ms, bw]) for t_ms, bw, _ in curves]
-                colors = [cmap(norm(k + 1)) for _, _, k in curves]
-                ax.add_collection(matplotlib.collections.LineCollection(segments, colors=colors, linewidths=0.8, alpha=0.6))
-                ax.autoscale_view()
-            kept = len(self.curves.items)
-            shown = f"{n_ok} steps" if kept == n_ok else f"{kept} of {n_ok} steps, evenly spread"
-            ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown})")
-            fig.colorbar(matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="step number (session order)")
-            ax.grid(alpha=0.3)
-            fig.tight_layout()
-            fig.savefig(rep / "grf_steps.png", dpi=110)
-            plt.close(fig)
-            if n_ok:
-                t = col["touchdown_s"] - col["touchdown_s"][0]
-                _two_panels(
-                    plt, rep / "loads_over_time.png", t,
-                    [("impact peak", col["impact_peak_bw"]), ("active peak", col["active_peak_bw"])], "peak (BW)",
-                    [("impulse", col["impulse_bws"])], "stance impulse (BW s)",
-                )
-                _two_panels(
-                    plt, rep / "contact_cadence.png", t,
-                    [("contact time", col["contact_time_s"] * 1e3)], "contact time (ms)",
-                    [("cadence", 60.0 * col["step_frequency_hz"])], "cadence (steps/min)",
-                )
         metrics = None
         if self.scorer is not None:
             metrics = self.scorer.finish()
@@ -216,15 +184,129 @@ class SessionReport:
             if self.scorer.out_of_order:
                 result.counters["reference_out_of_order"] = self.scorer.out_of_order
             (self.folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
+        series = {c: np.frombuffer(a, dtype=float) for c, a in self.session_series.items()}
+        aside = _PlotsAside(self._other_plots, rep, series, col) if self.plots else None
+        try:
             if self.plots:
-                _reference_plots(self.scorer, rep, plt)
-        _summary_md(result, col, self, rep / "summary.md", model_name, source, metrics)
-        (self.folder / "session.json").write_text(json.dumps(self.session.as_json(), indent=2) + "\n")
-        with open(rep / "summary.md", "a") as fh:
-            fh.write("\n".join(_session_md(self.session, self.plots)) + "\n")
-        if self.plots and self.session.steps:
-            _session_plots(plt, rep, self.session, {c: np.frombuffer(a, dtype=float) for c, a in self.session_series.items()}, col)
+                self._step_plots(rep, col)
+            _summary_md(result, col, self, rep / "summary.md", model_name, source, metrics)
+            (self.folder / "session.json").write_text(json.dumps(self.session.as_json(), indent=2) + "\n")
+            with open(rep / "summary.md", "a") as fh:
+                fh.write("\n".join(_session_md(self.session, self.plots)) + "\n")
+        finally:
+            if aside is not None:
+                aside.join()
         return metrics
+
+    def _step_plots(self, rep: Path, col: dict[str, np.ndarray]) -> None:
+        """grf_steps.png, loads_over_time.png, contact_cadence.png."""
+        plt = _pyplot()
+        n_ok = len(col["touchdown_s"])
+        fig, ax = plt.subplots(figsize=(8.5, 4.5))
+        cmap = plt.get_cmap("viridis")
+        norm = plt.Normalize(vmin=1, vmax=max(n_ok, 2))
+        # the curves as one collection: 300 line artists took 0.5-0.6 s to build and draw, one
+        # collection of the same lines and colours 0.18 s (measured side by side, one process)
+        curves = self.curves.items
+        if curves:
+            from matplotlib.collections import LineCollection
+
+            segments = [np.column_stack([t_ms, bw]) for t_ms, bw, _ in curves]
+            colors = [cmap(norm(k + 1)) for _, _, k in curves]
+            ax.add_collection(LineCollection(segments, colors=colors, linewidths=0.8, alpha=0.6))
+            ax.autoscale_view()
+        kept = len(self.curves.items)
+        shown = f"{n_ok} steps" if kept == n_ok else f"{kept} of {n_ok} steps, evenly spread"
+        ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown})")
+        fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="step number (session order)")
+        ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(rep / "grf_steps.png", dpi=110)
+        plt.close(fig)
+        if n_ok:
+            t = col["touchdown_s"] - col["touchdown_s"][0]
+            _two_panels(
+                plt, rep / "loads_over_time.png", t,
+                [("impact peak", col["impact_peak_bw"]), ("active peak", col["active_peak_bw"])], "peak (BW)",
+                [("impulse", col["impulse_bws"])], "stance impulse (BW s)",
+            )
+            _two_panels(
+                plt, rep / "contact_cadence.png", t,
+                [("contact time", col["contact_time_s"] * 1e3)], "contact time (ms)",
+                [("cadence", 60.0 * col["step_frequency_hz"])], "cadence (steps/min)",
+            )
+
+    def _other_plots(self, rep: Path, series: dict[str, np.ndarray], col: dict[str, np.ndarray]) -> None:
+        """overlay.png and bland_altman.png (with a reference), the session's three plots."""
+        plt = _pyplot()
+        if self.scorer is not None:
+            _reference_plots(self.scorer, rep, plt)
+        if self.session.steps:
+            _session_plots(plt, rep, self.session, series, col)
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+#: draw part of the plots in a forked child (False: all here, for a test that inspects the figures)
+PLOTS_ASIDE = True
+
+
+class _PlotsAside:
+    """Run ``draw(*args)`` in a forked child process (or here, where the platform does not fork).
+
+    Why: a report's plots are independent of each other and about 2.5 s of a 10-minute
+    session's reprocessing; split over two processes they take about half (measured in
+    ``benchmarks/bench_reprocess.py``). The child inherits the report's data (nothing is pickled)
+    and only writes PNG files; its failure is raised here, with its message, by :meth:`join`.
+    """
+
+    def __init__(self, draw: Any, *args: Any) -> None:
+        import multiprocessing
+
+        self._proc = None
+        self._conn = None
+        if sys.platform != "linux" or not PLOTS_ASIDE:
+            draw(*args)
+            return
+        sys.stdout.flush()  # a child flushes what it inherited: nothing twice
+        sys.stderr.flush()
+        ctx = multiprocessing.get_context("fork")
+        self._conn, child_conn = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_draw_in_child, args=(child_conn, os.getpid(), draw, args), daemon=True)
+        self._proc.start()
+        child_conn.close()
+
+    def join(self) -> None:
+        """Wait for the child; raise its error, if it had one."""
+        if self._proc is None:
+            return
+        error = ""
+        try:
+            error = self._conn.recv()
+        except EOFError:
+            error = "it ended without a word"
+        self._proc.join()
+        self._conn.close()
+        code, self._proc = self._proc.exitcode, None
+        if error or code:
+            raise RuntimeError(f"drawing the report's plots failed in their process (exit code {code}): {error}")
+
+
+def _draw_in_child(conn: Any, parent_pid: int, draw: Any, args: tuple) -> None:
+    child_of(parent_pid)
+    try:
+        draw(*args)
+    except BaseException as exc:  # everything goes back to the parent, which raises it (no traceback here)
+        conn.send(f"{type(exc).__name__}: {exc}")
+        sys.exit(1)
+    conn.send("")
 
 
 def write_report(

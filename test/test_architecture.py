@@ -22,7 +22,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("segmentation", ("segmentation",)),
     ("model", ("model", "features", "step_metrics")),
     ("evaluation", ("evaluation",)),
-    ("pipeline", ("pipeline", "encoding", "interface", "input_gate", "config", "session", "io.fast_cdr", "io.imu_cdr")),
+    ("pipeline", ("pipeline", "encoding", "interface", "input_gate", "config", "session", "fit_pool", "io.fast_cdr", "io.imu_cdr")),
     ("I/O", ("io", "offline", "report", "calibration")),
     ("nodes", ("nodes",)),
     ("CLI", ("cli",)),

@@ -8,6 +8,8 @@ works or raises the documented error, and its parameters survive a parameter fil
 
 from __future__ import annotations
 
+import pickle
+
 from typing import Any
 
 import numpy as np
@@ -97,6 +99,22 @@ def test_clean_stance_gives_a_finite_force_and_features(entry: ModelEntry) -> No
             assert np.isfinite(v), k
     step = estimate_step(stance, model, 70.0)
     assert step.estimate is not None and step.features is not None, step.error
+
+
+def test_estimate_and_step_pickle_with_the_same_force(entry: ModelEntry) -> None:
+    """reprocess_bag's fit processes send their steps back pickled: the copy must evaluate the same force."""
+    model = _model(entry)
+    stance = _stance()
+    step = estimate_step(stance, model, 70.0)
+    assert step.estimate is not None, step.error
+    copy = pickle.loads(pickle.dumps(step))
+    t = np.linspace(-0.05, 0.35, 81)
+    assert np.array_equal(copy.estimate.evaluate(t), step.estimate.evaluate(t))
+    assert np.array_equal(copy.estimate.grf_per_kg, step.estimate.grf_per_kg)
+    a, b = copy.features.as_dict(), step.features.as_dict()
+    assert a.keys() == b.keys() and all(a[k] == b[k] or (a[k] != a[k] and b[k] != b[k]) for k in a)
+    # and the model itself (a fit process gets it once)
+    assert np.array_equal(pickle.loads(pickle.dumps(model)).estimate(stance).grf_per_kg, step.estimate.grf_per_kg)
 
 
 def test_short_stance_raises_the_documented_error(entry: ModelEntry) -> None:

@@ -20,6 +20,7 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.io.bags import write_recording_bag
 from running_load.io.csv_recording import read_csv_recording
+from running_load import report
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
@@ -182,6 +183,7 @@ def test_report_figures_have_their_colour_bar_titles_and_panels(tmp_path: Path, 
         return original(fig, path, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
+    monkeypatch.setattr(report, "PLOTS_ASIDE", False)  # every figure drawn in this process, where the test sees it
     assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
     assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--body-mass-kg", "76.8"]) == 0
     grf = saved["grf_steps.png"]

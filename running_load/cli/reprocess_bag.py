@@ -117,7 +117,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         result = reprocess(
             src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress,
             keep=False, on_step=report.add_step, on_reference=report.add_reference, on_imu_stamp=report.progress,
-            on_foot_reference=report.add_foot_reference, geometry=geometry,
+            on_foot_reference=report.add_foot_reference, geometry=geometry, fit_processes=job.get("fit_processes", 0),
         )
         report.progress(float("inf"))
         if bar is not None:
@@ -185,6 +185,11 @@ def _main(argv: Sequence[str] | None) -> int:
         "--scheduler", default=None, metavar="ADDRESS",
         help="a Dask distributed scheduler (tcp://HOST:8786): one task per input on its workers (paths as the workers see them)",
     )
+    parser.add_argument(
+        "--fit-processes", type=int, default=None, metavar="N",
+        help="worker processes that fit ahead while the bag is read (same results; default: 1 on a machine with two or more "
+             "CPUs when one input runs at a time, else 0)",
+    )
     parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode; salvage truncated MCAP bags")
     parser.add_argument("--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG")
     args = parser.parse_args(argv)
@@ -193,6 +198,9 @@ def _main(argv: Sequence[str] | None) -> int:
 
     if args.jobs < 1:
         print(f"error: --jobs must be >= 1, got {args.jobs}", file=sys.stderr)
+        return EXIT_USAGE
+    if args.fit_processes is not None and args.fit_processes < 0:
+        print(f"error: --fit-processes must be >= 0, got {args.fit_processes}", file=sys.stderr)
         return EXIT_USAGE
     if args.scheduler is not None and args.jobs != 1:
         print("error: --jobs and --scheduler exclude each other (the cluster's workers set the parallelism)", file=sys.stderr)
@@ -234,6 +242,9 @@ def _main(argv: Sequence[str] | None) -> int:
     if not single:
         out.mkdir(parents=True)
     cluster = args.scheduler is not None
+    fit_processes = args.fit_processes
+    if fit_processes is None:  # one input at a time here: the other core fits
+        fit_processes = 1 if (os.cpu_count() or 1) >= 2 and not cluster and (args.jobs == 1 or single) else 0
     jobs = [
         {
             # a worker may run in another folder: absolute paths on a cluster
@@ -248,6 +259,7 @@ def _main(argv: Sequence[str] | None) -> int:
             "keep_going": args.keep_going,
             "progress": sys.stderr.isatty() and not cluster,  # on a cluster: one bar over the bags
             "plots": not args.no_plots,
+            "fit_processes": fit_processes,
         }
         for src in args.inputs
     ]

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
@@ -174,13 +175,43 @@ class Preprocessing:
         return prepare_stance(stance, self.cutoff_hz, self.grid_rate_hz)
 
 
-def interp_evaluator(td: float, t_rel: FloatArray, values: FloatArray) -> Callable[[FloatArray], FloatArray]:
+# The evaluators are small classes, not closures, so that an estimate pickles (the reprocessing's
+# fit processes send their steps back).
+
+
+@dataclass(frozen=True)
+class InterpEvaluator:
     """``evaluate`` of an estimate known at samples: linear in between, zero outside the contact."""
 
-    def evaluate(t_abs: FloatArray) -> FloatArray:
-        return np.interp(np.asarray(t_abs, dtype=float) - td, t_rel, values, left=0.0, right=0.0)
+    touchdown_s: float
+    t_rel_s: FloatArray
+    values: FloatArray
 
-    return evaluate
+    def __call__(self, t_abs: FloatArray) -> FloatArray:
+        return np.interp(np.asarray(t_abs, dtype=float) - self.touchdown_s, self.t_rel_s, self.values, left=0.0, right=0.0)
+
+
+def interp_evaluator(td: float, t_rel: FloatArray, values: FloatArray) -> Callable[[FloatArray], FloatArray]:
+    """``evaluate`` of an estimate known at samples: linear in between, zero outside the contact."""
+    return InterpEvaluator(td, t_rel, values)
+
+
+class _ModelForce(Protocol):
+    def grf_per_kg_at(self, t_from_touchdown_s: npt.ArrayLike) -> FloatArray: ...
+
+
+@dataclass(frozen=True)
+class ContactEvaluator:
+    """``evaluate`` of a fitted model: its force from touch-down to toe-off, zero outside."""
+
+    touchdown_s: float
+    toeoff_s: float
+    fit: _ModelForce
+
+    def __call__(self, t_abs: FloatArray) -> FloatArray:
+        t = np.asarray(t_abs)
+        inside = (t >= self.touchdown_s) & (t <= self.toeoff_s)
+        return np.where(inside, self.fit.grf_per_kg_at(np.asarray(t_abs, dtype=float) - self.touchdown_s), 0.0)
 
 
 def flags_for(stance: Stance, uses_step_time: bool, step_time_s: float | None) -> StanceFlag:

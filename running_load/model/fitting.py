@@ -27,6 +27,7 @@ Objectives (``objective``):
 from __future__ import annotations
 
 import functools
+import importlib
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -88,6 +89,19 @@ class LtiSystem:
     equilibrium_state: Callable[[Any], FloatArray]
     simulate: Callable[[FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
     make_params: Callable[[FloatArray], Any]
+    #: ``"module:NAME"`` of a module-level system: it pickles as that name, so that a copy (a fit
+    #: process's model) is the same object, and ``system is TWO_MASS`` keeps the compiled path
+    ref: str = ""
+
+    def __reduce__(self) -> Any:
+        if not self.ref:
+            return super().__reduce__()
+        return _system_by_ref, (self.ref,)
+
+
+def _system_by_ref(ref: str) -> LtiSystem:
+    module, name = ref.split(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def _two_mass_simulate(theta: FloatArray, x0: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -97,7 +111,8 @@ def _two_mass_simulate(theta: FloatArray, x0: FloatArray, t: FloatArray) -> tupl
 
 #: the two-mass model of :mod:`running_load.model.msd`
 TWO_MASS = LtiSystem(
-    DYNAMIC_PARAMETER_NAMES, STATE_NAMES, response_basis, equilibrium_state, _two_mass_simulate, MsdParameters.from_array
+    DYNAMIC_PARAMETER_NAMES, STATE_NAMES, response_basis, equilibrium_state, _two_mass_simulate, MsdParameters.from_array,
+    ref="running_load.model.fitting:TWO_MASS",
 )
 
 

@@ -11,11 +11,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from running_load.errors import SettingsError
 from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, ModelEntry, Preprocessing, StepEstimate, Variant
-from running_load.model.base import flags_for, preprocessing_settings
+from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter, ParameterPrior
 from running_load.parameters import ParamSpec
 from running_load.stance import Stance, StanceFlag
@@ -61,11 +59,7 @@ class MsdModel:
             params=params,
             flags=flags,
             fit_time_s=fit.fit_time_s,
-            evaluate=lambda t_abs: np.where(
-                (np.asarray(t_abs) >= td) & (np.asarray(t_abs) <= stance.toeoff_s),
-                fit.grf_per_kg_at(np.asarray(t_abs, dtype=float) - td),
-                0.0,
-            ),
+            evaluate=ContactEvaluator(td, stance.toeoff_s, fit),
         )
 
 

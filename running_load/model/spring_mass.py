@@ -39,17 +39,30 @@ class SpringMassModel:
         tc = prep.contact_time_s
         tf = step - tc
         fmax = G * 0.5 * np.pi * (tf / tc + 1.0)
-
-        def per_kg(t_rel: FloatArray) -> FloatArray:
-            t_rel = np.asarray(t_rel, dtype=float)
-            inside = (t_rel >= 0) & (t_rel <= tc)
-            return np.where(inside, fmax * np.sin(np.pi * np.clip(t_rel, 0, tc) / tc), 0.0)
-
+        sine = HalfSine(stance.touchdown_s, tc, fmax)
         return StepEstimate.without_trunk_model(
-            self.name, stance, step, prep.t_s, per_kg(prep.t_s), prep.f_vertical_mps2,
+            self.name, stance, step, prep.t_s, sine.per_kg(prep.t_s), prep.f_vertical_mps2,
             {"peak_per_kg": float(fmax), "flight_time_s": float(tf)}, flags_for(stance, True, step), start,
-            evaluate=lambda t_abs: per_kg(np.asarray(t_abs, dtype=float) - stance.touchdown_s),
+            evaluate=sine,
         )
+
+
+@dataclass(frozen=True)
+class HalfSine:
+    """The half-sine force (N/kg) of a contact; called with stamps it is the estimate's ``evaluate``."""
+
+    touchdown_s: float
+    contact_s: float
+    peak_per_kg: float
+
+    def per_kg(self, t_rel: FloatArray) -> FloatArray:
+        """The force at times from touch-down."""
+        t_rel = np.asarray(t_rel, dtype=float)
+        inside = (t_rel >= 0) & (t_rel <= self.contact_s)
+        return np.where(inside, self.peak_per_kg * np.sin(np.pi * np.clip(t_rel, 0, self.contact_s) / self.contact_s), 0.0)
+
+    def __call__(self, t_abs: FloatArray) -> FloatArray:
+        return self.per_kg(np.asarray(t_abs, dtype=float) - self.touchdown_s)
 
 
 def _build(**settings: Any) -> SpringMassModel:

@@ -49,7 +49,7 @@ import scipy.linalg
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, ModelEntry, Preprocessing, StepEstimate, Variant
-from running_load.model.base import flags_for, preprocessing_settings
+from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import ConstraintWeights, LtiSystem, MsdFitter
 from running_load.parameters import ParamSpec
 from running_load.signal import FloatArray
@@ -167,6 +167,7 @@ class ThreeMassParameters:
 THREE_MASS_SYSTEM = LtiSystem(
     PARAMETER_NAMES, STATE_NAMES, response_basis, equilibrium_state, simulate,
     lambda theta: ThreeMassParameters(tuple(float(v) for v in np.asarray(theta).ravel())),
+    ref="running_load.model.three_mass:THREE_MASS_SYSTEM",
 )
 
 
@@ -262,11 +263,7 @@ class ThreeMassModel:
             model=self.name, touchdown_s=td, toeoff_s=stance.toeoff_s, step_time_s=step, t_s=td + fit.t_s,
             grf_per_kg=fit.grf_per_kg, trunk_measured_mps2=fit.trunk_measured_mps2, trunk_model_mps2=fit.trunk_model_mps2,
             params=params, flags=flags, fit_time_s=fit.fit_time_s,
-            evaluate=lambda t_abs: np.where(
-                (np.asarray(t_abs) >= td) & (np.asarray(t_abs) <= stance.toeoff_s),
-                fit.grf_per_kg_at(np.asarray(t_abs, dtype=float) - td),
-                0.0,
-            ),
+            evaluate=ContactEvaluator(td, stance.toeoff_s, fit),
         )
 
 
