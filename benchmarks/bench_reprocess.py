@@ -210,7 +210,7 @@ def main() -> int:
             return sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func)
 
         stages = {
-            "reading the input bag (chunk reader; rosbags' where it does not apply)": cum("bags.py", "_chunked_messages")
+            "reading the input bag (chunk reader; rosbags' where it does not apply)": cum("bags.py", "_chunked_runs")
             + cum("storage_mcap.py", "messages"),
             "Imu decoding (chunks)": cum("offline.py", "_decode_chunk"),
             "detector (push_many)": cum("detector.py", "push_many"),

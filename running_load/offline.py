@@ -3,7 +3,7 @@
 It reads with rosbags, runs exactly the path of the nodes (the same checks on each Imu message,
 the same detector, the stance through the same message encoding, the same model) and writes the
 nodes' output topics with the same types, names and stamps. The I/O goes in chunks where that
-gives the same result: a plain MCAP bag is read chunk by chunk (``io.bags.fast_messages``), the
+gives the same result: a plain MCAP bag is read chunk by chunk (``io.bags.message_runs``), the
 Imu messages are decoded 256 at a time as one numpy array and fed with ``push_many``, and the
 output messages are appended to rosbags' MCAP storage in batches (``io.bags.write_messages``).
 """
@@ -11,6 +11,7 @@ output messages are appended to rosbags' MCAP storage in batches (``io.bags.writ
 from __future__ import annotations
 
 import contextlib
+import itertools
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,7 +24,7 @@ from running_load.errors import RunningLoadError
 from running_load.fit_pool import FitPool
 from running_load.input_gate import NOT_REPORTED, ImuGate
 from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, TWIST_TYPE, WRENCH_TYPE
-from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, write_messages
+from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, message_runs, write_messages
 from running_load.io.fast_cdr import decode_wrench_force
 from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, ImuSample, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
@@ -420,11 +421,49 @@ def reprocess(
 
                 speed_conns = [c for c in reader.connections if c.topic == SPEED.name and c.msgtype == TWIST_TYPE]
                 wanted = [*imu_conns, *ref_conns, *speed_conns]
-                # the same messages in the same order, read chunk by chunk where the bag is a plain MCAP one
-                messages = guarded(fast_messages(reader, wanted) or reader.messages(connections=wanted), bag)
+
+                def other(conn: Any, t_rec: int, raw: bytes) -> None:
+                    """A speed or force message (the IMU samples before it went first: the bag's time order is kept)."""
+                    if conn.msgtype == TWIST_TYPE:
+                        try:
+                            v = TYPESTORE.deserialize_cdr(raw, conn.msgtype).twist.linear
+                        except Exception as exc:  # rosbags raises several types for malformed bytes
+                            counters["undecodable_messages"] += 1
+                            if not keep_going:
+                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                            return
+                        speed = float(np.sqrt(v.x * v.x + v.y * v.y + v.z * v.z))
+                        if np.isfinite(speed):
+                            leg = current["geometry"].leg_length_m if current["geometry"] is not None else 0.0
+                            current["geometry"] = RunnerGeometry(leg, speed)
+                        return
+                    decoded = decode_wrench_force(raw)
+                    if decoded is None:  # not the plain layout: rosbags decodes it or says why not
+                        try:
+                            msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
+                        except Exception as exc:  # rosbags raises several types for malformed bytes
+                            counters["undecodable_messages"] += 1
+                            if not keep_going:
+                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                            return
+                        decoded = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, float(msg.wrench.force.z))
+                    t_ref, force_n = decoded[0] * 1e-9, decoded[1]
+                    if conn.topic in foot_of:
+                        if on_foot_reference is not None:
+                            fits.call(on_foot_reference, foot_of[conn.topic], t_ref, force_n)
+                        return
+                    if keep:
+                        ref_t.append(t_ref)
+                        ref_f.append(force_n)
+                    if on_reference is not None:
+                        fits.call(on_reference, t_ref, force_n)
+
+                # the same messages in the same order, as runs of one topic: a plain MCAP bag's chunk
+                # by chunk (an IMU run is cut into the decoding chunks here, not message by message)
+                runs = guarded(message_runs(reader, wanted), bag, size=lambda run: len(run[1]))
                 while True:
                     try:
-                        conn, t_rec, raw = next(messages)
+                        conn, stamps, raws = next(runs)
                     except StopIteration:
                         break
                     except BagReadError:
@@ -433,48 +472,24 @@ def reprocess(
                         counters["read_errors"] += 1  # the rest of the bag is unreadable: keep what came before
                         break
                     if conn.msgtype != IMU_TYPE:
-                        flush_imu()  # the IMU samples before it go first: the time order of the bag is kept
-                    if conn.msgtype == TWIST_TYPE:
-                        try:
-                            v = TYPESTORE.deserialize_cdr(raw, conn.msgtype).twist.linear
-                        except Exception as exc:  # rosbags raises several types for malformed bytes
-                            counters["undecodable_messages"] += 1
-                            if not keep_going:
-                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
-                            continue
-                        speed = float(np.sqrt(v.x * v.x + v.y * v.y + v.z * v.z))
-                        if np.isfinite(speed):
-                            leg = current["geometry"].leg_length_m if current["geometry"] is not None else 0.0
-                            current["geometry"] = RunnerGeometry(leg, speed)
-                        continue
-                    if conn.msgtype == WRENCH_TYPE:
-                        decoded = decode_wrench_force(raw)
-                        if decoded is None:  # not the plain layout: rosbags decodes it or says why not
-                            try:
-                                msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
-                            except Exception as exc:  # rosbags raises several types for malformed bytes
-                                counters["undecodable_messages"] += 1
-                                if not keep_going:
-                                    raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
-                                continue
-                            decoded = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, float(msg.wrench.force.z))
-                        t_ref, force_n = decoded[0] * 1e-9, decoded[1]
-                        if conn.topic in foot_of:
-                            if on_foot_reference is not None:
-                                fits.call(on_foot_reference, foot_of[conn.topic], t_ref, force_n)
-                            continue
-                        if keep:
-                            ref_t.append(t_ref)
-                            ref_f.append(force_n)
-                        if on_reference is not None:
-                            fits.call(on_reference, t_ref, force_n)
-                        continue
-                    counters["imu_messages"] += 1
-                    if progress is not None and counters["imu_messages"] % 5000 == 0:
-                        progress(5000)
-                    pending.append((conn, t_rec, raw))
-                    if counters["imu_messages"] % chunk_messages == 0:
                         flush_imu()
+                        for t_rec, raw in zip(stamps, raws):
+                            other(conn, t_rec, raw)
+                        continue
+                    i, n = 0, len(raws)
+                    while i < n:
+                        # up to the next decoding chunk's end: the messages a message-by-message loop
+                        # would have gathered before its flush
+                        count = counters["imu_messages"]
+                        take = min(n - i, chunk_messages - count % chunk_messages)
+                        pending.extend(zip(itertools.repeat(conn, take), stamps[i : i + take], raws[i : i + take]))
+                        counters["imu_messages"] = count + take
+                        if progress is not None:
+                            for _ in range((count + take) // 5000 - count // 5000):
+                                progress(5000)
+                        i += take
+                        if counters["imu_messages"] % chunk_messages == 0:
+                            flush_imu()
                 flush_imu()
                 fits.finish()
                 # a recording ends: a live node never ends, so it never emits what only the

@@ -10,6 +10,7 @@ appends many messages to rosbags' MCAP storage at once (the same file, byte for 
 from __future__ import annotations
 
 import functools
+import itertools
 import heapq
 import math
 import operator
@@ -305,6 +306,35 @@ def bag_reader(path: str | Path) -> AnyReader:
 def fast_messages(reader: AnyReader, connections: Sequence[Any]) -> Iterator[tuple[Any, int, bytes]] | None:
     """``reader.messages(connections=connections)`` of a plain rosbag2 MCAP bag, read chunk by chunk; None otherwise.
 
+    The messages of :func:`fast_message_runs`, one by one.
+    """
+    runs = fast_message_runs(reader, connections)
+    if runs is None:
+        return None
+    return (m for conn, stamps, raws in runs for m in zip(itertools.repeat(conn), stamps, raws))
+
+
+#: a run of messages of one connection, in the bag's order: (connection, log times ns, bytes)
+MessageRun = tuple[Any, list[int], list[bytes]]
+
+
+def message_runs(reader: AnyReader, connections: Sequence[Any]) -> Iterator[MessageRun]:
+    """The messages of ``reader.messages(connections=connections)`` as runs of one connection each.
+
+    A plain MCAP bag's runs come a chunk's records at a time (:func:`fast_message_runs`: a
+    sensor's run of messages costs one step of the caller's loop, not one per message); any
+    other bag's messages come as runs of one.
+    """
+    runs = fast_message_runs(reader, connections)
+    if runs is not None:
+        return runs
+    return ((conn, [t], [raw]) for conn, t, raw in reader.messages(connections=connections))
+
+
+def fast_message_runs(reader: AnyReader, connections: Sequence[Any]) -> Iterator[MessageRun] | None:
+    """The messages of a plain rosbag2 MCAP bag, read chunk by chunk, as runs of one connection; None for other bags.
+
+    The messages are ``reader.messages(connections=connections)``'s, in its order.
     Why: rosbags reads a message through two ``BytesIO`` objects, a named tuple and three
     generators (sort within the chunk, merge across chunks, merge across files, merge across
     bags), about 6-9 us a message; the ``mcap`` library's reader is slower still (7.6 s in time
@@ -338,10 +368,10 @@ def fast_messages(reader: AnyReader, connections: Sequence[Any]) -> Iterator[tup
     for a, b in zip(chunks, chunks[1:]):
         if b.message_start_time < a.message_end_time or b.chunk_start_offset <= a.chunk_start_offset:
             return None
-    return _chunked_messages(storage, chunks, connmap)
+    return _chunked_runs(storage, chunks, connmap)
 
 
-def _chunked_messages(storage: McapReader, chunks: list[Any], connmap: dict[int, Any]) -> Iterator[tuple[Any, int, bytes]]:
+def _chunked_runs(storage: McapReader, chunks: list[Any], connmap: dict[int, Any]) -> Iterator[MessageRun]:
     bio = storage.bio
     for chunk in chunks:
         bio.seek(chunk.chunk_start_offset + 9 + 24)
@@ -352,9 +382,17 @@ def _chunked_messages(storage: McapReader, chunks: list[Any], connmap: dict[int,
         if found is None:  # rosbags' reading of this chunk: its error, or what it reads
             storage_conns = {storage_conn.id: storage_conn for storage_conn in storage.connections if storage_conn.id in connmap}
             source = msgsrc(chunk, storage_conns, chunk.message_start_time, chunk.message_end_time + 1, bio)
-            yield from ((connmap[m.connection.id], m.timestamp, m.data) for m in source if m.offset)
+            yield from ((connmap[m.connection.id], [m.timestamp], [m.data]) for m in source if m.offset)
             continue
-        yield from zip(*found)
+        conns, stamps, raws = found
+        if conns.count(conns[0] if conns else None) == len(conns):  # a chunk of one sensor's messages
+            if conns:
+                yield conns[0], stamps, raws
+            continue
+        ids = np.fromiter(map(id, conns), dtype=np.uint64, count=len(conns))
+        cuts = [0, *(np.flatnonzero(ids[1:] != ids[:-1]) + 1).tolist(), len(conns)]
+        for i, j in zip(cuts, cuts[1:]):
+            yield conns[i], stamps[i:j], raws[i:j]
 
 
 _RECORD_HEAD = struct.Struct("<BQH4xQ")  # opcode, length, channel id, (sequence), log time

@@ -136,13 +136,20 @@ def decode_imu_batch(raws: list[bytes]) -> ImuBatch | None:
     start = length - 8 * _N_DOUBLES
     if start < 16 or any(len(r) != length for r in raws):
         return None
-    rows = np.frombuffer(b"".join(raws), dtype=np.uint8).reshape(n, length)
-    slen = rows[:, 12:16].copy().view("<u4").reshape(n).astype(np.int64)
+    joined = b"".join(raws)
+
+    def column(offset: int, dtype: str, width: int = 0) -> np.ndarray:
+        # a field of every message, read in place: a strided view of the joined bytes in the
+        # field's own type (copying the byte rows first, element by element, took 2x as long)
+        if width:
+            return np.ndarray((n, width), dtype=dtype, buffer=joined, offset=offset, strides=(length, 8))
+        return np.ndarray((n,), dtype=dtype, buffer=joined, offset=offset, strides=(length,))
+
+    slen = column(12, "<u4").astype(np.int64)
     # decode_imu's test: the doubles start 8-aligned (from byte 4) after the string, and end the message
-    fast = (rows[:, 0] == 0) & (rows[:, 1] == 1) & (4 + ((8 + slen + 7) // 8) * 8 == start)
-    head = rows[:, 4:12].copy().view(np.dtype([("sec", "<i4"), ("nsec", "<u4")])).reshape(n)
-    d = rows[:, start:].copy().view("<f8").reshape(n, _N_DOUBLES)
-    stamp = head["sec"].astype(np.int64) * 1_000_000_000 + head["nsec"].astype(np.int64)
+    fast = (column(0, "u1") == 0) & (column(1, "u1") == 1) & (4 + ((8 + slen + 7) // 8) * 8 == start)
+    d = column(start, "<f8", _N_DOUBLES).copy()  # writable: the caller fills rows decoded one by one
+    stamp = column(4, "<i4").astype(np.int64) * 1_000_000_000 + column(8, "<u4").astype(np.int64)
     return ImuBatch(
         decoded=fast,
         stamp_ns=stamp,

@@ -10,7 +10,7 @@ whole file malformed) and is not salvaged.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,12 +35,13 @@ class BagReadError(BagError):
     """The bag's records could not be read past some point (damaged or truncated data)."""
 
 
-def guarded(messages: Iterator[Any], bag: Path) -> Iterator[Any]:
+def guarded(messages: Iterator[Any], bag: Path, size: Callable[[Any], int] = lambda item: 1) -> Iterator[Any]:
     """Yield from a reader's message iterator, turning its failures into :class:`BagReadError`.
 
     Only the reader's own ``next()`` is guarded: damaged bytes make rosbags and the compression
     libraries raise many types (``struct.error``, ``KeyError``, ``zstd.ZstdError`` ...), and none
-    of them should look like a bug of the caller, nor hide one.
+    of them should look like a bug of the caller, nor hide one. ``size``: the messages an item
+    holds (the error counts messages).
     """
     count = 0
     while True:
@@ -50,7 +51,7 @@ def guarded(messages: Iterator[Any], bag: Path) -> Iterator[Any]:
             return
         except Exception as exc:  # see the docstring: the reader's failure types are open-ended
             raise BagReadError(f"cannot read bag {bag} after {count} messages: {type(exc).__name__}: {exc}") from exc
-        count += 1
+        count += size(item)
         yield item
 
 
