@@ -17,11 +17,13 @@ from __future__ import annotations
 import collections
 import multiprocessing
 import os
+import pickle
+import queue
 import signal
 import sys
+import threading
 from collections.abc import Callable
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from multiprocessing.connection import Connection
 from typing import Any
 
 from running_load.encoding import stance_to_wire, to_ns
@@ -69,20 +71,79 @@ def child_of(parent_pid: int) -> None:
         os._exit(1)
 
 
-_WORKER: dict[str, Any] = {}
+def _worker_main(parent_pid: int, requests: Connection, results: Connection, model: LoadModel, body_mass_kg: float | None) -> None:
+    """A fit process: pickled stances in, pickled ``("ok", (step, messages))`` or ``("error", exception)`` out, in order.
 
-
-def _worker_init(parent_pid: int, model: LoadModel, body_mass_kg: float | None) -> None:
+    A thread sends the results, so that this loop never waits for the parent to read them: the
+    parent may itself be waiting to hand over its next stance (neither pipe can then fill up
+    for good).
+    """
     child_of(parent_pid)
-    _WORKER["model"], _WORKER["body_mass_kg"] = model, body_mass_kg
+    outbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+
+    def send() -> None:
+        while (data := outbox.get()) is not None:
+            try:
+                results.send_bytes(data)
+            except OSError:  # the parent is gone
+                return
+
+    sender = threading.Thread(target=send, daemon=True)
+    sender.start()
+    while True:
+        try:
+            request = requests.recv_bytes()
+        except (EOFError, OSError):
+            break
+        if not request:  # the parent's stop
+            break
+        detected, geometry, frame_id, encode = pickle.loads(request)
+        try:
+            reply: tuple[str, Any] = ("ok", fit_and_encode(detected, model, body_mass_kg, geometry, frame_id, encode))
+        except Exception as exc:  # a bug in a model: raised in the parent, as the serial run raises it
+            reply = ("error", exc)
+        try:
+            data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception as exc:  # an exception that does not pickle: its type and message
+            data = pickle.dumps(("error", RuntimeError(f"{reply[1]!r} (in a fit process; {exc})")), protocol=pickle.HIGHEST_PROTOCOL)
+        outbox.put(data)
+    outbox.put(None)
+    sender.join()
 
 
-def _worker_fit(detected: DetectedStance, geometry: RunnerGeometry | None, frame_id: str, encode: bool) -> tuple[StepResult, Messages]:
-    return fit_and_encode(detected, _WORKER["model"], _WORKER["body_mass_kg"], geometry, frame_id, encode)
+class _Worker:
+    """One fit process and the parent's ends of its two pipes."""
+
+    def __init__(self, ctx: Any, model: LoadModel, body_mass_kg: float | None) -> None:
+        req_out, self.requests = ctx.Pipe(duplex=False)
+        self.results, res_in = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_worker_main, args=(os.getpid(), req_out, res_in, model, body_mass_kg), daemon=True)
+        self.proc.start()
+        req_out.close()  # the parent keeps one end of each: a dead worker is then EOF or a broken pipe
+        res_in.close()
+
+    def stop(self) -> None:
+        # results first: a worker whose results nobody reads any more (a run that failed) would
+        # block on them; with this end closed its sender gets a broken pipe and ends
+        self.results.close()
+        try:
+            self.requests.send_bytes(b"")
+        except OSError:
+            pass
+        self.requests.close()
+        self.proc.join(timeout=5.0)
+        if self.proc.is_alive():
+            self.proc.kill()
+            self.proc.join()
 
 
 class FitPool:
     """Stances in, fitted steps out through ``on_fitted``, with every other effect kept in its place.
+
+    Why not ``concurrent.futures.ProcessPoolExecutor``: its manager and feeder threads cost the
+    parent about 310-420 us of CPU a stance (pickling both ways included; 1665 stances of the
+    10-minute bag, measured side by side in one process), two pipes per worker about 95 us: the
+    parent is the side that limits a reprocessing.
 
     Args:
         model, body_mass_kg: as for :func:`running_load.pipeline.estimate_detected`.
@@ -99,34 +160,36 @@ class FitPool:
             raise ValueError(f"processes must be >= 0 and max_ahead >= 1, got {processes} and {max_ahead}")
         self.model, self.body_mass_kg, self.max_ahead = model, body_mass_kg, max_ahead
         self.lost_workers = 0
+        # entries: (effect, args, None), (worker, args, on_fitted) fitted there, (None, args, on_fitted) fitted here
         self._queue: collections.deque[Any] = collections.deque()
         self._in_flight = 0
-        self._pool: ProcessPoolExecutor | None = None
-        # fork: the worker starts with the parent's modules and compiled kernels (no second import,
+        self._next = 0
+        self._workers: list[_Worker] = []
+        # fork: a worker starts with the parent's modules and compiled kernels (no second import,
         # no numba cache load); only where the platform forks safely
         if processes and sys.platform == "linux":
-            self._pool = ProcessPoolExecutor(
-                max_workers=processes, mp_context=multiprocessing.get_context("fork"),
-                initializer=_worker_init, initargs=(os.getpid(), model, body_mass_kg),
-            )
+            ctx = multiprocessing.get_context("fork")
+            self._workers = [_Worker(ctx, model, body_mass_kg) for _ in range(processes)]
 
     def submit(self, detected: DetectedStance, geometry: RunnerGeometry | None, frame_id: str, encode: bool, on_fitted: OnFitted) -> None:
         """Fit a stance; ``on_fitted(step, messages)`` runs after every effect queued before it."""
         args = (detected, geometry, frame_id, encode)
-        if self._pool is None:
+        if not self._workers:
             if self._queue:
                 self._queue.append((None, args, on_fitted))  # behind a lost worker's stances
                 self._drain()
             else:
-                on_fitted(*fit_and_encode(detected, self.model, self.body_mass_kg, *args[1:]))
+                on_fitted(*self._fit_here(args))
             return
+        worker = self._workers[self._next % len(self._workers)]
         try:
-            future = self._pool.submit(_worker_fit, *args)
-        except BrokenProcessPool:
-            self._lose_pool()
-            self.submit(detected, geometry, frame_id, encode, on_fitted)
+            worker.requests.send_bytes(pickle.dumps(args, protocol=pickle.HIGHEST_PROTOCOL))
+        except OSError:  # the worker died
+            self._lose_workers()
+            self.submit(*args, on_fitted)
             return
-        self._queue.append((future, args, on_fitted))
+        self._next += 1
+        self._queue.append((worker, args, on_fitted))
         self._in_flight += 1
         self._drain(wait_until=self.max_ahead)
 
@@ -144,9 +207,12 @@ class FitPool:
 
     def close(self) -> None:
         """End the worker processes (also on failure: the stances still waiting are dropped)."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        workers, self._workers = self._workers, []
+        for w in workers:
+            w.stop()
+
+    def _fit_here(self, args: tuple) -> tuple[StepResult, Messages]:
+        return fit_and_encode(args[0], self.model, self.body_mass_kg, *args[1:])
 
     def _drain(self, wait_until: int | None = None) -> None:
         """Run the queue's head while it is ready; wait for fits while more than ``wait_until`` are in flight."""
@@ -156,28 +222,36 @@ class FitPool:
                 self._queue.popleft()
                 head(*args)
                 continue
-            if head is not None and not head.done() and (wait_until is None or self._in_flight <= wait_until):
-                return
-            self._queue.popleft()
             if head is None:  # fitted here: queued behind a lost worker's stances
-                on_fitted(*fit_and_encode(args[0], self.model, self.body_mass_kg, *args[1:]))
+                self._queue.popleft()
+                on_fitted(*self._fit_here(args))
+                continue
+            if not (wait_until is not None and self._in_flight > wait_until) and not head.results.poll():
+                return
+            result = self._receive(head)
+            self._queue.popleft()
+            if result is None:  # the worker died: this stance and the rest are fitted here
+                on_fitted(*self._fit_here(args))
                 continue
             self._in_flight -= 1
-            on_fitted(*self._result(head, args))
+            on_fitted(*result)
 
-    def _result(self, future: Future, args: tuple) -> tuple[StepResult, Messages]:
+    def _receive(self, worker: _Worker) -> tuple[StepResult, Messages] | None:
+        """The worker's next result (raising a fit's exception as the serial run would); None if it died."""
         try:
-            return future.result()
-        except BrokenProcessPool:
-            self._lose_pool()
-            return fit_and_encode(args[0], self.model, self.body_mass_kg, *args[1:])
+            status, value = pickle.loads(worker.results.recv_bytes())
+        except (EOFError, OSError):
+            self._lose_workers()
+            return None
+        if status == "error":
+            raise value
+        return value
 
-    def _lose_pool(self) -> None:
+    def _lose_workers(self) -> None:
         """A worker died: the stances still in flight are fitted here, in order, and so is the rest of the run."""
-        if self._pool is None:
+        if not self._workers:
             return
         self.lost_workers += 1
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        self._pool = None
+        self.close()
         self._queue = collections.deque((None, args, on_fitted) if on_fitted is not None else (head, args, None) for head, args, on_fitted in self._queue)
         self._in_flight = 0

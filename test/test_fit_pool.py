@@ -6,6 +6,7 @@ callbacks in the same order, the same output bag; a worker that dies costs nothi
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 from pathlib import Path
 from typing import Any
@@ -81,6 +82,7 @@ def test_fit_processes_give_the_serial_run(sample_bag: Path, tmp_path: Path) -> 
     assert events == serial_events
     assert sum(e[0] == "step" for e in events) == len(serial.steps)
     assert _topics(tmp_path / "ahead") == _topics(tmp_path / "serial")
+    assert multiprocessing.active_children() == []
 
 
 class _DiesInAWorker:
@@ -125,6 +127,7 @@ def test_a_bug_in_a_fit_raises_as_in_the_serial_run(processes: int, sample_bag: 
     with pytest.raises(ZeroDivisionError, match="a bug in a model"):
         _run(sample_bag, tmp_path / "out", processes, model=_Broken())
     assert not (tmp_path / "out").exists()  # the output bag is written atomically: nothing left
+    assert multiprocessing.active_children() == []  # the fit process ended with the run
 
 
 @pytest.mark.parametrize("max_ahead", [1, 3, 64])
