@@ -100,7 +100,7 @@ def _messages(n: int, every: int) -> list[tuple[str, int, bytes]]:
     return out
 
 
-@pytest.mark.parametrize("every", [9, 3500], ids=["mixed", "one_topic_runs"])
+@pytest.mark.parametrize("every", [9, 40, 3500], ids=["mixed", "mixed_with_long_runs", "one_topic_runs"])
 def test_batched_writes_are_byte_for_byte_rosbags_writes(every: int, tmp_path: Path) -> None:
     messages = _messages(7000, every)  # 2.4-2.6 MB: three MCAP chunks, closed mid-batch
     rng = random.Random(5)

@@ -137,6 +137,8 @@ def atomic_bag_writer(output: str | Path, storage: str = "mcap") -> Iterator[Wri
 _MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 #: rosbags' McapWriter closes its chunk after the message that takes it past this many bytes
 _MCAP_CHUNK_BYTES = 2**20
+#: a mixed batch's runs of one topic and length at least this long are written as arrays
+_MIN_RUN = 16
 
 
 def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -> None:
@@ -159,6 +161,22 @@ def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -
     conn0, _, data0 = messages[0] if n else (None, 0, b"")
     # one topic and one length (a chunk of a sensor's messages): the records as one numpy array
     uniform = n > 1 and all(c is conn0 and len(d) == len(data0) for c, _, d in messages)
+    if not uniform and n > 2 * _MIN_RUN:
+        # a mix (a step's messages: the stance, the summary, the peaks, then one force sample per
+        # model sample): its long runs of one topic and length go the array way, one after the other
+        keys = [(id(c), len(d)) for c, _, d in messages]
+        cuts = [0, *(k for k in range(1, n) if keys[k] != keys[k - 1]), n]
+        if any(j - i >= _MIN_RUN for i, j in zip(cuts, cuts[1:])):
+            start = 0
+            for i, j in zip(cuts, cuts[1:]):
+                if j - i >= _MIN_RUN:
+                    if start < i:
+                        write_messages(writer, messages[start:i])
+                    write_messages(writer, messages[i:j])
+                    start = j
+            if start < n:
+                write_messages(writer, messages[start:])
+            return
     for conn in [conn0] if uniform else {id(c): c for c, _, _ in messages}.values():
         if conn not in writer.connections:
             raise WriterError(f"Tried to write to unknown connection {conn!r}.")  # as rosbags' write
