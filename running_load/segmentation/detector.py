@@ -741,8 +741,11 @@ class StanceDetector:
         fv_f = sosfiltfilt(sos, fv) if len(fv) > 15 else fv
         # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
         anchor = base + st.off_fraction * (peak - base)
-        rise_t = _last_crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, rising=True, default=rise_t)
-        fall_t = _last_crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, rising=False, default=fall_t)
+        # the compiled path runs each helper as its kernel (segmentation/kernels.py: the same numbers)
+        fast = self._ks is not None
+        crossing_before = kn.last_crossing_before if fast else _last_crossing_before
+        rise_t = crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, True, rise_t)
+        fall_t = crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, False, fall_t)
         td, to = math.nan, math.nan
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
         self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
@@ -752,9 +755,15 @@ class StanceDetector:
             if centre is not None:
                 fv_stance = centre
                 fv_e = sosfiltfilt(sos, centre) if len(centre) > 15 else centre
-            td, to = _free_fall_edges(
-                t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
-            )
+            if fast:
+                to_fraction = st.td_edge_fraction if st.to_edge_fraction is None else st.to_edge_fraction
+                td, to = kn.free_fall_edges(
+                    t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, to_fraction
+                )
+            else:
+                td, to = _free_fall_edges(
+                    t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
+                )
             to += st.edge_toeoff_lag_s
             ap = self._ap_signal(acc, fv)
             if ap is not None and math.isfinite(td) and math.isfinite(to) and st.toeoff_cue != "edge":
@@ -769,17 +778,16 @@ class StanceDetector:
                 ap_f = sosfiltfilt(sos, ap) if len(ap) > 15 else ap
                 # a touch-down cue at the window's edge is no cue (fall back to the vertical);
                 # a toe-off cue there is kept: its error is bounded by the window
-                td = _extremum(
-                    t, ap_f, rise_t - st.td_search_s, rise_t + st.td_search_after_s, maximum=True, allow_edge=False
-                )
-                to = _extremum(t, ap_f, fall_t - 0.02, fall_t + st.to_search_s, maximum=False, allow_edge=True)
+                extremum = kn.extremum if fast else _extremum
+                td = extremum(t, ap_f, rise_t - st.td_search_s, rise_t + st.td_search_after_s, True, False)
+                to = extremum(t, ap_f, fall_t - 0.02, fall_t + st.to_search_s, False, True)
         if not (math.isfinite(td) and math.isfinite(to)):
             rng = peak - base
-            td = _last_crossing_before(
-                t, fv_f, base + st.td_level_fraction * rng, rise_t, rise_t - st.td_search_s, rising=True,
-                default=rise_t - st.td_search_s,
+            td = crossing_before(
+                t, fv_f, base + st.td_level_fraction * rng, rise_t, rise_t - st.td_search_s, True, rise_t - st.td_search_s
             )
-            to = _first_crossing_after(t, fv_f, base + st.to_level_fraction * rng, fall_t, fall_t + st.to_search_s)
+            crossing_after = kn.first_crossing_after if fast else _first_crossing_after
+            to = crossing_after(t, fv_f, base + st.to_level_fraction * rng, fall_t, fall_t + st.to_search_s)
         contact = to - td
         if not (math.isfinite(contact) and st.min_contact_s <= contact <= st.max_contact_s):
             self.counters.stances_rejected_contact += 1
@@ -799,7 +807,10 @@ class StanceDetector:
             prev_td = self._last_td
             step_rows = self._window_since(prev_td - 0.01)
             if len(step_rows) >= 8:
-                oscillation = vertical_excursion_m(step_rows[:, 0], step_rows[:, 4], prev_td, td)
+                if fast:
+                    oscillation = kn.vertical_excursion(step_rows[:, 0], step_rows[:, 4], prev_td, td, G)
+                else:
+                    oscillation = vertical_excursion_m(step_rows[:, 0], step_rows[:, 4], prev_td, td)
         self._last_td = td
         win = (t >= td - st.pad_s) & (t <= t_now)
         flags = StanceFlag.NONE
@@ -866,6 +877,18 @@ class StanceDetector:
     def _judge_rhythm(self, step_s: float) -> None:
         """Update :attr:`DetectorStatus.rhythm_trusted` with a stance's step time (NaN: rejected; 0: unknown)."""
         self._rhythm.append(step_s)
+        if self._ks is not None:
+            # Python floats: numpy's calls on eight values cost more than the arithmetic; the same
+            # numbers (numpy's pairwise sums, reproduced by _np_mean)
+            steps_l = [v for v in self._rhythm if math.isfinite(v) and v > 0]
+            if len(steps_l) < 4:
+                self.status.rhythm_cv = math.nan
+                self.status.rhythm_trusted = False
+                return
+            rejected_l = sum(1 for v in self._rhythm if not math.isfinite(v)) / len(self._rhythm)
+            self.status.rhythm_cv = _np_std(steps_l) / _np_mean(steps_l)
+            self.status.rhythm_trusted = self.status.rhythm_cv <= _RHYTHM_MAX_CV and rejected_l <= _RHYTHM_MAX_REJECTED
+            return
         r = np.array(self._rhythm)
         steps = r[np.isfinite(r) & (r > 0)]
         rejected = float(np.mean(~np.isfinite(r)))
@@ -885,6 +908,15 @@ class StanceDetector:
         upper-back signals the unloading edge is (the AP swings of a rotating trunk blur its
         minimum).
         """
+        if self._ks is not None:
+            to_ap = kn.extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, False, False)
+            self._cue_ct.append((to_edge - td, to_ap - td))
+            if self.settings.toeoff_cue == "ap_minimum":
+                return to_ap if math.isfinite(to_ap) else to_edge
+            by_ap = [c[1] for c in self._cue_ct if math.isfinite(c[1])]
+            if not math.isfinite(to_ap) or len(by_ap) < 4 or len(self._cue_ct) < 4:
+                return to_edge
+            return to_ap if _np_std(by_ap) < _np_std([c[0] for c in self._cue_ct]) else to_edge
         to_ap = _extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, maximum=False, allow_edge=False)
         self._cue_ct.append((to_edge - td, to_ap - td))
         ct = np.array(self._cue_ct)
@@ -953,6 +985,40 @@ class StanceDetector:
         if axis is None:
             return None  # no horizontal signal (vertical-only sensor or not moving)
         return (acc - fv[:, None] * self._up()) @ axis
+
+
+def _np_sum(v: list[float], lo: int, n: int) -> float:
+    """The pairwise sum numpy makes of ``v[lo:lo + n]`` in Python floats (``kernels.pairwise_sum``): the same double as ``np.sum``."""
+    if n < 8:
+        res = -0.0
+        for x in v[lo : lo + n]:
+            res += x
+        return res
+    if n <= 128:
+        r = v[lo : lo + 8]
+        i = 8
+        while i < n - n % 8:
+            for j in range(8):
+                r[j] += v[lo + i + j]
+            i += 8
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        for x in v[lo + i : lo + n]:
+            res += x
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _np_sum(v, lo, n2) + _np_sum(v, lo + n2, n - n2)
+
+
+def _np_mean(v: list[float]) -> float:
+    """``np.mean`` of a short list of floats, the same double."""
+    return (0.0 + _np_sum(v, 0, len(v))) / len(v)
+
+
+def _np_std(v: list[float]) -> float:
+    """``np.std`` of a short list of floats, the same double (numpy's operations in its order)."""
+    m = _np_mean(v)
+    return math.sqrt(_np_mean([(x - m) * (x - m) for x in v]))
 
 
 def _axis_unit(name: str) -> tuple[float, float, float]:

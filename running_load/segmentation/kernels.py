@@ -619,4 +619,323 @@ class KernelState:
         return float(self.fs[F_BASE]), float(self.fs[F_PEAK])
 
 
-__all__ = ["KernelState", "refresh_levels", "run"]
+# ------------------------------------------------------------------------------------------
+# Stance completion helpers (``StanceDetector._complete``, once a stance).
+#
+# Why: with the per-sample path compiled, the completion was the detector's cost: 1.06 ms a stance
+# on the 10-minute 500 Hz synthetic stream (1665 stances, 1.76 s; ``benchmarks/bench_detector_completions.py``),
+# most of it numpy's per-call overhead on windows of a few hundred samples (boolean masks,
+# ``flatnonzero`` scans, ``np.gradient``, ``np.interp``, small means). Each kernel below is the plain
+# helper of ``detector.py`` (or ``signal.py``) in one loop, with the same operations in the same
+# order on the same doubles (no fast-math), so the results are bit for bit the plain path's
+# (``test/test_detector_kernel.py`` compares whole stances). Numpy's pairwise summation (the
+# ``np.mean`` of a 1-D array) is reproduced exactly by :func:`pairwise_sum`.
+
+
+@njit
+def free_fall_edges(
+    t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, before_s: float, after_s: float,
+    fraction: float, to_fraction: float,
+) -> tuple[float, float]:  # pragma: no cover (compiled)
+    """``detector._free_fall_edges`` (``to_fraction`` resolved); the slope as ``np.gradient(f, t)``, where read."""
+    n = t.shape[0]
+    nan = math.nan
+    peak = -math.inf
+    seen = False
+    for i in range(n):
+        if t[i] >= rise_t and t[i] <= fall_t:
+            v = f[i]
+            if v != v:
+                peak = v  # np.max propagates NaN
+                seen = True
+                break
+            if not seen or v > peak:
+                peak = v
+            seen = True
+    if not seen:
+        return nan, nan
+    # np.gradient's spacing: uniform when every difference equals the first
+    uniform = True
+    dx0 = t[1] - t[0]
+    for i in range(1, n - 1):
+        if t[i + 1] - t[i] != dx0:
+            uniform = False
+            break
+    td = nan
+    to = nan
+    level = fraction * peak
+    lo_t = rise_t - before_s
+    first = -1
+    for m in range(1, n):
+        if t[m] >= lo_t and t[m] <= fall_t and f[m - 1] <= level and f[m] > level:
+            first = m
+            break
+    if first >= 0:
+        i = first
+        j = i
+        while j + 1 < n and f[j + 1] >= f[j]:
+            j += 1
+        lo = max(i - 2, 0)
+        k = lo
+        best = _gradient_at(t, f, lo, uniform, dx0)
+        if best == best:
+            for q in range(lo + 1, j + 1):
+                g = _gradient_at(t, f, q, uniform, dx0)
+                if g != g:
+                    k = q  # np.argmax stops at the first NaN
+                    best = g
+                    break
+                if g > best:
+                    k = q
+                    best = g
+        if best > 0:
+            fk = f[k]
+            td = t[k] - (0.0 if 0.0 > fk else fk) / best
+    level = to_fraction * peak
+    hi_t = fall_t + after_s
+    last = -1
+    for m in range(n - 1, 0, -1):
+        if t[m] >= rise_t and t[m] <= hi_t and f[m - 1] > level and f[m] <= level:
+            last = m
+            break
+    if last >= 0:
+        i = last
+        j = i
+        while j - 1 >= 0 and f[j - 1] >= f[j]:
+            j -= 1
+        hi = min(i + 2, n)
+        k = j
+        best = _gradient_at(t, f, j, uniform, dx0)
+        if best == best:
+            for q in range(j + 1, hi):
+                g = _gradient_at(t, f, q, uniform, dx0)
+                if g != g:
+                    k = q
+                    best = g
+                    break
+                if g < best:
+                    k = q
+                    best = g
+        if best < 0:
+            fk = f[k]
+            to = t[k] - (0.0 if 0.0 > fk else fk) / best
+    if td == td and not (t[0] <= td and td >= rise_t - 2 * before_s):
+        td = nan
+    if to == to and not (to <= fall_t + 2 * after_s):
+        to = nan
+    return td, to
+
+
+@njit
+def _gradient_at(t: np.ndarray, f: np.ndarray, i: int, uniform: bool, dx0: float) -> float:  # pragma: no cover (compiled)
+    """``np.gradient(f, t)[i]`` (edge order 1), the same expression as numpy's."""
+    n = t.shape[0]
+    if i == 0:
+        return (f[1] - f[0]) / (dx0 if uniform else t[1] - t[0])
+    if i == n - 1:
+        return (f[n - 1] - f[n - 2]) / (dx0 if uniform else t[n - 1] - t[n - 2])
+    if uniform:
+        return (f[i + 1] - f[i - 1]) / (2.0 * dx0)
+    dx1 = t[i] - t[i - 1]
+    dx2 = t[i + 1] - t[i]
+    a = -(dx2) / (dx1 * (dx1 + dx2))
+    b = (dx2 - dx1) / (dx1 * dx2)
+    c = dx1 / (dx2 * (dx1 + dx2))
+    return a * f[i - 1] + b * f[i] + c * f[i + 1]
+
+
+@njit
+def extremum(t: np.ndarray, x: np.ndarray, lo: float, hi: float, maximum: bool, allow_edge: bool) -> float:  # pragma: no cover (compiled)
+    """``detector._extremum``."""
+    n = t.shape[0]
+    count = 0
+    j = -1
+    best = 0.0
+    first = -1
+    last = -1
+    stop = False
+    for i in range(n):
+        if t[i] >= lo and t[i] <= hi:
+            y = x[i] if maximum else -x[i]
+            if not stop and (count == 0 or y > best or y != y):
+                j = i
+                best = y
+                stop = y != y  # np.argmax stops at the first NaN
+            if count == 0:
+                first = i
+            count += 1
+            last = i
+    if count < 3:
+        return math.nan
+    if j == first or j == last:
+        return t[j] if allow_edge else math.nan
+    if maximum:
+        y0, y1, y2 = x[j - 1], x[j], x[j + 1]
+    else:
+        y0, y1, y2 = -x[j - 1], -x[j], -x[j + 1]
+    den = y0 - 2 * y1 + y2
+    off = 0.5 * (y0 - y2) / den if den != 0 else 0.0
+    off = -1.0 if -1.0 > off else off
+    off = 1.0 if 1.0 < off else off
+    step = t[j + 1] - t[j] if off > 0 else t[j] - t[j - 1]
+    return t[j] + off * step
+
+
+@njit
+def _level_crossing(t0: float, t1: float, f0: float, f1: float, level: float) -> float:  # pragma: no cover (compiled)
+    """``signal.level_crossing``."""
+    if f1 == f0:
+        return t1
+    w = (level - f0) / (f1 - f0)
+    w = 0.0 if 0.0 > w else w
+    w = 1.0 if 1.0 < w else w
+    return t0 + w * (t1 - t0)
+
+
+@njit
+def last_crossing_before(
+    t: np.ndarray, f: np.ndarray, level: float, before: float, not_before: float, rising: bool, default: float
+) -> float:  # pragma: no cover (compiled)
+    """``detector._last_crossing_before``."""
+    for k in range(t.shape[0] - 1, 0, -1):
+        if t[k] <= before and t[k] >= not_before:
+            if (f[k - 1] <= level and level < f[k]) if rising else (f[k - 1] > level and level >= f[k]):
+                return _level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
+    return default
+
+
+@njit
+def first_crossing_after(t: np.ndarray, f: np.ndarray, level: float, after: float, not_after: float) -> float:  # pragma: no cover (compiled)
+    """``detector._first_crossing_after``."""
+    any_in = False
+    for k in range(t.shape[0]):
+        if t[k] >= after and t[k] <= not_after:
+            any_in = True
+            if k > 0 and f[k - 1] > level and level >= f[k]:
+                return _level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
+    return not_after if any_in else math.nan
+
+
+@njit
+def _block_sum(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
+    """The pairwise sum numpy makes of a block of at most 128 values: 8 accumulators, then the rest in order."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - (n % 8):
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit
+def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
+    """The pairwise summation numpy makes of ``a[lo:lo + n]`` (``np.sum`` of a float64 array), the same double.
+
+    Blocks of up to 128 values are summed by :func:`_block_sum`; longer runs split in two halves
+    (the first a multiple of 8) and add the halves' sums. Without recursion (a recursive kernel
+    and numba's disk cache crash together): an explicit stack of (start, length, partial) frames.
+    """
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    # depth-first over the split tree; a frame's result is added to its parent's when both halves are done
+    starts = np.empty(64, np.int64)
+    lengths = np.empty(64, np.int64)
+    state = np.zeros(64, np.int64)  # 0: left half next, 1: right half next, 2: done
+    left = np.zeros(64)
+    value = np.zeros(64)
+    top = 0
+    starts[0], lengths[0], state[0] = lo, n, 0
+    while True:
+        m = lengths[top]
+        if m <= 128 and state[top] == 0:
+            value[top] = _block_sum(a, starts[top], m)
+            state[top] = 2
+        if state[top] == 2:
+            if top == 0:
+                return value[0]
+            top -= 1
+            if state[top] == 0:
+                left[top] = value[top + 1]
+                state[top] = 1
+            else:
+                value[top] = left[top] + value[top + 1]
+                state[top] = 2
+            continue
+        h = m // 2
+        h -= h % 8
+        if state[top] == 0:
+            starts[top + 1], lengths[top + 1] = starts[top], h
+        else:
+            starts[top + 1], lengths[top + 1] = starts[top] + h, m - h
+        state[top + 1] = 0
+        top += 1
+
+
+@njit
+def _mean(a: np.ndarray) -> float:  # pragma: no cover (compiled)
+    """``a.mean()`` of a 1-D float64 array: the identity 0.0 plus numpy's pairwise sum, over n."""
+    return (0.0 + pairwise_sum(a, 0, a.shape[0])) / a.shape[0]
+
+
+@njit
+def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: float, gravity: float) -> float:  # pragma: no cover (compiled)
+    """``signal.vertical_excursion_m`` (1 kHz grid, ``np.interp``, pairwise means, running sums)."""
+    span = stop_s - start_s
+    if not (span == span and abs(span) != math.inf and span > 0) or t.shape[0] < 4 or t[0] > start_s + 0.005:
+        return math.nan
+    for v in f:
+        if not (v == v and abs(v) != math.inf):
+            return math.nan
+    n = max(int(round(span * 1000.0)), 8)
+    dt = span / n
+    grid = start_s + np.arange(n) * dt
+    spec = np.interp(grid, t, f)
+    t_last = t[t.shape[0] - 1]
+    acc = np.empty(n)
+    for i in range(n):
+        acc[i] = (spec[i] if grid[i] <= t_last else 0.0) - gravity
+    m = _mean(acc)
+    for i in range(n):
+        acc[i] -= m
+    vel = np.empty(n)
+    s = 0.0
+    for i in range(n):
+        s = acc[i] if i == 0 else s + acc[i]
+        vel[i] = s * dt
+    m = _mean(vel)
+    for i in range(n):
+        vel[i] -= m
+    s = 0.0
+    hi = -math.inf
+    lo = math.inf
+    for i in range(n):
+        s = vel[i] if i == 0 else s + vel[i]
+        p = s * dt
+        if p > hi:
+            hi = p
+        if p < lo:
+            lo = p
+    return hi - lo
+
+
+__all__ = [
+    "KernelState", "extremum", "first_crossing_after", "free_fall_edges", "last_crossing_before", "pairwise_sum",
+    "refresh_levels", "run", "vertical_excursion",
+]
