@@ -67,6 +67,32 @@ def sosfiltfilt(sos: FloatArray, x: npt.ArrayLike) -> FloatArray:
     return _sosfiltfilt_odd(sos, _sos_zi(sos.tobytes(), len(sos)), np.ascontiguousarray(xa), edge)
 
 
+#: ``sosfiltfilt_fast``'s checks and ``zi`` per design, keyed by the design's identity (the arrays of ``lowpass_sos``)
+_PLANS: dict[int, tuple[FloatArray, FloatArray, FloatArray | None, int]] = {}
+
+
+def sosfiltfilt_fast(sos: FloatArray, x: FloatArray) -> FloatArray:
+    """:func:`sosfiltfilt` with the per-design work done once: the same numbers.
+
+    For the stance detector's compiled path, which filters two or three windows a stance with
+    one design: the checks, the ``zi`` lookup and the conversions of :func:`sosfiltfilt` were
+    three quarters of its cost (about 25 of 35 us a call). ``x`` is 1-D float64.
+    """
+    plan = _PLANS.get(id(sos))
+    if plan is None or plan[0] is not sos:
+        sos_c = np.ascontiguousarray(sos, dtype=float)
+        n_taps = 2 * len(sos_c) + 1 - min(int(np.sum(sos_c[:, 2] == 0)), int(np.sum(sos_c[:, 5] == 0)))
+        usable = compiled.ENABLED and bool(np.all(sos_c[:, 3] == 1.0))
+        zi = _sos_zi(sos_c.tobytes(), len(sos_c)) if usable else None
+        if len(_PLANS) > 64:
+            _PLANS.clear()
+        plan = _PLANS[id(sos)] = (sos, sos_c, zi, 3 * n_taps)
+    _, sos_c, zi, edge = plan
+    if zi is None or x.shape[0] <= edge:
+        return sosfiltfilt(sos, x)
+    return _sosfiltfilt_odd(sos_c, zi, np.ascontiguousarray(x), edge)
+
+
 @compiled.njit
 def _sosfiltfilt_odd(sos: FloatArray, zi: FloatArray, x: FloatArray, edge: int) -> FloatArray:  # pragma: no cover (compiled)
     n = x.shape[0]
@@ -124,4 +150,4 @@ def vertical_excursion_m(t_s: npt.ArrayLike, f_vertical_mps2: npt.ArrayLike, sta
     return float(pos.max() - pos.min())
 
 
-__all__ = ["FloatArray", "level_crossing", "lowpass_sos", "sosfiltfilt", "vertical_excursion_m"]
+__all__ = ["FloatArray", "level_crossing", "lowpass_sos", "sosfiltfilt", "sosfiltfilt_fast", "vertical_excursion_m"]

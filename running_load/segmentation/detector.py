@@ -44,7 +44,9 @@ from running_load.errors import SettingsError
 import running_load.segmentation.kernels as kn
 from running_load.segmentation.foot import FootLabel, FootLabeller
 from running_load.segmentation.settings import DetectorSettings
-from running_load.signal import FloatArray, level_crossing, lowpass_sos, sosfiltfilt, vertical_excursion_m
+from running_load.signal import (
+    FloatArray, level_crossing, lowpass_sos, sosfiltfilt, sosfiltfilt_fast, vertical_excursion_m,
+)
 from running_load.segmentation.state import AdaptiveLevels, CausalLowpass, ForwardAxis, ReorderBuffer
 from running_load.stance import Stance, StanceFlag
 
@@ -738,23 +740,30 @@ class StanceDetector:
         rate = self.status.rate_hz
         nyq = 0.5 * rate
         sos = lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
-        fv_f = sosfiltfilt(sos, fv) if len(fv) > 15 else fv
-        # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
-        anchor = base + st.off_fraction * (peak - base)
         # the compiled path runs each helper as its kernel (segmentation/kernels.py: the same numbers)
         fast = self._ks is not None
+        zero_phase = sosfiltfilt_fast if fast else sosfiltfilt
+        fv_f = zero_phase(sos, fv) if len(fv) > 15 else fv
+        # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
+        anchor = base + st.off_fraction * (peak - base)
         crossing_before = kn.last_crossing_before if fast else _last_crossing_before
         rise_t = crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, True, rise_t)
         fall_t = crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, False, fall_t)
         td, to = math.nan, math.nan
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
-        self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
+        h = None  # the horizontal specific force, computed once on the compiled path (the forward axis and the AP signal)
+        if fast:
+            up = self._up()
+            h = acc - fv[:, None] * up
+            self._forward_axis.update_horizontal(t, h, up, rise_t, fall_t, compiled_path=True)
+        else:
+            self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
         if st.event_method == "free_fall_edges":
             centre = self._at_pelvis_centre(t, fv, gyro, sos)
             fv_e = fv_f
             if centre is not None:
                 fv_stance = centre
-                fv_e = sosfiltfilt(sos, centre) if len(centre) > 15 else centre
+                fv_e = zero_phase(sos, centre) if len(centre) > 15 else centre
             if fast:
                 to_fraction = st.td_edge_fraction if st.to_edge_fraction is None else st.to_edge_fraction
                 td, to = kn.free_fall_edges(
@@ -765,17 +774,17 @@ class StanceDetector:
                     t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
                 )
             to += st.edge_toeoff_lag_s
-            ap = self._ap_signal(acc, fv)
+            ap = self._ap_signal(acc, fv, h)
             if ap is not None and math.isfinite(td) and math.isfinite(to) and st.toeoff_cue != "edge":
-                to = self._pick_toeoff(td, to, t, sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
+                to = self._pick_toeoff(td, to, t, zero_phase(sos, ap) if len(ap) > 15 else ap, fall_t)
             td += st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
             if centre is not None:
                 td += st.pelvis_centre_td_shift_s
             to += st.to_offset_s
         elif st.event_method == "ap_extrema":
-            ap = self._ap_signal(acc, fv)
+            ap = self._ap_signal(acc, fv, h)
             if ap is not None:
-                ap_f = sosfiltfilt(sos, ap) if len(ap) > 15 else ap
+                ap_f = zero_phase(sos, ap) if len(ap) > 15 else ap
                 # a touch-down cue at the window's edge is no cue (fall back to the vertical);
                 # a toe-off cue there is kept: its error is bounded by the window
                 extremum = kn.extremum if fast else _extremum
@@ -812,17 +821,27 @@ class StanceDetector:
                 else:
                     oscillation = vertical_excursion_m(step_rows[:, 0], step_rows[:, 4], prev_td, td)
         self._last_td = td
-        win = (t >= td - st.pad_s) & (t <= t_now)
         flags = StanceFlag.NONE
-        n_win = int(win.sum())
+        i1 = -1
+        if fast:
+            # the window is one run of rows (the buffer is in time order): slices, and the rate check in the same loop
+            i0, i1, n_irregular = kn.stance_window(t, td - st.pad_s, t_now, rate)
+        if i1 >= 0:
+            win: slice | npt.NDArray[np.bool_] = slice(i0, i1)
+            n_win = i1 - i0
+            if n_win > 1 and n_irregular / (n_win - 1) > 0.1:
+                flags |= StanceFlag.IRREGULAR_RATE
+        else:
+            win = (t >= td - st.pad_s) & (t <= t_now)
+            n_win = int(win.sum())
+            dts = np.diff(t[win])
+            if len(dts) and np.mean(np.abs(dts * rate - 1.0) > 0.2) > 0.1:
+                flags |= StanceFlag.IRREGULAR_RATE
         if self._open_clipped:
             flags |= StanceFlag.CLIPPED
         if self._open_gap:
             flags |= StanceFlag.GAP
             self._open_gap = False
-        dts = np.diff(t[win])
-        if len(dts) and np.mean(np.abs(dts * rate - 1.0) > 0.2) > 0.1:
-            flags |= StanceFlag.IRREGULAR_RATE
         self._update_tilt(self._gravity / (np.linalg.norm(self._gravity) or 1.0))
         self._last_valid_t = t_now
         self.status.running = True
@@ -929,6 +948,13 @@ class StanceDetector:
 
     def _foot_label(self, t: FloatArray, gyro: FloatArray, td: float, to: float) -> FootLabel:
         """Stance-mean yaw (about the vertical) and roll (about the forward axis) rates -> the foot."""
+        if self._ks is not None:
+            n, nonzero, w0, w1, w2 = kn.stance_means(t, gyro, td, to)
+            forward = self._forward()
+            if not n or forward is None or not nonzero:
+                return self._feet.label(td, math.nan, math.nan, self.settings.sensor_site)
+            w = np.array([w0, w1, w2])
+            return self._feet.label(td, float(w @ self._up()), float(w @ forward), self.settings.sensor_site)
         in_stance = (t >= td) & (t <= to)
         forward = self._forward()
         # a gyro field of exact zeros is a driver filling it, not a gyro: no cue (it would read as one foot)
@@ -965,7 +991,8 @@ class StanceDetector:
         if forward is None:
             return None
         r = lever * forward
-        smooth = np.column_stack([sosfiltfilt(sos, gyro[:, k]) for k in range(3)]) if len(t) > 15 else gyro
+        zero_phase = sosfiltfilt_fast if self._ks is not None else sosfiltfilt
+        smooth = np.column_stack([zero_phase(sos, gyro[:, k]) for k in range(3)]) if len(t) > 15 else gyro
         alpha = np.gradient(smooth, t, axis=0)
         extra = np.cross(alpha, r) + np.cross(gyro, np.cross(gyro, r))
         return fv + extra @ self._up()
@@ -976,15 +1003,15 @@ class StanceDetector:
             return np.array(_axis_unit(self.settings.ap_axis))
         return self._forward_axis.axis
 
-    def _ap_signal(self, acc: FloatArray, fv: FloatArray) -> FloatArray | None:
-        """Specific force along the AP axis: a fixed sensor axis, or the horizontal forward axis."""
+    def _ap_signal(self, acc: FloatArray, fv: FloatArray, h: FloatArray | None = None) -> FloatArray | None:
+        """Specific force along the AP axis: a fixed sensor axis, or the horizontal forward axis (``h``: the horizontal part, if known)."""
         if self.settings.ap_axis != "auto":
             name = self.settings.ap_axis
             return (-1.0 if name.startswith("-") else 1.0) * acc[:, "xyz".index(name[-1])]
         axis = self._forward_axis.axis
         if axis is None:
             return None  # no horizontal signal (vertical-only sensor or not moving)
-        return (acc - fv[:, None] * self._up()) @ axis
+        return (acc - fv[:, None] * self._up() if h is None else h) @ axis
 
 
 def _np_sum(v: list[float], lo: int, n: int) -> float:

@@ -935,7 +935,82 @@ def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: flo
     return hi - lo
 
 
+@njit
+def half_means(t: np.ndarray, h: np.ndarray, td: float, to: float) -> tuple[bool, float, float, float]:  # pragma: no cover (compiled)
+    """``ForwardAxis.update``'s mean of the second half's rows of ``h`` minus the first half's (False: a half is empty).
+
+    ``np.mean(rows, axis=0)`` of a C-ordered (n, 3) array adds the rows in order: so do these sums.
+    """
+    mid = 0.5 * (td + to)
+    a0 = a1 = a2 = 0.0
+    b0 = b1 = b2 = 0.0
+    na = nb = 0
+    for i in range(t.shape[0]):
+        ti = t[i]
+        if ti >= td and ti < mid:
+            a0 += h[i, 0]
+            a1 += h[i, 1]
+            a2 += h[i, 2]
+            na += 1
+        if ti >= mid and ti <= to:
+            b0 += h[i, 0]
+            b1 += h[i, 1]
+            b2 += h[i, 2]
+            nb += 1
+    if na == 0 or nb == 0:
+        return False, 0.0, 0.0, 0.0
+    return True, b0 / nb - a0 / na, b1 / nb - a1 / na, b2 / nb - a2 / na
+
+
+@njit
+def stance_means(t: np.ndarray, w: np.ndarray, td: float, to: float) -> tuple[int, bool, float, float, float]:  # pragma: no cover (compiled)
+    """``_foot_label``'s stance rows of the gyro: their count, whether any reads non-zero (NaN does), their mean."""
+    w0 = w1 = w2 = 0.0
+    n = 0
+    nonzero = False
+    for i in range(t.shape[0]):
+        if t[i] >= td and t[i] <= to:
+            w0 += w[i, 0]
+            w1 += w[i, 1]
+            w2 += w[i, 2]
+            if w[i, 0] != 0.0 or w[i, 1] != 0.0 or w[i, 2] != 0.0:
+                nonzero = True
+            n += 1
+    if n == 0:
+        return 0, False, 0.0, 0.0, 0.0
+    return n, nonzero, w0 / n, w1 / n, w2 / n
+
+
+@njit
+def stance_window(t: np.ndarray, lo: float, hi: float, rate: float) -> tuple[int, int, int]:  # pragma: no cover (compiled)
+    """The stance window's rows ``lo <= t <= hi`` as ``[i0, i1)`` (i1 = -1 when not one run), and its irregular steps.
+
+    An irregular step: ``abs(dt * rate - 1.0) > 0.2`` between consecutive window samples, as the
+    detector's ``IRREGULAR_RATE`` check counts them.
+    """
+    i0 = -1
+    i1 = -1
+    count = 0
+    irregular = 0
+    prev = 0.0
+    for i in range(t.shape[0]):
+        if t[i] >= lo and t[i] <= hi:
+            if i0 < 0:
+                i0 = i
+            else:
+                if abs((t[i] - prev) * rate - 1.0) > 0.2:
+                    irregular += 1
+            prev = t[i]
+            count += 1
+            i1 = i + 1
+    if count == 0:
+        return 0, 0, 0
+    if i1 - i0 != count:
+        return i0, -1, irregular
+    return i0, i1, irregular
+
+
 __all__ = [
-    "KernelState", "extremum", "first_crossing_after", "free_fall_edges", "last_crossing_before", "pairwise_sum",
-    "refresh_levels", "run", "vertical_excursion",
+    "KernelState", "extremum", "first_crossing_after", "free_fall_edges", "half_means", "last_crossing_before",
+    "pairwise_sum", "refresh_levels", "run", "stance_means", "stance_window", "vertical_excursion",
 ]
