@@ -223,3 +223,128 @@ def test_hostile_streams_identical() -> None:
         _assert_same(t, acc, chunks=(chunk,))
 
     check()
+
+
+# ---- the stance completions: compiled helpers against the plain ones, on the compiled per-sample path
+
+
+def _completions_same(t, acc, settings=None, gyro=None, chunk=256) -> list:
+    """Both completions on one per-sample path give the same stances, counters and status; returns the stances."""
+    outs, dets = [], []
+    for fast in (True, False):
+        det = StanceDetector(settings or DetectorSettings(), compiled_path=True, compiled_completion=fast)
+        outs.append(_feed(det, t, acc, gyro=gyro, chunk=chunk))
+        dets.append(det)
+    assert _key(outs[0]) == _key(outs[1]), f"{len(outs[0])} stances against {len(outs[1])}"
+    assert dets[0].counters == dets[1].counters
+    assert _status(dets[0]) == _status(dets[1])
+    return outs[0]
+
+
+def _coverage(out: list) -> dict[str, int]:
+    """How many stances carry each thing the completion computes (a comparison of empty fields proves nothing)."""
+    return {
+        "step": sum(d.stance.step_time_s is not None for d in out),
+        "impulse_period": sum(d.stance.impulse_period_s is not None for d in out),
+        "oscillation": sum(math.isfinite(d.stance.extra["vertical_oscillation_m"]) for d in out),
+        "foot": sum(d.foot.foot is not None for d in out),
+        "irregular": sum(bool(d.stance.flags & detector_module.StanceFlag.IRREGULAR_RATE) for d in out),
+        "rhythm": sum(d.stance.extra["rhythm_trusted"] == 1.0 for d in out),
+    }
+
+
+def test_compiled_completions_equal_plain_on_shared_recordings(shared_trials, hamner: Path) -> None:
+    from running_load.io.trc import read_trc, virtual_imu
+
+    out = []
+    for trial in shared_trials[::2]:
+        acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
+        out += _completions_same(trial.t_s, acc)
+    for trial in shared_trials[1::6]:
+        acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
+        for method in ("ap_extrema", "vertical_levels"):
+            out += _completions_same(trial.t_s, acc, DetectorSettings(vertical_axis="z", ap_axis="x", event_method=method))
+    # marker-derived IMUs with their gyro: the pelvis centre, the foot labels, the upper back
+    for subject, run in (("subject01", "Run_3"), ("subject03", "Run_4")):
+        markers = read_trc(hamner / subject / f"{run}.trc")
+        for site, sensor_site in (("sacrum", "pelvis"), ("c7", "upper_back")):
+            imu = virtual_imu(markers, site)
+            out += _completions_same(imu.t_s, imu.accel_mps2, DetectorSettings(sensor_site=sensor_site), gyro=imu.gyro_radps)
+    cov = _coverage(out)
+    assert len(out) > 300 and cov["step"] > 250 and cov["impulse_period"] > 250 and cov["oscillation"] > 250, cov
+    assert cov["foot"] > 40 and cov["rhythm"] > 200, cov
+
+
+def _synthetic_gyro(t: np.ndarray, step_s: float = 0.36) -> np.ndarray:
+    """A trunk's yaw and roll that swing once a stride (the foot labels' cue) and some pitch."""
+    phase = math.pi * (t - t[0]) / step_s
+    return np.c_[0.4 * np.sin(phase), 0.3 * np.cos(2 * phase), 0.8 * np.sin(phase + 0.3)]
+
+
+def test_compiled_completions_equal_plain_on_synthetic_streams() -> None:
+    out = []
+    s = running_stream(duration_s=20.0, seed=11, rotation=rotation_matrix("x", 20.0))
+    gyro = _synthetic_gyro(s.t_s)
+    for settings in (
+        DetectorSettings(),  # free-fall edges, the toe-off cue chosen per stream
+        DetectorSettings(sensor_site="pelvis"),  # the pelvis centre from the gyro
+        DetectorSettings(toeoff_cue="ap_minimum"),
+        DetectorSettings(toeoff_cue="edge", to_edge_fraction=0.3),
+        DetectorSettings(event_method="ap_extrema"),
+        DetectorSettings(event_method="vertical_levels"),
+        DetectorSettings(vertical_axis="z", ap_axis="-x", sensor_site="upper_back"),
+    ):
+        out += _completions_same(s.t_s, s.accel_mps2, settings, gyro=gyro)
+    # non-uniform stamps (the edges' slope on a non-uniform grid), a rate irregular enough to flag, short and long steps
+    rng = np.random.default_rng(12)
+    r = running_stream(duration_s=20.0, seed=12, jitter_s=0.0)
+    t = r.t_s + rng.uniform(-0.0009, 0.0009, len(r.t_s))
+    t[6000:6400] = r.t_s[6000] + np.cumsum(rng.choice([0.001, 0.004], 400))  # uneven, still in order
+    t[6400:] += t[6399] + 0.002 - r.t_s[6400]
+    out += _completions_same(t, r.accel_mps2, gyro=_synthetic_gyro(t))
+    for contact_s, step_s in ((0.18, 0.30), (0.30, 0.45)):
+        q = running_stream(duration_s=12.0, seed=13, contact_s=contact_s, step_s=step_s)
+        out += _completions_same(q.t_s, q.accel_mps2, gyro=_synthetic_gyro(q.t_s, step_s), chunk=1000)
+    t_f, acc_f = _faulty(3)  # NaN, duplicates, reordering, a gap: aborted and rejected stances
+    out += _completions_same(t_f, acc_f, chunk=7)
+    cov = _coverage(out)
+    assert len(out) > 400 and cov["irregular"] >= 1 and cov["foot"] > 100 and cov["oscillation"] > 300, cov
+
+
+def test_completion_kernels_equal_plain_helpers() -> None:
+    """Each compiled helper against its plain function on inputs the streams rarely reach (uniform grids, NaN, edges)."""
+    from running_load.segmentation import kernels as kn
+    from running_load.signal import vertical_excursion_m
+
+    rng = np.random.default_rng(21)
+    for n in (1, 5, 8, 9, 127, 128, 129, 300, 1001, 5000):
+        a = rng.normal(size=n) * 10.0 ** rng.uniform(-3, 3, n)
+        assert 0.0 + kn.pairwise_sum(a, 0, n) == np.sum(a) and detector_module._np_mean(a.tolist()) == np.mean(a)
+        assert detector_module._np_std(a.tolist()) == np.std(a)
+    checked = 0
+    for k in range(300):
+        n = int(rng.integers(30, 400))
+        uniform = k % 3 == 0
+        t = np.arange(n) * 0.002 if uniform else np.cumsum(rng.uniform(0.001, 0.003, n))
+        f = np.convolve(rng.normal(size=n), np.ones(25) / 5.0, mode="same") + 5.0 * np.sin(np.linspace(0, 6, n))
+        if k % 17 == 0:
+            f[rng.integers(0, n)] = np.nan
+        lo, hi = sorted(rng.uniform(t[0] - 0.05, t[-1] + 0.05, 2))
+        level = float(rng.uniform(-2, 4))
+        want = detector_module._free_fall_edges(t, f, lo, hi, 0.05, 0.04, 0.3, 0.4)
+        got = kn.free_fall_edges(t, f, lo, hi, 0.05, 0.04, 0.3, 0.4)
+        assert np.array_equal(want, got, equal_nan=True), (k, want, got)
+        for maximum in (True, False):
+            for edge in (True, False):
+                w, g = detector_module._extremum(t, f, lo, hi, maximum, edge), kn.extremum(t, f, lo, hi, maximum, edge)
+                assert w == g or (math.isnan(w) and math.isnan(g)), (k, w, g)
+        for rising in (True, False):
+            w = detector_module._last_crossing_before(t, f, level, hi, lo, rising=rising, default=-1.0)
+            assert w == kn.last_crossing_before(t, f, level, hi, lo, rising, -1.0), k
+        w, g = detector_module._first_crossing_after(t, f, level, lo, hi), kn.first_crossing_after(t, f, level, lo, hi)
+        assert w == g or (math.isnan(w) and math.isnan(g)), (k, w, g)
+        start, stop = float(t[0] + rng.uniform(-0.004, 0.02)), float(t[0] + rng.uniform(0.0, 1.2 * (t[-1] - t[0])))
+        w, g = vertical_excursion_m(t, f, start, stop), kn.vertical_excursion(t, f, start, stop, G)
+        assert w == g or (math.isnan(w) and math.isnan(g)), (k, w, g)
+        checked += math.isfinite(w) + math.isfinite(want[0]) + math.isfinite(want[1])
+    assert checked > 300

@@ -172,14 +172,20 @@ class StanceDetector:
         status: current units, rate, gravity and running state.
         compiled_path: run the per-sample steps in the compiled kernel (``segmentation.kernels``);
             False: the scalar Python path, the reference (the default follows ``RUNNING_LOAD_COMPILED``).
+        compiled_completion: complete the stances with the compiled helpers (``segmentation.kernels``,
+            the same numbers); False: the plain numpy helpers, the reference; None: as ``compiled_path``.
+            Apart from ``compiled_path`` only so that the two can be compared on one per-sample path
+            (``benchmarks/bench_detector_completions.py``, ``test/test_detector_kernel.py``).
     """
 
     settings: DetectorSettings = field(default_factory=DetectorSettings)
     counters: DetectorCounters = field(default_factory=DetectorCounters)
     status: DetectorStatus = field(default_factory=DetectorStatus)
     compiled_path: bool = field(default_factory=lambda: compiled.ENABLED, repr=False, compare=False)
+    compiled_completion: bool | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        self._compiled_completion = self.compiled_path if self.compiled_completion is None else self.compiled_completion
         self._reset_stream()
 
     # ----------------------------------------------------------------------------------- state
@@ -741,7 +747,7 @@ class StanceDetector:
         nyq = 0.5 * rate
         sos = lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
         # the compiled path runs each helper as its kernel (segmentation/kernels.py: the same numbers)
-        fast = self._ks is not None
+        fast = self._compiled_completion
         zero_phase = sosfiltfilt_fast if fast else sosfiltfilt
         fv_f = zero_phase(sos, fv) if len(fv) > 15 else fv
         # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
@@ -896,7 +902,7 @@ class StanceDetector:
     def _judge_rhythm(self, step_s: float) -> None:
         """Update :attr:`DetectorStatus.rhythm_trusted` with a stance's step time (NaN: rejected; 0: unknown)."""
         self._rhythm.append(step_s)
-        if self._ks is not None:
+        if self._compiled_completion:
             # Python floats: numpy's calls on eight values cost more than the arithmetic; the same
             # numbers (numpy's pairwise sums, reproduced by _np_mean)
             steps_l = [v for v in self._rhythm if math.isfinite(v) and v > 0]
@@ -927,7 +933,7 @@ class StanceDetector:
         upper-back signals the unloading edge is (the AP swings of a rotating trunk blur its
         minimum).
         """
-        if self._ks is not None:
+        if self._compiled_completion:
             to_ap = kn.extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, False, False)
             self._cue_ct.append((to_edge - td, to_ap - td))
             if self.settings.toeoff_cue == "ap_minimum":
@@ -948,7 +954,7 @@ class StanceDetector:
 
     def _foot_label(self, t: FloatArray, gyro: FloatArray, td: float, to: float) -> FootLabel:
         """Stance-mean yaw (about the vertical) and roll (about the forward axis) rates -> the foot."""
-        if self._ks is not None:
+        if self._compiled_completion:
             n, nonzero, w0, w1, w2 = kn.stance_means(t, gyro, td, to)
             forward = self._forward()
             if not n or forward is None or not nonzero:
@@ -991,7 +997,7 @@ class StanceDetector:
         if forward is None:
             return None
         r = lever * forward
-        zero_phase = sosfiltfilt_fast if self._ks is not None else sosfiltfilt
+        zero_phase = sosfiltfilt_fast if self._compiled_completion else sosfiltfilt
         smooth = np.column_stack([zero_phase(sos, gyro[:, k]) for k in range(3)]) if len(t) > 15 else gyro
         alpha = np.gradient(smooth, t, axis=0)
         extra = np.cross(alpha, r) + np.cross(gyro, np.cross(gyro, r))
