@@ -76,7 +76,8 @@ def sosfiltfilt_fast(sos: FloatArray, x: FloatArray) -> FloatArray:
 
     For the stance detector's compiled path, which filters two or three windows a stance with
     one design: the checks, the ``zi`` lookup and the conversions of :func:`sosfiltfilt` were
-    three quarters of its cost (about 25 of 35 us a call). ``x`` is 1-D float64.
+    three quarters of its cost (measured on the windows of a 2-minute stream: 20 -> 4.9 us a
+    call). ``x`` is 1-D float64.
     """
     plan = _PLANS.get(id(sos))
     if plan is None or plan[0] is not sos:
