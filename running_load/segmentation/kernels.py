@@ -625,7 +625,7 @@ class KernelState:
 # Why: with the per-sample path compiled, the completion was the detector's cost: 1.06 ms a stance
 # on the 10-minute 500 Hz synthetic stream (1665 stances, 1.76 s of the run), most of it numpy's
 # per-call overhead on windows of a few hundred samples (boolean masks, ``flatnonzero`` scans,
-# ``np.gradient``, ``np.interp``, small means). With these kernels: 0.12-0.25 ms a stance, 3.4-4.4x
+# ``np.gradient``, ``np.interp``, small means). With these kernels: 0.12-0.30 ms a stance, 3.4-4.4x
 # against the plain helpers in the same run (``benchmarks/bench_detector_completions.py``). Each
 # kernel is the plain helper of ``detector.py`` (or ``signal.py``) in one loop, with the same
 # operations in the same order on the same doubles (no fast-math), so the results are bit for bit
