@@ -44,7 +44,9 @@ from running_load.errors import SettingsError
 import running_load.segmentation.kernels as kn
 from running_load.segmentation.foot import FootLabel, FootLabeller
 from running_load.segmentation.settings import DetectorSettings
-from running_load.signal import FloatArray, level_crossing, lowpass_sos, sosfiltfilt, vertical_excursion_m
+from running_load.signal import (
+    FloatArray, level_crossing, lowpass_sos, sosfiltfilt, sosfiltfilt_fast, vertical_excursion_m,
+)
 from running_load.segmentation.state import AdaptiveLevels, CausalLowpass, ForwardAxis, ReorderBuffer
 from running_load.stance import Stance, StanceFlag
 
@@ -170,14 +172,20 @@ class StanceDetector:
         status: current units, rate, gravity and running state.
         compiled_path: run the per-sample steps in the compiled kernel (``segmentation.kernels``);
             False: the scalar Python path, the reference (the default follows ``RUNNING_LOAD_COMPILED``).
+        compiled_completion: complete the stances with the compiled helpers (``segmentation.kernels``,
+            the same numbers); False: the plain numpy helpers, the reference; None: as ``compiled_path``.
+            Apart from ``compiled_path`` only so that the two can be compared on one per-sample path
+            (``benchmarks/bench_detector_completions.py``, ``test/test_detector_kernel.py``).
     """
 
     settings: DetectorSettings = field(default_factory=DetectorSettings)
     counters: DetectorCounters = field(default_factory=DetectorCounters)
     status: DetectorStatus = field(default_factory=DetectorStatus)
     compiled_path: bool = field(default_factory=lambda: compiled.ENABLED, repr=False, compare=False)
+    compiled_completion: bool | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        self._compiled_completion = self.compiled_path if self.compiled_completion is None else self.compiled_completion
         self._reset_stream()
 
     # ----------------------------------------------------------------------------------- state
@@ -738,48 +746,63 @@ class StanceDetector:
         rate = self.status.rate_hz
         nyq = 0.5 * rate
         sos = lowpass_sos(2, float(min(st.event_cutoff_hz, 0.9 * nyq)), float(rate))
-        fv_f = sosfiltfilt(sos, fv) if len(fv) > 15 else fv
+        # the compiled path runs each helper as its kernel (segmentation/kernels.py: the same numbers)
+        fast = self._compiled_completion
+        zero_phase = sosfiltfilt_fast if fast else sosfiltfilt
+        fv_f = zero_phase(sos, fv) if len(fv) > 15 else fv
         # timing anchors on the zero-phase copy: the causal filter's delay must not shift them
         anchor = base + st.off_fraction * (peak - base)
-        rise_t = _last_crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, rising=True, default=rise_t)
-        fall_t = _last_crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, rising=False, default=fall_t)
+        crossing_before = kn.last_crossing_before if fast else _last_crossing_before
+        rise_t = crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, True, rise_t)
+        fall_t = crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, False, fall_t)
         td, to = math.nan, math.nan
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
-        self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
+        h = None  # the horizontal specific force, computed once on the compiled path (the forward axis and the AP signal)
+        if fast:
+            up = self._up()
+            h = acc - fv[:, None] * up
+            self._forward_axis.update_horizontal(t, h, up, rise_t, fall_t, compiled_path=True)
+        else:
+            self._forward_axis.update(t, acc, fv, self._up(), rise_t, fall_t)  # for the AP events and the foot labels
         if st.event_method == "free_fall_edges":
             centre = self._at_pelvis_centre(t, fv, gyro, sos)
             fv_e = fv_f
             if centre is not None:
                 fv_stance = centre
-                fv_e = sosfiltfilt(sos, centre) if len(centre) > 15 else centre
-            td, to = _free_fall_edges(
-                t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
-            )
+                fv_e = zero_phase(sos, centre) if len(centre) > 15 else centre
+            if fast:
+                to_fraction = st.td_edge_fraction if st.to_edge_fraction is None else st.to_edge_fraction
+                td, to = kn.free_fall_edges(
+                    t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, to_fraction
+                )
+            else:
+                td, to = _free_fall_edges(
+                    t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
+                )
             to += st.edge_toeoff_lag_s
-            ap = self._ap_signal(acc, fv)
+            ap = self._ap_signal(acc, fv, h)
             if ap is not None and math.isfinite(td) and math.isfinite(to) and st.toeoff_cue != "edge":
-                to = self._pick_toeoff(td, to, t, sosfiltfilt(sos, ap) if len(ap) > 15 else ap, fall_t)
+                to = self._pick_toeoff(td, to, t, zero_phase(sos, ap) if len(ap) > 15 else ap, fall_t)
             td += st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
             if centre is not None:
                 td += st.pelvis_centre_td_shift_s
             to += st.to_offset_s
         elif st.event_method == "ap_extrema":
-            ap = self._ap_signal(acc, fv)
+            ap = self._ap_signal(acc, fv, h)
             if ap is not None:
-                ap_f = sosfiltfilt(sos, ap) if len(ap) > 15 else ap
+                ap_f = zero_phase(sos, ap) if len(ap) > 15 else ap
                 # a touch-down cue at the window's edge is no cue (fall back to the vertical);
                 # a toe-off cue there is kept: its error is bounded by the window
-                td = _extremum(
-                    t, ap_f, rise_t - st.td_search_s, rise_t + st.td_search_after_s, maximum=True, allow_edge=False
-                )
-                to = _extremum(t, ap_f, fall_t - 0.02, fall_t + st.to_search_s, maximum=False, allow_edge=True)
+                extremum = kn.extremum if fast else _extremum
+                td = extremum(t, ap_f, rise_t - st.td_search_s, rise_t + st.td_search_after_s, True, False)
+                to = extremum(t, ap_f, fall_t - 0.02, fall_t + st.to_search_s, False, True)
         if not (math.isfinite(td) and math.isfinite(to)):
             rng = peak - base
-            td = _last_crossing_before(
-                t, fv_f, base + st.td_level_fraction * rng, rise_t, rise_t - st.td_search_s, rising=True,
-                default=rise_t - st.td_search_s,
+            td = crossing_before(
+                t, fv_f, base + st.td_level_fraction * rng, rise_t, rise_t - st.td_search_s, True, rise_t - st.td_search_s
             )
-            to = _first_crossing_after(t, fv_f, base + st.to_level_fraction * rng, fall_t, fall_t + st.to_search_s)
+            crossing_after = kn.first_crossing_after if fast else _first_crossing_after
+            to = crossing_after(t, fv_f, base + st.to_level_fraction * rng, fall_t, fall_t + st.to_search_s)
         contact = to - td
         if not (math.isfinite(contact) and st.min_contact_s <= contact <= st.max_contact_s):
             self.counters.stances_rejected_contact += 1
@@ -799,19 +822,32 @@ class StanceDetector:
             prev_td = self._last_td
             step_rows = self._window_since(prev_td - 0.01)
             if len(step_rows) >= 8:
-                oscillation = vertical_excursion_m(step_rows[:, 0], step_rows[:, 4], prev_td, td)
+                if fast:
+                    oscillation = kn.vertical_excursion(step_rows[:, 0], step_rows[:, 4], prev_td, td, G)
+                else:
+                    oscillation = vertical_excursion_m(step_rows[:, 0], step_rows[:, 4], prev_td, td)
         self._last_td = td
-        win = (t >= td - st.pad_s) & (t <= t_now)
         flags = StanceFlag.NONE
-        n_win = int(win.sum())
+        i1 = -1
+        if fast:
+            # the window is one run of rows (the buffer is in time order): slices, and the rate check in the same loop
+            i0, i1, n_irregular = kn.stance_window(t, td - st.pad_s, t_now, rate)
+        if i1 >= 0:
+            win: slice | npt.NDArray[np.bool_] = slice(i0, i1)
+            n_win = i1 - i0
+            if n_win > 1 and n_irregular / (n_win - 1) > 0.1:
+                flags |= StanceFlag.IRREGULAR_RATE
+        else:
+            win = (t >= td - st.pad_s) & (t <= t_now)
+            n_win = int(win.sum())
+            dts = np.diff(t[win])
+            if len(dts) and np.mean(np.abs(dts * rate - 1.0) > 0.2) > 0.1:
+                flags |= StanceFlag.IRREGULAR_RATE
         if self._open_clipped:
             flags |= StanceFlag.CLIPPED
         if self._open_gap:
             flags |= StanceFlag.GAP
             self._open_gap = False
-        dts = np.diff(t[win])
-        if len(dts) and np.mean(np.abs(dts * rate - 1.0) > 0.2) > 0.1:
-            flags |= StanceFlag.IRREGULAR_RATE
         self._update_tilt(self._gravity / (np.linalg.norm(self._gravity) or 1.0))
         self._last_valid_t = t_now
         self.status.running = True
@@ -866,6 +902,18 @@ class StanceDetector:
     def _judge_rhythm(self, step_s: float) -> None:
         """Update :attr:`DetectorStatus.rhythm_trusted` with a stance's step time (NaN: rejected; 0: unknown)."""
         self._rhythm.append(step_s)
+        if self._compiled_completion:
+            # Python floats: numpy's calls on eight values cost more than the arithmetic (the
+            # coefficient of variation: 21 -> 2.4 us); the same numbers (numpy's pairwise sums, _np_sum)
+            steps_l = [v for v in self._rhythm if math.isfinite(v) and v > 0]
+            if len(steps_l) < 4:
+                self.status.rhythm_cv = math.nan
+                self.status.rhythm_trusted = False
+                return
+            rejected_l = sum(1 for v in self._rhythm if not math.isfinite(v)) / len(self._rhythm)
+            self.status.rhythm_cv = _np_std(steps_l) / _np_mean(steps_l)
+            self.status.rhythm_trusted = self.status.rhythm_cv <= _RHYTHM_MAX_CV and rejected_l <= _RHYTHM_MAX_REJECTED
+            return
         r = np.array(self._rhythm)
         steps = r[np.isfinite(r) & (r > 0)]
         rejected = float(np.mean(~np.isfinite(r)))
@@ -885,6 +933,15 @@ class StanceDetector:
         upper-back signals the unloading edge is (the AP swings of a rotating trunk blur its
         minimum).
         """
+        if self._compiled_completion:
+            to_ap = kn.extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, False, False)
+            self._cue_ct.append((to_edge - td, to_ap - td))
+            if self.settings.toeoff_cue == "ap_minimum":
+                return to_ap if math.isfinite(to_ap) else to_edge
+            by_ap = [c[1] for c in self._cue_ct if math.isfinite(c[1])]
+            if not math.isfinite(to_ap) or len(by_ap) < 4 or len(self._cue_ct) < 4:
+                return to_edge
+            return to_ap if _np_std(by_ap) < _np_std([c[0] for c in self._cue_ct]) else to_edge
         to_ap = _extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, maximum=False, allow_edge=False)
         self._cue_ct.append((to_edge - td, to_ap - td))
         ct = np.array(self._cue_ct)
@@ -897,6 +954,13 @@ class StanceDetector:
 
     def _foot_label(self, t: FloatArray, gyro: FloatArray, td: float, to: float) -> FootLabel:
         """Stance-mean yaw (about the vertical) and roll (about the forward axis) rates -> the foot."""
+        if self._compiled_completion:
+            n, nonzero, w0, w1, w2 = kn.stance_means(t, gyro, td, to)
+            forward = self._forward()
+            if not n or forward is None or not nonzero:
+                return self._feet.label(td, math.nan, math.nan, self.settings.sensor_site)
+            w = np.array([w0, w1, w2])
+            return self._feet.label(td, float(w @ self._up()), float(w @ forward), self.settings.sensor_site)
         in_stance = (t >= td) & (t <= to)
         forward = self._forward()
         # a gyro field of exact zeros is a driver filling it, not a gyro: no cue (it would read as one foot)
@@ -933,7 +997,8 @@ class StanceDetector:
         if forward is None:
             return None
         r = lever * forward
-        smooth = np.column_stack([sosfiltfilt(sos, gyro[:, k]) for k in range(3)]) if len(t) > 15 else gyro
+        zero_phase = sosfiltfilt_fast if self._compiled_completion else sosfiltfilt
+        smooth = np.column_stack([zero_phase(sos, gyro[:, k]) for k in range(3)]) if len(t) > 15 else gyro
         alpha = np.gradient(smooth, t, axis=0)
         extra = np.cross(alpha, r) + np.cross(gyro, np.cross(gyro, r))
         return fv + extra @ self._up()
@@ -944,15 +1009,49 @@ class StanceDetector:
             return np.array(_axis_unit(self.settings.ap_axis))
         return self._forward_axis.axis
 
-    def _ap_signal(self, acc: FloatArray, fv: FloatArray) -> FloatArray | None:
-        """Specific force along the AP axis: a fixed sensor axis, or the horizontal forward axis."""
+    def _ap_signal(self, acc: FloatArray, fv: FloatArray, h: FloatArray | None = None) -> FloatArray | None:
+        """Specific force along the AP axis: a fixed sensor axis, or the horizontal forward axis (``h``: the horizontal part, if known)."""
         if self.settings.ap_axis != "auto":
             name = self.settings.ap_axis
             return (-1.0 if name.startswith("-") else 1.0) * acc[:, "xyz".index(name[-1])]
         axis = self._forward_axis.axis
         if axis is None:
             return None  # no horizontal signal (vertical-only sensor or not moving)
-        return (acc - fv[:, None] * self._up()) @ axis
+        return (acc - fv[:, None] * self._up() if h is None else h) @ axis
+
+
+def _np_sum(v: list[float], lo: int, n: int) -> float:
+    """The pairwise sum numpy makes of ``v[lo:lo + n]`` in Python floats (``kernels.pairwise_sum``): the same double as ``np.sum``."""
+    if n < 8:
+        res = -0.0
+        for x in v[lo : lo + n]:
+            res += x
+        return res
+    if n <= 128:
+        r = v[lo : lo + 8]
+        i = 8
+        while i < n - n % 8:
+            for j in range(8):
+                r[j] += v[lo + i + j]
+            i += 8
+        res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+        for x in v[lo + i : lo + n]:
+            res += x
+        return res
+    n2 = n // 2
+    n2 -= n2 % 8
+    return _np_sum(v, lo, n2) + _np_sum(v, lo + n2, n - n2)
+
+
+def _np_mean(v: list[float]) -> float:
+    """``np.mean`` of a short list of floats, the same double."""
+    return (0.0 + _np_sum(v, 0, len(v))) / len(v)
+
+
+def _np_std(v: list[float]) -> float:
+    """``np.std`` of a short list of floats, the same double (numpy's operations in its order)."""
+    m = _np_mean(v)
+    return math.sqrt(_np_mean([(x - m) * (x - m) for x in v]))
 
 
 def _axis_unit(name: str) -> tuple[float, float, float]:
