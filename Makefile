@@ -49,6 +49,7 @@ bench: venv
 	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
 	$(PY) benchmarks/bench_segmented_legs.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
 	$(PY) benchmarks/bench_live.py
+	$(PY) benchmarks/bench_detector_completions.py
 	$(PY) benchmarks/bench_reprocess.py
 
 # not in CI: 20 000 property-based streams, then two hours of 500 Hz running through both nodes at 5x
