@@ -163,31 +163,37 @@ def main() -> int:
             + f"; batched / rosbags write() {rates['batched'] / rates['rosbags write()']:.1f}x"
         )
         # the compiled kernels (as installed) with the fits in a second process (the default on a
-        # machine with two or more CPUs), the same in one process, and the plain path
-        # (RUNNING_LOAD_COMPILED=0), one after the other in this process on the same bag: their
-        # ratios hold however loaded the machine is
-        walls = {}
-        runs = (
-            ("compiled kernels, fits in a second process (default)", True, 1),
-            ("compiled kernels, one process (--fit-processes 0)", True, 0),
-            ("plain path (RUNNING_LOAD_COMPILED=0), one process", False, 0),
-        )
+        # machine with two or more CPUs) and the same in one process, alternating, twice each, after
+        # a warm-up run of each on a 2-minute bag (matplotlib's import and the fit kernels' cache
+        # load are once per process: "as a command" below has them); then the plain path
+        # (RUNNING_LOAD_COMPILED=0); the ratios of one run hold however loaded the machine is
+        short = running_stream(duration_s=120.0, start_s=1_700_000_000.0, seed=3)
+        write_recording_bag(tmp / "short", short.t_s, short.accel_mps2)
+        installed = compiled.ENABLED
+        modes = {1: "compiled kernels, fits in a second process (default)", 0: "compiled kernels, one process (--fit-processes 0)"}
+        if compiled.ENABLED:
+            for processes in modes:
+                reprocess_bag.main([str(tmp / "short"), "-o", str(tmp / f"warm{processes}"), "--body-mass-kg", "70", "--fit-processes", str(processes)])
+        walls: dict[str, list[float]] = {}
+        runs = [(modes[p], True, p) for _ in range(2) for p in modes] if compiled.ENABLED else []
+        runs.append(("plain path (RUNNING_LOAD_COMPILED=0), one process", False, 0))
         for k, (label, enabled, processes) in enumerate(runs):
-            if enabled and not compiled.ENABLED:
-                continue
             compiled.ENABLED = enabled
             out = tmp / f"out{k}"
             t0 = time.perf_counter()
             rc = reprocess_bag.main([str(bag), "-o", str(out), "--body-mass-kg", "70", "--fit-processes", str(processes)])
-            walls[k] = wall = time.perf_counter() - t0
+            wall = time.perf_counter() - t0
+            walls.setdefault(label, []).append(wall)
             steps = sum(1 for _ in open(out / "steps.csv")) - 1
             print(f"reprocess_bag end to end, {label}: exit {rc}, {steps} steps, {wall:.1f} s for {args.minutes * 60:.0f} s "
                   f"of data: {args.minutes * 60 / wall:.1f}x real time (target >= 100x, goal 300x)")
-        compiled.ENABLED = 0 in walls
-        if 0 in walls and 1 in walls:
-            print(f"  one process / two processes wall time: {walls[1] / walls[0]:.2f}")
-        if 1 in walls and 2 in walls:
-            print(f"  plain / compiled wall time (one process each): {walls[2] / walls[1]:.2f}")
+        compiled.ENABLED = installed
+        best = {label: min(w) for label, w in walls.items()}
+        for label, wall in best.items():
+            print(f"  {label}: the faster of {len(walls[label])} runs {args.minutes * 60 / wall:.1f}x real time")
+        if len(best) == 3:
+            one, two, plain = (best[modes[0]], best[modes[1]], best["plain path (RUNNING_LOAD_COMPILED=0), one process"])
+            print(f"  one process / two processes wall time: {one / two:.2f}; plain / compiled (one process each): {plain / one:.2f}")
         # as a command: the interpreter's start and the imports (numpy, scipy, numba's cached
         # kernels, rosbags) come on top, once per invocation (several bags share them)
         t0 = time.perf_counter()
@@ -196,8 +202,6 @@ def main() -> int:
         wall = time.perf_counter() - t0
         print(f"reprocess_bag as a command (interpreter start and imports included): exit {rc}, {wall:.1f} s: {args.minutes * 60 / wall:.1f}x real time")
         # where the time goes: the same run under cProfile (slower; the shares are what matter)
-        short = running_stream(duration_s=120.0, start_s=1_700_000_000.0, seed=3)
-        write_recording_bag(tmp / "short", short.t_s, short.accel_mps2)
         prof = cProfile.Profile()
         prof.enable()
         # in one process: the profiler sees the fits only there
