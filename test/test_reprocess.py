@@ -148,11 +148,10 @@ def test_params_file_reaches_the_offline_pipeline(sample_bag: Path, tmp_path: Pa
     assert reprocess_bag.main([str(sample_bag), "-o", str(tmp_path / "o2"), "--params-file", str(p)]) == 2
 
 
-def test_progress_bar_knows_its_total(tmp_path: Path, capsys, monkeypatch) -> None:
+def test_progress_bar_knows_its_total(tmp_path: Path, capsys) -> None:
     """The bar's total is the bag's IMU message count (so tqdm shows an ETA), and it ends full."""
-    # every update drawn: by default tqdm redraws at most every 0.1 s, so a fast run may never draw its end
-    monkeypatch.setenv("TQDM_MININTERVAL", "0")
-    monkeypatch.setenv("TQDM_MINITERS", "1")
+    # tqdm reads TQDM_* once, when it is first imported (another test may have imported it): the
+    # bar's end must be drawn without them (reprocess_bag refreshes the full bar)
     from running_load.cli import import_csv
     from running_load.cli.reprocess_bag import _imu_message_count, _process_one
 

@@ -122,6 +122,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         report.progress(float("inf"))
         if bar is not None:
             bar.update(max(0, result.counters.get("imu_messages", 0) - bar.n))
+            bar.refresh()  # drawn full once: tqdm skips a draw within 0.1 s of the last, and a short bag is done sooner
         metrics = report.finish(result, model.name, src.name)
         os.replace(tmp, out)
     except (BagError, InputError) as exc:
