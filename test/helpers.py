@@ -47,3 +47,22 @@ def stumbling_stream(n_steps: int = 30, seed: int = 1, start_s: float = 0.0) -> 
     a = np.concatenate([p[1] for p in parts])
     keep = np.r_[True, np.diff(t) > 0]
     return t[keep], a[keep]
+
+
+def bag_messages_by_topic(bag: Path) -> dict[str, list]:
+    """Every message of a bag by topic: ``(stamp, bytes)``; a ``step`` as ``(stamp, names, values)`` without its wall-clock ``fit_time_s``.
+
+    Two runs over the same input must give equal results (the step summary's fit time aside).
+    """
+    from running_load.io.bags import TYPESTORE, bag_reader
+
+    out: dict[str, list] = {}
+    with bag_reader(bag) as reader:
+        for c, t, raw in reader.messages():
+            if c.topic == "step":  # its fit_time_s is a wall time: every other value must be equal
+                msg = TYPESTORE.deserialize_cdr(raw, c.msgtype)
+                values = [v if v == v else "nan" for n, v in zip(msg.name, msg.position.tolist()) if n != "fit_time_s"]
+                out.setdefault(c.topic, []).append((t, list(msg.name), values))
+            else:
+                out.setdefault(c.topic, []).append((t, bytes(raw)))
+    return out

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import bag_messages_by_topic
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from running_load.cli import import_csv
@@ -165,19 +166,6 @@ def _run(bag: Path, out: Path, chunk: int, keep_going: bool = False, reference: 
     return res, events
 
 
-def _topics(bag: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    with bag_reader(bag) as reader:
-        for c, t, raw in reader.messages():
-            if c.topic == "step":  # its fit_time_s is a wall time: every other value must be equal
-                msg = TYPESTORE.deserialize_cdr(raw, c.msgtype)
-                values = [v if v == v else "nan" for n, v in zip(msg.name, msg.position.tolist()) if n != "fit_time_s"]
-                out.setdefault(c.topic, []).append((t, list(msg.name), values))
-            else:
-                out.setdefault(c.topic, []).append((t, bytes(raw)))
-    return out
-
-
 @pytest.mark.parametrize("reference", [False, True], ids=["imu_only", "with_reference"])
 @pytest.mark.parametrize("name", ["sample", "damaged"])
 def test_chunked_reprocessing_equals_message_by_message(name: str, reference: bool, bags: dict[str, Path], tmp_path: Path) -> None:
@@ -200,8 +188,8 @@ def test_chunked_reprocessing_equals_message_by_message(name: str, reference: bo
     if reference:
         assert len(chunked.reference_force_n) == 2480
         np.testing.assert_array_equal(chunked.reference_force_n, single.reference_force_n)
-    topics = _topics(tmp_path / "chunked")
-    assert topics == _topics(tmp_path / "single")
+    topics = bag_messages_by_topic(tmp_path / "chunked")
+    assert topics == bag_messages_by_topic(tmp_path / "single")
     assert len(topics["imu"]) == 2480 - chunked.counters["undecodable_messages"]
     assert len(topics["step"]) == len(chunked.steps)
 

@@ -12,12 +12,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from helpers import bag_messages_by_topic
 
 from running_load import report
 from running_load.cli import import_csv, reprocess_bag
 from running_load.config import load_model
 from running_load.fit_pool import FitPool
-from running_load.io.bags import TYPESTORE, bag_reader
 from running_load.offline import reprocess
 from running_load.pipeline import step_fields
 from running_load.report import write_report
@@ -47,19 +47,6 @@ def _run(bag: Path, out: Path, processes: int, model: Any = None) -> tuple:
     return res, events
 
 
-def _topics(bag: Path) -> dict[str, list]:
-    out: dict[str, list] = {}
-    with bag_reader(bag) as reader:
-        for c, t, raw in reader.messages():
-            if c.topic == "step":  # its fit_time_s is a wall time: every other value must be equal
-                msg = TYPESTORE.deserialize_cdr(raw, c.msgtype)
-                values = [v if v == v else "nan" for n, v in zip(msg.name, msg.position.tolist()) if n != "fit_time_s"]
-                out.setdefault(c.topic, []).append((t, list(msg.name), values))
-            else:
-                out.setdefault(c.topic, []).append((t, bytes(raw)))
-    return out
-
-
 def _same_steps(a: list, b: list) -> None:
     assert len(a) == len(b)
     for x, y in zip(a, b):
@@ -81,7 +68,7 @@ def test_fit_processes_give_the_serial_run(sample_bag: Path, tmp_path: Path) -> 
     # the steps come between the same reference samples and progress stamps as in the serial run
     assert events == serial_events
     assert sum(e[0] == "step" for e in events) == len(serial.steps)
-    assert _topics(tmp_path / "ahead") == _topics(tmp_path / "serial")
+    assert bag_messages_by_topic(tmp_path / "ahead") == bag_messages_by_topic(tmp_path / "serial")
     assert multiprocessing.active_children() == []
 
 
@@ -110,7 +97,7 @@ def test_a_lost_fit_process_costs_no_step(sample_bag: Path, tmp_path: Path) -> N
     _same_steps(lost.steps, serial.steps)
     assert lost.counters == serial.counters
     assert events == serial_events
-    assert _topics(tmp_path / "lost") == _topics(tmp_path / "serial")
+    assert bag_messages_by_topic(tmp_path / "lost") == bag_messages_by_topic(tmp_path / "serial")
 
 
 class _Broken:
