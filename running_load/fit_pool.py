@@ -167,9 +167,14 @@ class FitPool:
         self._workers: list[_Worker] = []
         # fork: a worker starts with the parent's modules and compiled kernels (no second import,
         # no numba cache load); only where the platform forks safely
-        if processes and sys.platform == "linux":
+        # not from a daemonic process (a Dask worker's, a pool's): it may not have children
+        if processes and sys.platform == "linux" and not multiprocessing.current_process().daemon:
             ctx = multiprocessing.get_context("fork")
-            self._workers = [_Worker(ctx, model, body_mass_kg) for _ in range(processes)]
+            try:
+                for _ in range(processes):
+                    self._workers.append(_Worker(ctx, model, body_mass_kg))
+            except OSError:  # no process to be had (a limit on processes, memory): the serial run
+                self.close()
 
     def submit(self, detected: DetectedStance, geometry: RunnerGeometry | None, frame_id: str, encode: bool, on_fitted: OnFitted) -> None:
         """Fit a stance; ``on_fitted(step, messages)`` runs after every effect queued before it."""

@@ -164,3 +164,21 @@ def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
     monkeypatch.setattr(report, "_session_plots", no_ink)  # the forked child inherits it
     with pytest.raises(RuntimeError, match=r"plots failed in their process \(exit code 1\): ValueError: no ink"):
         write_report(res, tmp_path / "failed", 76.8, "msd", "sample")
+
+
+def _fit_in_a_daemonic_process(bag: str, out: str, queue: Any) -> None:
+    res = reprocess(Path(bag), Path(out), DetectorSettings(), load_model({}), 76.8, fit_processes=1)
+    queue.put((len(res.steps), multiprocessing.active_children() == []))
+
+
+def test_a_daemonic_process_fits_in_itself(sample_bag: Path, tmp_path: Path) -> None:
+    """A Dask worker's or a pool's process may not have children: its fit processes are none, the run the same."""
+    ctx = multiprocessing.get_context("fork")
+    queue = ctx.SimpleQueue()
+    proc = ctx.Process(target=_fit_in_a_daemonic_process, args=(str(sample_bag), str(tmp_path / "out"), queue), daemon=True)
+    proc.start()
+    proc.join(120)
+    assert proc.exitcode == 0
+    n_steps, no_children = queue.get()
+    serial, _ = _run(sample_bag, tmp_path / "serial", 0)
+    assert n_steps == len(serial.steps) >= 14 and no_children
