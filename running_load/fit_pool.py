@@ -54,6 +54,15 @@ def fit_and_encode(
     return step, [(STANCE.name, td_ns, stance_bytes), *step_messages(step, td_ns, frame_id, body_mass_kg)]
 
 
+def can_fork_helpers() -> bool:
+    """Whether this process may fork helper processes (fit processes, the plot child).
+
+    On Linux (fork is safe there), and not from a daemonic process (a Dask worker's under its
+    nanny, a pool's), which may not have children.
+    """
+    return sys.platform == "linux" and not multiprocessing.current_process().daemon
+
+
 def child_of(parent_pid: int) -> None:
     """Set up a forked helper process: it ends with its parent, and leaves Ctrl-C and SIGTERM to it.
 
@@ -168,8 +177,7 @@ class FitPool:
         self._workers: list[_Worker] = []
         # fork: a worker starts with the parent's modules and compiled kernels (no second import,
         # no numba cache load); only where the platform forks safely
-        # not from a daemonic process (a Dask worker's, a pool's): it may not have children
-        if processes and sys.platform == "linux" and not multiprocessing.current_process().daemon:
+        if processes and can_fork_helpers():
             ctx = multiprocessing.get_context("fork")
             try:
                 for _ in range(processes):

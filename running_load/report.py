@@ -41,7 +41,7 @@ import numpy as np
 from running_load.encoding import SUMMARY_FIELDS, foot_letter
 from running_load.evaluation.feet import FootScorer
 from running_load.evaluation.metrics import bland_altman
-from running_load.fit_pool import child_of
+from running_load.fit_pool import can_fork_helpers, child_of
 from running_load.offline import ReprocessResult
 from running_load.pipeline import PLAUSIBLE, StepResult, step_fields
 from running_load.session import BALANCE_FEATURES, BONE_LOADING_EXPONENT, SessionSettings, SessionSummary
@@ -259,7 +259,7 @@ PLOTS_ASIDE = True
 
 
 class _PlotsAside:
-    """Run ``draw(*args)`` in a forked child process (or here, where the platform does not fork).
+    """Run ``draw(*args)`` in a forked child process (or here, where this process may not fork one).
 
     Why: a report's plots are independent of each other and about 2.5 s of a 10-minute
     session's reprocessing; split over two processes they take about half (measured in
@@ -272,11 +272,9 @@ class _PlotsAside:
 
         self._proc = None
         self._conn = None
-        if sys.platform != "linux" or not PLOTS_ASIDE:
+        if not (PLOTS_ASIDE and can_fork_helpers()):
             draw(*args)
             return
-        sys.stdout.flush()  # a child flushes what it inherited: nothing twice
-        sys.stderr.flush()
         ctx = multiprocessing.get_context("fork")
         self._conn, child_conn = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_draw_in_child, args=(child_conn, os.getpid(), draw, args), daemon=True)

@@ -167,12 +167,14 @@ def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
 
 
 def _fit_in_a_daemonic_process(bag: str, out: str, queue: Any) -> None:
-    res = reprocess(Path(bag), Path(out), DetectorSettings(), load_model({}), 76.8, fit_processes=1)
-    queue.put((len(res.steps), multiprocessing.active_children() == []))
+    res = reprocess(Path(bag), Path(out) / "bag", DetectorSettings(), load_model({}), 76.8, fit_processes=1)
+    no_fit_process = multiprocessing.active_children() == []
+    write_report(res, Path(out) / "report", 76.8, "msd", "sample")  # its plots drawn here too
+    queue.put((len(res.steps), no_fit_process))
 
 
-def test_a_daemonic_process_fits_in_itself(sample_bag: Path, tmp_path: Path) -> None:
-    """A Dask worker's or a pool's process may not have children: its fit processes are none, the run the same."""
+def test_a_daemonic_process_fits_and_draws_in_itself(sample_bag: Path, tmp_path: Path) -> None:
+    """A Dask worker's (under its nanny) or a pool's process may not have children: no fit process, no plot child, the same run."""
     ctx = multiprocessing.get_context("fork")
     queue = ctx.SimpleQueue()
     proc = ctx.Process(target=_fit_in_a_daemonic_process, args=(str(sample_bag), str(tmp_path / "out"), queue), daemon=True)
@@ -182,3 +184,5 @@ def test_a_daemonic_process_fits_in_itself(sample_bag: Path, tmp_path: Path) -> 
     n_steps, no_children = queue.get()
     serial, _ = _run(sample_bag, tmp_path / "serial", 0)
     assert n_steps == len(serial.steps) >= 14 and no_children
+    pngs = {p.name for p in (tmp_path / "out" / "report" / "report").glob("*.png")}
+    assert {"grf_steps.png", "session_load.png", "session_trends.png"} <= pngs
