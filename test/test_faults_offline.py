@@ -308,3 +308,32 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
     assert any(not c for _, c in results), results  # at least one run was really interrupted
     if sig == signal.SIGTERM:
         assert any(rc == 128 + signal.SIGTERM for rc, _ in results), results  # and the handler did the cleanup
+
+
+def test_a_sigterm_during_an_import_still_exits_143(tmp_path: Path, monkeypatch) -> None:
+    """A SIGTERM while a C extension initialises (numpy's, scipy's) comes back as ImportError around the handler's exit (CI once)."""
+    import importlib.abc
+    import importlib.machinery
+
+    from running_load.cli import reprocess_bag as rb
+
+    class _SigtermWhileImporting(importlib.abc.MetaPathFinder, importlib.abc.Loader):
+        def find_spec(self, name, path, target=None):  # noqa: ANN001, ANN201
+            return importlib.machinery.ModuleSpec(name, self) if name == "running_load.config" else None
+
+        def create_module(self, spec):  # noqa: ANN001, ANN201
+            return None
+
+        def exec_module(self, module) -> None:  # noqa: ANN001
+            try:
+                rb._terminate(signal.SIGTERM, None)  # the handler, as the signal would run it here
+            except SystemExit as exc:
+                raise ImportError("initialization failed") from exc
+
+    monkeypatch.delitem(sys.modules, "running_load.config")
+    monkeypatch.setattr(sys, "meta_path", [_SigtermWhileImporting(), *sys.meta_path])
+    monkeypatch.setattr(rb, "_terminated", [])
+    with pytest.raises(SystemExit) as exc:
+        rb.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out")])
+    assert exc.value.code == 128 + signal.SIGTERM
+    assert not (tmp_path / "out").exists()

@@ -53,8 +53,13 @@ def remove_stale_partials(out: Path) -> None:
             continue
 
 
+#: the exit status of a SIGTERM that arrived (empty: none did)
+_terminated: list[int] = []
+
+
 def _terminate(signum: int, _frame: object) -> None:
     # unwind like Ctrl-C so that every finally runs: the temporary output is removed, OUTPUT never half written
+    _terminated.append(128 + signum)
     raise SystemExit(128 + signum)
 
 
@@ -164,6 +169,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _terminate)
     try:
         return _main(argv)
+    except BaseException:
+        # a SIGTERM during an import (numpy's, scipy's) comes back as "ImportError: initialization
+        # failed" around the handler's SystemExit (seen once in CI): the run was terminated all the same
+        if _terminated:
+            raise SystemExit(_terminated[0]) from None
+        raise
     finally:
         # every output is complete or removed now; a SIGTERM from here on would raise inside the
         # interpreter's shutdown (the progress bar's monitor thread is joined there) and end the
