@@ -538,6 +538,24 @@ def calibrate_timing(
             f"{len(d_td)} detected stances lie within {TIMING_WINDOW_S * 1e3:.0f} ms of a force contact; "
             f"at least {MIN_TIMING_STANCES} are needed to calibrate the timing"
         )
+    return timing_from_differences(detector, d_td, d_to)
+
+
+def timing_from_differences(detector: DetectorSettings, d_td_s: Sequence[float], d_to_s: Sequence[float]) -> TimingCalibration:
+    """The athlete's offsets from paired events: the median of force minus trunk added to ``detector``'s.
+
+    ``d_td_s`` / ``d_to_s``: the force's touch-down (toe-off) minus the detector's, one per paired
+    stance (s). What :func:`calibrate_timing` does with a bag's pairs; the validation calls it on
+    recordings.
+
+    Raises:
+        CalibrationError: fewer than :data:`MIN_TIMING_STANCES` pairs, or lists of different lengths.
+    """
+    if len(d_td_s) != len(d_to_s) or len(d_td_s) < MIN_TIMING_STANCES:
+        raise CalibrationError(
+            f"{min(len(d_td_s), len(d_to_s))} paired stances; at least {MIN_TIMING_STANCES} are needed to calibrate the timing"
+        )
+    d_td, d_to = np.asarray(d_td_s, dtype=float), np.asarray(d_to_s, dtype=float)
     td_shift, to_shift = float(np.median(d_td)), float(np.median(d_to))
     limit = 0.15  # the offsets' parameter range
     return TimingCalibration(
@@ -545,8 +563,8 @@ def calibrate_timing(
         to_offset_s=float(np.clip(detector.to_offset_s + to_shift, -limit, limit)),
         td_shift_s=td_shift,
         to_shift_s=to_shift,
-        td_spread_s=float(np.median(np.abs(np.asarray(d_td) - td_shift))),
-        to_spread_s=float(np.median(np.abs(np.asarray(d_to) - to_shift))),
+        td_spread_s=float(np.median(np.abs(d_td - td_shift))),
+        to_spread_s=float(np.median(np.abs(d_to - to_shift))),
         n_paired=len(d_td),
     )
 

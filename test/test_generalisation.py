@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
+from running_load.calibration import CalibrationError, timing_from_differences
 from running_load.cli import calibrate_athlete, import_csv, import_trc, reprocess_bag
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.io.bags import bag_topics
@@ -180,6 +181,38 @@ def test_events_and_feet_hold_for_every_hamner_runner_speed_and_site(hamner: Pat
     limits = {"sacrum": (6.1, 0.036), "c7": (5.3, 0.029)}
     for site, (mape_max, spread_max) in limits.items():
         assert np.mean(ct_ape[site]) < mape_max and 1.96 * np.std(to_err[site]) < spread_max, site
+
+
+def test_the_athletes_timing_calibration_narrows_its_events(hamner: Path) -> None:
+    """First halves of three runners' trials calibrate their timing; the second halves' events tighten.
+
+    The validation's "events after the athlete's timing calibration" table, on a subset: the
+    offsets between runners are what the population default cannot know.
+    """
+    from running_load.validation import generalisation as gen
+
+    recs = gen.hamner_recordings(hamner, subjects=["subject01", "subject03", "subject04"], speeds=[3.0, 4.0])
+    lags = gen.runner_lags(recs, DetectorSettings())
+    held = {r.label: gen.held_out_settings(lags, r.runner, DetectorSettings()) for r in recs}
+    found = {r.label: gen.detect(r, held[r.label]) for r in recs}
+    cal = gen.timing_calibrated_events(recs, held, found)
+    assert sorted(cal["after"]) == ["c7 3", "c7 4", "sacrum 3", "sacrum 4"]
+    with pytest.raises(CalibrationError, match="at least 10"):
+        timing_from_differences(DetectorSettings(), [0.01] * 9, [0.0] * 9)
+
+    def width_ms(err: list[float]) -> float:
+        return float(2 * 1.96 * np.std(np.asarray(err) * 1e3, ddof=1))
+
+    for label, after in cal["after"].items():
+        before = cal["before"][label]
+        assert len(after.ct_ape) >= 20 and len(before.ct_ape) >= 20, label  # the second halves: 21-23 timed pairs
+        # touch-down limits' width, measured 24-30 ms before, 6-19 ms after (ratios 0.19-0.68)
+        assert width_ms(after.td_err) < 0.75 * width_ms(before.td_err), label
+    pooled = {k: [x for t in cal[k].values() for x in t.ct_ape] for k in ("before", "after")}
+    to_err = {k: [x for t in cal[k].values() for x in t.to_err] for k in ("before", "after")}
+    # pooled contact-time MAPE measured 5.04 -> 2.46 %; toe-off limits' width 44 -> 28 ms
+    assert np.mean(pooled["after"]) < 0.7 * np.mean(pooled["before"])
+    assert width_ms(to_err["after"]) < 0.8 * width_ms(to_err["before"])
 
 
 def test_foot_labels_need_the_angular_velocity_and_agreement() -> None:

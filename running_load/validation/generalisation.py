@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from running_load.calibration import CalibrationSettings, calibrate
+from running_load.calibration import TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, timing_from_differences
 from running_load.config import load_model
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S
 from running_load.errors import DataFormatError, RunningLoadError
@@ -313,6 +313,71 @@ def _fmt(v: float, nd: int = 1) -> str:
     return "n/a" if not np.isfinite(v) else f"{v:.{nd}f}"
 
 
+def _halves(rec: Recording, found: list[DetectedStance]) -> tuple[tuple[list[Any], list[DetectedStance]], tuple[list[Any], list[DetectedStance]]]:
+    """The trial's first and second half: its reference contacts and the detections, split in the flight between."""
+    half = len(rec.contacts) // 2
+    if half == 0:
+        return (([], []), (list(rec.contacts), list(found)))
+    split_s = 0.5 * (rec.contacts[half - 1][0].toeoff_s + rec.contacts[half][0].touchdown_s)
+    early = [d for d in found if d.stance.touchdown_s < split_s]
+    late = [d for d in found if d.stance.touchdown_s >= split_s]
+    return (list(rec.contacts[:half]), early), (list(rec.contacts[half:]), late)
+
+
+def _timing_differences(contacts: list[Any], found: list[DetectedStance]) -> tuple[list[float], list[float]]:
+    """Force minus trunk at touch-down and toe-off, paired as ``calibrate_athlete`` pairs them (within 150 ms)."""
+    refs = [c for c, *_ in contacts]
+    match = match_contacts([d.stance.touchdown_s for d in found], refs, TIMING_WINDOW_S, MERGED_REFERENCE_CONTACT_S)
+    d_td, d_to = [], []
+    for i, j in match.pairs:
+        if refs[j].contact_time_s <= MAX_REFERENCE_CONTACT_S:  # a merged double contact times no toe-off
+            d_td.append(refs[j].touchdown_s - found[i].stance.touchdown_s)
+            d_to.append(refs[j].toeoff_s - found[i].stance.toeoff_s)
+    return d_td, d_to
+
+
+def _tally(contacts: list[Any], found: list[DetectedStance], label: str, into: dict[str, EventTally]) -> None:
+    refs = [c for c, *_ in contacts]
+    match = match_contacts([d.stance.touchdown_s for d in found], refs, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S)
+    into.setdefault(label, EventTally(label)).add_pairs(
+        match, [(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, timed=lambda c: c.contact_time_s <= MAX_REFERENCE_CONTACT_S
+    )
+
+
+def timing_calibrated_events(
+    recs: Sequence[Recording], held_out: dict[str, DetectorSettings], found: dict[str, list[DetectedStance]]
+) -> dict[str, dict[str, EventTally]]:
+    """Events on the second half of every trial, before and after the athlete's timing calibration.
+
+    The first half of each of a runner's trials at one site (all its speeds, as one lab session
+    would cover them) gives the athlete's offsets (:func:`running_load.calibration.timing_from_differences`,
+    what ``calibrate_athlete`` applies); the second halves are scored with the held-out population
+    offsets (``before``) and with the athlete's (``after``), grouped like the section's table.
+    """
+    pairs: dict[tuple[str, str], tuple[list[float], list[float]]] = collections.defaultdict(lambda: ([], []))
+    for rec in recs:
+        (contacts, early), _ = _halves(rec, found[rec.label])
+        d_td, d_to = _timing_differences(contacts, early)
+        pairs[(rec.runner, rec.site)][0].extend(d_td)
+        pairs[(rec.runner, rec.site)][1].extend(d_to)
+    out: dict[str, dict[str, EventTally]] = {"before": {}, "after": {}}
+    for rec in recs:
+        try:
+            timing = timing_from_differences(held_out[rec.label], *pairs[(rec.runner, rec.site)])
+        except CalibrationError:
+            continue  # too few paired stances in the first halves: no calibration, no row
+        label = " ".join(_group_key(rec))
+        _, (contacts, late) = _halves(rec, found[rec.label])
+        _tally(contacts, late, label, out["before"])
+        _, (contacts, late) = _halves(rec, detect(rec, timing.settings(held_out[rec.label])))
+        _tally(contacts, late, label, out["after"])
+    return out
+
+
+def _group_key(rec: Recording) -> tuple[str, str]:
+    return (rec.site if rec.runner != "alcantara" else "alcantara sacrum", f"{rec.speed_mps:.0f}" if rec.runner != "alcantara" else "all")
+
+
 def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool = True, log: Any = print) -> dict[str, Any]:
     """Every figure of the section, leave one runner out."""
     lags = runner_lags(recs, base)
@@ -324,12 +389,15 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
     old_groups: dict[tuple[str, str], EventRow] = {}
     by_runner_site: dict[tuple[str, str], dict[str, list[ReferenceStance]]] = collections.defaultdict(lambda: {"first": [], "rest": [], "all": []})
     old = dataclasses.replace(base, event_method="ap_extrema")
+    held_out: dict[str, DetectorSettings] = {}
+    found_by: dict[str, list[DetectedStance]] = {}
     for rec in recs:
         settings = held_out_settings(lags, rec.runner, base)
         found = detect(rec, settings)
+        held_out[rec.label], found_by[rec.label] = settings, found
         row = EventRow(rec.label)
         pairs = row.add(rec, found)
-        key = (rec.site if rec.runner != "alcantara" else "alcantara sacrum", f"{rec.speed_mps:.0f}" if rec.runner != "alcantara" else "all")
+        key = _group_key(rec)
         groups.setdefault(key, EventRow(" ".join(key))).add(rec, found)
         old_groups.setdefault(key, EventRow(" ".join(key))).add(rec, detect(rec, old))
         stances = _load_stances(rec, found, pairs)
@@ -369,7 +437,8 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         runner_load.append({"runner": runner, "site": site, "n": u["n"], "rmse": u["rmse_median"], "rmse_base": b["rmse_median"],
                             "active_mape": u["active_mape"], "impulse_mape": u["impulse_mape"], "cal": cal_row})
         log(f"{runner} {site}: uncalibrated {u['rmse_median']:.3f} BW, baseline {b['rmse_median']:.3f}, calibrated {cal_row['rmse_median']:.3f}")
-    return {"lags": lags, "trials": per_trial, "groups": groups, "old_groups": old_groups, "runner_load": runner_load}
+    return {"lags": lags, "trials": per_trial, "groups": groups, "old_groups": old_groups, "runner_load": runner_load,
+            "timing_calibrated": timing_calibrated_events(recs, held_out, found_by)}
 
 
 def render(res: dict[str, Any]) -> str:
@@ -442,8 +511,18 @@ def render(res: dict[str, Any]) -> str:
         "2 m/s; within one runner at one speed +-12-35 ms) is not a population lag, and no trunk feature tested "
         "predicted it across runners: the stance's timing and shape, the edge's own duration, the Morin impulse "
         "relation with the trunk's peak (its scale differs between the marker-derived and the real sensor's peaks), "
-        "the curvature at the end of unloading. Nor is it a foot's: the left-right difference of a runner's toe-off "
+        "the curvature at the end of unloading, the specific force's magnitude in place of its vertical component, "
+        "the angular velocity's extrema and zero crossings near toe-off. Nor did the filtering: a 12 Hz event "
+        "cut-off (20 Hz is the default) narrowed the spread within a runner on the pelvis, but the real sensor's F1 fell "
+        "from 0.995 to 0.919; a 25 ms toe-off search (40 ms) declared stances sooner but lost pelvis stances at 2 m/s "
+        "and widened its limits. Nor is it a foot's: the left-right difference of a runner's toe-off "
         "error changes sign between speeds for 4 of the 6 runners, so a per-foot offset would not calibrate.",
+        "- **The athlete's own timing.** At C7 most of the toe-off's spread lies between runners (each runner's mean "
+        "lag differs from the others' by 10-11 ms SD at 3-4 m/s, its steps by 4-5 ms SD about it), which a population "
+        "default cannot know and `calibrate_athlete` measures: see the table after calibration below. Where the "
+        "scatter lies within the athlete, calibration gains little: at 2 m/s, and on the Alcantara runner, whose "
+        "trials' mean touch-down lag differs by up to 25 ms between trials of one condition (3.33 m/s at +5 deg: "
+        "-1 to +24 ms, raw events), which no offset of the athlete's can follow.",
         "- **Feet**: the pelvis rolls toward the swing side in a right-foot stance and the upper trunk turns left; "
         "each held for every runner and speed; the pelvis' yaw and the sideways acceleration do not (see "
         "`running_load/segmentation/foot.py`). Without a gyro (the Alcantara sensor) there are no labels.",
@@ -461,6 +540,26 @@ def render(res: dict[str, Any]) -> str:
             f"| {g.label} | {g.f1:.3f} ({min(g.f1_trials):.2f}) | {_fmt(td[0])} [{_fmt(td[1])}, {_fmt(td[2])}] | "
             f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
         )
+    cal = res.get("timing_calibrated")
+    if cal is not None and cal["after"]:
+        lines += ["", "### Events after the athlete's timing calibration", "",
+                  "The first half of each of a runner's trials at one site (all speeds, as one lab session with a force "
+                  "plate would cover them) pairs the detector's events with the force's contacts within 150 ms and sets the "
+                  "athlete's offsets as `calibrate_athlete` does (the median force-minus-trunk difference added to the "
+                  "population offsets); the second halves are scored, with the held-out population offsets (before) and "
+                  "with the athlete's (after). Bias [95 % LoA] in ms.",
+                  "",
+                  "| group | timed stances | touch-down before | after | toe-off before | after | contact-time MAPE before | after |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for label in sorted(cal["after"]):
+            b, a = cal["before"][label], cal["after"][label]
+            cells = []
+            for err in ("td_err", "to_err"):
+                for tally in (b, a):
+                    m, lo, hi = _stats(getattr(tally, err))
+                    cells.append(f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]")
+            lines.append(f"| {label} | {len(a.ct_ape)} | " + " | ".join(cells) + f" | {_fmt(float(np.mean(b.ct_ape)))} % | "
+                         f"{_fmt(float(np.mean(a.ct_ape)))} % |")
     lines += ["", "### Load by runner and site", "",
               "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE "
               "| calibrated (first half of each trial -> second half) | uncalibrated on the same second halves |",
