@@ -109,6 +109,33 @@ def test_marker_gaps_short_filled_long_reported(tmp_path: Path, capsys) -> None:
     assert exc.value.code == 2 and "--max-gap-s must be >= 0" in capsys.readouterr().err
 
 
+def test_other_labs_marker_names_are_recognised(tmp_path: Path, capsys) -> None:
+    """R.ASIS-style and CAST names, with a Vicon ``Subject:`` prefix, give the same virtual IMU; two candidates do not."""
+    t = np.arange(0, 4.0, 0.01)
+    markers = _pelvis(t, 0.04, 2.0, 0.3)
+    std_trc, other_trc = tmp_path / "std.trc", tmp_path / "other.trc"
+    _write_trc(std_trc, t, markers)
+    renamed = {"RASI": "Runner:R.ASIS", "LASI": "Runner:L.ASIS", "RPSI": "Runner:RIPS", "LPSI": "Runner:L_PSIS"}
+    _write_trc(other_trc, t, {renamed[k]: v for k, v in markers.items()})
+    ref, other = virtual_imu(read_trc(std_trc), "sacrum"), virtual_imu(read_trc(other_trc), "sacrum")
+    np.testing.assert_array_equal(ref.accel_mps2, other.accel_mps2)
+    np.testing.assert_array_equal(ref.gyro_radps, other.gyro_radps)
+    mot = tmp_path / "f.mot"
+    rows = "".join(f"{k * 0.001:.3f}\t{700.0 if (k // 300) % 2 else 0.0}\t{0.0 if (k // 300) % 2 else 700.0}\n" for k in range(4000))
+    mot.write_text("name x\nendheader\ntime\tR_ground_force_vy\tL_ground_force_vy\n" + rows)
+    rc = import_trc.main([str(other_trc), str(mot), "-o", str(tmp_path / "bag"), "--body-mass-kg", "70"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    assert "RASI = Runner:R.ASIS" in err and "RPSI = Runner:RIPS" in err and "LPSI = Runner:L_PSIS" in err
+    # two of the file's markers could be the right ASIS: no guess, the marker is named missing
+    markers2 = {renamed[k]: v for k, v in markers.items()}
+    markers2["RASIS"] = markers["RASI"]
+    _write_trc(other_trc, t, markers2)
+    rc = import_trc.main([str(other_trc), str(mot), "-o", str(tmp_path / "bag2"), "--body-mass-kg", "70"])
+    err = capsys.readouterr().err
+    assert rc == 3 and "needs markers RASI" in err and not (tmp_path / "bag2").exists()
+
+
 def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) -> None:
     bag = tmp_path / "run"
     rc = import_trc.main([str(hamner / "subject01" / "Run_4.trc"), str(hamner / "subject01" / "Run_4_grf.mot"),

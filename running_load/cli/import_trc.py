@@ -20,7 +20,9 @@ from running_load.config import check_body_mass
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, ForceSeries, write_lab_bag
-from running_load.io.trc import SITE_MARKERS, ForceData, lab_axes, read_mot_grf, read_trc, vertical_force_axis, virtual_imu
+from running_load.io.trc import (
+    SITE_MARKERS, ForceData, lab_axes, read_mot_grf, read_trc, site_marker_names, vertical_force_axis, virtual_imu,
+)
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
 #: a force whose mean over the trial is this far from the body weight is reported (treadmill running)
@@ -50,7 +52,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--markers",
         default=None,
-        help="the file's names for the site's markers, comma-separated in this order: "
+        help="the file's names for the site's markers, comma-separated in this order (without it, common other "
+        "names such as R.ASIS, RIAS, RSHO are recognised): "
         + "; ".join(f"{site}: {','.join(names)}" for site, names in SITE_MARKERS.items()),
     )
     parser.add_argument("--body-mass-kg", type=float, required=True, help="the runner's mass (kg): checked against the force")
@@ -84,6 +87,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         alias = dict(zip(std, names))
     try:
         markers = read_trc(args.trc)
+        other_names = {std: name for std, name in site_marker_names(markers, args.site, alias).items()
+                       if name != std and not (alias and std in alias) and name in markers.markers}
+        if other_names:
+            print("note: the site's markers by this file's names: " + ", ".join(f"{std} = {name}" for std, name in other_names.items()),
+                  file=sys.stderr)
         # the plate tells which lab axis is vertical (its mean is the body weight), the markers its sign
         up_index = vertical_force_axis(args.mot)
         to_world = lab_axes(markers, args.site, alias, up_index=up_index)

@@ -44,6 +44,19 @@ SITE_MARKERS: dict[str, tuple[str, ...]] = {
     "sacrum": ("RASI", "LASI", "RPSI", "LPSI"),
     "c7": ("C7", "CLAV", "RACR", "LACR"),
 }
+#: other labs' names for the site's markers (upper case, letters and digits only; a ``Subject:``
+#: prefix of a Vicon export is dropped): Plug-in Gait, CAST (``RIAS``), OpenSim's examples
+#: (``R.ASIS``), ISB-style names. Used when the file lacks the standard name and no alias is given.
+MARKER_SYNONYMS: dict[str, frozenset[str]] = {
+    "RASI": frozenset({"RASI", "RASIS", "RIAS", "ASISR", "RIGHTASIS", "RASIS1"}),
+    "LASI": frozenset({"LASI", "LASIS", "LIAS", "ASISL", "LEFTASIS", "LASIS1"}),
+    "RPSI": frozenset({"RPSI", "RPSIS", "RIPS", "PSISR", "RIGHTPSIS"}),
+    "LPSI": frozenset({"LPSI", "LPSIS", "LIPS", "PSISL", "LEFTPSIS"}),
+    "C7": frozenset({"C7", "CV7", "VC7", "C7SPINOUS", "SPINEC7"}),
+    "CLAV": frozenset({"CLAV", "IJ", "SJN", "JN", "JUGULARNOTCH", "SUPRASTERNAL"}),
+    "RACR": frozenset({"RACR", "RACROMION", "RAC", "RSHO", "RSHOULDER", "ACRR"}),
+    "LACR": frozenset({"LACR", "LACROMION", "LAC", "LSHO", "LSHOULDER", "ACRL"}),
+}
 # OpenSim's lab axes in the z-up world of the output (x forward, y left, z up): world = LAB_TO_WORLD @ lab
 LAB_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 #: the segment's mean up (forward) direction must lie this close to one lab axis (cosine) to name it
@@ -263,12 +276,34 @@ def lab_axes(
     return np.stack([fwd, np.cross(up, fwd), up])
 
 
-def _site_markers(markers: MarkerData, site: str, marker_names: dict[str, str] | None) -> dict[str, FloatArray]:
-    """The site's markers under their standard names; the missing ones named in the error."""
+def _normalised(name: str) -> str:
+    return "".join(ch for ch in name.rsplit(":", 1)[-1].upper() if ch.isalnum())
+
+
+def site_marker_names(markers: MarkerData, site: str, marker_names: dict[str, str] | None = None) -> dict[str, str]:
+    """The file's name of each of the site's markers: the alias given, the standard name, or one synonym.
+
+    A standard name the file lacks, with no alias given, is looked up in :data:`MARKER_SYNONYMS`;
+    it is taken only when exactly one of the file's markers is a synonym (two would be a guess).
+    A name that cannot be resolved stays as the standard one (the caller reports it missing).
+    """
     if site not in SITE_MARKERS:
         raise DataFormatError(f"site must be one of {sorted(SITE_MARKERS)}, got {site!r}")
     alias = marker_names or {}
-    wanted = {std: alias.get(std, std) for std in SITE_MARKERS[site]}
+    out = {}
+    for std in SITE_MARKERS[site]:
+        name = alias.get(std, std)
+        if name not in markers.markers and std not in alias:
+            found = [m for m in markers.markers if _normalised(m) in MARKER_SYNONYMS.get(std, frozenset())]
+            if len(found) == 1:
+                name = found[0]
+        out[std] = name
+    return out
+
+
+def _site_markers(markers: MarkerData, site: str, marker_names: dict[str, str] | None) -> dict[str, FloatArray]:
+    """The site's markers under their standard names; the missing ones named in the error."""
+    wanted = site_marker_names(markers, site, marker_names)
     missing = [f"{std}" + (f" (as {name})" if name != std else "") for std, name in wanted.items() if name not in markers.markers]
     if missing:
         have = ", ".join(sorted(markers.markers))
