@@ -91,12 +91,13 @@ def main() -> int:
         stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
         total = max(v[3] for v in stats.values())
         shares = {
-            "local stages (MINPACK lm: the search and the final solve, with their callbacks)": ("fitting.py", "minpack_lm"),
-            "  of which the search's compiled evaluations (modes, residuals, Jacobian)": ("msd_kernels.py", "residuals_and_jacobian"),
+            "local search (compiled MINPACK lmder with its evaluations, one call a start)": ("lm_kernels.py", "lm_search"),
+            "  starts on scipy's lmder with Python callbacks (ill-conditioned modes)": ("fitting.py", "minpack_lm"),
             "global stage (grid scoring)": ("fitting.py", "_global_stage"),
             "  of which the compiled grid kernel": ("msd_kernels.py", "grid_costs"),
             "final initial state and result (_finish)": ("fitting.py", "_finish"),
-            "preprocessing (resampling, zero-phase filter)": ("base.py", "prepare"),
+            "  of which the compiled final solve (lmder on the hinged initial state)": ("lm_kernels.py", "lm_hinged"),
+            "preprocessing (checks, resampling, zero-phase filter)": ("base.py", "prepare"),
         }
         cum = {k: sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func) for k, (file, func) in shares.items()}
         print("  share of a profiled fit's time:")

@@ -46,8 +46,16 @@ def _configure_cache() -> None:
         os.environ["NUMBA_CACHE_DIR"] = str(target)
 
 
-def njit(func: F) -> F:
-    """Compile ``func`` with numba (cached on disk); on the reference path return it unchanged."""
+def njit(func: F | None = None, *, ieee_division: bool = False) -> Any:
+    """Compile ``func`` with numba (cached on disk); on the reference path return it unchanged.
+
+    ``ieee_division``: a float division by zero gives inf or NaN as in C (numba's
+    ``error_model="numpy"``) instead of raising ``ZeroDivisionError``: for ports of C code
+    (:mod:`running_load.model.lm_kernels`) that rely on it. Used as ``@njit`` or
+    ``@njit(ieee_division=True)``.
+    """
+    if func is None:
+        return lambda f: njit(f, ieee_division=ieee_division)
     global ENABLED
     if not ENABLED:
         return func
@@ -57,7 +65,8 @@ def njit(func: F) -> F:
     except ImportError:  # an install without the pinned numba (a bare ROS system) runs the plain path
         ENABLED = False
         return func
-    return numba.njit(cache=True, nogil=True)(func)  # type: ignore[no-any-return]
+    error_model = "numpy" if ieee_division else "python"
+    return numba.njit(cache=True, nogil=True, error_model=error_model)(func)
 
 
 __all__ = ["ENABLED", "cache_dir_for", "njit", "user_cache_dir"]

@@ -176,10 +176,15 @@ def warm_up(model: LoadModel) -> float:
     """
     from running_load.synthetic import running_stream
 
+    from running_load.model.fitting import MsdFitter, load_rare_kernels
+
     start = time.perf_counter()
     s = running_stream(duration_s=2.5, seed=1)
     for detected in StanceDetector().push_many(s.t_s, s.accel_mps2)[:3]:
         estimate_detected(detected, model, 70.0)
+    fitter = getattr(model, "fitter", None)
+    if isinstance(fitter, MsdFitter):
+        load_rare_kernels(fitter)  # what the synthetic stances do not reach
     return time.perf_counter() - start
 
 

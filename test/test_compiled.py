@@ -83,20 +83,21 @@ def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_tr
     from running_load.pipeline import estimate_step
 
     calls = []
-    kernel = fitting.residuals_and_jacobian
+    kernel = fitting.lm_search
 
     def counted(*a):
         out = kernel(*a)
         calls.append(out[0])
         return out
 
-    monkeypatch.setattr(fitting, "residuals_and_jacobian", counted)
+    monkeypatch.setattr(fitting, "lm_search", counted)
     model = make_model("msd")
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]  # all 319
     assert len(stances) > 300
     fast = [estimate_step(s, model, 76.8) for s in stances]
-    # the local stage's kernel ran and took its compiled modes (no silent fallback to the plain path)
-    assert len(calls) > 5 * len(stances) and sum(calls) > 0.99 * len(calls)
+    # the local stage's kernel ran and took its compiled modes (no silent fallback to the plain
+    # path): a start with an ill-conditioned batch of modes runs on the callbacks (7 of 319 here)
+    assert len(calls) >= len(stances) and sum(calls) > 0.97 * len(calls), (len(calls), sum(calls))
     n_fast = len(calls)
     plain = [reference_path(estimate_step, s, model, 76.8) for s in stances]
     assert len(calls) == n_fast
@@ -235,3 +236,89 @@ def test_pruned_grid_keeps_the_full_scorings_best_points(shared_trials, referenc
         prob = _Problem(prep.t_s, G - prep.f_vertical_mps2, stance.step_time_s, True, ConstraintWeights(), ParameterPrior())
         fast = fitter._global_stage(prob, prep.dt_s)
         assert np.array_equal(fast, reference_path(fitter._global_stage, prob, prep.dt_s))
+
+
+#: the compiled local search against scipy's MINPACK with the same residual kernels: measured 0.0
+#: (bitwise the same iterates) on the 319 shared stances and the synthetic streams
+LM_REL_TOL = 1e-9
+
+
+@pytest.fixture
+def scipy_lmder(monkeypatch):
+    """A callable that runs ``fn`` with scipy's ``lmder`` and Python callbacks (the search and the final solve)."""
+    from running_load.model import fitting
+    from running_load.model.msd_kernels import hinged_jacobian, hinged_residuals
+
+    def hinged_by_scipy(a, grf, y0, rhs, weight, maxfev, ftol, xtol, gtol):
+        sol = fitting.minpack_lm(
+            lambda y: hinged_residuals(a, grf, y, rhs, weight), lambda y: hinged_jacobian(a, grf, y, weight), y0, maxfev, ftol, xtol, gtol
+        )
+        return sol.x, sol.fun, 1
+
+    def run(fn, *args, **kwargs):
+        with monkeypatch.context() as m:
+            m.setattr(fitting._Objective, "search", lambda self, *a: None)  # None: the caller runs minpack_lm
+            m.setattr(fitting, "lm_hinged", hinged_by_scipy)
+            return fn(*args, **kwargs)
+
+    return run
+
+
+def _lm_difference(fast, ref) -> float:
+    """The largest relative difference of two fits (parameters, initial state, cost, force); asserts what must be equal."""
+    assert fast.n_evaluations == ref.n_evaluations
+    assert fast.success == ref.success and fast.message == ref.message
+    worst = 0.0
+    for a, b in ((fast.params.as_array(), ref.params.as_array()), (fast.initial_state, ref.initial_state), (fast.cost, ref.cost)):
+        worst = max(worst, float(np.max(np.abs(np.subtract(a, b)) / np.maximum(np.abs(b), 1e-3))))
+    peak = float(np.max(np.abs(ref.grf_per_kg)))
+    return max(worst, float(np.max(np.abs(fast.grf_per_kg - ref.grf_per_kg))) / peak)
+
+
+def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, scipy_lmder) -> None:
+    from running_load.evaluation import reference_stances
+    from running_load.model import MsdFitter
+    from running_load.model import fitting
+    from running_load.stance import prepare_stance
+
+    fitter = MsdFitter()
+    searched = []
+    search = fitting._Objective.search
+
+    def counted(self, *a):
+        out = search(self, *a)
+        searched.append(out is not None)
+        return out
+
+    worst = 0.0
+    stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]
+    for stance in stances:
+        prep = prepare_stance(stance, 10.0, 250.0)
+        step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
+        fitting._Objective.search = counted
+        try:
+            fast = fitter.fit(prep, step)
+        finally:
+            fitting._Objective.search = search
+        worst = max(worst, _lm_difference(fast, scipy_lmder(fitter.fit, prep, step)))
+    assert worst <= LM_REL_TOL, worst
+    # the compiled search ran (a start with ill-conditioned modes takes the callbacks, as before)
+    assert len(searched) >= len(stances) and sum(searched) > 0.95 * len(searched)
+
+
+def test_compiled_lm_takes_scipys_steps_on_property_streams(scipy_lmder) -> None:
+    from running_load.model import MsdFitter, ParameterPrior
+    from running_load.stance import prepare_stance
+
+    base = running_stream(duration_s=6.0, seed=5)
+    fast_stream = running_stream(duration_s=4.0, seed=9, contact_s=0.18, step_s=0.3, peak_bw=2.9)
+    stances = [
+        d.stance for s in (base, fast_stream) for d in StanceDetector(DetectorSettings()).push_many(s.t_s, s.accel_mps2)
+    ]
+    assert len(stances) > 20
+    fitters = [MsdFitter(), MsdFitter(objective="seed", prior=ParameterPrior(weight=0.0), n_starts=2), MsdFitter(max_nfev=40, tolerance=1e-8)]
+    for fitter in fitters:
+        for stance in stances:
+            prep = prepare_stance(stance, 10.0, 250.0)
+            step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
+            assert _lm_difference(fitter.fit(prep, step), scipy_lmder(fitter.fit, prep, step)) <= LM_REL_TOL

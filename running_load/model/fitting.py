@@ -13,7 +13,8 @@ dynamic parameters ``(lam, w1_sq, w2_sq, zeta)``.
   stance is then a batched 4x4 solve per grid point.
 * Local stage: MINPACK Levenberg-Marquardt (:func:`minpack_lm`, as ``least_squares(method="lm")``; the bounds
   kept exactly by a logistic transform, see :class:`_Objective`) refines the best ``n_starts``
-  grid points; the lowest cost wins.
+  grid points; the lowest cost wins. With the compiled kernels the same ``lmder`` runs ported to
+  numba with its evaluations in one call (:mod:`running_load.model.lm_kernels`, the same steps).
 
 Objectives (``objective``):
 
@@ -50,6 +51,7 @@ from running_load.model.msd import (
     response_basis,
     simulate,
 )
+from running_load.model.lm_kernels import lm_hinged, lm_search
 from running_load.model.msd_kernels import (
     basis_from_modes,
     grid_costs,
@@ -294,12 +296,16 @@ class _Problem:
         # constraint rows R = W @ grf with targets r: impulse, force at touch-down and at toe-off
         w_rows: list[FloatArray] = []
         targets: list[float] = []
+        #: each row's one weighted sample (the edges), or -1 (a row over the stance): the grid's
+        #: products take that column rather than finding the non-zeros again
+        self.constraint_sample: list[int] = []
         if constrained:
             if step_time_s is not None and weights.impulse > 0:
                 # int GRF/M dt = g Tc + (trap_w @ grf) y  must equal  g T_step
                 target = G * step_time_s
                 w_rows.append((weights.impulse / target) * _trapezoid_weights(t))
                 targets.append(weights.impulse * (target - G * t[-1]) / target)
+                self.constraint_sample.append(-1)
             if weights.edges > 0:
                 # GRF/(M g) = 1 + grf y / g  must be 0 at touch-down and at toe-off
                 for k in (0, self.n - 1):
@@ -307,6 +313,7 @@ class _Problem:
                     row[k] = weights.edges / G
                     w_rows.append(row)
                     targets.append(-weights.edges)
+                    self.constraint_sample.append(k)
         self.constraint_matrix: FloatArray | None = np.array(w_rows) if w_rows else None
         self.constraint_targets = np.array(targets)
         self.rhs = np.concatenate([trunk_accel * self.trunk_scale, self.constraint_targets])
@@ -429,9 +436,15 @@ def _final_initial_state(
     y = y0
     if w_final > 0 and np.any(G + grf @ y0 < 0.0):
         # least_squares' defaults for method="lm": gtol 1e-8, max_nfev 100 n
-        sol = minpack_lm(fun, jac, y0, 100 * len(y0), 1e-10, 1e-10, 1e-8)
-        if np.all(np.isfinite(sol.x)):
-            y = sol.x
+        if compiled.ENABLED:
+            # the same lmder, compiled with the two callbacks above (the same iterates, test_compiled.py)
+            y_lm, _f, info = lm_hinged(a, grf, y0, prob.rhs, w_final, 100 * len(y0), 1e-10, 1e-10, 1e-8)
+            if info not in _LM_OUTCOME:
+                raise ValueError(f"MINPACK lmder refused the problem (info {info})")
+        else:
+            y_lm = minpack_lm(fun, jac, y0, 100 * len(y0), 1e-10, 1e-10, 1e-8).x
+        if np.all(np.isfinite(y_lm)):
+            y = y_lm
     return y, _residuals_for_y(prob, log_theta, a, grf, y)
 
 
@@ -485,8 +498,9 @@ def minpack_lm(
         # the final QR, the messages' formatting) cost 0.45 ms a call here, with two calls a fit:
         # measured 3296 evaluations / 595 calls, leastsq 1.41 s against lmder 1.15 s cumulative.
         # Its Fortran routine is called with leastsq's own arguments, so the iterates are the same.
+        # a copy: lmder writes its iterates into the array it is given (the caller's y0 or u0)
         x, info, ier = _LMDER(
-            fun, jac, np.asarray(x0, dtype=float).ravel(), (), 1, 0, ftol, xtol, gtol, max_nfev, 100.0, None
+            fun, jac, np.array(x0, dtype=float).ravel(), (), 1, 0, ftol, xtol, gtol, max_nfev, 100.0, None
         )
     else:
         x, _cov, info, _msg, ier = scipy.optimize.leastsq(
@@ -555,6 +569,29 @@ class _Objective:
         self._j = ((rs[1:] - rs[0]) / h[:, None]).T
         self.n_evaluations += 5
 
+    def search(self, u0: FloatArray, max_nfev: int, tol: float) -> scipy.optimize.OptimizeResult | None:
+        """:func:`minpack_lm` on :meth:`fun` and :meth:`jac` from ``u0`` in one compiled call (:func:`~running_load.model.lm_kernels.lm_search`).
+
+        The same iterates, evaluations, ``info`` and cost as that call (``test/test_compiled.py``);
+        an empty ``x`` where :func:`minpack_lm` raises ``ValueError``; None when a set's modes were
+        ill-conditioned (the caller then runs :func:`minpack_lm`, whose evaluations take the plain
+        path there). Why: the Python callbacks around scipy's ``lmder`` were about a third of the
+        local stage; measured figures at :func:`~running_load.model.lm_kernels.lm_search`.
+        """
+        prob = self.prob
+        cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
+        ok, x, fvec, info, n_eval = lm_search(
+            u0, max_nfev, tol, tol, tol, 100.0, self._STEP, self.log_lo, self.log_span, MODAL_COND_LIMIT, prob.t,
+            prob.trunk_scale, cons, prob.rhs, prob.hinge_scale, prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
+        )
+        if not ok:
+            return None
+        self.n_evaluations += n_eval
+        if info not in _LM_OUTCOME:
+            return scipy.optimize.OptimizeResult(x=np.empty(0))
+        success, message = _LM_OUTCOME[info]
+        return scipy.optimize.OptimizeResult(x=x, cost=0.5 * float(np.dot(fvec, fvec)), fun=fvec, success=success, message=message)
+
     def _is_cached(self, x: FloatArray) -> bool:
         # the bytes, not np.array_equal (5 us a call, two calls per evaluation): a -0.0 for 0.0
         # only re-evaluates the same point
@@ -571,6 +608,22 @@ class _Objective:
             self._evaluate(x)
         assert self._j is not None
         return self._j
+
+
+def load_rare_kernels(fitter: MsdFitter) -> None:
+    """Compile or load the kernel only a rare start takes, before the first stance (a node's warm-up).
+
+    A start whose batch of modes is ill-conditioned leaves the compiled search for the callbacks
+    (7 of the 319 shared stances), whose evaluations run
+    :func:`~running_load.model.msd_kernels.residuals_and_jacobian`: loaded here, that stance is
+    not the session's slow one. Nothing to do on the plain path or for another system.
+    """
+    if not (compiled.ENABLED and fitter.system is TWO_MASS):
+        return
+    t = 0.004 * np.arange(40.0)
+    prob = _Problem(t, 3.0 * np.sin(np.pi * t / t[-1]), 0.35, True, fitter.weights, fitter.prior)
+    lo, hi = _bounds_arrays(fitter.bounds)
+    _Objective(prob, np.log(lo), np.log(hi)).fun(np.zeros(len(lo)))
 
 
 @functools.lru_cache(maxsize=8)
@@ -694,9 +747,15 @@ class MsdFitter:
             if len(cons_w):
                 rows = np.empty((len(grf_rows), len(cons_w)))
                 for r, w in enumerate(cons_w):
-                    nz = np.flatnonzero(w)
-                    # the edge rows weigh one sample: a column, not a product over the stance
-                    rows[:, r] = grf_rows[:, :n] @ w if len(nz) > 8 else grf_rows[:, nz] @ w[nz]
+                    k = prob.constraint_sample[r]
+                    if k >= 0:
+                        # the edge rows weigh one sample: a column, not a product over the stance
+                        # (the product of one term, w[k] grf[k], as the matmul of that column gave,
+                        # bit for bit; without the search for the non-zeros: the stage 117 -> 108 us)
+                        np.multiply(grf_rows[:, k], w[k], out=rows[:, r])
+                    else:
+                        nz = np.flatnonzero(w)
+                        rows[:, r] = grf_rows[:, :n] @ w if len(nz) > 8 else grf_rows[:, nz] @ w[nz]
                 rows_all = rows.reshape(n_grid, n_state, -1)
             cost = grid_costs(
                 atb_all, rows_all, grf_all, gram_all, n, prob.trunk_accel, prob.constraint_targets, prob.hinge_scale,
@@ -765,12 +824,17 @@ class MsdFitter:
         objective = _Objective(prob, log_lo, log_hi)
         if self.fixed_dynamics:
             return self._finish(prepared, prob, prob.prior_centre, True, "fixed dynamics", 0, start)
+        fused = compiled.ENABLED and prob.system is TWO_MASS
         for x0 in self._global_stage(prob, prepared.dt_s):
             u0 = objective.to_u(np.clip(x0, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)))
-            try:
-                sol = minpack_lm(objective.fun, objective.jac, u0, int(self.max_nfev), self.tolerance, self.tolerance, self.tolerance)
-            except (ValueError, np.linalg.LinAlgError):
-                continue
+            sol = objective.search(u0, int(self.max_nfev), self.tolerance) if fused else None
+            if sol is None:  # the reference path, or a start whose modes the kernel could not take
+                try:
+                    sol = minpack_lm(objective.fun, objective.jac, u0, int(self.max_nfev), self.tolerance, self.tolerance, self.tolerance)
+                except (ValueError, np.linalg.LinAlgError):
+                    continue
+            elif not sol.x.size:
+                continue  # MINPACK's info outside 1-5: what minpack_lm raises ValueError for
             if np.isfinite(sol.cost) and (best is None or sol.cost < best.cost):
                 best = sol
         n_eval = objective.n_evaluations
@@ -791,10 +855,22 @@ class MsdFitter:
         start: float,
     ) -> MsdFitResult:
         """Solve the initial state at the chosen dynamics and build the result."""
-        r_all, y_all = _residuals_batch(log_theta[None, :], prob)
-        res, y = r_all[0], y_all[0]
         fast = compiled.ENABLED and prob.system is TWO_MASS
-        basis = _one_basis(prob, log_theta) if fast else None
+        basis = None
+        theta_1 = np.exp(log_theta[None, :])
+        mu, v, v_inv, ok = modes(theta_1, MODAL_COND_LIMIT) if fast else (None, None, None, False)
+        if ok:
+            # the modes once for the residuals and the basis (_residuals_batch and _one_basis each took them)
+            cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
+            r_all, y_all = residuals_from_modes(
+                mu, v, v_inv, theta_1, log_theta[None, :], prob.t, prob.trunk_scale, cons, prob.rhs, prob.hinge_scale,
+                prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
+            )
+            basis = basis_from_modes(mu[0], v[0], v_inv[0], theta_1[0], prob.t)
+        else:
+            r_all, y_all = _residuals_batch(log_theta[None, :], prob)
+            basis = _one_basis(prob, log_theta) if fast else None
+        res, y = r_all[0], y_all[0]
         if prob.constrained:
             y, res = _final_initial_state(prob, log_theta, y, basis)
         theta = np.exp(log_theta)

@@ -31,9 +31,19 @@ def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     a fit with this (cProfile, the 319 shared stances). The elimination is LAPACK's algorithm;
     its rounding may differ in the last bit.
     """
+    x = np.empty_like(b)
+    solve_small_into(a, b, np.empty_like(a), x)
+    return x
+
+
+@njit
+def solve_small_into(a: np.ndarray, b: np.ndarray, lu: np.ndarray, x: np.ndarray) -> None:
+    """:func:`solve_small` into ``x``, with ``lu`` as its work array (the same operations)."""
     n = a.shape[0]
-    lu = a.copy()
-    x = b.copy()
+    for i in range(n):  # loops, not slice assignments: those compile a shape check (seconds of a cold start)
+        x[i] = b[i]
+        for j in range(n):
+            lu[i, j] = a[i, j]
     for k in range(n):
         p = k
         big = abs(lu[k, k])
@@ -56,7 +66,6 @@ def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         for j in range(k + 1, n):
             s -= lu[k, j] * x[j]
         x[k] = s / lu[k, k]
-    return x
 
 
 @njit
@@ -81,98 +90,177 @@ def residuals_from_modes(
     matrices; ``cons`` (m_c, N) the constraint rows' weights on the force (m_c may be 0).
     """
     n_sets = theta.shape[0]
+    res = np.empty((n_sets, n_residuals(t.shape[0], cons.shape[0], hinge_scale, use_prior)))
+    ys = np.empty((n_sets, 4))
+    residuals_into(
+        mu, v, v_inv, theta, log_theta, 0, n_sets, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys,
+        residual_workspace(t.shape[0], cons.shape[0]),
+    )
+    return res, ys
+
+
+@njit
+def residual_workspace(n: int, m_c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The work arrays of :func:`residuals_into` for ``n`` samples and ``m_c`` constraint rows (one allocation per search, not per call)."""
+    return np.empty((n + m_c, 4)), np.empty((n, 4)), np.empty((n + m_c, 4)), np.empty((8, 4, 4))
+
+
+@njit
+def n_residuals(n: int, m_c: int, hinge_scale: float, use_prior: bool) -> int:
+    """The length of a residual vector: ``n`` trunk samples, ``m_c`` constraint rows, the hinge's ``n``, the prior's 4."""
+    return n + m_c + (n if hinge_scale > 0 else 0) + (4 if use_prior else 0)
+
+
+@njit
+def residuals_into(
+    mu: np.ndarray,
+    v: np.ndarray,
+    v_inv: np.ndarray,
+    theta: np.ndarray,
+    log_theta: np.ndarray,
+    b0: int,
+    b1: int,
+    t: np.ndarray,
+    trunk_scale: float,
+    cons: np.ndarray,
+    rhs: np.ndarray,
+    hinge_scale: float,
+    prior_centre: np.ndarray,
+    prior_scale: np.ndarray,
+    use_prior: bool,
+    res: np.ndarray,
+    ys: np.ndarray,
+    work: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """:func:`residuals_from_modes` of the sets ``b0 <= b < b1`` into rows ``b`` of ``res`` and ``ys`` (each set on its own).
+
+    Every sum is accumulated in the order of the plain loops it replaced (over the samples, then
+    the modes), so the results are those bit for bit; the independent sums run side by side
+    (one pass over the samples for the four column norms, one for the fourteen entries of the
+    normal equations) rather than one after another, and no allocation per call (the work
+    arrays come in): 7.4 against 4.3 us a set (batches of five sets on 46 shared stances,
+    measured side by side).
+    """
     n = t.shape[0]
     m_c = cons.shape[0]
     n_rows = n + m_c
-    n_out = n_rows + (n if hinge_scale > 0 else 0) + (4 if use_prior else 0)
-    res = np.empty((n_sets, n_out))
-    ys = np.empty((n_sets, 4))
-    a = np.empty((n_rows, 4))
-    grf = np.empty((n, 4))
-    cv_t = np.empty(4, dtype=np.complex128)
-    cv_f = np.empty(4, dtype=np.complex128)
-    p_t = np.empty((4, 4), dtype=np.complex128)
-    p_f = np.empty((4, 4), dtype=np.complex128)
-    e_re = np.empty(4)
-    e_im = np.empty(4)
-    z_re = np.empty(4)
-    z_im = np.empty(4)
-    col = np.empty(4)
-    a_s = np.empty((n_rows, 4))
-    ata = np.empty((4, 4))
-    atb = np.empty(4)
-    for b in range(n_sets):
+    a, grf, a_s, sm = work
+    p_tr, p_ti, p_fr, p_fi, ata = sm[0], sm[1], sm[2], sm[3], sm[4]
+    e_re, e_im, z_re, z_im = sm[5, 0], sm[5, 1], sm[5, 2], sm[5, 3]
+    col, atb, acc, y = sm[6, 0], sm[6, 1], sm[6, 2], sm[6, 3]
+    lu = sm[7]
+    for b in range(b0, b1):
         lam, w1_sq, w2_sq, zeta = theta[b, 0], theta[b, 1], theta[b, 2], theta[b, 3]
         for j in range(4):
-            cv_t[j] = -w1_sq * (v[b, 0, j] - v[b, 2, j])
-            cv_f[j] = (w2_sq * v[b, 2, j] + 2.0 * zeta * math.sqrt(w2_sq) * v[b, 3, j]) / (1.0 + lam)
+            cv_t = -w1_sq * (v[b, 0, j] - v[b, 2, j])
+            cv_f = (w2_sq * v[b, 2, j] + 2.0 * zeta * math.sqrt(w2_sq) * v[b, 3, j]) / (1.0 + lam)
             for c in range(4):
                 # the output rows through each mode, once per set rather than once per sample
-                p_t[j, c] = cv_t[j] * v_inv[b, j, c]
-                p_f[j, c] = cv_f[j] * v_inv[b, j, c]
-        dt_prev = np.nan
+                pt = cv_t * v_inv[b, j, c]
+                pf = cv_f * v_inv[b, j, c]
+                p_tr[j, c] = pt.real
+                p_ti[j, c] = pt.imag
+                p_fr[j, c] = pf.real
+                p_fi[j, c] = pf.imag
+        # exp(mu t_k) = exp(mu t_(k-1)) exp(mu (t_k - t_(k-1))): on the fit's uniform grid one
+        # complex product per sample instead of an exp, a cos and a sin (these were 80 % of the
+        # kernel's time); relative rounding grows as k eps (1e-14 at the stance's end)
+        for j in range(4):
+            mag = math.exp(mu[b, j].real * t[0])
+            ph = mu[b, j].imag * t[0]
+            z_re[j] = mag * math.cos(ph)
+            z_im[j] = mag * math.sin(ph)
+            e_re[j] = z_re[j]
+            e_im[j] = z_im[j]
+        dt_prev = 0.0 if t[0] == 0.0 else np.nan  # else z holds exp(mu t_0), not a step's factor
         for k in range(n):
-            # exp(mu t_k) = exp(mu t_(k-1)) exp(mu (t_k - t_(k-1))): on the fit's uniform grid one
-            # complex product per sample instead of an exp, a cos and a sin (these were 80 % of the
-            # kernel's time); relative rounding grows as k eps (1e-14 at the stance's end)
-            dt_k = t[k] - t[k - 1] if k > 0 else 0.0
-            if k == 0 or dt_k != dt_prev:
-                for j in range(4):
-                    if k == 0:
-                        mag = math.exp(mu[b, j].real * t[0])
-                        ph = mu[b, j].imag * t[0]
-                    else:
+            if k > 0:
+                dt_k = t[k] - t[k - 1]
+                if dt_k != dt_prev:
+                    for j in range(4):
                         mag = math.exp(mu[b, j].real * dt_k)
                         ph = mu[b, j].imag * dt_k
-                    z_re[j] = mag * math.cos(ph)
-                    z_im[j] = mag * math.sin(ph)
-                dt_prev = dt_k
-            for j in range(4):
-                if k == 0:
-                    e_re[j] = z_re[j]
-                    e_im[j] = z_im[j]
-                    if t[0] != 0.0:
-                        dt_prev = np.nan  # z holds exp(mu t_0), not a step's factor
-                else:
+                        z_re[j] = mag * math.cos(ph)
+                        z_im[j] = mag * math.sin(ph)
+                    dt_prev = dt_k
+                for j in range(4):
                     re = e_re[j] * z_re[j] - e_im[j] * z_im[j]
                     e_im[j] = e_re[j] * z_im[j] + e_im[j] * z_re[j]
                     e_re[j] = re
-            for c in range(4):
-                st = 0.0
-                sg = 0.0
-                for j in range(4):  # the real part only: the imaginary parts cancel over conjugate modes
-                    st += p_t[j, c].real * e_re[j] - p_t[j, c].imag * e_im[j]
-                    sg += p_f[j, c].real * e_re[j] - p_f[j, c].imag * e_im[j]
-                a[k, c] = st * trunk_scale
-                grf[k, c] = sg
+            # the real part only: the imaginary parts cancel over conjugate modes
+            st0 = st1 = st2 = st3 = 0.0
+            sg0 = sg1 = sg2 = sg3 = 0.0
+            for j in range(4):
+                er = e_re[j]
+                ei = e_im[j]
+                st0 += p_tr[j, 0] * er - p_ti[j, 0] * ei
+                st1 += p_tr[j, 1] * er - p_ti[j, 1] * ei
+                st2 += p_tr[j, 2] * er - p_ti[j, 2] * ei
+                st3 += p_tr[j, 3] * er - p_ti[j, 3] * ei
+                sg0 += p_fr[j, 0] * er - p_fi[j, 0] * ei
+                sg1 += p_fr[j, 1] * er - p_fi[j, 1] * ei
+                sg2 += p_fr[j, 2] * er - p_fi[j, 2] * ei
+                sg3 += p_fr[j, 3] * er - p_fi[j, 3] * ei
+            a[k, 0] = st0 * trunk_scale
+            a[k, 1] = st1 * trunk_scale
+            a[k, 2] = st2 * trunk_scale
+            a[k, 3] = st3 * trunk_scale
+            grf[k, 0] = sg0
+            grf[k, 1] = sg1
+            grf[k, 2] = sg2
+            grf[k, 3] = sg3
         for r in range(m_c):
-            for c in range(4):
-                s = 0.0
-                for k in range(n):
-                    w_rk = cons[r, k]
-                    if w_rk != 0.0:  # the edge rows have one non-zero: the same sum, in the same order
-                        s += w_rk * grf[k, c]
-                a[n + r, c] = s
+            s0 = s1 = s2 = s3 = 0.0
+            for k in range(n):
+                w_rk = cons[r, k]
+                if w_rk != 0.0:  # the edge rows have one non-zero: the same sum, in the same order
+                    s0 += w_rk * grf[k, 0]
+                    s1 += w_rk * grf[k, 1]
+                    s2 += w_rk * grf[k, 2]
+                    s3 += w_rk * grf[k, 3]
+            a[n + r, 0] = s0
+            a[n + r, 1] = s1
+            a[n + r, 2] = s2
+            a[n + r, 3] = s3
+        s0 = s1 = s2 = s3 = 0.0
+        for k in range(n_rows):
+            s0 += a[k, 0] * a[k, 0]
+            s1 += a[k, 1] * a[k, 1]
+            s2 += a[k, 2] * a[k, 2]
+            s3 += a[k, 3] * a[k, 3]
+        acc[0], acc[1], acc[2], acc[3] = s0, s1, s2, s3
         for c in range(4):
-            s = 0.0
-            for k in range(n_rows):
-                s += a[k, c] * a[k, c]
-            col[c] = math.sqrt(s) + 1e-300
-            for k in range(n_rows):
+            col[c] = math.sqrt(acc[c]) + 1e-300
+        for k in range(n_rows):
+            for c in range(4):
                 a_s[k, c] = a[k, c] / col[c]
-        for i in range(4):
-            s = 0.0
-            for k in range(n_rows):
-                s += a_s[k, i] * rhs[k]
-            atb[i] = s
-            for j in range(i, 4):  # symmetric
-                s = 0.0
-                for k in range(n_rows):
-                    s += a_s[k, i] * a_s[k, j]
-                ata[i, j] = s
-                ata[j, i] = s
-            ata[i, i] += 1e-12
-        y = solve_small(ata, atb)
+        b0_ = b1_ = b2_ = b3_ = 0.0
+        q00 = q01 = q02 = q03 = q11 = q12 = q13 = q22 = q23 = q33 = 0.0
+        for k in range(n_rows):
+            x0, x1, x2, x3, rk = a_s[k, 0], a_s[k, 1], a_s[k, 2], a_s[k, 3], rhs[k]
+            b0_ += x0 * rk
+            b1_ += x1 * rk
+            b2_ += x2 * rk
+            b3_ += x3 * rk
+            q00 += x0 * x0
+            q01 += x0 * x1
+            q02 += x0 * x2
+            q03 += x0 * x3
+            q11 += x1 * x1
+            q12 += x1 * x2
+            q13 += x1 * x3
+            q22 += x2 * x2
+            q23 += x2 * x3
+            q33 += x3 * x3
+        atb[0], atb[1], atb[2], atb[3] = b0_, b1_, b2_, b3_
+        ata[0, 0], ata[1, 1], ata[2, 2], ata[3, 3] = q00 + 1e-12, q11 + 1e-12, q22 + 1e-12, q33 + 1e-12
+        ata[0, 1] = ata[1, 0] = q01
+        ata[0, 2] = ata[2, 0] = q02
+        ata[0, 3] = ata[3, 0] = q03
+        ata[1, 2] = ata[2, 1] = q12
+        ata[1, 3] = ata[3, 1] = q13
+        ata[2, 3] = ata[3, 2] = q23
+        solve_small_into(ata, atb, lu, y)
         for c in range(4):
             ys[b, c] = y[c] / col[c]
         for k in range(n_rows):
@@ -191,7 +279,6 @@ def residuals_from_modes(
         if use_prior:
             for j in range(4):
                 res[b, pos + j] = (log_theta[b, j] - prior_centre[j]) * prior_scale[j]
-    return res, ys
 
 
 @njit
@@ -237,6 +324,8 @@ def grid_costs(
     ys = np.empty((n_grid, ns))
     ata = np.empty((ns, ns))
     atb = np.empty(ns)
+    lu = np.empty((ns, ns))
+    y = np.empty(ns)
     for g in range(n_grid):
         for i in range(ns):
             atb[i] = atb_all[g, i] * scale2
@@ -248,7 +337,7 @@ def grid_costs(
                 for j in range(ns):
                     ata[i, j] += rows_all[g, i, r] * rows_all[g, j, r]
             ata[i, i] *= 1.0 + 1e-12
-        y = solve_small(ata, atb)
+        solve_small_into(ata, atb, lu, y)  # no allocation per point: the kernel 71 -> 49 us a stance
         c_g = btb
         for i in range(ns):
             q = 0.0
@@ -385,6 +474,14 @@ def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
     v = np.empty((n_sets, 4, 4), dtype=np.complex128)
     v_inv = np.empty((n_sets, 4, 4), dtype=np.complex128)
     z = np.empty(4, dtype=np.complex128)
+    ok = modes_into(theta, cond_limit, mu, v, v_inv, z)
+    return mu, v, v_inv, ok
+
+
+@njit
+def modes_into(theta: np.ndarray, cond_limit: float, mu: np.ndarray, v: np.ndarray, v_inv: np.ndarray, z: np.ndarray) -> bool:
+    """:func:`modes` into ``mu``, ``v``, ``v_inv`` (each set's roots warm-started from the previous set's, in ``z``)."""
+    n_sets = theta.shape[0]
     vv = np.empty((4, 4), dtype=np.complex128)
     vi = np.empty((4, 4), dtype=np.complex128)
     ok = True
@@ -422,7 +519,7 @@ def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
         mu[b] = z
         v[b] = vv
         v_inv[b] = vi
-    return mu, v, v_inv, ok
+    return ok
 
 
 @njit
@@ -503,6 +600,26 @@ def hinged_jacobian(a: np.ndarray, grf: np.ndarray, y: np.ndarray, weight: float
 
 
 @njit
+def difference_sets(
+    x: np.ndarray, step: float, log_lo: np.ndarray, log_span: np.ndarray, h: np.ndarray, log_theta: np.ndarray, theta: np.ndarray
+) -> None:
+    """The parameter sets of one evaluation into ``log_theta`` and ``theta`` (``(P + 1, P)``): ``x`` and ``x + h e_i`` through the bound transform."""
+    n_par = x.shape[0]
+    xs = np.empty((n_par + 1, n_par))
+    for i in range(n_par):
+        h[i] = step * max(1.0, abs(x[i]))
+    for b in range(n_par + 1):
+        for i in range(n_par):
+            xs[b, i] = x[i]
+        if b > 0:
+            xs[b, b - 1] = x[b - 1] + h[b - 1]
+    for b in range(n_par + 1):
+        for i in range(n_par):
+            log_theta[b, i] = log_lo[i] + log_span[i] * (1.0 / (1.0 + math.exp(-xs[b, i])))
+            theta[b, i] = math.exp(log_theta[b, i])
+
+
+@njit
 def residuals_and_jacobian(
     x: np.ndarray,
     step: float,
@@ -528,20 +645,9 @@ def residuals_and_jacobian(
     """
     n_par = x.shape[0]
     h = np.empty(n_par)
-    xs = np.empty((n_par + 1, n_par))
-    for i in range(n_par):
-        h[i] = step * max(1.0, abs(x[i]))
-    for b in range(n_par + 1):
-        for i in range(n_par):
-            xs[b, i] = x[i]
-        if b > 0:
-            xs[b, b - 1] = x[b - 1] + h[b - 1]
-    log_theta = np.empty_like(xs)
-    theta = np.empty_like(xs)
-    for b in range(n_par + 1):
-        for i in range(n_par):
-            log_theta[b, i] = log_lo[i] + log_span[i] * (1.0 / (1.0 + math.exp(-xs[b, i])))
-            theta[b, i] = math.exp(log_theta[b, i])
+    log_theta = np.empty((n_par + 1, n_par))
+    theta = np.empty_like(log_theta)
+    difference_sets(x, step, log_lo, log_span, h, log_theta, theta)
     mu, v, v_inv, ok = modes(theta, cond_limit)
     m = rhs.shape[0] + (t.shape[0] if hinge_scale > 0 else 0) + (n_par if use_prior else 0)
     r = np.empty(m)
@@ -559,4 +665,6 @@ def residuals_and_jacobian(
 
 
 __all__ = [
-    "basis_from_modes", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "quartic_roots", "residuals_and_jacobian", "residuals_from_modes", "solve_small"]
+    "basis_from_modes", "difference_sets", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "modes_into", "n_residuals", "quartic_roots",
+    "residuals_and_jacobian", "residual_workspace", "residuals_from_modes", "residuals_into",
+    "solve_small", "solve_small_into"]
