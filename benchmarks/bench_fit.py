@@ -92,7 +92,7 @@ def main() -> int:
         total = max(v[3] for v in stats.values())
         shares = {
             "local search (compiled MINPACK lmder with its evaluations, one call a start)": ("lm_kernels.py", "lm_search"),
-            "  starts on scipy's lmder with Python callbacks (ill-conditioned modes)": ("fitting.py", "minpack_lm"),
+            "  of which points evaluated on the plain path (ill-conditioned modes)": ("fitting.py", "_plain_evaluation"),
             "global stage (grid scoring)": ("fitting.py", "_global_stage"),
             "  of which the compiled grid kernel": ("msd_kernels.py", "grid_costs"),
             "final initial state and result (_finish)": ("fitting.py", "_finish"),

@@ -176,7 +176,7 @@ def warm_up(model: LoadModel) -> float:
     """
     from running_load.synthetic import running_stream
 
-    from running_load.model.fitting import MsdFitter, load_rare_kernels
+    from running_load.model.fitting import MsdFitter, load_rare_paths
 
     start = time.perf_counter()
     s = running_stream(duration_s=2.5, seed=1)
@@ -184,7 +184,7 @@ def warm_up(model: LoadModel) -> float:
         estimate_detected(detected, model, 70.0)
     fitter = getattr(model, "fitter", None)
     if isinstance(fitter, MsdFitter):
-        load_rare_kernels(fitter)  # what the synthetic stances do not reach
+        load_rare_paths(fitter)  # what the synthetic stances do not reach
     return time.perf_counter() - start
 
 

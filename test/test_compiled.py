@@ -96,8 +96,9 @@ def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_tr
     assert len(stances) > 300
     fast = [estimate_step(s, model, 76.8) for s in stances]
     # the local stage's kernel ran and took its compiled modes (no silent fallback to the plain
-    # path): a start with an ill-conditioned batch of modes runs on the callbacks (7 of 319 here)
-    assert len(calls) >= len(stances) and sum(calls) > 0.97 * len(calls), (len(calls), sum(calls))
+    # path): a point with an ill-conditioned batch of modes is evaluated on the plain path and the
+    # search run again (one call more: 7 of the 319 here)
+    assert sum(calls) == len(stances) and len(calls) - sum(calls) < 0.05 * len(stances), (len(calls), sum(calls))
     n_fast = len(calls)
     plain = [reference_path(estimate_step, s, model, 76.8) for s in stances]
     assert len(calls) == n_fast
@@ -255,9 +256,12 @@ def scipy_lmder(monkeypatch):
         )
         return sol.x, sol.fun, 1
 
+    def search_by_scipy(self, u0, max_nfev, tol):
+        return fitting.minpack_lm(self.fun, self.jac, u0, max_nfev, tol, tol, tol)
+
     def run(fn, *args, **kwargs):
         with monkeypatch.context() as m:
-            m.setattr(fitting._Objective, "search", lambda self, *a: None)  # None: the caller runs minpack_lm
+            m.setattr(fitting._Objective, "search", search_by_scipy)
             m.setattr(fitting, "lm_hinged", hinged_by_scipy)
             return fn(*args, **kwargs)
 
@@ -283,11 +287,11 @@ def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, 
 
     fitter = MsdFitter()
     searched = []
-    search = fitting._Objective.search
+    kernel = fitting.lm_search
 
-    def counted(self, *a):
-        out = search(self, *a)
-        searched.append(out is not None)
+    def counted(*a):
+        out = kernel(*a)
+        searched.append((out[0], len(a[-3])))  # ok, and how many points the plain path evaluated
         return out
 
     worst = 0.0
@@ -295,15 +299,17 @@ def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, 
     for stance in stances:
         prep = prepare_stance(stance, 10.0, 250.0)
         step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
-        fitting._Objective.search = counted
+        fitting.lm_search = counted
         try:
             fast = fitter.fit(prep, step)
         finally:
-            fitting._Objective.search = search
+            fitting.lm_search = kernel
         worst = max(worst, _lm_difference(fast, scipy_lmder(fitter.fit, prep, step)))
     assert worst <= LM_REL_TOL, worst
-    # the compiled search ran (a start with ill-conditioned modes takes the callbacks, as before)
-    assert len(searched) >= len(stances) and sum(searched) > 0.95 * len(searched)
+    # the compiled search ran; some starts met ill-conditioned modes, whose points the plain
+    # path evaluated for the kernel (the same steps: the comparison above covers them)
+    assert sum(ok for ok, _ in searched) >= len(stances)
+    assert 0 < sum(1 for ok, k in searched if ok and k) < 0.05 * len(stances)
 
 
 def test_compiled_lm_takes_scipys_steps_on_property_streams(scipy_lmder) -> None:

@@ -366,6 +366,9 @@ def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray,
 #: no constraint rows (the seed objective), in the kernels' shapes
 _NO_ROWS = np.zeros((0, 0))
 _NO_GRID_ROWS = np.zeros((0, 0, 0))
+#: no points evaluated outside the search kernel (:meth:`_Objective.search`), by parameter count
+_NO_POINTS = {p: np.zeros((0, p)) for p in range(1, 9)}
+_NO_JACOBIANS = np.zeros((0, 0, 0))
 
 
 def _residuals_batch_plain(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray, FloatArray]:
@@ -562,30 +565,43 @@ class _Objective:
                 self._r, self._j = r, j
                 self.n_evaluations += 5
                 return
-        h = self._STEP * np.maximum(1.0, np.abs(self._x))
-        xs = np.vstack([self._x, self._x + np.diag(h)])
-        rs = _residuals_batch(self.to_log_theta(xs), self.prob)[0]
-        self._r = rs[0]
-        self._j = ((rs[1:] - rs[0]) / h[:, None]).T
+        self._r, self._j = self._plain_evaluation(self._x)
         self.n_evaluations += 5
 
-    def search(self, u0: FloatArray, max_nfev: int, tol: float) -> scipy.optimize.OptimizeResult | None:
+    def _plain_evaluation(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Residuals and forward-difference Jacobian at ``x`` without the kernel's modes (scipy's ``expm`` where they fail)."""
+        h = self._STEP * np.maximum(1.0, np.abs(x))
+        xs = np.vstack([x, x + np.diag(h)])
+        rs = _residuals_batch(self.to_log_theta(xs), self.prob)[0]
+        return rs[0], ((rs[1:] - rs[0]) / h[:, None]).T
+
+    def search(self, u0: FloatArray, max_nfev: int, tol: float) -> scipy.optimize.OptimizeResult:
         """:func:`minpack_lm` on :meth:`fun` and :meth:`jac` from ``u0`` in one compiled call (:func:`~running_load.model.lm_kernels.lm_search`).
 
         The same iterates, evaluations, ``info`` and cost as that call (``test/test_compiled.py``);
-        an empty ``x`` where :func:`minpack_lm` raises ``ValueError``; None when a set's modes were
-        ill-conditioned (the caller then runs :func:`minpack_lm`, whose evaluations take the plain
-        path there). Why: the Python callbacks around scipy's ``lmder`` were about a third of the
-        local stage; measured figures at :func:`~running_load.model.lm_kernels.lm_search`.
+        an empty ``x`` where :func:`minpack_lm` raises ``ValueError``. A point whose batch of modes
+        is ill-conditioned is evaluated here as the callbacks do (:meth:`_plain_evaluation`) and
+        the search runs again with it (7 of the 319 shared stances, one to three such points;
+        running the start on the callbacks instead cost 0.3-0.6 ms more than before this kernel).
+        Raises what that evaluation raises (``LinAlgError``), as :func:`minpack_lm` would.
+        Why: the Python callbacks around scipy's ``lmder`` were about a third of the local stage;
+        measured figures at :func:`~running_load.model.lm_kernels.lm_search`.
         """
         prob = self.prob
         cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
-        ok, x, fvec, info, n_eval = lm_search(
-            u0, max_nfev, tol, tol, tol, 100.0, self._STEP, self.log_lo, self.log_span, MODAL_COND_LIMIT, prob.t,
-            prob.trunk_scale, cons, prob.rhs, prob.hinge_scale, prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
-        )
-        if not ok:
-            return None
+        known_x, known_r, known_jac = _NO_POINTS[len(u0)], _NO_ROWS, _NO_JACOBIANS
+        while True:
+            ok, x, fvec, info, n_eval = lm_search(
+                u0, max_nfev, tol, tol, tol, 100.0, self._STEP, self.log_lo, self.log_span, MODAL_COND_LIMIT, prob.t,
+                prob.trunk_scale, cons, prob.rhs, prob.hinge_scale, prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
+                known_x, known_r, known_jac,
+            )
+            if ok:
+                break
+            r, j = self._plain_evaluation(x)  # the point the kernel's modes could not take
+            known_x = np.vstack([known_x, x[None, :]])
+            known_r = np.vstack([known_r.reshape(-1, len(r)), r[None, :]])
+            known_jac = np.concatenate([known_jac.reshape(-1, *j.shape), np.ascontiguousarray(j)[None]])
         self.n_evaluations += n_eval
         if info not in _LM_OUTCOME:
             return scipy.optimize.OptimizeResult(x=np.empty(0))
@@ -610,20 +626,20 @@ class _Objective:
         return self._j
 
 
-def load_rare_kernels(fitter: MsdFitter) -> None:
-    """Compile or load the kernel only a rare start takes, before the first stance (a node's warm-up).
+def load_rare_paths(fitter: MsdFitter) -> None:
+    """Run once what only a rare stance takes, before the first stance (a node's warm-up).
 
-    A start whose batch of modes is ill-conditioned leaves the compiled search for the callbacks
-    (7 of the 319 shared stances), whose evaluations run
-    :func:`~running_load.model.msd_kernels.residuals_and_jacobian`: loaded here, that stance is
-    not the session's slow one. Nothing to do on the plain path or for another system.
+    A point of the search whose batch of modes is ill-conditioned is evaluated on the plain path
+    (scipy's ``expm``; 7 of the 319 shared stances have one): its first call in a process cost
+    about 0.5 ms more (the first such stance 3.8 against 3.3 ms after this), here rather than
+    on a live step. Nothing to do on the plain path or for another system.
     """
     if not (compiled.ENABLED and fitter.system is TWO_MASS):
         return
     t = 0.004 * np.arange(40.0)
     prob = _Problem(t, 3.0 * np.sin(np.pi * t / t[-1]), 0.35, True, fitter.weights, fitter.prior)
     lo, hi = _bounds_arrays(fitter.bounds)
-    _Objective(prob, np.log(lo), np.log(hi)).fun(np.zeros(len(lo)))
+    _residuals_batch_plain(np.log(np.sqrt(lo * hi))[None, :], prob)
 
 
 @functools.lru_cache(maxsize=8)
@@ -827,13 +843,14 @@ class MsdFitter:
         fused = compiled.ENABLED and prob.system is TWO_MASS
         for x0 in self._global_stage(prob, prepared.dt_s):
             u0 = objective.to_u(np.clip(x0, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)))
-            sol = objective.search(u0, int(self.max_nfev), self.tolerance) if fused else None
-            if sol is None:  # the reference path, or a start whose modes the kernel could not take
-                try:
+            try:
+                if fused:
+                    sol = objective.search(u0, int(self.max_nfev), self.tolerance)
+                else:
                     sol = minpack_lm(objective.fun, objective.jac, u0, int(self.max_nfev), self.tolerance, self.tolerance, self.tolerance)
-                except (ValueError, np.linalg.LinAlgError):
-                    continue
-            elif not sol.x.size:
+            except (ValueError, np.linalg.LinAlgError):
+                continue
+            if not sol.x.size:
                 continue  # MINPACK's info outside 1-5: what minpack_lm raises ValueError for
             if np.isfinite(sol.cost) and (best is None or sol.cost < best.cost):
                 best = sol

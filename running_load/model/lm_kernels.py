@@ -476,6 +476,15 @@ def _jacobian_into(res: np.ndarray, h: np.ndarray, m: int, a: np.ndarray) -> Non
 
 
 @njit(ieee_division=True)
+def _known_index(x: np.ndarray, known_x: np.ndarray) -> int:
+    """The row of ``known_x`` that is ``x`` bit for bit, or -1."""
+    for k in range(known_x.shape[0]):
+        if _same_bits(x, known_x[k]):
+            return k
+    return -1
+
+
+@njit(ieee_division=True)
 def lm_search(
     u0: np.ndarray,
     maxfev: int,
@@ -495,6 +504,9 @@ def lm_search(
     prior_centre: np.ndarray,
     prior_scale: np.ndarray,
     use_prior: bool,
+    known_x: np.ndarray,
+    known_r: np.ndarray,
+    known_jac: np.ndarray,
 ) -> tuple[bool, np.ndarray, np.ndarray, int, int]:
     """One local-stage start: ``lmder`` from ``u0`` on :func:`~running_load.model.msd_kernels.residuals_and_jacobian`.
 
@@ -503,8 +515,11 @@ def lm_search(
     batch of five parameter sets (the point and its forward differences), the Jacobian at an
     accepted point is the one its batch gave, and ``least_squares``' evaluation of the Jacobian
     at the answer counts when the answer is not the last point evaluated. Returns ``(ok, x,
-    fvec, info, n_evaluations)``; ``ok`` is False when a batch's modes were ill-conditioned (the
-    caller runs the start on the Python path, whose evaluations fall back to scipy's ``expm``).
+    fvec, info, n_evaluations)``. A batch whose modes are ill-conditioned returns ``ok`` False
+    with that point as ``x``: the caller evaluates it on the plain path (scipy's ``expm``, as the
+    callbacks do), adds it to ``known_x`` (k, P), ``known_r`` (k, m) and ``known_jac`` (k, m, P),
+    and runs the start again, which takes those values at that point (the earlier points
+    again the same: the kernel is deterministic).
 
     Work that cannot change the result is left out: the four difference sets' residuals are
     computed only when MINPACK takes that point's Jacobian (not at a rejected trial, nor at the
@@ -513,9 +528,10 @@ def lm_search(
 
     Why hand-rolled: measured on the 319 shared stances, the previous fit (scipy's ``lmder``
     with Python callbacks, the previous kernels) and this one alternating per stance in one
-    process, 5 rounds: median ``model.estimate`` 0.894 -> 0.770 ms, p95 1.196 -> 1.025 ms
-    (with the faster residual kernel, :func:`~running_load.model.msd_kernels.residuals_into`);
-    one start's search alone, 32 stances, side by side with the same kernels: 265 -> 213 us.
+    process, 5 rounds: median ``model.estimate`` 1.105 -> 0.947 ms, p95 1.855 -> 1.609 ms, p99
+    2.247 -> 2.176 ms (with the faster residual kernel,
+    :func:`~running_load.model.msd_kernels.residuals_into`); one start's search alone, 32
+    stances, side by side with the same residual kernel: 265 -> 213 us.
     """
     n = u0.shape[0]
     x = u0.copy()
@@ -531,11 +547,16 @@ def lm_search(
     res = np.empty((n + 1, m))
     ys = np.empty((n + 1, 4))
     work = residual_workspace(t.shape[0], cons.shape[0])
-    difference_sets(x, step, log_lo, log_span, h, log_theta, theta)
     n_eval = 5
-    if not modes_into(theta, cond_limit, mu, v, v_inv, z):
-        return False, x, res[0], 0, n_eval
-    residuals_into(mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
+    known = _known_index(x, known_x)  # the batch in hand: evaluated by the caller (its row), or -1
+    if known >= 0:
+        for i in range(m):
+            res[0, i] = known_r[known, i]
+    else:
+        difference_sets(x, step, log_lo, log_span, h, log_theta, theta)
+        if not modes_into(theta, cond_limit, mu, v, v_inv, z):
+            return False, x, res[0], 0, n_eval
+        residuals_into(mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
     fvec = res[0].copy()
     last = x.copy()
     a = np.empty(m * n + 1)
@@ -555,21 +576,29 @@ def lm_search(
         return True, x, fvec, 0, n_eval
     while info == 0:
         # the Jacobian at x: the batch in hand is x's (the start, or the trial just accepted)
-        residuals_into(mu, v, v_inv, theta, log_theta, 1, n + 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
-        _jacobian_into(res, h, m, a)
+        if known >= 0:
+            _load_jacobian(known_jac[known], a)
+        else:
+            residuals_into(mu, v, v_inv, theta, log_theta, 1, n + 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
+            _jacobian_into(res, h, m, a)
         info = _outer(m, n, a, x, fvec, ipvt, diag, qtf, wa1, wa2, wa3, wa4, st, factor, gtol)
         if info != 0:
             break
         while True:
             _trial(m, n, a, x, ipvt, diag, qtf, wa1, wa2, wa3, wa4, st)
             if not _same_bits(wa2, last):  # else the callbacks' cache: the batch in hand
-                difference_sets(wa2, step, log_lo, log_span, h, log_theta, theta)
                 n_eval += 5
-                if not modes_into(theta, cond_limit, mu, v, v_inv, z):
-                    return False, x, fvec, 0, n_eval
-                residuals_into(
-                    mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work
-                )
+                known = _known_index(wa2, known_x)
+                if known >= 0:
+                    for i in range(m):
+                        res[0, i] = known_r[known, i]
+                else:
+                    difference_sets(wa2, step, log_lo, log_span, h, log_theta, theta)
+                    if not modes_into(theta, cond_limit, mu, v, v_inv, z):
+                        return False, wa2.copy(), fvec, 0, n_eval
+                    residuals_into(
+                        mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work
+                    )
                 for j in range(n):
                     last[j] = wa2[j]
             nfev += 1
