@@ -91,7 +91,8 @@ def main() -> int:
         stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
         total = max(v[3] for v in stats.values())
         shares = {
-            "local search (compiled MINPACK lmder with its evaluations, one call a start)": ("lm_kernels.py", "lm_search"),
+            "local search (_Objective.search)": ("fitting.py", "search"),
+            "  of which the compiled MINPACK lmder with its evaluations (one call a start)": ("lm_kernels.py", "lm_search"),
             "  of which points evaluated on the plain path (ill-conditioned modes)": ("fitting.py", "_plain_evaluation"),
             "global stage (grid scoring)": ("fitting.py", "_global_stage"),
             "  of which the compiled grid kernel": ("msd_kernels.py", "grid_costs"),
