@@ -221,7 +221,7 @@ def main() -> int:
             "  of which the compiled per-sample kernel (kernels.run)": cum("kernels.py", "run"),
             "  of which stance completions (event timing, windows)": cum("detector.py", "_complete"),
             "fits and features (estimate_detected)": cum("pipeline.py", "estimate_detected"),
-            "  of which MINPACK's local stage (lm, residual evaluations)": cum("fitting.py", "minpack_lm"),
+            "  of which the local search (compiled MINPACK lmder with its evaluations)": cum("fitting.py", "search"),
             "output messages' encoding (step_messages, encode_stance)": cum("pipeline.py", "step_messages") + cum("fast_cdr.py", "encode_stance"),
             "output bag writes (write_messages)": cum("bags.py", "write_messages"),
         }
