@@ -485,6 +485,18 @@ def _known_index(x: np.ndarray, known_x: np.ndarray) -> int:
 
 
 @njit(ieee_division=True)
+def _workspace(m: int, n: int, fvec: np.ndarray) -> tuple[
+    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
+]:
+    """lmder's work arrays for ``m`` residuals and ``n`` parameters, and its state at the start (``fvec``'s norm, iteration 1)."""
+    st = np.zeros(7)
+    st[_FNORM] = enorm(fvec, 0, m)
+    st[_ITER] = 1.0
+    return (np.empty(m * n + 1), np.empty(n, dtype=np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
+            np.empty(m), st)
+
+
+@njit(ieee_division=True)
 def lm_search(
     u0: np.ndarray,
     maxfev: int,
@@ -559,17 +571,7 @@ def lm_search(
         residuals_into(mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
     fvec = res[0].copy()
     last = x.copy()
-    a = np.empty(m * n + 1)
-    ipvt = np.empty(n, dtype=np.int64)
-    diag = np.empty(n)
-    qtf = np.empty(n)
-    wa1 = np.empty(n)
-    wa2 = np.empty(n)
-    wa3 = np.empty(n)
-    wa4 = np.empty(m)
-    st = np.zeros(7)
-    st[_FNORM] = enorm(fvec, 0, m)
-    st[_ITER] = 1.0
+    a, ipvt, diag, qtf, wa1, wa2, wa3, wa4, st = _workspace(m, n, fvec)
     nfev = 1
     info = 0
     if m < n or maxfev <= 0 or ftol < 0.0 or xtol < 0.0 or gtol < 0.0 or factor <= 0.0:
@@ -628,17 +630,7 @@ def lm_hinged(
     m = fvec.shape[0]
     if m < n or maxfev <= 0 or ftol < 0.0 or xtol < 0.0 or gtol < 0.0:
         return x, fvec, 0
-    a = np.empty(m * n + 1)
-    ipvt = np.empty(n, dtype=np.int64)
-    diag = np.empty(n)
-    qtf = np.empty(n)
-    wa1 = np.empty(n)
-    wa2 = np.empty(n)
-    wa3 = np.empty(n)
-    wa4 = np.empty(m)
-    st = np.zeros(7)
-    st[_FNORM] = enorm(fvec, 0, m)
-    st[_ITER] = 1.0
+    a, ipvt, diag, qtf, wa1, wa2, wa3, wa4, st = _workspace(m, n, fvec)
     nfev = 1
     info = 0
     while info == 0:
