@@ -33,12 +33,13 @@ import numpy as np
 import scipy.optimize
 
 from running_load.config import ESTIMATOR_PARAMS, load_model
-from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, STANDARD_GRAVITY_MPS2 as G
+from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S, STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import RunningLoadError, SettingsError
 from running_load.evaluation import ModelScore, ReferenceStance, match_reference, merge_scores, score_model
 from running_load.model import REGISTRY, make_model
 from running_load.model.fitting import MsdBounds, ParameterPrior
 from running_load.model.linear_transfer import fit_linear_transfer
+from running_load.evaluation.reference import ReferenceContact
 from running_load.evaluation.scoring import ReferenceMatch
 from running_load.offline import ReprocessResult, reprocess
 from running_load.segmentation import DetectorSettings
@@ -530,15 +531,33 @@ def calibrate_timing(
     d_to: list[float] = []
     for bag in bags:
         res, matched = _detected_and_matched(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, TIMING_WINDOW_S)
-        for i, j in matched.match.pairs:
-            d_td.append(matched.contacts[j].touchdown_s - res.steps[i].stance.touchdown_s)
-            d_to.append(matched.contacts[j].toeoff_s - res.steps[i].stance.toeoff_s)
+        a, b = paired_differences([(s.stance.touchdown_s, s.stance.toeoff_s) for s in res.steps], matched.contacts, matched.match.pairs)
+        d_td += a
+        d_to += b
     if len(d_td) < MIN_TIMING_STANCES:
         raise CalibrationError(
             f"{len(d_td)} detected stances lie within {TIMING_WINDOW_S * 1e3:.0f} ms of a force contact; "
             f"at least {MIN_TIMING_STANCES} are needed to calibrate the timing"
         )
     return timing_from_differences(detector, d_td, d_to)
+
+
+def paired_differences(
+    events: Sequence[tuple[float, float]], contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[int, int]]
+) -> tuple[list[float], list[float]]:
+    """Force minus trunk at touch-down and at toe-off for each ``(event, contact)`` pair (s).
+
+    ``events[i]`` is detection ``i``'s ``(touch-down, toe-off)``. A contact longer than
+    :data:`~running_load.constants.MERGED_REFERENCE_CONTACT_S` is two steps without flight on one
+    plate: its toe-off is the second step's, so it times neither event.
+    """
+    d_td, d_to = [], []
+    for i, j in pairs:
+        c = contacts[j]
+        if c.contact_time_s <= MERGED_REFERENCE_CONTACT_S:
+            d_td.append(c.touchdown_s - events[i][0])
+            d_to.append(c.toeoff_s - events[i][1])
+    return d_td, d_to
 
 
 def timing_from_differences(detector: DetectorSettings, d_td_s: Sequence[float], d_to_s: Sequence[float]) -> TimingCalibration:

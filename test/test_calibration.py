@@ -14,6 +14,7 @@ from running_load.calibration import (
     CalibrationSettings,
     calibrate,
     calibrate_msd,
+    paired_differences,
     refine_fit_settings,
     stances_from_bag,
 )
@@ -253,3 +254,10 @@ def test_a_damaged_athlete_file_is_refused_with_its_reason(
     err = capsys.readouterr().err
     assert rc == 2 and message in err and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1 and not out.exists()
+
+
+def test_a_merged_double_contact_times_no_offset() -> None:
+    """A single plate's contact of two steps without flight (longer than 0.45 s) ends at the second step's toe-off."""
+    contacts = [ReferenceContact(1.0, 1.25, 0, 10), ReferenceContact(1.6, 2.3, 10, 40)]
+    d_td, d_to = paired_differences([(1.01, 1.22), (1.62, 1.9)], contacts, [(0, 0), (1, 1)])
+    assert d_td == pytest.approx([-0.01]) and d_to == pytest.approx([0.03])

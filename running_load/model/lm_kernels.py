@@ -488,7 +488,7 @@ def _known_index(x: np.ndarray, known_x: np.ndarray) -> int:
 def _workspace(m: int, n: int, fvec: np.ndarray) -> tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
 ]:
-    """lmder's work arrays for ``m`` residuals and ``n`` parameters, and its state at the start (``fvec``'s norm, iteration 1)."""
+    """The work arrays of ``lmder`` for ``m`` residuals and ``n`` parameters, and its state at the start (``fvec``'s norm, iteration 1)."""
     st = np.zeros(7)
     st[_FNORM] = enorm(fvec, 0, m)
     st[_ITER] = 1.0

@@ -33,7 +33,9 @@ from typing import Any
 import numpy as np
 import scipy.stats
 
-from running_load.calibration import TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, timing_from_differences
+from running_load.calibration import (
+    TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, paired_differences, timing_from_differences,
+)
 from running_load.config import load_model
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S
 from running_load.errors import DataFormatError, RunningLoadError
@@ -328,25 +330,12 @@ def _timing_differences(contacts: list[Any], found: list[DetectedStance]) -> tup
     """Force minus trunk at touch-down and toe-off, paired as ``calibrate_athlete`` pairs them (within 150 ms)."""
     refs = [c for c, *_ in contacts]
     match = match_contacts([d.stance.touchdown_s for d in found], refs, TIMING_WINDOW_S, MERGED_REFERENCE_CONTACT_S)
-    d_td, d_to = [], []
-    for i, j in match.pairs:
-        if refs[j].contact_time_s <= MAX_REFERENCE_CONTACT_S:  # a merged double contact times no toe-off
-            d_td.append(refs[j].touchdown_s - found[i].stance.touchdown_s)
-            d_to.append(refs[j].toeoff_s - found[i].stance.toeoff_s)
-    return d_td, d_to
-
-
-def _tally(contacts: list[Any], found: list[DetectedStance], label: str, into: dict[str, EventTally]) -> None:
-    refs = [c for c, *_ in contacts]
-    match = match_contacts([d.stance.touchdown_s for d in found], refs, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S)
-    into.setdefault(label, EventTally(label)).add_pairs(
-        match, [(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, timed=lambda c: c.contact_time_s <= MAX_REFERENCE_CONTACT_S
-    )
+    return paired_differences([(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, match.pairs)
 
 
 def timing_calibrated_events(
     recs: Sequence[Recording], held_out: dict[str, DetectorSettings], found: dict[str, list[DetectedStance]]
-) -> dict[str, dict[str, EventTally]]:
+) -> dict[str, dict[str, EventRow]]:
     """Events on the second half of every trial, before and after the athlete's timing calibration.
 
     The first half of each of a runner's trials at one site (all its speeds, as one lab session
@@ -360,17 +349,16 @@ def timing_calibrated_events(
         d_td, d_to = _timing_differences(contacts, early)
         pairs[(rec.runner, rec.site)][0].extend(d_td)
         pairs[(rec.runner, rec.site)][1].extend(d_to)
-    out: dict[str, dict[str, EventTally]] = {"before": {}, "after": {}}
+    out: dict[str, dict[str, EventRow]] = {"before": {}, "after": {}}
     for rec in recs:
         try:
             timing = timing_from_differences(held_out[rec.label], *pairs[(rec.runner, rec.site)])
         except CalibrationError:
             continue  # too few paired stances in the first halves: no calibration, no row
         label = " ".join(_group_key(rec))
-        _, (contacts, late) = _halves(rec, found[rec.label])
-        _tally(contacts, late, label, out["before"])
-        _, (contacts, late) = _halves(rec, detect(rec, timing.settings(held_out[rec.label])))
-        _tally(contacts, late, label, out["after"])
+        for which, stances in (("before", found[rec.label]), ("after", detect(rec, timing.settings(held_out[rec.label])))):
+            _, (contacts, late) = _halves(rec, stances)
+            out[which].setdefault(label, EventRow(label)).add(dataclasses.replace(rec, contacts=contacts), late)
     return out
 
 
