@@ -122,10 +122,10 @@ def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int)
         raise NonFiniteInputError(
             f"stance touch-down {stance.touchdown_s!r} or toe-off {stance.toeoff_s!r} is not finite"
         )
-    scalars_ok = np.isfinite(stance.touchdown_s) and np.isfinite(stance.toeoff_s) and stance.contact_time_s >= min_contact_s
-    if compiled.ENABLED and t.ndim == 1 and t.shape == f.shape and scalars_ok:
-        if _samples_usable(np.ascontiguousarray(t), np.ascontiguousarray(f), float(stance.touchdown_s), float(stance.toeoff_s), int(min_samples)):
-            return  # the checks below would pass; they run (and name the fault) otherwise
+    if compiled.ENABLED and stance.contact_time_s >= min_contact_s and _samples_usable(
+        np.ascontiguousarray(t), np.ascontiguousarray(f), float(stance.touchdown_s), float(stance.toeoff_s), int(min_samples)
+    ):
+        return  # the checks below would pass; they run (and name the fault) otherwise
     bad = ~np.isfinite(f) | ~np.isfinite(t)
     if np.any(bad):
         first = int(np.flatnonzero(bad)[0])
