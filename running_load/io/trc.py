@@ -48,8 +48,8 @@ SITE_MARKERS: dict[str, tuple[str, ...]] = {
 #: prefix of a Vicon export is dropped): Plug-in Gait, CAST (``RIAS``), OpenSim's examples
 #: (``R.ASIS``), ISB-style names. Used when the file lacks the standard name and no alias is given.
 MARKER_SYNONYMS: dict[str, frozenset[str]] = {
-    "RASI": frozenset({"RASI", "RASIS", "RIAS", "ASISR", "RIGHTASIS", "RASIS1"}),
-    "LASI": frozenset({"LASI", "LASIS", "LIAS", "ASISL", "LEFTASIS", "LASIS1"}),
+    "RASI": frozenset({"RASI", "RASIS", "RIAS", "ASISR", "RIGHTASIS"}),
+    "LASI": frozenset({"LASI", "LASIS", "LIAS", "ASISL", "LEFTASIS"}),
     "RPSI": frozenset({"RPSI", "RPSIS", "RIPS", "PSISR", "RIGHTPSIS"}),
     "LPSI": frozenset({"LPSI", "LPSIS", "LIPS", "PSISL", "LEFTPSIS"}),
     "C7": frozenset({"C7", "CV7", "VC7", "C7SPINOUS", "SPINEC7"}),
