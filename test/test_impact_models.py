@@ -141,3 +141,18 @@ def test_held_out_tuning_uses_only_the_other_conditions(shared_trials) -> None:
             model.msd = msd
             crit[v] = np.mean([impact_window_rmse_bw(model, rs) for rs in others])
         assert best["impact_velocity_mps"] == min(crit, key=crit.get)
+
+
+def test_the_input_filter_bounds_what_any_model_of_it_can_score(shared_trials) -> None:
+    """The force through the trunk's 20 Hz low-pass misses the transient targets; through 50 Hz it keeps them."""
+    from running_load.validation.impact import force_through_the_input_filter
+
+    trials = [t for t in shared_trials if t.index in (3, 11, 13)]  # level, and downhill with the largest transients
+    at_input = force_through_the_input_filter(trials, 20.0)
+    wide = force_through_the_input_filter(trials, 50.0)
+    assert at_input["stances"] == wide["stances"] > 30
+    # at the input's band the filtered force itself loses transients and a share of its loading rate
+    assert at_input["agreement"] < 0.9 and at_input["lr_mape"] > 20.0 and at_input["kept"] < at_input["with_transient"]
+    assert at_input["peak_change_bw"] < -0.03 and at_input["impact_loa_high_bw"] < 0.05
+    # a 50 Hz band keeps nearly all of them: the limit is the input's, not the feature definitions'
+    assert wide["agreement"] > 0.95 and wide["lr_mape"] < 5.0 and wide["kept"] >= wide["with_transient"] - 1

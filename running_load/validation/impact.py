@@ -154,13 +154,15 @@ def force_through_the_input_filter(trials: Sequence[Any], cutoff_hz: float = 20.
 
     The treadmill force low-passed as the accelerometer was (4th-order zero-phase Butterworth; the
     authors' order is not given) bounds what any model driven by that input can resolve: the
-    transients that survive, and how much their peak and the loading rate shrink.
+    transients that survive, how much their peak and the loading rate shrink, and the issue's three
+    figures (transient agreement, impact-peak limits, average loading-rate MAPE) that a perfect
+    trunk-to-force transfer of this input would score.
     """
     import scipy.signal
 
     from running_load.signal import lowpass_sos
 
-    kept, had, d_peak, lr_ratio = 0, 0, [], []
+    kept, had, agree, n, d_peak, lr_ratio, lr_ape = 0, 0, 0, 0, [], [], []
     for tr in trials:
         rate = 1.0 / float(np.median(np.diff(tr.t_s)))
         smooth = scipy.signal.sosfiltfilt(lowpass_sos(4, cutoff_hz, rate), tr.force_n) / tr.body_mass_kg
@@ -169,17 +171,39 @@ def force_through_the_input_filter(trials: Sequence[Any], cutoff_hz: float = 20.
             tc = rs.contact.contact_time_s
             fr = compute_features(t_rel, rs.force_ref_per_kg, tc)
             fs = compute_features(t_rel, np.interp(rs.t_ref_s, tr.t_s, smooth), tc)
+            n += 1
+            agree += int(fr.has_impact_transient == fs.has_impact_transient)
+            if np.isfinite(fr.loading_rate_avg_bwps) and np.isfinite(fs.loading_rate_avg_bwps) and fr.loading_rate_avg_bwps > 0:
+                lr_ape.append(abs(fs.loading_rate_avg_bwps - fr.loading_rate_avg_bwps) / fr.loading_rate_avg_bwps)
             if fr.has_impact_transient:
                 had += 1
                 if fs.has_impact_transient:
                     kept += 1
                     d_peak.append(fs.impact_peak_bw - fr.impact_peak_bw)
                     lr_ratio.append(fs.loading_rate_avg_bwps / fr.loading_rate_avg_bwps)
+    d = np.asarray(d_peak)
+    half = 1.96 * float(np.std(d, ddof=1)) if len(d) > 1 else float("nan")
     return {
-        "cutoff_hz": cutoff_hz, "with_transient": had, "kept": kept,
-        "peak_change_bw": float(np.median(d_peak)) if d_peak else float("nan"),
+        "cutoff_hz": cutoff_hz, "with_transient": had, "kept": kept, "stances": n,
+        "peak_change_bw": float(np.median(d)) if len(d) else float("nan"),
         "lr_ratio": float(np.median(lr_ratio)) if lr_ratio else float("nan"),
+        "agreement": agree / n if n else float("nan"),
+        "impact_loa_low_bw": float(d.mean()) - half if len(d) > 1 else float("nan"),
+        "impact_loa_high_bw": float(d.mean()) + half if len(d) > 1 else float("nan"),
+        "lr_mape": 100.0 * float(np.mean(lr_ape)) if lr_ape else float("nan"),
     }
+
+
+#: the input's own cut-off (the authors' 20 Hz), and wider bands: what a recording that validates the targets needs
+ORACLE_CUTOFFS_HZ = (20.0, 30.0, 50.0)
+
+
+def _first_band(filtered: Sequence[dict[str, float]]) -> str:
+    """The narrowest band at which the filtered force itself meets the three targets, as text."""
+    for f in filtered:
+        if f["agreement"] >= 0.9 and f["lr_mape"] <= 20.0 and max(abs(f["impact_loa_low_bw"]), abs(f["impact_loa_high_bw"])) <= 0.3:
+            return f"at least {f['cutoff_hz']:g} Hz"
+    return f"more than {filtered[-1]['cutoff_hz']:g} Hz"
 
 
 def trunk_ceiling(stances: Sequence[ReferenceStance]) -> dict[str, float]:
@@ -238,7 +262,7 @@ def run(data: Path, with_hamner: bool = True, log: Any = print) -> dict[str, Any
             rs for tr in trials for rs in detected_stances(tr, DetectorSettings(vertical_axis="z", ap_axis="x"))[0]
         ],
     }
-    res: dict[str, Any] = {"tables": {}, "chosen": {}, "presence": {}, "filtered": force_through_the_input_filter(trials)}
+    res: dict[str, Any] = {"tables": {}, "chosen": {}, "presence": {}, "filtered": [force_through_the_input_filter(trials, fc) for fc in ORACLE_CUTOFFS_HZ]}
     for set_name, stances in sets.items():
         groups: dict[Any, list[ReferenceStance]] = {}
         for rs in stances:
@@ -281,14 +305,23 @@ def render(res: dict[str, Any]) -> str:
         "(by the force's RMSE over the first quarter of contact) and are scored on the condition left out.",
         "",
     ]
-    fl = res["filtered"]
+    fl, *wider = res["filtered"]
     lines += [
         f"What the input's {fl['cutoff_hz']:g} Hz low-pass limits: the treadmill force itself, low-passed the same way "
         f"(4th-order zero-phase Butterworth), keeps {fl['kept']} of its {fl['with_transient']} transients, their peak "
         f"changes by {_fmt(fl['peak_change_bw'], 2, True)} BW and their average loading rate by a factor "
         f"{_fmt(fl['lr_ratio'], 2)} (medians). So even a perfect transfer from this trunk signal could not give the "
         "force's unfiltered transients and loading rate: for most of the force's transients the input carries none to "
-        "follow, and whether a stance has one would have to come from elsewhere (the strike pattern, the slope).",
+        "follow, and whether a stance has one would have to come from elsewhere (the strike pattern, the slope). "
+        "Scored as a model would be, that filtered force (a perfect transfer of this input) reaches: "
+        + "; ".join(
+            f"{f['cutoff_hz']:g} Hz: transient agreement {f['agreement']:.2f}, impact peak [{_fmt(f['impact_loa_low_bw'], 2, True)}, "
+            f"{_fmt(f['impact_loa_high_bw'], 2, True)}] BW ({f['kept']} pairs), average loading-rate MAPE {f['lr_mape']:.1f} %"
+            for f in (fl, *wider)
+        )
+        + f" ({fl['stances']} stances; the targets: agreement >= 0.90, limits within +-0.3 BW, MAPE <= 20 %). At the input's "
+        f"{fl['cutoff_hz']:g} Hz two of the three targets are out of reach of any model driven by it; a force-paired trunk "
+        f"recording with {_first_band(res['filtered'])} of bandwidth is what could validate them.",
         "",
     ]
     for set_name, rows in res["tables"].items():
