@@ -412,3 +412,32 @@ def test_impulse_period_crosses_the_wire_and_old_writers_fall_back_to_the_step()
     wire = stance_to_wire(stance)
     old = stance_from_wire(dataclasses.replace(wire, meta=wire.meta[:10]))  # a writer before the field
     assert old.impulse_period_s is None and old.balance_period_s == back.step_time_s
+
+
+@pytest.mark.parametrize("compiled_path", [False, True])
+def test_a_declaration_is_pending_from_the_unloading_to_the_stance(compiled_path: bool) -> None:
+    """The live node stays awake while ``declaration_pending``: every stance is declared inside such a run."""
+    from running_load import compiled
+
+    if compiled_path and not compiled.ENABLED:
+        pytest.skip("RUNNING_LOAD_COMPILED=0")
+    s = running_stream(duration_s=12.0, seed=4)
+    det = StanceDetector(compiled_path=compiled_path)
+    pending, declared_while_pending, declared, run_s = False, 0, 0, []
+    run_start = math.nan
+    for k in range(len(s.t_s)):
+        out = det.push(s.t_s[k], s.accel_mps2[k])
+        if out and det.status.warmed_up and s.t_s[k] > s.t_s[0] + det.settings.warmup_s + 0.5:
+            declared += len(out)
+            declared_while_pending += int(pending)
+            run_s.append(s.t_s[k] - run_start)
+        now = det.declaration_pending
+        if now and not pending:
+            run_start = s.t_s[k]
+        pending = now
+    assert declared >= 20 and declared_while_pending == declared
+    # a run lasts the toe-off search and the filter's settling (tens of ms), a small share of each step
+    assert 0.02 <= min(run_s) and max(run_s) <= det.settings.to_search_s + 0.03
+    # no stance pending after the flush
+    det.flush()
+    assert not det.declaration_pending

@@ -144,10 +144,13 @@ class StanceDetectorNode(Node):
             self._on_imu(raw)
             drain(self.sub, Imu, self._on_imu, raw=True)
             self._callback_ms.append((time.perf_counter() - start) * 1e3)
-        # let the next samples queue up: one wake-up then serves several (this thread only
-        # serves the IMU subscription; parameters and diagnostics run in the other)
-        if self._batch_period_s > 0:
-            time.sleep(self._batch_period_s)
+            # let the next samples queue up: one wake-up then serves several (this thread only
+            # serves the IMU subscription; parameters and diagnostics run in the other). Not while
+            # a stance's toe-off search runs (about 30 ms a step, 7 % of a stream): the sample that ends it is
+            # handled as it arrives, not up to a nap later
+            nap = 0.0 if self.detector.declaration_pending else self._batch_period_s
+        if nap > 0:
+            time.sleep(nap)
 
     def _on_imu(self, raw: bytes) -> None:
         try:

@@ -251,6 +251,18 @@ class StanceDetector:
         if rate_dependent:
             self._reset_stream()
 
+    @property
+    def declaration_pending(self) -> bool:
+        """A stance's toe-off search is running: the stance is declared within ``to_search_s`` of stream time.
+
+        A live node that batches its input (sleeps between wake-ups) stays awake while this holds,
+        so that the sample which completes the search is handled as it arrives.
+        """
+        ks = self._ks
+        if ks is not None and not self._attrs_newer:
+            return not math.isnan(float(ks.fs[kn.F_FALL_T]))
+        return not math.isnan(self._fall_t)
+
     # ------------------------------------------------------------------------------- ingestion
     def push(
         self,
