@@ -123,9 +123,10 @@ DETECTOR_NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "batch_period_s",
         # 5 ms: the detector node takes 12-13 % of a core at 500 Hz against 21 % at 2 ms (rclpy's
-        # cost per wake-up), toe-off -> summary p99 29 ms against 28 ms (benchmarks/bench_live.py)
+        # cost per wake-up), toe-off -> summary p99 29 ms against 28 ms (benchmarks/bench_live.py);
+        # skipped while a toe-off search runs, which took that p99 to 22.5-23.5 ms
         0.005,
-        "after handling the queued IMU messages, wait this long so that one wake-up serves several (s); adds at most this much latency; 0: one wake-up per message",
+        "after handling the queued IMU messages, wait this long so that one wake-up serves several (s), except while a stance's toe-off search runs; 0: one wake-up per message",
         0.0,
         0.05,
         read_only=True,
