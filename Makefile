@@ -19,6 +19,7 @@ $(VENV)/.installed: requirements.txt constraints.txt setup.py setup.cfg package.
 	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.txt -c constraints.txt
 	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
 	install -m 755 bin/* $(VENV)/bin/  # the console scripts on PATH (they run $(VENV)/lib/running_load/*)
+	$(PY) -m running_load.cli.compile_kernels  # once: the nodes' first start then takes a second, not a minute
 	touch $@
 
 venv: $(VENV)/.installed

@@ -37,6 +37,7 @@ setup(
             "calibrate_athlete = running_load.cli.calibrate_athlete:main",
             "import_trc = running_load.cli.import_trc:main",
             "live_demo = running_load.cli.live_demo:main",
+            "compile_kernels = running_load.cli.compile_kernels:main",
         ],
     },
 )

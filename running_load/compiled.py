@@ -69,4 +69,21 @@ def njit(func: F | None = None, *, ieee_division: bool = False) -> Any:
     return numba.njit(cache=True, nogil=True, error_model=error_model)(func)
 
 
-__all__ = ["ENABLED", "cache_dir_for", "njit", "user_cache_dir"]
+def kernels_cached(*kernels: Any) -> bool:
+    """Whether numba's disk cache holds these compiled kernels (their index files exist).
+
+    False means that the next call compiles them: a process's first start after an install
+    spends most of a minute there (``compile_kernels`` does it ahead). True on the plain path
+    and for anything that is not a cached numba function (nothing to compile, nothing to say).
+    """
+    for kernel in kernels:
+        try:
+            index = kernel._cache._cache_file._index_path  # numba's own cache locator (numba is pinned)
+        except AttributeError:
+            continue
+        if not os.path.exists(index):
+            return False
+    return True
+
+
+__all__ = ["ENABLED", "cache_dir_for", "kernels_cached", "njit", "user_cache_dir"]

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from running_load import compiled
 from running_load.encoding import grf_samples, stance_from_wire, stance_to_wire, summary_fields, to_ns
 from running_load.errors import FitError, StanceInputError
 from running_load.features import StepFeatures, compute_features
@@ -201,6 +202,27 @@ def warm_up_detector() -> float:
     s = running_stream(duration_s=2.5, seed=1)
     StanceDetector().push_many(s.t_s, s.accel_mps2)  # default settings: this stream has stances for them
     return time.perf_counter() - start
+
+
+#: what a node says before its warm-up when its kernels are not in numba's cache yet
+FIRST_START_NOTE = (
+    "first start of this install: compiling the kernels (30-70 s on a 2-core machine; later starts load them "
+    "from the cache in about a second; `compile_kernels` compiles them ahead)"
+)
+
+
+def detector_kernels_cached() -> bool:
+    """Whether the stance detector's kernels are in numba's cache (False: its next start compiles them)."""
+    from running_load.segmentation import kernels
+
+    return compiled.kernels_cached(kernels.run, kernels.free_fall_edges)
+
+
+def estimator_kernels_cached() -> bool:
+    """Whether the default model's fit kernels are in numba's cache (False: the estimator's next start compiles them)."""
+    from running_load.model import lm_kernels, msd_kernels
+
+    return compiled.kernels_cached(lm_kernels.lm_search, msd_kernels.grid_costs)
 
 
 def end_of_recording(detector: StanceDetector) -> int:

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-EXECUTABLES = ("stance_detector", "load_estimator", "replay_bag", "estimate_csv", "import_csv", "reprocess_bag", "live_demo")
+EXECUTABLES = ("stance_detector", "load_estimator", "replay_bag", "estimate_csv", "import_csv", "reprocess_bag", "live_demo", "compile_kernels")
 
 
 def test_colcon_build_installs_executables_and_index(tmp_path: Path) -> None:

@@ -328,3 +328,42 @@ def test_compiled_lm_takes_scipys_steps_on_property_streams(scipy_lmder) -> None
             prep = prepare_stance(stance, 10.0, 250.0)
             step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
             assert _lm_difference(fitter.fit(prep, step), scipy_lmder(fitter.fit, prep, step)) <= LM_REL_TOL
+
+
+KERNEL_MODULE = '''
+from running_load.compiled import njit
+
+
+@njit
+def twice(x):
+    return 2.0 * x
+'''
+
+CACHED_BEFORE_AND_AFTER = '''
+import sys
+sys.path.insert(0, sys.argv[1])
+from running_load import compiled
+import tiny_kernel
+before = compiled.kernels_cached(tiny_kernel.twice)
+tiny_kernel.twice(1.5)
+print(before, compiled.kernels_cached(tiny_kernel.twice), compiled.kernels_cached(len, "not a kernel"))
+'''
+
+
+def test_kernels_cached_tells_a_first_start_from_the_next(tmp_path: Path) -> None:
+    """False until numba has written the kernel's cache (the node then says it is compiling), True after."""
+    (tmp_path / "tiny_kernel.py").write_text(KERNEL_MODULE)
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    runs = [subprocess.run([sys.executable, "-c", CACHED_BEFORE_AND_AFTER, str(tmp_path)], env=env, capture_output=True, text=True, timeout=120)
+            for _ in range(2)]
+    assert [r.stdout.split() for r in runs] == [["False", "True", "True"], ["True", "True", "True"]], [r.stderr for r in runs]
+
+
+def test_compile_kernels_leaves_the_nodes_kernels_in_the_cache(capsys) -> None:
+    from running_load.cli import compile_kernels
+    from running_load.pipeline import detector_kernels_cached, estimator_kernels_cached
+
+    assert compile_kernels.main(["--model", "msd", "--model", "direct"]) == 0
+    out = capsys.readouterr().out
+    assert "stance detector ready" in out and "model msd ready" in out and "model direct ready" in out
+    assert detector_kernels_cached() and estimator_kernels_cached()

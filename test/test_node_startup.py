@@ -156,3 +156,42 @@ def test_a_teardown_that_hangs_does_not_hang_the_exit(tmp_path: Path, timeout_s:
     assert proc.returncode == 0, out
     assert "stopped: 0 stances" in out and said in out and "Traceback" not in out, out
     assert waited_s < 10.0, (waited_s, out)
+
+
+INTERRUPTED_START = '''
+from rclpy.node import Node
+from running_load.nodes import common
+
+
+class Starting(Node):
+    def __init__(self):
+        super().__init__("starting")
+        raise KeyboardInterrupt  # Ctrl-C while the kernels load (or compile, on a first start)
+
+
+common.run_node(Starting)
+'''
+
+
+def test_a_node_stopped_while_starting_says_so(tmp_path: Path) -> None:
+    """Ctrl-C during a node's construction (its warm-up): one line, exit 0, no traceback."""
+    script = tmp_path / "starting_node.py"
+    script.write_text(INTERRUPTED_START)
+    res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
+    assert res.stderr.strip().splitlines() == ["[starting_node] stopped while starting: nothing was received or published"]
+
+
+def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
+    """A demo on a recording without running (standing) shows no step: it says so and exits 1, not 0."""
+    from running_load.synthetic import standing_stream
+
+    s = standing_stream(duration_s=3.0)
+    csv = tmp_path / "standing.csv"
+    rows = "\n".join(f"{t - s.t_s[0]:.4f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f}" for t, a in zip(s.t_s, s.accel_mps2))
+    csv.write_text("time_s,acc_x,acc_y,acc_z\n" + rows + "\n")
+    res = subprocess.run([sys.executable, "-m", "running_load.cli.live_demo", str(csv), "--body-mass-kg", "70"],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "summary: 0 steps received" in res.stdout and "error: no step came back from the nodes" in res.stderr
+    assert "[stance_detector]" in res.stderr and "Traceback" not in res.stderr  # the nodes' own lines say why

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "params.yaml"
+#: how long the nodes may take to come up (s): a first start compiles their kernels (30-70 s here)
+NODES_UP_TIMEOUT_S = 240.0
 
 
 def _node_cmd(module: str, params_file: Path, overrides: dict[str, str]) -> list[str]:
@@ -70,7 +72,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from running_load.interface import IMU, STEP
+    from running_load.interface import IMU, STANCE, STEP
     from running_load.io.bags import write_recording_bag
 
     start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
@@ -113,12 +115,25 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
     spinner = threading.Thread(target=ex.spin, daemon=True)
     spinner.start()
     code = 0
+    show_logs = False
     try:
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and (node.count_subscribers(IMU.name) < 1 or node.count_publishers(STEP.name) < 1):
+        # each node subscribes only after its warm-up: a second with the kernels in numba's cache,
+        # 30-70 s on a machine's first start (they compile; `make venv` compiles them ahead)
+        started = time.monotonic()
+        said = False
+        waiting = {"stance_detector": lambda: node.count_subscribers(IMU.name) >= 1,
+                   "load_estimator": lambda: node.count_subscribers(STANCE.name) >= 1 and node.count_publishers(STEP.name) >= 1}
+        while time.monotonic() - started < NODES_UP_TIMEOUT_S and not all(up() for up in waiting.values()):
+            if any(p.poll() is not None for p in procs.values()):
+                break  # a node ended: the loop below says which
+            if not said and time.monotonic() - started > 5.0:
+                print("demo: waiting for the nodes (a first start compiles their kernels: up to a minute or two)", flush=True)
+                said = True
             time.sleep(0.1)
-        if node.count_subscribers(IMU.name) < 1:
-            print("error: the nodes did not come up within 30 s", file=sys.stderr)
+        missing = [name for name, up in waiting.items() if not up()]
+        if missing:
+            print(f"error: {', '.join(missing)} did not come up within {time.monotonic() - started:.0f} s (their output follows)", file=sys.stderr)
+            show_logs = True
             return 1
         print(f"demo: nodes up; replaying at {args.rate}x", flush=True)
         t0 = time.monotonic()
@@ -132,16 +147,22 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
         time.sleep(1.5)  # the last stance is fitted after its toe-off
         wall = time.monotonic() - t0
         _summary(steps, rec, args.body_mass_kg, wall)
+        if not steps:
+            # a demo that shows nothing has failed, whatever the nodes' exit codes say
+            print("error: no step came back from the nodes (their output follows)", file=sys.stderr)
+            code, show_logs = 1, True
     finally:
         for name, p in procs.items():
             p.send_signal(signal.SIGINT)
         for name, p in procs.items():
             try:
-                p.communicate(timeout=10)
+                out, _ = p.communicate(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
-                p.communicate()
+                out, _ = p.communicate()
             print(f"demo: {name} exited with {p.returncode}")
+            if show_logs and out:
+                print("\n".join(f"  [{name}] {line}" for line in out.splitlines()[-15:]), file=sys.stderr)
             if p.returncode not in (0, -signal.SIGINT):
                 code = 1
         ex.shutdown()

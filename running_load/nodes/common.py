@@ -9,6 +9,7 @@ import re
 import sys
 import tempfile
 import threading
+from pathlib import Path
 from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
@@ -241,7 +242,9 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> No
         else:
             spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if node is None:
+            # Ctrl-C while the node was being built (its kernels loading or compiling): no exit line of its own
+            print(f"[{Path(sys.argv[0]).stem}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
     finally:
         if node is not None and hasattr(node, "exit_line"):
             # printed, not logged: after Ctrl-C the context (and rosout) may be gone already

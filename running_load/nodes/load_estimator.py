@@ -55,7 +55,7 @@ from running_load.nodes.common import (
     status,
 )
 from running_load.config import NODE_PARAMS
-from running_load.pipeline import estimate_step, step_fields, step_messages, warm_up
+from running_load.pipeline import FIRST_START_NOTE, estimate_step, estimator_kernels_cached, step_fields, step_messages, warm_up
 from running_load.session import SessionSummary
 from running_load.step_metrics import RunnerGeometry
 
@@ -73,6 +73,8 @@ class LoadEstimatorNode(Node):
         report_unknown_overrides(self, specs)
         est_values = {s.name: self._params[s.name] for s in ESTIMATOR_PARAMS}
         self.model = load_model(est_values)
+        if not estimator_kernels_cached():
+            self.get_logger().info(FIRST_START_NOTE)  # a minute without a word looks like a hang
         self._warm_up_s = warm_up(self.model)  # kernels loaded before the first stance (see start_line)
         self.body_mass_kg = body_mass(est_values)
         self._calibration_warnings = calibration_warnings(est_values)

@@ -40,7 +40,7 @@ from running_load.nodes.common import (
     sensor_qos,
     status,
 )
-from running_load.pipeline import warm_up_detector
+from running_load.pipeline import FIRST_START_NOTE, detector_kernels_cached, warm_up_detector
 from running_load.segmentation import DetectedStance, StanceDetector
 
 
@@ -63,6 +63,8 @@ class StanceDetectorNode(Node):
         self._params = declare(self, specs)
         report_unknown_overrides(self, specs)
         self.detector = StanceDetector(detector_settings({s.name: self._params[s.name] for s in DETECTOR_PARAMS}))
+        if not detector_kernels_cached():
+            self.get_logger().info(FIRST_START_NOTE)  # a minute without a word looks like a hang
         self._warm_up_s = warm_up_detector()  # kernels loaded before the first sample
         self.add_on_set_parameters_callback(make_param_callback(specs, self._params, self._apply))
         self.gate = ImuGate(self.detector)
