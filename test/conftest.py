@@ -92,6 +92,8 @@ SLOW_TESTS = {
     "test_faults_live.py::test_a_node_started_with_invalid_parameters_says_why_and_exits_2",  # test_node_startup.py stays
     "test_cluster.py::test_cluster_run_equals_serial_with_a_lost_worker_and_a_failing_bag",
     "test_session_live.py::test_live_session_topic_equals_session_json",
+    "test_node_startup.py::test_the_demo_that_gets_no_step_fails",
+    "test_node_startup.py::test_the_demo_names_the_node_that_did_not_start",
 }
 
 

@@ -194,4 +194,19 @@ def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 1, res.stdout + res.stderr
     assert "summary: 0 steps received" in res.stdout and "error: no step came back from the nodes" in res.stderr
-    assert "[stance_detector]" in res.stderr and "Traceback" not in res.stderr  # the nodes' own lines say why
+    assert "stance_detector: " in res.stderr and "Traceback" not in res.stderr  # the nodes' own lines say why
+
+
+def test_the_demo_names_the_node_that_did_not_start(tmp_path: Path) -> None:
+    """A node that ends before it comes up (a bad parameter file): the demo says which, with its line, and exits 1."""
+    import re
+
+    params = (Path(__file__).resolve().parents[1] / "config" / "params.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(re.sub(r"(?m)^(\s*)model: .*$", r"\1model: msdd", params))
+    sample = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+    res = subprocess.run([sys.executable, "-m", "running_load.cli.live_demo", str(sample), "--body-mass-kg", "76.8", "--params-file", str(bad)],
+                         capture_output=True, text=True, timeout=300)
+    assert res.returncode == 1, res.stdout + res.stderr
+    assert "error: load_estimator exited with 2 before it came up" in res.stderr
+    assert "load_estimator: error: invalid parameters: model must be one of" in res.stderr and "Traceback" not in res.stderr

@@ -130,9 +130,12 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
                 print("demo: waiting for the nodes (a first start compiles their kernels: up to a minute or two)", flush=True)
                 said = True
             time.sleep(0.1)
+        ended = {name: p.returncode for name, p in procs.items() if p.poll() is not None}
         missing = [name for name, up in waiting.items() if not up()]
-        if missing:
-            print(f"error: {', '.join(missing)} did not come up within {time.monotonic() - started:.0f} s (their output follows)", file=sys.stderr)
+        if ended or missing:
+            why = (", ".join(f"{name} exited with {code} before it came up" for name, code in ended.items()) if ended
+                   else f"{', '.join(missing)} did not come up within {time.monotonic() - started:.0f} s")
+            print(f"error: {why} (the nodes' output follows)", file=sys.stderr)
             show_logs = True
             return 1
         print(f"demo: nodes up; replaying at {args.rate}x", flush=True)
@@ -162,7 +165,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
                 out, _ = p.communicate()
             print(f"demo: {name} exited with {p.returncode}")
             if show_logs and out:
-                print("\n".join(f"  [{name}] {line}" for line in out.splitlines()[-15:]), file=sys.stderr)
+                print("\n".join(f"  {name}: {line.removeprefix(f'[{name}] ')}" for line in out.splitlines()[-15:]), file=sys.stderr)
             if p.returncode not in (0, -signal.SIGINT):
                 code = 1
         ex.shutdown()
