@@ -224,7 +224,7 @@ def test_replay_bag_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
     missing = subprocess.run(
         [sys.executable, "-m", "running_load.nodes.replay_bag", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60
     )
-    assert missing.returncode == 3 and "error:" in missing.stderr
+    assert missing.returncode == 3 and missing.stderr.strip() == f"error: no such bag (file or folder): {tmp_path / 'nope'}"
     bag = tmp_path / "b"
     write_recording_bag(bag, np.arange(10) * 0.002, np.zeros((10, 3)), imu_topic="imu_a")
     wrong = subprocess.run(

@@ -200,3 +200,16 @@ def test_report_figures_have_their_colour_bar_titles_and_panels(tmp_path: Path, 
     for ax in ba.axes:
         labels = [t.get_text() for t in ax.get_legend().get_texts()]
         assert any(t.startswith("bias") for t in labels) and any("limits" in t for t in labels)
+
+
+def test_the_csv_tools_refuse_a_missing_or_foreign_csv_in_one_line(tmp_path: Path, capsys) -> None:
+    """Both tools that read a CSV: one line naming the file and exit code 3, no traceback, no node started."""
+    from running_load.cli import live_demo
+
+    foreign = tmp_path / "foreign.csv"
+    foreign.write_text("a,b\n1,2\n")
+    for path, said in ((tmp_path / "absent.csv", "cannot open"), (foreign, "missing column(s)")):
+        runs = [estimate_csv.main([str(path)]), live_demo.main([str(path), "--body-mass-kg", "70"])]
+        errors = capsys.readouterr().err.strip().splitlines()
+        assert runs == [3, 3], (path, runs)
+        assert len(errors) == 2 and all(e.startswith("error: ") and said in e and str(path) in e for e in errors), errors

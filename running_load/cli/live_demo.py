@@ -4,6 +4,8 @@ Converts the CSV to a bag, starts ``stance_detector`` and ``load_estimator`` as 
 processes with ``config/params.yaml``, replays the bag with ``replay_bag``, prints each step's
 loads as the ``step`` messages arrive, then a summary (and, when the CSV has ``force_z``, the
 agreement with it). DDS stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``).
+Exit codes: 0 when steps came back, 1 when a node did not come up or ended badly or no step came
+back (with the nodes' last lines), 2 usage, 3 a CSV it cannot read (one line, as ``estimate_csv``).
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "params.yaml"
+EXIT_INPUT = 3
 #: how long the nodes may take to come up (s): a first start compiles their kernels (30-70 s here)
 NODES_UP_TIMEOUT_S = 240.0
 
@@ -54,9 +57,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", "57")
 
+    from running_load.errors import DataFormatError
     from running_load.io.csv_recording import read_csv_recording
 
-    rec = read_csv_recording(args.csv)
+    try:
+        rec = read_csv_recording(args.csv)
+    except DataFormatError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
     # the bag lives as long as the demo: nothing is left in the temporary folder afterwards
     workdir = tempfile.TemporaryDirectory(prefix="running_load_demo_")
     try:

@@ -72,6 +72,10 @@ def main(args: list[str] | None = None) -> int:
     if not (opts.rate > 0 and opts.rate < 1000):
         print(f"error: --rate must be within (0, 1000), got {opts.rate}", file=sys.stderr)
         return EXIT_USAGE
+    if not opts.bag.exists():
+        # checked before rclpy starts, in the words of reprocess_bag (rosbags' own says "paths are missing")
+        print(f"error: no such bag (file or folder): {opts.bag}", file=sys.stderr)
+        return EXIT_DATA
     rclpy.init(args=args)
     node = None
     code = EXIT_OK
