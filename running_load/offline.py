@@ -48,6 +48,7 @@ class ReprocessResult:
         counters: the detector's counters plus the input checks' drops.
         imu_topic: the topic used.
         frame_id: the IMU's frame.
+        warmed_up: the detector finished its warm-up (False: the stream was shorter than ``warmup_s``).
     """
 
     steps: list[StepResult] = field(default_factory=list)
@@ -56,6 +57,7 @@ class ReprocessResult:
     counters: dict[str, int] = field(default_factory=dict)
     imu_topic: str = ""
     frame_id: str = ""
+    warmed_up: bool = True
 
 
 #: why a sample is dropped or rejected, for the one line of a run that kept none
@@ -77,12 +79,15 @@ _STANCE_REFUSALS = {
 }
 
 
-def refusal(counters: dict[str, int], n_steps: int, n_estimated: int, first_error: str = "") -> str | None:
+def refusal(
+    counters: dict[str, int], n_steps: int, n_estimated: int, first_error: str = "", warmed_up: bool = True, warmup_s: float = 0.0
+) -> str | None:
     """Why a run gave no usable step although it had data, in one line; None when it did, or refused nothing.
 
-    A run without a step whose samples or stances were refused, or whose every fit failed, is an
-    error of its input or settings (the tools exit non-zero with this line), not "0 steps". A
-    recording without running in it (nothing refused) is not.
+    A run without a step whose samples or stances were refused, whose every fit failed, or whose
+    stream ended before the detector's warm-up (``warmed_up`` False: shorter than ``warmup_s``, no
+    stance could be looked for), is an error of its input or settings (the tools exit non-zero with
+    this line), not "0 steps". A recording without running in it (nothing refused) is not.
     """
     if n_steps and not n_estimated:
         return f"every one of the {n_steps} stances failed to give an estimate (first: {first_error or 'unknown'})"
@@ -98,6 +103,9 @@ def refusal(counters: dict[str, int], n_steps: int, n_estimated: int, first_erro
         main = max(rejected, key=lambda k: rejected[k])
         listed = ", ".join(f"{k} {v}" for k, v in rejected.items())
         return f"no step: every stance was rejected: {_STANCE_REFUSALS[main]} ({listed})"
+    if received and not warmed_up:
+        return (f"no step: the stream ended within the detector's warm-up ({warmup_s:g} s of samples to learn the units, "
+                f"rate and gravity; {received} samples came)")
     return None
 
 
@@ -506,6 +514,7 @@ def reprocess(
     counters.update(gate.counters())
     counters.update(detector.counters.as_dict())
     res.counters = counters
+    res.warmed_up = detector.status.warmed_up
     if ref_t:
         order = np.argsort(ref_t)
         res.reference_t_s = np.asarray(ref_t)[order]

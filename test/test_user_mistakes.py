@@ -213,3 +213,25 @@ def test_the_csv_tools_refuse_a_missing_or_foreign_csv_in_one_line(tmp_path: Pat
         errors = capsys.readouterr().err.strip().splitlines()
         assert runs == [3, 3], (path, runs)
         assert len(errors) == 2 and all(e.startswith("error: ") and said in e and str(path) in e for e in errors), errors
+    assert live_demo.main([str(SAMPLE), "--body-mass-kg", "70", "--rate", "0"]) == 2
+    assert capsys.readouterr().err.strip() == "error: --rate must be within (0, 1000), got 0.0"
+
+
+def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_path: Path, capsys) -> None:
+    """Half a second of running: no stance can be looked for before the warm-up ends; both tools say so and exit 3."""
+    half = tmp_path / "half.csv"
+    half.write_text("".join(SAMPLE.open().readlines()[:251]))  # the header and 0.5 s at 500 Hz
+    assert estimate_csv.main([str(half)]) == 3
+    out, err = capsys.readouterr()
+    assert "None" not in out and "nan" not in out and "not known: the stream ended within the detector's warm-up (1 s)" in out
+    assert err.strip() == f"error: {half}: no step: the stream ended within the detector's warm-up (1 s of samples to learn the units, rate and gravity; 250 samples came)"
+    assert import_csv.main([str(half), "-o", str(tmp_path / "bag")]) == 0
+    assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-plots"]) == 3
+    assert "ended within the detector's warm-up" in capsys.readouterr().err
+    # a whole recording of standing still (the warm-up done, nothing refused) stays 0 steps and exit 0
+    from running_load.synthetic import standing_stream
+
+    s = standing_stream(duration_s=3.0)
+    still = tmp_path / "still.csv"
+    still.write_text("time_s,acc_x,acc_y,acc_z\n" + "".join(f"{t:.4f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f}\n" for t, a in zip(s.t_s, s.accel_mps2)))
+    assert estimate_csv.main([str(still)]) == 0

@@ -95,7 +95,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     unfinished = pipe.end()  # as a live node: the recording's end completes no stance
     _summary(results, detector, rec, args.body_mass_kg, unfinished)
     why = refusal(detector.counters.as_dict(), len(results), sum(r.features is not None for r in results),
-                  next((r.error for r in results if r.error), ""))
+                  next((r.error for r in results if r.error), ""), detector.status.warmed_up, detector.settings.warmup_s)
     if why:
         print(f"error: {args.csv}: {why}", file=sys.stderr)
         return EXIT_DATA
@@ -111,10 +111,13 @@ def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass
         print(f"  {len(estimated) - len(ok)} step(s) flagged implausible (flag 64: a feature outside {_limits_text()}), left out of the means")
     if unfinished:
         print(f"  {unfinished} stance(s) cut off by the end of the recording, not estimated (a live node would not see them end)")
-    print(
-        f"  units {st.units} (converted: {st.units_converted}), rate {st.rate_hz:.0f} Hz, "
-        f"tilt {st.tilt_deg:.1f} deg, upside down: {st.upside_down}"
-    )
+    if st.warmed_up:
+        print(
+            f"  units {st.units} (converted: {st.units_converted}), rate {st.rate_hz:.0f} Hz, "
+            f"tilt {st.tilt_deg:.1f} deg, upside down: {st.upside_down}"
+        )
+    else:
+        print(f"  units, rate and tilt not known: the stream ended within the detector's warm-up ({detector.settings.warmup_s:g} s)")
     dropped = {k: v for k, v in detector.counters.as_dict().items() if v and k.startswith(("dropped", "stances_r", "stances_a", "gaps", "time"))}
     print("  counters: " + (", ".join(f"{k} {v}" for k, v in dropped.items()) if dropped else "nothing dropped"))
     if not ok:

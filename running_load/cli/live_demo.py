@@ -54,6 +54,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SettingsError as exc:
         print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
         return 2
+    if not 0 < args.rate < 1000:  # replay_bag's range, checked before any node starts
+        print(f"error: --rate must be within (0, 1000), got {args.rate}", file=sys.stderr)
+        return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", "57")
 

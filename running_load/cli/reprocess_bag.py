@@ -141,7 +141,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
             bar.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
     ok = report.n_steps - report.n_failed
-    why = refusal(result.counters, report.n_steps, ok, report.first_error)
+    why = refusal(result.counters, report.n_steps, ok, report.first_error, result.warmed_up, det.warmup_s)
     if why:
         return str(src), EXIT_INPUT, f"error: {src}: {why} (report in {out})"
     msg = f"{src}: {ok} steps -> {out}"
