@@ -210,3 +210,19 @@ def test_the_demo_names_the_node_that_did_not_start(tmp_path: Path) -> None:
     assert res.returncode == 1, res.stdout + res.stderr
     assert "error: load_estimator exited with 2 before it came up" in res.stderr
     assert "load_estimator: error: invalid parameters: model must be one of" in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize("node", ["stance_detector", "load_estimator"])
+def test_help_describes_the_node_and_its_parameters_without_starting_it(node: str) -> None:
+    from running_load.config import NODE_DECLARED_PARAMS
+
+    res = subprocess.run([sys.executable, "-m", f"running_load.nodes.{node}", "--help"], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0 and "listening on" not in res.stdout + res.stderr, res.stderr
+    assert res.stdout.startswith(f"usage: {node} [--ros-args")
+    for spec in NODE_DECLARED_PARAMS[node]:
+        assert f"\n  {spec.name} = {spec.default!r}  (" in res.stdout, spec.name
+    # after --ros-args it is rcl's to parse: an unknown ROS argument, one line and exit code 2
+    bad = subprocess.run([sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", "--help"], capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
+        "error: unknown ROS argument(s) ['--help'] after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; --help goes before --ros-args)"
+    ], bad.stderr

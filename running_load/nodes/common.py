@@ -16,7 +16,7 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 import rclpy
-from rclpy._rclpy_pybind11 import RCLError
+from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
@@ -209,14 +209,40 @@ def spin(node: Node) -> None:
         executor.shutdown()
 
 
-def run_node(make_node: Callable[[], Node], args: list[str] | None = None) -> None:
+def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
+    """The text of ``<node> --help``: what it does (its module's docstring), how to set parameters, each parameter."""
+    lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", doc.strip(), "",
+             "parameters (name, default, range or choices, description; config/params.yaml lists them all):"]
+    for spec in specs:
+        if spec.choices:
+            domain = "one of " + ", ".join(map(str, spec.choices))
+        elif spec.low is not None or spec.high is not None:
+            domain = f"[{spec.low if spec.low is not None else '-inf'}, {spec.high if spec.high is not None else 'inf'}]"
+        else:
+            domain = "any"
+        lines.append(f"  {spec.name} = {spec.default!r}  ({domain}{', read-only' if spec.read_only else ''}): {spec.description}")
+    return "\n".join(lines)
+
+
+def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_text: Callable[[], str] | None = None) -> None:
     """The Jazzy ``main()`` of ros2/demos: init, spin, and a clean exit on Ctrl-C or external shutdown.
 
     A node with an ``io_node`` attribute (a bare sensor subscription node) is spun with it by
-    :func:`spin_pair`.
+    :func:`spin_pair`. ``-h`` / ``--help`` before any ``--ros-args`` prints ``help_text()`` and
+    exits 0 without starting the node (ROS itself ignores such arguments: the node would just run).
     """
+    argv = sys.argv if args is None else args
+    own = argv[1 : argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
+    if help_text is not None and ({"-h", "--help"} & set(own)):
+        print(help_text())
+        sys.exit(0)
     try:
         _init_quietly(args)
+    except UnknownROSArgsError as exc:
+        # `--ros-args --help`, a misspelt flag: rcl names them; one line and exit code 2
+        print(f"error: unknown ROS argument(s) {exc} after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; "
+              "--help goes before --ros-args)", file=sys.stderr)
+        sys.exit(2)
     except RCLError as exc:
         # rcl parses --ros-args (-p values, --params-file) here: a YAML without ros__parameters,
         # a malformed -p; one line and exit code 2, as for a bad value

@@ -50,6 +50,7 @@ from running_load.nodes.common import (
     changed_from_defaults,
     declare,
     make_param_callback,
+    node_help,
     report_unknown_overrides,
     run_node,
     status,
@@ -248,7 +249,7 @@ class LoadEstimatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(LoadEstimatorNode, args)
+    run_node(LoadEstimatorNode, args, lambda: node_help("load_estimator", __doc__ or "", NODE_DECLARED_PARAMS["load_estimator"]))
 
 
 if __name__ == "__main__":

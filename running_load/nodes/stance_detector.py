@@ -36,6 +36,7 @@ from running_load.nodes.common import (
     declare,
     changed_from_defaults,
     make_param_callback,
+    node_help,
     report_unknown_overrides,
     sensor_qos,
     status,
@@ -244,7 +245,7 @@ class StanceDetectorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(StanceDetectorNode, args)
+    run_node(StanceDetectorNode, args, lambda: node_help("stance_detector", __doc__ or "", NODE_DECLARED_PARAMS["stance_detector"]))
 
 
 if __name__ == "__main__":
