@@ -24,7 +24,7 @@ from running_load.errors import RunningLoadError
 from running_load.fit_pool import FitPool
 from running_load.input_gate import NOT_REPORTED, ImuGate
 from running_load.interface import IMU_TYPE, OUTPUT_TOPICS, SPEED, TWIST_TYPE, WRENCH_TYPE
-from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, message_runs, write_messages
+from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, message_runs, require_bag, write_messages
 from running_load.io.fast_cdr import decode_wrench_force
 from running_load.io.imu_cdr import ImuBatch, ImuDecodeError, ImuSample, decode_imu, decode_imu_batch, imu_frame_id
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
@@ -182,8 +182,7 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
     Opening parses metadata, summaries and indices that may be damaged in any way, so every
     failure of the open becomes a :class:`BagError` naming its type.
     """
-    if not Path(bag).exists():
-        raise BagError(f"no such bag (file or folder): {bag}")
+    require_bag(bag)
     try:
         reader = bag_reader(bag)
         reader.open()

@@ -228,6 +228,7 @@ def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_pat
     assert import_csv.main([str(half), "-o", str(tmp_path / "bag")]) == 0
     assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-plots"]) == 3
     assert "ended within the detector's warm-up" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()  # nothing was looked for: nothing is written
     # a whole recording of standing still (the warm-up done, nothing refused) stays 0 steps and exit 0
     from running_load.synthetic import standing_stream
 

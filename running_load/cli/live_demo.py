@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "params.yaml"
-EXIT_INPUT = 3
+EXIT_USAGE, EXIT_INPUT = 2, 3
 #: how long the nodes may take to come up (s): a first start compiles their kernels (30-70 s here)
 NODES_UP_TIMEOUT_S = 240.0
 
@@ -53,10 +53,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise SettingsError("the demo needs the runner's body mass, got 0")
     except SettingsError as exc:
         print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     if not 0 < args.rate < 1000:  # replay_bag's range, checked before any node starts
         print(f"error: --rate must be within (0, 1000), got {args.rate}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     os.environ.setdefault("ROS_DOMAIN_ID", "57")
 

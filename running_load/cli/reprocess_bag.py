@@ -128,6 +128,10 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         if bar is not None:
             bar.update(max(0, result.counters.get("imu_messages", 0) - bar.n))
             bar.refresh()  # drawn full once: tqdm skips a draw within 0.1 s of the last, and a short bag is done sooner
+        if not result.warmed_up and not report.n_steps and refusal(result.counters, 0, 0) is None:
+            # the stream (or what of a damaged bag could be read) ended within the detector's warm-up, nothing
+            # refused: nothing was looked for, so nothing is written (a refused stream keeps its report, below)
+            return str(src), EXIT_INPUT, f"error: {src}: {refusal(result.counters, 0, 0, '', False, det.warmup_s)}"
         metrics = report.finish(result, model.name, src.name)
         os.replace(tmp, out)
     except (BagError, InputError) as exc:
@@ -141,7 +145,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
             bar.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
     ok = report.n_steps - report.n_failed
-    why = refusal(result.counters, report.n_steps, ok, report.first_error, result.warmed_up, det.warmup_s)
+    why = refusal(result.counters, report.n_steps, ok, report.first_error)
     if why:
         return str(src), EXIT_INPUT, f"error: {src}: {why} (report in {out})"
     msg = f"{src}: {ok} steps -> {out}"

@@ -300,6 +300,12 @@ def write_recording_bag(
     return write_lab_bag(output, t, accel_mps2, forces=forces, frame_id=frame_id, storage=storage, imu_topic=imu_topic)
 
 
+def require_bag(path: str | Path) -> None:
+    """Raise :class:`BagError` in the tools' words when there is no file or folder at ``path``."""
+    if not Path(path).exists():
+        raise BagError(f"no such bag (file or folder): {path}")
+
+
 def bag_reader(path: str | Path) -> AnyReader:
     """Return rosbags' AnyReader on a bag (not opened), a rosbag2 folder whatever its name.
 

@@ -20,7 +20,7 @@ from rosbags.highlevel import AnyReaderError
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
-from running_load.io.bags import IMU_TYPE, bag_reader
+from running_load.io.bags import IMU_TYPE, BagError, bag_reader, require_bag
 from running_load.nodes.common import ns_to_stamp
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
@@ -72,9 +72,10 @@ def main(args: list[str] | None = None) -> int:
     if not (opts.rate > 0 and opts.rate < 1000):
         print(f"error: --rate must be within (0, 1000), got {opts.rate}", file=sys.stderr)
         return EXIT_USAGE
-    if not opts.bag.exists():
-        # checked before rclpy starts, in the words of reprocess_bag (rosbags' own says "paths are missing")
-        print(f"error: no such bag (file or folder): {opts.bag}", file=sys.stderr)
+    try:
+        require_bag(opts.bag)  # before rclpy starts, in reprocess_bag's words (rosbags' own says "paths are missing")
+    except BagError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return EXIT_DATA
     rclpy.init(args=args)
     node = None
