@@ -276,8 +276,8 @@ def render_params_yaml() -> str:
     def block(node: str, specs: tuple[ParamSpec, ...]) -> list[str]:
         lines = [f"{node}:", "  ros__parameters:"]
         for s in specs:
-            rng = f" [{s.low}, {s.high}]{' or 0 (unknown)' if s.zero_means_unset else ''}" if s.low is not None else ""
-            ch = f" one of: {', '.join(s.choices)}." if s.choices else ""
+            rng = f" {s.domain_text()}" if s.low is not None else ""
+            ch = f" {s.domain_text()}." if s.choices else ""
             ro = " Read-only (restart to change)." if s.read_only else ""
             lines.append(f"    # {s.description}.{rng}{ch}{ro}")
             value = s.default

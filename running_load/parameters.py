@@ -40,6 +40,14 @@ class ParamSpec:
     read_only: bool = False
     zero_means_unset: bool = False
 
+    def domain_text(self) -> str:
+        """The values it takes, as the docs print them: ``[low, high]`` (``or 0 (unknown)``), ``one of: a, b``, or ``""``."""
+        if self.low is not None:
+            return f"[{self.low}, {self.high}]" + (" or 0 (unknown)" if self.zero_means_unset else "")
+        if self.choices:
+            return "one of: " + ", ".join(map(str, self.choices))
+        return ""
+
     def check(self, value: Any) -> Any:
         """Return the value if valid, else raise :class:`SettingsError` naming it."""
         kind = type(self.default)

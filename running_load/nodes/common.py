@@ -214,13 +214,7 @@ def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
     lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", doc.strip(), "",
              "parameters (name, default, range or choices, description; config/params.yaml lists them all):"]
     for spec in specs:
-        if spec.choices:
-            domain = "one of " + ", ".join(map(str, spec.choices))
-        elif spec.low is not None or spec.high is not None:
-            domain = f"[{spec.low if spec.low is not None else '-inf'}, {spec.high if spec.high is not None else 'inf'}]"
-        else:
-            domain = "any"
-        lines.append(f"  {spec.name} = {spec.default!r}  ({domain}{', read-only' if spec.read_only else ''}): {spec.description}")
+        lines.append(f"  {spec.name} = {spec.default!r}  ({spec.domain_text() or 'any'}{', read-only' if spec.read_only else ''}): {spec.description}")
     return "\n".join(lines)
 
 
