@@ -16,7 +16,7 @@ import time
 from collections.abc import Sequence
 
 from running_load import compiled
-from running_load.config import ESTIMATOR_PARAMS, load_model
+from running_load.config import load_model
 from running_load.errors import SettingsError
 from running_load.model import MODEL_NAMES
 from running_load.model.registry import model_entry
@@ -37,10 +37,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     start = time.perf_counter()
     seconds = warm_up_detector()
     print(f"compile_kernels: stance detector ready ({seconds:.1f} s)", flush=True)
-    defaults = {s.name: s.default for s in ESTIMATOR_PARAMS if s.default != ()}
     for name in names:
         try:
-            model = load_model({**defaults, **model_entry(name).example_params, "model": name})
+            model = load_model({**model_entry(name).example_params, "model": name})  # the catalogue fills the defaults
         except SettingsError as exc:  # a model that needs a calibration file's values: not compiled here
             print(f"compile_kernels: {name} skipped: {exc}")
             continue

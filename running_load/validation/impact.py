@@ -29,6 +29,7 @@ import numpy as np
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.evaluation import ReferenceStance, match_contacts, merge_scores, reference_stances, score_model
+from running_load.evaluation.impact import ImpactAgreement
 from running_load.evaluation.scoring import ModelScore
 from running_load.features import IMPACT_WINDOW, compute_features
 from running_load.io.alcantara import load_trials
@@ -162,7 +163,8 @@ def force_through_the_input_filter(trials: Sequence[Any], cutoff_hz: float = 20.
 
     from running_load.signal import lowpass_sos
 
-    kept, had, agree, n, d_peak, lr_ratio, lr_ape = 0, 0, 0, 0, [], [], []
+    kept, had, d_peak, lr_ratio = 0, 0, [], []
+    scored = ImpactAgreement()  # the figures every model's row gets (evaluation.impact)
     for tr in trials:
         rate = 1.0 / float(np.median(np.diff(tr.t_s)))
         smooth = scipy.signal.sosfiltfilt(lowpass_sos(4, cutoff_hz, rate), tr.force_n) / tr.body_mass_kg
@@ -171,26 +173,21 @@ def force_through_the_input_filter(trials: Sequence[Any], cutoff_hz: float = 20.
             tc = rs.contact.contact_time_s
             fr = compute_features(t_rel, rs.force_ref_per_kg, tc)
             fs = compute_features(t_rel, np.interp(rs.t_ref_s, tr.t_s, smooth), tc)
-            n += 1
-            agree += int(fr.has_impact_transient == fs.has_impact_transient)
-            if np.isfinite(fr.loading_rate_avg_bwps) and np.isfinite(fs.loading_rate_avg_bwps) and fr.loading_rate_avg_bwps > 0:
-                lr_ape.append(abs(fs.loading_rate_avg_bwps - fr.loading_rate_avg_bwps) / fr.loading_rate_avg_bwps)
+            scored.add(fs, fr)
             if fr.has_impact_transient:
                 had += 1
                 if fs.has_impact_transient:
                     kept += 1
                     d_peak.append(fs.impact_peak_bw - fr.impact_peak_bw)
                     lr_ratio.append(fs.loading_rate_avg_bwps / fr.loading_rate_avg_bwps)
-    d = np.asarray(d_peak)
-    half = 1.96 * float(np.std(d, ddof=1)) if len(d) > 1 else float("nan")
+    fig = scored.as_dict()
     return {
-        "cutoff_hz": cutoff_hz, "with_transient": had, "kept": kept, "stances": n,
-        "peak_change_bw": float(np.median(d)) if len(d) else float("nan"),
+        "cutoff_hz": cutoff_hz, "with_transient": had, "kept": kept, "stances": scored.n,
+        "peak_change_bw": float(np.median(d_peak)) if d_peak else float("nan"),
         "lr_ratio": float(np.median(lr_ratio)) if lr_ratio else float("nan"),
-        "agreement": agree / n if n else float("nan"),
-        "impact_loa_low_bw": float(d.mean()) - half if len(d) > 1 else float("nan"),
-        "impact_loa_high_bw": float(d.mean()) + half if len(d) > 1 else float("nan"),
-        "lr_mape": 100.0 * float(np.mean(lr_ape)) if lr_ape else float("nan"),
+        "agreement": fig["transient_agreement"],
+        "impact_loa_low_bw": fig["impact_peak_loa_low_bw"], "impact_loa_high_bw": fig["impact_peak_loa_high_bw"],
+        "lr_mape": fig["loading_rate_avg_mape"],
     }
 
 
