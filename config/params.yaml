@@ -27,6 +27,8 @@ stance_detector:
     pelvis_centre_td_shift_s: -0.003
     # added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete. [-0.15, 0.15]
     to_offset_s: 0.0
+    # added to the free_fall_edges toe-off per second of the stream's step time away from 0.35 s (s/s): 0 for the population, the athlete's from calibrate_athlete when its bags span rhythms. [-1.0, 1.0]
+    to_offset_step_gain: 0.0
     # free_fall_edges: the unloading edge's foot lies this much before the force's toe-off at a 0.35 s step (s, population). [-0.15, 0.15]
     edge_toeoff_lag_s: 0.031
     # free_fall_edges: the unloading edge's lag grows this much per second of the stream's step time (s/s, population; rhythm clamped to 0.25-0.45 s; 0: one lag). [-1.0, 1.0]

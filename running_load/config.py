@@ -51,6 +51,12 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ),
     ParamSpec("pelvis_centre_td_shift_s", _D.pelvis_centre_td_shift_s, "added to td_offset_s when the events are timed at the pelvis' centre (s, population)", -0.15, 0.15),
     ParamSpec("to_offset_s", _D.to_offset_s, "added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete", -0.15, 0.15),
+    ParamSpec(
+        "to_offset_step_gain", _D.to_offset_step_gain,
+        "added to the free_fall_edges toe-off per second of the stream's step time away from 0.35 s (s/s): 0 for the population, "
+        "the athlete's from calibrate_athlete when its bags span rhythms",
+        -1.0, 1.0,
+    ),
     ParamSpec("edge_toeoff_lag_s", _D.edge_toeoff_lag_s, "free_fall_edges: the unloading edge's foot lies this much before the force's toe-off at a 0.35 s step (s, population)", -0.15, 0.15),
     ParamSpec(
         "edge_toeoff_lag_step_gain", _D.edge_toeoff_lag_step_gain,

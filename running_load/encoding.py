@@ -45,6 +45,7 @@ STANCE_META: tuple[str, ...] = (
     "foot_confidence",
     "vertical_oscillation_m",
     "impulse_period_s",
+    "rhythm_s",
 )
 #: fixed leading fields of a step summary
 SUMMARY_FIELDS: tuple[str, ...] = (
@@ -136,6 +137,7 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
         float(stance.extra.get("foot_confidence", 0.0)),
         float(stance.extra.get("vertical_oscillation_m", math.nan)),
         stance.impulse_period_s if stance.impulse_period_s is not None else math.nan,
+        float(stance.extra.get("rhythm_s", math.nan)),
     ]
     return StanceWire(td_ns, offsets, np.asarray(stance.f_vertical_mps2, dtype=float).tolist(), meta)
 
@@ -176,6 +178,8 @@ def stance_from_wire(wire: StanceWire) -> Stance:
             "foot_left": float(wire.meta[7]) if len(wire.meta) > 7 else math.nan,
             "foot_confidence": float(wire.meta[8]) if len(wire.meta) > 8 else 0.0,
             "vertical_oscillation_m": float(wire.meta[9]) if len(wire.meta) > 9 else math.nan,
+            # the rhythm that scaled the toe-off lags (calibrate_athlete's slope); older writers: unknown
+            "rhythm_s": float(wire.meta[11]) if len(wire.meta) > 11 else math.nan,
         },
         impulse_period_s=period if math.isfinite(period) and period > 0 else None,
     )

@@ -17,7 +17,9 @@ from running_load.io.bags import bag_topics
 from running_load.io.trc import read_trc, virtual_imu
 from running_load.evaluation.matching import match_contacts
 from running_load.segmentation import DetectorSettings, StanceDetector
+from running_load.errors import SettingsError
 from running_load.segmentation.foot import FootLabeller
+from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S
 from running_load.synthetic import running_stream
 from helpers import stumbling_stream
 
@@ -242,6 +244,73 @@ def test_the_athletes_timing_calibration_narrows_its_events(hamner: Path) -> Non
     assert width_ms(to_err["after"]) < 0.8 * width_ms(to_err["before"])
 
 
+def test_timing_calibration_fits_the_athletes_toeoff_slope_against_the_rhythm() -> None:
+    """Pairs at several rhythms give a line (slope and value at the reference step); a narrow span gives one offset."""
+    rng = np.random.default_rng(3)
+    rhythm = rng.uniform(0.28, 0.40, 60)
+    d_to = 0.012 - 0.35 * (rhythm - EDGE_LAG_REF_STEP_S) + rng.normal(0.0, 0.003, 60)
+    d_td = np.full(60, 0.005)
+    start = DetectorSettings(to_offset_step_gain=0.1)
+    timing = timing_from_differences(start, list(d_td), list(d_to), list(rhythm))
+    assert timing.to_gain_shift == pytest.approx(-0.35, abs=0.04)
+    assert timing.to_offset_step_gain == pytest.approx(0.1 + timing.to_gain_shift)
+    assert timing.to_shift_s == pytest.approx(0.012, abs=0.002) and timing.to_spread_s < 0.004
+    assert timing.rhythm_range_s == (pytest.approx(rhythm.min()), pytest.approx(rhythm.max()))
+    applied = timing.settings(start)
+    assert applied.to_offset_step_gain == timing.to_offset_step_gain and applied.to_offset_s == timing.to_offset_s
+    # rhythms within 30 ms (one speed): no slope, the median offset as before
+    narrow = 0.33 + 0.03 * (rhythm - rhythm.min()) / np.ptp(rhythm)
+    one = timing_from_differences(start, list(d_td), list(d_to), list(narrow))
+    assert one.to_gain_shift == 0.0 and one.to_offset_step_gain == 0.1
+    assert one.to_shift_s == pytest.approx(float(np.median(d_to)))
+    assert timing_from_differences(start, list(d_td), list(d_to)).to_shift_s == one.to_shift_s  # no rhythms: the same
+    with pytest.raises(CalibrationError):
+        timing_from_differences(start, list(d_td), list(d_to), list(rhythm[:-1]))
+
+
+def test_the_toeoff_gain_moves_each_toeoff_by_its_rhythm() -> None:
+    """``to_offset_step_gain`` shifts every toe-off by gain x (the stance's rhythm - 0.35 s), touch-downs unchanged."""
+    s = running_stream(duration_s=10.0, step_s=0.31)
+    runs = []
+    for gain in (0.0, 0.5):
+        det = StanceDetector(DetectorSettings(to_offset_step_gain=gain))
+        runs.append(det.push_many(s.t_s, s.accel_mps2) + det.flush())
+    assert len(runs[0]) == len(runs[1]) >= 20
+    rhythms = [d.stance.extra["rhythm_s"] for d in runs[0]]
+    assert rhythms[0] == EDGE_LAG_REF_STEP_S  # before the first known step: the reference
+    assert all(abs(r - 0.31) < 0.01 for r in rhythms[3:])
+    for a, b in zip(*runs):
+        assert a.stance.touchdown_s == b.stance.touchdown_s
+        assert b.stance.toeoff_s - a.stance.toeoff_s == pytest.approx(0.5 * (a.stance.extra["rhythm_s"] - EDGE_LAG_REF_STEP_S), abs=1e-9)
+    with pytest.raises(SettingsError, match="to_offset_step_gain"):
+        DetectorSettings(to_offset_step_gain=1.5)
+
+
+def test_timing_calibration_follows_a_runner_whose_toeoff_lag_falls_with_the_rhythm(hamner: Path) -> None:
+    """subject10's toe-off lag falls with the step time where the population's rises: the athlete's line follows it.
+
+    The first halves of the four speeds at C7 calibrate (population defaults as the start), the
+    second halves are scored. Measured: the speeds' mean toe-off errors +31.1 / +21.2 / +11.8 /
+    +3.0 ms (2-5 m/s) before, +12.4 / +3.4 / -4.2 / -1.7 ms after; contact-time MAPE 6.8 -> 4.1 %.
+    """
+    from running_load.validation import generalisation as gen
+
+    recs = [r for r in gen.hamner_recordings(hamner, subjects=["subject10"]) if r.site == "c7"]
+    assert len(recs) == 4
+    held = {r.label: DetectorSettings() for r in recs}
+    found = {r.label: gen.detect(r, held[r.label]) for r in recs}
+    cal = gen.timing_calibrated_events(recs, held, found)
+    assert sorted(cal["after"]) == ["c7 2", "c7 3", "c7 4", "c7 5"]
+
+    def spread_ms(which: str) -> float:
+        means = [np.mean(t.to_err) * 1e3 for t in cal[which].values()]
+        return float(max(means) - min(means))
+
+    assert spread_ms("after") < 0.7 * spread_ms("before")  # measured 16.6 against 28.1 ms
+    mape = {k: np.mean([x for t in cal[k].values() for x in t.ct_ape]) for k in ("before", "after")}
+    assert mape["after"] < 0.75 * mape["before"], mape
+
+
 def test_foot_labels_need_the_angular_velocity_and_agreement() -> None:
     lab = FootLabeller()
     # alternating right (positive roll and yaw at the pelvis) and left stances
@@ -303,7 +372,13 @@ def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_p
     assert det["td_offset_s"] == pytest.approx(shifted + 0.040, abs=0.01)
     record = json.loads(yaml.safe_load(out.read_text())["load_estimator"]["ros__parameters"]["calibration_provenance"])
     assert record["n_stances"] >= 28 and record["event_timing"]["td_shift_s"] == pytest.approx(0.040, abs=0.01)
-    capsys.readouterr()
+    # the toe-off's slope against the rhythm is in the file with what it was fitted from (0 when the span is too narrow)
+    timing = record["event_timing"]
+    assert det["to_offset_step_gain"] == pytest.approx(timing["to_gain_shift"]) and abs(det["to_offset_step_gain"]) <= 1.0
+    lo, hi = timing["rhythm_range_s"]
+    assert 0.25 <= lo <= hi <= 0.45
+    assert (timing["to_gain_shift"] == 0.0) == (hi - lo < 0.05)
+    assert "toe-off slope against the rhythm: " in capsys.readouterr().err
     # without the timing step the same start cannot calibrate
     rc = calibrate_athlete.main([*map(str, sample_bags), "-o", str(tmp_path / "no.yaml"), *common, "--no-timing"])
     assert rc == 3 and "within 20 ms" in capsys.readouterr().err

@@ -16,6 +16,7 @@ topic, no force contacts, no overlap, too few stances); 4 the output exists.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from collections.abc import Sequence
@@ -53,6 +54,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         CalibrationSettings,
         calibrate,
         calibrate_timing,
+        MIN_RHYTHM_SPAN_S,
         calibration_yaml,
         stances_from_bag,
     )
@@ -96,6 +98,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"toe-off {timing.to_shift_s * 1e3:+.1f} ms (spread {timing.to_spread_s * 1e3:.1f}) from {timing.n_paired} stances",
             file=sys.stderr,
         )
+        lo, hi = timing.rhythm_range_s
+        if timing.to_gain_shift != 0.0:
+            print(f"toe-off slope against the rhythm: {timing.to_gain_shift * 1e3:+.0f} ms per s of step time "
+                  f"(rhythms {lo:.3f}-{hi:.3f} s)", file=sys.stderr)
+        elif hi - lo < MIN_RHYTHM_SPAN_S:
+            print(f"toe-off slope against the rhythm: not fitted (rhythms {lo:.3f}-{hi:.3f} s span less than "
+                  f"{MIN_RHYTHM_SPAN_S * 1e3:.0f} ms: record several speeds to fit it)", file=sys.stderr)
     stances, groups, inputs = [], [], []
     for bag in args.inputs:
         try:
@@ -118,7 +127,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     provenance = {"inputs": inputs, "msd_mode": args.msd_mode, "body_mass_kg": args.body_mass_kg}
     if timing is not None:
         provenance["event_timing"] = {
-            "td_shift_s": round(timing.td_shift_s, 4), "to_shift_s": round(timing.to_shift_s, 4), "paired_stances": timing.n_paired
+            "td_shift_s": round(timing.td_shift_s, 4), "to_shift_s": round(timing.to_shift_s, 4), "paired_stances": timing.n_paired,
+            "to_gain_shift": round(timing.to_gain_shift, 4), "rhythm_range_s": [round(v, 4) if math.isfinite(v) else None for v in timing.rhythm_range_s],
         }
     text = calibration_yaml(result, args.body_mass_kg, provenance, timing, params["stance_detector"])
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")

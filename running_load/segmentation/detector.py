@@ -769,6 +769,7 @@ class StanceDetector:
         rise_t = crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, True, rise_t)
         fall_t = crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, False, fall_t)
         td, to = math.nan, math.nan
+        rhythm = math.nan  # the rhythm that scaled the toe-off lags (free_fall_edges), for calibrate_athlete
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
         h = None  # the horizontal specific force, computed once on the compiled path (the forward axis and the AP signal)
         if fast:
@@ -792,7 +793,8 @@ class StanceDetector:
                 td, to = _free_fall_edges(
                     t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
                 )
-            to += self._edge_toeoff_lag()
+            rhythm = self._rhythm_s()
+            to += st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * (rhythm - EDGE_LAG_REF_STEP_S)
             ap = self._ap_signal(acc, fv, h)
             # at the upper back the unloading edge is the cue: it beat the AP minimum and the per-stream choice
             # on each of the 6 Hamner runners' C7 signals (the upper trunk's rotation blurs its AP minimum)
@@ -802,7 +804,8 @@ class StanceDetector:
             td += st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
             if centre is not None:
                 td += st.pelvis_centre_td_shift_s
-            to += st.to_offset_s
+            # the athlete's toe-off offset, and its change with the rhythm (calibrate_athlete; 0 for the population)
+            to += st.to_offset_s + st.to_offset_step_gain * (rhythm - EDGE_LAG_REF_STEP_S)
         elif st.event_method == "ap_extrema":
             ap = self._ap_signal(acc, fv, h)
             if ap is not None:
@@ -885,6 +888,7 @@ class StanceDetector:
                 "vertical_oscillation_m": oscillation,
                 # NaN while too few steps tell the rhythm
                 "rhythm_trusted": math.nan if math.isnan(self.status.rhythm_cv) else float(self.status.rhythm_trusted),
+                "rhythm_s": rhythm,
             },
         )
         idx = self.counters.stances_emitted
@@ -929,23 +933,23 @@ class StanceDetector:
         period = shared_impulse_period(period, impulse, prev_impulse)
         return period if period > to - td else None
 
-    def _edge_toeoff_lag(self) -> float:
-        """The unloading edge's lag behind the force's toe-off at this stream's rhythm (s).
+    def _rhythm_s(self) -> float:
+        """The stream's rhythm (s), which scales the toe-off lags.
 
-        The force's last part, its push-off tail, lasts longer at a slow rhythm, and the trunk's
+        The unloading edge's lag behind the force's toe-off is ``edge_toeoff_lag_s`` plus
+        ``edge_toeoff_lag_step_gain`` times this rhythm's distance from the reference step (and
+        the athlete's toe-off offset changes with it by ``to_offset_step_gain``). The force's last part, its push-off tail, lasts longer at a slow rhythm, and the trunk's
         unloading edge does not see it: held out by runner, a lag that grows with the step time
         took the toe-off bias at 2 m/s on the pelvis from -24.5 to -9.3 ms; each runner's slope is
         positive for 6 of the 7 runners (see ``docs/validation.md``). The rhythm is the median of
         the recent known step times, robust to a missed or a rejected contact; before the first
         known step it is the reference step, beyond the range it was measured over the range's end.
         """
-        st = self.settings
         steps = [v for v in self._rhythm if math.isfinite(v) and v > 0]
         if not steps:
-            return st.edge_toeoff_lag_s
-        rhythm = statistics.median(steps)
+            return EDGE_LAG_REF_STEP_S
         lo, hi = EDGE_LAG_STEP_RANGE_S
-        return st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * (min(max(rhythm, lo), hi) - EDGE_LAG_REF_STEP_S)
+        return min(max(statistics.median(steps), lo), hi)
 
     def _judge_rhythm(self, step_s: float) -> None:
         """Update :attr:`DetectorStatus.rhythm_trusted` with a stance's step time (NaN: rejected; 0: unknown)."""

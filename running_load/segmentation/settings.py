@@ -49,6 +49,12 @@ class DetectorSettings:
             loading edge's lag at C7 minus the sacrum's, median over 6 runners).
         to_offset_s: added to the ``free_fall_edges`` toe-off, whichever cue gave it (s): 0 for
             the population, the athlete's from ``calibrate_athlete``.
+        to_offset_step_gain: added to the ``free_fall_edges`` toe-off per second of the stream's
+            rhythm away from :data:`EDGE_LAG_REF_STEP_S` (s/s; the rhythm as for
+            ``edge_toeoff_lag_step_gain``), whichever cue gave it: 0 for the population, the
+            athlete's from ``calibrate_athlete`` when its recordings span rhythms (several
+            speeds). Runners' toe-off lags change with the rhythm by different amounts (one
+            runner's slope was -0.06 where the population's is +0.30), which one offset cannot follow.
         edge_toeoff_lag_s: the unloading edge's tangent foot lies this much before the force's
             20 N toe-off at a step time of :data:`EDGE_LAG_REF_STEP_S` (population median over the
             same 7 runners; the AP cue needs none).
@@ -119,6 +125,7 @@ class DetectorSettings:
     td_offset_s: float = -0.012
     upper_back_td_shift_s: float = -0.006
     to_offset_s: float = 0.0
+    to_offset_step_gain: float = 0.0
     edge_toeoff_lag_s: float = 0.031
     edge_toeoff_lag_step_gain: float = 0.30
     toeoff_cue: str = "auto"
@@ -171,8 +178,10 @@ class DetectorSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 0.15):
                 raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
-        if not (math.isfinite(self.edge_toeoff_lag_step_gain) and abs(self.edge_toeoff_lag_step_gain) <= 1.0):
-            raise SettingsError(f"edge_toeoff_lag_step_gain must be finite and within [-1, 1], got {self.edge_toeoff_lag_step_gain!r}")
+        for name in ("edge_toeoff_lag_step_gain", "to_offset_step_gain"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and abs(value) <= 1.0):
+                raise SettingsError(f"{name} must be finite and within [-1, 1], got {value!r}")
         if not (math.isfinite(self.pelvis_lever_arm_m) and 0 <= self.pelvis_lever_arm_m <= 0.3):
             raise SettingsError(f"pelvis_lever_arm_m must be finite and within [0, 0.3] m, got {self.pelvis_lever_arm_m!r}")
         for name in ("on_fraction", "off_fraction", "td_level_fraction", "to_level_fraction", "td_edge_fraction", "to_edge_fraction"):

@@ -34,7 +34,7 @@ import numpy as np
 import scipy.stats
 
 from running_load.calibration import (
-    TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, paired_differences, timing_from_differences,
+    TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, paired_differences, paired_rhythms, timing_from_differences,
 )
 from running_load.config import load_model
 from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S
@@ -315,7 +315,7 @@ def _fmt(v: float, nd: int = 1) -> str:
     return "n/a" if not np.isfinite(v) else f"{v:.{nd}f}"
 
 
-def _halves(rec: Recording, found: list[DetectedStance]) -> tuple[tuple[list[Any], list[DetectedStance]], tuple[list[Any], list[DetectedStance]]]:
+def trial_halves(rec: Recording, found: list[DetectedStance]) -> tuple[tuple[list[Any], list[DetectedStance]], tuple[list[Any], list[DetectedStance]]]:
     """The trial's first and second half: its reference contacts and the detections, split in the flight between."""
     half = len(rec.contacts) // 2
     if half == 0:
@@ -326,11 +326,12 @@ def _halves(rec: Recording, found: list[DetectedStance]) -> tuple[tuple[list[Any
     return (list(rec.contacts[:half]), early), (list(rec.contacts[half:]), late)
 
 
-def _timing_differences(contacts: list[Any], found: list[DetectedStance]) -> tuple[list[float], list[float]]:
-    """Force minus trunk at touch-down and toe-off, paired as ``calibrate_athlete`` pairs them (within 150 ms)."""
+def _timing_differences(contacts: list[Any], found: list[DetectedStance]) -> tuple[list[float], list[float], list[float]]:
+    """Force minus trunk at touch-down and toe-off, and the stances' rhythms, paired as ``calibrate_athlete`` pairs them (within 150 ms)."""
     refs = [c for c, *_ in contacts]
     match = match_contacts([d.stance.touchdown_s for d in found], refs, TIMING_WINDOW_S, MERGED_REFERENCE_CONTACT_S)
-    return paired_differences([(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, match.pairs)
+    d_td, d_to = paired_differences([(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, match.pairs)
+    return d_td, d_to, paired_rhythms([d.stance.extra.get("rhythm_s", math.nan) for d in found], refs, match.pairs)
 
 
 def timing_calibrated_events(
@@ -343,22 +344,37 @@ def timing_calibrated_events(
     what ``calibrate_athlete`` applies); the second halves are scored with the held-out population
     offsets (``before``) and with the athlete's (``after``), grouped like the section's table.
     """
-    pairs: dict[tuple[str, str], tuple[list[float], list[float]]] = collections.defaultdict(lambda: ([], []))
-    for rec in recs:
-        (contacts, early), _ = _halves(rec, found[rec.label])
-        d_td, d_to = _timing_differences(contacts, early)
-        pairs[(rec.runner, rec.site)][0].extend(d_td)
-        pairs[(rec.runner, rec.site)][1].extend(d_to)
+    timings = athlete_timings(recs, held_out, found)
     out: dict[str, dict[str, EventRow]] = {"before": {}, "after": {}}
     for rec in recs:
-        try:
-            timing = timing_from_differences(held_out[rec.label], *pairs[(rec.runner, rec.site)])
-        except CalibrationError:
+        if rec.label not in timings:
             continue  # too few paired stances in the first halves: no calibration, no row
         label = " ".join(_group_key(rec))
-        for which, stances in (("before", found[rec.label]), ("after", detect(rec, timing.settings(held_out[rec.label])))):
-            _, (contacts, late) = _halves(rec, stances)
+        for which, stances in (("before", found[rec.label]), ("after", detect(rec, timings[rec.label]))):
+            _, (contacts, late) = trial_halves(rec, stances)
             out[which].setdefault(label, EventRow(label)).add(dataclasses.replace(rec, contacts=contacts), late)
+    return out
+
+
+def athlete_timings(
+    recs: Sequence[Recording], held_out: dict[str, DetectorSettings], found: dict[str, list[DetectedStance]]
+) -> dict[str, DetectorSettings]:
+    """Each recording's detector with its athlete's timing, calibrated on the first halves of the runner's trials at that site.
+
+    What ``calibrate_athlete`` does with a lab session (:func:`running_load.calibration.timing_from_differences`
+    on the pairs within 150 ms, with the stances' rhythms); a runner and site with too few pairs has no entry.
+    """
+    pairs: dict[tuple[str, str], tuple[list[float], list[float], list[float]]] = collections.defaultdict(lambda: ([], [], []))
+    for rec in recs:
+        (contacts, early), _ = trial_halves(rec, found[rec.label])
+        for kept, new in zip(pairs[(rec.runner, rec.site)], _timing_differences(contacts, early)):
+            kept.extend(new)
+    out = {}
+    for rec in recs:
+        try:
+            out[rec.label] = timing_from_differences(held_out[rec.label], *pairs[(rec.runner, rec.site)]).settings(held_out[rec.label])
+        except CalibrationError:
+            continue
     return out
 
 
@@ -520,7 +536,8 @@ def render(res: dict[str, Any]) -> str:
         "error changes sign between speeds for 4 of the 6 runners, so a per-foot offset would not calibrate.",
         "- **The athlete's own timing.** At C7 most of the toe-off's spread lies between runners (each runner's mean "
         "lag differs from the others' by 10-11 ms SD at 3-4 m/s, its steps by 4-5 ms SD about it), which a population "
-        "default cannot know and `calibrate_athlete` measures: see the table after calibration below. Where the "
+        "default cannot know and `calibrate_athlete` measures, with how the athlete's toe-off lag changes with the "
+        "rhythm when the lab session covers several speeds: see the table after calibration below. Where the "
         "scatter lies within the athlete, calibration gains little: at 2 m/s, and on the Alcantara runner, whose "
         "trials' mean touch-down lag differs by up to 25 ms between trials of one condition (3.33 m/s at +5 deg: "
         "-1 to +24 ms, raw events), which no offset of the athlete's can follow.",
@@ -546,9 +563,12 @@ def render(res: dict[str, Any]) -> str:
         lines += ["", "### Events after the athlete's timing calibration", "",
                   "The first half of each of a runner's trials at one site (all speeds, as one lab session with a force "
                   "plate would cover them) pairs the detector's events with the force's contacts within 150 ms and sets the "
-                  "athlete's offsets as `calibrate_athlete` does (the median force-minus-trunk difference added to the "
-                  "population offsets); the second halves are scored, with the held-out population offsets (before) and "
-                  "with the athlete's (after). Bias [95 % LoA] in ms.",
+                  "athlete's timing as `calibrate_athlete` does (the median force-minus-trunk touch-down difference added to "
+                  "the population offset; the toe-off difference as a line in the stream's rhythm, Theil-Sen, when the "
+                  "stances' rhythms span at least 50 ms, its value at a 0.35 s step added to `to_offset_s` and its slope "
+                  "to `to_offset_step_gain`: a runner's toe-off lag changes with the rhythm by its own amount, subject10's "
+                  "falls where the population's rises); the second halves are scored, with the held-out population "
+                  "offsets (before) and with the athlete's (after). Bias [95 % LoA] in ms.",
                   "",
                   "| group | timed stances | touch-down before | after | toe-off before | after | contact-time MAPE before | after |",
                   "|---|---|---|---|---|---|---|---|"]

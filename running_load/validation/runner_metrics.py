@@ -20,7 +20,10 @@ What is compared, per trial, on the detected stances matched (±20 ms) to a forc
 
 Nothing here is tuned: the detector runs with the event offsets fitted on the other runners
 (leave one runner out, :func:`~running_load.validation.generalisation.held_out_settings`), the
-model with its defaults.
+model with its defaults. The duty factor is also reported after the athlete's timing calibration
+(:func:`~running_load.validation.generalisation.athlete_timings`: the first half of each of the
+runner's trials at the site calibrates, the second halves are scored, beside the population's
+figures on the same second halves).
 
 Usage::
 
@@ -30,6 +33,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from collections.abc import Sequence
@@ -51,10 +55,12 @@ from running_load.step_metrics import morin_stiffness
 from running_load.validation.generalisation import (
     MAX_REFERENCE_CONTACT_S,
     Recording,
+    athlete_timings,
     detect,
     hamner_recordings,
     held_out_settings,
     runner_lags,
+    trial_halves,
 )
 from running_load.validation.report import replace_section
 
@@ -155,10 +161,20 @@ def run(folder: Path, log: Any = print) -> list[dict[str, Any]]:
     recs = hamner_recordings(folder)
     base = DetectorSettings()
     lags = runner_lags(recs, base)
+    held = {rec.label: held_out_settings(lags, rec.runner, base) for rec in recs}
+    # the athlete's timing (calibrate_athlete on a lab session at the four speeds): the first half of
+    # each of the runner's trials at the site calibrates, the second halves are scored
+    timed = athlete_timings(recs, held, {rec.label: detect(rec, held[rec.label]) for rec in recs})
     out = []
     for rec in recs:
-        res = trial_figures(folder, rec, held_out_settings(lags, rec.runner, base))
+        res = trial_figures(folder, rec, held[rec.label])
         log(f"{rec.label}: duty {_median_error(res['duty'])[0]:+.3f}, oscillation {_median_error(res['osc'])[0] * 1e3:+.1f} mm")
+        res["duty_second_half"] = {}
+        if rec.label in timed:
+            (_, _), (late, _) = trial_halves(rec, [])
+            rest = dataclasses.replace(rec, contacts=late)
+            for which, settings in (("population", held[rec.label]), ("athlete", timed[rec.label])):
+                res["duty_second_half"][which] = trial_figures(folder, rest, settings)["duty"]
         out.append(res)
     return out
 
@@ -172,6 +188,13 @@ def render(trials: list[dict[str, Any]]) -> str:
     duty = [_median_error(t["duty"]) for t in trials]
     osc = [_median_error(t["osc"]) for t in trials]
     n_duty_ok = sum(abs(d[0]) <= TARGETS["duty_factor"] for d in duty if math.isfinite(d[0]))
+    halves = {w: [_median_error(t.get("duty_second_half", {})[w]) for t in trials if w in t.get("duty_second_half", {})]
+              for w in ("population", "athlete")}
+
+    def median_abs(rows: list[tuple[float, float, int]]) -> float:
+        return float(np.nanmedian([r[1] for r in rows])) if rows else math.nan
+
+    n_half_ok = {w: sum(abs(d[0]) <= TARGETS["duty_factor"] for d in v if math.isfinite(d[0])) for w, v in halves.items()}
     n_osc_ok = sum(abs(o[0]) <= TARGETS["oscillation_m"] for o in osc if math.isfinite(o[0]))
     bal_err = {f: [t["balance"][f][0] - t["balance"][f][1] for t in trials] for f in BALANCE_FEATURES}
     bal_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in bal_err.items()}
@@ -199,6 +222,12 @@ def render(trials: list[dict[str, Any]]) -> str:
         "",
         f"- Duty factor: per-trial median error within ±{TARGETS['duty_factor']} in {n_duty_ok} of {len(duty)} trials; "
         f"median over trials of the per-trial median absolute error {_fmt(float(np.nanmedian([d[1] for d in duty])), '.3f')}.",
+        f"- Duty factor after the athlete's timing calibration (the first half of each of a runner's trials at a site calibrates, "
+        f"as `calibrate_athlete` on a lab session at the four speeds: the offsets and the toe-off's slope against the rhythm; "
+        f"the second halves are scored): within ±{TARGETS['duty_factor']} in {n_half_ok['athlete']} of {len(halves['athlete'])} "
+        f"trials, against {n_half_ok['population']} of {len(halves['population'])} with the held-out population offsets on the same "
+        f"second halves; median absolute error {_fmt(median_abs(halves['athlete']), '.3f')} "
+        f"({_fmt(median_abs(halves['population']), '.3f')}).",
         f"- Vertical oscillation: per-trial median error within ±{TARGETS['oscillation_m'] * 1e3:.0f} mm in {n_osc_ok} of "
         f"{len(osc)} trials; median absolute error per step (median over trials) "
         f"{_fmt(float(np.nanmedian([o[1] for o in osc])) * 1e3, '.1f')} mm.",
@@ -213,16 +242,19 @@ def render(trials: list[dict[str, Any]]) -> str:
         f"- Vertical stiffness (Morin 2005) against the same formula on the force: median error "
         f"{_fmt(float(np.median(stiff_pct)) if stiff_pct else math.nan, '+.1f')} % ({len(stiff_pct)} stances).",
         "",
-        "| trial | duty factor: median error (median abs, steps) | oscillation: median error mm (median abs, steps) "
+        "| trial | duty factor: median error (median abs, steps) | second half: population / athlete's timing "
+        "| oscillation: median error mm (median abs, steps) "
         "| balance est / force, pp: contact time | active peak | impulse | loading rate | labelled L / R |",
-        "|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for t, d, o in zip(trials, duty, osc):
         bal = t["balance"]
         cells = [f"{_fmt(bal[f][0], '+.1f')} / {_fmt(bal[f][1], '+.1f')}" for f in BALANCE_FEATURES]
         nl, nr = bal["contact_time_s"][2], bal["contact_time_s"][3]
+        second = t.get("duty_second_half", {})
+        half = " / ".join(_fmt(_median_error(second[w])[0], "+.3f") if w in second else "n/a" for w in ("population", "athlete"))
         lines.append(
-            f"| {t['label']} | {_fmt(d[0], '+.3f')} ({_fmt(d[1], '.3f')}, {d[2]}) | {_fmt(o[0] * 1e3, '+.1f')} "
+            f"| {t['label']} | {_fmt(d[0], '+.3f')} ({_fmt(d[1], '.3f')}, {d[2]}) | {half} | {_fmt(o[0] * 1e3, '+.1f')} "
             f"({_fmt(o[1] * 1e3, '.1f')}, {o[2]}) | " + " | ".join(cells) + f" | {nl} / {nr} |"
         )
     lines += ["", "Pooled over the four speeds (the speeds' steps in one balance; est / force, pp, ± the estimate's 95 % interval):", "",
