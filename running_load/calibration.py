@@ -696,9 +696,10 @@ def calibration_yaml(
         )
     if timing is not None:
         lines.append(
-            f"# event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms, toe-off {timing.to_shift_s * 1e3:+.1f} ms "
-            f"{timing.to_gain_shift * 1e3:+.0f} ms per s of rhythm from {timing.n_paired} stances paired within "
-            f"{TIMING_WINDOW_S * 1e3:.0f} ms"
+            f"# event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms, toe-off {timing.to_shift_s * 1e3:+.1f} ms"
+            + (f" at a {EDGE_LAG_REF_STEP_S:g} s step and {timing.to_gain_shift * 10:+.1f} ms per 10 ms of step time"
+               if timing.to_gain_shift != 0.0 else "")
+            + f" from {timing.n_paired} stances paired within {TIMING_WINDOW_S * 1e3:.0f} ms"
         )
     # the detector as it ran for the calibration: the starting parameters and the athlete's timing
     det = dict(detector_params or {})

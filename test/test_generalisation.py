@@ -277,11 +277,13 @@ def test_the_toeoff_gain_moves_each_toeoff_by_its_rhythm() -> None:
         runs.append(det.push_many(s.t_s, s.accel_mps2) + det.flush())
     assert len(runs[0]) == len(runs[1]) >= 20
     rhythms = [d.stance.extra["rhythm_s"] for d in runs[0]]
-    assert rhythms[0] == EDGE_LAG_REF_STEP_S  # before the first known step: the reference
+    assert math.isnan(rhythms[0])  # before the first known step: unknown (the lags take the reference step's)
     assert all(abs(r - 0.31) < 0.01 for r in rhythms[3:])
     for a, b in zip(*runs):
         assert a.stance.touchdown_s == b.stance.touchdown_s
-        assert b.stance.toeoff_s - a.stance.toeoff_s == pytest.approx(0.5 * (a.stance.extra["rhythm_s"] - EDGE_LAG_REF_STEP_S), abs=1e-9)
+        r = a.stance.extra["rhythm_s"]
+        shift = 0.5 * (r - EDGE_LAG_REF_STEP_S) if math.isfinite(r) else 0.0
+        assert b.stance.toeoff_s - a.stance.toeoff_s == pytest.approx(shift, abs=1e-9)
     with pytest.raises(SettingsError, match="to_offset_step_gain"):
         DetectorSettings(to_offset_step_gain=1.5)
 
@@ -291,7 +293,7 @@ def test_timing_calibration_follows_a_runner_whose_toeoff_lag_falls_with_the_rhy
 
     The first halves of the four speeds at C7 calibrate (population defaults as the start), the
     second halves are scored. Measured: the speeds' mean toe-off errors +31.1 / +21.2 / +11.8 /
-    +3.0 ms (2-5 m/s) before, +12.4 / +3.4 / -4.2 / -1.7 ms after; contact-time MAPE 6.8 -> 4.1 %.
+    +3.0 ms (2-5 m/s) before, +12.4 / +3.4 / -4.2 / -1.8 ms after; contact-time MAPE 6.8 -> 4.1 %.
     """
     from running_load.validation import generalisation as gen
 

@@ -100,7 +100,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         lo, hi = timing.rhythm_range_s
         if timing.to_gain_shift != 0.0:
-            print(f"toe-off slope against the rhythm: {timing.to_gain_shift * 1e3:+.0f} ms per s of step time "
+            print(f"toe-off slope against the rhythm: {timing.to_gain_shift * 10:+.1f} ms per 10 ms of step time "
                   f"(rhythms {lo:.3f}-{hi:.3f} s)", file=sys.stderr)
         elif hi - lo < MIN_RHYTHM_SPAN_S:
             print(f"toe-off slope against the rhythm: not fitted (rhythms {lo:.3f}-{hi:.3f} s span less than "

@@ -769,7 +769,7 @@ class StanceDetector:
         rise_t = crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, True, rise_t)
         fall_t = crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, False, fall_t)
         td, to = math.nan, math.nan
-        rhythm = math.nan  # the rhythm that scaled the toe-off lags (free_fall_edges), for calibrate_athlete
+        rhythm = math.nan  # the rhythm that scaled the toe-off lags (free_fall_edges); the stance carries it for calibrate_athlete
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
         h = None  # the horizontal specific force, computed once on the compiled path (the forward axis and the AP signal)
         if fast:
@@ -888,7 +888,7 @@ class StanceDetector:
                 "vertical_oscillation_m": oscillation,
                 # NaN while too few steps tell the rhythm
                 "rhythm_trusted": math.nan if math.isnan(self.status.rhythm_cv) else float(self.status.rhythm_trusted),
-                "rhythm_s": rhythm,
+                "rhythm_s": rhythm if self._rhythm_known() else math.nan,
             },
         )
         idx = self.counters.stances_emitted
@@ -932,6 +932,10 @@ class StanceDetector:
         period = 0.5 * (td - recent[0][0]) if had_step and len(recent) == 2 else td - td1
         period = shared_impulse_period(period, impulse, prev_impulse)
         return period if period > to - td else None
+
+    def _rhythm_known(self) -> bool:
+        """A step time is known: the rhythm is the stream's, not the reference step's."""
+        return any(math.isfinite(v) and v > 0 for v in self._rhythm)
 
     def _rhythm_s(self) -> float:
         """The stream's rhythm (s), which scales the toe-off lags.
