@@ -603,8 +603,8 @@ def timing_from_differences(
     rhythm to ``to_offset_s``: a runner's toe-off lag changes with the rhythm by its own amount
     (on the Hamner runners' second halves, calibrated on their first halves: contact-time MAPE
     <= 5 % in 5 of 8 site-and-speed groups with one toe-off offset per athlete, in 8 of 8 with
-    the line; see ``docs/validation.md``). What
-    :func:`calibrate_timing` does with a bag's pairs; the validation calls it on recordings.
+    the line; see ``docs/validation.md``). What :func:`calibrate_timing` does with a bag's
+    pairs; the validation calls it on recordings.
 
     Raises:
         CalibrationError: fewer than :data:`MIN_TIMING_STANCES` pairs, or lists of different lengths.

@@ -293,7 +293,7 @@ def test_timing_calibration_follows_a_runner_whose_toeoff_lag_falls_with_the_rhy
 
     The first halves of the four speeds at C7 calibrate (population defaults as the start), the
     second halves are scored. Measured: the speeds' mean toe-off errors +31.1 / +21.2 / +11.8 /
-    +3.0 ms (2-5 m/s) before, +12.4 / +3.4 / -4.2 / -1.8 ms after; contact-time MAPE 6.8 -> 4.1 %.
+    +3.0 ms (2-5 m/s) before, +12.8 / +3.7 / -4.2 / -3.4 ms after; contact-time MAPE 6.7 -> 4.3 %.
     """
     from running_load.validation import generalisation as gen
 
@@ -308,7 +308,7 @@ def test_timing_calibration_follows_a_runner_whose_toeoff_lag_falls_with_the_rhy
         means = [np.mean(t.to_err) * 1e3 for t in cal[which].values()]
         return float(max(means) - min(means))
 
-    assert spread_ms("after") < 0.7 * spread_ms("before")  # measured 16.6 against 28.1 ms
+    assert spread_ms("after") < 0.7 * spread_ms("before")  # measured 17.0 against 28.1 ms
     mape = {k: np.mean([x for t in cal[k].values() for x in t.ct_ape]) for k in ("before", "after")}
     assert mape["after"] < 0.75 * mape["before"], mape
 

@@ -50,11 +50,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     from running_load.calibration import (
+        MIN_RHYTHM_SPAN_S,
         CalibrationError,
         CalibrationSettings,
         calibrate,
         calibrate_timing,
-        MIN_RHYTHM_SPAN_S,
         calibration_yaml,
         stances_from_bag,
     )

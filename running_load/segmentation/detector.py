@@ -794,7 +794,9 @@ class StanceDetector:
                     t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
                 )
             rhythm = self._rhythm_s()
-            to += st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * (rhythm - EDGE_LAG_REF_STEP_S)
+            # the lags' rhythm term: none before the first known step (the reference step's lags)
+            d_rhythm = rhythm - EDGE_LAG_REF_STEP_S if math.isfinite(rhythm) else 0.0
+            to += st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * d_rhythm
             ap = self._ap_signal(acc, fv, h)
             # at the upper back the unloading edge is the cue: it beat the AP minimum and the per-stream choice
             # on each of the 6 Hamner runners' C7 signals (the upper trunk's rotation blurs its AP minimum)
@@ -805,7 +807,7 @@ class StanceDetector:
             if centre is not None:
                 td += st.pelvis_centre_td_shift_s
             # the athlete's toe-off offset, and its change with the rhythm (calibrate_athlete; 0 for the population)
-            to += st.to_offset_s + st.to_offset_step_gain * (rhythm - EDGE_LAG_REF_STEP_S)
+            to += st.to_offset_s + st.to_offset_step_gain * d_rhythm
         elif st.event_method == "ap_extrema":
             ap = self._ap_signal(acc, fv, h)
             if ap is not None:
@@ -888,7 +890,7 @@ class StanceDetector:
                 "vertical_oscillation_m": oscillation,
                 # NaN while too few steps tell the rhythm
                 "rhythm_trusted": math.nan if math.isnan(self.status.rhythm_cv) else float(self.status.rhythm_trusted),
-                "rhythm_s": rhythm if self._rhythm_known() else math.nan,
+                "rhythm_s": rhythm,
             },
         )
         idx = self.counters.stances_emitted
@@ -933,25 +935,22 @@ class StanceDetector:
         period = shared_impulse_period(period, impulse, prev_impulse)
         return period if period > to - td else None
 
-    def _rhythm_known(self) -> bool:
-        """A step time is known: the rhythm is the stream's, not the reference step's."""
-        return any(math.isfinite(v) and v > 0 for v in self._rhythm)
-
     def _rhythm_s(self) -> float:
-        """The stream's rhythm (s), which scales the toe-off lags.
+        """The stream's rhythm (s), which scales the toe-off lags; NaN before the first known step.
 
         The unloading edge's lag behind the force's toe-off is ``edge_toeoff_lag_s`` plus
         ``edge_toeoff_lag_step_gain`` times this rhythm's distance from the reference step (and
-        the athlete's toe-off offset changes with it by ``to_offset_step_gain``). The force's last part, its push-off tail, lasts longer at a slow rhythm, and the trunk's
-        unloading edge does not see it: held out by runner, a lag that grows with the step time
-        took the toe-off bias at 2 m/s on the pelvis from -24.5 to -9.3 ms; each runner's slope is
-        positive for 6 of the 7 runners (see ``docs/validation.md``). The rhythm is the median of
-        the recent known step times, robust to a missed or a rejected contact; before the first
-        known step it is the reference step, beyond the range it was measured over the range's end.
+        the athlete's toe-off offset changes with it by ``to_offset_step_gain``). The force's
+        last part, its push-off tail, lasts longer at a slow rhythm, and the trunk's unloading
+        edge does not see it: held out by runner, a lag that grows with the step time took the
+        toe-off bias at 2 m/s on the pelvis from -24.5 to -9.3 ms; each runner's slope is positive
+        for 6 of the 7 runners (see ``docs/validation.md``). The rhythm is the median of the
+        recent known step times, robust to a missed or a rejected contact; beyond the range it was
+        measured over, the range's end.
         """
         steps = [v for v in self._rhythm if math.isfinite(v) and v > 0]
         if not steps:
-            return EDGE_LAG_REF_STEP_S
+            return math.nan
         lo, hi = EDGE_LAG_STEP_RANGE_S
         return min(max(statistics.median(steps), lo), hi)
 
