@@ -46,6 +46,7 @@ from running_load.evaluation.scoring import ReferenceMatch
 from running_load.offline import ReprocessResult, reprocess
 from running_load.segmentation import DetectorSettings
 from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S
+from running_load.stance import Stance
 
 #: the registered models that the calibration fits per athlete (each has a calibrator below)
 CALIBRATED_MODELS: tuple[str, ...] = tuple(e.name for e in REGISTRY if e.calibrated)
@@ -555,7 +556,7 @@ def calibrate_timing(
         a, b = paired_differences([(s.stance.touchdown_s, s.stance.toeoff_s) for s in res.steps], matched.contacts, matched.match.pairs)
         d_td += a
         d_to += b
-        rhythm += paired_rhythms([s.stance.extra.get("rhythm_s", math.nan) for s in res.steps], matched.contacts, matched.match.pairs)
+        rhythm += paired_rhythms([s.stance for s in res.steps], matched.contacts, matched.match.pairs)
     if len(d_td) < MIN_TIMING_STANCES:
         raise CalibrationError(
             f"{len(d_td)} detected stances lie within {TIMING_WINDOW_S * 1e3:.0f} ms of a force contact; "
@@ -569,9 +570,9 @@ def _timing_pairs(contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[in
     return [(i, j) for i, j in pairs if contacts[j].contact_time_s <= MERGED_REFERENCE_CONTACT_S]
 
 
-def paired_rhythms(rhythm_s: Sequence[float], contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[int, int]]) -> list[float]:
-    """Detection ``i``'s rhythm (its stance's ``extra["rhythm_s"]``) for each pair :func:`paired_differences` keeps, in its order."""
-    return [float(rhythm_s[i]) for i, _ in _timing_pairs(contacts, pairs)]
+def paired_rhythms(stances: Sequence[Stance], contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[int, int]]) -> list[float]:
+    """Detection ``i``'s rhythm (its stance's ``extra["rhythm_s"]``, NaN if absent) for each pair :func:`paired_differences` keeps, in its order."""
+    return [float(stances[i].extra.get("rhythm_s", math.nan)) for i, _ in _timing_pairs(contacts, pairs)]
 
 
 def paired_differences(

@@ -331,7 +331,7 @@ def _timing_differences(contacts: list[Any], found: list[DetectedStance]) -> tup
     refs = [c for c, *_ in contacts]
     match = match_contacts([d.stance.touchdown_s for d in found], refs, TIMING_WINDOW_S, MERGED_REFERENCE_CONTACT_S)
     d_td, d_to = paired_differences([(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, match.pairs)
-    return d_td, d_to, paired_rhythms([d.stance.extra.get("rhythm_s", math.nan) for d in found], refs, match.pairs)
+    return d_td, d_to, paired_rhythms([d.stance for d in found], refs, match.pairs)
 
 
 def timing_calibrated_events(
