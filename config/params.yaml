@@ -73,7 +73,7 @@ stance_detector:
     qos_reliability: "best_effort"
     # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
     diagnostics_period_s: 1.0
-    # log one INFO line per stance or step (at most one per second); false: start and exit lines only.
+    # log one INFO line per stance or step (at most one per second); false: the start, exit and link (matched) lines only.
     log_steps: true
     # after handling the queued IMU messages, wait this long so that one wake-up serves several (s), except while a stance's toe-off search runs; 0: one wake-up per message. [0.0, 0.05] Read-only (restart to change).
     batch_period_s: 0.005
@@ -176,5 +176,5 @@ load_estimator:
     qos_reliability: "best_effort"
     # period of /diagnostics (s). [0.1, 60.0] Read-only (restart to change).
     diagnostics_period_s: 1.0
-    # log one INFO line per stance or step (at most one per second); false: start and exit lines only.
+    # log one INFO line per stance or step (at most one per second); false: the start, exit and link (matched) lines only.
     log_steps: true

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -83,23 +84,31 @@ class Harness:
             time.sleep(0.05)
         return False
 
-    def wait_for_graph_of(self, topic: str) -> None:
+    def wait_for_graph_of(self, sub) -> None:
+        """Until this node's IMU publisher and ``sub`` (a subscription to one node's output) have matched."""
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers(topic) >= 1
-        ), f"no node publishing {topic} came up"
+            lambda: self.pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1
+        ), f"no node publishing {sub.topic_name} came up"
         time.sleep(0.5)
 
-    def wait_for_graph(self) -> None:
-        # the step subscription's own match too, not only the graph's listing: the graph can list
-        # the estimator's publisher before the two endpoints have matched, and the first steps of a
-        # short stream then went to no one (seen once in CI: 16 steps published, fewer than 8 received)
-        # and the detector -> estimator link listed both ways (CI once: 11 stances published, 0 received)
+    def wait_for_graph(self, logs: Path) -> None:
+        """Until every link of the pair has matched: IMU in, stances between the nodes, steps out.
+
+        The graph lists endpoints before they match: the IMU and step links are checked by this
+        node's own endpoints; the detector -> estimator link only its two nodes see, so their
+        matched lines in ``logs`` (det.log, est.log) are waited for (CI once: 22 stances
+        published, the first 9 before the match, 13 received).
+        """
+        def stance_link() -> bool:
+            det, est = ((logs / name).read_text() if (logs / name).exists() else "" for name in ("det.log", "est.log"))
+            return bool(re.search(r"/stance: [1-9]\d* subscriber\(s\) matched", det)) and bool(
+                re.search(r"/stance: [1-9]\d* publisher\(s\) matched", est)
+            )
+
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and self.node.count_publishers("step") >= 1
-            and self.step_sub.get_publisher_count() >= 1
-            and self.node.count_publishers("stance") >= 1 and self.node.count_subscribers("stance") >= 1
+            lambda: self.pub.get_subscription_count() >= 1 and self.step_sub.get_publisher_count() >= 1 and stance_link()
         ), "nodes did not come up"
-        time.sleep(0.5)
+        time.sleep(0.2)
 
     def publish(self, t_ns: np.ndarray, acc: np.ndarray, rate_factor: float = 2.0, rate_hz: float = 500.0,
                 gyro: np.ndarray | None = None) -> None:
@@ -149,7 +158,7 @@ def replay_with_sim_time(harness: Harness, tmp_path: Path, bag: Path, estimator_
     sim = ["-p", "use_sim_time:=true"]
     procs = _start_pair(tmp_path, [*sim, "-p", "qos_reliability:=reliable"], [*sim, *estimator_args])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         res = subprocess.run(
             [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "2", "--clock"],
             capture_output=True, text=True, timeout=120, env=dict(os.environ),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from pathlib import Path
 
@@ -177,7 +178,9 @@ def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str
 
 def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harness, tmp_path: Path) -> None:
     stances: list[JointTrajectory] = []
-    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    stance_sub = harness.node.create_subscription(
+        JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    )
     s = running_stream(duration_s=16.0, start_s=1_700_000_000.0, seed=9)
     t_ns, acc = np.round(s.t_s * 1e9).astype(np.int64), s.accel_mps2
     k = int(np.searchsorted(s.touchdowns_s, s.t_s[len(s.t_s) // 2]))
@@ -185,7 +188,7 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
     args = ["-p", "qos_reliability:=reliable"]
     proc = _start("running_load.nodes.stance_detector", *args, log=tmp_path / "det1.log")
     try:
-        harness.wait_for_graph_of("stance")
+        harness.wait_for_graph_of(stance_sub)
         harness.publish(t_ns[:half], acc[:half])
         assert harness.wait_for(lambda: len(stances) >= 8, 20)
     finally:
@@ -193,7 +196,7 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
     n_first = len(stances)
     proc = _start("running_load.nodes.stance_detector", *args, log=tmp_path / "det2.log")
     try:
-        harness.wait_for_graph_of("stance")
+        harness.wait_for_graph_of(stance_sub)
         harness.publish(t_ns[half:], acc[half:])
         expected = _offline_touchdowns(t_ns[half:], acc[half:])
         assert harness.wait_for(lambda: len(stances) >= n_first + len(expected), 30)
@@ -202,6 +205,25 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
         _stop([proc])
     assert _stance_stamps(stances[n_first:]) == expected and len(expected) >= 8
     assert _stance_stamps(stances[n_first:])[0] > int(round(s.toeoffs_s[k] * 1e9))  # the cut stance is gone
+
+
+def test_stances_that_reached_no_subscriber_are_counted(harness: Harness, tmp_path: Path) -> None:
+    """A detector whose stance topic nobody matched says so at exit (and in /diagnostics), stance by stance."""
+    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", log=tmp_path / "det.log")
+    log = tmp_path / "det.log"
+    try:
+        assert harness.wait_for(lambda: harness.pub.get_subscription_count() >= 1, 30)
+        t_ns, acc = _stream(4.0)
+        harness.publish(t_ns, acc, rate_factor=2.0)
+        assert harness.wait_for(lambda: "]: stance " in log.read_text(), 10)
+        time.sleep(0.3)
+    finally:
+        codes = _stop([proc])
+    assert codes == [0], log.read_text()[-2000:]
+    exit_line = log.read_text().strip().splitlines()[-1]
+    m = re.search(r"(\d+) stances published \((\d+) before any subscriber matched\)", exit_line)
+    assert m and int(m.group(1)) == int(m.group(2)) >= 5, exit_line
+    assert "subscriber(s) matched" not in log.read_text()
 
 
 def _bad_values(spec) -> list:
@@ -226,7 +248,7 @@ def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     tried = 0
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         for node, specs in NODE_DECLARED_PARAMS.items():
             names = [s.name for s in specs]
             before = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values

@@ -66,7 +66,7 @@ def test_integer_for_float_runs_and_the_nodes_say_what_they_do(harness: Harness,
     params.write_text("stance_detector:\n  ros__parameters:\n    accel_range_g: 16\n    qos_reliability: reliable\n")
     procs = _start_pair(tmp_path, ["--params-file", str(params)], ["-p", "body_mass_kg:=72"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg"]))
         assert got.values[0].double_value == 72.0
         res = harness.call(
@@ -98,7 +98,7 @@ def test_log_steps_false_keeps_only_start_and_exit(harness: Harness, tmp_path: P
     quiet = ["-p", "log_steps:=false"]
     procs = _start_pair(tmp_path, [*quiet, "-p", "qos_reliability:=reliable"], [*quiet, "-p", "model:=direct"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         t_ns, acc = _stream()
         harness.publish(t_ns[:2000], acc[:2000], rate_factor=3.0)
         assert harness.wait_for(lambda: len(harness.steps) >= 3)

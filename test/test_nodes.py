@@ -53,7 +53,7 @@ def test_live_nodes_time_a_pitching_pelvis_at_its_centre(harness: Harness, tmp_p
     acc = s.accel_mps2 + np.cross(np.gradient(gyro, rel, axis=0), r) + np.cross(gyro, np.cross(gyro, r))
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         harness.publish(t_ns, acc, rate_factor=2.0, gyro=gyro)
         offline = StepPipeline(StanceDetector(detector_settings({})), load_model({}), 70.0).push_many(t, acc, gyro=gyro)
         harness.wait_for(lambda: len(harness.steps) >= len(offline), 30)
@@ -78,7 +78,7 @@ def _exit_lines(tmp_path: Path) -> str:
 def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         t_ns, acc = _stream()
         harness.publish(t_ns, acc, rate_factor=2.0)
         # offline: the same samples (the stamps as the node sees them), no end-of-stream flush
@@ -127,7 +127,7 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
     )
     procs = _start_pair(tmp_path, ["--params-file", str(params)], ["--params-file", str(params)])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         got = harness.call(GetParameters, "/stance_detector/get_parameters", GetParameters.Request(names=["min_step_s"]))
         assert got.values[0].double_value == pytest.approx(0.25)
         got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["model", "body_mass_kg"]))
@@ -173,7 +173,7 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
 def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "model:=direct"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         t_ns, acc = _stream()
         harness.publish(t_ns[:2500], acc[:2500])
         assert harness.wait_for(lambda: len(harness.steps) >= 4)
@@ -246,7 +246,7 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
     best_effort = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         assert harness.wait_for(lambda: "incompatible QoS" in (tmp_path / "det.log").read_text(), 20)
         t_ns, acc = _stream()
         acc = acc.copy()

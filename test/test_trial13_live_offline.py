@@ -39,7 +39,7 @@ def test_trial13_same_steps_live_and_offline(harness: Harness, tmp_path: Path) -
     assert offline.counters["stances_unfinished_at_end"] == 1  # the cut-off last stance
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=76.8"])
     try:
-        harness.wait_for_graph()
+        harness.wait_for_graph(tmp_path)
         harness.publish(t_ns, rec.accel_mps2, rate_factor=2.0)
         harness.wait_for(lambda: len(harness.steps) >= len(offline.steps), 30)
         time.sleep(1.0)  # nothing more may come

@@ -28,6 +28,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -87,8 +88,14 @@ class LoadEstimatorNode(Node):
                 "body_mass_kg is not set: publishing 'step' in N/kg and BW only; 'grf' and the peaks "
                 "(newtons) stay silent until body_mass_kg is set"
             )
+        self._stance_publishers = 0
         self.sub = self.create_subscription(
-            JointTrajectory, STANCE.name, self._on_stance, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE), raw=True
+            JointTrajectory,
+            STANCE.name,
+            self._on_stance,
+            QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=SubscriptionEventCallbacks(matched=self._on_stance_matched),
+            raw=True,
         )
         # the outputs of interface.ESTIMATOR_OUTPUTS, by topic name (what step_messages yields)
         self._output_pubs = {
@@ -135,6 +142,11 @@ class LoadEstimatorNode(Node):
             f"stopped: {c['stances']} stances received, {c['steps']} steps published, "
             f"{c['fit_failures']} without an estimate, {c['bad_messages']} undecodable, {c['time_resets']} time resets"
         )
+
+    def _on_stance_matched(self, info: QoSSubscriptionMatchedInfo) -> None:
+        # the detector's own line says how many stances went out before this match
+        self._stance_publishers = info.current_count
+        self.get_logger().info(f"{self.sub.topic_name}: {info.current_count} publisher(s) matched")
 
     def _apply(self, merged: dict[str, Any]) -> None:
         values = {s.name: merged[s.name] for s in ESTIMATOR_PARAMS}
@@ -233,6 +245,7 @@ class LoadEstimatorNode(Node):
             message += "; calibration: " + "; ".join(self._calibration_warnings)
         values = {
             **self.counts,
+            "stance_publishers": self._stance_publishers,
             "steps_per_minute": 60.0 * self._steps_window / wall,
             "fit_time_ms_median": float(np.median(fit)),
             "fit_time_ms_max": float(np.max(fit)),

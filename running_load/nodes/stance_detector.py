@@ -17,7 +17,12 @@ import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
+from rclpy.event_handler import (
+    PublisherEventCallbacks,
+    QoSPublisherMatchedInfo,
+    QoSRequestedIncompatibleQoSInfo,
+    SubscriptionEventCallbacks,
+)
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -74,6 +79,10 @@ class StanceDetectorNode(Node):
         self._rate_window: list[float] = []
         self._last_diag_count = 0
         self._published = 0
+        # DDS matches endpoints some time after the graph lists them (seconds on a loaded machine):
+        # a stance published before any subscriber matched reached no one, and is counted as such
+        self._stance_subscribers = 0
+        self._unheard = 0
         qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
         # the IMU subscription lives on a bare helper node with its own executor (see spin_pair):
         # its wait set holds one subscription, so a 500-1000 Hz stream costs little per message
@@ -95,7 +104,12 @@ class StanceDetectorNode(Node):
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
             raw=True,
         )
-        self.pub = self.create_publisher(JointTrajectory, STANCE.name, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub = self.create_publisher(
+            JointTrajectory,
+            STANCE.name,
+            QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE),
+            event_callbacks=PublisherEventCallbacks(matched=self._on_stance_matched),
+        )
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self._diag_wall = time.monotonic()
@@ -117,8 +131,9 @@ class StanceDetectorNode(Node):
         c = self.detector.counters.as_dict()
         lost = {k: v for k, v in {**c, **{f"rejected_{k}": v for k, v in self.rejected.items()}}.items()
                 if v and k.startswith(("dropped", "rejected", "stances_r", "stances_at_sensor"))}
+        unheard = f" ({self._unheard} before any subscriber matched)" if self._unheard else ""
         return (
-            f"stopped: {c.get('samples_received', 0)} IMU samples, {self._published} stances published; "
+            f"stopped: {c.get('samples_received', 0)} IMU samples, {self._published} stances published{unheard}; "
             + ("dropped or rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(lost.items())) if lost else "nothing dropped")
         )
 
@@ -133,6 +148,10 @@ class StanceDetectorNode(Node):
     def rejected(self) -> dict[str, int]:
         """Refused input by reason: the gate's, and offers of an incompatible QoS."""
         return {**self.gate.rejected, "incompatible_qos": self.incompatible_qos, "undecodable": self.undecodable}
+
+    def _on_stance_matched(self, info: QoSPublisherMatchedInfo) -> None:
+        self._stance_subscribers = info.current_count
+        self.get_logger().info(f"{self.pub.topic_name}: {info.current_count} subscriber(s) matched")
 
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
         self.incompatible_qos += 1
@@ -178,6 +197,8 @@ class StanceDetectorNode(Node):
         # the CDR bytes directly: one rclpy object per sample would cost ~3 ms here (fast_cdr)
         self.pub.publish(encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), self._frame_id))
         self._published += 1
+        if not self._stance_subscribers:
+            self._unheard += 1
         if self._params["log_steps"]:
             st = d.stance
             self.get_logger().info(
@@ -229,6 +250,8 @@ class StanceDetectorNode(Node):
             "nominal_rate_hz": st.rate_hz,
             "steps_per_minute": 60.0 * steps / wall,
             "stances_published": self._published,
+            "stance_subscribers": self._stance_subscribers,
+            "stances_published_unheard": self._unheard,
             "running": st.running,
             "units": st.units or "unknown",
             "tilt_deg": st.tilt_deg,
