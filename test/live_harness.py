@@ -59,6 +59,17 @@ def _stop(procs: list[subprocess.Popen]) -> list[int]:
     return codes
 
 
+def matched(log: Path, topic: str, side: str) -> bool:
+    """Whether a node's log says its endpoint on ``topic`` matched a ``side`` ("subscriber" or "publisher")."""
+    text = log.read_text() if log.exists() else ""
+    return bool(re.search(rf"{re.escape(topic)}: [1-9]\d* {side}\(s\) matched", text))
+
+
+def stance_matched(log: Path, side: str) -> bool:
+    """Whether a node's log says its stance endpoint matched a ``side``."""
+    return matched(log, "/stance", side)
+
+
 class Harness:
     """A test node that publishes Imu and records the nodes' outputs."""
 
@@ -84,29 +95,30 @@ class Harness:
             time.sleep(0.05)
         return False
 
-    def wait_for_graph_of(self, sub) -> None:
-        """Until this node's IMU publisher and ``sub`` (a subscription to one node's output) have matched."""
+    def wait_for_graph_of(self, sub, log: Path) -> None:
+        """Until this node's IMU publisher and ``sub`` (this node's subscription to the detector's stances) have matched.
+
+        Both sides of the stance link: the subscription's count is its own match, ``log`` (the
+        detector's) says when the detector's publisher matched it.
+        """
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1
+            lambda: self.pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1 and stance_matched(log, "subscriber")
         ), f"no node publishing {sub.topic_name} came up"
-        time.sleep(0.5)
+        time.sleep(0.2)
 
     def wait_for_graph(self, logs: Path) -> None:
-        """Until every link of the pair has matched: IMU in, stances between the nodes, steps out.
+        """Until every link of the pair has matched, on both of its sides: IMU in, stances between the nodes, steps out.
 
-        The graph lists endpoints before they match: the IMU and step links are checked by this
-        node's own endpoints; the detector -> estimator link only its two nodes see, so their
-        matched lines in ``logs`` (det.log, est.log) are waited for (CI once: 22 stances
-        published, the first 9 before the match, 13 received).
+        The graph lists endpoints before they match, and a reliable message sent before its writer
+        matched the reader reaches no one (CI once: 22 stances published, the first 9 before the
+        match, 13 received). This node's endpoints give their own side; the nodes' matched lines in
+        ``logs`` (det.log, est.log) give theirs.
         """
-        def stance_link() -> bool:
-            det, est = ((logs / name).read_text() if (logs / name).exists() else "" for name in ("det.log", "est.log"))
-            return bool(re.search(r"/stance: [1-9]\d* subscriber\(s\) matched", det)) and bool(
-                re.search(r"/stance: [1-9]\d* publisher\(s\) matched", est)
-            )
-
+        det, est = logs / "det.log", logs / "est.log"
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and self.step_sub.get_publisher_count() >= 1 and stance_link()
+            lambda: self.pub.get_subscription_count() >= 1 and self.step_sub.get_publisher_count() >= 1
+            and matched(det, "/imu", "publisher") and matched(det, "/stance", "subscriber")
+            and matched(est, "/stance", "publisher") and matched(est, "/step", "subscriber")
         ), "nodes did not come up"
         time.sleep(0.2)
 

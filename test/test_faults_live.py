@@ -13,7 +13,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
-from live_harness import Harness, _start, _start_pair, _stop, parameter_msg  # noqa: E402
+from live_harness import Harness, _start, _start_pair, _stop, parameter_msg, stance_matched  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
@@ -70,14 +70,16 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
     """One detector, one stream that does everything wrong in turn; the clean parts' steps all arrive."""
     stances: list[JointTrajectory] = []
     diags: list[DiagnosticArray] = []
-    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    stance_sub = harness.node.create_subscription(
+        JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    )
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
     burst_pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=30000, reliability=ReliabilityPolicy.RELIABLE))
     proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=30000", log=tmp_path / "det.log")
     t_ns, acc = _stream(30.0)
     a, b, c = 1500, 3000, 8000
     try:
-        assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1, 20)
+        assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and stance_matched(tmp_path / "det.log", "subscriber"), 20)
         time.sleep(0.5)
         _publish_paced(burst_pub, _raw(t_ns[:a], acc[:a], cov0=-1.0), 5000.0)  # REP-145: not reported
         _publish_paced(burst_pub, _raw(np.zeros(b - a, dtype=np.int64), acc[a:b]), 5000.0)  # zero stamps
@@ -138,7 +140,9 @@ def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str
 
     stances: list[JointTrajectory] = []
     diags: list[DiagnosticArray] = []
-    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    stance_sub = harness.node.create_subscription(
+        JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    )
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
     pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
     proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=10000",
@@ -147,7 +151,7 @@ def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str
     det = StanceDetector(detector_settings({"accel_range_g": 8.0, "accel_units": units}))
     expected = det.push_many(t_ns * 1e-9, acc_g)
     try:
-        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1, 20)
+        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and stance_matched(tmp_path / "det.log", "subscriber"), 20)
         time.sleep(0.5)
         _publish_paced(pub, _raw(t_ns, acc_g), 2500.0)
         assert harness.wait_for(lambda: len(stances) >= len(expected), 30)
@@ -188,7 +192,7 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
     args = ["-p", "qos_reliability:=reliable"]
     proc = _start("running_load.nodes.stance_detector", *args, log=tmp_path / "det1.log")
     try:
-        harness.wait_for_graph_of(stance_sub)
+        harness.wait_for_graph_of(stance_sub, tmp_path / "det1.log")
         harness.publish(t_ns[:half], acc[:half])
         assert harness.wait_for(lambda: len(stances) >= 8, 20)
     finally:
@@ -196,7 +200,7 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
     n_first = len(stances)
     proc = _start("running_load.nodes.stance_detector", *args, log=tmp_path / "det2.log")
     try:
-        harness.wait_for_graph_of(stance_sub)
+        harness.wait_for_graph_of(stance_sub, tmp_path / "det2.log")
         harness.publish(t_ns[half:], acc[half:])
         expected = _offline_touchdowns(t_ns[half:], acc[half:])
         assert harness.wait_for(lambda: len(stances) >= n_first + len(expected), 30)
@@ -294,7 +298,9 @@ def test_an_irregular_rhythm_is_reported_live_and_clears(harness: Harness, tmp_p
     diags: list[DiagnosticArray] = []
     stances: list[JointTrajectory] = []
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
-    harness.node.create_subscription(JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    stance_sub = harness.node.create_subscription(
+        JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    )
     pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
     proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=10000", log=tmp_path / "det.log")
     t0 = 1_700_000_000.0
@@ -306,7 +312,7 @@ def test_an_irregular_rhythm_is_reported_live_and_clears(harness: Harness, tmp_p
     det = StanceDetector(detector_settings({}))
     expected = det.push_many(t_ns * 1e-9, acc_all)
     try:
-        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1, 20)
+        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and stance_matched(tmp_path / "det.log", "subscriber"), 20)
         time.sleep(0.5)
         n_stumble = len(t_s)
         _publish_paced(pub, _raw(t_ns[:n_stumble], acc_all[:n_stumble]), 1000.0)

@@ -165,6 +165,20 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=sec, nanosec=nsec)
 
 
+def matched_logger(node: Node, topic: Callable[[], str], side: str) -> Callable[[Any], None]:
+    """A matched-event callback that logs ``topic: N side(s) matched`` at INFO on every change.
+
+    DDS matches two endpoints some time after the graph lists them (seconds on a loaded machine),
+    and a reliable message sent before the match reaches no one: the line says when a link holds.
+    ``topic`` gives the endpoint's resolved name (remapped, namespaced) once it exists.
+    """
+
+    def on_matched(info: Any) -> None:
+        node.get_logger().info(f"{topic()}: {info.current_count} {side}(s) matched")
+
+    return on_matched
+
+
 def status(name: str, hardware_id: str, level: int, message: str, values: dict[str, Any]) -> DiagnosticStatus:
     """A DiagnosticStatus in the diagnostic_updater conventions (``node: task`` names, KeyValue strings)."""
 

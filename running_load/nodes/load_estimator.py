@@ -28,7 +28,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
+from rclpy.event_handler import PublisherEventCallbacks, QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -52,6 +52,7 @@ from running_load.nodes.common import (
     declare,
     make_param_callback,
     node_help,
+    matched_logger,
     report_unknown_overrides,
     run_node,
     status,
@@ -89,6 +90,7 @@ class LoadEstimatorNode(Node):
                 "(newtons) stay silent until body_mass_kg is set"
             )
         self._stance_publishers = 0
+        self._log_stance_matched = matched_logger(self, lambda: self.sub.topic_name, "publisher")
         self.sub = self.create_subscription(
             JointTrajectory,
             STANCE.name,
@@ -99,7 +101,14 @@ class LoadEstimatorNode(Node):
         )
         # the outputs of interface.ESTIMATOR_OUTPUTS, by topic name (what step_messages yields)
         self._output_pubs = {
-            t.name: self.create_publisher(_MESSAGES[t.msgtype], t.name, QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE))
+            t.name: self.create_publisher(
+                _MESSAGES[t.msgtype],
+                t.name,
+                QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE),
+                # the main output's link is logged (one line per change), the others' are not
+                event_callbacks=PublisherEventCallbacks(matched=matched_logger(self, lambda: self._output_pubs[STEP.name].topic_name, "subscriber"))
+                if t.name == STEP.name else None,
+            )
             for t in ESTIMATOR_OUTPUTS
         }
         self.geometry = runner_geometry(est_values)
@@ -144,9 +153,9 @@ class LoadEstimatorNode(Node):
         )
 
     def _on_stance_matched(self, info: QoSSubscriptionMatchedInfo) -> None:
-        # the detector's own line says how many stances went out before this match
+        # the detector's own exit line says how many stances went out before this match
         self._stance_publishers = info.current_count
-        self.get_logger().info(f"{self.sub.topic_name}: {info.current_count} publisher(s) matched")
+        self._log_stance_matched(info)
 
     def _apply(self, merged: dict[str, Any]) -> None:
         values = {s.name: merged[s.name] for s in ESTIMATOR_PARAMS}

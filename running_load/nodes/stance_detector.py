@@ -41,6 +41,7 @@ from running_load.nodes.common import (
     declare,
     changed_from_defaults,
     make_param_callback,
+    matched_logger,
     node_help,
     report_unknown_overrides,
     sensor_qos,
@@ -83,6 +84,7 @@ class StanceDetectorNode(Node):
         # a stance published before any subscriber matched reached no one, and is counted as such
         self._stance_subscribers = 0
         self._unheard = 0
+        self._log_stance_matched = matched_logger(self, lambda: self.pub.topic_name, "subscriber")
         qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
         # the IMU subscription lives on a bare helper node with its own executor (see spin_pair):
         # its wait set holds one subscription, so a 500-1000 Hz stream costs little per message
@@ -101,7 +103,9 @@ class StanceDetectorNode(Node):
             IMU.name,
             self._on_imu_batch,
             qos,
-            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
+            event_callbacks=SubscriptionEventCallbacks(
+                incompatible_qos=self._on_incompatible_qos, matched=matched_logger(self, lambda: self.sub.topic_name, "publisher")
+            ),
             raw=True,
         )
         self.pub = self.create_publisher(
@@ -151,7 +155,7 @@ class StanceDetectorNode(Node):
 
     def _on_stance_matched(self, info: QoSPublisherMatchedInfo) -> None:
         self._stance_subscribers = info.current_count
-        self.get_logger().info(f"{self.pub.topic_name}: {info.current_count} subscriber(s) matched")
+        self._log_stance_matched(info)
 
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
         self.incompatible_qos += 1
