@@ -227,3 +227,31 @@ def test_help_describes_the_node_and_its_parameters_without_starting_it(node: st
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
         "error: unknown ROS argument(s) ['--help'] after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; --help goes before --ros-args)"
     ], bad.stderr
+
+
+@pytest.mark.parametrize(
+    "args, line",
+    [
+        (["-m", "running_load.nodes.stance_detector"], "[stance_detector] stopped while starting: nothing was received or published"),
+        (["-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], "reprocess_bag: interrupted (Ctrl-C)"),
+    ],
+)
+def test_ctrl_c_while_the_modules_load_is_one_line(tmp_path: Path, args: list[str], line: str) -> None:
+    """Ctrl-C in the first second (numpy, scipy, numba, rclpy loading): the program's own line, no traceback."""
+    proc = subprocess.Popen([sys.executable, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert err.strip().splitlines() == [line], err
+    assert proc.returncode in (0, -signal.SIGINT)
+    assert not (tmp_path / "out").exists()
+
+
+def test_ctrl_c_in_a_program_that_imports_the_package_keeps_its_traceback(tmp_path: Path) -> None:
+    """The hook speaks only for the package's own programs: a user's script keeps Python's behaviour."""
+    script = "import time\nimport running_load\nprint('ready', flush=True)\ntime.sleep(30)\n"
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert "Traceback" in err and err.strip().endswith("KeyboardInterrupt")

@@ -104,6 +104,11 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
         ),
     }
+    # the nodes' output, read as it comes: their "matched" lines say when a link holds (below)
+    output: dict[str, list[str]] = {name: [] for name in procs}
+    readers = [threading.Thread(target=_collect, args=(p, output[name]), daemon=True) for name, p in procs.items()]
+    for r in readers:
+        r.start()
     rclpy.init()
     node = Node("running_load_demo")
     steps: list[dict[str, float]] = []
@@ -120,7 +125,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             flush=True,
         )
 
-    node.create_subscription(JointState, STEP.name, on_step, QoSProfile(depth=STEP.depth, reliability=ReliabilityPolicy.RELIABLE))
+    step_sub = node.create_subscription(JointState, STEP.name, on_step, QoSProfile(depth=STEP.depth, reliability=ReliabilityPolicy.RELIABLE))
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     spinner = threading.Thread(target=ex.spin, daemon=True)
@@ -132,8 +137,13 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
         # 30-70 s on a machine's first start (they compile; `make venv` compiles them ahead)
         started = time.monotonic()
         said = False
-        waiting = {"stance_detector": lambda: node.count_subscribers(IMU.name) >= 1,
-                   "load_estimator": lambda: node.count_subscribers(STANCE.name) >= 1 and node.count_publishers(STEP.name) >= 1}
+        # DDS matches endpoints some time after the graph lists them (seconds on a loaded machine),
+        # and a stance sent before the match reaches no one: each link is waited for on both sides
+        waiting = {
+            "stance_detector": lambda: node.count_subscribers(IMU.name) >= 1 and _matched(output["stance_detector"], STANCE.name, "subscriber"),
+            "load_estimator": lambda: _matched(output["load_estimator"], STANCE.name, "publisher")
+            and _matched(output["load_estimator"], STEP.name, "subscriber") and step_sub.get_publisher_count() >= 1,
+        }
         while time.monotonic() - started < NODES_UP_TIMEOUT_S and not all(up() for up in waiting.values()):
             if any(p.poll() is not None for p in procs.values()):
                 break  # a node ended: the loop below says which
@@ -170,10 +180,14 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             p.send_signal(signal.SIGINT)
         for name, p in procs.items():
             try:
-                out, _ = p.communicate(timeout=10)
+                p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
-                out, _ = p.communicate()
+                p.wait()
+        for r in readers:
+            r.join(timeout=5)
+        for name, p in procs.items():
+            out = "".join(output[name])
             print(f"demo: {name} exited with {p.returncode}")
             if show_logs and out:
                 print("\n".join(f"  {name}: {line.removeprefix(f'[{name}] ')}" for line in out.splitlines()[-15:]), file=sys.stderr)
@@ -184,6 +198,18 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
         node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _collect(proc: subprocess.Popen, lines: list[str]) -> None:
+    """A node's output lines, as they come (the pipe never fills while the demo runs)."""
+    for line in proc.stdout:
+        lines.append(line)
+
+
+def _matched(lines: list[str], topic: str, side: str) -> bool:
+    """Whether a node said that its endpoint on ``topic`` matched at least one ``side``."""
+    said = f"/{topic.lstrip('/')}: "
+    return any(said in line and f" {side}(s) matched" in line and not line.split(said, 1)[1].startswith("0 ") for line in list(lines))
 
 
 def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
