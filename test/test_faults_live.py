@@ -12,7 +12,7 @@ import pytest
 
 rclpy = pytest.importorskip("rclpy")
 
-from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from live_harness import Harness, _start, _start_pair, _stop, parameter_msg, stance_matched  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
@@ -213,7 +213,9 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
 
 def test_stances_that_reached_no_subscriber_are_counted(harness: Harness, tmp_path: Path) -> None:
     """A detector whose stance topic nobody matched says so at exit (and in /diagnostics), stance by stance."""
-    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", log=tmp_path / "det.log")
+    diags: list[DiagnosticArray] = []
+    harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
+    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "diagnostics_period_s:=0.5", log=tmp_path / "det.log")
     log = tmp_path / "det.log"
     try:
         assert harness.wait_for(lambda: harness.pub.get_subscription_count() >= 1, 30)
@@ -228,6 +230,12 @@ def test_stances_that_reached_no_subscriber_are_counted(harness: Harness, tmp_pa
     m = re.search(r"(\d+) stances published \((\d+) before any subscriber matched\)", exit_line)
     assert m and int(m.group(1)) == int(m.group(2)) >= 5, exit_line
     assert "subscriber(s) matched" not in log.read_text()
+    # /diagnostics said it while it happened: WARN, the count, no subscriber
+    warned = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("stance_detector")
+              and "no subscriber on /stance" in d.status[0].message]
+    assert warned and all(s.level == DiagnosticStatus.WARN for s in warned)
+    values = _diag_values(diags, "stance_detector")
+    assert values["stance_subscribers"] == "0" and int(values["stances_published_unheard"]) == int(values["stances_published"]) >= 1
 
 
 def _bad_values(spec) -> list:

@@ -246,6 +246,9 @@ class StanceDetectorNode(Node):
         elif st.running and not st.rhythm_trusted:
             # steps are still published, each with its rhythm_trusted value; none is invented
             level, message = DiagnosticStatus.WARN, message + "; irregular rhythm: the steps are not to be trusted"
+        elif steps and not self._stance_subscribers:
+            # published into the void: the estimator (or a recorder) is not there or has not matched yet
+            level, message = DiagnosticStatus.WARN, message + f"; no subscriber on {self.pub.topic_name}: its stances reach no one"
         cb = np.array(self._callback_ms) if self._callback_ms else np.array([math.nan])
         values: dict[str, Any] = {
             "input_rate_hz": rate,
