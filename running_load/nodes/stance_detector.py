@@ -23,6 +23,7 @@ from rclpy.event_handler import (
     QoSRequestedIncompatibleQoSInfo,
     SubscriptionEventCallbacks,
 )
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -103,9 +104,7 @@ class StanceDetectorNode(Node):
             IMU.name,
             self._on_imu_batch,
             qos,
-            event_callbacks=SubscriptionEventCallbacks(
-                incompatible_qos=self._on_incompatible_qos, matched=matched_logger(self, lambda: self.sub.topic_name, "publisher")
-            ),
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
             raw=True,
         )
         self.pub = self.create_publisher(
@@ -116,6 +115,10 @@ class StanceDetectorNode(Node):
         )
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
+        # the IMU link's matches, polled here (steady time: a replay's /clock starts only after them),
+        # not a matched event on the helper node, whose wait set the 500-1000 Hz stream wakes
+        self._imu_publishers = 0
+        self.create_timer(0.5, self._watch_imu_link, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._diag_wall = time.monotonic()
         self.get_logger().debug("parameters: " + ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
 
@@ -152,6 +155,12 @@ class StanceDetectorNode(Node):
     def rejected(self) -> dict[str, int]:
         """Refused input by reason: the gate's, and offers of an incompatible QoS."""
         return {**self.gate.rejected, "incompatible_qos": self.incompatible_qos, "undecodable": self.undecodable}
+
+    def _watch_imu_link(self) -> None:
+        n = self.sub.get_publisher_count()  # matched publishers, as the event would count them
+        if n != self._imu_publishers:
+            self._imu_publishers = n
+            self.get_logger().info(f"{self.sub.topic_name}: {n} publisher(s) matched")
 
     def _on_stance_matched(self, info: QoSPublisherMatchedInfo) -> None:
         self._stance_subscribers = info.current_count
@@ -257,6 +266,7 @@ class StanceDetectorNode(Node):
             "nominal_rate_hz": st.rate_hz,
             "steps_per_minute": 60.0 * steps / wall,
             "stances_published": self._published,
+            "imu_publishers": self._imu_publishers,
             "stance_subscribers": self._stance_subscribers,
             "stances_published_unheard": self._unheard,
             "running": st.running,
