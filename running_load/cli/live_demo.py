@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -207,9 +208,9 @@ def _collect(proc: subprocess.Popen, lines: list[str]) -> None:
 
 
 def _matched(lines: list[str], topic: str, side: str) -> bool:
-    """Whether a node said that its endpoint on ``topic`` matched at least one ``side``."""
-    said = f"/{topic.lstrip('/')}: "
-    return any(said in line and f" {side}(s) matched" in line and not line.split(said, 1)[1].startswith("0 ") for line in list(lines))
+    """Whether a node said that its endpoint on ``topic`` matched at least one ``side`` (``nodes.common.log_matched``)."""
+    said = re.compile(rf"/{re.escape(topic.lstrip('/'))}: [1-9]\d* {side}\(s\) matched")
+    return any(said.search(line) for line in list(lines))
 
 
 def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:

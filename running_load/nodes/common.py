@@ -165,16 +165,20 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=sec, nanosec=nsec)
 
 
-def matched_logger(node: Node, topic: Callable[[], str], side: str) -> Callable[[Any], None]:
-    """A matched-event callback that logs ``topic: N side(s) matched`` at INFO on every change.
+def log_matched(node: Node, topic: str, count: int, side: str) -> None:
+    """Log ``topic: N side(s) matched`` at INFO: a link's endpoints matched (or unmatched) on this side.
 
     DDS matches two endpoints some time after the graph lists them (seconds on a loaded machine),
     and a reliable message sent before the match reaches no one: the line says when a link holds.
-    ``topic`` gives the endpoint's resolved name (remapped, namespaced) once it exists.
     """
+    node.get_logger().info(f"{topic}: {count} {side}(s) matched")
+
+
+def matched_logger(node: Node, topic: Callable[[], str], side: str) -> Callable[[Any], None]:
+    """A matched-event callback that calls :func:`log_matched`; ``topic`` gives the endpoint's resolved name once it exists."""
 
     def on_matched(info: Any) -> None:
-        node.get_logger().info(f"{topic()}: {info.current_count} {side}(s) matched")
+        log_matched(node, topic(), info.current_count, side)
 
     return on_matched
 

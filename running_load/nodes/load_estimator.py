@@ -50,9 +50,10 @@ from running_load.io.fast_cdr import decode_stance, encode_joint_state
 from running_load.nodes.common import (
     changed_from_defaults,
     declare,
+    log_matched,
     make_param_callback,
-    node_help,
     matched_logger,
+    node_help,
     report_unknown_overrides,
     run_node,
     status,
@@ -90,7 +91,6 @@ class LoadEstimatorNode(Node):
                 "(newtons) stay silent until body_mass_kg is set"
             )
         self._stance_publishers = 0
-        self._log_stance_matched = matched_logger(self, lambda: self.sub.topic_name, "publisher")
         self.sub = self.create_subscription(
             JointTrajectory,
             STANCE.name,
@@ -155,7 +155,7 @@ class LoadEstimatorNode(Node):
     def _on_stance_matched(self, info: QoSSubscriptionMatchedInfo) -> None:
         # the detector's own exit line says how many stances went out before this match
         self._stance_publishers = info.current_count
-        self._log_stance_matched(info)
+        log_matched(self, self.sub.topic_name, info.current_count, "publisher")
 
     def _apply(self, merged: dict[str, Any]) -> None:
         values = {s.name: merged[s.name] for s in ESTIMATOR_PARAMS}

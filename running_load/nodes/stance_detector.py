@@ -41,8 +41,8 @@ from running_load.nodes.common import (
     run_node,
     declare,
     changed_from_defaults,
+    log_matched,
     make_param_callback,
-    matched_logger,
     node_help,
     report_unknown_overrides,
     sensor_qos,
@@ -85,7 +85,6 @@ class StanceDetectorNode(Node):
         # a stance published before any subscriber matched reached no one, and is counted as such
         self._stance_subscribers = 0
         self._unheard = 0
-        self._log_stance_matched = matched_logger(self, lambda: self.pub.topic_name, "subscriber")
         qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
         # the IMU subscription lives on a bare helper node with its own executor (see spin_pair):
         # its wait set holds one subscription, so a 500-1000 Hz stream costs little per message
@@ -160,11 +159,11 @@ class StanceDetectorNode(Node):
         n = self.sub.get_publisher_count()  # matched publishers, as the event would count them
         if n != self._imu_publishers:
             self._imu_publishers = n
-            self.get_logger().info(f"{self.sub.topic_name}: {n} publisher(s) matched")
+            log_matched(self, self.sub.topic_name, n, "publisher")
 
     def _on_stance_matched(self, info: QoSPublisherMatchedInfo) -> None:
         self._stance_subscribers = info.current_count
-        self._log_stance_matched(info)
+        log_matched(self, self.pub.topic_name, info.current_count, "subscriber")
 
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
         self.incompatible_qos += 1
