@@ -22,6 +22,7 @@ from rclpy.exceptions import (
     InvalidParameterValueException,
     ParameterUninitializedException,
 )
+from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -174,13 +175,34 @@ def log_matched(node: Node, topic: str, count: int, side: str) -> None:
     node.get_logger().info(f"{topic}: {count} {side}(s) matched")
 
 
-def matched_logger(node: Node, topic: Callable[[], str], side: str) -> Callable[[Any], None]:
-    """A matched-event callback that calls :func:`log_matched`; ``topic`` gives the endpoint's resolved name once it exists."""
+class LinkWatch:
+    """Each endpoint's matched count, polled every :attr:`PERIOD_S` of steady time; :func:`log_matched` on each change.
 
-    def on_matched(info: Any) -> None:
-        log_matched(node, topic(), info.current_count, side)
+    Polled rather than from rclpy's matched events: with those handlers a node hung once (CI, 1
+    run in 5) in ``destroy_node`` after Ctrl-C in a way :func:`_bounded_teardown` could not end
+    (its timed join did not return in 15 s: the interpreter lock held). Whether the handlers
+    caused it is not known; a poll adds no handle to tear down. Steady time: with
+    ``use_sim_time`` a replay's ``/clock`` starts only after the links have matched.
 
-    return on_matched
+    Attributes:
+        counts: matched endpoints by key, as last polled.
+    """
+
+    PERIOD_S = 0.5
+
+    def __init__(self, node: Node, endpoints: dict[str, tuple[Any, str]]) -> None:
+        """``endpoints``: key -> (publisher or subscription, the side it matches: "subscriber" or "publisher")."""
+        self._node = node
+        self._endpoints = endpoints
+        self.counts = {key: 0 for key in endpoints}
+        node.create_timer(self.PERIOD_S, self._poll, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _poll(self) -> None:
+        for key, (endpoint, side) in self._endpoints.items():
+            n = endpoint.get_subscription_count() if side == "subscriber" else endpoint.get_publisher_count()
+            if n != self.counts[key]:
+                self.counts[key] = n
+                log_matched(self._node, endpoint.topic_name, n, side)
 
 
 def status(name: str, hardware_id: str, level: int, message: str, values: dict[str, Any]) -> DiagnosticStatus:

@@ -28,7 +28,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
-from rclpy.event_handler import PublisherEventCallbacks, QoSSubscriptionMatchedInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -50,9 +49,8 @@ from running_load.io.fast_cdr import decode_stance, encode_joint_state
 from running_load.nodes.common import (
     changed_from_defaults,
     declare,
-    log_matched,
+    LinkWatch,
     make_param_callback,
-    matched_logger,
     node_help,
     report_unknown_overrides,
     run_node,
@@ -90,27 +88,16 @@ class LoadEstimatorNode(Node):
                 "body_mass_kg is not set: publishing 'step' in N/kg and BW only; 'grf' and the peaks "
                 "(newtons) stay silent until body_mass_kg is set"
             )
-        self._stance_publishers = 0
         self.sub = self.create_subscription(
-            JointTrajectory,
-            STANCE.name,
-            self._on_stance,
-            QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE),
-            event_callbacks=SubscriptionEventCallbacks(matched=self._on_stance_matched),
-            raw=True,
+            JointTrajectory, STANCE.name, self._on_stance, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE), raw=True
         )
         # the outputs of interface.ESTIMATOR_OUTPUTS, by topic name (what step_messages yields)
         self._output_pubs = {
-            t.name: self.create_publisher(
-                _MESSAGES[t.msgtype],
-                t.name,
-                QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE),
-                # the main output's link is logged (one line per change), the others' are not
-                event_callbacks=PublisherEventCallbacks(matched=matched_logger(self, lambda: self._output_pubs[STEP.name].topic_name, "subscriber"))
-                if t.name == STEP.name else None,
-            )
+            t.name: self.create_publisher(_MESSAGES[t.msgtype], t.name, QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE))
             for t in ESTIMATOR_OUTPUTS
         }
+        # the input and the main output's links (the others' are not logged)
+        self.links = LinkWatch(self, {"stance_publishers": (self.sub, "publisher"), "step_subscribers": (self._output_pubs[STEP.name], "subscriber")})
         self.geometry = runner_geometry(est_values)
         self._speed_topic_mps: float | None = None  # the speed topic's last value, once one came
         self.session = SessionSummary(session_settings(est_values))
@@ -151,11 +138,6 @@ class LoadEstimatorNode(Node):
             f"stopped: {c['stances']} stances received, {c['steps']} steps published, "
             f"{c['fit_failures']} without an estimate, {c['bad_messages']} undecodable, {c['time_resets']} time resets"
         )
-
-    def _on_stance_matched(self, info: QoSSubscriptionMatchedInfo) -> None:
-        # the detector's own exit line says how many stances went out before this match
-        self._stance_publishers = info.current_count
-        log_matched(self, self.sub.topic_name, info.current_count, "publisher")
 
     def _apply(self, merged: dict[str, Any]) -> None:
         values = {s.name: merged[s.name] for s in ESTIMATOR_PARAMS}
@@ -254,7 +236,7 @@ class LoadEstimatorNode(Node):
             message += "; calibration: " + "; ".join(self._calibration_warnings)
         values = {
             **self.counts,
-            "stance_publishers": self._stance_publishers,
+            **self.links.counts,
             "steps_per_minute": 60.0 * self._steps_window / wall,
             "fit_time_ms_median": float(np.median(fit)),
             "fit_time_ms_max": float(np.max(fit)),

@@ -17,13 +17,7 @@ import numpy as np
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.event_handler import (
-    PublisherEventCallbacks,
-    QoSPublisherMatchedInfo,
-    QoSRequestedIncompatibleQoSInfo,
-    SubscriptionEventCallbacks,
-)
-from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -41,7 +35,7 @@ from running_load.nodes.common import (
     run_node,
     declare,
     changed_from_defaults,
-    log_matched,
+    LinkWatch,
     make_param_callback,
     node_help,
     report_unknown_overrides,
@@ -83,7 +77,6 @@ class StanceDetectorNode(Node):
         self._published = 0
         # DDS matches endpoints some time after the graph lists them (seconds on a loaded machine):
         # a stance published before any subscriber matched reached no one, and is counted as such
-        self._stance_subscribers = 0
         self._unheard = 0
         qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
         # the IMU subscription lives on a bare helper node with its own executor (see spin_pair):
@@ -106,18 +99,11 @@ class StanceDetectorNode(Node):
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
             raw=True,
         )
-        self.pub = self.create_publisher(
-            JointTrajectory,
-            STANCE.name,
-            QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE),
-            event_callbacks=PublisherEventCallbacks(matched=self._on_stance_matched),
-        )
+        self.pub = self.create_publisher(JointTrajectory, STANCE.name, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
-        # the IMU link's matches, polled here (steady time: a replay's /clock starts only after them),
-        # not a matched event on the helper node, whose wait set the 500-1000 Hz stream wakes
-        self._imu_publishers = 0
-        self.create_timer(0.5, self._watch_imu_link, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        # polled on this node, not the helper node whose wait set the 500-1000 Hz stream wakes
+        self.links = LinkWatch(self, {"imu_publishers": (self.sub, "publisher"), "stance_subscribers": (self.pub, "subscriber")})
         self._diag_wall = time.monotonic()
         self.get_logger().debug("parameters: " + ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
 
@@ -154,16 +140,6 @@ class StanceDetectorNode(Node):
     def rejected(self) -> dict[str, int]:
         """Refused input by reason: the gate's, and offers of an incompatible QoS."""
         return {**self.gate.rejected, "incompatible_qos": self.incompatible_qos, "undecodable": self.undecodable}
-
-    def _watch_imu_link(self) -> None:
-        n = self.sub.get_publisher_count()  # matched publishers, as the event would count them
-        if n != self._imu_publishers:
-            self._imu_publishers = n
-            log_matched(self, self.sub.topic_name, n, "publisher")
-
-    def _on_stance_matched(self, info: QoSPublisherMatchedInfo) -> None:
-        self._stance_subscribers = info.current_count
-        log_matched(self, self.pub.topic_name, info.current_count, "subscriber")
 
     def _on_incompatible_qos(self, info: QoSRequestedIncompatibleQoSInfo) -> None:
         self.incompatible_qos += 1
@@ -209,7 +185,7 @@ class StanceDetectorNode(Node):
         # the CDR bytes directly: one rclpy object per sample would cost ~3 ms here (fast_cdr)
         self.pub.publish(encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), self._frame_id))
         self._published += 1
-        if not self._stance_subscribers:
+        if not self.pub.get_subscription_count():  # this stance's own moment, not the last poll's
             self._unheard += 1
         if self._params["log_steps"]:
             st = d.stance
@@ -254,7 +230,7 @@ class StanceDetectorNode(Node):
         elif st.running and not st.rhythm_trusted:
             # steps are still published, each with its rhythm_trusted value; none is invented
             level, message = DiagnosticStatus.WARN, message + "; irregular rhythm: the steps are not to be trusted"
-        elif steps and not self._stance_subscribers:
+        elif steps and not self.links.counts["stance_subscribers"]:
             # published into the void: the estimator (or a recorder) is not there or has not matched yet
             level, message = DiagnosticStatus.WARN, message + f"; no subscriber on {self.pub.topic_name}: its stances reach no one"
         cb = np.array(self._callback_ms) if self._callback_ms else np.array([math.nan])
@@ -265,8 +241,7 @@ class StanceDetectorNode(Node):
             "nominal_rate_hz": st.rate_hz,
             "steps_per_minute": 60.0 * steps / wall,
             "stances_published": self._published,
-            "imu_publishers": self._imu_publishers,
-            "stance_subscribers": self._stance_subscribers,
+            **self.links.counts,
             "stances_published_unheard": self._unheard,
             "running": st.running,
             "units": st.units or "unknown",
