@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -20,7 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, JointState
 
-from running_load.nodes.common import ns_to_stamp
+from running_load.nodes.common import ns_to_stamp, said_matched
 
 RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
@@ -61,13 +60,7 @@ def _stop(procs: list[subprocess.Popen]) -> list[int]:
 
 def matched(log: Path, topic: str, side: str) -> bool:
     """Whether a node's log says its endpoint on ``topic`` matched a ``side`` ("subscriber" or "publisher")."""
-    text = log.read_text() if log.exists() else ""
-    return bool(re.search(rf"{re.escape(topic)}: [1-9]\d* {side}\(s\) matched", text))
-
-
-def stance_matched(log: Path, side: str) -> bool:
-    """Whether a node's log says its stance endpoint matched a ``side``."""
-    return matched(log, "/stance", side)
+    return said_matched(log.read_text() if log.exists() else "", topic, side)
 
 
 class Harness:
@@ -102,7 +95,7 @@ class Harness:
         detector's) says when the detector's publisher matched it.
         """
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1 and stance_matched(log, "subscriber")
+            lambda: self.pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1 and matched(log, "/stance", "subscriber")
         ), f"no node publishing {sub.topic_name} came up"
         time.sleep(0.2)
 

@@ -13,7 +13,7 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
-from live_harness import Harness, _start, _start_pair, _stop, parameter_msg, stance_matched  # noqa: E402
+from live_harness import Harness, _start, _start_pair, _stop, matched, parameter_msg  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
@@ -79,7 +79,7 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
     t_ns, acc = _stream(30.0)
     a, b, c = 1500, 3000, 8000
     try:
-        assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and stance_matched(tmp_path / "det.log", "subscriber"), 20)
+        assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and matched(tmp_path / "det.log", "/stance", "subscriber"), 20)
         time.sleep(0.5)
         _publish_paced(burst_pub, _raw(t_ns[:a], acc[:a], cov0=-1.0), 5000.0)  # REP-145: not reported
         _publish_paced(burst_pub, _raw(np.zeros(b - a, dtype=np.int64), acc[a:b]), 5000.0)  # zero stamps
@@ -151,7 +151,7 @@ def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str
     det = StanceDetector(detector_settings({"accel_range_g": 8.0, "accel_units": units}))
     expected = det.push_many(t_ns * 1e-9, acc_g)
     try:
-        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and stance_matched(tmp_path / "det.log", "subscriber"), 20)
+        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and matched(tmp_path / "det.log", "/stance", "subscriber"), 20)
         time.sleep(0.5)
         _publish_paced(pub, _raw(t_ns, acc_g), 2500.0)
         assert harness.wait_for(lambda: len(stances) >= len(expected), 30)
@@ -320,7 +320,7 @@ def test_an_irregular_rhythm_is_reported_live_and_clears(harness: Harness, tmp_p
     det = StanceDetector(detector_settings({}))
     expected = det.push_many(t_ns * 1e-9, acc_all)
     try:
-        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and stance_matched(tmp_path / "det.log", "subscriber"), 20)
+        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and matched(tmp_path / "det.log", "/stance", "subscriber"), 20)
         time.sleep(0.5)
         n_stumble = len(t_s)
         _publish_paced(pub, _raw(t_ns[:n_stumble], acc_all[:n_stumble]), 1000.0)

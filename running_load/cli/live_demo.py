@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import signal
 import subprocess
 import sys
@@ -208,9 +207,10 @@ def _collect(proc: subprocess.Popen, lines: list[str]) -> None:
 
 
 def _matched(lines: list[str], topic: str, side: str) -> bool:
-    """Whether a node said that its endpoint on ``topic`` matched at least one ``side`` (``nodes.common.log_matched``)."""
-    said = re.compile(rf"/{re.escape(topic.lstrip('/'))}: [1-9]\d* {side}\(s\) matched")
-    return any(said.search(line) for line in list(lines))
+    """Whether a node said that its endpoint on ``topic`` matched at least one ``side``."""
+    from running_load.nodes.common import said_matched
+
+    return said_matched("".join(list(lines)), topic, side)
 
 
 def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:

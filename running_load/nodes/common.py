@@ -166,18 +166,21 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=sec, nanosec=nsec)
 
 
-def log_matched(node: Node, topic: str, count: int, side: str) -> None:
-    """Log ``topic: N side(s) matched`` at INFO: a link's endpoints matched (or unmatched) on this side.
+def matched_line(topic: str, count: int, side: str) -> str:
+    """The line a node logs when a link's matched count changes: ``/stance: 1 subscriber(s) matched``."""
+    return f"{topic}: {count} {side}(s) matched"
 
-    DDS matches two endpoints some time after the graph lists them (seconds on a loaded machine),
-    and a reliable message sent before the match reaches no one: the line says when a link holds.
-    """
-    node.get_logger().info(f"{topic}: {count} {side}(s) matched")
+
+def said_matched(text: str, topic: str, side: str) -> bool:
+    """Whether a node's output ``text`` holds a :func:`matched_line` for ``topic`` with at least one ``side``."""
+    return re.search(rf"/{re.escape(topic.lstrip('/'))}: [1-9]\d* {side}\(s\) matched", text) is not None
 
 
 class LinkWatch:
-    """Each endpoint's matched count, polled every :attr:`PERIOD_S` of steady time; :func:`log_matched` on each change.
+    """Each endpoint's matched count, polled every :attr:`PERIOD_S` of steady time; a :func:`matched_line` at INFO on each change.
 
+    DDS matches two endpoints some time after the graph lists them (seconds on a loaded machine),
+    and a reliable message sent before the match reaches no one: the line says when a link holds.
     Polled rather than from rclpy's matched events: with those handlers a node hung once (CI, 1
     run in 5) in ``destroy_node`` after Ctrl-C in a way :func:`_bounded_teardown` could not end
     (its timed join did not return in 15 s: the interpreter lock held). Whether the handlers
@@ -202,7 +205,7 @@ class LinkWatch:
             n = endpoint.get_subscription_count() if side == "subscriber" else endpoint.get_publisher_count()
             if n != self.counts[key]:
                 self.counts[key] = n
-                log_matched(self._node, endpoint.topic_name, n, side)
+                self._node.get_logger().info(matched_line(endpoint.topic_name, n, side))
 
 
 def status(name: str, hardware_id: str, level: int, message: str, values: dict[str, Any]) -> DiagnosticStatus:
