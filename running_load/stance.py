@@ -252,7 +252,13 @@ def prepare_stance(stance: Stance, cutoff_hz: float, grid_rate_hz: float, filter
         fg = sosfiltfilt_fast(lowpass_sos(int(filter_order), float(cutoff_hz), float(grid_rate_hz)), fg)
     rel = grid - td
     tc = stance.contact_time_s
-    keep = (rel >= -1e-12) & (rel < tc - 1e-9)
-    t_fit = np.append(rel[keep], tc)
-    f_fit = np.append(fg[keep], np.interp(tc, rel, fg))
+    # the grid points from touch-down to just before toe-off (rel >= -1e-12 and < tc - 1e-9: one run
+    # of an increasing grid), then toe-off itself: two searches, not masks and appends (10 us a stance)
+    i0, i1 = np.searchsorted(rel, (-1e-12, tc - 1e-9))
+    t_fit = np.empty(i1 - i0 + 1)
+    f_fit = np.empty(i1 - i0 + 1)
+    t_fit[:-1] = rel[i0:i1]
+    t_fit[-1] = tc
+    f_fit[:-1] = fg[i0:i1]
+    f_fit[-1] = np.interp(tc, rel, fg)
     return PreparedStance(t_s=np.maximum(t_fit, 0.0), f_vertical_mps2=f_fit, dt_s=dt, contact_time_s=tc)

@@ -263,6 +263,8 @@ def scipy_lmder(monkeypatch):
         with monkeypatch.context() as m:
             m.setattr(fitting._Objective, "search", search_by_scipy)
             m.setattr(fitting, "lm_hinged", hinged_by_scipy)
+            # the result stage step by step, so that its re-solve of the initial state is scipy's too
+            m.setattr(fitting.MsdFitter, "_finish", fitting.MsdFitter._finish_staged)
             return fn(*args, **kwargs)
 
     return run
@@ -328,6 +330,42 @@ def test_compiled_lm_takes_scipys_steps_on_property_streams(scipy_lmder) -> None
             prep = prepare_stance(stance, 10.0, 250.0)
             step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
             assert _lm_difference(fitter.fit(prep, step), scipy_lmder(fitter.fit, prep, step)) <= LM_REL_TOL
+
+
+def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> None:
+    """``final_state`` (the result stage in one kernel) against its steps one by one, on the shared and the property stances."""
+    from running_load.evaluation import reference_stances
+    from running_load.model import MsdFitter, ParameterPrior
+    from running_load.model import fitting
+    from running_load.stance import prepare_stance
+
+    base = running_stream(duration_s=6.0, seed=5)
+    stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]
+    stances += [d.stance for d in StanceDetector(DetectorSettings()).push_many(base.t_s, base.accel_mps2)]
+    kernel_calls = []
+    kernel = fitting.final_state
+
+    def counted(*a):
+        out = kernel(*a)
+        kernel_calls.append(out[-1])
+        return out
+
+    worst = 0.0
+    for fitter in (MsdFitter(), MsdFitter(objective="seed", prior=ParameterPrior(weight=0.0))):
+        for stance in stances:
+            prep = prepare_stance(stance, 10.0, 250.0)
+            step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
+            with monkeypatch.context() as m:
+                m.setattr(fitting, "final_state", counted)
+                fast = fitter.fit(prep, step)
+            with monkeypatch.context() as m:
+                m.setattr(fitting.MsdFitter, "_finish", fitting.MsdFitter._finish_staged)
+                staged = fitter.fit(prep, step)
+            worst = max(worst, _lm_difference(fast, staged))
+            assert math.isclose(fast.trunk_mse_mps2sq, staged.trunk_mse_mps2sq, rel_tol=LM_REL_TOL)
+    assert worst <= LM_REL_TOL, worst
+    # the kernel ran on (nearly) every stance, and its re-solve of the initial state on some
+    assert len(kernel_calls) > 1.9 * len(stances) and any(info > 0 for info in kernel_calls)
 
 
 KERNEL_MODULE = '''

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -51,7 +52,7 @@ from running_load.model.msd import (
     response_basis,
     simulate,
 )
-from running_load.model.lm_kernels import lm_hinged, lm_search
+from running_load.model.lm_kernels import final_state, lm_hinged, lm_search
 from running_load.model.msd_kernels import (
     basis_from_modes,
     grid_costs,
@@ -59,7 +60,9 @@ from running_load.model.msd_kernels import (
     hinged_residuals,
     modes,
     residuals_and_jacobian,
+    best_points,
     residuals_from_modes,
+    trapezoid_weights,
 )
 from running_load.stance import PreparedStance
 from running_load.signal import FloatArray
@@ -294,35 +297,47 @@ class _Problem:
         self.prior = prior
         self.trunk_scale = 1.0 / (G * np.sqrt(self.n))
         # constraint rows R = W @ grf with targets r: impulse, force at touch-down and at toe-off
-        w_rows: list[FloatArray] = []
+        impulse = constrained and step_time_s is not None and weights.impulse > 0
+        edges = constrained and weights.edges > 0
+        n_rows = int(impulse) + 2 * int(edges)
+        # the rows filled in place (a list of rows and np.array: 10 us a fit of a 60 us set-up)
+        w_rows = np.zeros((n_rows, self.n))
         targets: list[float] = []
         #: each row's one weighted sample (the edges), or -1 (a row over the stance): the grid's
         #: products take that column rather than finding the non-zeros again
         self.constraint_sample: list[int] = []
-        if constrained:
-            if step_time_s is not None and weights.impulse > 0:
-                # int GRF/M dt = g Tc + (trap_w @ grf) y  must equal  g T_step
-                target = G * step_time_s
-                w_rows.append((weights.impulse / target) * _trapezoid_weights(t))
-                targets.append(weights.impulse * (target - G * t[-1]) / target)
-                self.constraint_sample.append(-1)
-            if weights.edges > 0:
-                # GRF/(M g) = 1 + grf y / g  must be 0 at touch-down and at toe-off
-                for k in (0, self.n - 1):
-                    row = np.zeros(self.n)
-                    row[k] = weights.edges / G
-                    w_rows.append(row)
-                    targets.append(-weights.edges)
-                    self.constraint_sample.append(k)
-        self.constraint_matrix: FloatArray | None = np.array(w_rows) if w_rows else None
+        if impulse:
+            # int GRF/M dt = g Tc + (trap_w @ grf) y  must equal  g T_step
+            target = G * step_time_s
+            np.multiply(weights.impulse / target, _trapezoid_weights(t), out=w_rows[0])
+            targets.append(weights.impulse * (target - G * t[-1]) / target)
+            self.constraint_sample.append(-1)
+        if edges:
+            # GRF/(M g) = 1 + grf y / g  must be 0 at touch-down and at toe-off
+            for r, k in enumerate((0, self.n - 1), start=int(impulse)):
+                w_rows[r, k] = weights.edges / G
+                targets.append(-weights.edges)
+                self.constraint_sample.append(k)
+        self.constraint_matrix: FloatArray | None = w_rows if n_rows else None
         self.constraint_targets = np.array(targets)
         self.rhs = np.concatenate([trunk_accel * self.trunk_scale, self.constraint_targets])
         self.hinge_scale = weights.nonnegativity / (G * np.sqrt(self.n)) if constrained else 0.0
-        self.prior_centre = prior.log_centre()
-        self.prior_scale = prior.weight / np.asarray(prior.log_sd, dtype=float)
+        self.prior_centre, self.prior_scale = _prior_arrays(prior)
+
+
+@functools.lru_cache(maxsize=16)
+def _prior_arrays(prior: ParameterPrior) -> tuple[FloatArray, FloatArray]:
+    """The prior's log centre and residual scales, once per (frozen) prior, shared by the fits (never written).
+
+    Left writeable: the kernels take them, and numba compiles a read-only array as another type
+    (a second specialisation of each kernel to compile and cache).
+    """
+    return prior.log_centre(), prior.weight / np.asarray(prior.log_sd, dtype=float)
 
 
 def _trapezoid_weights(t: FloatArray) -> FloatArray:
+    if compiled.ENABLED:
+        return trapezoid_weights(t)
     w = np.zeros_like(t)
     d = np.diff(t)
     w[:-1] += 0.5 * d
@@ -678,6 +693,17 @@ def _bounds_arrays(bounds: MsdBounds) -> tuple[FloatArray, FloatArray]:
     return lo, hi
 
 
+@functools.lru_cache(maxsize=8)
+def _log_bounds(bounds: MsdBounds) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """``ln`` of the bounds and the starts' clip limits (1e-6 of the span inside), once per (frozen) bounds.
+
+    Shared by the fits and never written; writeable for the kernels, as :func:`_prior_arrays`.
+    """
+    lo, hi = _bounds_arrays(bounds)
+    log_lo, log_hi = np.log(lo), np.log(hi)
+    return log_lo, log_hi, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)
+
+
 _PRIOR_COSTS: dict[tuple[int, ParameterPrior], tuple[FloatArray, FloatArray]] = {}
 
 
@@ -742,7 +768,7 @@ class MsdFitter:
     def _global_stage(self, prob: _Problem, dt_s: float) -> FloatArray:
         """Score the grid; return the log-parameters of the best ``n_starts`` points."""
         lo, hi = _bounds_arrays(self.bounds)
-        n_max = int(np.ceil(self.max_contact_s / dt_s)) + 2
+        n_max = math.ceil(self.max_contact_s / dt_s) + 2
         n = prob.n
         if n > n_max:
             # a longer contact: the bases on 64 more samples at a time, so that the cache holds a
@@ -762,14 +788,17 @@ class MsdFitter:
             rows_all = _NO_GRID_ROWS
             if len(cons_w):
                 rows = np.empty((len(grf_rows), len(cons_w)))
-                for r, w in enumerate(cons_w):
-                    k = prob.constraint_sample[r]
+                for r, k in enumerate(prob.constraint_sample):
                     if k >= 0:
                         # the edge rows weigh one sample: a column, not a product over the stance
                         # (the product of one term, w[k] grf[k], as the matmul of that column gave,
                         # bit for bit; without the search for the non-zeros: the stage 117 -> 108 us)
-                        np.multiply(grf_rows[:, k], w[k], out=rows[:, r])
+                        np.multiply(grf_rows[:, k], cons_w[r, k], out=rows[:, r])
+                    elif n > 8:
+                        # the impulse row: trapezoid weights, none zero on increasing stamps
+                        rows[:, r] = grf_rows[:, :n] @ cons_w[r]
                     else:
+                        w = cons_w[r]
                         nz = np.flatnonzero(w)
                         rows[:, r] = grf_rows[:, :n] @ w if len(nz) > 8 else grf_rows[:, nz] @ w[nz]
                 rows_all = rows.reshape(n_grid, n_state, -1)
@@ -777,10 +806,7 @@ class MsdFitter:
                 atb_all, rows_all, grf_all, gram_all, n, prob.trunk_accel, prob.constraint_targets, prob.hinge_scale,
                 prior_cost, int(self.n_starts),
             )
-            if prob.prior.weight > 0:
-                cost = cost + prior_cost
-            cost = np.where(np.isfinite(cost), cost, np.inf)
-            return log_grid[np.argsort(cost)[: int(self.n_starts)]]
+            return log_grid[best_points(cost, prior_cost, prob.prior.weight > 0, int(self.n_starts))]
         trunk = trunk_all[:, :n]
         grf = grf_all[:, :n]
         scale2 = 1.0 / (G * G * n)
@@ -834,15 +860,14 @@ class MsdFitter:
             prior=self.prior,
             system=self.system,
         )
-        lo, hi = _bounds_arrays(self.bounds)
-        log_lo, log_hi = np.log(lo), np.log(hi)
+        log_lo, log_hi, clip_lo, clip_hi = _log_bounds(self.bounds)
         best: scipy.optimize.OptimizeResult | None = None
         objective = _Objective(prob, log_lo, log_hi)
         if self.fixed_dynamics:
             return self._finish(prepared, prob, prob.prior_centre, True, "fixed dynamics", 0, start)
         fused = compiled.ENABLED and prob.system is TWO_MASS
         for x0 in self._global_stage(prob, prepared.dt_s):
-            u0 = objective.to_u(np.clip(x0, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)))
+            u0 = objective.to_u(np.clip(x0, clip_lo, clip_hi))
             try:
                 if fused:
                     sol = objective.search(u0, int(self.max_nfev), self.tolerance)
@@ -871,27 +896,45 @@ class MsdFitter:
         n_eval: int,
         start: float,
     ) -> MsdFitResult:
-        """Solve the initial state at the chosen dynamics and build the result."""
-        fast = compiled.ENABLED and prob.system is TWO_MASS
-        basis = None
-        theta_1 = np.exp(log_theta[None, :])
-        mu, v, v_inv, ok = modes(theta_1, MODAL_COND_LIMIT) if fast else (None, None, None, False)
-        if ok:
-            # the modes once for the residuals and the basis (_residuals_batch and _one_basis each took them)
-            cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
-            r_all, y_all = residuals_from_modes(
-                mu, v, v_inv, theta_1, log_theta[None, :], prob.t, prob.trunk_scale, cons, prob.rhs, prob.hinge_scale,
-                prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
-            )
-            basis = basis_from_modes(mu[0], v[0], v_inv[0], theta_1[0], prob.t)
-        else:
-            r_all, y_all = _residuals_batch(log_theta[None, :], prob)
-            basis = _one_basis(prob, log_theta) if fast else None
+        """Solve the initial state at the chosen dynamics and build the result (:func:`final_state` where the kernel applies)."""
+        system = self.system
+        if compiled.ENABLED and system is TWO_MASS:
+            theta_1 = np.exp(log_theta[None, :])
+            mu, v, v_inv, ok = modes(theta_1, MODAL_COND_LIMIT)
+            if ok:
+                # the initial state, the final re-solve and the curves in one kernel: _finish_staged's steps
+                cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
+                x0_state, trunk_sf, grf_per_kg, mse, cost, info = final_state(
+                    mu, v, v_inv, theta_1, log_theta[None, :], prob.t, prob.trunk_scale, cons, prob.rhs, prob.hinge_scale,
+                    prob.prior_centre, prob.prior_scale, prob.prior.weight > 0, prob.constrained,
+                    prob.weights.nonnegativity_final / (G * np.sqrt(prob.n)), prepared.f_vertical_mps2,
+                )
+                if info != -1 and info not in _LM_OUTCOME:
+                    raise ValueError(f"MINPACK lmder refused the problem (info {info})")
+                th = theta_1[0]
+                params = MsdParameters(float(th[0]), float(th[1]), float(th[2]), float(th[3]))
+                return self._result(prepared, prob, params, x0_state, trunk_sf, grf_per_kg, float(mse), float(cost), success, message, n_eval, start)
+        return self._finish_staged(prepared, prob, log_theta, success, message, n_eval, start)
+
+    def _finish_staged(
+        self,
+        prepared: PreparedStance,
+        prob: _Problem,
+        log_theta: FloatArray,
+        success: bool,
+        message: str,
+        n_eval: int,
+        start: float,
+    ) -> MsdFitResult:
+        """:meth:`_finish` step by step: the plain path, and the compiled one where the modes are ill-conditioned (or for another system)."""
+        system = self.system
+        fast = compiled.ENABLED and system is TWO_MASS
+        r_all, y_all = _residuals_batch(log_theta[None, :], prob)
+        basis = _one_basis(prob, log_theta) if fast else None
         res, y = r_all[0], y_all[0]
         if prob.constrained:
             y, res = _final_initial_state(prob, log_theta, y, basis)
         theta = np.exp(log_theta)
-        system = self.system
         x0_state = y + system.equilibrium_state(theta)
         if basis is not None:
             # the exact response from the basis the fit used: simulate()'s eig, SVD and solve again
@@ -901,8 +944,27 @@ class MsdFitter:
             trunk_sf, grf_per_kg = system.simulate(theta, x0_state, prob.t)
         trunk_res = trunk_sf - prepared.f_vertical_mps2
         mse = float(np.mean(trunk_res**2))
+        return self._result(
+            prepared, prob, system.make_params(theta), x0_state, trunk_sf, grf_per_kg, mse, float(0.5 * res @ res), success, message, n_eval, start
+        )
+
+    def _result(
+        self,
+        prepared: PreparedStance,
+        prob: _Problem,
+        params: Any,
+        x0_state: FloatArray,
+        trunk_sf: FloatArray,
+        grf_per_kg: FloatArray,
+        mse: float,
+        cost: float,
+        success: bool,
+        message: str,
+        n_eval: int,
+        start: float,
+    ) -> MsdFitResult:
         return MsdFitResult(
-            params=system.make_params(theta),
+            params=params,
             initial_state=x0_state,
             t_s=prob.t,
             grf_per_kg=grf_per_kg,
@@ -910,11 +972,11 @@ class MsdFitter:
             trunk_measured_mps2=prepared.f_vertical_mps2,
             trunk_rmse_mps2=float(np.sqrt(mse)),
             trunk_mse_mps2sq=mse,
-            cost=float(0.5 * res @ res),
+            cost=cost,
             n_evaluations=n_eval,
             success=success,
             message=message,
             used_impulse_term=prob.constrained and prob.step_time_s is not None and self.weights.impulse > 0,
             fit_time_s=time.perf_counter() - start,
-            system=system,
+            system=self.system,
         )

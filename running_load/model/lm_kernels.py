@@ -23,8 +23,9 @@ import math
 import numpy as np
 
 from running_load.compiled import njit
+from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.model.msd_kernels import (
-    difference_sets, hinged_jacobian, hinged_residuals, modes_into, n_residuals, residual_workspace, residuals_into,
+    basis_from_modes, difference_sets, hinged_jacobian, hinged_residuals, modes_into, n_residuals, residual_workspace, residuals_from_modes, residuals_into,
 )
 
 _EPSMCH = 2.220446049250313e-16  # MINPACK's dpmpar(1)
@@ -651,4 +652,119 @@ def lm_hinged(
     return x, fvec, info
 
 
-__all__ = ["enorm", "lm_hinged", "lm_search", "lmpar", "qrfac", "qrsolv"]
+@njit(ieee_division=True)
+def final_state(
+    mu: np.ndarray,
+    v: np.ndarray,
+    v_inv: np.ndarray,
+    theta: np.ndarray,
+    log_theta: np.ndarray,
+    t: np.ndarray,
+    trunk_scale: float,
+    cons: np.ndarray,
+    rhs: np.ndarray,
+    hinge_scale: float,
+    prior_centre: np.ndarray,
+    prior_scale: np.ndarray,
+    use_prior: bool,
+    constrained: bool,
+    w_final: float,
+    f_measured: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
+    """The fit's result at the chosen dynamics in one call: ``(initial state, trunk model, force, trunk MSE, cost, info)``.
+
+    ``theta``/``log_theta`` are ``(1, 4)``, ``mu``, ``v``, ``v_inv`` their modes. The steps of
+    :meth:`running_load.model.fitting.MsdFitter._finish`: the initial offset of
+    :func:`~running_load.model.msd_kernels.residuals_from_modes`, the response basis
+    (:func:`~running_load.model.msd_kernels.basis_from_modes`), for the constrained objective
+    :func:`running_load.model.fitting._final_initial_state`'s re-solve with the final
+    non-negativity weight (:func:`lm_hinged`, ``maxfev`` 400, tolerances 1e-10 / 1e-10 / 1e-8,
+    only while the force dips below zero), then the state (offset plus the static equilibrium),
+    the model's trunk specific force and force per kg on ``t``, the mean squared trunk residual
+    against ``f_measured`` and the cost ``0.5 |r|^2``. ``info`` is MINPACK's (-1: no re-solve);
+    outside 1-5 the caller raises as that function does.
+    Why: those steps were about 30 numpy calls, closures and result arithmetic around three
+    kernels: 0.13 ms of Python a fit against 0.05 ms of arithmetic (cProfile, the 319 shared
+    stances; the fit 0.82 -> 0.74 ms median, measured side by side). Sums run in order here
+    (numpy's matmul and mean block theirs): the two paths agree to rounding.
+    """
+    res_all, ys = residuals_from_modes(
+        mu, v, v_inv, theta, log_theta, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior
+    )
+    trunk, grf = basis_from_modes(mu[0], v[0], v_inv[0], theta[0], t)
+    n = t.shape[0]
+    y = ys[0].copy()
+    res = res_all[0]
+    info = -1
+    if constrained:
+        m_c = cons.shape[0]
+        a = np.empty((n + m_c, 4))
+        for k in range(n):
+            for c in range(4):
+                a[k, c] = trunk[k, c] * trunk_scale
+        for r in range(m_c):
+            for c in range(4):
+                s = 0.0
+                for k in range(n):
+                    s += cons[r, k] * grf[k, c]
+                a[n + r, c] = s
+        dips = False
+        for k in range(n):
+            s = 0.0
+            for c in range(4):
+                s += grf[k, c] * y[c]
+            dips |= G + s < 0.0
+        if w_final > 0 and dips:
+            y_lm, _f, info = lm_hinged(a, grf, y, rhs, w_final, 100 * 4, 1e-10, 1e-10, 1e-8)
+            if info < 1 or info > 5:
+                return y, y, y, math.nan, math.nan, info
+            finite = True
+            for c in range(4):
+                finite &= math.isfinite(y_lm[c])
+            if finite:
+                y = y_lm
+        res = np.empty(n + m_c + (n if hinge_scale > 0 else 0) + (4 if use_prior else 0))
+        for k in range(n + m_c):
+            s = 0.0
+            for c in range(4):
+                s += a[k, c] * y[c]
+            res[k] = s - rhs[k]
+        pos = n + m_c
+        if hinge_scale > 0:
+            for k in range(n):
+                s = 0.0
+                for c in range(4):
+                    s += grf[k, c] * y[c]
+                res[pos + k] = hinge_scale * min(G + s, 0.0)
+            pos += n
+        if use_prior:
+            for j in range(4):
+                res[pos + j] = (log_theta[0, j] - prior_centre[j]) * prior_scale[j]
+    cost = 0.0
+    for k in range(res.shape[0]):
+        cost += res[k] * res[k]
+    # msd.equilibrium_state's arithmetic: both springs carry the body's weight
+    lam, w1_sq, w2_sq = theta[0, 0], theta[0, 1], theta[0, 2]
+    x_eq2 = G * (1.0 + lam) / w2_sq
+    x0 = np.empty(4)
+    x0[0] = y[0] + (G / w1_sq + x_eq2)
+    x0[1] = y[1] + 0.0
+    x0[2] = y[2] + x_eq2
+    x0[3] = y[3] + 0.0
+    trunk_sf = np.empty(n)
+    force = np.empty(n)
+    sq = 0.0
+    for k in range(n):
+        st = 0.0
+        sg = 0.0
+        for c in range(4):
+            st += trunk[k, c] * y[c]
+            sg += grf[k, c] * y[c]
+        trunk_sf[k] = G - st
+        force[k] = G + sg
+        d = trunk_sf[k] - f_measured[k]
+        sq += d * d
+    return x0, trunk_sf, force, sq / n, 0.5 * cost, info
+
+
+__all__ = ["enorm", "final_state", "lm_hinged", "lm_search", "lmpar", "qrfac", "qrsolv"]

@@ -664,7 +664,57 @@ def residuals_and_jacobian(
     return True, r, jac
 
 
+@njit
+def trapezoid_weights(t: np.ndarray) -> np.ndarray:
+    """The trapezoid rule's weights on the samples ``t`` (the impulse row): the plain path's two
+    slice additions in the same order, so the same doubles.
+
+    Why: four numpy calls (zeros, diff, two in-place adds) cost 25 us a fit; this 1 us.
+    """
+    n = t.shape[0]
+    w = np.zeros(n)
+    for i in range(n - 1):
+        w[i] += 0.5 * (t[i + 1] - t[i])
+    for i in range(1, n):
+        w[i] += 0.5 * (t[i] - t[i - 1])
+    return w
+
+
+@njit
+def best_points(cost: np.ndarray, prior_cost: np.ndarray, add_prior: bool, n_keep: int) -> np.ndarray:
+    """The indices of the ``n_keep`` lowest totals (``cost`` plus ``prior_cost`` when ``add_prior``; non-finite as infinite), lowest first.
+
+    The plain path's ``argsort`` of those totals, its first ``n_keep``; among exactly equal
+    totals the lower index comes first (argsort's order among ties is unspecified).
+    Why: four numpy calls (the sum, ``isfinite``, ``where``, ``argsort``) on the grid's ~180
+    totals cost 10 us a fit; this selection 1 us.
+    """
+    n = cost.shape[0]
+    keep = min(max(n_keep, 0), n)
+    best = np.empty(keep, dtype=np.int64)
+    best_total = np.empty(keep)
+    filled = 0
+    for g in range(n):
+        total = cost[g] + prior_cost[g] if add_prior else cost[g]
+        if not math.isfinite(total):
+            total = np.inf
+        if filled < keep:
+            pos = filled
+            filled += 1
+        elif total < best_total[keep - 1]:
+            pos = keep - 1
+        else:
+            continue
+        while pos > 0 and best_total[pos - 1] > total:
+            best_total[pos] = best_total[pos - 1]
+            best[pos] = best[pos - 1]
+            pos -= 1
+        best_total[pos] = total
+        best[pos] = g
+    return best
+
+
 __all__ = [
-    "basis_from_modes", "difference_sets", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "modes_into", "n_residuals", "quartic_roots",
+    "basis_from_modes", "best_points", "difference_sets", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "modes_into", "n_residuals", "quartic_roots",
     "residuals_and_jacobian", "residual_workspace", "residuals_from_modes", "residuals_into",
-    "solve_small", "solve_small_into"]
+    "solve_small", "solve_small_into", "trapezoid_weights"]
