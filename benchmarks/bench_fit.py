@@ -97,7 +97,7 @@ def main() -> int:
             "global stage (grid scoring)": ("fitting.py", "_global_stage"),
             "  of which the compiled grid kernel": ("msd_kernels.py", "grid_costs"),
             "final initial state and result (_finish)": ("fitting.py", "_finish"),
-            "  of which the compiled final solve (lmder on the hinged initial state)": ("lm_kernels.py", "lm_hinged"),
+            "  of which the compiled result kernel (the initial state, its hinged re-solve, the curves)": ("lm_kernels.py", "final_state"),
             "preprocessing (checks, resampling, zero-phase filter)": ("base.py", "prepare"),
         }
         cum = {k: sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func) for k, (file, func) in shares.items()}
