@@ -189,10 +189,10 @@ def test_read_only_package_puts_the_kernel_cache_in_the_user_cache(tmp_path: Pat
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     cache_dir, kernel_path = out.stdout.split()
-    assert cache_dir == str(tmp_path / "xdg" / "running_load" / "numba")
+    assert cache_dir == str(tmp_path / "xdg" / "running_load" / "numba" / compiled.kernel_sources_digest())
     assert kernel_path.startswith(cache_dir)
-    # a writable package keeps numba's default (beside the sources), and NUMBA_CACHE_DIR wins
-    assert compiled.cache_dir_for(tmp_path) is None
+    # a writable package keeps its cache in its own __pycache__, and NUMBA_CACHE_DIR wins
+    assert compiled.cache_dir_for(tmp_path) == tmp_path / "__pycache__" / "numba" / compiled.kernel_sources_digest(tmp_path)
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.stdout.split()[0] == str(tmp_path / "mine")
@@ -376,6 +376,57 @@ from running_load.compiled import njit
 def twice(x):
     return 2.0 * x
 '''
+
+
+def test_a_changed_kernel_source_gets_a_cache_of_its_own(tmp_path: Path) -> None:
+    """A change in any kernel source names a new cache folder.
+
+    numba checks a cached kernel against its own file only: a kernel it calls from another file,
+    or a constant, can change under it.
+    """
+    import shutil
+
+    pkg = Path(compiled.__file__).resolve().parent
+    copy = tmp_path / "running_load"
+    for rel in compiled.KERNEL_SOURCES:
+        (copy / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(pkg / rel, copy / rel)
+    assert compiled.kernel_sources_digest(copy) == compiled.kernel_sources_digest(pkg)
+    before = compiled.cache_dir_for(copy)
+    callee = copy / "model" / "msd_kernels.py"  # residuals_into, compiled into lm_kernels.lm_search
+    callee.write_text(callee.read_text().replace("solve_small_into(ata, atb, lu, y)", "solve_small_into(ata, atb, lu, y)  # edited"))
+    after = compiled.cache_dir_for(copy)
+    assert after != before and after.parent == before.parent
+
+
+def test_every_kernel_file_and_its_constants_are_in_the_digest() -> None:
+    import re
+
+    pkg = Path(compiled.__file__).resolve().parent
+    listed = set(compiled.KERNEL_SOURCES)
+    for path in sorted(pkg.rglob("*.py")):
+        text = path.read_text()
+        if not re.search(r"^@(compiled\.)?njit", text, re.M):
+            continue
+        rel = path.relative_to(pkg).as_posix()
+        assert rel in listed, f"{rel} defines kernels: add it to compiled.KERNEL_SOURCES"
+        # a module-level constant imported into a kernel's module is frozen into its machine code
+        for module, names in re.findall(r"^from running_load\.([\w.]+) import \(?([^)\n]*)", text, re.M):
+            if any(n.strip().split(" as ")[0].isupper() for n in names.split(",") if n.strip()):
+                assert module.replace(".", "/") + ".py" in listed, (rel, module)
+
+
+def test_compile_kernels_removes_only_other_versions_of_the_cache(tmp_path: Path, monkeypatch) -> None:
+    current = compiled.cache_dir_for(tmp_path)
+    other, foreign = current.parent / "0123456789ab", current.parent / "not-a-version"
+    for d in (current, other, foreign):
+        (d / "x").mkdir(parents=True)
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "mine"))  # the user's own cache: nothing is ours to remove
+    assert compiled.remove_other_versions(tmp_path) == [] and other.exists()
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(current))
+    assert compiled.remove_other_versions(tmp_path) == [other]
+    assert current.exists() and foreign.exists() and not other.exists()
+
 
 CACHED_BEFORE_AND_AFTER = '''
 import sys

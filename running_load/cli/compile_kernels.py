@@ -5,7 +5,8 @@ machine after an install (the fit's MINPACK port and the detector's per-sample k
 it), about a second once cached. Run this once after installing (``make venv`` does; after
 ``colcon build``: ``ros2 run running_load compile_kernels``). It runs the nodes' own warm-ups (the
 detector, then each model's estimate of a few synthetic stances), so it compiles what they load.
-The cache goes where the nodes look for it (:mod:`running_load.compiled`).
+The cache goes where the nodes look for it (:mod:`running_load.compiled`: a folder per version of
+the kernels' sources); the folders of other versions are removed once this one is complete.
 """
 
 from __future__ import annotations
@@ -47,6 +48,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     cached = detector_kernels_cached() and estimator_kernels_cached()
     print(f"compile_kernels: {'loaded from' if before else 'compiled into'} the cache in {time.perf_counter() - start:.1f} s"
           + ("" if cached else "; the cache could not be written (a read-only install: set NUMBA_CACHE_DIR)"))
+    if cached:
+        removed = compiled.remove_other_versions()
+        if removed:
+            print(f"compile_kernels: removed {len(removed)} cache folder(s) of other versions of the kernels' sources")
     return 0 if cached else 1
 
 

@@ -666,10 +666,9 @@ def residuals_and_jacobian(
 
 @njit
 def trapezoid_weights(t: np.ndarray) -> np.ndarray:
-    """The trapezoid rule's weights on the samples ``t`` (the impulse row): the plain path's two
-    slice additions in the same order, so the same doubles.
+    """The trapezoid rule's weights on the samples ``t`` (the impulse row).
 
-    Why: four numpy calls (zeros, diff, two in-place adds) cost 25 us a fit; this 1 us.
+    The plain path's two slice additions in the same order, so the same doubles. Why: four numpy calls (zeros, diff, two in-place adds) cost 25 us a fit; this 1 us.
     """
     n = t.shape[0]
     w = np.zeros(n)
