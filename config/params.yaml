@@ -25,6 +25,10 @@ stance_detector:
     pelvis_lever_arm_m: 0.08
     # added to td_offset_s when the events are timed at the pelvis' centre (s, population). [-0.15, 0.15]
     pelvis_centre_td_shift_s: -0.003
+    # added to edge_toeoff_lag_s when the events are timed at the pelvis' centre (s, population). [-0.15, 0.15]
+    pelvis_centre_edge_lag_shift_s: -0.004
+    # added to edge_toeoff_lag_step_gain when the events are timed at the pelvis' centre (s/s, population). [-1.0, 1.0]
+    pelvis_centre_edge_gain_shift: 0.24
     # added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete. [-0.15, 0.15]
     to_offset_s: 0.0
     # added to the free_fall_edges toe-off per second of the stream's step time away from 0.35 s (s/s): 0 for the population, the athlete's from calibrate_athlete when its bags span rhythms. [-1.0, 1.0]

@@ -50,6 +50,14 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
         0.0, 0.3,
     ),
     ParamSpec("pelvis_centre_td_shift_s", _D.pelvis_centre_td_shift_s, "added to td_offset_s when the events are timed at the pelvis' centre (s, population)", -0.15, 0.15),
+    ParamSpec(
+        "pelvis_centre_edge_lag_shift_s", _D.pelvis_centre_edge_lag_shift_s,
+        "added to edge_toeoff_lag_s when the events are timed at the pelvis' centre (s, population)", -0.15, 0.15,
+    ),
+    ParamSpec(
+        "pelvis_centre_edge_gain_shift", _D.pelvis_centre_edge_gain_shift,
+        "added to edge_toeoff_lag_step_gain when the events are timed at the pelvis' centre (s/s, population)", -1.0, 1.0,
+    ),
     ParamSpec("to_offset_s", _D.to_offset_s, "added to the free_fall_edges toe-off (s): 0 for the population, the athlete's from calibrate_athlete", -0.15, 0.15),
     ParamSpec(
         "to_offset_step_gain", _D.to_offset_step_gain,

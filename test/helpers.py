@@ -24,7 +24,8 @@ def zero_lag_settings(**kw: object) -> "DetectorSettings":  # noqa: F821 (import
 
     # and the events at the sensor itself (its synthetic gyro, where a test gives one, moves no lever arm)
     settings: dict[str, object] = dict(td_offset_s=0.0, upper_back_td_shift_s=0.0, edge_toeoff_lag_s=0.0, edge_toeoff_lag_step_gain=0.0,
-                                       pelvis_centre_td_shift_s=0.0, pelvis_lever_arm_m=0.0)
+                                       pelvis_centre_td_shift_s=0.0, pelvis_centre_edge_lag_shift_s=0.0, pelvis_centre_edge_gain_shift=0.0,
+                                       pelvis_lever_arm_m=0.0)
     return DetectorSettings(**{**settings, **kw})  # type: ignore[arg-type]
 
 

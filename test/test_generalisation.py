@@ -205,9 +205,10 @@ def test_events_and_feet_hold_for_every_hamner_runner_speed_and_site(hamner: Pat
     for site, e in td_err.items():
         assert abs(np.mean(e)) < 0.008 and 1.96 * np.std(e) < 0.02, site  # bias and 95 % spread of touch-down
     assert feet[0] / feet[1] >= 0.99 and feet[1] > 500  # labelled stances: measured 100 % of 570
-    # toe-off and contact time (measured: sacrum 5.72 %, spread 33 ms; C7 4.80 %, 27 ms; with one lag for
-    # every rhythm they were 6.41 % / 38 ms and 5.88 % / 30 ms)
-    limits = {"sacrum": (6.1, 0.036), "c7": (5.3, 0.029)}
+    # toe-off and contact time (measured: sacrum 5.28 %, spread 34 ms; C7 4.80 %, 27 ms; before the pelvis'
+    # centre had its own edge lag the sacrum's were 5.72 % / 33 ms, with one lag for every rhythm 6.41 % / 38 ms
+    # and C7's 5.88 % / 30 ms)
+    limits = {"sacrum": (5.7, 0.036), "c7": (5.3, 0.029)}
     for site, (mape_max, spread_max) in limits.items():
         assert np.mean(ct_ape[site]) < mape_max and 1.96 * np.std(to_err[site]) < spread_max, site
 

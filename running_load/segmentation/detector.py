@@ -797,6 +797,8 @@ class StanceDetector:
             # the lags' rhythm term: none before the first known step (the reference step's lags)
             d_rhythm = rhythm - EDGE_LAG_REF_STEP_S if math.isfinite(rhythm) else 0.0
             to += st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * d_rhythm
+            if centre is not None:  # the pelvis' centre's edge lags the force by its own amount
+                to += st.pelvis_centre_edge_lag_shift_s + st.pelvis_centre_edge_gain_shift * d_rhythm
             ap = self._ap_signal(acc, fv, h)
             # at the upper back the unloading edge is the cue: it beat the AP minimum and the per-stream choice
             # on each of the 6 Hamner runners' C7 signals (the upper trunk's rotation blurs its AP minimum)

@@ -106,6 +106,12 @@ class DetectorSettings:
         pelvis_centre_td_shift_s: added to ``td_offset_s`` when the events are timed at the pelvis'
             centre (``pelvis_lever_arm_m``): its loading edge's lag behind the force minus the
             sensor's (median over 6 runners).
+        pelvis_centre_edge_lag_shift_s / pelvis_centre_edge_gain_shift: added to
+            ``edge_toeoff_lag_s`` and ``edge_toeoff_lag_step_gain`` when the events are timed at the
+            pelvis' centre: its unloading edge's lag at the reference step, and the lag's growth with
+            the rhythm, minus the population's (the medians over the 6 runners timed there: 27 ms and
+            0.54 s/s against 31 ms and 0.30 s/s over every runner and site; the pelvis' centre ends
+            a slower stance with a longer, flatter tail than the upper back).
     """
 
     accel_units: str = "auto"
@@ -149,6 +155,8 @@ class DetectorSettings:
     sensor_site: str = "auto"
     pelvis_lever_arm_m: float = 0.08
     pelvis_centre_td_shift_s: float = -0.003
+    pelvis_centre_edge_lag_shift_s: float = -0.004
+    pelvis_centre_edge_gain_shift: float = 0.24
 
     def __post_init__(self) -> None:
         if self.accel_units not in ACCEL_UNITS:
@@ -174,11 +182,12 @@ class DetectorSettings:
                 raise SettingsError(f"{name} must be finite and > 0, got {value!r}")
         if not (math.isfinite(self.reorder_window_s) and self.reorder_window_s >= 0):
             raise SettingsError(f"reorder_window_s must be finite and >= 0, got {self.reorder_window_s!r}")
-        for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s", "upper_back_td_shift_s", "pelvis_centre_td_shift_s"):
+        for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s", "upper_back_td_shift_s", "pelvis_centre_td_shift_s",
+                     "pelvis_centre_edge_lag_shift_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 0.15):
                 raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
-        for name in ("edge_toeoff_lag_step_gain", "to_offset_step_gain"):
+        for name in ("edge_toeoff_lag_step_gain", "to_offset_step_gain", "pelvis_centre_edge_gain_shift"):
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 1.0):
                 raise SettingsError(f"{name} must be finite and within [-1, 1], got {value!r}")

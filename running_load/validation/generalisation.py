@@ -206,13 +206,17 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
     ``td``: the touch-down lag over all the runner's recordings; ``td_sacrum`` / ``td_c7``: the
     touch-down lag at each site (absent without that site). ``to`` and ``to_gain``: the
     unloading edge's lag at the reference step time and its slope against the step time (s/s), a
-    line through the runner's trials (each trial's median lag at its median step time).
+    line through the runner's trials (each trial's median lag at its median step time);
+    ``to_centre`` and ``to_centre_gain``: the same line through the trials timed at the pelvis'
+    centre only.
     """
     raw = dataclasses.replace(base, td_offset_s=0.0, upper_back_td_shift_s=0.0, to_offset_s=0.0, edge_toeoff_lag_s=0.0,
-                              edge_toeoff_lag_step_gain=0.0, toeoff_cue="edge", pelvis_centre_td_shift_s=0.0)
+                              edge_toeoff_lag_step_gain=0.0, toeoff_cue="edge", pelvis_centre_td_shift_s=0.0,
+                              pelvis_centre_edge_lag_shift_s=0.0, pelvis_centre_edge_gain_shift=0.0)
     at_sensor = dataclasses.replace(raw, pelvis_lever_arm_m=0.0)
     lags: dict[str, dict[str, list[float]]] = collections.defaultdict(lambda: collections.defaultdict(list))
     trial_to: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)  # (median step, median lag) per trial
+    trial_to_centre: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)  # the trials timed at the pelvis' centre
     for rec in recs:
         refs = _timed(rec)
         centre = rec.site == "sacrum" and rec.gyro_radps is not None and base.pelvis_lever_arm_m > 0
@@ -228,24 +232,31 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
         steps = [d.stance.step_time_s for d in found if d.stance.step_time_s is not None]
         if to_lags and steps:
             trial_to[rec.runner].append((float(np.median(steps)), float(np.median(to_lags))))
+            if centre:
+                trial_to_centre[rec.runner].append((float(np.median(steps)), float(np.median(to_lags))))
         if centre:
             at_sensor_found = detect(rec, at_sensor)
             for i, j in match_contacts([d.stance.touchdown_s for d in at_sensor_found], refs, LAG_PAIRING_S).pairs:
                 lags[rec.runner]["td_sacrum"].append(refs[j].touchdown_s - at_sensor_found[i].stance.touchdown_s)
     out = {r: {k: float(np.median(v)) for k, v in d.items()} for r, d in lags.items()}
     for r, pts in trial_to.items():
-        step, lag = np.array(pts).T
-        if len(pts) >= 3 and np.ptp(step) > 0.02:
-            # Theil-Sen: a trial whose edge cue failed (the clipped Alcantara signal has two) does not tilt it
-            gain = float(scipy.stats.theilslopes(lag, step).slope)
-            at_ref = float(np.median(lag - gain * (step - EDGE_LAG_REF_STEP_S)))
-        else:  # no spread of rhythms to tell a slope
-            gain, at_ref = math.nan, float(np.median(lag))
-        out[r]["to"], out[r]["to_gain"] = float(at_ref), float(gain)
+        out[r]["to"], out[r]["to_gain"] = _lag_line(pts)
+    for r, pts in trial_to_centre.items():
+        out[r]["to_centre"], out[r]["to_centre_gain"] = _lag_line(pts)
     for v in out.values():
         if "td_centre" in v:
             v["centre_shift"] = v.pop("td_centre") - v["td_sacrum"]
     return out
+
+
+def _lag_line(pts: list[tuple[float, float]]) -> tuple[float, float]:
+    """A runner's unloading-edge lag at the reference step and its slope against the step time, from (step, lag) per trial."""
+    step, lag = np.array(pts).T
+    if len(pts) >= 3 and np.ptp(step) > 0.02:
+        # Theil-Sen: a trial whose edge cue failed (the clipped Alcantara signal has two) does not tilt it
+        gain = float(scipy.stats.theilslopes(lag, step).slope)
+        return float(np.median(lag - gain * (step - EDGE_LAG_REF_STEP_S))), gain
+    return float(np.median(lag)), math.nan  # no spread of rhythms to tell a slope
 
 
 def held_out_settings(lags: dict[str, dict[str, float]], runner: str, base: DetectorSettings) -> DetectorSettings:
@@ -259,10 +270,17 @@ def held_out_settings(lags: dict[str, dict[str, float]], runner: str, base: Dete
     sacrum = float(np.median([v["td_sacrum"] for v in others if "td_sacrum" in v]))
     c7 = float(np.median([v["td_c7"] for v in others if "td_c7" in v]))
     shifts = [v["centre_shift"] for v in others if "centre_shift" in v]
+    to_lag, to_gain = float(np.median([v["to"] for v in others])), float(np.nanmedian([v["to_gain"] for v in others]))
+    centre = [v for v in others if "to_centre" in v]
+    centre_gains = [v["to_centre_gain"] for v in centre if math.isfinite(v["to_centre_gain"])]
     return dataclasses.replace(
-        base, td_offset_s=sacrum, upper_back_td_shift_s=c7 - sacrum, edge_toeoff_lag_s=float(np.median([v["to"] for v in others])),
+        base, td_offset_s=sacrum, upper_back_td_shift_s=c7 - sacrum, edge_toeoff_lag_s=to_lag,
         pelvis_centre_td_shift_s=float(np.median(shifts)) if shifts else 0.0,
-        edge_toeoff_lag_step_gain=float(np.nanmedian([v["to_gain"] for v in others])),
+        edge_toeoff_lag_step_gain=to_gain,
+        # the pelvis' centre's own edge lag and slope, as shifts from every runner's and site's
+        pelvis_centre_edge_lag_shift_s=float(np.median([v["to_centre"] for v in centre])) - to_lag if centre else 0.0,
+        # (none when no runner's centre trials span rhythms enough to tell a slope)
+        pelvis_centre_edge_gain_shift=float(np.median(centre_gains)) - to_gain if centre_gains else 0.0,
     )
 
 
@@ -454,7 +472,8 @@ def render(res: dict[str, Any]) -> str:
         "per-foot force; and the Alcantara runner's 21 trials (real sacral accelerometer, one plate). Every runner's "
         "figures use the detector offsets fitted on the other six runners (the defaults are the median over all seven: "
         "touch-down -12 ms at the sacrum, 3 ms more at the pelvis' centre and 6 ms more at C7, unloading-edge lag +31 ms "
-        "at a 0.35 s step, growing 0.30 ms per ms of the stream's step time). "
+        "at a 0.35 s step, growing 0.30 ms per ms of the stream's step time; at the pelvis' centre, over its six runners, "
+        "27 ms growing 0.54 ms per ms). "
         "At the sacrum the events are timed at the pelvis' centre (`pelvis_lever_arm_m`, 8 cm forward of the sensor, "
         "from the gyro); the Alcantara sensor has no gyro and is timed at the sensor. Events match a reference contact within 20 ms (F1); bias and "
         "95 % limits of agreement (bias +- 1.96 SD) of matched events, in ms; contact-time MAPE. Reference contacts: "
@@ -519,7 +538,13 @@ def render(res: dict[str, Any]) -> str:
         "lag is `edge_toeoff_lag_s` + `edge_toeoff_lag_step_gain` x (the stream's median step time - 0.35 s), the "
         "rhythm clamped to 0.25-0.45 s. Held out by runner, this took the toe-off bias at 2 m/s from -24.5 to "
         "-9.3 ms on the pelvis and from -20.6 to -5.6 ms at C7, and contact-time MAPE at 2 m/s on the pelvis from "
-        "10.3 to 6.8 %; pelvis 4 m/s went from +6.3 to +10.9 ms. Per stream the detector takes the toe-off cue whose "
+        "10.3 to 6.8 %; pelvis 4 m/s went from +6.3 to +10.9 ms. The pelvis' centre's own lag grows faster with the "
+        "rhythm than the upper back's (0.05-0.72 ms per ms, median 0.54, against the 0.30 of every runner and site), so "
+        "where the events are timed there its lag and slope are its own (`pelvis_centre_edge_lag_shift_s` -4 ms, "
+        "`pelvis_centre_edge_gain_shift` +0.24, held out by runner): the pelvis groups' toe-off bias went from -9.3 / "
+        "+6.1 / +10.9 / +3.8 to -8.1 / +4.0 / +4.1 / -5.5 ms at 2-5 m/s and their contact-time MAPE from 6.8 / 4.4 / "
+        "6.5 / 6.2 to 6.5 / 4.0 / 4.8 / 6.5 % (C7's own lags, the same way, made the C7 groups worse: +5.5 -> +7.4 ms "
+        "at 3 m/s, the 4 m/s limits +24.7 -> +30 ms; they keep every site's). Per stream the detector takes the toe-off cue whose "
         "contact times vary less (the AP minimum on the real sacral accelerometer, mostly the unloading edge on the "
         "marker-derived pelvis signals); at the upper back (`sensor_site: upper_back`) it takes the unloading edge "
         "always: there it beat the AP minimum and the per-stream choice on each of the 6 runners (the upper trunk's "
