@@ -55,12 +55,12 @@ from running_load.model.msd import (
 from running_load.model.lm_kernels import final_state, lm_hinged, lm_search
 from running_load.model.msd_kernels import (
     basis_from_modes,
+    best_points,
     grid_costs,
     hinged_jacobian,
     hinged_residuals,
     modes,
     residuals_and_jacobian,
-    best_points,
     residuals_from_modes,
     trapezoid_weights,
 )
@@ -797,10 +797,9 @@ class MsdFitter:
                     elif n > 8:
                         # the impulse row: trapezoid weights, none zero on increasing stamps
                         rows[:, r] = grf_rows[:, :n] @ cons_w[r]
-                    else:
-                        w = cons_w[r]
-                        nz = np.flatnonzero(w)
-                        rows[:, r] = grf_rows[:, :n] @ w if len(nz) > 8 else grf_rows[:, nz] @ w[nz]
+                    else:  # a few samples: the product over the non-zeros, as before
+                        nz = np.flatnonzero(cons_w[r])
+                        rows[:, r] = grf_rows[:, nz] @ cons_w[r, nz]
                 rows_all = rows.reshape(n_grid, n_state, -1)
             cost = grid_costs(
                 atb_all, rows_all, grf_all, gram_all, n, prob.trunk_accel, prob.constraint_targets, prob.hinge_scale,
@@ -963,6 +962,7 @@ class MsdFitter:
         n_eval: int,
         start: float,
     ) -> MsdFitResult:
+        """The fit's result from its pieces; its time runs from ``start`` to now."""
         return MsdFitResult(
             params=params,
             initial_state=x0_state,
