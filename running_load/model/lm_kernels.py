@@ -723,23 +723,14 @@ def final_state(
                 finite &= math.isfinite(y_lm[c])
             if finite:
                 y = y_lm
-        res = np.empty(n + m_c + (n if hinge_scale > 0 else 0) + (4 if use_prior else 0))
-        for k in range(n + m_c):
-            s = 0.0
-            for c in range(4):
-                s += a[k, c] * y[c]
-            res[k] = s - rhs[k]
-        pos = n + m_c
-        if hinge_scale > 0:
-            for k in range(n):
-                s = 0.0
-                for c in range(4):
-                    s += grf[k, c] * y[c]
-                res[pos + k] = hinge_scale * min(G + s, 0.0)
-            pos += n
+        # the residuals at the final state: the rows and the hinge (zeros where it has no weight) as the
+        # re-solve saw them, then the prior's, which does not move with the state
+        res = hinged_residuals(a, grf, y, rhs, hinge_scale)
         if use_prior:
+            prior = np.empty(4)
             for j in range(4):
-                res[pos + j] = (log_theta[0, j] - prior_centre[j]) * prior_scale[j]
+                prior[j] = (log_theta[0, j] - prior_centre[j]) * prior_scale[j]
+            res = np.concatenate((res, prior))
     cost = 0.0
     for k in range(res.shape[0]):
         cost += res[k] * res[k]
