@@ -2,7 +2,9 @@
 
 Latency: from the wall time this process published the first sample stamped at or after a step's
 toe-off, to the wall time the step summary arrived here (so it includes the detector's need to see
-some samples after toe-off, the fit and DDS). CPU: the nodes' user+system time from /proc over the
+some samples after toe-off, the fit and DDS). The toe-off is the detector's own estimate (the
+step's ``toeoff_stamp_s``), and beside it the true one: the simulator's, or the force's 20 N
+crossing on the real sample, so that an estimate's error does not pass for latency. CPU: the nodes' user+system time from /proc over the
 run, as a share of one core. Steps lost: true contacts minus summaries received. Printed, never
 asserted (the machine is shared).
 """
@@ -34,6 +36,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from sensor_msgs.msg import Imu, JointState  # noqa: E402
 
 from running_load.nodes.common import ns_to_stamp  # noqa: E402
+from running_load.evaluation.reference import reference_contacts  # noqa: E402
 from running_load.io.csv_recording import read_csv_recording  # noqa: E402
 from running_load.segmentation import DetectorSettings, StanceDetector  # noqa: E402
 from running_load.synthetic import running_stream  # noqa: E402
@@ -49,7 +52,9 @@ def cpu_seconds(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / TICK
 
 
-def run(rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: int, detector_args: Sequence[str] = ()) -> dict[str, float]:
+def run(
+    rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: int, true_toeoffs_s: np.ndarray, detector_args: Sequence[str] = ()
+) -> dict[str, float]:
     """Publish the stream at ``rate_factor`` through both nodes; latencies of the steps received."""
     env = dict(os.environ)
     det_params = [a for kv in ["qos_reliability:=reliable", *detector_args] for a in ("-p", kv)]
@@ -118,7 +123,7 @@ def run(rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: i
         th.join(timeout=5)
         node.destroy_node()
     stamps = list(t_s)
-    lat, proc = [], []
+    lat, lat_true, proc = [], [], []
     warm_end = t_s[0] + 1.5  # steps seen during the detector's warm-up are declared when it ends
     for wall, toe, declared in arrivals:
         if toe < warm_end:
@@ -127,10 +132,16 @@ def run(rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: i
         j = bisect.bisect_left(stamps, declared - 1e-7)
         if k < len(stamps):
             lat.append((wall - sent_wall[k]) * 1e3)
+        near = int(np.argmin(np.abs(true_toeoffs_s - toe))) if len(true_toeoffs_s) else -1
+        if near >= 0 and abs(true_toeoffs_s[near] - toe) < 0.08:
+            k_true = bisect.bisect_left(stamps, true_toeoffs_s[near])
+            if k_true < len(stamps):
+                lat_true.append((wall - sent_wall[k_true]) * 1e3)
         if j < len(stamps):
             proc.append((wall - sent_wall[j]) * 1e3)
     lat_a = np.array(lat) if lat else np.array([np.nan])
     proc_a = np.array(proc) if proc else np.array([np.nan])
+    true_a = np.array(lat_true) if lat_true else np.array([np.nan])
     return {
         "rate": rate_factor,
         "steps": len(arrivals),
@@ -138,6 +149,8 @@ def run(rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: i
         "lat_first": float(lat_a[0]),  # the session's first step: the kernels were loaded at the node's start
         "lat_median": float(np.median(lat_a)),
         "lat_p99": float(np.percentile(lat_a, 99)),
+        "true_median": float(np.median(true_a)),
+        "true_p99": float(np.percentile(true_a, 99)),
         "proc_median": float(np.median(proc_a)),
         "proc_p99": float(np.percentile(proc_a, 99)),
         "cpu_detector": 100 * (cpu1[0] - cpu0[0]) / elapsed,
@@ -158,28 +171,33 @@ def main() -> int:
             # the steps expected: those the offline core finds in the same samples (no flush: a
             # live node never ends, so the last contact may not be declared)
             expected = len(StanceDetector().push_many(s.t_s, s.accel_mps2))
-            rows.append({"stream": "synthetic", **run(rate, s.t_s, s.accel_mps2, expected)})
+            rows.append({"stream": "synthetic", **run(rate, s.t_s, s.accel_mps2, expected, s.toeoffs_s)})
         # the bundled real recordings (sacrum, treadmill), one after the other as one stream with the
         # demo's mounting; the steps expected are those the offline core finds in the same samples
-        t_all, a_all = [], []
-        # three passes over both files (stamps moved on): ~80 steps, so that p99 is not just the maximum
+        t_all, a_all, to_all = [], [], []
+        # three passes over both files (stamps moved on): 84 steps, but 28 distinct stances, each
+        # three times, so the p99 is the worst of those 28 (its three copies)
         recs = [read_csv_recording(path) for path in sorted((ROOT / "data" / "sample").glob("*.csv"))]
         for k, rec in enumerate(recs * 3):
-            t_all.append(1_700_000_000.0 + 10.0 * k + rec.t_s - rec.t_s[0])
+            t_k = 1_700_000_000.0 + 10.0 * k + rec.t_s - rec.t_s[0]
+            t_all.append(t_k)
             a_all.append(rec.accel_mps2)
+            if rec.force_n is not None:
+                to_all.extend(c.toeoff_s for c in reference_contacts(t_k, rec.force_n))
         t_real, a_real = np.concatenate(t_all), np.concatenate(a_all)
         real_args = ("vertical_axis:=z", "ap_axis:=x")
         core = StanceDetector(DetectorSettings(vertical_axis="z", ap_axis="x"))
         expected_real = len(core.push_many(t_real, a_real))
         for rate in (1.0, 5.0):
-            rows.append({"stream": "bundled real sample", **run(rate, t_real, a_real, expected_real, real_args)})
+            rows.append({"stream": "bundled real sample", **run(rate, t_real, a_real, expected_real, np.array(to_all), real_args)})
     finally:
         rclpy.try_shutdown()
     print("live pipeline (two node processes, DDS on loopback, 500 Hz):")
     for r in rows:
         print(
             f"  {r['stream']}, {r['rate']:.0f}x: {r['steps']} of {r['expected']} steps received, latency toe-off sample -> summary "
-            f"median {r['lat_median']:.1f} ms, p99 {r['lat_p99']:.1f} ms, first step {r['lat_first']:.1f} ms (declaring sample -> summary median "
+            f"median {r['lat_median']:.1f} ms, p99 {r['lat_p99']:.1f} ms, first step {r['lat_first']:.1f} ms (from the true toe-off: median "
+            f"{r['true_median']:.1f} ms, p99 {r['true_p99']:.1f} ms; declaring sample -> summary median "
             f"{r['proc_median']:.1f} ms, p99 {r['proc_p99']:.1f} ms); CPU detector {r['cpu_detector']:.0f} %, "
             f"estimator {r['cpu_estimator']:.0f} % of one core; in the estimator, stance received -> summary published "
             f"median {r.get('estimator_processing_latency_ms_median', float('nan')):.1f} ms (last diagnostics window), "
