@@ -557,7 +557,12 @@ def render(res: dict[str, Any]) -> str:
         "the angular velocity's extrema and zero crossings near toe-off. Nor did the filtering: a 12 Hz event "
         "cut-off (20 Hz is the default) narrowed the spread within a runner on the pelvis, but the real sensor's F1 fell "
         "from 0.995 to 0.919; a 25 ms toe-off search (40 ms) declared stances sooner but lost pelvis stances at 2 m/s "
-        "and widened its limits. Nor is it a foot's: the left-right difference of a runner's toe-off "
+        "and widened its limits. Nor is it the AP minimum's search window: where the minimum lies inside it (the "
+        "OFF crossing -20 to +40 ms) it times toe-off within a few ms (the pelvis at 4 / 5 m/s: -0.4 / -0.7 ms, 95 % "
+        "limits +-14 / +-18 ms, on the 16 / 45 % of stances where it is inside; the real sensor +8 +- 16 ms on its 35 %), but a longer "
+        "search for it (20, 40 or 60 ms more) finds later minima that time worse (the pelvis at 5 m/s, limits +-34 -> "
+        "+-34 / +-38 / +-39 ms; the real sensor +-36 -> +-40 / +-44 / +-47 ms) and declares every stance as much later. "
+        "Nor is it a foot's: the left-right difference of a runner's toe-off "
         "error changes sign between speeds for 4 of the 6 runners, so a per-foot offset would not calibrate.",
         "- **The athlete's own timing.** At C7 most of the toe-off's spread lies between runners (each runner's mean "
         "lag differs from the others' by 10-11 ms SD at 3-4 m/s, its steps by 4-5 ms SD about it), which a population "
