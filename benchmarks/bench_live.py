@@ -4,9 +4,9 @@ Latency: from the wall time this process published the first sample stamped at o
 toe-off, to the wall time the step summary arrived here (so it includes the detector's need to see
 some samples after toe-off, the fit and DDS). The toe-off is the detector's own estimate (the
 step's ``toeoff_stamp_s``), and beside it the true one: the simulator's, or the force's 20 N
-crossing on the real sample, so that an estimate's error does not pass for latency. CPU: the nodes' user+system time from /proc over the
-run, as a share of one core. Steps lost: true contacts minus summaries received. Printed, never
-asserted (the machine is shared).
+crossing on the real sample, so that an estimate's error does not pass for latency. CPU: the
+nodes' user+system time from /proc over the run, as a share of one core. Steps lost: true
+contacts minus summaries received. Printed, never asserted (the machine is shared).
 """
 
 from __future__ import annotations
