@@ -85,7 +85,7 @@ def test_topic_problems_name_the_topics(sample_bag: Path, tmp_path: Path, capsys
     assert not (tmp_path / "o1").exists() and not (tmp_path / "o3").exists()
 
 
-def test_no_imu_topic_and_empty_bag(tmp_path: Path, capsys) -> None:
+def test_no_imu_topic_empty_bag_and_not_a_bag(tmp_path: Path, capsys) -> None:
     from running_load.io.bags import TYPESTORE, WRENCH_TYPE, atomic_bag_writer
 
     only_force = tmp_path / "force_only"
@@ -101,6 +101,18 @@ def test_no_imu_topic_and_empty_bag(tmp_path: Path, capsys) -> None:
     err = capsys.readouterr().err
     assert err.strip().endswith(f"no such bag (file or folder): {tmp_path / 'typo'}") and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "o3").exists()
+    # what a newcomer hands it instead of a bag: the export itself, or a folder that holds no bag
+    export = tmp_path / "run.csv"
+    export.write_text("time_s,acc_x,acc_y,acc_z\n0,0,0,9.8\n")
+    folder = tmp_path / "folder"
+    (folder / "sub").mkdir(parents=True)
+    (folder / "notes.txt").write_text("x")
+    for path, words in ((export, f"not a bag but a CSV export: {export} (`estimate_csv {export}` estimates it; `import_csv {export} -o BAG`"),
+                        (folder, f"not a bag (a folder without metadata.yaml, .mcap or .db3 file): {folder}")):
+        assert reprocess_bag.main([str(path), "-o", str(tmp_path / "o4")]) == 3
+        err = capsys.readouterr().err.strip()
+        assert words in err and len(err.splitlines()) == 1, err
+        assert not (tmp_path / "o4").exists()
 
 
 def test_truncated_bag_is_a_one_line_error_and_leaves_nothing(sample_bag: Path, tmp_path: Path, capsys) -> None:

@@ -300,10 +300,31 @@ def write_recording_bag(
     return write_lab_bag(output, t, accel_mps2, forces=forces, frame_id=frame_id, storage=storage, imu_topic=imu_topic)
 
 
+#: files a user may hand a bag tool by mistake, and the tool that takes them
+NOT_A_BAG = {
+    ".csv": "a CSV export: {p} (`estimate_csv {p}` estimates it; `import_csv {p} -o BAG` makes a bag of it)",
+    ".trc": "an OpenSim marker file: {p} (`import_trc {p} MOT -o BAG --site sacrum` makes a bag of it)",
+    ".mot": "an OpenSim force file: {p} (`import_trc TRC {p} -o BAG --site sacrum` makes a bag of it)",
+}
+
+
 def require_bag(path: str | Path) -> None:
-    """Raise :class:`BagError` in the tools' words when there is no file or folder at ``path``."""
-    if not Path(path).exists():
+    """Raise :class:`BagError` in the tools' words when ``path`` cannot be a bag.
+
+    No file or folder there; a file another tool takes (:data:`NOT_A_BAG`); a folder that holds
+    neither a rosbag2 ``metadata.yaml`` nor a storage file (``.mcap``, ``.db3``). Anything else is
+    left to the reader, whose errors name what it found.
+    """
+    p = Path(path)
+    if not p.exists():
         raise BagError(f"no such bag (file or folder): {path}")
+    hint = NOT_A_BAG.get(p.suffix.lower()) if p.is_file() else None
+    if hint:
+        raise BagError(f"not a bag but {hint.format(p=path)}")
+    if p.is_dir() and not (p / "metadata.yaml").is_file() and not any(
+        q.suffix in (".mcap", ".db3") for q in p.iterdir() if q.is_file()
+    ):
+        raise BagError(f"not a bag (a folder without metadata.yaml, .mcap or .db3 file): {path}")
 
 
 def bag_reader(path: str | Path) -> AnyReader:
