@@ -303,8 +303,8 @@ def write_recording_bag(
 #: files a user may hand a bag tool by mistake, and the tool that takes them
 NOT_A_BAG = {
     ".csv": "a CSV export: {p} (`estimate_csv {p}` estimates it; `import_csv {p} -o BAG` makes a bag of it)",
-    ".trc": "an OpenSim marker file: {p} (`import_trc {p} MOT -o BAG --site sacrum` makes a bag of it)",
-    ".mot": "an OpenSim force file: {p} (`import_trc TRC {p} -o BAG --site sacrum` makes a bag of it)",
+    ".trc": "an OpenSim marker file: {p} (`import_trc {p} MOT -o BAG --site sacrum --body-mass-kg KG` makes a bag of it)",
+    ".mot": "an OpenSim force file: {p} (`import_trc TRC {p} -o BAG --site sacrum --body-mass-kg KG` makes a bag of it)",
 }
 
 
