@@ -8,7 +8,9 @@ The core (``running_load.model``, ``running_load.features``, ``running_load.eval
 from __future__ import annotations
 
 import os
+import signal
 import sys
+import threading
 from types import TracebackType
 
 __version__ = "0.1.0"
@@ -23,11 +25,31 @@ def _entry_name() -> str | None:
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
     if spec is not None and str(spec.name).startswith("running_load."):
         return str(spec.name).rsplit(".", 1)[-1]
+    # while ``python -m`` imports the package, before __main__ is the module: the command line says it
+    argv = list(getattr(sys, "orig_argv", ()))
+    if "-m" in argv[:-1] and argv[argv.index("-m") + 1].startswith("running_load."):
+        return argv[argv.index("-m") + 1].rsplit(".", 1)[-1]
     script = os.path.abspath(sys.argv[0]) if sys.argv and sys.argv[0] else ""
     # the console scripts live in lib/running_load/ (where `ros2 run` looks; bin/ wrappers exec them)
     if script and os.path.basename(os.path.dirname(script)) == "running_load":
         return os.path.basename(script)
     return None
+
+
+def _from_ctrl_c(exc: BaseException | None) -> bool:
+    """Whether ``exc`` is a Ctrl-C, or an error raised because of one.
+
+    A Ctrl-C inside a compiled module's initialisation comes back as "ImportError: initialization
+    failed" (pybind11's wrapping, measured in scipy's HiGHS bindings 0.6 s into a tool's start) with
+    the KeyboardInterrupt as its cause.
+    """
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
 
 
 def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: TracebackType | None) -> None:
@@ -36,7 +58,7 @@ def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: Traceb
     The nodes and tools import numpy, scipy, numba and rclpy before their first line of their own
     runs (1-2 s): a Ctrl-C then ended in a KeyboardInterrupt traceback out of an import.
     """
-    name = _entry_name() if issubclass(kind, KeyboardInterrupt) else None
+    name = _entry_name() if _from_ctrl_c(value) else None
     if name is None:
         _previous_hook(kind, value, tb)
         return
@@ -50,3 +72,31 @@ def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: Traceb
 
 _previous_hook = sys.excepthook
 sys.excepthook = _quiet_interrupt
+
+#: the Ctrl-Cs that reached one of the package's programs (empty: none did)
+_ctrl_c: list[int] = []
+
+
+def _record_ctrl_c(signum: int, _frame: object) -> None:
+    _ctrl_c.append(signum)
+    raise KeyboardInterrupt
+
+
+def stop_if_ctrl_c_was_lost() -> None:
+    """Raise KeyboardInterrupt if a Ctrl-C reached the program and was lost on the way.
+
+    A library that tries an optional import (``try: import x except ImportError``) drops a
+    Ctrl-C that arrives inside a compiled module's initialisation (it comes back as an
+    ImportError): the program would have gone on as if nothing was pressed. The tools call this
+    once their modules are loaded.
+    """
+    if _ctrl_c:
+        raise KeyboardInterrupt
+
+
+# in the package's own programs only (a user's script keeps Python's handler), and only where
+# Ctrl-C is Python's to handle (a program started with it ignored, as a background job is, keeps it so)
+if _entry_name() is not None and threading.current_thread() is threading.main_thread() and (
+    signal.getsignal(signal.SIGINT) is signal.default_int_handler
+):
+    signal.signal(signal.SIGINT, _record_ctrl_c)

@@ -129,7 +129,9 @@ def njit(func: F | None = None, *, ieee_division: bool = False) -> Any:
     _configure_cache()
     try:
         import numba
-    except ImportError:  # an install without the pinned numba (a bare ROS system) runs the plain path
+    except ImportError as exc:  # an install without the pinned numba (a bare ROS system) runs the plain path
+        if isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+            raise  # a Ctrl-C inside numba's compiled modules' initialisation: not a missing numba
         ENABLED = False
         return func
     error_model = "numpy" if ieee_division else "python"

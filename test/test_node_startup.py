@@ -238,13 +238,59 @@ def test_help_describes_the_node_and_its_parameters_without_starting_it(node: st
 )
 def test_ctrl_c_while_the_modules_load_is_one_line(tmp_path: Path, args: list[str], line: str) -> None:
     """Ctrl-C in the first second (numpy, scipy, numba, rclpy loading): the program's own line, no traceback."""
-    proc = subprocess.Popen([sys.executable, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Ctrl-C as a terminal delivers it: to a program whose SIGINT is at its default (a test run
+    # started as a background job would otherwise hand its children SIGINT ignored)
+    proc = subprocess.Popen([sys.executable, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_default)
     time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert err.strip().splitlines() == [line], err
     assert proc.returncode in (0, -signal.SIGINT)
     assert not (tmp_path / "out").exists()
+
+
+def _sigint_default() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+#: stands for a library's optional import that a Ctrl-C interrupts inside a compiled module's
+#: initialisation: pybind11 turns it into "ImportError: initialization failed" (measured in scipy's
+#: HiGHS bindings), which the library either drops (``except ImportError``) or lets out
+INTERRUPTED_IMPORT = """
+import os, signal, sys
+
+class CtrlCInAnImport:
+    def find_spec(self, name, path=None, target=None):
+        if name == "running_load.config":
+            sys.meta_path.remove(self)
+            try:
+                try:
+                    os.kill(os.getpid(), signal.SIGINT)
+                    __import__("time").sleep(0.5)  # the handler raises in here
+                except KeyboardInterrupt as exc:
+                    raise ImportError("initialization failed") from exc
+            except ImportError:
+                if os.environ["LIBRARY"] == "lets_it_out":
+                    raise
+        return None
+
+sys.meta_path.insert(0, CtrlCInAnImport())
+"""
+
+
+@pytest.mark.parametrize("library", ["drops_it", "lets_it_out"])
+def test_ctrl_c_that_a_library_turns_into_an_import_error_is_still_ctrl_c(tmp_path: Path, library: str) -> None:
+    """The tool stops with its one line: not "no such bag" as if nothing was pressed, not an ImportError traceback."""
+    import os
+
+    (tmp_path / "sitecustomize.py").write_text(INTERRUPTED_IMPORT)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]), "LIBRARY": library}
+    res = subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], cwd=tmp_path,
+                         env=env, capture_output=True, text=True, timeout=60, preexec_fn=_sigint_default)
+    assert res.stderr.strip().splitlines() == ["reprocess_bag: interrupted (Ctrl-C)"], res.stderr
+    # Python ends by SIGINT only for a KeyboardInterrupt itself; an ImportError that comes out ends with 1
+    assert res.returncode == (-signal.SIGINT if library == "drops_it" else 1) and not (tmp_path / "out").exists()
 
 
 def test_ctrl_c_in_a_program_that_imports_the_package_keeps_its_traceback(tmp_path: Path) -> None:

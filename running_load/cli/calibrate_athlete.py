@@ -49,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="keep the detector's touch-down and toe-off offsets (default: fit the athlete's, stored in the file)")
     args = parser.parse_args(argv)
 
+    from running_load import stop_if_ctrl_c_was_lost
     from running_load.calibration import (
         MIN_RHYTHM_SPAN_S,
         CalibrationError,
@@ -60,6 +61,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     from running_load.config import check_body_mass, detector_settings, read_params_file
     from running_load.errors import RunningLoadError, SettingsError
+
+    stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here
 
     try:
         if check_body_mass(args.body_mass_kg) is None:

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from running_load import stop_if_ctrl_c_was_lost
 from running_load.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.csv_recording import read_csv_recording
@@ -57,6 +58,7 @@ def _limits_text() -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("csv", help="the recording")
     parser.add_argument("--body-mass-kg", type=float, default=None, help="the runner's mass (kg, 20-300) for newtons; absent or 0: N/kg and BW only")

@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from running_load import stop_if_ctrl_c_was_lost
 from running_load.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, ForceSeries, write_lab_bag
@@ -25,6 +26,7 @@ EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("csv")
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")

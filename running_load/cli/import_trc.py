@@ -16,6 +16,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from running_load import stop_if_ctrl_c_was_lost
 from running_load.config import check_body_mass
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError, SettingsError
@@ -44,6 +45,7 @@ def _negated(force: ForceData) -> ForceData:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("trc", help="OpenSim marker file (.trc; the lab's up and forward axes are read from the site's markers)")
     parser.add_argument("mot", help="OpenSim force file (_grf.mot, *_ground_force_vy columns, or _vz in a Z-up lab)")

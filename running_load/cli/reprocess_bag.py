@@ -77,12 +77,14 @@ def _imu_message_count(bag: Path, imu_topic: str | None) -> int | None:
 
 def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     """Run one input; returns (input, exit code, one-line message)."""
+    from running_load import stop_if_ctrl_c_was_lost
     from running_load.config import body_mass, detector_settings, load_model, runner_geometry, session_settings
     from running_load.errors import RunningLoadError, SettingsError
     from running_load.io.bags import BagError
     from running_load.offline import InputError, body_mass_from_reference, refusal, reprocess
     from running_load.report import SessionReport
 
+    stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here
     src, out = Path(job["input"]), Path(job["output"])
     try:
         det = detector_settings(job["detector"])
