@@ -296,7 +296,8 @@ def test_ctrl_c_that_a_library_turns_into_an_import_error_is_still_ctrl_c(tmp_pa
 def test_ctrl_c_in_a_program_that_imports_the_package_keeps_its_traceback(tmp_path: Path) -> None:
     """The hook speaks only for the package's own programs: a user's script keeps Python's behaviour."""
     script = "import time\nimport running_load\nprint('ready', flush=True)\ntime.sleep(30)\n"
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_sigint_default)
     assert proc.stdout.readline().strip() == "ready"
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
