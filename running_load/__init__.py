@@ -7,6 +7,7 @@ The core (``running_load.model``, ``running_load.features``, ``running_load.eval
 
 from __future__ import annotations
 
+import atexit
 import os
 import signal
 import sys
@@ -67,7 +68,26 @@ def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: Traceb
     else:
         print(f"{name}: interrupted (Ctrl-C)", file=sys.stderr, flush=True)
     # then Python ends as for any Ctrl-C: the atexit handlers run (the fit workers are stopped),
-    # and the process ends by SIGINT (status -2, the shell's 130)
+    # and the process ends by SIGINT (status -2, the shell's 130). Python does that for a
+    # KeyboardInterrupt only; for one that came out as another error it is done here, last
+    if not issubclass(kind, KeyboardInterrupt):
+        _end_by_sigint.append(True)
+
+
+#: a Ctrl-C came out as another error: the process ends by SIGINT, as for a KeyboardInterrupt
+_end_by_sigint: list[bool] = []
+
+
+def _exit_as_interrupted() -> None:
+    if _end_by_sigint:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+# registered first, so run last of the atexit handlers (after the fit workers are stopped)
+atexit.register(_exit_as_interrupted)
 
 
 _previous_hook = sys.excepthook

@@ -289,8 +289,7 @@ def test_ctrl_c_that_a_library_turns_into_an_import_error_is_still_ctrl_c(tmp_pa
     res = subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], cwd=tmp_path,
                          env=env, capture_output=True, text=True, timeout=60, preexec_fn=_sigint_default)
     assert res.stderr.strip().splitlines() == ["reprocess_bag: interrupted (Ctrl-C)"], res.stderr
-    # Python ends by SIGINT only for a KeyboardInterrupt itself; an ImportError that comes out ends with 1
-    assert res.returncode == (-signal.SIGINT if library == "drops_it" else 1) and not (tmp_path / "out").exists()
+    assert res.returncode == -signal.SIGINT and not (tmp_path / "out").exists()  # the shell's 130, as for any Ctrl-C
 
 
 def test_ctrl_c_in_a_program_that_imports_the_package_keeps_its_traceback(tmp_path: Path) -> None:
