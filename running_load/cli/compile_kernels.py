@@ -25,7 +25,7 @@ from running_load.pipeline import detector_kernels_cached, estimator_kernels_cac
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="compile_kernels", description=__doc__.splitlines()[0])
     parser.add_argument("--model", action="append", choices=MODEL_NAMES, default=None,
                         help="a model to compile for (repeatable; default: the default model, msd)")
     parser.add_argument("--all-models", action="store_true", help="every model of the registry (the segmented legs take a few seconds more)")

@@ -59,7 +59,7 @@ def _limits_text() -> str:
 
 def main(argv: Sequence[str] | None = None) -> int:
     stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="estimate_csv", description=__doc__.splitlines()[0])
     parser.add_argument("csv", help="the recording")
     parser.add_argument("--body-mass-kg", type=float, default=None, help="the runner's mass (kg, 20-300) for newtons; absent or 0: N/kg and BW only")
     parser.add_argument("--model", choices=MODEL_NAMES, default="msd")

@@ -27,7 +27,7 @@ EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
 
 def main(argv: Sequence[str] | None = None) -> int:
     stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="import_csv", description=__doc__.splitlines()[0])
     parser.add_argument("csv")
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")
     parser.add_argument("--accel-units", choices=("mps2", "g"), default="mps2", help="units of acc_* (converted to m/s^2)")

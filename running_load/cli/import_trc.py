@@ -46,7 +46,7 @@ def _negated(force: ForceData) -> ForceData:
 
 def main(argv: Sequence[str] | None = None) -> int:
     stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="import_trc", description=__doc__.splitlines()[0])
     parser.add_argument("trc", help="OpenSim marker file (.trc; the lab's up and forward axes are read from the site's markers)")
     parser.add_argument("mot", help="OpenSim force file (_grf.mot, *_ground_force_vy columns, or _vz in a Z-up lab)")
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")

@@ -37,7 +37,7 @@ def _node_cmd(module: str, params_file: Path, overrides: dict[str, str]) -> list
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="live_demo", description=__doc__.splitlines()[0])
     parser.add_argument("csv", type=Path)
     parser.add_argument("--body-mass-kg", type=float, required=True)
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
