@@ -26,10 +26,13 @@ def _entry_name() -> str | None:
     spec = getattr(sys.modules.get("__main__"), "__spec__", None)
     if spec is not None and str(spec.name).startswith("running_load."):
         return str(spec.name).rsplit(".", 1)[-1]
-    # while ``python -m`` imports the package, before __main__ is the module: the command line says it
+    # while ``python -m`` imports the package (before __main__ is the module, sys.argv[0] is "-m"):
+    # the interpreter's command line names the module
     argv = list(getattr(sys, "orig_argv", ()))
-    if "-m" in argv[:-1] and argv[argv.index("-m") + 1].startswith("running_load."):
-        return argv[argv.index("-m") + 1].rsplit(".", 1)[-1]
+    if sys.argv[:1] == ["-m"] and "-m" in argv[:-1]:
+        module = argv[argv.index("-m") + 1]
+        if module.startswith("running_load."):
+            return module.rsplit(".", 1)[-1]
     script = os.path.abspath(sys.argv[0]) if sys.argv and sys.argv[0] else ""
     # the console scripts live in lib/running_load/ (where `ros2 run` looks; bin/ wrappers exec them)
     if script and os.path.basename(os.path.dirname(script)) == "running_load":
@@ -37,7 +40,7 @@ def _entry_name() -> str | None:
     return None
 
 
-def _from_ctrl_c(exc: BaseException | None) -> bool:
+def caused_by_ctrl_c(exc: BaseException | None) -> bool:
     """Whether ``exc`` is a Ctrl-C, or an error raised because of one.
 
     A Ctrl-C inside a compiled module's initialisation comes back as "ImportError: initialization
@@ -59,7 +62,7 @@ def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: Traceb
     The nodes and tools import numpy, scipy, numba and rclpy before their first line of their own
     runs (1-2 s): a Ctrl-C then ended in a KeyboardInterrupt traceback out of an import.
     """
-    name = _entry_name() if _from_ctrl_c(value) else None
+    name = _entry_name() if caused_by_ctrl_c(value) else None
     if name is None:
         _previous_hook(kind, value, tb)
         return

@@ -130,7 +130,9 @@ def njit(func: F | None = None, *, ieee_division: bool = False) -> Any:
     try:
         import numba
     except ImportError as exc:  # an install without the pinned numba (a bare ROS system) runs the plain path
-        if isinstance(exc.__cause__ or exc.__context__, KeyboardInterrupt):
+        from running_load import caused_by_ctrl_c
+
+        if caused_by_ctrl_c(exc):
             raise  # a Ctrl-C inside numba's compiled modules' initialisation: not a missing numba
         ENABLED = False
         return func
