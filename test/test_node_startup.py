@@ -7,6 +7,7 @@ Each bad parameter (a wrong type, out of range, not a choice, a parameter file w
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -258,7 +259,7 @@ def _sigint_default() -> None:
 #: initialisation: pybind11 turns it into "ImportError: initialization failed" (measured in scipy's
 #: HiGHS bindings), which the library either drops (``except ImportError``) or lets out
 INTERRUPTED_IMPORT = """
-import os, signal, sys
+import os, signal, sys, time
 
 class CtrlCInAnImport:
     def find_spec(self, name, path=None, target=None):
@@ -267,7 +268,7 @@ class CtrlCInAnImport:
             try:
                 try:
                     os.kill(os.getpid(), signal.SIGINT)
-                    __import__("time").sleep(0.5)  # the handler raises in here
+                    time.sleep(0.5)  # the handler raises in here
                 except KeyboardInterrupt as exc:
                     raise ImportError("initialization failed") from exc
             except ImportError:
@@ -282,8 +283,6 @@ sys.meta_path.insert(0, CtrlCInAnImport())
 @pytest.mark.parametrize("library", ["drops_it", "lets_it_out"])
 def test_ctrl_c_that_a_library_turns_into_an_import_error_is_still_ctrl_c(tmp_path: Path, library: str) -> None:
     """The tool stops with its one line: not "no such bag" as if nothing was pressed, not an ImportError traceback."""
-    import os
-
     (tmp_path / "sitecustomize.py").write_text(INTERRUPTED_IMPORT)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]), "LIBRARY": library}
     res = subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], cwd=tmp_path,
