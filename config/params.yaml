@@ -37,8 +37,14 @@ stance_detector:
     edge_toeoff_lag_s: 0.031
     # free_fall_edges: the unloading edge's lag grows this much per second of the stream's step time (s/s, population; rhythm clamped to 0.25-0.45 s; 0: one lag). [-1.0, 1.0]
     edge_toeoff_lag_step_gain: 0.3
-    # free_fall_edges toe-off: auto (per stream, the cue with steadier contact times; the unloading edge when sensor_site is upper_back), edge (unloading edge) or ap_minimum (AP minimum). one of: auto, edge, ap_minimum.
+    # free_fall_edges toe-off: auto (per stream, the cue with steadier contact times; the unloading edge when sensor_site is upper_back), edge (unloading edge), ap_minimum (AP minimum) or free_fall_level (the pelvis' centre's fall through level_toeoff_g). one of: auto, edge, ap_minimum, free_fall_level.
     toeoff_cue: "auto"
+    # free_fall_edges at the pelvis' centre: a toe-off cue where its vertical specific force falls through this level after the stance's peak (g; 0: none). [0.0, 1.0]
+    level_toeoff_g: 0.3
+    # free_fall_edges: the free-fall level crossing lies this much before the force's toe-off at a 0.35 s step (s, population). [-0.15, 0.15]
+    level_toeoff_lag_s: 0.033
+    # free_fall_edges: the level crossing's lag grows this much per second of the stream's step time (s/s, population). [-1.0, 1.0]
+    level_toeoff_lag_step_gain: 0.51
     # free_fall_edges: the loading edge is the first rise through this fraction of the stance peak. [0.05, 0.95]
     td_edge_fraction: 0.3
     # free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak. [0.05, 0.95]

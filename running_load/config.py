@@ -74,8 +74,21 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "toeoff_cue", _D.toeoff_cue,
         "free_fall_edges toe-off: auto (per stream, the cue with steadier contact times; the unloading edge when sensor_site is upper_back), "
-        "edge (unloading edge) or ap_minimum (AP minimum)",
+        "edge (unloading edge), ap_minimum (AP minimum) or free_fall_level (the pelvis' centre's fall through level_toeoff_g)",
         choices=TOEOFF_CUES,
+    ),
+    ParamSpec(
+        "level_toeoff_g", _D.level_toeoff_g,
+        "free_fall_edges at the pelvis' centre: a toe-off cue where its vertical specific force falls through this level after the stance's peak (g; 0: none)",
+        0.0, 1.0,
+    ),
+    ParamSpec(
+        "level_toeoff_lag_s", _D.level_toeoff_lag_s,
+        "free_fall_edges: the free-fall level crossing lies this much before the force's toe-off at a 0.35 s step (s, population)", -0.15, 0.15,
+    ),
+    ParamSpec(
+        "level_toeoff_lag_step_gain", _D.level_toeoff_lag_step_gain,
+        "free_fall_edges: the level crossing's lag grows this much per second of the stream's step time (s/s, population)", -1.0, 1.0,
     ),
     ParamSpec("td_edge_fraction", _D.td_edge_fraction, "free_fall_edges: the loading edge is the first rise through this fraction of the stance peak", 0.05, 0.95),
     ParamSpec("to_edge_fraction", _D.to_edge_fraction, "free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak", 0.05, 0.95),

@@ -67,9 +67,9 @@ def test_the_toe_off_lag_follows_the_rhythm(step_s: float) -> None:
     shift = np.array([b.stance.toeoff_s - a.stance.toeoff_s for a, b in zip(flat, scaled)])
     lo, hi = EDGE_LAG_STEP_RANGE_S
     want = gain * (min(max(step_s, lo), hi) - EDGE_LAG_REF_STEP_S)
-    # no step time is known before the third stance: the reference step's lag
-    assert shift[:2] == pytest.approx([0.0, 0.0], abs=1e-12)
-    assert shift[2:] == pytest.approx(want, abs=1e-3)
+    # the first stance knows no step: the reference step's lag; the second its own step time
+    assert shift[0] == pytest.approx(0.0, abs=1e-12)
+    assert shift[1:] == pytest.approx(want, abs=1e-3)
     assert abs(want) > 0.01  # the three rhythms: below the reference, above it, beyond the range
 
 

@@ -343,6 +343,9 @@ def test_completion_kernels_equal_plain_helpers() -> None:
             assert w == kn.last_crossing_before(t, f, level, hi, lo, rising, -1.0), k
         w, g = detector_module._first_crossing_after(t, f, level, lo, hi), kn.first_crossing_after(t, f, level, lo, hi)
         assert w == g or (math.isnan(w) and math.isnan(g)), (k, w, g)
+        w, g = detector_module._free_fall_level(t, f, lo, hi, 0.04, level), kn.free_fall_level(t, f, lo, hi, 0.04, level)
+        assert w == g or (math.isnan(w) and math.isnan(g)), (k, w, g)
+        checked += math.isfinite(w)
         start, stop = float(t[0] + rng.uniform(-0.004, 0.02)), float(t[0] + rng.uniform(0.0, 1.2 * (t[-1] - t[0])))
         w, g = vertical_excursion_m(t, f, start, stop), kn.vertical_excursion(t, f, start, stop, G)
         assert w == g or (math.isnan(w) and math.isnan(g)), (k, w, g)

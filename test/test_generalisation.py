@@ -205,10 +205,10 @@ def test_events_and_feet_hold_for_every_hamner_runner_speed_and_site(hamner: Pat
     for site, e in td_err.items():
         assert abs(np.mean(e)) < 0.008 and 1.96 * np.std(e) < 0.02, site  # bias and 95 % spread of touch-down
     assert feet[0] / feet[1] >= 0.99 and feet[1] > 500  # labelled stances: measured 100 % of 570
-    # toe-off and contact time (measured: sacrum 5.28 %, spread 34 ms; C7 4.80 %, 27 ms; before the pelvis'
-    # centre had its own edge lag the sacrum's were 5.72 % / 33 ms, with one lag for every rhythm 6.41 % / 38 ms
-    # and C7's 5.88 % / 30 ms)
-    limits = {"sacrum": (5.7, 0.036), "c7": (5.3, 0.029)}
+    # toe-off and contact time (measured: sacrum 4.39 %, spread 27 ms; C7 4.77 %, 26 ms; before the free-fall
+    # level cue and the first step's own rhythm the sacrum's were 5.28 % / 34 ms, before the pelvis' centre had
+    # its own edge lag 5.72 % / 33 ms, with one lag for every rhythm 6.41 % / 38 ms and C7's 5.88 % / 30 ms)
+    limits = {"sacrum": (4.8, 0.030), "c7": (5.3, 0.029)}
     for site, (mape_max, spread_max) in limits.items():
         assert np.mean(ct_ape[site]) < mape_max and 1.96 * np.std(to_err[site]) < spread_max, site
 
@@ -540,3 +540,33 @@ def test_hamner_recordings_leave_out_what_they_cannot_read(hamner: Path, tmp_pat
     err = capsys.readouterr().err
     assert "subject01 3 m/s c7 left out" in err and "C7" in err
     assert all(len(r.contacts) >= 10 and {c[1] for c in r.contacts} == {"L", "R"} for r in recs)
+
+
+def test_the_free_fall_level_narrows_the_pelvis_toeoffs_held_out(hamner: Path) -> None:
+    """At the pelvis' centre the free-fall level cue narrows the toe-off limits, held out by runner; C7 keeps the edge."""
+    from running_load.validation import generalisation as gen
+
+    recs = gen.hamner_recordings(hamner)
+    spread: dict[float, dict[str, float]] = {}
+    for level_g in (0.0, DetectorSettings().level_toeoff_g):
+        base = DetectorSettings(level_toeoff_g=level_g)
+        lags = gen.runner_lags(recs, base)
+        errors: dict[tuple[str, float], list[float]] = {}
+        cues: dict[str, set[str]] = {"sacrum": set(), "c7": set()}
+        for rec in recs:
+            found = gen.detect(rec, gen.held_out_settings(lags, rec.runner, base))
+            refs = [c for c, *_ in rec.contacts]
+            for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, 0.02).pairs:
+                errors.setdefault((rec.site, rec.speed_mps), []).append(found[i].stance.toeoff_s - refs[j].toeoff_s)
+                cues[rec.site].add(found[i].toeoff_cue)
+        assert cues["c7"] == {"edge"}
+        assert ("free_fall_level" in cues["sacrum"]) == (level_g > 0)
+        # the wider of the 95 % limits of agreement (bias +- 1.96 SD), ms
+        spread[level_g] = {f"{site} {speed:g}": 1e3 * (abs(np.mean(e)) + 1.96 * np.std(e)) for (site, speed), e in errors.items()}
+    without, with_level = spread[0.0], spread[DetectorSettings().level_toeoff_g]
+    # measured (ms): sacrum 3/4/5 m/s 30.0/25.6/37.6 -> 24.8/17.4/30.0 (2 m/s 50.6 -> 48.3); C7 unchanged
+    for group in ("sacrum 3", "sacrum 4", "sacrum 5"):
+        assert with_level[group] < without[group] - 3.0, (group, without[group], with_level[group])
+    assert with_level["sacrum 4"] < 20.0
+    for group in ("c7 2", "c7 3", "c7 4", "c7 5"):
+        assert with_level[group] == pytest.approx(without[group], abs=0.5), group

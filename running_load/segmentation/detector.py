@@ -145,6 +145,9 @@ class DetectedStance:
         declared_at_s: sensor stamp of the sample that completed it.
         tilt_deg: sensor tilt at that time.
         foot: left or right foot, with its confidence (empty without angular velocity).
+        toeoff_cue: the cue that timed the toe-off (``free_fall_edges``: ``edge``, ``ap_minimum`` or
+            ``free_fall_level``; ``level`` where that fell back to the vertical levels; empty for
+            the other methods).
     """
 
     stance: Stance
@@ -152,6 +155,7 @@ class DetectedStance:
     declared_at_s: float
     tilt_deg: float
     foot: FootLabel = FootLabel(None, 0.0, math.nan)
+    toeoff_cue: str = ""
 
 
 def _up_from_quaternion(q: tuple[float, float, float, float]) -> FloatArray:
@@ -232,7 +236,7 @@ class StanceDetector:
         self._gap_end_t = -math.inf  # first sample after the last gap: no stance window may reach before it
         self._feet = FootLabeller()
         self._rhythm: Deque[float] = collections.deque(maxlen=_RHYTHM_WINDOW)  # step time, or NaN: a rejected contact
-        self._cue_ct: Deque[tuple[float, float]] = collections.deque(maxlen=_CUE_WINDOW)  # contact time by each toe-off cue
+        self._cue_ct: Deque[tuple[float, float, float]] = collections.deque(maxlen=_CUE_WINDOW)  # contact time by each toe-off cue
         self.status = DetectorStatus()
 
     def reset(self) -> None:
@@ -769,6 +773,7 @@ class StanceDetector:
         rise_t = crossing_before(t, fv_f, anchor, rise_t, rise_t - 0.1, True, rise_t)
         fall_t = crossing_before(t, fv_f, anchor, fall_t, fall_t - 0.1, False, fall_t)
         td, to = math.nan, math.nan
+        cue = ""  # what timed the toe-off (DetectedStance.toeoff_cue)
         rhythm = math.nan  # the rhythm that scaled the toe-off lags (free_fall_edges); the stance carries it for calibrate_athlete
         fv_stance = fv  # what the stance carries to the models: the sensor's, or the pelvis centre's
         h = None  # the horizontal specific force, computed once on the compiled path (the forward axis and the AP signal)
@@ -793,21 +798,41 @@ class StanceDetector:
                 td, to = _free_fall_edges(
                     t, fv_e, rise_t, fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, st.to_edge_fraction
                 )
+            td_shift = st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
+            if centre is not None:
+                td_shift += st.pelvis_centre_td_shift_s
             rhythm = self._rhythm_s()
+            if math.isnan(rhythm) and math.isfinite(td) and math.isfinite(self._last_td):
+                # the stream's first step: its own step time (the last touch-down to this one) is the
+                # rhythm, not the reference step (at 5 m/s that put the second stance's toe-off 15-30 ms late)
+                own = td + td_shift - self._last_td
+                if st.min_step_s <= own <= st.max_step_s:
+                    lo_s, hi_s = EDGE_LAG_STEP_RANGE_S
+                    rhythm = min(max(own, lo_s), hi_s)
             # the lags' rhythm term: none before the first known step (the reference step's lags)
             d_rhythm = rhythm - EDGE_LAG_REF_STEP_S if math.isfinite(rhythm) else 0.0
             to += st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * d_rhythm
+            cue = "edge"
+            to_level = math.nan
             if centre is not None:  # the pelvis' centre's edge lags the force by its own amount
                 to += st.pelvis_centre_edge_lag_shift_s + st.pelvis_centre_edge_gain_shift * d_rhythm
-            ap = self._ap_signal(acc, fv, h)
+                if st.level_toeoff_g > 0 and st.toeoff_cue in ("auto", "free_fall_level"):
+                    # the centre's fall towards free fall: a cue that a shoulder of the unloading edge does not move
+                    level_at = kn.free_fall_level if fast else _free_fall_level
+                    to_level = level_at(t, fv_e, rise_t, fall_t, st.to_search_s, st.level_toeoff_g * G)
+                    to_level += st.level_toeoff_lag_s + st.level_toeoff_lag_step_gain * d_rhythm
             # at the upper back the unloading edge is the cue: it beat the AP minimum and the per-stream choice
             # on each of the 6 Hamner runners' C7 signals (the upper trunk's rotation blurs its AP minimum)
             edge_only = st.toeoff_cue == "edge" or (st.toeoff_cue == "auto" and st.sensor_site == "upper_back")
-            if ap is not None and math.isfinite(td) and math.isfinite(to) and not edge_only:
-                to = self._pick_toeoff(td, to, t, zero_phase(sos, ap) if len(ap) > 15 else ap, fall_t)
-            td += st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
-            if centre is not None:
-                td += st.pelvis_centre_td_shift_s
+            if st.toeoff_cue == "free_fall_level":
+                if math.isfinite(to_level) and math.isfinite(to):
+                    to, cue = to_level, "free_fall_level"
+            elif math.isfinite(td) and math.isfinite(to) and not edge_only:
+                ap = self._ap_signal(acc, fv, h)
+                if ap is not None or math.isfinite(to_level):
+                    ap_f = None if ap is None else zero_phase(sos, ap) if len(ap) > 15 else ap
+                    to, cue = self._pick_toeoff(td, to, t, ap_f, fall_t, to_level)
+            td += td_shift
             # the athlete's toe-off offset, and its change with the rhythm (calibrate_athlete; 0 for the population)
             to += st.to_offset_s + st.to_offset_step_gain * d_rhythm
         elif st.event_method == "ap_extrema":
@@ -826,6 +851,7 @@ class StanceDetector:
             )
             crossing_after = kn.first_crossing_after if fast else _first_crossing_after
             to = crossing_after(t, fv_f, base + st.to_level_fraction * rng, fall_t, fall_t + st.to_search_s)
+            cue = "level" if cue else ""
         contact = to - td
         if not (math.isfinite(contact) and st.min_contact_s <= contact <= st.max_contact_s):
             self.counters.stances_rejected_contact += 1
@@ -897,7 +923,7 @@ class StanceDetector:
         )
         idx = self.counters.stances_emitted
         self.counters.stances_emitted += 1
-        return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot)]
+        return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot, cue)]
 
     #: touch-down, whether a step time reached it, and the trunk's impulse, of the last two emitted stances
     _recent: tuple[tuple[float, bool, float], ...] = ()
@@ -981,33 +1007,48 @@ class StanceDetector:
         self.status.rhythm_cv = float(np.std(steps) / np.mean(steps))
         self.status.rhythm_trusted = self.status.rhythm_cv <= _RHYTHM_MAX_CV and rejected <= _RHYTHM_MAX_REJECTED
 
-    def _pick_toeoff(self, td: float, to_edge: float, t: FloatArray, ap_f: FloatArray, fall_t: float) -> float:
-        """The toe-off cue of this stream: the unloading edge's, or the AP minimum at the end of propulsion.
+    def _pick_toeoff(
+        self, td: float, to_edge: float, t: FloatArray, ap_f: FloatArray | None, fall_t: float, to_level: float = math.nan
+    ) -> tuple[float, str]:
+        """The toe-off cue of this stream and its name: the unloading edge's, the AP minimum at the end of propulsion, or the free-fall level.
 
         Per stream, not per file: the cue whose contact times varied less over the last
-        ``_CUE_WINDOW`` stances is used. On a real sacral accelerometer the AP minimum is the
-        sharper cue (the vertical carries a late-stance bump there); on marker-derived and
-        upper-back signals the unloading edge is (the AP swings of a rotating trunk blur its
-        minimum).
+        ``_CUE_WINDOW`` stances is used (a cue other than the edge needs a value at this stance and
+        at 4 of those). On a real sacral accelerometer the AP minimum is the sharper cue (the
+        vertical carries a late-stance bump there); on marker-derived and upper-back signals the
+        unloading edge is (the AP swings of a rotating trunk blur its minimum). ``to_level`` (NaN
+        where it does not apply) is the pelvis' centre's fall through ``level_toeoff_g``: held
+        out by runner on the Hamner pelvis it varied less than the edge in most trials, whose
+        tangent a shoulder of the unloading moves (see ``docs/validation.md``).
         """
-        if self._compiled_completion:
-            to_ap = kn.extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, False, False)
-            self._cue_ct.append((to_edge - td, to_ap - td))
-            if self.settings.toeoff_cue == "ap_minimum":
-                return to_ap if math.isfinite(to_ap) else to_edge
-            by_ap = [c[1] for c in self._cue_ct if math.isfinite(c[1])]
-            if not math.isfinite(to_ap) or len(by_ap) < 4 or len(self._cue_ct) < 4:
-                return to_edge
-            return to_ap if _np_std(by_ap) < _np_std([c[0] for c in self._cue_ct]) else to_edge
-        to_ap = _extremum(t, ap_f, fall_t - 0.02, fall_t + self.settings.to_search_s, maximum=False, allow_edge=False)
-        self._cue_ct.append((to_edge - td, to_ap - td))
-        ct = np.array(self._cue_ct)
-        ok = np.isfinite(ct[:, 1])
+        lo, hi = fall_t - 0.02, fall_t + self.settings.to_search_s
+        if ap_f is None:
+            to_ap = math.nan
+        elif self._compiled_completion:
+            to_ap = kn.extremum(t, ap_f, lo, hi, False, False)
+        else:
+            to_ap = _extremum(t, ap_f, lo, hi, maximum=False, allow_edge=False)
+        self._cue_ct.append((to_edge - td, to_ap - td, to_level - td))
         if self.settings.toeoff_cue == "ap_minimum":
-            return to_ap if math.isfinite(to_ap) else to_edge
-        if not math.isfinite(to_ap) or ok.sum() < 4 or len(ct) < 4:
-            return to_edge
-        return to_ap if float(np.std(ct[ok, 1])) < float(np.std(ct[:, 0])) else to_edge
+            return (to_ap, "ap_minimum") if math.isfinite(to_ap) else (to_edge, "edge")
+        # the first choice: the free-fall level where it applies (the better cue in most held-out pelvis
+        # trials), else the edge; another cue replaces it once its contact times vary less
+        if len(self._cue_ct) < 4:
+            return (to_level, "free_fall_level") if math.isfinite(to_level) else (to_edge, "edge")
+        std = _np_std if self._compiled_completion else _plain_std
+        best, pick, name = std([c[0] for c in self._cue_ct]), to_edge, "edge"
+        order = ((to_ap, "ap_minimum", 1), (to_level, "free_fall_level", 2))
+        by_level = [c[2] for c in self._cue_ct if math.isfinite(c[2])]
+        if math.isfinite(to_level) and len(by_level) >= 4:
+            best, pick, name = std(by_level), to_level, "free_fall_level"
+            order = ((to_edge, "edge", 0), (to_ap, "ap_minimum", 1))
+        for value, label, k in order:
+            seen = [c[k] for c in self._cue_ct if math.isfinite(c[k])]
+            if math.isfinite(value) and len(seen) >= 4:
+                spread = std(seen)
+                if spread < best:
+                    best, pick, name = spread, value, label
+        return pick, name
 
     def _foot_label(self, t: FloatArray, gyro: FloatArray, td: float, to: float) -> FootLabel:
         """Stance-mean yaw (about the vertical) and roll (about the forward axis) rates -> the foot."""
@@ -1111,6 +1152,11 @@ def _np_std(v: list[float]) -> float:
     return math.sqrt(_np_mean([(x - m) * (x - m) for x in v]))
 
 
+def _plain_std(v: list[float]) -> float:
+    """``np.std`` of a list (the plain path's)."""
+    return float(np.std(np.array(v)))
+
+
 def _axis_unit(name: str) -> tuple[float, float, float]:
     """The unit vector of a sensor axis named ``x``, ``-x``, ``y``, ... (the settings' ``AP_AXES``)."""
     unit = [0.0, 0.0, 0.0]
@@ -1204,6 +1250,22 @@ def _last_crossing_before(
         if k > 0 and ((f[k - 1] <= level < f[k]) if rising else (f[k - 1] > level >= f[k])):
             return level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
     return float(default)
+
+
+def _free_fall_level(t: FloatArray, f: FloatArray, rise_t: float, fall_t: float, after_s: float, level: float) -> float:
+    """The first fall of ``f`` through ``level`` after its peak in ``[rise_t, fall_t]``, before ``fall_t + after_s``; NaN if none."""
+    idx = np.flatnonzero((t >= rise_t) & (t <= fall_t))
+    if not len(idx):
+        return math.nan
+    ip = int(idx[np.argmax(f[idx])])
+    if f[ip] != f[ip]:
+        return math.nan
+    for k in range(ip + 1, len(t)):
+        if t[k] > fall_t + after_s:
+            break
+        if f[k - 1] > level >= f[k]:
+            return level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
+    return math.nan
 
 
 def _first_crossing_after(t: FloatArray, f: FloatArray, level: float, after: float, not_after: float) -> float:

@@ -812,6 +812,29 @@ def last_crossing_before(
 
 
 @njit
+def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, after_s: float, level: float) -> float:  # pragma: no cover (compiled)
+    """``detector._free_fall_level``: the first fall through ``level`` after the stance's peak, or NaN (36 -> 0.9 us a call, 400 samples)."""
+    n = t.shape[0]
+    ip = -1
+    for i in range(n):
+        if t[i] >= rise_t and t[i] <= fall_t:
+            v = f[i]
+            if v != v:
+                return math.nan  # np.argmax stops at the first NaN: no cue after it
+            if ip < 0 or v > f[ip]:
+                ip = i
+    if ip < 0:
+        return math.nan
+    hi = fall_t + after_s
+    for k in range(ip + 1, n):
+        if t[k] > hi:
+            break
+        if f[k - 1] > level and level >= f[k]:
+            return _level_crossing(t[k - 1], t[k], f[k - 1], f[k], level)
+    return math.nan
+
+
+@njit
 def first_crossing_after(t: np.ndarray, f: np.ndarray, level: float, after: float, not_after: float) -> float:  # pragma: no cover (compiled)
     """``detector._first_crossing_after`` (``vertical_levels`` events; the same gain as :func:`last_crossing_before`)."""
     any_in = False

@@ -11,7 +11,7 @@ from running_load.segmentation.foot import SITES
 ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
-TOEOFF_CUES = ("auto", "edge", "ap_minimum")
+TOEOFF_CUES = ("auto", "edge", "ap_minimum", "free_fall_level")
 #: the step time at which the unloading edge's lag is ``edge_toeoff_lag_s`` (s): the median step of
 #: the 7 validation runners at 2-5 m/s
 EDGE_LAG_REF_STEP_S = 0.35
@@ -65,8 +65,21 @@ class DetectorSettings:
             each runner's slope of lag against step time; 0: one lag for every rhythm).
         toeoff_cue: ``free_fall_edges`` toe-off from ``auto`` (per stream, the cue whose contact
             times vary less; with ``sensor_site`` ``upper_back`` the unloading edge, which beat both
-            on every validation runner there), ``edge`` (the unloading edge) or ``ap_minimum`` (the
-            AP minimum).
+            on every validation runner there), ``edge`` (the unloading edge), ``ap_minimum`` (the
+            AP minimum) or ``free_fall_level`` (where the events are timed at the pelvis' centre:
+            its vertical specific force falling through ``level_toeoff_g``; the edge elsewhere and
+            where the stance has no such crossing).
+        level_toeoff_g: the free-fall level cue (g): at toe-off the force, and with it the specific
+            force of a point near the centre of mass, falls to zero (free fall); the first
+            downward crossing of this level after the stance's peak, on the pelvis' centre's
+            zero-phase signal, is a toe-off cue that a shoulder of the unloading edge does not
+            move (the edge's tangent does). Low enough to lie on the last part of the unloading,
+            high enough that slow runners' signals, which do not reach free fall in their short
+            flights, still cross it. 0: no level cue.
+        level_toeoff_lag_s / level_toeoff_lag_step_gain: the level crossing lies this much before
+            the force's 20 N toe-off at a step time of :data:`EDGE_LAG_REF_STEP_S`, and the lag's
+            growth per second of the stream's step time (s/s), as for the unloading edge
+            (population medians over the 6 runners timed at the pelvis' centre).
         ap_axis: ``auto`` (the horizontal direction of propulsion minus braking, averaged over
             stances: any mounting) or the
             sensor axis that points forward when the mounting is known (``x``, ``-x``, ``y``, ...),
@@ -135,6 +148,9 @@ class DetectorSettings:
     edge_toeoff_lag_s: float = 0.031
     edge_toeoff_lag_step_gain: float = 0.30
     toeoff_cue: str = "auto"
+    level_toeoff_g: float = 0.3
+    level_toeoff_lag_s: float = 0.033
+    level_toeoff_lag_step_gain: float = 0.51
     ap_axis: str = "auto"
     vertical_axis: str = "auto"
     min_contact_s: float = 0.08
@@ -183,14 +199,16 @@ class DetectorSettings:
         if not (math.isfinite(self.reorder_window_s) and self.reorder_window_s >= 0):
             raise SettingsError(f"reorder_window_s must be finite and >= 0, got {self.reorder_window_s!r}")
         for name in ("td_offset_s", "to_offset_s", "edge_toeoff_lag_s", "upper_back_td_shift_s", "pelvis_centre_td_shift_s",
-                     "pelvis_centre_edge_lag_shift_s"):
+                     "pelvis_centre_edge_lag_shift_s", "level_toeoff_lag_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 0.15):
                 raise SettingsError(f"{name} must be finite and within [-0.15, 0.15] s, got {value!r}")
-        for name in ("edge_toeoff_lag_step_gain", "to_offset_step_gain", "pelvis_centre_edge_gain_shift"):
+        for name in ("edge_toeoff_lag_step_gain", "to_offset_step_gain", "pelvis_centre_edge_gain_shift", "level_toeoff_lag_step_gain"):
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 1.0):
                 raise SettingsError(f"{name} must be finite and within [-1, 1], got {value!r}")
+        if not (math.isfinite(self.level_toeoff_g) and 0 <= self.level_toeoff_g <= 1):
+            raise SettingsError(f"level_toeoff_g must be finite and within [0, 1] g, got {self.level_toeoff_g!r}")
         if not (math.isfinite(self.pelvis_lever_arm_m) and 0 <= self.pelvis_lever_arm_m <= 0.3):
             raise SettingsError(f"pelvis_lever_arm_m must be finite and within [0, 0.3] m, got {self.pelvis_lever_arm_m!r}")
         for name in ("on_fraction", "off_fraction", "td_level_fraction", "to_level_fraction", "td_edge_fraction", "to_edge_fraction"):
