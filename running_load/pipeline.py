@@ -200,7 +200,11 @@ def warm_up_detector() -> float:
 
     start = time.perf_counter()
     s = running_stream(duration_s=2.5, seed=1)
-    StanceDetector().push_many(s.t_s, s.accel_mps2)  # default settings: this stream has stances for them
+    # default settings: this stream has stances for them; a small angular velocity takes the pelvis' centre's
+    # path too (its free-fall level kernel), as a sacral IMU with a gyro will
+    phase = 2.0 * np.pi * 1.4 * s.t_s
+    gyro = np.column_stack([0.3 * np.sin(phase), 0.2 * np.cos(phase), 0.1 * np.sin(2.0 * phase)])
+    StanceDetector().push_many(s.t_s, s.accel_mps2, gyro=gyro)
     return time.perf_counter() - start
 
 
@@ -215,7 +219,7 @@ def detector_kernels_cached() -> bool:
     """Whether the stance detector's kernels are in numba's cache (False: its next start compiles them)."""
     from running_load.segmentation import kernels
 
-    return compiled.kernels_cached(kernels.run, kernels.free_fall_edges)
+    return compiled.kernels_cached(kernels.run, kernels.free_fall_edges, kernels.free_fall_level)
 
 
 def estimator_kernels_cached() -> bool:

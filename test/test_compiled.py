@@ -456,3 +456,23 @@ def test_compile_kernels_leaves_the_nodes_kernels_in_the_cache(capsys) -> None:
     out = capsys.readouterr().out
     assert "stance detector ready" in out and "model msd ready" in out and "model direct ready" in out
     assert detector_kernels_cached() and estimator_kernels_cached()
+
+
+WARMED_KERNELS = """
+import sys
+from running_load.pipeline import warm_up_detector
+from running_load.segmentation import kernels as kn
+before = {k for k, v in vars(kn).items() if hasattr(v, "signatures") and v.signatures}
+warm_up_detector()
+after = {k for k, v in vars(kn).items() if hasattr(v, "signatures") and v.signatures}
+print(" ".join(sorted(after - before)))
+"""
+
+
+def test_the_detector_warm_up_loads_the_kernels_of_a_sacral_imu_with_a_gyro() -> None:
+    """The pelvis' centre's path (a gyro at the sacrum) runs in the warm-up: no kernel is first loaded at a live stance."""
+    run = subprocess.run([sys.executable, "-c", WARMED_KERNELS], capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, RUNNING_LOAD_COMPILED="1"))
+    assert run.returncode == 0, run.stderr
+    warmed = set(run.stdout.split())
+    assert {"free_fall_level", "free_fall_edges", "stance_means", "run"} <= warmed, warmed
