@@ -591,7 +591,7 @@ def render(res: dict[str, Any]) -> str:
         "against the step time through each runner's trials, the median over the other runners: +33 ms at a 0.35 s "
         "step, 0.51 ms per ms), and its choice per stream (the first choice where it exists, replaced once another "
         "cue's contact times vary less) took the pelvis groups' toe-off limits, held out, from -22/+30, -19/+28, "
-        "-40/+29 to about -15/+25, -8/+17, -30/+24 ms at 3-5 m/s (the table below) and their contact-time MAPE "
+        "-40/+29 to about -15/+25, -8/+18, -30/+24 ms at 3-5 m/s (the table below) and their contact-time MAPE "
         "from 4.0 / 4.8 / 6.5 to about 3.0 / 3.5 / 5.2 %; at 2 m/s, where the signal lingers near its minimum, it "
         "changes little. Levels of 0.2-0.5 g gave the same picture within a few ms; 0.4 put the 2 m/s bias at "
         "-11 ms, 0.3 kept every group within 10 ms (a mild choice on these held-out figures). Without a gyro (the "
