@@ -851,7 +851,7 @@ class StanceDetector:
             )
             crossing_after = kn.first_crossing_after if fast else _first_crossing_after
             to = crossing_after(t, fv_f, base + st.to_level_fraction * rng, fall_t, fall_t + st.to_search_s)
-            cue = "level" if cue else ""
+            cue = "level" if cue else ""  # the vertical levels timed it where free_fall_edges found no edge
         contact = to - td
         if not (math.isfinite(contact) and st.min_contact_s <= contact <= st.max_contact_s):
             self.counters.stances_rejected_contact += 1
@@ -1036,13 +1036,10 @@ class StanceDetector:
         if len(self._cue_ct) < 4:
             return (to_level, "free_fall_level") if math.isfinite(to_level) else (to_edge, "edge")
         std = _np_std if self._compiled_completion else _plain_std
-        best, pick, name = std([c[0] for c in self._cue_ct]), to_edge, "edge"
-        order = ((to_ap, "ap_minimum", 1), (to_level, "free_fall_level", 2))
-        by_level = [c[2] for c in self._cue_ct if math.isfinite(c[2])]
-        if math.isfinite(to_level) and len(by_level) >= 4:
-            best, pick, name = std(by_level), to_level, "free_fall_level"
-            order = ((to_edge, "edge", 0), (to_ap, "ap_minimum", 1))
-        for value, label, k in order:
+        best, pick, name = math.inf, to_edge, "edge"
+        # in order of preference: a later cue replaces an earlier one only with a smaller spread (the
+        # edge always has its 4 values: it is finite wherever a stance gets here)
+        for value, label, k in ((to_level, "free_fall_level", 2), (to_edge, "edge", 0), (to_ap, "ap_minimum", 1)):
             seen = [c[k] for c in self._cue_ct if math.isfinite(c[k])]
             if math.isfinite(value) and len(seen) >= 4:
                 spread = std(seen)
