@@ -596,7 +596,7 @@ def render(res: dict[str, Any]) -> str:
         "changes little. Levels of 0.2-0.5 g gave the same picture within a few ms; 0.4 put the 2 m/s bias at "
         "-11 ms, 0.3 kept every group within 10 ms (a mild choice on these held-out figures). Without a gyro (the "
         "Alcantara sensor) the sensor's own signal carries the pelvis' rotation and the cue is not used: there its "
-        "limits were wider than the edge's and AP's (offline, +-30 ms SD). With it, the stream's first step sets the "
+        "limits were wider than the edge's and AP's (offline: at 0.3 g a 26 ms SD; lower levels steadier but 25-37 ms off the marker-derived runners' lag). With it, the stream's first step sets the "
         "lags' rhythm from its own step time instead of the reference step's (the second stance's toe-off had run "
         "15-30 ms late at 5 m/s).",
         "- **The athlete's own timing.** At C7 most of the toe-off's spread lies between runners (each runner's mean "
