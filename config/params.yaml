@@ -45,6 +45,8 @@ stance_detector:
     level_toeoff_lag_s: 0.033
     # free_fall_edges: the level crossing's lag grows this much per second of the stream's step time (s/s, population). [-1.0, 1.0]
     level_toeoff_lag_step_gain: 0.51
+    # free_fall_edges: the toe-off lags' rhythm is the median of this many step times, the stance's own and those before it. [1, 9]
+    rhythm_steps: 4
     # free_fall_edges: the loading edge is the first rise through this fraction of the stance peak. [0.05, 0.95]
     td_edge_fraction: 0.3
     # free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak. [0.05, 0.95]

@@ -90,6 +90,11 @@ DETECTOR_PARAMS: tuple[ParamSpec, ...] = (
         "level_toeoff_lag_step_gain", _D.level_toeoff_lag_step_gain,
         "free_fall_edges: the level crossing's lag grows this much per second of the stream's step time (s/s, population)", -1.0, 1.0,
     ),
+    ParamSpec(
+        "rhythm_steps", _D.rhythm_steps,
+        "free_fall_edges: the toe-off lags' rhythm is the median of this many step times, the stance's own and those before it",
+        1, 9,
+    ),
     ParamSpec("td_edge_fraction", _D.td_edge_fraction, "free_fall_edges: the loading edge is the first rise through this fraction of the stance peak", 0.05, 0.95),
     ParamSpec("to_edge_fraction", _D.to_edge_fraction, "free_fall_edges: the unloading edge is the last fall through this fraction of the stance peak", 0.05, 0.95),
     ParamSpec("sensor_site", _D.sensor_site, "where the IMU is worn, for the foot labels: pelvis (sacrum, lower back), upper_back, or auto (label only where both rules agree)", choices=SITES),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -570,3 +571,63 @@ def test_the_free_fall_level_narrows_the_pelvis_toeoffs_held_out(hamner: Path) -
     assert with_level["sacrum 4"] < 20.0
     for group in ("c7 2", "c7 3", "c7 4", "c7 5"):
         assert with_level[group] == pytest.approx(without[group], abs=0.5), group
+
+
+def _paced(recs: list, speeds: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list]:
+    """One runner's trials at ``speeds`` joined into one stream, each cut in the middle of its first and last flight.
+
+    Returns the stamps, specific force, angular velocity and the reference contacts as
+    (contact, trial's place in ``speeds``, the contact's place in its trial).
+    """
+    by_speed = {r.speed_mps: r for r in recs}
+    ts, accs, gyros, contacts = [], [], [], []
+    t_next = 0.0
+    for place, speed in enumerate(speeds):
+        rec = by_speed[speed]
+        c = [x[0] for x in rec.contacts]
+        keep = (rec.t_s >= 0.5 * (c[0].toeoff_s + c[1].touchdown_s)) & (rec.t_s < 0.5 * (c[-2].toeoff_s + c[-1].touchdown_s))
+        shift = t_next - rec.t_s[keep][0]
+        ts.append(rec.t_s[keep] + shift)
+        accs.append(rec.accel_mps2[keep])
+        gyros.append(None if rec.gyro_radps is None else rec.gyro_radps[keep])
+        contacts += [(dataclasses.replace(x, touchdown_s=x.touchdown_s + shift, toeoff_s=x.toeoff_s + shift), place, k) for k, x in enumerate(c[1:-1])]
+        t_next = ts[-1][-1] + float(np.median(np.diff(rec.t_s)))
+    gyro = None if gyros[0] is None else np.concatenate(gyros)
+    return np.concatenate(ts), np.concatenate(accs), gyro, contacts
+
+
+def test_the_toeoff_lags_follow_a_change_of_pace_within_two_stances(hamner: Path) -> None:
+    """The lags' rhythm holds the stance's own step: after a change of pace the toe-offs settle within two stances.
+
+    Each runner's trials at 2, 5, 3 and 4 m/s are joined in flight into one stream (a change of
+    pace between steps, both sites). With the rhythm the median of the 8 steps before the stance,
+    the toe-off ran late after a speed-up and early after a slow-down for 4-5 stances (the
+    stale, longer or shorter rhythm); with the stance's own step among the last 4, by the third
+    stance the difference is gone. Measured (mean toe-off error, ms, the 3rd-5th stances after a
+    change, speed-ups minus slow-downs; population lags): sacrum +33.9 -> +9.7, C7 +16.7 -> -2.4
+    (own step and the 8 before it -> own step and the 3 before it).
+    """
+    from running_load.validation import generalisation as gen
+
+    recs = gen.hamner_recordings(hamner)
+    signature: dict[tuple[str, int], float] = {}
+    speeds = (2.0, 5.0, 3.0, 4.0)
+    for steps in (9, DetectorSettings().rhythm_steps):
+        after: dict[tuple[str, str], list[float]] = {}
+        for site in ("sacrum", "c7"):
+            for runner in sorted({r.runner for r in recs}):
+                t, acc, gyro, contacts = _paced([r for r in recs if r.runner == runner and r.site == site], speeds)
+                settings = DetectorSettings(rhythm_steps=steps, sensor_site=gen.SITE_OF[site])
+                det = StanceDetector(settings)
+                found = det.push_many(t, acc, gyro=gyro) + det.flush()
+                refs = [c for c, _, _ in contacts]
+                for i, j in match_contacts([d.stance.touchdown_s for d in found], refs, 0.02).pairs:
+                    _, place, k = contacts[j]
+                    if place > 0 and 2 <= k <= 4:
+                        change = "up" if speeds[place] > speeds[place - 1] else "down"
+                        after.setdefault((site, change), []).append(found[i].stance.toeoff_s - refs[j].toeoff_s)
+        for site in ("sacrum", "c7"):
+            signature[(site, steps)] = 1e3 * (np.mean(after[(site, "up")]) - np.mean(after[(site, "down")]))
+    for site in ("sacrum", "c7"):
+        assert abs(signature[(site, 4)]) < 0.4 * abs(signature[(site, 9)]), (site, signature)
+        assert abs(signature[(site, 4)]) < 12.0, (site, signature)

@@ -801,14 +801,10 @@ class StanceDetector:
             td_shift = st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
             if centre is not None:
                 td_shift += st.pelvis_centre_td_shift_s
-            rhythm = self._rhythm_s()
-            if math.isnan(rhythm) and math.isfinite(td) and math.isfinite(self._last_td):
-                # the stream's first step: its own step time (the last touch-down to this one) is the
-                # rhythm, not the reference step (at 5 m/s that put the second stance's toe-off 15-30 ms late)
-                own = td + td_shift - self._last_td
-                if st.min_step_s <= own <= st.max_step_s:
-                    lo_s, hi_s = EDGE_LAG_STEP_RANGE_S
-                    rhythm = min(max(own, lo_s), hi_s)
+            # this stance's own step (the last touch-down to this one), known now: with it the lags follow a
+            # change of pace within a step or two (the median of the previous steps alone lagged 4-5 stances)
+            own = td + td_shift - self._last_td if math.isfinite(td) and math.isfinite(self._last_td) else math.nan
+            rhythm = self._rhythm_s(own if st.min_step_s <= own <= st.max_step_s else math.nan)
             # the lags' rhythm term: none before the first known step (the reference step's lags)
             d_rhythm = rhythm - EDGE_LAG_REF_STEP_S if math.isfinite(rhythm) else 0.0
             to += st.edge_toeoff_lag_s + st.edge_toeoff_lag_step_gain * d_rhythm
@@ -963,7 +959,7 @@ class StanceDetector:
         period = shared_impulse_period(period, impulse, prev_impulse)
         return period if period > to - td else None
 
-    def _rhythm_s(self) -> float:
+    def _rhythm_s(self, own_step_s: float = math.nan) -> float:
         """The stream's rhythm (s), which scales the toe-off lags; NaN before the first known step.
 
         The unloading edge's lag behind the force's toe-off is ``edge_toeoff_lag_s`` plus
@@ -972,11 +968,16 @@ class StanceDetector:
         last part, its push-off tail, lasts longer at a slow rhythm, and the trunk's unloading
         edge does not see it: held out by runner, a lag that grows with the step time took the
         toe-off bias at 2 m/s on the pelvis from -24.5 to -9.3 ms; each runner's slope is positive
-        for 6 of the 7 runners (see ``docs/validation.md``). The rhythm is the median of the
-        recent known step times, robust to a missed or a rejected contact; beyond the range it was
+        for 6 of the 7 runners (see ``docs/validation.md``). The rhythm is the median of the last
+        ``rhythm_steps`` step times, the stance's own (``own_step_s``, NaN when unknown) and the
+        known ones before it: robust to a missed or a rejected contact; beyond the range it was
         measured over, the range's end.
         """
-        steps = [v for v in self._rhythm if math.isfinite(v) and v > 0]
+        n_before = self.settings.rhythm_steps - 1
+        recent = list(self._rhythm)[-n_before:] if n_before > 0 else []
+        steps = [v for v in recent if math.isfinite(v) and v > 0]
+        if math.isfinite(own_step_s):
+            steps.append(own_step_s)
         if not steps:
             return math.nan
         lo, hi = EDGE_LAG_STEP_RANGE_S

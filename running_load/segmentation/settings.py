@@ -12,6 +12,8 @@ ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 TOEOFF_CUES = ("auto", "edge", "ap_minimum", "free_fall_level")
+#: the detector keeps the last 8 step times (its rhythm window): with the stance's own, 9 at most
+_RHYTHM_STEPS_MAX = 9
 #: the step time at which the unloading edge's lag is ``edge_toeoff_lag_s`` (s): the median step of
 #: the 7 validation runners at 2-5 m/s
 EDGE_LAG_REF_STEP_S = 0.35
@@ -76,6 +78,11 @@ class DetectorSettings:
             move (the edge's tangent does). Low enough to lie on the last part of the unloading,
             high enough that slow runners' signals, which do not reach free fall in their short
             flights, still cross it. 0: no level cue.
+        rhythm_steps: the toe-off lags' rhythm is the median of this many step times: the
+            stance's own (its touch-down minus the last) and those before it (at most 9). Four,
+            two strides: both feet count alike (an asymmetric runner's steps alternate), one odd
+            step does not move it, and after a change of pace the lags follow within two stances
+            (the median of the 8 steps before the stance took 5).
         level_toeoff_lag_s / level_toeoff_lag_step_gain: the level crossing lies this much before
             the force's 20 N toe-off at a step time of :data:`EDGE_LAG_REF_STEP_S`, and the lag's
             growth per second of the stream's step time (s/s), as for the unloading edge
@@ -151,6 +158,7 @@ class DetectorSettings:
     level_toeoff_g: float = 0.3
     level_toeoff_lag_s: float = 0.033
     level_toeoff_lag_step_gain: float = 0.51
+    rhythm_steps: int = 4
     ap_axis: str = "auto"
     vertical_axis: str = "auto"
     min_contact_s: float = 0.08
@@ -207,6 +215,8 @@ class DetectorSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 1.0):
                 raise SettingsError(f"{name} must be finite and within [-1, 1], got {value!r}")
+        if not (isinstance(self.rhythm_steps, int) and 1 <= self.rhythm_steps <= _RHYTHM_STEPS_MAX):
+            raise SettingsError(f"rhythm_steps must be an integer within [1, {_RHYTHM_STEPS_MAX}], got {self.rhythm_steps!r}")
         if not (math.isfinite(self.level_toeoff_g) and 0 <= self.level_toeoff_g <= 1):
             raise SettingsError(f"level_toeoff_g must be finite and within [0, 1] g, got {self.level_toeoff_g!r}")
         if not (math.isfinite(self.pelvis_lever_arm_m) and 0 <= self.pelvis_lever_arm_m <= 0.3):
