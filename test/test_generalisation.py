@@ -631,3 +631,18 @@ def test_the_toeoff_lags_follow_a_change_of_pace_within_two_stances(hamner: Path
     for site in ("sacrum", "c7"):
         assert abs(signature[(site, 4)]) < 0.4 * abs(signature[(site, 9)]), (site, signature)
         assert abs(signature[(site, 4)]) < 12.0, (site, signature)
+
+
+def test_the_rhythm_window_holds_the_longest_rhythm_steps() -> None:
+    """``rhythm_steps`` reads the stance's own step and up to 8 kept ones: the detector keeps that many; others are refused."""
+    from running_load.segmentation import detector, settings
+
+    assert detector._RHYTHM_WINDOW >= settings.RHYTHM_STEPS_MAX - 1
+    s = running_stream(duration_s=8.0, step_s=0.33)
+    for steps in (1, settings.RHYTHM_STEPS_MAX):
+        det = StanceDetector(DetectorSettings(rhythm_steps=steps))
+        rhythms = [d.stance.extra["rhythm_s"] for d in det.push_many(s.t_s, s.accel_mps2) + det.flush()]
+        assert len(rhythms) >= 18 and all(abs(r - 0.33) < 0.015 for r in rhythms[2:]), (steps, rhythms)
+    for bad in (0, 10, 2.0, True):
+        with pytest.raises(SettingsError, match="rhythm_steps"):
+            DetectorSettings(rhythm_steps=bad)

@@ -59,7 +59,7 @@ _DIP_MAX_S = 0.03
 #: stances over which the toe-off cues' consistency is compared
 _CUE_WINDOW = 10
 #: stances over which the rhythm is judged, and its limits
-_RHYTHM_WINDOW = 8
+_RHYTHM_WINDOW = 8  # the lags' rhythm reads up to rhythm_steps - 1 of them (settings.RHYTHM_STEPS_MAX)
 _RHYTHM_MAX_CV = 0.25
 _RHYTHM_MAX_REJECTED = 0.25
 

@@ -12,8 +12,8 @@ ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 TOEOFF_CUES = ("auto", "edge", "ap_minimum", "free_fall_level")
-#: the detector keeps the last 8 step times (its rhythm window): with the stance's own, 9 at most
-_RHYTHM_STEPS_MAX = 9
+#: the detector keeps the last 8 step times (its rhythm window, ``detector._RHYTHM_WINDOW``): with the stance's own, 9 at most
+RHYTHM_STEPS_MAX = 9
 #: the step time at which the unloading edge's lag is ``edge_toeoff_lag_s`` (s): the median step of
 #: the 7 validation runners at 2-5 m/s
 EDGE_LAG_REF_STEP_S = 0.35
@@ -215,8 +215,8 @@ class DetectorSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and abs(value) <= 1.0):
                 raise SettingsError(f"{name} must be finite and within [-1, 1], got {value!r}")
-        if not (isinstance(self.rhythm_steps, int) and 1 <= self.rhythm_steps <= _RHYTHM_STEPS_MAX):
-            raise SettingsError(f"rhythm_steps must be an integer within [1, {_RHYTHM_STEPS_MAX}], got {self.rhythm_steps!r}")
+        if not (isinstance(self.rhythm_steps, int) and not isinstance(self.rhythm_steps, bool) and 1 <= self.rhythm_steps <= RHYTHM_STEPS_MAX):
+            raise SettingsError(f"rhythm_steps must be an integer within [1, {RHYTHM_STEPS_MAX}], got {self.rhythm_steps!r}")
         if not (math.isfinite(self.level_toeoff_g) and 0 <= self.level_toeoff_g <= 1):
             raise SettingsError(f"level_toeoff_g must be finite and within [0, 1] g, got {self.level_toeoff_g!r}")
         if not (math.isfinite(self.pelvis_lever_arm_m) and 0 <= self.pelvis_lever_arm_m <= 0.3):
