@@ -596,14 +596,14 @@ def _paced(recs: list, speeds: tuple[float, ...]) -> tuple[np.ndarray, np.ndarra
     return np.concatenate(ts), np.concatenate(accs), gyro, contacts
 
 
-def test_the_toeoff_lags_follow_a_change_of_pace_within_two_stances(hamner: Path) -> None:
-    """The lags' rhythm holds the stance's own step: after a change of pace the toe-offs settle within two stances.
+def test_the_toeoff_lags_take_a_change_of_pace_within_three_stances(hamner: Path) -> None:
+    """The lags' rhythm holds the stance's own step: after a change of pace the toe-offs take the new pace within three stances.
 
     Each runner's trials at 2, 5, 3 and 4 m/s are joined in flight into one stream (a change of
     pace between steps, both sites). With the rhythm the median of the 8 steps before the stance,
     the toe-off ran late after a speed-up and early after a slow-down for 4-5 stances (the
-    stale, longer or shorter rhythm); with the stance's own step among the last 4, by the third
-    stance the difference is gone. Measured (mean toe-off error, ms, the 3rd-5th stances after a
+    stale, longer or shorter rhythm); with the stance's own step among the last 4 the 3rd-5th
+    stances keep under a third of that difference. Measured (mean toe-off error, ms, the 3rd-5th stances after a
     change, speed-ups minus slow-downs; population lags): sacrum +33.9 -> +9.7, C7 +16.7 -> -2.4
     (own step and the 8 before it -> own step and the 3 before it).
     """

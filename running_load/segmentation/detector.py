@@ -802,7 +802,7 @@ class StanceDetector:
             if centre is not None:
                 td_shift += st.pelvis_centre_td_shift_s
             # this stance's own step (the last touch-down to this one), known now: with it the lags follow a
-            # change of pace within a step or two (the median of the previous steps alone lagged 4-5 stances)
+            # change of pace from the third stance on (the median of the 8 steps before alone: from the sixth)
             own = td + td_shift - self._last_td if math.isfinite(td) and math.isfinite(self._last_td) else math.nan
             rhythm = self._rhythm_s(own if st.min_step_s <= own <= st.max_step_s else math.nan)
             # the lags' rhythm term: none before the first known step (the reference step's lags)

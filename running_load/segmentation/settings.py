@@ -81,8 +81,8 @@ class DetectorSettings:
         rhythm_steps: the toe-off lags' rhythm is the median of this many step times: the
             stance's own (its touch-down minus the last) and those before it (at most 9). Four,
             two strides: both feet count alike (an asymmetric runner's steps alternate), one odd
-            step does not move it, and after a change of pace the lags follow within two stances
-            (the median of the 8 steps before the stance took 5).
+            step does not move it, and after a change of pace the rhythm is the new pace's from the
+            third stance on (the median of the 8 steps before the stance: from the sixth).
         level_toeoff_lag_s / level_toeoff_lag_step_gain: the level crossing lies this much before
             the force's 20 N toe-off at a step time of :data:`EDGE_LAG_REF_STEP_S`, and the lag's
             growth per second of the stream's step time (s/s), as for the unloading edge
