@@ -78,15 +78,15 @@ class DetectorSettings:
             move (the edge's tangent does). Low enough to lie on the last part of the unloading,
             high enough that slow runners' signals, which do not reach free fall in their short
             flights, still cross it. 0: no level cue.
+        level_toeoff_lag_s / level_toeoff_lag_step_gain: the level crossing lies this much before
+            the force's 20 N toe-off at a step time of :data:`EDGE_LAG_REF_STEP_S`, and the lag's
+            growth per second of the stream's step time (s/s), as for the unloading edge
+            (population medians over the 6 runners timed at the pelvis' centre).
         rhythm_steps: the toe-off lags' rhythm is the median of this many step times: the
             stance's own (its touch-down minus the last) and those before it (at most 9). Four,
             two strides: both feet count alike (an asymmetric runner's steps alternate), one odd
             step does not move it, and after a change of pace the rhythm is the new pace's from the
             third stance on (the median of the 8 steps before the stance: from the sixth).
-        level_toeoff_lag_s / level_toeoff_lag_step_gain: the level crossing lies this much before
-            the force's 20 N toe-off at a step time of :data:`EDGE_LAG_REF_STEP_S`, and the lag's
-            growth per second of the stream's step time (s/s), as for the unloading edge
-            (population medians over the 6 runners timed at the pelvis' centre).
         ap_axis: ``auto`` (the horizontal direction of propulsion minus braking, averaged over
             stances: any mounting) or the
             sensor axis that points forward when the mounting is known (``x``, ``-x``, ``y``, ...),
