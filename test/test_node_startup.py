@@ -112,6 +112,7 @@ def test_log_steps_false_keeps_only_start_and_exit(harness: Harness, tmp_path: P
 
 
 HANGING_TEARDOWN = '''
+import ctypes
 import sys
 import time
 from rclpy.node import Node
@@ -128,6 +129,8 @@ class Stuck(Node):
         return "stopped: 0 stances"
 
     def destroy_node(self):
+        if sys.argv[2] == "holding the interpreter lock":
+            ctypes.PyDLL(None).sleep(120)  # a C call that blocks and keeps the lock: no Python thread runs
         time.sleep(120)  # the middleware's teardown that never returns
 
 
@@ -135,25 +138,32 @@ common.run_node(Stuck)
 '''
 
 
-@pytest.mark.parametrize(("timeout_s", "interrupts", "said"), [
-    (1.0, 1, "did not end within 1 s; exiting without it"),  # the bound
-    (60.0, 2, "was interrupted; exiting without it"),  # a second Ctrl-C leaves at once, without a traceback
+@pytest.mark.parametrize(("timeout_s", "interrupts", "how", "said"), [
+    (1.0, 1, "in Python", "did not end within 1 s; exiting without it"),  # the bound
+    (60.0, 2, "in Python", "was interrupted; exiting without it"),  # a second Ctrl-C leaves at once, without a traceback
+    # no Python thread can run: the C-level watchdog writes the stacks, then ends the process
+    (1.0, 1, "holding the interpreter lock", "in destroy_node"),
 ])
-def test_a_teardown_that_hangs_does_not_hang_the_exit(tmp_path: Path, timeout_s: float, interrupts: int, said: str) -> None:
+def test_a_teardown_that_hangs_does_not_hang_the_exit(tmp_path: Path, timeout_s: float, interrupts: int, how: str, said: str) -> None:
     script = tmp_path / "stuck.py"
     script.write_text(HANGING_TEARDOWN)
-    proc = subprocess.Popen([sys.executable, str(script), str(timeout_s)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    log = tmp_path / "stuck.log"
+    proc = subprocess.Popen([sys.executable, str(script), str(timeout_s), how], stdout=log.open("w"), stderr=subprocess.STDOUT, text=True)
     try:
-        time.sleep(3.0)  # up and spinning (rclpy installs its Ctrl-C handler in init)
+        deadline = time.monotonic() + 60
+        while "started" not in log.read_text():  # up and spinning (rclpy installs its Ctrl-C handler in init)
+            assert proc.poll() is None and time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
         t0 = time.monotonic()
         for _ in range(interrupts):
             proc.send_signal(signal.SIGINT)
             time.sleep(0.5)
-        out, _ = proc.communicate(timeout=30)
+        proc.wait(timeout=30)
         waited_s = time.monotonic() - t0
     finally:
         if proc.poll() is None:
             proc.kill()
+    out = log.read_text()
     assert proc.returncode == 0, out
     assert "stopped: 0 stances" in out and said in out and "Traceback" not in out, out
     assert waited_s < 10.0, (waited_s, out)

@@ -92,8 +92,20 @@ def _stop_nodes(nodes: list[tuple[str, subprocess.Popen, Path]]) -> None:
                 proc.kill()
                 code = proc.wait()
         text = log.read_text()
-        assert code == 0 and "Traceback" not in text, f"{line} ended with {code}:\n{text[-3000:]}"
+        assert code == 0 and "Traceback" not in text, f"{line} ended with {code}:\n{_stacks_first(text)}"
         assert "stopped:" in text, text[-2000:]
+
+
+def _stacks_first(text: str) -> str:
+    """A node's log for a failure message: a SIGABRT's thread stacks first, then the log's end.
+
+    The long list of extension modules that follows the stacks is left out.
+    """
+    start = text.find("Fatal Python error")
+    if start < 0:
+        return text[-3000:]
+    stacks = text[start:].split("Extension modules:")[0]
+    return f"{stacks[:6000]}\n--- the log before it ---\n{text[:start][-2000:]}"
 
 
 def _colcon_block(block: list[str], tmp: Path, env: dict[str, str]) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import faulthandler
 import gc
 import math
 import os
@@ -309,6 +311,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_
             # Ctrl-C while the node was being built (its kernels loading or compiling): no exit line of its own
             print(f"[{Path(sys.argv[0]).stem}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
     finally:
+        _arm_exit_watchdog(SHUTDOWN_TIMEOUT_S + 2.0)
         if node is not None and hasattr(node, "exit_line"):
             # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
             print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
@@ -352,6 +355,58 @@ def _bounded_teardown(node: Node | None) -> None:
         print(f"[{name}] the middleware's teardown {why}; exiting without it", file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(0)
+
+
+class _SigEvent(ctypes.Structure):
+    """Linux's ``struct sigevent`` (64 bytes on every 64-bit ABI), with the SIGEV_THREAD members."""
+
+    _fields_ = [
+        ("sigev_value", ctypes.c_void_p),
+        ("sigev_signo", ctypes.c_int),
+        ("sigev_notify", ctypes.c_int),
+        ("sigev_notify_function", ctypes.c_void_p),
+        ("sigev_notify_attributes", ctypes.c_void_p),
+        ("_pad", ctypes.c_byte * 32),
+    ]
+
+
+class _ITimerSpec(ctypes.Structure):
+    _fields_ = [("interval_s", ctypes.c_long), ("interval_ns", ctypes.c_long), ("value_s", ctypes.c_long), ("value_ns", ctypes.c_long)]
+
+
+_SIGEV_THREAD = 2
+_CLOCK_MONOTONIC = 1
+
+
+def _arm_exit_watchdog(after_s: float) -> bool:
+    """End the process with code 0 ``after_s`` from now, even if a thread holds the interpreter lock.
+
+    A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C; 0 of 30 runs of the
+    live pair here) where :func:`_bounded_teardown`'s timed join could not return: a call into the
+    middleware that blocks while holding the interpreter lock stops every Python thread, so no
+    Python-level timeout can end it. Two C-level timers can: faulthandler's watchdog writes every
+    thread's stack to stderr (where it hung, for a report) a second before a POSIX timer calls
+    ``_exit(0)`` in a thread of its own (``SIGEV_THREAD``: ``_exit`` with the timer's value, 0, as its
+    argument). Code 0, as for :func:`_bounded_teardown`: every output was published and counted
+    before the stop. Returns whether the timer is armed (Linux); elsewhere only the stacks are
+    written, and faulthandler ends the process with code 1.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        event = _SigEvent(sigev_value=0, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
+                          sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
+        timer = ctypes.c_void_p()
+        if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
+            raise OSError(ctypes.get_errno(), "timer_create")
+        whole = int(after_s)
+        spec = _ITimerSpec(0, 0, whole, int((after_s - whole) * 1e9))
+        if libc.timer_settime(timer, 0, ctypes.byref(spec), None) != 0:
+            raise OSError(ctypes.get_errno(), "timer_settime")
+    except (OSError, AttributeError):  # not Linux, or no POSIX timers
+        faulthandler.dump_traceback_later(after_s, exit=True)
+        return False
+    faulthandler.dump_traceback_later(max(after_s - 1.0, 0.1))
+    return True
 
 
 def _init_quietly(args: list[str] | None) -> None:
