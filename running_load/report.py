@@ -600,7 +600,11 @@ def _session_md(session: SessionSummary, plots: bool) -> list[str]:
             f"{_num(f[b + '_pct'], '+.1f', ' %')} | {_pm(f[b + '_ci95_pct'], '.1f', ' pp')} | "
             f"{int(f[b + '_n_left'])} / {int(f[b + '_n_right'])} |"
         )
+    peak = "impact" if f["loading_rate_over_impact"] else "active"
     lines += [
+        "",
+        f"The loading rate's balance is over the steps measured to the {peak} peak, the session's majority "
+        "(a rate to the impact peak and one to the active peak differ 2-3 times on the same step).",
         "",
         f"Cumulative load: {f['cumulative_impulse_bws']:.1f} BW s (sum of stance impulses); bone-loading index "
         f"{f['bone_loading_index']:.0f} BW^{BONE_LOADING_EXPONENT:g} (sum of peak^{BONE_LOADING_EXPONENT:g}: a step at twice "

@@ -18,6 +18,15 @@ Figures (NaN where nothing stands behind them):
 * balance of contact time, active peak, impulse and average loading rate:
   ``(mean_L - mean_R) / ((mean_L + mean_R) / 2)`` in %, with a 95 % interval (Welch's standard
   error of the difference, Student t) and the labelled steps of each foot (``n_left``, ``n_right``).
+  The average loading rate is measured to the impact peak where a step's curve has a transient
+  and to the active peak where it has none, two rates 2-3 times apart on one step
+  (:mod:`running_load.features`): its balance and mean take only the steps of the session's
+  majority (``loading_rate_over_impact``: 1 the impact peak, 0 the active peak; a tie is 0), so
+  that a few steps with a transient do not pass as a foot's higher loading rate. Measured on
+  the Hamner trials (``runner_metrics``): the estimate draws a transient on 1-3 steps of five of
+  the 48 trials, where the force has none, and the force has one on most steps of one runner;
+  mixing the two moved the balance by up to 76 points; like with like, its median difference
+  from the force's fell from 4.9 to 3.8 points and its largest from 76 to 33.
 * cumulative load: ``impulse_bws`` summed (BW s), and the bone-loading index
   ``sum(peak_bw^k)`` (BW^k) with ``k = 4``: the daily stress stimulus of Carter, Fyhrie & Whalen
   (1987, J Biomech 20:785-794), with the exponent Whalen, Carter & Steele (1988, J Biomech
@@ -64,6 +73,7 @@ TREND_UNIT_S = 600.0
 #: seconds extrapolated to 10 minutes says nothing
 MIN_TREND_SPAN_S = 60.0
 _IMPLAUSIBLE_FLAG = 64  # StanceFlag.IMPLAUSIBLE (the step message carries the flags as a number)
+_LR = "loading_rate_avg_bwps"
 
 
 @dataclass(frozen=True)
@@ -180,8 +190,11 @@ class SessionSummary:
         self._distance_m = 0.0
         self._impulse_bws = 0.0
         self._bone = 0.0
-        self._means = {f: _Moments() for f in MEAN_FEATURES}
-        self._feet = {f: (_Moments(), _Moments()) for f in BALANCE_FEATURES}
+        self._means = {f: _Moments() for f in MEAN_FEATURES if f != _LR}
+        self._feet = {f: (_Moments(), _Moments()) for f in BALANCE_FEATURES if f != _LR}
+        # the loading rate's moments by its basis (True: to the impact peak; module docstring)
+        self._lr_feet = {basis: (_Moments(), _Moments()) for basis in (False, True)}
+        self._lr_means = {basis: _Moments() for basis in (False, True)}
         # trend: y ~ 1 + t; balance trend: y ~ 1 + t + s + s t (s = +1/2 left, -1/2 right)
         self._trend = {f: _Regression(2) for f in TREND_FEATURES}
         self._balance_trend = {f: _Regression(4) for f in BALANCE_TREND_FEATURES}
@@ -243,6 +256,12 @@ class SessionSummary:
             v = _finite(fields, f)
             if math.isfinite(v) and math.isfinite(side):
                 (left if side > 0 else right).add(v)
+        rate = _finite(fields, _LR)
+        if math.isfinite(rate):
+            basis = _finite(fields, "loading_rate_over_impact") >= 0.5  # unknown (NaN): the active peak's
+            self._lr_means[basis].add(rate)
+            if math.isfinite(side):
+                self._lr_feet[basis][0 if side > 0 else 1].add(rate)
         for f, reg in self._trend.items():
             v = _finite(fields, f)
             if math.isfinite(v):
@@ -258,8 +277,15 @@ class SessionSummary:
         """(cumulative impulse in BW s, bone-loading index) so far."""
         return self._impulse_bws, self._bone
 
+    def _lr_basis(self) -> bool:
+        """The loading rate's basis of the session's figures: the majority's (True: the impact peak)."""
+        return self._lr_means[True].n > self._lr_means[False].n
+
+    def _foot_moments(self, feature: str) -> tuple[_Moments, _Moments]:
+        return self._lr_feet[self._lr_basis()] if feature == _LR else self._feet[feature]
+
     def _balance(self, feature: str) -> tuple[float, float, int, int]:
-        left, right = self._feet[feature]
+        left, right = self._foot_moments(feature)
         nan = math.nan
         if left.n < 2 or right.n < 2:
             return nan, nan, left.n, right.n
@@ -314,15 +340,16 @@ class SessionSummary:
             "bout_impulse_bws": self.bouts[-1].impulse_bws if self.bouts else 0.0,
             "bout_bone_loading_index": self.bouts[-1].bone_loading_index if self.bouts else 0.0,
         }
-        for f, m in self._means.items():
-            out[f"mean.{f}"] = m.mean()
+        for f in MEAN_FEATURES:
+            out[f"mean.{f}"] = (self._lr_means[self._lr_basis()] if f == _LR else self._means[f]).mean()
+        out["loading_rate_over_impact"] = float(self._lr_basis())
         for f in BALANCE_FEATURES:
             pct, ci, nl, nr = self._balance(f)
             out[f"balance.{f}_pct"] = pct
             out[f"balance.{f}_ci95_pct"] = ci
             out[f"balance.{f}_n_left"] = float(nl)
             out[f"balance.{f}_n_right"] = float(nr)
-            left, right = self._feet[f]
+            left, right = self._foot_moments(f)
             out[f"balance.{f}_left"] = left.mean()
             out[f"balance.{f}_right"] = right.mean()
         for f in TREND_FEATURES:

@@ -61,6 +61,26 @@ def test_known_drift_and_asymmetry_are_recovered_within_their_intervals() -> Non
     assert f["bone_loading_index"] == pytest.approx(sum(max(1.6, x["active_peak_bw"]) ** 4 for _, x in steps))
 
 
+@pytest.mark.parametrize("with_transient", [(), (3, 7), tuple(range(0, 40, 2)) + tuple(range(1, 30, 2))])
+def test_the_loading_rate_balance_compares_rates_to_the_same_peak(with_transient: tuple[int, ...]) -> None:
+    """Left +10 % on both bases; the steps in ``with_transient`` are measured to the impact peak (3x the rate)."""
+    s = SessionSummary(SessionSettings())
+    for k in range(40):
+        left = k % 2 == 0
+        over_impact = k in with_transient
+        rate = (66.0 if left else 60.0) * (3.0 if over_impact else 1.0)
+        s.add(1000.0 + 0.35 * k, {"contact_time_s": 0.25, "step_time_s": 0.35, "active_peak_bw": 2.4, "impulse_bws": 0.36,
+                                  "loading_rate_avg_bwps": rate * (1 + 0.01 * (k % 3 - 1)), "loading_rate_over_impact": float(over_impact),
+                                  "foot_left": float(left), "flags": 0.0})
+    f = s.figures()
+    majority_impact = len(with_transient) > 20
+    assert f["loading_rate_over_impact"] == float(majority_impact)
+    assert f["balance.loading_rate_avg_bwps_pct"] == pytest.approx(100 * 6 / 63, abs=1.0)  # mixing the two: +43 % for (3, 7)
+    n = len(with_transient) if majority_impact else 40 - len(with_transient)
+    assert f["balance.loading_rate_avg_bwps_n_left"] + f["balance.loading_rate_avg_bwps_n_right"] == n
+    assert f["mean.loading_rate_avg_bwps"] == pytest.approx(63.0 * (3.0 if majority_impact else 1.0), rel=0.02)
+
+
 def test_bouts_split_after_the_running_timeout() -> None:
     s = SessionSummary(SessionSettings(running_timeout_s=5.0))
     steps = _session_steps()[:600]
