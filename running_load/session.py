@@ -25,8 +25,9 @@ Figures (NaN where nothing stands behind them):
   that a few steps with a transient do not pass as a foot's higher loading rate. Measured on
   the Hamner trials (``runner_metrics``): the estimate draws a transient on 1-3 steps of five of
   the 48 trials, where the force has none, and the force has one on most steps of one runner;
-  mixing the two moved the balance by up to 76 points; like with like, its median difference
-  from the force's fell from 4.9 to 3.8 points and its largest from 76 to 33.
+  mixing the two put the balance up to 76 points off the force's; like with like, its median
+  difference from the force's fell from 4.9 to 3.6 points, its largest to 33, and the trials more
+  than 20 points off from 9 to 4.
 * cumulative load: ``impulse_bws`` summed (BW s), and the bone-loading index
   ``sum(peak_bw^k)`` (BW^k) with ``k = 4``: the daily stress stimulus of Carter, Fyhrie & Whalen
   (1987, J Biomech 20:785-794), with the exponent Whalen, Carter & Steele (1988, J Biomech
