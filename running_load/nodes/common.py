@@ -381,10 +381,12 @@ _CLOCK_MONOTONIC = 1
 def _arm_exit_watchdog(after_s: float) -> bool:
     """End the process with code 0 ``after_s`` from now, even if a thread holds the interpreter lock.
 
-    A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C; 0 of 30 runs of the
-    live pair here) where :func:`_bounded_teardown`'s timed join could not return: a call into the
-    middleware that blocks while holding the interpreter lock stops every Python thread, so no
-    Python-level timeout can end it. Two C-level timers can: faulthandler's watchdog writes every
+    A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C) where
+    :func:`_bounded_teardown`'s timed join could not return. Reproduced here in 1 of 21 runs of the
+    live pair with both cores loaded (0 of 37 unloaded): the teardown thread stood in rclpy's
+    ``destroy_node``, at the node handle's ``destroy_when_not_in_use()``, and the main thread in its
+    timed join, which could not return: a call into the middleware that blocks while holding the
+    interpreter lock stops every Python thread, so no Python-level timeout can end it. Two C-level timers can: faulthandler's watchdog writes every
     thread's stack to stderr (where it hung, for a report) a second before a POSIX timer calls
     ``_exit(0)`` in a thread of its own (``SIGEV_THREAD``: ``_exit`` with the timer's value, 0, as its
     argument). Code 0, as for :func:`_bounded_teardown`: every output was published and counted
