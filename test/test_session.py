@@ -75,7 +75,7 @@ def test_the_loading_rate_balance_compares_rates_to_the_same_peak(with_transient
     f = s.figures()
     majority_impact = len(with_transient) > 20
     assert f["loading_rate_over_impact"] == float(majority_impact)
-    assert f["balance.loading_rate_avg_bwps_pct"] == pytest.approx(100 * 6 / 63, abs=1.0)  # mixing the two: +43 % for (3, 7)
+    assert f["balance.loading_rate_avg_bwps_pct"] == pytest.approx(100 * 6 / 63, abs=1.0)  # mixing the two: -8.6 % and +27.6 %
     n = len(with_transient) if majority_impact else 40 - len(with_transient)
     assert f["balance.loading_rate_avg_bwps_n_left"] + f["balance.loading_rate_avg_bwps_n_right"] == n
     assert f["mean.loading_rate_avg_bwps"] == pytest.approx(63.0 * (3.0 if majority_impact else 1.0), rel=0.02)
