@@ -383,7 +383,7 @@ def _arm_exit_watchdog(after_s: float) -> bool:
 
     A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C) where
     :func:`_bounded_teardown`'s timed join could not return. Reproduced here in 1 of 21 runs of the
-    live pair with both cores loaded (0 of 37 unloaded): the teardown thread stood in rclpy's
+    live pair with both cores loaded (0 of 37 with one loaded): the teardown thread stood in rclpy's
     ``destroy_node``, at the node handle's ``destroy_when_not_in_use()``, and the main thread in its
     timed join, which could not return: a call into the middleware that blocks while holding the
     interpreter lock stops every Python thread, so no Python-level timeout can end it. Two C-level timers can: faulthandler's watchdog writes every
