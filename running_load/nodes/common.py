@@ -386,12 +386,13 @@ def _arm_exit_watchdog(after_s: float) -> bool:
     live pair with both cores loaded (0 of 37 with one loaded): the teardown thread stood in rclpy's
     ``destroy_node``, at the node handle's ``destroy_when_not_in_use()``, and the main thread in its
     timed join, which could not return: a call into the middleware that blocks while holding the
-    interpreter lock stops every Python thread, so no Python-level timeout can end it. Two C-level timers can: faulthandler's watchdog writes every
-    thread's stack to stderr (where it hung, for a report) a second before a POSIX timer calls
-    ``_exit(0)`` in a thread of its own (``SIGEV_THREAD``: ``_exit`` with the timer's value, 0, as its
-    argument). Code 0, as for :func:`_bounded_teardown`: every output was published and counted
-    before the stop. Returns whether the timer is armed (Linux); elsewhere only the stacks are
-    written, and faulthandler ends the process with code 1.
+    interpreter lock stops every Python thread, so no Python-level timeout can end it. Two
+    C-level timers can: faulthandler's watchdog writes every thread's stack to stderr (where it
+    hung, for a report) a second before a POSIX timer calls ``_exit(0)`` in a thread of its own
+    (``SIGEV_THREAD``: ``_exit`` with the timer's value, 0, as its argument). Code 0, as for
+    :func:`_bounded_teardown`: every output was published and counted before the stop. Returns
+    whether the timer is armed (Linux); elsewhere only the stacks are written, and faulthandler
+    ends the process with code 1.
     """
     try:
         libc = ctypes.CDLL(None, use_errno=True)
