@@ -23,8 +23,8 @@ Figures (NaN where nothing stands behind them):
   (:mod:`running_load.features`): its balance and mean take only the steps of the session's
   majority (``loading_rate_over_impact``: 1 the impact peak, 0 the active peak; a tie is 0), so
   that a few steps with a transient do not pass as a foot's higher loading rate. Measured on
-  the Hamner trials (``runner_metrics``): the estimate draws a transient on 1-3 steps of five of
-  the 48 trials, where the force has none, and the force has one on most steps of one runner;
+  the Hamner trials (``runner_metrics``): the estimate draws a transient on 1-3 steps of seven of
+  the 48 trials (four runners at 5 m/s), where the force has none, and the force has one on most steps of one runner;
   mixing the two put the balance up to 76 points off the force's; like with like, its median
   difference from the force's fell from 4.9 to 3.6 points, its largest to 33, and the trials more
   than 20 points off from 9 to 4.
