@@ -85,6 +85,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
 
     from running_load.interface import IMU, STANCE, STEP
     from running_load.io.bags import write_recording_bag
+    from running_load.nodes.common import EXIT_WATCHDOG_S, arm_exit_watchdog
 
     start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
     write_recording_bag(bag, rec.t_s + start_stamp_s, rec.accel_mps2, rec.force_n)
@@ -157,8 +158,8 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             why = (", ".join(f"{name} exited with {code} before it came up" for name, code in ended.items()) if ended
                    else f"{', '.join(missing)} did not come up within {time.monotonic() - started:.0f} s")
             print(f"error: {why} (the nodes' output follows)", file=sys.stderr)
-            show_logs = True
-            return 1
+            code, show_logs = 1, True
+            return code
         print(f"demo: nodes up; replaying at {args.rate}x", flush=True)
         t0 = time.monotonic()
         replay = subprocess.run(
@@ -195,6 +196,9 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
                 code = 1
         ex.shutdown()
         spinner.join(timeout=2)
+        # the middleware's teardown can hang holding the interpreter lock (nodes.common): end with the code
+        # regardless (130, the shell's for Ctrl-C, while a Ctrl-C is on its way; the temporary folder is left then)
+        arm_exit_watchdog(EXIT_WATCHDOG_S, 130 if sys.exc_info()[0] is KeyboardInterrupt else code)
         node.destroy_node()
         rclpy.try_shutdown()
     return code

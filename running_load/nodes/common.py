@@ -311,7 +311,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_
             # Ctrl-C while the node was being built (its kernels loading or compiling): no exit line of its own
             print(f"[{Path(sys.argv[0]).stem}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
     finally:
-        _arm_exit_watchdog(SHUTDOWN_TIMEOUT_S + 2.0)
+        arm_exit_watchdog(SHUTDOWN_TIMEOUT_S + 2.0)
         if node is not None and hasattr(node, "exit_line"):
             # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
             print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
@@ -320,6 +320,8 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_
 
 #: how long the middleware may take to tear a stopped node down (s); it takes milliseconds here
 SHUTDOWN_TIMEOUT_S = 5.0
+#: when a tool that has stopped its work ends whatever its middleware teardown does (s; :func:`arm_exit_watchdog`)
+EXIT_WATCHDOG_S = SHUTDOWN_TIMEOUT_S + 2.0
 
 
 def _teardown(node: Node | None) -> None:
@@ -378,8 +380,8 @@ _SIGEV_THREAD = 2
 _CLOCK_MONOTONIC = 1
 
 
-def _arm_exit_watchdog(after_s: float) -> bool:
-    """End the process with code 0 ``after_s`` from now, even if a thread holds the interpreter lock.
+def arm_exit_watchdog(after_s: float, code: int = 0) -> bool:
+    """End the process with ``code`` ``after_s`` from now, even if a thread holds the interpreter lock.
 
     A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C) where
     :func:`_bounded_teardown`'s timed join could not return. Reproduced here in 1 of 21 runs of the
@@ -389,14 +391,15 @@ def _arm_exit_watchdog(after_s: float) -> bool:
     interpreter lock stops every Python thread, so no Python-level timeout can end it. Two
     C-level timers can: faulthandler's watchdog writes every thread's stack to stderr (where it
     hung, for a report) a second before a POSIX timer calls ``_exit(0)`` in a thread of its own
-    (``SIGEV_THREAD``: ``_exit`` with the timer's value, 0, as its argument). Code 0, as for
-    :func:`_bounded_teardown`: every output was published and counted before the stop. Returns
-    whether the timer is armed (Linux); elsewhere only the stacks are written, and faulthandler
-    ends the process with code 1.
+    (``SIGEV_THREAD``: ``_exit`` with the timer's value, ``code``, as its argument). A node ends
+    with 0, as for :func:`_bounded_teardown`: every output was published and counted before the
+    stop; a tool (``replay_bag``, ``live_demo``) arms it before its own teardown with the code it
+    will return. Returns whether the timer is armed (Linux); elsewhere only the stacks are
+    written, and faulthandler ends the process with code 1.
     """
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        event = _SigEvent(sigev_value=0, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
+        event = _SigEvent(sigev_value=code, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
                           sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
         timer = ctypes.c_void_p()
         if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
