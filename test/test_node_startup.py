@@ -172,22 +172,33 @@ def test_a_teardown_that_hangs_does_not_hang_the_exit(tmp_path: Path, timeout_s:
 HELD_LOCK = '''
 import ctypes
 import sys
-from running_load.nodes.common import arm_exit_watchdog
+import time
+from running_load.nodes.common import exit_watchdog
 
-armed = arm_exit_watchdog(1.5, int(sys.argv[1]))
-print("armed" if armed else "faulthandler only", flush=True)
-ctypes.PyDLL(None).sleep(60)  # a C call that keeps the interpreter lock
+code = int(sys.argv[1])
+if sys.argv[2] == "hangs":
+    with exit_watchdog(1.5, code) as armed:
+        print("armed" if armed else "faulthandler only", flush=True)
+        ctypes.PyDLL(None).sleep(60)  # a C call that keeps the interpreter lock
+else:
+    with exit_watchdog(1.0, code):
+        pass  # the teardown ended: both timers cancelled
+    time.sleep(2.5)
+    print("alive", flush=True)
 '''
 
 
-@pytest.mark.parametrize("code", [0, 3])
-def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(tmp_path: Path, code: int) -> None:
-    """replay_bag and live_demo arm the watchdog with the code they will return, before their teardown."""
+@pytest.mark.parametrize(("code", "body"), [(0, "hangs"), (3, "hangs"), (3, "ends")])
+def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(tmp_path: Path, code: int, body: str) -> None:
+    """replay_bag and live_demo wrap their teardown with the code they will return; a caller goes on once it ended."""
     script = tmp_path / "held.py"
     script.write_text(HELD_LOCK)
     t0 = time.monotonic()
-    res = subprocess.run([sys.executable, str(script), str(code)], capture_output=True, text=True, timeout=30)
+    res = subprocess.run([sys.executable, str(script), str(code), body], capture_output=True, text=True, timeout=30)
     waited_s = time.monotonic() - t0
+    if body == "ends":
+        assert res.returncode == 0 and res.stdout.strip() == "alive" and "Timeout" not in res.stderr, (res.stdout, res.stderr)
+        return
     assert res.stdout.strip() == "armed", res.stdout + res.stderr  # Linux: the POSIX timer, not faulthandler's exit
     assert res.returncode == code, res.stderr
     assert "Timeout (0:00:00.500000)!" in res.stderr and "in <module>" in res.stderr, res.stderr  # the stacks, a second before

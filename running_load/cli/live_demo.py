@@ -85,7 +85,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
 
     from running_load.interface import IMU, STANCE, STEP
     from running_load.io.bags import write_recording_bag
-    from running_load.nodes.common import EXIT_WATCHDOG_S, arm_exit_watchdog
+    from running_load.nodes.common import EXIT_WATCHDOG_S, exit_watchdog
 
     start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
     write_recording_bag(bag, rec.t_s + start_stamp_s, rec.accel_mps2, rec.force_n)
@@ -196,11 +196,11 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
                 code = 1
         ex.shutdown()
         spinner.join(timeout=2)
-        # the middleware's teardown can hang holding the interpreter lock (nodes.common): end with the code
-        # regardless (130, the shell's for Ctrl-C, while a Ctrl-C is on its way; the temporary folder is left then)
-        arm_exit_watchdog(EXIT_WATCHDOG_S, 130 if sys.exc_info()[0] is KeyboardInterrupt else code)
-        node.destroy_node()
-        rclpy.try_shutdown()
+        # the middleware's teardown can hang holding the interpreter lock (nodes.common): then end with the
+        # code regardless (130, the shell's for Ctrl-C, while a Ctrl-C is on its way), the temporary folder left behind
+        with exit_watchdog(EXIT_WATCHDOG_S, 130 if sys.exc_info()[0] is KeyboardInterrupt else code):
+            node.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import faulthandler
 import gc
@@ -12,7 +13,7 @@ import sys
 import tempfile
 import threading
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -311,16 +312,16 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_
             # Ctrl-C while the node was being built (its kernels loading or compiling): no exit line of its own
             print(f"[{Path(sys.argv[0]).stem}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
     finally:
-        arm_exit_watchdog(SHUTDOWN_TIMEOUT_S + 2.0)
-        if node is not None and hasattr(node, "exit_line"):
-            # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
-            print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
-        _bounded_teardown(node)
+        with exit_watchdog(SHUTDOWN_TIMEOUT_S + 2.0):
+            if node is not None and hasattr(node, "exit_line"):
+                # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
+                print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
+            _bounded_teardown(node)
 
 
 #: how long the middleware may take to tear a stopped node down (s); it takes milliseconds here
 SHUTDOWN_TIMEOUT_S = 5.0
-#: when a tool that has stopped its work ends whatever its middleware teardown does (s; :func:`arm_exit_watchdog`)
+#: when a tool that has stopped its work ends whatever its middleware teardown does (s; :func:`exit_watchdog`)
 EXIT_WATCHDOG_S = SHUTDOWN_TIMEOUT_S + 2.0
 
 
@@ -380,8 +381,9 @@ _SIGEV_THREAD = 2
 _CLOCK_MONOTONIC = 1
 
 
-def arm_exit_watchdog(after_s: float, code: int = 0) -> bool:
-    """End the process with ``code`` ``after_s`` from now, even if a thread holds the interpreter lock.
+@contextlib.contextmanager
+def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
+    """End the process with ``code`` if the body has not ended ``after_s`` from now, even if a thread holds the interpreter lock.
 
     A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C) where
     :func:`_bounded_teardown`'s timed join could not return. Reproduced here in 1 of 21 runs of the
@@ -390,29 +392,42 @@ def arm_exit_watchdog(after_s: float, code: int = 0) -> bool:
     timed join, which could not return: a call into the middleware that blocks while holding the
     interpreter lock stops every Python thread, so no Python-level timeout can end it. Two
     C-level timers can: faulthandler's watchdog writes every thread's stack to stderr (where it
-    hung, for a report) a second before a POSIX timer calls ``_exit(0)`` in a thread of its own
-    (``SIGEV_THREAD``: ``_exit`` with the timer's value, ``code``, as its argument). A node ends
-    with 0, as for :func:`_bounded_teardown`: every output was published and counted before the
-    stop; a tool (``replay_bag``, ``live_demo``) arms it before its own teardown with the code it
-    will return. Returns whether the timer is armed (Linux); elsewhere only the stacks are
-    written, and faulthandler ends the process with code 1.
+    hung, for a report) a second before a POSIX timer calls ``_exit(code)`` in a thread of its own
+    (``SIGEV_THREAD``: ``_exit`` with the timer's value as its argument). Both are cancelled when
+    the body ends, so that a caller in the same process goes on. A node ends with 0, as for
+    :func:`_bounded_teardown`: every output was published and counted before the stop; a tool
+    (``replay_bag``, ``live_demo``) wraps its own teardown with the code it will return. Yields
+    whether the timer is armed (Linux); elsewhere only faulthandler's is, which writes the stacks
+    and ends the process with code 1.
     """
+    libc = None
+    timer = ctypes.c_void_p()
+    armed = False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         event = _SigEvent(sigev_value=code, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
                           sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
-        timer = ctypes.c_void_p()
         if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
             raise OSError(ctypes.get_errno(), "timer_create")
+        armed = True
         whole = int(after_s)
         spec = _ITimerSpec(0, 0, whole, int((after_s - whole) * 1e9))
         if libc.timer_settime(timer, 0, ctypes.byref(spec), None) != 0:
             raise OSError(ctypes.get_errno(), "timer_settime")
-    except (OSError, AttributeError):  # not Linux, or no POSIX timers
+    except (OSError, AttributeError, TypeError):  # not Linux, or no POSIX timers
+        if armed and libc is not None:
+            libc.timer_delete(timer)
+        armed = False
+    if armed:
+        faulthandler.dump_traceback_later(max(after_s - 1.0, 0.1))
+    else:
         faulthandler.dump_traceback_later(after_s, exit=True)
-        return False
-    faulthandler.dump_traceback_later(max(after_s - 1.0, 0.1))
-    return True
+    try:
+        yield armed
+    finally:
+        faulthandler.cancel_dump_traceback_later()
+        if armed and libc is not None:
+            libc.timer_delete(timer)
 
 
 def _init_quietly(args: list[str] | None) -> None:

@@ -21,7 +21,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
 from running_load.io.bags import IMU_TYPE, BagError, bag_reader, require_bag
-from running_load.nodes.common import EXIT_WATCHDOG_S, arm_exit_watchdog, ns_to_stamp
+from running_load.nodes.common import EXIT_WATCHDOG_S, exit_watchdog, ns_to_stamp
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
 
@@ -91,10 +91,10 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        arm_exit_watchdog(EXIT_WATCHDOG_S, code)  # the middleware's teardown can hang (nodes.common)
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+        with exit_watchdog(EXIT_WATCHDOG_S, code):  # the middleware's teardown can hang (nodes.common)
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()
     return code
 
 
