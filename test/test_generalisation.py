@@ -646,3 +646,44 @@ def test_the_rhythm_window_holds_the_longest_rhythm_steps() -> None:
     for bad in (0, 10, 2.0, True):
         with pytest.raises(SettingsError, match="rhythm_steps"):
             DetectorSettings(rhythm_steps=bad)
+
+
+def test_the_force_tail_runs_from_its_last_fall_through_the_level_to_the_toeoff() -> None:
+    """A force falling linearly from 2.5 BW to zero over 100 ms: its tail below 0.3 BW is 12 % of the fall, less what lies under 20 N."""
+    from running_load.validation import generalisation as gen
+
+    t = np.arange(0.0, 0.2001, 0.001)
+    f = np.where(t <= 0.1, 2.5 * G * t / 0.1, 2.5 * G * (0.2 - t) / 0.1)  # N/kg
+    mass_kg = 70.0
+    toeoff_s = 0.2 - 0.1 * (20.0 / mass_kg) / (2.5 * G)  # where it falls through 20 N
+    assert gen.force_tail_s(t, f, toeoff_s) == pytest.approx((0.1 * 0.3 / 2.5) - (0.2 - toeoff_s), abs=1e-9)
+    # a bump after the fall through the level starts the tail again from its own fall
+    bumped = np.where((t > 0.19) & (t < 0.195), 0.5 * G, f)
+    assert gen.force_tail_s(t, bumped, toeoff_s) < 0.006
+    assert math.isnan(gen.force_tail_s(t, 0.2 * f / 2.5, toeoff_s))  # never above 0.3 BW: no tail
+
+
+def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: Path) -> None:
+    """The force's tail below the trunk's cue differs between runners at 2 m/s by more than a +-25 ms limit can hold.
+
+    The same detector on the force itself (a perfect centre-of-mass signal, lags held out by runner)
+    is then outside +-25 ms at 2 m/s but well inside at 5 m/s, where the trunk signal's own motion
+    is what widens the pelvis' limits.
+    """
+    from running_load.validation import generalisation as gen
+
+    recs = gen.hamner_recordings(hamner)
+    tails = gen.force_tails(recs)
+    # measured (ms): between-runner SD 12.6 / 5.6 / 6.2 / 4.3 at 2-5 m/s, within a trial 5.2 / 1.1 / 0.7 / 1.0
+    assert tails[("sacrum", "2")]["between_sd_s"] * 1.96 > 0.022
+    for speed in ("3", "4", "5"):
+        assert tails[("sacrum", speed)]["between_sd_s"] < 0.008, speed
+        assert tails[("sacrum", speed)]["within_sd_s"] < 0.003, speed
+    forced = gen.force_signal_events(recs, DetectorSettings())
+    limits = {speed: (lambda e: (np.mean(e) - 1.96 * np.std(e, ddof=1), np.mean(e) + 1.96 * np.std(e, ddof=1)))(
+        np.asarray(forced[("sacrum", speed)].to_err) * 1e3) for speed in ("2", "5")}
+    # measured: -34 / +34 ms at 2 m/s, -11 / +7 at 5 m/s (the six runners; docs/validation.md, with the Alcantara
+    # runner among the held-out lags: -37 / +32 and -12 / +7; the pelvis' trunk signal at 5 m/s: -27 / +22)
+    assert max(-limits["2"][0], limits["2"][1]) > 28.0, limits
+    assert max(-limits["5"][0], limits["5"][1]) < 15.0, limits
+    assert all(f >= 0.98 for f in forced[("sacrum", "5")].f1_trials)

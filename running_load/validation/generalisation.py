@@ -37,7 +37,7 @@ from running_load.calibration import (
     TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, paired_differences, paired_rhythms, timing_from_differences,
 )
 from running_load.config import load_model
-from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S
+from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S, STANDARD_GRAVITY_MPS2
 from running_load.errors import DataFormatError, RunningLoadError
 from running_load.io.alcantara import load_trials
 from running_load.io.trc import read_mot_grf, read_trc, virtual_imu
@@ -46,6 +46,7 @@ from running_load.model import make_model
 from running_load.evaluation.reference import ReferenceContact, reference_contacts
 from running_load.segmentation import DetectedStance, DetectorSettings, StanceDetector
 from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S
+from running_load.signal import level_crossing
 from running_load.evaluation import ReferenceStance, score_model
 from running_load.validation.report import replace_section
 
@@ -282,7 +283,8 @@ def held_out_settings(lags: dict[str, dict[str, float]], runner: str, base: Dete
     """
     others = [v for r, v in lags.items() if r != runner]
     sacrum = float(np.median([v["td_sacrum"] for v in others if "td_sacrum" in v]))
-    c7 = float(np.median([v["td_c7"] for v in others if "td_c7" in v]))
+    c7s = [v["td_c7"] for v in others if "td_c7" in v]
+    c7 = float(np.median(c7s)) if c7s else sacrum + base.upper_back_td_shift_s  # none timed at C7: the base's shift
     shifts = [v["centre_shift"] for v in others if "centre_shift" in v]
     to_lag, to_gain = float(np.median([v["to"] for v in others])), float(np.nanmedian([v["to_gain"] for v in others]))
     centre = [v for v in others if "to_centre" in v]
@@ -419,6 +421,77 @@ def _group_key(rec: Recording) -> tuple[str, str]:
     return (rec.site if rec.runner != "alcantara" else "alcantara sacrum", f"{rec.speed_mps:.0f}" if rec.runner != "alcantara" else "all")
 
 
+#: the force level (body weights) down to which a trunk cue reads the unloading: the pelvis' centre's
+#: free-fall level cue (``level_toeoff_g``); the force's toe-off (20 N) comes after a tail below it
+TAIL_FROM_BW = 0.3
+
+
+def force_tail_s(t_s: np.ndarray, f_per_kg: np.ndarray, toeoff_s: float, from_bw: float = TAIL_FROM_BW) -> float:
+    """Time from the contact force's last fall through ``from_bw`` body weights to ``toeoff_s`` (s); NaN if it never exceeds it."""
+    level = from_bw * STANDARD_GRAVITY_MPS2
+    above = np.flatnonzero(f_per_kg > level)
+    if not len(above) or above[-1] + 1 >= len(f_per_kg):
+        return math.nan
+    k = int(above[-1])
+    return toeoff_s - level_crossing(float(t_s[k]), float(t_s[k + 1]), float(f_per_kg[k]), float(f_per_kg[k + 1]), level)
+
+
+def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, Any]]:
+    """The force's tail below ``TAIL_FROM_BW`` per group of trials (each trial once: its sacrum recording).
+
+    Per group: ``mean_s``, ``runner_means_s`` (each runner's mean), ``between_sd_s`` (their SD),
+    ``within_sd_s`` (the median over trials of the SD within a trial).
+    """
+    by_trial: dict[tuple[tuple[str, str], str, str], list[float]] = collections.defaultdict(list)
+    for rec in recs:
+        if rec.site != "sacrum":
+            continue
+        for c, _, t, f in rec.contacts:
+            if c.contact_time_s <= MAX_REFERENCE_CONTACT_S:
+                tail = force_tail_s(t, f, c.toeoff_s)
+                if math.isfinite(tail):
+                    by_trial[(_group_key(rec), rec.runner, rec.label)].append(tail)
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for key in sorted({k for k, _, _ in by_trial}):
+        trials = {(r, lab): v for (k, r, lab), v in by_trial.items() if k == key}
+        runners = sorted({r for r, _ in trials})
+        means = [float(np.mean([x for (r, _), v in trials.items() if r == runner for x in v])) for runner in runners]
+        out[key] = {
+            "mean_s": float(np.mean([x for v in trials.values() for x in v])),
+            "runner_means_s": dict(zip(runners, means)),
+            "between_sd_s": float(np.std(means, ddof=1)) if len(means) > 1 else math.nan,
+            "within_sd_s": float(np.median([np.std(v, ddof=1) for v in trials.values() if len(v) > 2])),
+        }
+    return out
+
+
+def force_as_signal(rec: Recording) -> Recording:
+    """The recording with its force as the signal: GRF / m as the vertical specific force, no rotation.
+
+    What a perfect centre-of-mass accelerometer would read (in flight zero, in stance the force per
+    kg); through the same detector it shows what the cues and one population lag can do with a
+    signal that carries the force exactly, and so what of the error the trunk signal adds.
+    """
+    f = np.zeros_like(rec.t_s)
+    for _, _, t, fk in rec.contacts:
+        inside = (rec.t_s >= t[0]) & (rec.t_s <= t[-1])
+        f[inside] += np.interp(rec.t_s[inside], t, fk)
+    acc = np.zeros((len(rec.t_s), 3))
+    acc[:, 2] = f
+    # a gyro reading no rotation: the events are timed as at the pelvis' centre, which is then the sensor
+    return dataclasses.replace(rec, accel_mps2=acc, gyro_radps=np.zeros((len(rec.t_s), 3)), label=rec.label + " (force)")
+
+
+def force_signal_events(recs: Sequence[Recording], base: DetectorSettings) -> dict[tuple[str, str], EventRow]:
+    """Event figures per group of the detector on ``force_as_signal`` of each trial, lags held out by runner."""
+    forced = [force_as_signal(rec) for rec in recs if rec.site == "sacrum"]
+    lags = runner_lags(forced, base)
+    groups: dict[tuple[str, str], EventRow] = {}
+    for rec in forced:
+        groups.setdefault(_group_key(rec), EventRow(" ".join(_group_key(rec)))).add(rec, detect(rec, held_out_settings(lags, rec.runner, base)))
+    return groups
+
+
 def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool = True, log: Any = print) -> dict[str, Any]:
     """Every figure of the section, leave one runner out."""
     lags = runner_lags(recs, base)
@@ -479,7 +552,8 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
                             "active_mape": u["active_mape"], "impulse_mape": u["impulse_mape"], "cal": cal_row})
         log(f"{runner} {site}: uncalibrated {u['rmse_median']:.3f} BW, baseline {b['rmse_median']:.3f}, calibrated {cal_row['rmse_median']:.3f}")
     return {"lags": lags, "trials": per_trial, "groups": groups, "old_groups": old_groups, "runner_load": runner_load,
-            "timing_calibrated": timing_calibrated_events(recs, held_out, found_by)}
+            "timing_calibrated": timing_calibrated_events(recs, held_out, found_by),
+            "force_tails": force_tails(recs), "force_events": force_signal_events(recs, base)}
 
 
 def render(res: dict[str, Any]) -> str:
@@ -641,6 +715,7 @@ def render(res: dict[str, Any]) -> str:
             f"| {g.label} | {g.f1:.3f} ({min(g.f1_trials):.2f}) | {_fmt(td[0])} [{_fmt(td[1])}, {_fmt(td[2])}] | "
             f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
         )
+    lines += _render_toeoff_limit(res)
     cal = res.get("timing_calibrated")
     if cal is not None and cal["after"]:
         lines += ["", "### Events after the athlete's timing calibration", "",
@@ -685,6 +760,50 @@ def render(res: dict[str, Any]) -> str:
             f"{_fmt(t['to'][0])} [{_fmt(t['to'][1])}, {_fmt(t['to'][2])}] | {_fmt(t['ct_mape'])} % | {foot} | {_fmt(t['rmse'], 3)} | {_fmt(t['rmse_base'], 3)} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _render_toeoff_limit(res: dict[str, Any]) -> list[str]:
+    """The subsection on what limits the toe-off: the force's tail below the trunk's cue, and the detector on the force itself."""
+    tails, forced = res.get("force_tails"), res.get("force_events")
+    if not tails or not forced:
+        return []
+    out = ["", "### What limits the toe-off: the force's tail below the cue", "",
+           f"A trunk cue reads the unloading down to about {TAIL_FROM_BW:g} BW (the pelvis' centre's free-fall level, "
+           "`level_toeoff_g`; below it the pelvis signal carries its own flight-phase motion: measured offline with the "
+           "toe-off search widened to 120 ms and each level's own lag line held out by runner, the pelvis' limits at 4 m/s "
+           "were -9 / +18 ms at 0.3 g, -17 / +27 at 0.2 g and -31 / +46 at 0.05 g, and wider at every speed); the force's toe-off, at "
+           f"{CONTACT_THRESHOLD_N:.0f} N, comes after a tail whose length a population lag can only take as typical. The "
+           f"tail: from the force's last fall through {TAIL_FROM_BW:g} BW to its toe-off, each runner's mean and their SD, "
+           "and its SD within a trial. Then the same detector, lags held out by runner, on the force itself (GRF / m as "
+           "the vertical specific force: a perfect centre-of-mass signal), and on the trunk signal (the table above). "
+           "Bias [95 % LoA] in ms.", "",
+           "| group | force's tail, mean (runner means) | between runners SD | within a trial SD | toe-off on the force itself "
+           "| contact-time MAPE | toe-off on the trunk signal | contact-time MAPE |",
+           "|---|---|---|---|---|---|---|---|"]
+    for key in sorted(tails):
+        tl, f_row = tails[key], forced.get(key)
+        trunk = res["groups"].get(("sacrum", key[1]) if key[0] == "sacrum" else key)
+        cells = []
+        for row in (f_row, trunk):
+            if row is None or not row.to_err:
+                cells += ["n/a", "n/a"]
+                continue
+            m, lo, hi = _stats(row.to_err)
+            cells += [f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]", f"{_fmt(float(np.mean(row.ct_ape)))} %"]
+        means = " ".join(f"{v * 1e3:.0f}" for v in tl["runner_means_s"].values())
+        between = f"{tl['between_sd_s'] * 1e3:.1f} ms" if math.isfinite(tl["between_sd_s"]) else "n/a (one runner)"
+        out.append(f"| {' '.join(key)} | {tl['mean_s'] * 1e3:.1f} ms ({means}) | {between} | "
+                   f"{_fmt(tl['within_sd_s'] * 1e3)} ms | " + " | ".join(cells) + " |")
+    hamner = {k: v for k, v in tails.items() if k[0] == "sacrum" and math.isfinite(v["between_sd_s"])}
+    if hamner:
+        worst = max(hamner, key=lambda k: hamner[k]["between_sd_s"])
+        sd = hamner[worst]["between_sd_s"] * 1e3
+        out += ["", f"At {worst[1]} m/s the runners' mean tails differ by {sd:.1f} ms SD: with one population lag that alone "
+                f"spreads the toe-off's 95 % limits over +-{1.96 * sd:.0f} ms, before any error of the signal. The force "
+                "itself, through the same cues, shows how much of the trunk's error is the cue and the lag and how much "
+                "the trunk's own motion (the difference between the two toe-off columns); per-athlete timing "
+                "(`calibrate_athlete`) is what can take a runner's tail."]
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:
