@@ -402,22 +402,23 @@ def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
     """
     libc = None
     timer = ctypes.c_void_p()
-    armed = False
+    created = armed = False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         event = _SigEvent(sigev_value=code, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
                           sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
         if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
             raise OSError(ctypes.get_errno(), "timer_create")
-        armed = True
+        created = True
         whole = int(after_s)
         spec = _ITimerSpec(0, 0, whole, int((after_s - whole) * 1e9))
         if libc.timer_settime(timer, 0, ctypes.byref(spec), None) != 0:
             raise OSError(ctypes.get_errno(), "timer_settime")
+        armed = True
     except (OSError, AttributeError, TypeError):  # not Linux, or no POSIX timers
-        if armed and libc is not None:
+        if created and libc is not None:
             libc.timer_delete(timer)
-        armed = False
+        created = armed = False
     if armed:
         faulthandler.dump_traceback_later(max(after_s - 1.0, 0.1))
     else:
