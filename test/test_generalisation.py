@@ -680,8 +680,7 @@ def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: P
         assert tails[("sacrum", speed)]["between_sd_s"] < 0.008, speed
         assert tails[("sacrum", speed)]["within_sd_s"] < 0.003, speed
     forced = gen.force_signal_events(recs, DetectorSettings())
-    limits = {speed: (lambda e: (np.mean(e) - 1.96 * np.std(e, ddof=1), np.mean(e) + 1.96 * np.std(e, ddof=1)))(
-        np.asarray(forced[("sacrum", speed)].to_err) * 1e3) for speed in ("2", "5")}
+    limits = {speed: gen._stats(forced[("sacrum", speed)].to_err)[1:] for speed in ("2", "5")}  # 95 % limits, ms
     # measured: -34 / +34 ms at 2 m/s, -11 / +7 at 5 m/s (the six runners; docs/validation.md, with the Alcantara
     # runner among the held-out lags: -37 / +32 and -12 / +7; the pelvis' trunk signal at 5 m/s: -27 / +22)
     assert max(-limits["2"][0], limits["2"][1]) > 28.0, limits

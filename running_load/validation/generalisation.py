@@ -442,7 +442,7 @@ def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, An
     Per group: ``mean_s``, ``runner_means_s`` (each runner's mean), ``between_sd_s`` (their SD),
     ``within_sd_s`` (the median over trials of the SD within a trial).
     """
-    by_trial: dict[tuple[tuple[str, str], str, str], list[float]] = collections.defaultdict(list)
+    by_group: dict[tuple[str, str], dict[tuple[str, str], list[float]]] = collections.defaultdict(lambda: collections.defaultdict(list))
     for rec in recs:
         if rec.site != "sacrum":
             continue
@@ -450,16 +450,17 @@ def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, An
             if c.contact_time_s <= MAX_REFERENCE_CONTACT_S:
                 tail = force_tail_s(t, f, c.toeoff_s)
                 if math.isfinite(tail):
-                    by_trial[(_group_key(rec), rec.runner, rec.label)].append(tail)
+                    by_group[_group_key(rec)][(rec.runner, rec.label)].append(tail)
     out: dict[tuple[str, str], dict[str, Any]] = {}
-    for key in sorted({k for k, _, _ in by_trial}):
-        trials = {(r, lab): v for (k, r, lab), v in by_trial.items() if k == key}
-        runners = sorted({r for r, _ in trials})
-        means = [float(np.mean([x for (r, _), v in trials.items() if r == runner for x in v])) for runner in runners]
+    for key, trials in sorted(by_group.items()):
+        by_runner: dict[str, list[float]] = collections.defaultdict(list)
+        for (runner, _), tails in trials.items():
+            by_runner[runner] += tails
+        means = {runner: float(np.mean(v)) for runner, v in sorted(by_runner.items())}
         out[key] = {
             "mean_s": float(np.mean([x for v in trials.values() for x in v])),
-            "runner_means_s": dict(zip(runners, means)),
-            "between_sd_s": float(np.std(means, ddof=1)) if len(means) > 1 else math.nan,
+            "runner_means_s": means,
+            "between_sd_s": float(np.std(list(means.values()), ddof=1)) if len(means) > 1 else math.nan,
             "within_sd_s": float(np.median([np.std(v, ddof=1) for v in trials.values() if len(v) > 2])),
         }
     return out
@@ -488,7 +489,8 @@ def force_signal_events(recs: Sequence[Recording], base: DetectorSettings) -> di
     lags = runner_lags(forced, base)
     groups: dict[tuple[str, str], EventRow] = {}
     for rec in forced:
-        groups.setdefault(_group_key(rec), EventRow(" ".join(_group_key(rec)))).add(rec, detect(rec, held_out_settings(lags, rec.runner, base)))
+        key = _group_key(rec)
+        groups.setdefault(key, EventRow(" ".join(key))).add(rec, detect(rec, held_out_settings(lags, rec.runner, base)))
     return groups
 
 
@@ -781,10 +783,9 @@ def _render_toeoff_limit(res: dict[str, Any]) -> list[str]:
            "| contact-time MAPE | toe-off on the trunk signal | contact-time MAPE |",
            "|---|---|---|---|---|---|---|---|"]
     for key in sorted(tails):
-        tl, f_row = tails[key], forced.get(key)
-        trunk = res["groups"].get(("sacrum", key[1]) if key[0] == "sacrum" else key)
+        tl = tails[key]
         cells = []
-        for row in (f_row, trunk):
+        for row in (forced.get(key), res["groups"].get(key)):  # the same group keys
             if row is None or not row.to_err:
                 cells += ["n/a", "n/a"]
                 continue
