@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from running_load.segmentation import DetectorSettings
-from running_load.validation.generalisation import hamner_recordings
+from running_load.validation.generalisation import force_as_signal, hamner_recordings
 from running_load.validation.runner_metrics import _median_error, render, trial_figures
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,3 +42,10 @@ def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -
         assert b[2] >= 4 and b[3] >= 4 and abs(b[0] - b[1]) < 5
     text = render(trials)
     assert "| subject01 4 m/s sacrum |" in text and "Vertical oscillation" in text
+    assert "force itself as the signal" not in text  # not computed for these trials: not reported
+    # the force itself as the signal (a perfect centre-of-mass accelerometer) through the same detector
+    forced = trial_figures(hamner, force_as_signal(hamner_recordings(hamner, ["subject01"], [4])[0]), DetectorSettings())
+    bias, _, n = _median_error(forced["duty"])
+    assert n >= 10 and abs(bias) <= 0.01  # +0.0035 measured (the trunk's: +0.0044)
+    text = render([trials[0] | {"duty_force_itself": forced["duty"]}, trials[1]])
+    assert "force itself as the signal" in text and "within ±0.01 in 1 of 1 trials" in text

@@ -57,6 +57,7 @@ from running_load.validation.generalisation import (
     Recording,
     athlete_timings,
     detect,
+    force_as_signal,
     hamner_recordings,
     held_out_settings,
     runner_lags,
@@ -176,6 +177,13 @@ def run(folder: Path, log: Any = print) -> list[dict[str, Any]]:
             for which, settings in (("population", held[rec.label]), ("athlete", timed[rec.label])):
                 res["duty_second_half"][which] = trial_figures(folder, rest, settings)["duty"]
         out.append(res)
+    # the same duty factor with the force itself as the signal (a perfect centre-of-mass accelerometer):
+    # what the events' timing can give at best; its offsets held out by runner as the trunk's
+    forced = {rec.label: force_as_signal(rec) for rec in recs if rec.site == "sacrum"}
+    forced_lags = runner_lags(list(forced.values()), base)
+    for rec, res in zip(recs, out):
+        if rec.label in forced:
+            res["duty_force_itself"] = trial_figures(folder, forced[rec.label], held_out_settings(forced_lags, rec.runner, base))["duty"]
     return out
 
 
@@ -196,6 +204,8 @@ def render(trials: list[dict[str, Any]]) -> str:
 
     n_half_ok = {w: sum(abs(d[0]) <= TARGETS["duty_factor"] for d in v if math.isfinite(d[0])) for w, v in halves.items()}
     n_osc_ok = sum(abs(o[0]) <= TARGETS["oscillation_m"] for o in osc if math.isfinite(o[0]))
+    forced_duty = [_median_error(t["duty_force_itself"]) for t in trials if "duty_force_itself" in t]
+    n_forced_ok = sum(abs(d[0]) <= TARGETS["duty_factor"] for d in forced_duty if math.isfinite(d[0]))
     bal_err = {f: [t["balance"][f][0] - t["balance"][f][1] for t in trials] for f in BALANCE_FEATURES}
     bal_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in bal_err.items()}
     bal_n = {f: sum(math.isfinite(e) for e in v) for f, v in bal_err.items()}
@@ -208,6 +218,15 @@ def render(trials: list[dict[str, Any]]) -> str:
     pool_err = {f: [b[f][0] - b[f][1] for b in pooled.values()] for f in BALANCE_FEATURES}
     pool_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in pool_err.items()}
     inside = {f: sum(abs(b[f][0] - b[f][1]) <= b[f][4] for b in pooled.values() if math.isfinite(b[f][4])) for f in BALANCE_FEATURES}
+    # only where the force itself was run through the detector (the sacrum trials of `run`)
+    forced_line = [] if not forced_duty else [
+        f"- Duty factor with the force itself as the signal (GRF / m as the vertical specific force, what a perfect "
+        f"centre-of-mass accelerometer would read, through the same detector, its offsets held out by runner; one per "
+        f"trial): within ±{TARGETS['duty_factor']} in {n_forced_ok} of {len(forced_duty)} trials, median absolute error "
+        f"{_fmt(median_abs(forced_duty), '.3f')}"
+        + (": the 0.01 target asks more than the events' timing against the force's 20 N contact gives even on a perfect "
+           "signal (the generalisation section's \"What limits the toe-off\")." if n_forced_ok < len(forced_duty) else ".")
+    ]
     lines = [
         "## Runner metrics: duty factor, vertical oscillation, balance (Hamner markers and per-foot force)",
         "",
@@ -228,6 +247,7 @@ def render(trials: list[dict[str, Any]]) -> str:
         f"trials, against {n_half_ok['population']} of {len(halves['population'])} with the held-out population offsets on the same "
         f"second halves; median absolute error {_fmt(median_abs(halves['athlete']), '.3f')} "
         f"({_fmt(median_abs(halves['population']), '.3f')}).",
+    ] + forced_line + [
         f"- Vertical oscillation: per-trial median error within ±{TARGETS['oscillation_m'] * 1e3:.0f} mm in {n_osc_ok} of "
         f"{len(osc)} trials; median absolute error per step (median over trials) "
         f"{_fmt(float(np.nanmedian([o[1] for o in osc])) * 1e3, '.1f')} mm.",
