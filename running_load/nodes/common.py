@@ -312,7 +312,7 @@ def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_
             # Ctrl-C while the node was being built (its kernels loading or compiling): no exit line of its own
             print(f"[{Path(sys.argv[0]).stem}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
     finally:
-        with exit_watchdog(SHUTDOWN_TIMEOUT_S + 2.0):
+        with exit_watchdog(EXIT_WATCHDOG_S):
             if node is not None and hasattr(node, "exit_line"):
                 # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
                 print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
@@ -418,7 +418,7 @@ def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
     except (OSError, AttributeError, TypeError):  # not Linux, or no POSIX timers
         if created and libc is not None:
             libc.timer_delete(timer)
-        created = armed = False
+        armed = False
     if armed:
         faulthandler.dump_traceback_later(max(after_s - 1.0, 0.1))
     else:
