@@ -26,7 +26,8 @@ def hamner() -> Path:
 
 def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -> None:
     # the population offsets (the reported figures in docs/validation.md hold each runner out)
-    trials = [trial_figures(hamner, rec, DetectorSettings()) for rec in hamner_recordings(hamner, ["subject01"], [4])]
+    recs = hamner_recordings(hamner, ["subject01"], [4])
+    trials = [trial_figures(hamner, rec, DetectorSettings()) for rec in recs]
     assert [t["site"] for t in trials] == ["sacrum", "c7"]
     for t in trials:
         bias, mae, n = _median_error(t["osc"])
@@ -44,7 +45,7 @@ def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -
     assert "| subject01 4 m/s sacrum |" in text and "Vertical oscillation" in text
     assert "force itself as the signal" not in text  # not computed for these trials: not reported
     # the force itself as the signal (a perfect centre-of-mass accelerometer) through the same detector
-    forced = trial_figures(hamner, force_as_signal(hamner_recordings(hamner, ["subject01"], [4])[0]), DetectorSettings())
+    forced = trial_figures(hamner, force_as_signal(recs[0]), DetectorSettings())
     bias, _, n = _median_error(forced["duty"])
     assert n >= 10 and abs(bias) <= 0.01  # +0.0035 measured (the trunk's: +0.0044)
     text = render([trials[0] | {"duty_force_itself": forced["duty"]}, trials[1]])
