@@ -686,3 +686,45 @@ def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: P
     assert max(-limits["2"][0], limits["2"][1]) > 28.0, limits
     assert max(-limits["5"][0], limits["5"][1]) < 15.0, limits
     assert all(f >= 0.98 for f in forced[("sacrum", "5")].f1_trials)
+
+
+def test_the_contact_time_spread_splits_each_runners_offset_from_the_rest() -> None:
+    """Two runners 20 ms apart with 2 ms scatter: the split names both, and taking each one's mean off leaves the scatter."""
+    from running_load.validation import generalisation as gen
+
+    rng = np.random.default_rng(5)
+    trials = []
+    for runner, offset_s in (("a", 0.010), ("b", -0.010)):
+        for _ in range(2):
+            err = offset_s + rng.normal(0.0, 0.002, 40)
+            trials.append({"group": ("sacrum", "4"), "runner": runner, "ct_err_s": list(err), "ct_ref_s": [0.2] * 40})
+    trials.append({"group": ("c7", "4"), "runner": "a", "ct_err_s": [0.0, 0.001], "ct_ref_s": [0.2, 0.2]})  # too few: no group
+    spread = gen.contact_time_spread(trials)
+    assert list(spread) == [("sacrum", "4")]
+    sp = spread[("sacrum", "4")]
+    assert sp["runner_means_s"]["a"] == pytest.approx(0.010, abs=0.001) and sp["runner_means_s"]["b"] == pytest.approx(-0.010, abs=0.001)
+    assert sp["between_sd_s"] == pytest.approx(0.0141, abs=0.001)  # two means 20 ms apart
+    assert sp["within_sd_s"] == pytest.approx(0.002, abs=0.0005)
+    assert sp["mape_pct"] == pytest.approx(5.0, abs=0.2)  # 10 ms of 200
+    assert sp["offset_removed_mape_pct"] == pytest.approx(100 * 0.0016 / 0.2, abs=0.15)  # mean |N(0, 2 ms)| of 200 ms
+
+
+def test_at_the_upper_back_the_contact_time_error_is_each_runners_own_offset(hamner: Path) -> None:
+    """C7 at 4 m/s, lags held out by runner: the runners' mean contact-time errors spread far more than the stances within a trial."""
+    from running_load.validation import generalisation as gen
+
+    recs = gen.hamner_recordings(hamner)
+    lags = gen.runner_lags(recs, DetectorSettings())  # every speed: the lags' slope against the rhythm needs them
+    trials = []
+    for rec in [r for r in recs if r.speed_mps == 4.0]:
+        row = gen.EventRow(rec.label)
+        row.add(rec, gen.detect(rec, gen.held_out_settings(lags, rec.runner, DetectorSettings())))
+        trials.append({"group": (rec.site, "4"), "runner": rec.runner, "ct_ref_s": row.ct_ref_s,
+                       "ct_err_s": [b - a for a, b in zip(row.td_err, row.to_err)]})
+    sp = gen.contact_time_spread(trials)
+    c7, pelvis = sp[("c7", "4")], sp[("sacrum", "4")]
+    # measured (ms): c7 runner SD 14.2, within a trial 3.9, MAPE 5.2 % -> 1.4 % less each runner's mean; the pelvis
+    # 6.2 / 6.9 (docs/validation.md, with the Alcantara runner among the lags: c7 13.9 / 3.9, 5.1 -> 1.4 %)
+    assert c7["between_sd_s"] > 2.5 * c7["within_sd_s"], c7
+    assert c7["offset_removed_mape_pct"] < 0.5 * c7["mape_pct"], c7
+    assert pelvis["between_sd_s"] < 0.6 * c7["between_sd_s"], (pelvis, c7)

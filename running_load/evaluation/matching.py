@@ -102,6 +102,7 @@ class EventTally:
             unpaired references (see :class:`ContactMatch`).
         td_err / to_err: touch-down and toe-off of each timed pair minus the reference's (s).
         ct_ape: absolute contact-time error of each timed pair, % of the reference's.
+        ct_ref_s: the reference's contact time of each timed pair (s).
     """
 
     label: str
@@ -111,6 +112,7 @@ class EventTally:
     td_err: list[float] = field(default_factory=list)
     to_err: list[float] = field(default_factory=list)
     ct_ape: list[float] = field(default_factory=list)
+    ct_ref_s: list[float] = field(default_factory=list)
 
     def add_pairs(
         self,
@@ -133,6 +135,7 @@ class EventTally:
                 self.td_err.append(td - r.touchdown_s)
                 self.to_err.append(to - r.toeoff_s)
                 self.ct_ape.append(abs((to - td) - r.contact_time_s) / r.contact_time_s * 100)
+                self.ct_ref_s.append(r.contact_time_s)
 
     @property
     def precision(self) -> float:

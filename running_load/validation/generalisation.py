@@ -466,6 +466,38 @@ def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, An
     return out
 
 
+def contact_time_spread(trials: Sequence[dict[str, Any]]) -> dict[tuple[str, str], dict[str, Any]]:
+    """Each group's contact-time error (detected minus the force's) split into each runner's own offset and the rest.
+
+    ``trials`` are :func:`run`'s per-trial rows (``group``, ``runner``, ``ct_err_s``, ``ct_ref_s``).
+    Per group: ``mape_pct``; ``bias_s``; ``runner_means_s`` (each runner's mean error);
+    ``between_sd_s`` (their SD; NaN with one runner); ``within_sd_s`` (the median over trials of the
+    SD within one); ``offset_removed_mape_pct``, the MAPE once each runner's own mean error is taken
+    off its stances: in-sample, so the most that one constant per athlete could give (the athlete's
+    timing calibration, held out, is measured in its own table).
+    """
+    by_group: dict[tuple[str, str], list[dict[str, Any]]] = collections.defaultdict(list)
+    for t in trials:
+        if len(t["ct_err_s"]) > 2:
+            by_group[tuple(t["group"])].append(t)
+    out: dict[tuple[str, str], dict[str, Any]] = {}
+    for key, rows in sorted(by_group.items()):
+        err = {r: np.concatenate([t["ct_err_s"] for t in rows if t["runner"] == r]) for r in sorted({t["runner"] for t in rows})}
+        ref = {r: np.concatenate([t["ct_ref_s"] for t in rows if t["runner"] == r]) for r in err}
+        means = {r: float(np.mean(e)) for r, e in err.items()}
+        all_err, all_ref = np.concatenate(list(err.values())), np.concatenate(list(ref.values()))
+        removed = np.concatenate([err[r] - means[r] for r in err])
+        out[key] = {
+            "mape_pct": float(np.mean(np.abs(all_err) / all_ref) * 100),
+            "bias_s": float(np.mean(all_err)),
+            "runner_means_s": means,
+            "between_sd_s": float(np.std(list(means.values()), ddof=1)) if len(means) > 1 else math.nan,
+            "within_sd_s": float(np.median([np.std(t["ct_err_s"], ddof=1) for t in rows])),
+            "offset_removed_mape_pct": float(np.mean(np.abs(removed) / all_ref) * 100),
+        }
+    return out
+
+
 def force_as_signal(rec: Recording) -> Recording:
     """The recording with its force as the signal: GRF / m as the vertical specific force, no rotation.
 
@@ -533,6 +565,7 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
             "foot_cov": row.foot_labelled / row.foot_total * 100 if row.foot_total else math.nan,
             "rmse": uncal.row()["rmse_median"], "rmse_base": base_score.row()["rmse_median"],
             "active_mape": uncal.row()["active_mape"], "impulse_mape": uncal.row()["impulse_mape"],
+            "group": key, "ct_err_s": [b - a for a, b in zip(row.td_err, row.to_err)], "ct_ref_s": list(row.ct_ref_s),
         })
     runner_load: list[dict[str, Any]] = []
     for (runner, site), rs in sorted(by_runner_site.items()):
@@ -555,7 +588,8 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         log(f"{runner} {site}: uncalibrated {u['rmse_median']:.3f} BW, baseline {b['rmse_median']:.3f}, calibrated {cal_row['rmse_median']:.3f}")
     return {"lags": lags, "trials": per_trial, "groups": groups, "old_groups": old_groups, "runner_load": runner_load,
             "timing_calibrated": timing_calibrated_events(recs, held_out, found_by),
-            "force_tails": force_tails(recs), "force_events": force_signal_events(recs, base)}
+            "force_tails": force_tails(recs), "force_events": force_signal_events(recs, base),
+            "ct_spread": contact_time_spread(per_trial)}
 
 
 def render(res: dict[str, Any]) -> str:
@@ -718,6 +752,7 @@ def render(res: dict[str, Any]) -> str:
             f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
         )
     lines += _render_toeoff_limit(res)
+    lines += _render_contact_time_limit(res)
     cal = res.get("timing_calibrated")
     if cal is not None and cal["after"]:
         lines += ["", "### Events after the athlete's timing calibration", "",
@@ -804,6 +839,39 @@ def _render_toeoff_limit(res: dict[str, Any]) -> list[str]:
                 "itself, through the same cues, shows how much of the trunk's error is the cue and the lag and how much "
                 "the trunk's own motion (the difference between the two toe-off columns); per-athlete timing "
                 "(`calibrate_athlete`) is what can take a runner's tail."]
+    return out
+
+
+def _render_contact_time_limit(res: dict[str, Any]) -> list[str]:
+    """The subsection on what limits the contact time: how much of its error is each runner's own offset."""
+    spread = res.get("ct_spread")
+    if not spread:
+        return []
+    after = res.get("timing_calibrated", {}).get("after", {})
+    out = ["", "### What limits the contact time: each runner's own offset", "",
+           "The contact-time error of every timed stance (the detector's contact time minus the force's, population "
+           "lags held out by runner) split into each runner's mean error and the rest: the SD of the runners' means, "
+           "the SD within a trial (median over the group's trials), and the MAPE once each runner's own mean is taken "
+           "off its stances (in-sample: the most that one constant per athlete could give), beside what the athlete's "
+           "timing calibration gives held out (the second halves, the table above). Errors in ms.", "",
+           "| group | contact-time MAPE | bias | runner means | SD between runners | SD within a trial "
+           "| MAPE less each runner's own mean | MAPE after the athlete's timing (second halves) |",
+           "|---|---|---|---|---|---|---|---|"]
+    for key, sp in spread.items():
+        means = ", ".join(f"{r.removeprefix('subject')} {v * 1e3:+.0f}" for r, v in sp["runner_means_s"].items())
+        between = f"{sp['between_sd_s'] * 1e3:.1f}" if math.isfinite(sp["between_sd_s"]) else "n/a (one runner)"
+        cal = after.get(" ".join(key))
+        cal_txt = f"{_fmt(float(np.mean(cal.ct_ape)))} %" if cal is not None and cal.ct_ape else "n/a"
+        out.append(f"| {' '.join(key)} | {_fmt(sp['mape_pct'])} % | {_fmt(sp['bias_s'] * 1e3)} | {means} | {between} | "
+                   f"{_fmt(sp['within_sd_s'] * 1e3)} | {_fmt(sp['offset_removed_mape_pct'])} % | {cal_txt} |")
+    over = [k for k, sp in spread.items() if sp["mape_pct"] > 5.0 and math.isfinite(sp["between_sd_s"])]
+    if over:
+        out += ["", "Where the contact time misses 5 % with several runners, the runners' own offsets spread more than "
+                "the stances within a trial ("
+                + "; ".join(f"{' '.join(k)} m/s: {spread[k]['between_sd_s'] * 1e3:.0f} ms SD between runners, "
+                            f"{spread[k]['within_sd_s'] * 1e3:.0f} within a trial" for k in over)
+                + "): a population lag cannot know a runner's offset; one constant per athlete takes it "
+                "(`calibrate_athlete`)."]
     return out
 
 
