@@ -10,7 +10,7 @@ import pytest
 
 from running_load.segmentation import DetectorSettings
 from running_load.validation.generalisation import force_as_signal, hamner_recordings
-from running_load.validation.runner_metrics import _median_error, render, trial_figures
+from running_load.validation.runner_metrics import _median_error, balance_floor, render, trial_figures
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -44,9 +44,49 @@ def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -
     text = render(trials)
     assert "| subject01 4 m/s sacrum |" in text and "Vertical oscillation" in text
     assert "force itself as the signal" not in text  # not computed for these trials: not reported
+    assert "per-step scatter alone" not in text  # nor the balance's floor (``run`` computes it)
     # the force itself as the signal (a perfect centre-of-mass accelerometer) through the same detector
     forced = trial_figures(hamner, force_as_signal(recs[0]), DetectorSettings())
     bias, _, n = _median_error(forced["duty"])
     assert n >= 10 and abs(bias) <= 0.01  # +0.0035 measured (the trunk's: +0.0044)
     text = render([trials[0] | {"duty_force_itself": forced["duty"]}, trials[1]])
     assert "force itself as the signal" in text and "within ±0.01 in 1 of 1 trials" in text
+    # the balance's floor, once computed for every trial, is reported with its counts
+    from running_load.session import BALANCE_FEATURES
+
+    floored = [t | {"floor": {f: balance_floor(t["est_steps"], t["ref_steps"], f, np.random.default_rng(0)) for f in BALANCE_FEATURES}}
+               for t in trials]
+    assert all(0.0 <= t["floor"]["impulse_bws"]["p_within"] <= 1.0 for t in floored)
+    assert "per-step scatter alone" in render(floored) and "of 2 trials (observed" in render(floored)
+
+
+def _steps(values: list[float], feet: list[float], over_impact: list[float] | None = None) -> list[tuple[float, dict[str, float]]]:
+    basis = over_impact or [0.0] * len(values)
+    return [(0.4 * i, {"active_peak_bw": v, "loading_rate_avg_bwps": 50 * v, "loading_rate_over_impact": b, "foot_left": f})
+            for i, (v, f, b) in enumerate(zip(values, feet, basis))]
+
+
+def test_the_balance_floor_keeps_the_scatter_and_drops_what_differs_by_foot() -> None:
+    """Per-step errors dealt at random: a foot's own bias is named but not in the floor; a wide scatter is."""
+    rng = np.random.default_rng(1)
+    feet = [1.0, 0.0] * 6
+    force = list(2.5 + 0.1 * rng.standard_normal(12))
+    tight = [f * (1 + 0.01 * rng.standard_normal()) for f in force]
+    fl = balance_floor(_steps(tight, feet), _steps(force, feet), "active_peak_bw", np.random.default_rng(0))
+    assert fl["p_within"] > 0.99 and fl["scatter_pct"] < 2.0 and abs(fl["foot_difference_pp"]) < 1.5
+    assert (fl["n_left"], fl["n_right"]) == (6.0, 6.0)
+    # the left steps 6 % high: the trial's balance is 6 points off, but its floor is not
+    biased = [v * (1.06 if f else 1.0) for v, f in zip(tight, feet)]
+    fl = balance_floor(_steps(biased, feet), _steps(force, feet), "active_peak_bw", np.random.default_rng(0))
+    assert fl["foot_difference_pp"] == pytest.approx(6.0, abs=1.5) and fl["p_within"] > 0.7
+    # a 15 % scatter with 6 steps a foot: the floor itself is mostly outside 3 points
+    wide = [f * (1 + 0.15 * rng.standard_normal()) for f in force]
+    fl = balance_floor(_steps(wide, feet), _steps(force, feet), "active_peak_bw", np.random.default_rng(0))
+    assert fl["p_within"] < 0.5 and fl["scatter_pct"] > 8.0
+    # the loading rate takes each side's majority basis: a minority step is left out
+    basis = [1.0] * 11 + [0.0]
+    fl = balance_floor(_steps(tight, feet, basis), _steps(force, feet, basis), "loading_rate_avg_bwps", np.random.default_rng(0))
+    assert (fl["n_left"], fl["n_right"]) == (6.0, 5.0)
+    # one foot with one step: no floor
+    fl = balance_floor(_steps(tight[:3], [1.0, 0.0, 1.0]), _steps(force[:3], [1.0, 0.0, 1.0]), "active_peak_bw", np.random.default_rng(0))
+    assert np.isnan(fl["p_within"]) and fl["n_right"] == 1.0

@@ -149,6 +149,60 @@ def balance(
     }
 
 
+#: shuffles of a trial's per-step errors between the feet in :func:`balance_floor`
+FLOOR_SHUFFLES = 400
+
+
+def _lr_majority(steps: list[tuple[float, dict[str, float]]]) -> bool:
+    """The loading rate's basis of most steps with one (True: the impact peak), as the session takes it."""
+    basis = [f.get("loading_rate_over_impact", math.nan) >= 0.5 for _, f in steps if math.isfinite(f.get("loading_rate_avg_bwps", math.nan))]
+    return sum(basis) > len(basis) - sum(basis)
+
+
+def balance_floor(
+    est_steps: list[tuple[float, dict[str, float]]], ref_steps: list[tuple[float, dict[str, float]]], feature: str,
+    rng: np.random.Generator, shuffles: int = FLOOR_SHUFFLES,
+) -> dict[str, float]:
+    """How far a trial's balance could be off from its per-step scatter alone, its errors shuffled between the feet.
+
+    Each labelled step's relative error (estimate / force - 1) is kept, but dealt to the steps at
+    random: what is left is the scatter with nothing that differs by foot. Returns
+    ``p_within`` (the share of the shuffles whose balance lies within the target of the force's),
+    ``scatter_pct`` (the per-step relative error's SD, %), ``foot_difference_pp`` (the left steps'
+    mean relative error minus the right's: the part that differs by foot, in points), ``n_left`` /
+    ``n_right``. The loading rate takes the steps of each side's majority basis (as the session
+    does). NaN with fewer than 2 steps a foot.
+    """
+    use_lr = feature == "loading_rate_avg_bwps"
+    e_basis, r_basis = (_lr_majority(est_steps), _lr_majority(ref_steps)) if use_lr else (None, None)
+    est, ref, left = [], [], []
+    for (_, e), (_, r) in zip(est_steps, ref_steps):
+        foot = e.get("foot_left", math.nan)
+        if not (math.isfinite(e.get(feature, math.nan)) and math.isfinite(r.get(feature, math.nan)) and math.isfinite(foot)) or r[feature] == 0:
+            continue
+        if use_lr and ((e.get("loading_rate_over_impact", math.nan) >= 0.5) != e_basis
+                       or (r.get("loading_rate_over_impact", math.nan) >= 0.5) != r_basis):
+            continue
+        est.append(e[feature])
+        ref.append(r[feature])
+        left.append(foot >= 0.5)
+    f_ref, on_left = np.asarray(ref), np.asarray(left, dtype=bool)
+    n_left, n_right = int(on_left.sum()), int((~on_left).sum())
+    nan = {"p_within": math.nan, "scatter_pct": math.nan, "foot_difference_pp": math.nan, "n_left": float(n_left), "n_right": float(n_right)}
+    if n_left < 2 or n_right < 2:
+        return nan
+
+    def pct(v: np.ndarray) -> float:
+        ml, mr = float(v[on_left].mean()), float(v[~on_left].mean())
+        return 100 * (ml - mr) / (0.5 * (ml + mr))
+
+    rel = np.asarray(est) / f_ref - 1
+    truth = pct(f_ref)
+    within = sum(abs(pct(f_ref * (1 + rng.permutation(rel))) - truth) <= TARGETS["balance_pp"] for _ in range(shuffles))
+    return {"p_within": within / shuffles, "scatter_pct": float(100 * np.std(rel, ddof=1)),
+            "foot_difference_pp": float(100 * (rel[on_left].mean() - rel[~on_left].mean())), "n_left": float(n_left), "n_right": float(n_right)}
+
+
 def _median_error(pairs: list[tuple[float, float]]) -> tuple[float, float, int]:
     """(median signed error, median absolute error, n) of (estimate, reference) pairs."""
     e = np.array([a - b for a, b in pairs if math.isfinite(a) and math.isfinite(b)])
@@ -169,6 +223,8 @@ def run(folder: Path, log: Any = print) -> list[dict[str, Any]]:
     out = []
     for rec in recs:
         res = trial_figures(folder, rec, held[rec.label])
+        rng = np.random.default_rng(0)  # the same shuffles on every run: the section is reproducible
+        res["floor"] = {f: balance_floor(res["est_steps"], res["ref_steps"], f, rng) for f in BALANCE_FEATURES}
         log(f"{rec.label}: duty {_median_error(res['duty'])[0]:+.3f}, oscillation {_median_error(res['osc'])[0] * 1e3:+.1f} mm")
         res["duty_second_half"] = {}
         if rec.label in timed:
@@ -191,6 +247,33 @@ def _fmt(v: float, spec: str) -> str:
     return "n/a" if not math.isfinite(v) else f"{v:{spec}}"
 
 
+def _floor_lines(floors: dict[str, list[dict[str, float]]], observed: dict[str, int]) -> list[str]:
+    """The bullet on what the per-step scatter alone gives the balance (:func:`balance_floor`); none without figures."""
+    if not all(floors.values()):
+        return []
+    counts = [int(fl[k]) for v in floors.values() for fl in v for k in ("n_left", "n_right")]
+    n = min(len(v) for v in floors.values())
+    lr = "loading_rate_avg_bwps"
+    # the per-step SD that keeps a balance within the target 95 % of the time, at the median steps per foot
+    per_foot = float(np.median(counts))
+    needed_pct = TARGETS["balance_pp"] / (1.96 * math.sqrt(2 / per_foot))
+    return [
+        f"- What the per-step scatter alone gives the balance: each trial's per-step relative errors (estimate / force - 1) "
+        f"dealt to its labelled steps at random, {FLOOR_SHUFFLES} times (nothing left that differs by foot; {min(counts)}-"
+        f"{max(counts)} steps per foot, median {per_foot:.0f}): expected within ±{TARGETS['balance_pp']:g} pp in "
+        + ", ".join(f"{f} {sum(fl['p_within'] for fl in v):.1f}" for f, v in floors.items()) + f" of {n} trials (observed "
+        + ", ".join(f"{observed[f]}" for f in floors) + "); the per-step scatter, median SD "
+        + ", ".join(f"{f} {np.median([fl['scatter_pct'] for fl in v]):.1f} %" for f, v in floors.items())
+        + "; the feet's mean errors differ by (median absolute) "
+        + ", ".join(f"{f} {np.median([abs(fl['foot_difference_pp']) for fl in v]):.1f} pp" for f, v in floors.items())
+        + f". With {per_foot:.0f} steps a foot, a balance within ±{TARGETS['balance_pp']:g} pp 95 % of the time needs a per-step "
+        f"SD of {needed_pct:.1f} % or less with nothing that differs by foot: the loading rate's scatter alone keeps "
+        f"{n - sum(fl['p_within'] for fl in floors[lr]):.0f} of {n} trials outside (the rate's per-step error is the trunk "
+        "signal's bandwidth: the impact section), while the active peak and the contact time miss it mostly by an error "
+        "that differs by foot, which their per-step scatter does not explain."
+    ]
+
+
 def render(trials: list[dict[str, Any]]) -> str:
     """The markdown section."""
     duty = [_median_error(t["duty"]) for t in trials]
@@ -209,6 +292,7 @@ def render(trials: list[dict[str, Any]]) -> str:
     bal_err = {f: [t["balance"][f][0] - t["balance"][f][1] for t in trials] for f in BALANCE_FEATURES}
     bal_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in bal_err.items()}
     bal_n = {f: sum(math.isfinite(e) for e in v) for f, v in bal_err.items()}
+    floors = {f: [t["floor"][f] for t in trials if "floor" in t and math.isfinite(t["floor"][f]["p_within"])] for f in BALANCE_FEATURES}
     stiff_pct = [100 * (a - b) / b for t in trials for a, b in t["stiff"]]
     pooled: dict[tuple[str, str], dict[str, tuple[float, float, int, int, float]]] = {}
     for runner, site in sorted({(t["runner"], t["site"]) for t in trials}):
@@ -259,6 +343,7 @@ def render(trials: list[dict[str, Any]]) -> str:
         + ", ".join(f"{f} {pool_ok[f]} of {len(pooled)}" for f in BALANCE_FEATURES)
         + "; the force's figure inside the estimate's stated 95 % interval in "
         + ", ".join(f"{f} {inside[f]} of {len(pooled)}" for f in BALANCE_FEATURES) + ".",
+    ] + _floor_lines(floors, bal_ok) + [
         f"- Vertical stiffness (Morin 2005) against the same formula on the force: median error "
         f"{_fmt(float(np.median(stiff_pct)) if stiff_pct else math.nan, '+.1f')} % ({len(stiff_pct)} stances).",
         "",
