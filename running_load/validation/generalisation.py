@@ -473,8 +473,8 @@ def contact_time_spread(trials: Sequence[dict[str, Any]]) -> dict[tuple[str, str
     Per group: ``mape_pct``; ``bias_s``; ``runner_means_s`` (each runner's mean error);
     ``between_sd_s`` (their SD; NaN with one runner); ``within_sd_s`` (the median over trials of the
     SD within one); ``offset_removed_mape_pct``, the MAPE once each runner's own mean error is taken
-    off its stances: in-sample, so the most that one constant per athlete could give (the athlete's
-    timing calibration, held out, is measured in its own table).
+    off its stances: in-sample, what one constant per athlete (its own mean error) would leave; the
+    athlete's timing calibration, held out, is measured in its own table.
     """
     by_group: dict[tuple[str, str], list[dict[str, Any]]] = collections.defaultdict(list)
     for t in trials:
@@ -852,7 +852,7 @@ def _render_contact_time_limit(res: dict[str, Any]) -> list[str]:
            "The contact-time error of every timed stance (the detector's contact time minus the force's, population "
            "lags held out by runner) split into each runner's mean error and the rest: the SD of the runners' means, "
            "the SD within a trial (median over the group's trials), and the MAPE once each runner's own mean is taken "
-           "off its stances (in-sample: the most that one constant per athlete could give), beside what the athlete's "
+           "off its stances (in-sample: what one constant per athlete, its own mean error, would leave), beside what the athlete's "
            "timing calibration gives held out (the second halves, the table above). Errors in ms.", "",
            "| group | contact-time MAPE | bias | runner means | SD between runners | SD within a trial "
            "| MAPE less each runner's own mean | MAPE after the athlete's timing (second halves) |",
