@@ -719,8 +719,7 @@ def test_at_the_upper_back_the_contact_time_error_is_each_runners_own_offset(ham
     for rec in [r for r in recs if r.speed_mps == 4.0]:
         row = gen.EventRow(rec.label)
         row.add(rec, gen.detect(rec, gen.held_out_settings(lags, rec.runner, DetectorSettings())))
-        trials.append({"group": (rec.site, "4"), "runner": rec.runner, "ct_ref_s": row.ct_ref_s,
-                       "ct_err_s": [b - a for a, b in zip(row.td_err, row.to_err)]})
+        trials.append({"group": (rec.site, "4"), "runner": rec.runner, "ct_ref_s": row.ct_ref_s, "ct_err_s": row.ct_err})
     sp = gen.contact_time_spread(trials)
     c7, pelvis = sp[("c7", "4")], sp[("sacrum", "4")]
     # measured (ms): c7 runner SD 14.2, within a trial 3.9, MAPE 5.2 % -> 1.4 % less each runner's mean; the pelvis

@@ -62,7 +62,8 @@ def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -
 
 def _steps(values: list[float], feet: list[float], over_impact: list[float] | None = None) -> list[tuple[float, dict[str, float]]]:
     basis = over_impact or [0.0] * len(values)
-    return [(0.4 * i, {"active_peak_bw": v, "loading_rate_avg_bwps": 50 * v, "loading_rate_over_impact": b, "foot_left": f})
+    return [(0.4 * i, {"active_peak_bw": v, "loading_rate_avg_bwps": 50 * v, "loading_rate_over_impact": b, "foot_left": f,
+                       "contact_time_s": 0.2})
             for i, (v, f, b) in enumerate(zip(values, feet, basis))]
 
 

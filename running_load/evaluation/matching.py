@@ -138,6 +138,11 @@ class EventTally:
                 self.ct_ref_s.append(r.contact_time_s)
 
     @property
+    def ct_err(self) -> list[float]:
+        """Contact-time error of each timed pair (s): its toe-off's error minus its touch-down's."""
+        return [to - td for td, to in zip(self.td_err, self.to_err)]
+
+    @property
     def precision(self) -> float:
         return self.tp / max(self.tp + self.fp, 1)
 

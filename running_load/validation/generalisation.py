@@ -565,7 +565,7 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
             "foot_cov": row.foot_labelled / row.foot_total * 100 if row.foot_total else math.nan,
             "rmse": uncal.row()["rmse_median"], "rmse_base": base_score.row()["rmse_median"],
             "active_mape": uncal.row()["active_mape"], "impulse_mape": uncal.row()["impulse_mape"],
-            "group": key, "ct_err_s": [b - a for a, b in zip(row.td_err, row.to_err)], "ct_ref_s": list(row.ct_ref_s),
+            "group": key, "ct_err_s": row.ct_err, "ct_ref_s": list(row.ct_ref_s),
         })
     runner_load: list[dict[str, Any]] = []
     for (runner, site), rs in sorted(by_runner_site.items()):

@@ -154,9 +154,11 @@ FLOOR_SHUFFLES = 400
 
 
 def _lr_majority(steps: list[tuple[float, dict[str, float]]]) -> bool:
-    """The loading rate's basis of most steps with one (True: the impact peak), as the session takes it."""
-    basis = [f.get("loading_rate_over_impact", math.nan) >= 0.5 for _, f in steps if math.isfinite(f.get("loading_rate_avg_bwps", math.nan))]
-    return sum(basis) > len(basis) - sum(basis)
+    """The loading rate's basis that the session takes for these steps (True: the impact peak)."""
+    session = SessionSummary()
+    for td, fields in steps:
+        session.add(td, fields)
+    return session.figures()["loading_rate_over_impact"] >= 0.5
 
 
 def balance_floor(
