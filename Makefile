@@ -37,26 +37,26 @@ test-fast: venv
 	RUNNING_LOAD_FAST=1 RUNNING_LOAD_PROPERTY_EXAMPLES=20 $(PY) -m pytest -q -p no:cacheprovider test
 
 validate: venv
-	$(PY) -m running_load.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
-	$(PY) -m running_load.validation.segmentation --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
-	$(PY) -m running_load.validation.impact --data $(SHARED_DATA) --out docs/validation.md
-	$(PY) -m running_load.validation.calibration --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md --jobs 2
-	$(PY) -m running_load.validation.generalisation --hamner $(SHARED_DATA)/hamner2013_running \
-		--alcantara $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out docs/validation.md
-	$(PY) -m running_load.validation.runner_metrics --hamner $(SHARED_DATA)/hamner2013_running --out docs/validation.md
-	$(PY) -m running_load.validation.segmented_legs --hamner $(SHARED_DATA)/hamner2013_running --out docs/validation.md --jobs 2
+	$(PY) -m lab.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md
+	$(PY) -m lab.validation.segmentation --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md
+	$(PY) -m lab.validation.impact --data $(SHARED_DATA) --out lab/results/validation.md
+	$(PY) -m lab.validation.calibration --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md --jobs 2
+	$(PY) -m lab.validation.generalisation --hamner $(SHARED_DATA)/hamner2013_running \
+		--alcantara $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md
+	$(PY) -m lab.validation.runner_metrics --hamner $(SHARED_DATA)/hamner2013_running --out lab/results/validation.md
+	$(PY) -m lab.validation.segmented_legs --hamner $(SHARED_DATA)/hamner2013_running --out lab/results/validation.md --jobs 2
 
 bench: venv
-	$(PY) benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
-	$(PY) benchmarks/bench_segmented_legs.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
-	$(PY) benchmarks/bench_live.py
-	$(PY) benchmarks/bench_detector_completions.py
-	$(PY) benchmarks/bench_reprocess.py
+	$(PY) lab/benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
+	$(PY) lab/benchmarks/bench_segmented_legs.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
+	$(PY) lab/benchmarks/bench_live.py
+	$(PY) lab/benchmarks/bench_detector_completions.py
+	$(PY) lab/benchmarks/bench_reprocess.py
 
 # not in CI: 20 000 property-based streams, then two hours of 500 Hz running through both nodes at 5x
 soak: venv
 	RUNNING_LOAD_PROPERTY_EXAMPLES=20000 $(PY) -m pytest -q -p no:cacheprovider test/test_properties.py
-	$(PY) benchmarks/soak.py --hours 2 --rate 5
+	$(PY) lab/benchmarks/soak.py --hours 2 --rate 5
 
 clean:
 	rm -rf $(VENV) build install log *.egg-info

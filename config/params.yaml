@@ -1,4 +1,4 @@
-# Parameters of running_load's nodes, with their defaults (generated from running_load.config;
+# Parameters of running_load's nodes, with their defaults (generated from running_load.pipeline.config;
 # test_params_yaml.py keeps the two in step). Load with:
 #   ros2 run running_load stance_detector --ros-args --params-file config/params.yaml
 # Offline tools (reprocess_bag --params-file) read the same file.

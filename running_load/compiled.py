@@ -37,7 +37,7 @@ ENABLED: bool = os.environ.get("RUNNING_LOAD_COMPILED", "1").strip() != "0"
 #: the package's files whose code numba compiles into a kernel, or whose constants it freezes there
 #: (a test checks that every file with a kernel, and the constants they import, are listed)
 KERNEL_SOURCES: tuple[str, ...] = (
-    "compiled.py", "constants.py", "parameters.py", "signal.py", "stance.py", "model/msd_kernels.py", "model/lm_kernels.py",
+    "compiled.py", "constants.py", "parameters.py", "signal/filters.py", "signal/stance.py", "model/msd_kernels.py", "model/lm_kernels.py",
     "model/segmented_legs.py", "segmentation/kernels.py",
 )
 #: the name of one version's cache folder: 12 hex digits of the sources' digest

@@ -43,3 +43,7 @@ class FitError(RunningLoadError):
 
 class DataFormatError(RunningLoadError, ValueError):
     """A data file does not have the documented layout."""
+
+
+class CalibrationError(RunningLoadError):
+    """The calibration data cannot calibrate (too few stances, no overlap, no contacts)."""

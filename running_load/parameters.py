@@ -1,7 +1,7 @@
 """One parameter of a node or a model: name, default, range, description (no ROS import).
 
 The models declare theirs beside their code (:mod:`running_load.model.registry`), the detector's
-and the nodes' own are in :mod:`running_load.config`; the nodes build their ``ParameterDescriptor``
+and the nodes' own are in :mod:`running_load.pipeline.config`; the nodes build their ``ParameterDescriptor``
 from them and ``config/params.yaml`` documents them.
 """
 
@@ -81,7 +81,7 @@ class ParamSpec:
 __all__ = ["ParamSpec"]
 
 
-#: the athlete's leg length, one parameter for the leg stiffness (``running_load.step_metrics``) and
+#: the athlete's leg length, one parameter for the leg stiffness (``running_load.features.step_metrics``) and
 #: the segmented-leg models' segment lengths (``running_load.model.segmented_legs``)
 LEG_LENGTH_SPEC = ParamSpec(
     "leg_length_m", 0.0, "standing leg length, great trochanter to the ground (m): the leg stiffness and the segmented-leg "

@@ -45,7 +45,7 @@ def hamner() -> Path:
 
 @pytest.fixture(scope="session")
 def shared_trials(shared_alcantara2022: Path):
-    from running_load.io.alcantara import load_trials
+    from lab.datasets.alcantara import load_trials
 
     return load_trials(shared_alcantara2022)
 

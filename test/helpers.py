@@ -33,7 +33,7 @@ def stumbling_stream(n_steps: int = 30, seed: int = 1, start_s: float = 0.0) -> 
     """Running whose step times jump between 0.25 and 0.6 s at random (CV about 0.4): no rhythm to trust."""
     import numpy as np
 
-    from running_load.synthetic import running_stream
+    from running_load.signal.synthetic import running_stream
 
     rng = np.random.default_rng(seed)
     parts, t0 = [], start_s

@@ -18,15 +18,18 @@ PACKAGE = REPO / "running_load"
 #: bottom to top; a module may import its own layer and the layers below (docs/architecture.md)
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("vocabulary", ("constants", "errors", "parameters", "compiled")),
-    ("signal", ("signal", "stance", "synthetic")),
+    ("signal", ("signal",)),
+    ("features", ("features",)),
     ("segmentation", ("segmentation",)),
-    ("model", ("model", "features", "step_metrics")),
+    ("model", ("model",)),
     ("evaluation", ("evaluation",)),
-    ("pipeline", ("pipeline", "encoding", "interface", "input_gate", "config", "session", "fit_pool", "io.fast_cdr", "io.imu_cdr")),
-    ("I/O", ("io", "offline", "report", "calibration")),
+    ("messages", ("messages",)),
+    ("pipeline", ("pipeline",)),
+    ("I/O", ("io",)),
+    ("offline", ("offline",)),
+    ("calibration", ("calibration",)),
     ("nodes", ("nodes",)),
     ("CLI", ("cli",)),
-    ("validation", ("validation",)),
 )
 ROS_MODULES = (
     "rclpy",

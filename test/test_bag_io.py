@@ -18,7 +18,7 @@ from helpers import bag_messages_by_topic
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from running_load.cli import import_csv
-from running_load.config import load_model
+from running_load.pipeline.config import load_model
 from running_load.io.bags import (
     IMU_TYPE,
     TYPESTORE,
@@ -29,10 +29,10 @@ from running_load.io.bags import (
     imu_full_message,
     write_messages,
 )
-from running_load.io.fast_cdr import encode_wrench
-from running_load.io.imu_cdr import decode_imu, decode_imu_batch
-from running_load.offline import InputError, reprocess
-from running_load.pipeline import step_fields
+from running_load.messages.cdr import encode_wrench
+from running_load.messages.imu_cdr import decode_imu, decode_imu_batch
+from running_load.offline.reprocess import InputError, reprocess
+from running_load.pipeline.steps import step_fields
 from running_load.segmentation import DetectorSettings
 
 REPO = Path(__file__).resolve().parents[1]

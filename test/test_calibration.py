@@ -19,7 +19,7 @@ from running_load.calibration import (
     stances_from_bag,
 )
 from running_load.cli import calibrate_athlete, import_csv, reprocess_bag
-from running_load.config import (
+from running_load.pipeline.config import (
     calibration_warnings,
     detector_settings,
     load_model,
@@ -37,9 +37,9 @@ from running_load.io.bags import (
 )
 from running_load.io.csv_recording import read_csv_recording
 from running_load.model.msd import MsdParameters, simulate
-from running_load.offline import reprocess
+from running_load.offline.reprocess import reprocess
 from running_load.evaluation.reference import ReferenceContact
-from running_load.stance import Stance
+from running_load.signal.stance import Stance
 from running_load.evaluation import ReferenceStance
 
 REPO = Path(__file__).resolve().parents[1]

@@ -25,7 +25,7 @@ import pytest
 
 from running_load.cli import reprocess_bag
 from running_load.io.bags import TYPESTORE, WRENCH_TYPE, atomic_bag_writer, wrench_message, write_recording_bag
-from running_load.synthetic import running_stream
+from running_load.signal.synthetic import running_stream
 
 distributed = pytest.importorskip("distributed")
 BIN = Path(sys.executable).parent

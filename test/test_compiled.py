@@ -26,9 +26,9 @@ import pytest
 
 from running_load import compiled
 from running_load.model import make_model
-from running_load.pipeline import StepPipeline, StepResult
+from running_load.pipeline.steps import StepPipeline, StepResult
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.synthetic import rotation_matrix, running_stream
+from running_load.signal.synthetic import rotation_matrix, running_stream
 
 pytestmark = pytest.mark.skipif(not compiled.ENABLED, reason="RUNNING_LOAD_COMPILED=0: no kernel to compare")
 REL_TOL = 1e-6
@@ -80,7 +80,7 @@ def _steps(t: np.ndarray, acc: np.ndarray, model_name: str = "msd") -> list[Step
 def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_trials, reference_path, monkeypatch) -> None:
     from running_load.evaluation import reference_stances
     from running_load.model import fitting
-    from running_load.pipeline import estimate_step
+    from running_load.pipeline.steps import estimate_step
 
     calls = []
     kernel = fitting.lm_search
@@ -109,7 +109,7 @@ def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_tr
 def test_other_fitted_models_give_the_reference_steps(shared_trials, reference_path, model_name: str) -> None:
     # models fitted by the same machinery with another LtiSystem: the grid kernel serves any state size
     from running_load.evaluation import reference_stances
-    from running_load.pipeline import estimate_step
+    from running_load.pipeline.steps import estimate_step
 
     model = make_model(model_name)
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)][::25]
@@ -137,7 +137,7 @@ def test_fit_kernel_gives_the_reference_steps_on_property_streams(reference_path
 def test_sosfiltfilt_kernel_is_scipy_bit_for_bit() -> None:
     import scipy.signal
 
-    from running_load.signal import lowpass_sos, sosfiltfilt
+    from running_load.signal.filters import lowpass_sos, sosfiltfilt
 
     rng = np.random.default_rng(3)
     checked = 0
@@ -228,7 +228,7 @@ def test_pruned_grid_keeps_the_full_scorings_best_points(shared_trials, referenc
     from running_load.model import MsdFitter
     from running_load.model.fitting import _Problem, ConstraintWeights, ParameterPrior
     from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-    from running_load.stance import prepare_stance
+    from running_load.signal.stance import prepare_stance
 
     fitter = MsdFitter(n_starts=n_starts)
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)][::9]
@@ -285,7 +285,7 @@ def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, 
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter
     from running_load.model import fitting
-    from running_load.stance import prepare_stance
+    from running_load.signal.stance import prepare_stance
 
     fitter = MsdFitter()
     searched = []
@@ -316,7 +316,7 @@ def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, 
 
 def test_compiled_lm_takes_scipys_steps_on_property_streams(scipy_lmder) -> None:
     from running_load.model import MsdFitter, ParameterPrior
-    from running_load.stance import prepare_stance
+    from running_load.signal.stance import prepare_stance
 
     base = running_stream(duration_s=6.0, seed=5)
     fast_stream = running_stream(duration_s=4.0, seed=9, contact_s=0.18, step_s=0.3, peak_bw=2.9)
@@ -337,7 +337,7 @@ def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> No
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter, ParameterPrior
     from running_load.model import fitting
-    from running_load.stance import prepare_stance
+    from running_load.signal.stance import prepare_stance
 
     base = running_stream(duration_s=6.0, seed=5)
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]
@@ -450,7 +450,7 @@ def test_kernels_cached_tells_a_first_start_from_the_next(tmp_path: Path) -> Non
 
 def test_compile_kernels_leaves_the_nodes_kernels_in_the_cache(capsys) -> None:
     from running_load.cli import compile_kernels
-    from running_load.pipeline import detector_kernels_cached, estimator_kernels_cached
+    from running_load.pipeline.steps import detector_kernels_cached, estimator_kernels_cached
 
     assert compile_kernels.main(["--model", "msd", "--model", "direct"]) == 0
     out = capsys.readouterr().out
@@ -460,7 +460,7 @@ def test_compile_kernels_leaves_the_nodes_kernels_in_the_cache(capsys) -> None:
 
 WARMED_KERNELS = """
 import sys
-from running_load.pipeline import warm_up_detector
+from running_load.pipeline.steps import warm_up_detector
 from running_load.segmentation import kernels as kn
 before = {k for k, v in vars(kn).items() if hasattr(v, "signatures") and v.signatures}
 warm_up_detector()

@@ -12,9 +12,9 @@ from helpers import zero_lag_settings
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.stance import StanceFlag
+from running_load.signal.stance import StanceFlag
 from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S, EDGE_LAG_STEP_RANGE_S
-from running_load.synthetic import (
+from running_load.signal.synthetic import (
     rotation_matrix,
     running_stream,
     standing_stream,
@@ -241,8 +241,8 @@ def test_bad_settings_are_refused(kw, match) -> None:
 
 
 def test_real_recordings(shared_trials) -> None:
-    """Regression guard at the measured level (docs/validation.md has the full table)."""
-    from running_load.validation.segmentation import EventScore, detect
+    """Regression guard at the measured level (lab/results/validation.md has the full table)."""
+    from lab.validation.segmentation import EventScore, detect
 
     score = EventScore("default")
     for tr in shared_trials:
@@ -276,7 +276,7 @@ def test_scalar_lowpass_equals_sosfilt() -> None:
 
 def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
     """A sensor 8 cm behind the pelvis' centre, the pelvis pitching: the gyro's rigid-body transfer gives the centre's events."""
-    from running_load.synthetic import running_stream
+    from running_load.signal.synthetic import running_stream
 
     s = running_stream(duration_s=12.0, noise_g=0.0, seed=3, jitter_s=0.0)
     t, centre = s.t_s, s.accel_mps2
@@ -385,7 +385,7 @@ def test_the_stride_impulse_is_shared_as_the_trunk_shares_it() -> None:
 
 
 def test_the_share_of_the_stride_is_bounded_and_needs_two_impulses() -> None:
-    from running_load.stance import MAX_IMPULSE_SPLIT, shared_impulse_period, trunk_impulse
+    from running_load.signal.stance import MAX_IMPULSE_SPLIT, shared_impulse_period, trunk_impulse
 
     assert shared_impulse_period(0.36, 2.0, 2.0) == 0.36
     assert shared_impulse_period(0.36, 2.2, 1.8) == pytest.approx(0.36 * 1.1)
@@ -401,7 +401,7 @@ def test_the_share_of_the_stride_is_bounded_and_needs_two_impulses() -> None:
 
 
 def test_impulse_period_crosses_the_wire_and_old_writers_fall_back_to_the_step() -> None:
-    from running_load.encoding import stance_from_wire, stance_to_wire
+    from running_load.messages.encoding import stance_from_wire, stance_to_wire
 
     t, acc = _limping_stream(n_steps=8)
     _, found = _run(t, acc)

@@ -20,7 +20,7 @@ from running_load import compiled
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.segmentation import detector as detector_module
-from running_load.synthetic import rotation_matrix, running_stream, standing_stream, walking_stream
+from running_load.signal.synthetic import rotation_matrix, running_stream, standing_stream, walking_stream
 
 pytestmark = pytest.mark.skipif(not compiled.ENABLED, reason="RUNNING_LOAD_COMPILED=0: no kernel to compare")
 
@@ -314,7 +314,7 @@ def test_compiled_completions_equal_plain_on_synthetic_streams() -> None:
 def test_completion_kernels_equal_plain_helpers() -> None:
     """Each compiled helper against its plain function on inputs the streams rarely reach (uniform grids, NaN, edges)."""
     from running_load.segmentation import kernels as kn
-    from running_load.signal import vertical_excursion_m
+    from running_load.signal.filters import vertical_excursion_m
 
     rng = np.random.default_rng(21)
     for n in (1, 5, 8, 9, 127, 128, 129, 300, 1001, 5000):

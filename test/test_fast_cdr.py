@@ -12,9 +12,9 @@ from rclpy.serialization import deserialize_message, serialize_message
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 from builtin_interfaces.msg import Duration
 
-from running_load.encoding import STANCE_JOINT, StanceDecodeError, StanceWire, split_ns
+from running_load.messages.encoding import STANCE_JOINT, StanceDecodeError, StanceWire, split_ns
 from running_load.io.bags import TYPESTORE, WRENCH_TYPE, header_message, wrench_message
-from running_load.io.fast_cdr import decode_stance, decode_wrench_force, encode_joint_state, encode_stance, encode_wrench
+from running_load.messages.cdr import decode_stance, decode_wrench_force, encode_joint_state, encode_stance, encode_wrench
 
 JT = "trajectory_msgs/msg/JointTrajectory"
 
@@ -130,7 +130,7 @@ def test_malformed_bytes_raise_only_the_decode_error() -> None:
 
 def test_imu_fast_path_reads_the_angular_velocity_and_its_covariance() -> None:
     from running_load.io.bags import IMU_TYPE, TYPESTORE, imu_full_message
-    from running_load.io.imu_cdr import decode_imu
+    from running_load.messages.imu_cdr import decode_imu
 
     for gyro in ((0.1, -0.2, 0.3), None):
         raw = TYPESTORE.serialize_cdr(imu_full_message(5, (1.0, 2.0, 9.8), gyro, None, "imu", 0.1, 0.01, 0.0), IMU_TYPE)

@@ -20,10 +20,10 @@ from rclpy.serialization import serialize_message  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
-from running_load.config import NODE_DECLARED_PARAMS, detector_settings  # noqa: E402
+from running_load.pipeline.config import NODE_DECLARED_PARAMS, detector_settings  # noqa: E402
 from running_load.nodes.common import ns_to_stamp  # noqa: E402
 from running_load.segmentation import StanceDetector  # noqa: E402
-from running_load.synthetic import running_stream  # noqa: E402
+from running_load.signal.synthetic import running_stream  # noqa: E402
 
 
 def _stream(duration_s: float = 10.0, seed: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -124,7 +124,7 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
 def _mounted_in_g_and_clipped(range_g: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
     """A stream as a badly configured wearable sends it: upside down, tilted 25 deg, in g, clipped at the range."""
     from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-    from running_load.synthetic import rotation_matrix
+    from running_load.signal.synthetic import rotation_matrix
 
     s = running_stream(duration_s=12.0, start_s=1_700_000_000.0, seed=6)
     acc = s.accel_mps2.copy()
@@ -136,7 +136,7 @@ def _mounted_in_g_and_clipped(range_g: float = 8.0) -> tuple[np.ndarray, np.ndar
 @pytest.mark.parametrize("units", ["auto", "mps2"])
 def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str, harness: Harness, tmp_path: Path) -> None:
     """Live, the same core as offline: the same stances, CLIPPED flags, units, tilt; refused when g is not allowed."""
-    from running_load.stance import StanceFlag
+    from running_load.signal.stance import StanceFlag
 
     stances: list[JointTrajectory] = []
     diags: list[DiagnosticArray] = []

@@ -20,7 +20,7 @@ import pytest
 from helpers import tree_digest, zero_lag_settings
 
 from running_load.cli import reprocess_bag
-from running_load.config import detector_settings, load_model
+from running_load.pipeline.config import detector_settings, load_model
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.io.bags import (
     IMU_TYPE,
@@ -30,10 +30,10 @@ from running_load.io.bags import (
     imu_message,
     write_recording_bag,
 )
-from running_load.offline import reprocess
+from running_load.offline.reprocess import reprocess
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.stance import StanceFlag
-from running_load.synthetic import running_stream
+from running_load.signal.stance import StanceFlag
+from running_load.signal.synthetic import running_stream
 
 START = 1_700_000_000.0
 
@@ -129,7 +129,7 @@ def test_saturation_flags_clipped_stances_and_refuses_mostly_clipped_ones(range_
     det = StanceDetector(detector_settings({"accel_range_g": range_g}))
     detected = det.push_many(s.t_s, acc) + det.flush()
     assert len(detected) >= 25 and sum(bool(d.stance.flags & StanceFlag.CLIPPED) for d in detected) >= 20
-    from running_load.pipeline import estimate_detected
+    from running_load.pipeline.steps import estimate_detected
 
     for d in detected:
         step = estimate_detected(d, load_model({}), 70.0)
@@ -319,7 +319,7 @@ def test_a_sigterm_during_an_import_still_exits_143(tmp_path: Path, monkeypatch)
 
     class _SigtermWhileImporting(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         def find_spec(self, name, path, target=None):  # noqa: ANN001, ANN201
-            return importlib.machinery.ModuleSpec(name, self) if name == "running_load.config" else None
+            return importlib.machinery.ModuleSpec(name, self) if name == "running_load.pipeline.config" else None
 
         def create_module(self, spec):  # noqa: ANN001, ANN201
             return None
@@ -330,7 +330,7 @@ def test_a_sigterm_during_an_import_still_exits_143(tmp_path: Path, monkeypatch)
             except SystemExit as exc:
                 raise ImportError("initialization failed") from exc
 
-    monkeypatch.delitem(sys.modules, "running_load.config")
+    monkeypatch.delitem(sys.modules, "running_load.pipeline.config")
     monkeypatch.setattr(sys, "meta_path", [_SigtermWhileImporting(), *sys.meta_path])
     monkeypatch.setattr(rb, "_terminated", [])
     with pytest.raises(SystemExit) as exc:

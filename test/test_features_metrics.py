@@ -7,7 +7,7 @@ import pytest
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
-from running_load.features import compute_features
+from running_load.features.loading import compute_features
 from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
 
 

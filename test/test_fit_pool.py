@@ -14,15 +14,15 @@ from typing import Any
 import pytest
 from helpers import bag_messages_by_topic
 
-from running_load import report
+from running_load.offline import report
 from running_load.cli import import_csv, reprocess_bag
-from running_load.config import load_model
-from running_load.fit_pool import FitPool
-from running_load.offline import reprocess
-from running_load.pipeline import step_fields
-from running_load.report import write_report
+from running_load.pipeline.config import load_model
+from running_load.pipeline.fit_pool import FitPool
+from running_load.offline.reprocess import reprocess
+from running_load.pipeline.steps import step_fields
+from running_load.offline.report import write_report
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.synthetic import running_stream
+from running_load.signal.synthetic import running_stream
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"

@@ -22,7 +22,7 @@ from running_load.model import (
     simulate,
 )
 from running_load.model.msd import equilibrium_state
-from running_load.stance import PreparedStance, Stance
+from running_load.signal.stance import PreparedStance, Stance
 
 TRUE = MsdParameters(9.0, 450.0, 9000.0, 0.6)
 

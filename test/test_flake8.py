@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PATHS = ("running_load", "test", "launch", "benchmarks", "setup.py")
+PATHS = ("running_load", "test", "launch", "lab", "setup.py")
 
 
 def test_flake8() -> None:

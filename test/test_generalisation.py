@@ -21,7 +21,7 @@ from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.errors import SettingsError
 from running_load.segmentation.foot import FootLabeller
 from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S
-from running_load.synthetic import running_stream
+from running_load.signal.synthetic import running_stream
 from helpers import stumbling_stream
 
 REPO = Path(__file__).resolve().parents[1]
@@ -182,7 +182,7 @@ def _hamner_runs(hamner: Path):
 
 
 def test_events_and_feet_hold_for_every_hamner_runner_speed_and_site(hamner: Path) -> None:
-    """Regression guard at the measured level (docs/validation.md has the held-out table)."""
+    """Regression guard at the measured level (lab/results/validation.md has the held-out table)."""
     worst_f1, td_err, feet = 1.0, {"sacrum": [], "c7": []}, [0, 0]
     to_err: dict[str, list[float]] = {"sacrum": [], "c7": []}
     ct_ape: dict[str, list[float]] = {"sacrum": [], "c7": []}
@@ -222,7 +222,7 @@ def test_a_sensor_mounted_any_way_round_times_the_same_events_and_feet(hamner: P
     pelvis' centre from the gyro and that axis, so the sensor's own axes must not matter (all
     the Hamner trials, rotated this way: the group figures equal to 0.1 ms).
     """
-    from running_load.synthetic import rotation_matrix
+    from running_load.signal.synthetic import rotation_matrix
 
     markers = read_trc(hamner / "subject03" / "Run_4.trc")
     imu = virtual_imu(markers, site)
@@ -249,7 +249,7 @@ def test_the_athletes_timing_calibration_narrows_its_events(hamner: Path) -> Non
     The validation's "events after the athlete's timing calibration" table, on a subset: the
     offsets between runners are what the population default cannot know.
     """
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner, subjects=["subject01", "subject03", "subject04"], speeds=[3.0, 4.0])
     lags = gen.runner_lags(recs, DetectorSettings())
@@ -326,7 +326,7 @@ def test_timing_calibration_follows_a_runner_whose_toeoff_lag_falls_with_the_rhy
     second halves are scored. Measured: the speeds' mean toe-off errors +31.1 / +21.2 / +11.8 /
     +3.0 ms (2-5 m/s) before, +12.8 / +3.7 / -4.2 / -3.4 ms after; contact-time MAPE 6.7 -> 4.3 %.
     """
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     recs = [r for r in gen.hamner_recordings(hamner, subjects=["subject10"]) if r.site == "c7"]
     assert len(recs) == 4
@@ -440,7 +440,7 @@ def test_import_csv_writes_each_foot_force(tmp_path: Path, capsys) -> None:
 
 
 def test_a_foot_on_both_belts_is_one_contact_without_a_foot() -> None:
-    from running_load.validation.generalisation import _per_foot_contacts
+    from lab.validation.generalisation import _per_foot_contacts
 
     t = np.arange(0.0, 2.0, 0.001)
 
@@ -526,7 +526,7 @@ def test_import_trc_reads_the_labs_axes_from_the_files(hamner: Path, tmp_path: P
 
 def test_hamner_recordings_leave_out_what_they_cannot_read(hamner: Path, tmp_path: Path, capsys) -> None:
     """One odd trial does not stop a validation: a site without its markers is left out with a note."""
-    from running_load.validation.generalisation import hamner_recordings
+    from lab.validation.generalisation import hamner_recordings
 
     (tmp_path / "subject01").mkdir()
     lines = (hamner / "subjects.csv").read_text().splitlines()
@@ -545,7 +545,7 @@ def test_hamner_recordings_leave_out_what_they_cannot_read(hamner: Path, tmp_pat
 
 def test_the_free_fall_level_narrows_the_pelvis_toeoffs_held_out(hamner: Path) -> None:
     """At the pelvis' centre the free-fall level cue narrows the toe-off limits, held out by runner; C7 keeps the edge."""
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner)
     spread: dict[float, dict[str, float]] = {}
@@ -607,7 +607,7 @@ def test_the_toeoff_lags_take_a_change_of_pace_within_three_stances(hamner: Path
     change, speed-ups minus slow-downs; population lags): sacrum +33.9 -> +9.7, C7 +16.7 -> -2.4
     (own step and the 8 before it -> own step and the 3 before it).
     """
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner)
     signature: dict[tuple[str, int], float] = {}
@@ -650,7 +650,7 @@ def test_the_rhythm_window_holds_the_longest_rhythm_steps() -> None:
 
 def test_the_force_tail_runs_from_its_last_fall_through_the_level_to_the_toeoff() -> None:
     """A force falling linearly from 2.5 BW to zero over 100 ms: its tail below 0.3 BW is 12 % of the fall, less what lies under 20 N."""
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     t = np.arange(0.0, 0.2001, 0.001)
     f = np.where(t <= 0.1, 2.5 * G * t / 0.1, 2.5 * G * (0.2 - t) / 0.1)  # N/kg
@@ -670,7 +670,7 @@ def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: P
     is then outside +-25 ms at 2 m/s but well inside at 5 m/s, where the trunk signal's own motion
     is what widens the pelvis' limits.
     """
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner)
     tails = gen.force_tails(recs)
@@ -681,7 +681,7 @@ def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: P
         assert tails[("sacrum", speed)]["within_sd_s"] < 0.003, speed
     forced = gen.force_signal_events(recs, DetectorSettings())
     limits = {speed: gen._stats(forced[("sacrum", speed)].to_err)[1:] for speed in ("2", "5")}  # 95 % limits, ms
-    # measured: -34 / +34 ms at 2 m/s, -11 / +7 at 5 m/s (the six runners; docs/validation.md, with the Alcantara
+    # measured: -34 / +34 ms at 2 m/s, -11 / +7 at 5 m/s (the six runners; lab/results/validation.md, with the Alcantara
     # runner among the held-out lags: -37 / +32 and -12 / +7; the pelvis' trunk signal at 5 m/s: -27 / +22)
     assert max(-limits["2"][0], limits["2"][1]) > 28.0, limits
     assert max(-limits["5"][0], limits["5"][1]) < 15.0, limits
@@ -690,7 +690,7 @@ def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: P
 
 def test_the_contact_time_spread_splits_each_runners_offset_from_the_rest() -> None:
     """Two runners 20 ms apart with 2 ms scatter: the split names both, and taking each one's mean off leaves the scatter."""
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     rng = np.random.default_rng(5)
     trials = []
@@ -711,7 +711,7 @@ def test_the_contact_time_spread_splits_each_runners_offset_from_the_rest() -> N
 
 def test_at_the_upper_back_the_contact_time_error_is_each_runners_own_offset(hamner: Path) -> None:
     """C7 at 4 m/s, lags held out by runner: the runners' mean contact-time errors spread far more than the stances within a trial."""
-    from running_load.validation import generalisation as gen
+    from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner)
     lags = gen.runner_lags(recs, DetectorSettings())  # every speed: the lags' slope against the rhythm needs them
@@ -723,7 +723,7 @@ def test_at_the_upper_back_the_contact_time_error_is_each_runners_own_offset(ham
     sp = gen.contact_time_spread(trials)
     c7, pelvis = sp[("c7", "4")], sp[("sacrum", "4")]
     # measured (ms): c7 runner SD 14.2, within a trial 3.9, MAPE 5.2 % -> 1.4 % less each runner's mean; the pelvis
-    # 6.2 / 6.9 (docs/validation.md, with the Alcantara runner among the lags: c7 13.9 / 3.9, 5.1 -> 1.4 %)
+    # 6.2 / 6.9 (lab/results/validation.md, with the Alcantara runner among the lags: c7 13.9 / 3.9, 5.1 -> 1.4 %)
     assert c7["between_sd_s"] > 2.5 * c7["within_sd_s"], c7
     assert c7["offset_removed_mape_pct"] < 0.5 * c7["mape_pct"], c7
     assert pelvis["between_sd_s"] < 0.6 * c7["between_sd_s"], (pelvis, c7)

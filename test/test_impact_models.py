@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.features import compute_features
+from running_load.features.loading import compute_features
 from running_load.model import make_model
 from running_load.model import msd, three_mass
 from running_load.model.impact_impulse import raised_cosine, trunk_impact_time
-from running_load.pipeline import estimate_step, step_messages
-from running_load.stance import Stance, StanceFlag
+from running_load.pipeline.steps import estimate_step, step_messages
+from running_load.signal.stance import Stance, StanceFlag
 
 THETA = np.array([5.25, 850.0, 10000.0, 0.7, 1.2, 1400.0])
 
@@ -125,7 +125,7 @@ def test_reference_transients_on_the_shared_trials(shared_trials) -> None:
 
 def test_held_out_tuning_uses_only_the_other_conditions(shared_trials) -> None:
     from running_load.evaluation import reference_stances
-    from running_load.validation.impact import CachedModel, held_out, impact_window_rmse_bw
+    from lab.validation.impact import CachedModel, held_out, impact_window_rmse_bw
 
     trials = [t for t in shared_trials if t.index in (2, 3, 8)]  # three conditions
     groups = {(t.speed_mps, t.slope_deg): [rs for rs in reference_stances(t)][:6] for t in trials}
@@ -145,7 +145,7 @@ def test_held_out_tuning_uses_only_the_other_conditions(shared_trials) -> None:
 
 def test_the_input_filter_bounds_what_any_model_of_it_can_score(shared_trials) -> None:
     """The force through the trunk's 20 Hz low-pass misses the transient targets; through 50 Hz it keeps them."""
-    from running_load.validation.impact import force_through_the_input_filter
+    from lab.validation.impact import force_through_the_input_filter
 
     trials = [t for t in shared_trials if t.index in (3, 11, 13)]  # level, and downhill with the largest transients
     at_input = force_through_the_input_filter(trials, 20.0)

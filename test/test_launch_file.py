@@ -86,7 +86,7 @@ def test_launch_file_starts_the_real_executables_with_the_real_params_file(monke
     }
     assert {(a, repr(b)) for a, b in est["remappings"]} == {("stance", "LaunchConfiguration('stance_topic')")}
     # the topics remapped are the nodes' real ones
-    from running_load.interface import IMU, STANCE
+    from running_load.messages.topics import IMU, STANCE
 
     assert (IMU.name, STANCE.name) == ("imu", "stance")
     assert "IMU.name" in (REPO / "running_load/nodes/stance_detector.py").read_text()

@@ -16,16 +16,16 @@ import numpy as np
 import pytest
 import yaml
 
-from running_load.calibration import _CALIBRATORS, CALIBRATED_MODELS
-from running_load.config import ESTIMATOR_PARAMS, load_model, read_params_file
+from running_load.calibration import CALIBRATED_MODELS, CALIBRATORS
+from running_load.pipeline.config import ESTIMATOR_PARAMS, load_model, read_params_file
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import NonFiniteInputError, SaturatedSignalError, SettingsError, StanceInputError, StanceTooShortError
-from running_load.features import compute_features
+from running_load.features.loading import compute_features
 from running_load.model import REGISTRY, make_model
 from running_load.model.base import LoadModel, ModelEntry, StepEstimate
-from running_load.pipeline import estimate_step
-from running_load.stance import Stance, StanceFlag
-from running_load.validation.grf import model_table
+from running_load.pipeline.steps import estimate_step
+from running_load.signal.stance import Stance, StanceFlag
+from lab.validation.grf import model_table
 
 NAMES = [e.name for e in REGISTRY]
 
@@ -74,7 +74,7 @@ def test_registry_names_are_unique_and_complete() -> None:
             assert by_name[spec.name] == spec
             spec.check(spec.default)
     # every calibrated model has a calibrator, and the validation table has a row per variant
-    assert set(CALIBRATED_MODELS) == set(_CALIBRATORS)
+    assert set(CALIBRATED_MODELS) == set(CALIBRATORS)
     assert len(model_table()) == sum(len(e.variants) for e in REGISTRY)
 
 

@@ -21,7 +21,7 @@ rclpy = pytest.importorskip("rclpy")
 from live_harness import Harness, _start_pair, _stop, parameter_msg  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 
-from running_load.synthetic import running_stream  # noqa: E402
+from running_load.signal.synthetic import running_stream  # noqa: E402
 
 NO_ROS_PARAMETERS = "load_estimator:\n  ros_parameters:\n    body_mass_kg: 70.0\n"
 NOT_A_MAPPING = "load_estimator:\n  ros__parameters: 3\n"
@@ -231,7 +231,7 @@ def test_a_node_stopped_while_starting_says_so(tmp_path: Path) -> None:
 
 def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
     """A demo on a recording without running (standing) shows no step: it says so and exits 1, not 0."""
-    from running_load.synthetic import standing_stream
+    from running_load.signal.synthetic import standing_stream
 
     s = standing_stream(duration_s=3.0)
     csv = tmp_path / "standing.csv"
@@ -261,7 +261,7 @@ def test_the_demo_names_the_node_that_did_not_start(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("node", ["stance_detector", "load_estimator"])
 def test_help_describes_the_node_and_its_parameters_without_starting_it(node: str) -> None:
-    from running_load.config import NODE_DECLARED_PARAMS
+    from running_load.pipeline.config import NODE_DECLARED_PARAMS
 
     res = subprocess.run([sys.executable, "-m", f"running_load.nodes.{node}", "--help"], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "listening on" not in res.stdout + res.stderr, res.stderr
@@ -309,7 +309,7 @@ import os, signal, sys, time
 
 class CtrlCInAnImport:
     def find_spec(self, name, path=None, target=None):
-        if name == "running_load.config":
+        if name == "running_load.pipeline.config":
             sys.meta_path.remove(self)
             try:
                 try:

@@ -28,11 +28,11 @@ from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 
-from running_load.config import detector_settings, load_model  # noqa: E402
-from running_load.pipeline import StepPipeline  # noqa: E402
+from running_load.pipeline.config import detector_settings, load_model  # noqa: E402
+from running_load.pipeline.steps import StepPipeline  # noqa: E402
 from running_load.segmentation import StanceDetector  # noqa: E402
-from running_load.stance import StanceFlag  # noqa: E402
-from running_load.synthetic import running_stream  # noqa: E402
+from running_load.signal.stance import StanceFlag  # noqa: E402
+from running_load.signal.synthetic import running_stream  # noqa: E402
 
 
 def _stream() -> tuple[np.ndarray, np.ndarray]:
@@ -203,7 +203,7 @@ def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
     replay_with_sim_time(harness, tmp_path, bag, ["-p", "body_mass_kg:=70.0"], 5)
     # the same bag through reprocess_bag's pipeline: the same steps (it also completes, at the end of
     # the recording, a stance that the live detector still waits on)
-    from running_load.offline import reprocess
+    from running_load.offline.reprocess import reprocess
 
     offline = reprocess(bag, None, detector_settings({}), load_model({}), 70.0).steps
     assert 0 <= len(offline) - len(harness.steps) <= 1 and len(harness.steps) >= 5
@@ -278,8 +278,8 @@ def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp
     live nodes the steps that reprocess_bag's core computes from the same bag with the same file.
     """
     from running_load.cli import calibrate_athlete, import_csv
-    from running_load.config import read_params_file
-    from running_load.offline import reprocess
+    from running_load.pipeline.config import read_params_file
+    from running_load.offline.reprocess import reprocess
 
     bags = []
     for sample in sorted((Path(__file__).resolve().parents[1] / "data" / "sample").glob("*.csv")):

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from running_load.config import (
+from running_load.pipeline.config import (
     DETECTOR_PARAMS,
     ESTIMATOR_PARAMS,
     detector_settings,

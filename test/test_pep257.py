@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PATHS = ("running_load", "test", "launch", "benchmarks", "setup.py")
+PATHS = ("running_load", "test", "launch", "lab", "setup.py")
 #: nothing is left out
 EXCLUDE: tuple[str, ...] = ()
 

@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.model import make_model
-from running_load.pipeline import StepPipeline
+from running_load.pipeline.steps import StepPipeline
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.stance import StanceFlag
-from running_load.synthetic import rotation_matrix, running_stream
+from running_load.signal.stance import StanceFlag
+from running_load.signal.synthetic import rotation_matrix, running_stream
 
 BASE = running_stream(duration_s=3.5, seed=21)
 MODELS = {"msd": make_model("msd"), "direct_balanced": make_model("direct_balanced"), "spring_mass": make_model("spring_mass")}

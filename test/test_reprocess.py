@@ -52,7 +52,7 @@ def test_reprocess_writes_bag_csv_report_and_metrics(tmp_path: Path, storage: st
     assert metrics["n_reference_stances"] == 15 and metrics["stance_f1"] > 0.9
     assert metrics["grf_rmse_bw_median"] < 0.35 and metrics["impulse_mape"] < 8
     assert all(math.isfinite(metrics["bland_altman"][k]["bias"]) for k in ("active_peak_bw", "impulse_bws"))
-    # the impact: the treadmill force of trial 3 has a transient in every stance (features.py)
+    # the impact: the treadmill force of trial 3 has a transient in every stance (features/loading.py)
     assert metrics["n_transient_reference"] == 15
     recall = metrics["transient_recall"]
     assert 0.0 <= recall <= 1.0 and round(recall * 15) <= metrics["n_transient_estimate"]

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from running_load.segmentation import DetectorSettings
-from running_load.validation.generalisation import force_as_signal, hamner_recordings
-from running_load.validation.runner_metrics import _median_error, balance_floor, render, trial_figures
+from lab.validation.generalisation import force_as_signal, hamner_recordings
+from lab.validation.runner_metrics import _median_error, balance_floor, render, trial_figures
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -25,7 +25,7 @@ def hamner() -> Path:
 
 
 def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -> None:
-    # the population offsets (the reported figures in docs/validation.md hold each runner out)
+    # the population offsets (the reported figures in lab/results/validation.md hold each runner out)
     recs = hamner_recordings(hamner, ["subject01"], [4])
     trials = [trial_figures(hamner, rec, DetectorSettings()) for rec in recs]
     assert [t["site"] for t in trials] == ["sacrum", "c7"]
@@ -52,7 +52,7 @@ def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -
     text = render([trials[0] | {"duty_force_itself": forced["duty"]}, trials[1]])
     assert "force itself as the signal" in text and "within ±0.01 in 1 of 1 trials" in text
     # the balance's floor, once computed for every trial, is reported with its counts
-    from running_load.session import BALANCE_FEATURES
+    from running_load.features.session import BALANCE_FEATURES
 
     floored = [t | {"floor": {f: balance_floor(t["est_steps"], t["ref_steps"], f, np.random.default_rng(0)) for f in BALANCE_FEATURES}}
                for t in trials]

@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.io.leg_markers import joint_centre
+from lab.datasets.leg_markers import joint_centre
 from running_load.io.trc import MarkerData
 from running_load.model import make_model
 from running_load.model.segmented_legs import (
     LEG_RATIOS, SEGMENTS, Dynamics, HuntCrossley, LegChain, fit_markers, simulate, touchdown_state,
 )
-from running_load.stance import Stance
-from running_load.validation import segmented_legs as validation
+from running_load.signal.stance import Stance
+from lab.validation import segmented_legs as validation
 
 
 def _dynamics(model: str, contact: HuntCrossley | None = None, active: bool = False) -> tuple[Dynamics, np.ndarray]:

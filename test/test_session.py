@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from running_load.session import SessionSettings, SessionSummary
-from running_load.signal import vertical_excursion_m
-from running_load.step_metrics import morin_stiffness
+from running_load.features.session import SessionSettings, SessionSummary
+from running_load.signal.filters import vertical_excursion_m
+from running_load.features.step_metrics import morin_stiffness
 
 
 def _session_steps(seed: int = 3) -> list[tuple[float, dict[str, float]]]:
@@ -114,7 +114,7 @@ def test_walking_steps_and_implausible_steps_are_not_running() -> None:
 def test_walking_recording_gives_a_session_of_zero(tmp_path: Path) -> None:
     from running_load.cli.reprocess_bag import main
     from running_load.io.bags import write_recording_bag
-    from running_load.synthetic import walking_stream
+    from running_load.signal.synthetic import walking_stream
 
     w = walking_stream(duration_s=20.0)
     write_recording_bag(tmp_path / "walk", w.t_s + 1_700_000_000.0, w.accel_mps2)
@@ -152,7 +152,7 @@ def test_morin_stiffness_matches_the_paper_formula() -> None:
 def test_a_speed_topic_in_the_bag_gives_speed_and_leg_stiffness(tmp_path: Path) -> None:
     from running_load.cli.reprocess_bag import main
     from running_load.io.bags import TYPESTORE, atomic_bag_writer, bag_reader, write_recording_bag
-    from running_load.synthetic import running_stream
+    from running_load.signal.synthetic import running_stream
 
     s = running_stream(duration_s=6.0, start_s=1_700_000_000.0, seed=2)
     write_recording_bag(tmp_path / "imu_only", s.t_s, s.accel_mps2)

@@ -14,7 +14,7 @@ rclpy = pytest.importorskip("rclpy")
 from live_harness import Harness, RELIABLE, replay_with_sim_time  # noqa: E402
 from sensor_msgs.msg import JointState  # noqa: E402
 
-from running_load.synthetic import running_stream  # noqa: E402
+from running_load.signal.synthetic import running_stream  # noqa: E402
 
 
 def test_live_session_topic_equals_session_json(harness: Harness, tmp_path: Path) -> None:

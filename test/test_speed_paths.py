@@ -7,12 +7,12 @@ import math
 
 import numpy as np
 
-from running_load.encoding import StanceWire, stance_from_wire, stance_to_wire, to_ns
+from running_load.messages.encoding import StanceWire, stance_from_wire, stance_to_wire, to_ns
 from running_load.model import make_model
-from running_load.pipeline import estimate_step
+from running_load.pipeline.steps import estimate_step
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.stance import Stance
-from running_load.synthetic import running_stream
+from running_load.signal.stance import Stance
+from running_load.signal.synthetic import running_stream
 
 
 def _stances() -> list[Stance]:

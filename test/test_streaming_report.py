@@ -14,16 +14,16 @@ import numpy as np
 import pytest
 
 from running_load.cli import import_csv
-from running_load.config import detector_settings, load_model
+from running_load.pipeline.config import detector_settings, load_model
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.features import compute_features
+from running_load.features.loading import compute_features
 from running_load.io.bags import write_recording_bag
 from running_load.evaluation.matching import match_contacts
 from running_load.evaluation.metrics import stance_agreement
-from running_load.offline import reprocess
+from running_load.offline.reprocess import reprocess
 from running_load.evaluation.reference import reference_contacts
 from running_load.evaluation.streaming import ContactStream, ReferenceScorer
-from running_load.synthetic import running_stream
+from running_load.signal.synthetic import running_stream
 
 MASS = 76.8
 SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
@@ -194,7 +194,7 @@ def test_a_reference_that_stops_does_not_hold_every_later_step(sample_bag: Path)
 
 def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path, tmp_path: Path) -> None:
     from running_load.cli import reprocess_bag
-    from running_load.report import write_report
+    from running_load.offline.report import write_report
 
     out = tmp_path / "cli"
     assert reprocess_bag.main([str(sample_bag), "-o", str(out), "--reference-topic", "force_plate",

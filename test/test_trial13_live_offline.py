@@ -18,13 +18,13 @@ rclpy = pytest.importorskip("rclpy")
 
 from live_harness import Harness, _start_pair, _stop  # noqa: E402
 
-from running_load.config import detector_settings, load_model  # noqa: E402
+from running_load.pipeline.config import detector_settings, load_model  # noqa: E402
 from running_load.io.bags import write_recording_bag  # noqa: E402
 from running_load.io.csv_recording import read_csv_recording  # noqa: E402
-from running_load.offline import reprocess  # noqa: E402
-from running_load.pipeline import PLAUSIBLE, StepPipeline  # noqa: E402
+from running_load.offline.reprocess import reprocess  # noqa: E402
+from running_load.pipeline.steps import PLAUSIBLE, StepPipeline  # noqa: E402
 from running_load.segmentation import StanceDetector  # noqa: E402
-from running_load.stance import StanceFlag  # noqa: E402
+from running_load.signal.stance import StanceFlag  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 TRIAL13 = REPO / "data" / "sample" / "alcantara2022_trial13_4.17mps_-10deg.csv"

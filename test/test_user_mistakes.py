@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from running_load.cli import estimate_csv, import_csv, reprocess_bag
-from running_load.config import BODY_MASS_RANGE_KG, read_params_file
+from running_load.pipeline.config import BODY_MASS_RANGE_KG, read_params_file
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.io.bags import write_recording_bag
 from running_load.io.csv_recording import read_csv_recording
-from running_load import report
+from running_load.offline import report
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
@@ -230,7 +230,7 @@ def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_pat
     assert "ended within the detector's warm-up" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # nothing was looked for: nothing is written
     # a whole recording of standing still (the warm-up done, nothing refused) stays 0 steps and exit 0
-    from running_load.synthetic import standing_stream
+    from running_load.signal.synthetic import standing_stream
 
     s = standing_stream(duration_s=3.0)
     still = tmp_path / "still.csv"

@@ -59,7 +59,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         calibration_yaml,
         stances_from_bag,
     )
-    from running_load.config import check_body_mass, detector_settings, read_params_file
+    from running_load.pipeline.config import check_body_mass, detector_settings, read_params_file
     from running_load.errors import RunningLoadError, SettingsError
 
     stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here

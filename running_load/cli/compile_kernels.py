@@ -17,11 +17,11 @@ import time
 from collections.abc import Sequence
 
 from running_load import compiled
-from running_load.config import load_model
+from running_load.pipeline.config import load_model
 from running_load.errors import SettingsError
 from running_load.model import MODEL_NAMES
 from running_load.model.registry import model_entry
-from running_load.pipeline import detector_kernels_cached, estimator_kernels_cached, warm_up, warm_up_detector
+from running_load.pipeline.steps import detector_kernels_cached, estimator_kernels_cached, warm_up, warm_up_detector
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -13,15 +13,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from running_load import stop_if_ctrl_c_was_lost
-from running_load.config import check_body_mass
+from running_load.pipeline.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.csv_recording import read_csv_recording
 from running_load.evaluation import match_reference
 from running_load.model import MODEL_NAMES, make_model
-from running_load.offline import refusal
-from running_load.pipeline import PLAUSIBLE, StepPipeline, StepResult
+from running_load.offline.reprocess import refusal
+from running_load.pipeline.steps import PLAUSIBLE, StepPipeline, StepResult
 from running_load.segmentation import DetectorSettings, StanceDetector
-from running_load.stance import StanceFlag
+from running_load.signal.stance import StanceFlag
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
 

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from running_load import stop_if_ctrl_c_was_lost
-from running_load.config import check_body_mass
+from running_load.pipeline.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, ForceSeries, write_lab_bag
 from running_load.io.csv_recording import read_csv_recording, units_mismatch

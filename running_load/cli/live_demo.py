@@ -45,7 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--vertical-axis", default="auto")
     parser.add_argument("--ap-axis", default="auto")
     args = parser.parse_args(argv)
-    from running_load.config import check_body_mass
+    from running_load.pipeline.config import check_body_mass
     from running_load.errors import SettingsError
 
     try:
@@ -83,7 +83,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from running_load.interface import IMU, STANCE, STEP
+    from running_load.messages.topics import IMU, STANCE, STEP
     from running_load.io.bags import write_recording_bag
     from running_load.nodes.common import EXIT_WATCHDOG_S, exit_watchdog
 
@@ -220,7 +220,7 @@ def _matched(lines: list[str], topic: str, side: str) -> bool:
 def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
     from running_load.constants import MATCH_TOLERANCE_S
     from running_load.evaluation import match_reference
-    from running_load.features import compute_features
+    from running_load.features.loading import compute_features
 
     print(f"\nsummary: {len(steps)} steps received over DDS in {wall_s:.1f} s")
     kept = [s for s in steps if not int(s.get("flags", 0)) & 64]  # IMPLAUSIBLE: out of the means

@@ -78,11 +78,11 @@ def _imu_message_count(bag: Path, imu_topic: str | None) -> int | None:
 def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     """Run one input; returns (input, exit code, one-line message)."""
     from running_load import stop_if_ctrl_c_was_lost
-    from running_load.config import body_mass, detector_settings, load_model, runner_geometry, session_settings
+    from running_load.pipeline.config import body_mass, detector_settings, load_model, runner_geometry, session_settings
     from running_load.errors import RunningLoadError, SettingsError
     from running_load.io.bags import BagError
-    from running_load.offline import InputError, body_mass_from_reference, refusal, reprocess
-    from running_load.report import SessionReport
+    from running_load.offline.reprocess import InputError, body_mass_from_reference, refusal, reprocess
+    from running_load.offline.report import SessionReport
 
     stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here
     src, out = Path(job["input"]), Path(job["output"])
@@ -211,7 +211,7 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode; salvage truncated MCAP bags")
     parser.add_argument("--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG")
     args = parser.parse_args(argv)
-    from running_load.config import read_params_file
+    from running_load.pipeline.config import read_params_file
     from running_load.errors import SettingsError
 
     if args.jobs < 1:
@@ -228,7 +228,7 @@ def _main(argv: Sequence[str] | None) -> int:
     except SettingsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    from running_load.config import calibration_warnings, check_body_mass
+    from running_load.pipeline.config import calibration_warnings, check_body_mass
 
     if args.body_mass_kg is not None:
         try:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from running_load.evaluation.metrics import bland_altman, mape
-from running_load.features import StepFeatures
+from running_load.features.loading import StepFeatures
 
 
 @dataclass

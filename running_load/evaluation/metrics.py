@@ -9,7 +9,7 @@ import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
-from running_load.signal import FloatArray
+from running_load.signal.filters import FloatArray
 
 
 @dataclass(frozen=True)

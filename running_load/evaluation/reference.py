@@ -9,7 +9,7 @@ import numpy.typing as npt
 
 from running_load.constants import CONTACT_MERGE_GAP_S, CONTACT_THRESHOLD_N, MIN_REFERENCE_CONTACT_S
 from running_load.errors import SettingsError
-from running_load.signal import level_crossing
+from running_load.signal.filters import level_crossing
 
 
 @dataclass(frozen=True)

@@ -23,10 +23,10 @@ from running_load.evaluation.impact import ImpactAgreement
 from running_load.evaluation.matching import ContactMatch, match_contacts
 from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
 from running_load.evaluation.reference import ReferenceContact, reference_contacts
-from running_load.features import compute_features
+from running_load.features.loading import compute_features
 from running_load.model.base import LoadModel, StepEstimate
-from running_load.signal import FloatArray
-from running_load.stance import Stance, shared_impulse_period, trunk_impulse
+from running_load.signal.filters import FloatArray
+from running_load.signal.stance import Stance, shared_impulse_period, trunk_impulse
 
 #: samples kept on each side of a contact, so the zero-phase filter settles before touch-down
 WINDOW_PAD_S = 0.04
@@ -128,7 +128,7 @@ def match_reference(
 
 
 class Recording(Protocol):
-    """A recording with a measured force (:class:`running_load.io.alcantara.Trial` is one)."""
+    """A recording with a measured force (:class:`lab.datasets.alcantara.Trial` is one)."""
 
     index: Any
     t_s: FloatArray

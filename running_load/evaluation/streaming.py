@@ -3,7 +3,7 @@
 :class:`ReferenceScorer` takes the reference samples and the steps in the order a bag yields them
 and holds only what is not settled yet: reference samples newer than the settling horizon (both
 streams' progress minus ``horizon_s``), the reference contact still open, and the steps waiting
-for their contact. The keys of ``metrics.json`` are documented in :mod:`running_load.report`.
+for their contact. The keys of ``metrics.json`` are documented in :mod:`running_load.offline.report`.
 
 Definitions (as in the papers and :func:`running_load.evaluation.reference.reference_contacts`): reference
 contacts are runs of force above 20 N, runs closer than 30 ms merged, shorter than 80 ms dropped,
@@ -32,10 +32,10 @@ from running_load.evaluation.impact import ImpactAgreement
 from running_load.evaluation.matching import match_contacts
 from running_load.evaluation.metrics import bland_altman, mape, stance_agreement
 from running_load.evaluation.reference import ReferenceContact, reference_contacts
-from running_load.features import compute_features
+from running_load.features.loading import compute_features
 from running_load.model.base import StepEstimate
-from running_load.stance import Stance
-from running_load.signal import FloatArray
+from running_load.signal.stance import Stance
+from running_load.signal.filters import FloatArray
 
 T = TypeVar("T")
 
@@ -310,7 +310,7 @@ class ReferenceScorer:
                     self.est_features[key].append(getattr(fe, key))
                     self.ref_features[key].append(getattr(fr, key))
                 if fe.has_impact_transient and fr.has_impact_transient:
-                    # an impact peak exists only where its curve has a transient (features.py)
+                    # an impact peak exists only where its curve has a transient (features/loading.py)
                     self.est_features["impact_peak_bw"].append(fe.impact_peak_bw)
                     self.ref_features["impact_peak_bw"].append(fr.impact_peak_bw)
                 self.impact.add(fe, fr)

@@ -46,9 +46,9 @@ from rosbags.rosbag2.storage_mcap import (
 )
 from rosbags.typesys import Stores, get_typestore
 
-from running_load.encoding import split_ns
+from running_load.messages.encoding import split_ns
 from running_load.errors import DataFormatError, RunningLoadError
-from running_load.interface import IMU_TYPE, WRENCH_TYPE
+from running_load.messages.topics import IMU_TYPE, WRENCH_TYPE
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 STORAGES = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}
@@ -150,7 +150,7 @@ def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -
     appends the same records, index entries and statistics for many messages at once, closing
     each chunk after the same message as ``write`` does, so the file is byte for byte the same
     (``test_bag_io.py`` compares them); any other storage or compression goes through ``write``.
-    The measured gain is printed by ``benchmarks/bench_reprocess.py``.
+    The measured gain is printed by ``lab/benchmarks/bench_reprocess.py``.
     """
     storage = writer.storage
     if type(storage) is not McapWriter or writer.compression_mode != CompressionMode.NONE:

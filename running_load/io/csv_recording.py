@@ -18,7 +18,7 @@ import numpy.typing as npt
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
-from running_load.signal import FloatArray
+from running_load.signal.filters import FloatArray
 
 #: each foot's vertical force (N), both or neither
 FOOT_COLUMNS = ("force_left_z", "force_right_z")

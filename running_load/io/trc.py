@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
-from running_load.signal import FloatArray
+from running_load.signal.filters import FloatArray
 
 
 #: markers of each site: the sensor's position, and the markers its frame is built from

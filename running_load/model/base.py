@@ -18,8 +18,8 @@ import numpy.typing as npt
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.parameters import ParamSpec
-from running_load.signal import FloatArray
-from running_load.stance import PreparedStance, Stance, StanceFlag, check_saturation, check_stance_samples, prepare_stance
+from running_load.signal.filters import FloatArray
+from running_load.signal.stance import PreparedStance, Stance, StanceFlag, check_saturation, check_stance_samples, prepare_stance
 
 
 @dataclass(frozen=True)
@@ -236,7 +236,7 @@ def preprocessing_settings(p: Mapping[str, Any]) -> dict[str, Any]:
 
 @dataclass(frozen=True)
 class Variant:
-    """One row of the validation's model table (:mod:`running_load.validation.grf`).
+    """One row of the validation's model table (:mod:`lab.validation.grf`).
 
     Attributes:
         label: the row's label.

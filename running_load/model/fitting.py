@@ -8,7 +8,7 @@ dynamic parameters ``(lam, w1_sq, w2_sq, zeta)``.
   the initial state is the solution of a small linear least-squares problem and the optimiser only
   searches the four dynamic parameters (in log space, within documented bounds).
 * Global stage: the four dynamic parameters are first scored on a log-spaced grid. Because every
-  stance is resampled on a grid anchored at touch-down (:func:`running_load.stance.prepare_stance`),
+  stance is resampled on a grid anchored at touch-down (:func:`running_load.signal.stance.prepare_stance`),
   the grid's bases depend only on the grid step and are computed once and cached; scoring a
   stance is then a batched 4x4 solve per grid point.
 * Local stage: MINPACK Levenberg-Marquardt (:func:`minpack_lm`, as ``least_squares(method="lm")``; the bounds
@@ -64,8 +64,8 @@ from running_load.model.msd_kernels import (
     residuals_from_modes,
     trapezoid_weights,
 )
-from running_load.stance import PreparedStance
-from running_load.signal import FloatArray
+from running_load.signal.stance import PreparedStance
+from running_load.signal.filters import FloatArray
 
 OBJECTIVES: tuple[str, ...] = ("constrained", "seed")
 
@@ -834,7 +834,7 @@ class MsdFitter:
         """Fit one prepared stance.
 
         Args:
-            prepared: the stance on its uniform grid (see :func:`running_load.stance.prepare_stance`).
+            prepared: the stance on its uniform grid (see :func:`running_load.signal.stance.prepare_stance`).
             step_time_s: touch-down to next touch-down (s) for the impulse balance, or None.
 
         Returns:

@@ -19,7 +19,7 @@ transient: the most prominent peak of the trunk's vertical specific force in the
 the contact (its prominence at least ``impact_trunk_prominence_bw``); without one the step has no
 impact impulse (``J1 = 0``) and so no transient. The paper measured ``dv1`` at the ankle; a trunk
 sensor does not see it, so ``impact_velocity_mps`` is a parameter. The defaults are set a priori
-(Clark's geometry, ``C1 = t1``; 1 m/s), not fitted: ``python -m running_load.validation.impact``
+(Clark's geometry, ``C1 = t1``; 1 m/s), not fitted: ``python -m lab.validation.impact``
 tunes them leaving one speed-and-slope condition out and reports the held-out figures, and there
 the impact-window error of ``msd_impact`` is lowest with the smallest impact tried (the trunk's
 transient, 20 Hz low-passed at the source, does not time or size the force's well enough to pay).
@@ -42,7 +42,7 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
-from running_load.features import IMPACT_WINDOW
+from running_load.features.loading import IMPACT_WINDOW
 from running_load.model.base import (
     PREPROCESSING_KEYS,
     PREPROCESSING_PARAMS,
@@ -59,8 +59,8 @@ from running_load.model.msd_estimator import PARAMS as MSD_PARAMS
 from running_load.model.msd_estimator import check_params as msd_check_params
 from running_load.model.msd_estimator import from_params as msd_from_params
 from running_load.parameters import ParamSpec
-from running_load.signal import FloatArray
-from running_load.stance import Stance, prepare_stance
+from running_load.signal.filters import FloatArray
+from running_load.signal.stance import Stance, prepare_stance
 
 #: Clark et al. (2017): the stance foot and shank's share of body mass
 LOWER_LIMB_FRACTION = 0.08

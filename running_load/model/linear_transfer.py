@@ -12,7 +12,7 @@ The vertical GRF per body mass at each stance sample is a linear function of
 
 Its coefficients come from a ridge regression on one force-plate session
 (:func:`fit_linear_transfer`, used by ``calibrate_athlete``). Measured on the shared recordings
-(``docs/validation.md``), the FIR alone reaches 0.20 BW median stance RMSE on unseen trials and
+(``lab/results/validation.md``), the FIR alone reaches 0.20 BW median stance RMSE on unseen trials and
 the shape terms bring it to about 0.15 BW. Without a step time (the first step of a bout) the
 calibration's median ``T_step / t_c`` is used and the stance is flagged ``NO_STEP_TIME``.
 
@@ -35,8 +35,8 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
 from running_load.model.base import PREPROCESSING_KEYS, ModelEntry, Preprocessing, StepEstimate
 from running_load.parameters import ParamSpec
-from running_load.signal import FloatArray, lowpass_sos
-from running_load.stance import Stance, StanceFlag, check_stance_samples
+from running_load.signal.filters import FloatArray, lowpass_sos
+from running_load.signal.stance import Stance, StanceFlag, check_stance_samples
 
 
 def n_coefficients(half_taps: int, harmonics: int) -> int:

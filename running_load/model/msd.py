@@ -37,7 +37,7 @@ import scipy.linalg
 
 from running_load.constants import STANDARD_GRAVITY_MPS2
 from running_load.errors import SettingsError
-from running_load.signal import FloatArray
+from running_load.signal.filters import FloatArray
 
 #: Above this condition number of the eigenvector matrix the modal form loses digits; use expm.
 MODAL_COND_LIMIT = 1e8

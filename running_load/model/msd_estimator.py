@@ -16,7 +16,7 @@ from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, Mo
 from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter, ParameterPrior
 from running_load.parameters import ParamSpec
-from running_load.stance import Stance, StanceFlag
+from running_load.signal.stance import Stance, StanceFlag
 
 
 @dataclass

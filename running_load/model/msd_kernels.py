@@ -6,7 +6,7 @@ five parameter sets: the point and its forward differences) is about twenty nump
 kernel does the same arithmetic in loops, after the same numpy ``eig``/``inv`` of the state
 matrices (so the modes are the reference path's): the modal basis, the constraint rows, the
 column-scaled normal equations of the initial state and the residual vector. Measured gain: see
-``benchmarks/bench_fit.py`` (it prints the fit time of both paths in the same run).
+``lab/benchmarks/bench_fit.py`` (it prints the fit time of both paths in the same run).
 
 The loops accumulate in another order than numpy's matmul: the two paths agree to rounding
 (``test/test_compiled.py`` compares them).

@@ -63,8 +63,8 @@ from running_load.model.base import (
     preprocessing_settings,
 )
 from running_load.parameters import LEG_LENGTH_SPEC
-from running_load.signal import FloatArray
-from running_load.stance import Stance, StanceFlag
+from running_load.signal.filters import FloatArray
+from running_load.signal.stance import Stance, StanceFlag
 
 #: Dempster (1955) via Winter (2009) table 4.1: mass fraction of body mass, centre of mass from the
 #: *distal* end as a fraction of length, radius of gyration about the centre as a fraction of length
@@ -937,7 +937,7 @@ def fit_trunk(model: str, t_s: FloatArray, f_vertical_mps2: FloatArray, contact_
 # the registry models: ``ks``, ``ksas``, ``ksaa`` from the trunk signal alone
 
 #: ``ksaa``'s ground from a trunk IMU: the median of the intermediate fits (contact free) over the
-#: six Hamner runners' sampled stances (``docs/validation.md``, segmented legs; each runner's own
+#: six Hamner runners' sampled stances (``lab/results/validation.md``, segmented legs; each runner's own
 #: figures there use the other five runners' median)
 POPULATION_CONTACT = HuntCrossley(stiffness=1.75e5, damping_spm=0.42)
 
@@ -1001,7 +1001,7 @@ def _entry(kind: str) -> ModelEntry:
         return SegmentedLegModel(kind, preprocessing=Preprocessing.from_settings(settings), **extra)
 
     def from_params(p: Mapping[str, Any]) -> dict[str, Any]:
-        # leg_length_m is the runner's (running_load.config.RUNNER_PARAMS), shared with the leg stiffness
+        # leg_length_m is the runner's (running_load.pipeline.config.RUNNER_PARAMS), shared with the leg stiffness
         if not p.get("leg_length_m", 0.0) > 0:
             raise SettingsError(f"model {kind} needs leg_length_m (the athlete's leg length, great trochanter to the ground, m)")
         return preprocessing_settings(p) | {"leg_length_m": p["leg_length_m"]}

@@ -16,8 +16,8 @@ import numpy as np
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import StanceInputError
 from running_load.model.base import ModelEntry, Preprocessing, StepEstimate, Variant, flags_for
-from running_load.signal import FloatArray
-from running_load.stance import Stance
+from running_load.signal.filters import FloatArray
+from running_load.signal.stance import Stance
 
 
 @dataclass

@@ -52,8 +52,8 @@ from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, Mo
 from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import ConstraintWeights, LtiSystem, MsdFitter
 from running_load.parameters import ParamSpec
-from running_load.signal import FloatArray
-from running_load.stance import Stance, StanceFlag
+from running_load.signal.filters import FloatArray
+from running_load.signal.stance import Stance, StanceFlag
 
 #: the dynamic parameters: the two-mass model's four, then the trunk's mass ratio and spring
 PARAMETER_NAMES: tuple[str, ...] = ("lam", "w1_sq", "w2_sq", "zeta", "lam0", "w0_sq")

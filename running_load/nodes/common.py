@@ -31,8 +31,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from running_load.config import ParamSpec
-from running_load.encoding import join_ns, split_ns
+from running_load.pipeline.config import ParamSpec
+from running_load.messages.encoding import join_ns, split_ns
 from running_load.errors import SettingsError
 
 

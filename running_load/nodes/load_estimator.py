@@ -5,8 +5,8 @@ Subscribes ``stance`` (from ``stance_detector``). Publishes, all stamped in sens
 * ``grf`` (geometry_msgs/WrenchStamped): one message per model sample, ``force.z`` in N;
 * ``grf/impact_peak`` and ``grf/active_peak`` (WrenchStamped) stamped at the peak's time, N (an
   impact peak only where the estimate has an impact transient);
-* ``step`` (sensor_msgs/JointState): every feature by name (see :mod:`running_load.encoding`);
-* ``session`` (JointState): the session's figures by name (:mod:`running_load.session`), every
+* ``step`` (sensor_msgs/JointState): every feature by name (see :mod:`running_load.messages.encoding`);
+* ``session`` (JointState): the session's figures by name (:mod:`running_load.features.session`), every
   ``session_period_s`` while new steps come, stamped at the last step's touch-down;
 * ``/diagnostics``.
 
@@ -33,7 +33,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from running_load.config import (
+from running_load.pipeline.config import (
     ESTIMATOR_PARAMS,
     NODE_DECLARED_PARAMS,
     body_mass,
@@ -42,10 +42,10 @@ from running_load.config import (
     runner_geometry,
     session_settings,
 )
-from running_load.encoding import StanceDecodeError, stance_from_wire
+from running_load.messages.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
-from running_load.interface import ESTIMATOR_OUTPUTS, GRF, JOINT_STATE_TYPE, SESSION, SPEED, STANCE, STEP, WRENCH_TYPE
-from running_load.io.fast_cdr import decode_stance, encode_joint_state
+from running_load.messages.topics import ESTIMATOR_OUTPUTS, GRF, JOINT_STATE_TYPE, SESSION, SPEED, STANCE, STEP, WRENCH_TYPE
+from running_load.messages.cdr import decode_stance, encode_joint_state
 from running_load.nodes.common import (
     changed_from_defaults,
     declare,
@@ -56,10 +56,10 @@ from running_load.nodes.common import (
     run_node,
     status,
 )
-from running_load.config import NODE_PARAMS
-from running_load.pipeline import FIRST_START_NOTE, estimate_step, estimator_kernels_cached, step_fields, step_messages, warm_up
-from running_load.session import SessionSummary
-from running_load.step_metrics import RunnerGeometry
+from running_load.pipeline.config import NODE_PARAMS
+from running_load.pipeline.steps import FIRST_START_NOTE, estimate_step, estimator_kernels_cached, step_fields, step_messages, warm_up
+from running_load.features.session import SessionSummary
+from running_load.features.step_metrics import RunnerGeometry
 
 #: the rclpy class of each output's message type
 _MESSAGES = {JOINT_STATE_TYPE: JointState, WRENCH_TYPE: WrenchStamped}
@@ -211,7 +211,7 @@ class LoadEstimatorNode(Node):
         self.geometry = RunnerGeometry(self.geometry.leg_length_m, speed)
 
     def _publish_session(self) -> None:
-        """The session's figures, when steps came since the last message (running_load.session)."""
+        """The session's figures, when steps came since the last message (running_load.features.session)."""
         if self.session.steps_seen == self._session_published:
             return
         self._session_published = self.session.steps_seen

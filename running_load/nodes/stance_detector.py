@@ -1,7 +1,7 @@
 """``stance_detector``: sensor_msgs/Imu in, one stance message per foot contact out.
 
 Subscribes ``imu`` (relative: remap with ``-r imu:=/vest/imu/data``), sensor-data QoS.
-Publishes ``stance`` (trajectory_msgs/JointTrajectory, see :mod:`running_load.encoding`) and
+Publishes ``stance`` (trajectory_msgs/JointTrajectory, see :mod:`running_load.messages.encoding`) and
 ``/diagnostics``. All stamps are sensor time (the Imu header stamps), never wall clock.
 """
 
@@ -23,13 +23,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory
 
-from running_load.config import DETECTOR_NODE_PARAMS, DETECTOR_PARAMS, NODE_DECLARED_PARAMS, NODE_PARAMS, detector_settings
-from running_load.encoding import stance_to_wire
-from running_load.input_gate import ImuGate
-from running_load.interface import IMU, STANCE
+from running_load.pipeline.config import DETECTOR_NODE_PARAMS, DETECTOR_PARAMS, NODE_DECLARED_PARAMS, NODE_PARAMS, detector_settings
+from running_load.messages.encoding import stance_to_wire
+from running_load.messages.input_gate import ImuGate
+from running_load.messages.topics import IMU, STANCE
 from running_load.io.bags import TYPESTORE
-from running_load.io.fast_cdr import encode_stance
-from running_load.io.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
+from running_load.messages.cdr import encode_stance
+from running_load.messages.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.nodes.common import (
     drain,
     run_node,
@@ -42,7 +42,7 @@ from running_load.nodes.common import (
     sensor_qos,
     status,
 )
-from running_load.pipeline import FIRST_START_NOTE, detector_kernels_cached, warm_up_detector
+from running_load.pipeline.steps import FIRST_START_NOTE, detector_kernels_cached, warm_up_detector
 from running_load.segmentation import DetectedStance, StanceDetector
 
 

@@ -45,11 +45,11 @@ from running_load.errors import SettingsError
 import running_load.segmentation.kernels as kn
 from running_load.segmentation.foot import FootLabel, FootLabeller
 from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S, EDGE_LAG_STEP_RANGE_S, DetectorSettings
-from running_load.signal import (
+from running_load.signal.filters import (
     FloatArray, level_crossing, lowpass_sos, sosfiltfilt, sosfiltfilt_fast, vertical_excursion_m,
 )
 from running_load.segmentation.state import AdaptiveLevels, CausalLowpass, ForwardAxis, ReorderBuffer
-from running_load.stance import Stance, StanceFlag, shared_impulse_period, trunk_impulse
+from running_load.signal.stance import Stance, StanceFlag, shared_impulse_period, trunk_impulse
 
 #: data kept past the toe-off search window for the zero-phase event filter, in its periods
 #: (0.05 / 20 Hz = 2.5 ms; on the 21 shared trials 0.05 and 0.1 give the same events, 0.03 moves toe-off)
@@ -180,7 +180,7 @@ class StanceDetector:
         compiled_completion: complete the stances with the compiled helpers (``segmentation.kernels``,
             the same numbers); False: the plain numpy helpers, the reference; None: as ``compiled_path``.
             Apart from ``compiled_path`` only so that the two can be compared on one per-sample path
-            (``benchmarks/bench_detector_completions.py``, ``test/test_detector_kernel.py``).
+            (``lab/benchmarks/bench_detector_completions.py``, ``test/test_detector_kernel.py``).
     """
 
     settings: DetectorSettings = field(default_factory=DetectorSettings)
@@ -281,7 +281,7 @@ class StanceDetector:
         the feet.
         """
         if self._ks is not None:
-            # one row through the kernel: cheaper than the scalar path (benchmarks/bench_reprocess.py)
+            # one row through the kernel: cheaper than the scalar path (lab/benchmarks/bench_reprocess.py)
             if isinstance(accel, (tuple, list)) and len(accel) == 3:
                 ax, ay, az = float(accel[0]), float(accel[1]), float(accel[2])
             else:
@@ -937,14 +937,14 @@ class StanceDetector:
 
         How the stride's impulse splits between its two stances is the trunk's to say: the period is
         scaled by this stance's share (``impulse``: the trunk's, touch-down to toe-off) of the trunk's impulse over it and the stance before,
-        ``2 J / (J + J_prev)`` (``running_load.stance.shared_impulse_period``). Half the stride alone is the
+        ``2 J / (J + J_prev)`` (``running_load.signal.stance.shared_impulse_period``). Half the stride alone is the
         same for both feet, and the fit's impulse term then drew every runner symmetric: a runner whose
         left stances carry 7 % less impulse than the right (the force's -6.6 and -7.4 %, Hamner
         subject10 at 4 and 5 m/s) came out at -0.4 to -0.9 %; with the split -2.9 to -5.6 %. Held out
         by runner, the default model's impulse balance within 3 pp of the force's in 42 of 47 trials
         (41 before; median difference 0.8 against 1.5 pp), pooled per runner 12 of 12 (10), active peak
         31 (29), loading rate 20 (16); the median stance RMSE lower for 10 of the 12 Hamner runner-sites,
-        up to 0.003 BW higher for 2 and for the real sacral sensor (0.249 -> 0.252 BW) (``docs/validation.md``).
+        up to 0.003 BW higher for 2 and for the real sacral sensor (0.249 -> 0.252 BW) (``lab/results/validation.md``).
 
         With one previous stance only: that step. None without a step time (the first stance of a
         bout, after a gap) or when not longer than the contact.
@@ -968,7 +968,7 @@ class StanceDetector:
         last part, its push-off tail, lasts longer at a slow rhythm, and the trunk's unloading
         edge does not see it: held out by runner, a lag that grows with the step time took the
         toe-off bias at 2 m/s on the pelvis from -24.5 to -9.3 ms; each runner's slope is positive
-        for 6 of the 7 runners (see ``docs/validation.md``). The rhythm is the median of the last
+        for 6 of the 7 runners (see ``lab/results/validation.md``). The rhythm is the median of the last
         ``rhythm_steps`` step times, the stance's own (``own_step_s``, NaN when unknown) and the
         known ones before it: robust to a missed or a rejected contact; beyond the range it was
         measured over, the range's end.
@@ -1020,7 +1020,7 @@ class StanceDetector:
         unloading edge is (the AP swings of a rotating trunk blur its minimum). ``to_level`` (NaN
         where it does not apply) is the pelvis' centre's fall through ``level_toeoff_g``: held
         out by runner on the Hamner pelvis it varied less than the edge in most trials, whose
-        tangent a shoulder of the unloading moves (see ``docs/validation.md``).
+        tangent a shoulder of the unloading moves (see ``lab/results/validation.md``).
         """
         lo, hi = fall_t - 0.02, fall_t + self.settings.to_search_s
         if ap_f is None:

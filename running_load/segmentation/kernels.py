@@ -7,7 +7,7 @@ a whole chunk (the input checks, the reorder window, the gravity mean, the proje
 vertical, the saturation count, the causal low-pass, the adaptive levels and the hysteresis) and
 returns to Python only where Python has work: a stance to complete (``_complete``), a contact
 rejected as too long (the rhythm), the end of the warm-up, a backwards time jump (a reset), or an
-array to grow. Measured side by side (``benchmarks/bench_reprocess.py``): 0.3-0.9 us a sample in
+array to grow. Measured side by side (``lab/benchmarks/bench_reprocess.py``): 0.3-0.9 us a sample in
 chunks of 1000 (24-31x), 5-7 us one sample a call (``push``, the live node: 1.7-2.4x, the call's
 own cost).
 
@@ -626,8 +626,8 @@ class KernelState:
 # on the 10-minute 500 Hz synthetic stream (1665 stances, 1.76 s of the run), most of it numpy's
 # per-call overhead on windows of a few hundred samples (boolean masks, ``flatnonzero`` scans,
 # ``np.gradient``, ``np.interp``, small means). With these kernels: 0.12-0.30 ms a stance, 3.4-4.4x
-# against the plain helpers in the same run (``benchmarks/bench_detector_completions.py``). Each
-# kernel is the plain helper of ``detector.py`` (or ``signal.py``) in one loop, with the same
+# against the plain helpers in the same run (``lab/benchmarks/bench_detector_completions.py``). Each
+# kernel is the plain helper of ``detector.py`` (or ``signal/filters.py``) in one loop, with the same
 # operations in the same order on the same doubles (no fast-math), so the results are bit for bit
 # the plain path's (``test/test_detector_kernel.py`` compares whole stances and each helper).
 # numpy's pairwise summation (``np.mean`` of a 1-D array) is reproduced exactly by

@@ -17,7 +17,7 @@ import scipy.signal
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 import running_load.segmentation.kernels as kn
-from running_load.signal import FloatArray
+from running_load.signal.filters import FloatArray
 
 
 class ReorderBuffer:

@@ -1,0 +1,1 @@
+"""The lab: validation, data-set readers, benchmarks and generated results (not installed)."""

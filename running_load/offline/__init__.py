@@ -1,0 +1,1 @@
+"""Offline reprocessing of recorded bags and the session report."""

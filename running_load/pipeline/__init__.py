@@ -1,0 +1,1 @@
+"""Detector -> model -> features, the parameter catalogue, and the fits ahead in worker processes."""
