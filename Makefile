@@ -50,7 +50,6 @@ bench: venv
 	$(PY) lab/benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
 	$(PY) lab/benchmarks/bench_segmented_legs.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf
 	$(PY) lab/benchmarks/bench_live.py
-	$(PY) lab/benchmarks/bench_detector_completions.py
 	$(PY) lab/benchmarks/bench_reprocess.py
 
 # not in CI: 20 000 property-based streams, then two hours of 500 Hz running through both nodes at 5x

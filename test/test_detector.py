@@ -220,7 +220,7 @@ def test_saturation_flags_the_stance() -> None:
 def test_memory_is_bounded_by_time() -> None:
     s = running_stream(duration_s=30.0)
     det, _ = _run(s.t_s, s.accel_mps2)
-    assert len(det._buf) <= det.settings.buffer_s * 500 + 2
+    assert len(det._ks) <= det.settings.buffer_s * 500 + 2
 
 
 @pytest.mark.parametrize(
@@ -256,22 +256,6 @@ def test_real_recordings(shared_trials) -> None:
     assert row["to_medabs"] <= 12.0
     assert row["ct_mape"] <= 8.5
     assert row["latency_median"] <= 40.0
-
-
-def test_scalar_lowpass_equals_sosfilt() -> None:
-    """The per-sample filter is scipy's sosfilt written out: same numbers."""
-    import scipy.signal
-
-    s = running_stream(duration_s=3.0)
-    det = StanceDetector()
-    det.push_many(s.t_s[:600], s.accel_mps2[:600])  # warmed up: filter designed
-    x = np.random.default_rng(0).normal(10, 5, 400)
-    lowpass = det._lowpass
-    lowpass.restart()
-    mine = np.array([lowpass(v) for v in x])
-    sos = np.array(lowpass.rows)
-    ref, _ = scipy.signal.sosfilt(sos, x, zi=scipy.signal.sosfilt_zi(sos) * x[0])
-    np.testing.assert_allclose(mine, ref, rtol=1e-12, atol=1e-12)
 
 
 def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
@@ -414,15 +398,10 @@ def test_impulse_period_crosses_the_wire_and_old_writers_fall_back_to_the_step()
     assert old.impulse_period_s is None and old.balance_period_s == back.step_time_s
 
 
-@pytest.mark.parametrize("compiled_path", [False, True])
-def test_a_declaration_is_pending_from_the_unloading_to_the_stance(compiled_path: bool) -> None:
+def test_a_declaration_is_pending_from_the_unloading_to_the_stance() -> None:
     """The live node stays awake while ``declaration_pending``: every stance is declared inside such a run."""
-    from running_load import compiled
-
-    if compiled_path and not compiled.ENABLED:
-        pytest.skip("RUNNING_LOAD_COMPILED=0")
     s = running_stream(duration_s=12.0, seed=4)
-    det = StanceDetector(compiled_path=compiled_path)
+    det = StanceDetector()
     pending, declared_while_pending, declared, run_s = False, 0, 0, []
     run_start = math.nan
     for k in range(len(s.t_s)):

@@ -637,7 +637,7 @@ def test_the_rhythm_window_holds_the_longest_rhythm_steps() -> None:
     """``rhythm_steps`` reads the stance's own step and up to 8 kept ones: the detector keeps that many; others are refused."""
     from running_load.segmentation import detector, settings
 
-    assert detector._RHYTHM_WINDOW >= settings.RHYTHM_STEPS_MAX - 1
+    assert detector.RHYTHM_WINDOW >= settings.RHYTHM_STEPS_MAX - 1
     s = running_stream(duration_s=8.0, step_s=0.33)
     for steps in (1, settings.RHYTHM_STEPS_MAX):
         det = StanceDetector(DetectorSettings(rhythm_steps=steps))

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from running_load.features.session import SessionSettings, SessionSummary
-from running_load.signal.filters import vertical_excursion_m
+from running_load.constants import STANDARD_GRAVITY_MPS2
+from running_load.segmentation.kernels import vertical_excursion
 from running_load.features.step_metrics import morin_stiffness
 
 
@@ -132,9 +133,9 @@ def test_vertical_excursion_of_a_known_oscillation() -> None:
     t = np.arange(0, step, 0.002)
     w = 2 * np.pi / step
     f = 9.80665 + 0.040 * w**2 * np.cos(w * t) + 0.5
-    assert vertical_excursion_m(t, f, 0.0, step) == pytest.approx(0.080, abs=0.001)
+    assert vertical_excursion(t, f, 0.0, step, STANDARD_GRAVITY_MPS2) == pytest.approx(0.080, abs=0.001)
     # samples that stop early: the rest is flight (zero specific force)
-    assert math.isnan(vertical_excursion_m(t[10:], f[10:], 0.0, step))
+    assert math.isnan(vertical_excursion(t[10:], f[10:], 0.0, step, STANDARD_GRAVITY_MPS2))
 
 
 def test_morin_stiffness_matches_the_paper_formula() -> None:

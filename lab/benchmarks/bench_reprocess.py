@@ -71,7 +71,7 @@ def _write_mcap(path: Path, raws: list[bytes]) -> None:
 
 
 def _detector_per_sample(t: np.ndarray, acc: np.ndarray) -> None:
-    """The detector alone on the recording: compiled kernel and scalar path, in chunks and sample by sample."""
+    """The detector alone on the recording, in chunks and sample by sample: its per-sample part and its completions."""
     spent = [0.0]
     complete = StanceDetector._complete
 
@@ -85,29 +85,22 @@ def _detector_per_sample(t: np.ndarray, acc: np.ndarray) -> None:
     StanceDetector._complete = timed  # type: ignore[method-assign]
     try:
         StanceDetector().push_many(t[:5000], acc[:5000])  # the kernel loaded (numba's cache) before the clock
-        per_sample: dict[tuple[str, bool], float] = {}
         rows = list(zip(t.tolist(), [tuple(a) for a in acc.tolist()]))
         for feed in ("push_many (chunks of 1000)", "push (one sample a call)"):
-            for fast in (True, False):
-                if fast and not compiled.ENABLED:
-                    continue
-                det = StanceDetector(DetectorSettings(), compiled_path=fast)
-                spent[0] = 0.0
-                t0 = time.perf_counter()
-                n = 0
-                if feed.startswith("push_many"):
-                    for k in range(0, len(t), 1000):
-                        n += len(det.push_many(t[k : k + 1000], acc[k : k + 1000]))
-                else:
-                    for tk, ak in rows:
-                        n += len(det.push(tk, ak))
-                wall = time.perf_counter() - t0
-                per_sample[(feed, fast)] = wall - spent[0]
-                print(f"detector, {feed}, {'compiled kernel' if fast else 'scalar path'}: {wall:.2f} s for {len(t)} samples, "
-                      f"{n} stances; per-sample part {wall - spent[0]:.2f} s ({(wall - spent[0]) / len(t) * 1e6:.1f} us a sample), "
-                      f"stance completions {spent[0]:.2f} s ({spent[0] / max(n, 1) * 1e3:.2f} ms a stance)")
-            if (feed, True) in per_sample:
-                print(f"  per-sample part, scalar / compiled: {per_sample[(feed, False)] / per_sample[(feed, True)]:.1f}x")
+            det = StanceDetector(DetectorSettings())
+            spent[0] = 0.0
+            t0 = time.perf_counter()
+            n = 0
+            if feed.startswith("push_many"):
+                for k in range(0, len(t), 1000):
+                    n += len(det.push_many(t[k : k + 1000], acc[k : k + 1000]))
+            else:
+                for tk, ak in rows:
+                    n += len(det.push(tk, ak))
+            wall = time.perf_counter() - t0
+            print(f"detector, {feed}: {wall:.2f} s for {len(t)} samples, {n} stances; per-sample part "
+                  f"{wall - spent[0]:.2f} s ({(wall - spent[0]) / len(t) * 1e6:.1f} us a sample), "
+                  f"stance completions {spent[0]:.2f} s ({spent[0] / max(n, 1) * 1e3:.2f} ms a stance)")
     finally:
         StanceDetector._complete = complete  # type: ignore[method-assign]
 

@@ -10,7 +10,7 @@ Definitions:
   (``contact_time_s / (2 step_time_s)``; about 0.3 when running, above 0.5 when walking).
 * ``vertical_oscillation_m``: the trunk's vertical excursion (max - min) over the step that ends
   at this touch-down (the step of ``step_time_s``), from the vertical acceleration integrated
-  twice with the drift removed per step (:func:`running_load.signal.filters.vertical_excursion_m`). The
+  twice with the drift removed per step (:func:`running_load.segmentation.kernels.vertical_excursion`). The
   detector computes it, the only place that holds the whole step's samples (the stance message
   carries it in its metadata); NaN without a step time.
 * ``vertical_stiffness_kn_per_m`` and ``leg_stiffness_kn_per_m``: the sine-wave method of Morin

@@ -1,22 +1,18 @@
-"""The stance detector's per-sample path as one compiled kernel over a chunk (numba; no ROS import).
+"""The stance detector's per-sample path and its stance completion's helpers, compiled (numba; no ROS import).
 
-Why: the scalar Python path (``StanceDetector._process`` and the parts of ``state.py``) costs
-10-21 us a sample, interpreter overhead on a few dozen float operations: 3.1-6.4 s of a 10-minute
-500 Hz recording (300 000 samples), stance completions apart. This kernel runs the same steps for
-a whole chunk (the input checks, the reorder window, the gravity mean, the projection on the
-vertical, the saturation count, the causal low-pass, the adaptive levels and the hysteresis) and
-returns to Python only where Python has work: a stance to complete (``_complete``), a contact
-rejected as too long (the rhythm), the end of the warm-up, a backwards time jump (a reset), or an
-array to grow. Measured side by side (``lab/benchmarks/bench_reprocess.py``): 0.3-0.9 us a sample in
-chunks of 1000 (24-31x), 5-7 us one sample a call (``push``, the live node: 1.7-2.4x, the call's
-own cost).
-
-Same numbers as the scalar path: the operations are the same, in the same order, on the same
-doubles (no fast-math), so stamps and counters are identical (``test/test_detector_kernel.py``).
+Why compiled: the per-sample steps are a few dozen float operations a sample, which the Python
+interpreter runs at 10-20 us a sample; numpy does not help at one sample. :func:`run` takes a
+chunk of samples through the input checks, the reorder window, the gravity mean, the projection
+on the vertical, the saturation count, the causal low-pass, the adaptive levels and the
+hysteresis, and returns to Python only where Python has work: a stance to complete
+(``StanceDetector._complete``), a contact rejected as too long (the rhythm), the end of the
+warm-up, a backwards time jump (a reset), or an array to grow. The completion's helpers below
+replace numpy's per-call overhead on windows of a few hundred samples.
 
 State lives in flat arrays that the detector owns (indices below); ``StanceDetector`` copies the
-scalars to and from its attributes around each call, so the Python code in between (the
-completion, the flush) reads and writes the attributes as on the plain path.
+scalars to and from its attributes around each call, so that the Python code in between (the
+completion, the flush) reads and writes attributes. Without numba (``compiled.njit`` then returns
+the functions as they are) the same code runs as plain Python, more slowly, with the same results.
 """
 
 from __future__ import annotations
@@ -151,7 +147,7 @@ K_ABORTED_GAP = I_COUNT + 8
 K_REJECTED_CONTACT = I_COUNT + 9
 I_SIZE = I_COUNT + len(COUNTERS)
 
-#: ring buffer columns, as the plain path's deque rows: t, ax, ay, az, fv, wx, wy, wz (scaled, m/s^2)
+#: ring buffer columns: t, ax, ay, az, fv, wx, wy, wz (scaled, m/s^2)
 RING_COLS = 8
 
 
@@ -183,7 +179,12 @@ def _push3(fs: np.ndarray, k0: int, ist: np.ndarray, kn: int, x: float) -> None:
 
 @njit
 def refresh_levels(fs: np.ndarray, ist: np.ndarray) -> None:  # pragma: no cover (compiled)
-    """``AdaptiveLevels.levels()``: max(median(mins), 0), median(maxs)."""
+    """The levels: flight baseline max(median(block minima), 0) and stance peak median(block maxima).
+
+    The minimum and maximum of each block (``level_block_s``), median over the last three blocks.
+    The baseline is not taken below free fall (0): the dips a rotating pelvis or upper trunk adds
+    in flight would lower the hysteresis levels until the flight's bumps cross them.
+    """
     m = _median3(fs, F_LV_MINS, ist[I_N_MINS])
     fs[F_BASE] = 0.0 if 0.0 > m else m  # Python's max(m, 0.0)
     fs[F_PEAK] = _median3(fs, F_LV_MAXS, ist[I_N_MAXS])
@@ -191,7 +192,10 @@ def refresh_levels(fs: np.ndarray, ist: np.ndarray) -> None:  # pragma: no cover
 
 @njit
 def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> int:  # pragma: no cover (compiled)
-    """``StanceDetector._process`` for the sample in ``fs[F_CUR:]``, from phase ``ist[I_PHASE]``."""
+    """One accepted sample (``fs[F_CUR:]``) through gravity, projection, low-pass, levels and hysteresis.
+
+    Resumes from phase ``ist[I_PHASE]`` after an event that Python handled.
+    """
     phase = ist[I_PHASE]
     ts = fs[F_CUR]
     judge = False
@@ -281,7 +285,7 @@ def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> 
         ist[I_RING_START] = start
         ist[I_RING_END] = end
         fs[F_PREV_T] = ts
-        # the causal low-pass (CausalLowpass.__call__)
+        # the causal low-pass (sosfilt's transposed direct form II)
         nsec = int(cs[C_N_SECTIONS])
         zi0 = C_SOS + 6 * nsec
         if ist[I_ZI_SET] == 0:
@@ -297,7 +301,7 @@ def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> 
             fs[F_ZI + 2 * k + 1] = cs[r + 2] * y - cs[r + 5] * out
             y = out
         f = y
-        # the adaptive levels (AdaptiveLevels.update)
+        # the adaptive levels: a block closes after level_block_s
         if math.isnan(fs[F_LV_START]):
             fs[F_LV_START] = ts
         if f < fs[F_LV_LO]:
@@ -384,7 +388,7 @@ def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> 
 
 @njit
 def _crossing(fs: np.ndarray, ist: np.ndarray, ring: np.ndarray, level: float, t_now: float, f_now: float) -> float:  # pragma: no cover (compiled)
-    """``StanceDetector._crossing_time``: ``signal.level_crossing`` from the previous sample to this one."""
+    """The stamp at which the filtered signal crossed ``level``, between the previous sample and this one."""
     f0 = fs[F_PREV_FV]
     end = ist[I_RING_END]
     if not math.isfinite(f0) or end - ist[I_RING_START] < 2:
@@ -450,7 +454,7 @@ def feed(
 ) -> int:  # pragma: no cover (compiled)
     """Feed the rows of ``x`` from ``i0`` on; stop at the first event Python must handle.
 
-    The order is the plain path's: a sample in progress is finished first, then the warm-up
+    The order: a sample in progress is finished first, then the warm-up
     samples are processed, then every sample the reorder window releases, then the next input.
     ``ist[I_CURSOR]`` is the next row to feed when it returns; ``has_q``, ``has_w``: the
     orientation and angular velocity columns hold data.
@@ -563,11 +567,10 @@ def feed(
 
 
 class KernelState:
-    """The arrays of one detector's compiled path, and the parts of its interface that the Python code uses.
+    """The arrays of one detector's kernel, and what the Python code reads of them.
 
-    It stands in for the plain path's sample deque (``len``, :meth:`window_since`) and its
-    :class:`~running_load.segmentation.state.AdaptiveLevels` (:meth:`seed`, :meth:`levels`), so
-    the warm-up and the completion read it the same way on both paths.
+    The samples of the last ``buffer_s`` (``len``, :meth:`window_since`) and the adaptive levels
+    (:meth:`seed`, :meth:`levels`).
     """
 
     def __init__(self) -> None:
@@ -607,7 +610,7 @@ class KernelState:
         return live[int(np.searchsorted(live[:, 0], lo_t, side="left")) :].copy()
 
     def seed(self, low: float, high: float) -> None:
-        """``AdaptiveLevels.seed``: levels before the first block ends."""
+        """Levels before the first block ends (the warm-up's percentiles)."""
         self.fs[F_LV_MINS + self.ist[I_N_MINS]] = low  # seeded once, on an empty history
         self.fs[F_LV_MAXS + self.ist[I_N_MAXS]] = high
         self.ist[I_N_MINS] += 1
@@ -615,25 +618,12 @@ class KernelState:
         refresh_levels(self.fs, self.ist)
 
     def levels(self) -> tuple[float, float]:
-        """``(baseline, peak)``, as ``AdaptiveLevels.levels``."""
+        """``(baseline, peak)``."""
         return float(self.fs[F_BASE]), float(self.fs[F_PEAK])
 
 
 # ------------------------------------------------------------------------------------------
-# Stance completion helpers (``StanceDetector._complete``, once a stance).
-#
-# Why: with the per-sample path compiled, the completion was the detector's cost: 1.06 ms a stance
-# on the 10-minute 500 Hz synthetic stream (1665 stances, 1.76 s of the run), most of it numpy's
-# per-call overhead on windows of a few hundred samples (boolean masks, ``flatnonzero`` scans,
-# ``np.gradient``, ``np.interp``, small means). With these kernels: 0.12-0.30 ms a stance, 3.4-4.4x
-# against the plain helpers in the same run (``lab/benchmarks/bench_detector_completions.py``). Each
-# kernel is the plain helper of ``detector.py`` (or ``signal/filters.py``) in one loop, with the same
-# operations in the same order on the same doubles (no fast-math), so the results are bit for bit
-# the plain path's (``test/test_detector_kernel.py`` compares whole stances and each helper).
-# numpy's pairwise summation (``np.mean`` of a 1-D array) is reproduced exactly by
-# :func:`pairwise_sum`; ``np.mean(rows, axis=0)`` adds the rows in order, and so do the kernels.
-# The gain of each is its time per call against the plain helper's on the same recorded inputs
-# (the stances of a 2-minute stream of that kind).
+# Stance completion helpers (``StanceDetector._complete`` and :mod:`.events`, once a stance).
 
 
 @njit
@@ -641,9 +631,18 @@ def free_fall_edges(
     t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, before_s: float, after_s: float,
     fraction: float, to_fraction: float,
 ) -> tuple[float, float]:  # pragma: no cover (compiled)
-    """``detector._free_fall_edges`` (``to_fraction`` resolved); the slope as ``np.gradient(f, t)``, where read.
+    """Touch-down and toe-off from the stance's loading and unloading edges (NaN where absent).
 
-    The largest share of the plain completion (the whole-window gradient, masks and scans): 79 -> 5 us a call.
+    In flight the body falls freely, so the specific force of any trunk point is close to zero
+    whatever the mounting; in stance it carries the ground reaction force. Each edge's tangent at
+    its steepest point (the slope as ``np.gradient(f, t)``) is extrapolated to that free-fall
+    zero. A zero-phase low-pass keeps a linear edge linear, so the tangent's foot does not move
+    with the filter's cut-off, and the steepest point of the main edge ignores the flight-phase
+    bumps of a rotating pelvis, which low crossings and AP extrema mistake for contact. The
+    loading edge is the first rise through ``fraction`` of the stance's peak within
+    ``[rise_t - before_s, fall_t]`` (an impact transient, where there is one), the unloading edge
+    the last fall through ``to_fraction`` of it before ``fall_t + after_s``. A tangent's foot must
+    lie within one edge's length of its steepest point (a flat edge is no edge).
     """
     n = t.shape[0]
     nan = math.nan
@@ -735,7 +734,7 @@ def free_fall_edges(
 
 @njit
 def _gradient_at(t: np.ndarray, f: np.ndarray, i: int, uniform: bool, dx0: float) -> float:  # pragma: no cover (compiled)
-    """``np.gradient(f, t)[i]`` (edge order 1), the same expression as numpy's."""
+    """``np.gradient(f, t)[i]`` (edge order 1)."""
     n = t.shape[0]
     if i == 0:
         return (f[1] - f[0]) / (dx0 if uniform else t[1] - t[0])
@@ -753,7 +752,11 @@ def _gradient_at(t: np.ndarray, f: np.ndarray, i: int, uniform: bool, dx0: float
 
 @njit
 def extremum(t: np.ndarray, x: np.ndarray, lo: float, hi: float, maximum: bool, allow_edge: bool) -> float:  # pragma: no cover (compiled)
-    """``detector._extremum`` (the AP toe-off cue, the ``ap_extrema`` events): 12 -> 0.8 us a call."""
+    """Stamp of the extremum of ``x`` in ``[lo, hi]``, refined by a parabola when interior.
+
+    At the window's edge: the edge stamp when ``allow_edge`` (the cue lies at or beyond the search
+    limit, which bounds the error), else NaN (the cue is absent). NaN for fewer than 3 samples.
+    """
     n = t.shape[0]
     count = 0
     j = -1
@@ -790,7 +793,7 @@ def extremum(t: np.ndarray, x: np.ndarray, lo: float, hi: float, maximum: bool, 
 
 @njit
 def _level_crossing(t0: float, t1: float, f0: float, f1: float, level: float) -> float:  # pragma: no cover (compiled)
-    """``signal.level_crossing``."""
+    """:func:`running_load.signal.filters.level_crossing`."""
     if f1 == f0:
         return t1
     w = (level - f0) / (f1 - f0)
@@ -803,7 +806,7 @@ def _level_crossing(t0: float, t1: float, f0: float, f1: float, level: float) ->
 def last_crossing_before(
     t: np.ndarray, f: np.ndarray, level: float, before: float, not_before: float, rising: bool, default: float
 ) -> float:  # pragma: no cover (compiled)
-    """``detector._last_crossing_before`` (twice a stance): 9.6 -> 0.9 us a call."""
+    """Last crossing of ``level`` (upward when ``rising``, else downward) in ``[not_before, before]``; else ``default``."""
     for k in range(t.shape[0] - 1, 0, -1):
         if t[k] <= before and t[k] >= not_before:
             if (f[k - 1] <= level and level < f[k]) if rising else (f[k - 1] > level and level >= f[k]):
@@ -813,7 +816,7 @@ def last_crossing_before(
 
 @njit
 def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, after_s: float, level: float) -> float:  # pragma: no cover (compiled)
-    """``detector._free_fall_level``: the first fall through ``level`` after the stance's peak, or NaN (36 -> 0.9 us a call, 400 samples)."""
+    """The first fall of ``f`` through ``level`` after its peak in ``[rise_t, fall_t]``, before ``fall_t + after_s``; NaN if none."""
     n = t.shape[0]
     ip = -1
     for i in range(n):
@@ -836,7 +839,7 @@ def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, 
 
 @njit
 def first_crossing_after(t: np.ndarray, f: np.ndarray, level: float, after: float, not_after: float) -> float:  # pragma: no cover (compiled)
-    """``detector._first_crossing_after`` (``vertical_levels`` events; the same gain as :func:`last_crossing_before`)."""
+    """First downward crossing of ``level`` in ``[after, not_after]``; ``not_after`` where none, NaN without samples there."""
     any_in = False
     for k in range(t.shape[0]):
         if t[k] >= after and t[k] <= not_after:
@@ -847,89 +850,25 @@ def first_crossing_after(t: np.ndarray, f: np.ndarray, level: float, after: floa
 
 
 @njit
-def _block_sum(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
-    """The pairwise sum numpy makes of a block of at most 128 values: 8 accumulators, then the rest in order.
-
-    Why here: :func:`vertical_excursion` removes two means, and only numpy's own summation order gives its doubles.
-    """
-    if n < 8:
-        res = -0.0
-        for i in range(n):
-            res += a[lo + i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    while i < n - (n % 8):
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit
-def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
-    """The pairwise summation numpy makes of ``a[lo:lo + n]`` (``np.sum`` of a float64 array), the same double.
-
-    Blocks of up to 128 values are summed by :func:`_block_sum`; longer runs split in two halves
-    (the first a multiple of 8) and add the halves' sums. Without recursion (a recursive kernel
-    and numba's disk cache crash together): an explicit stack of (start, length, partial) frames.
-    """
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    # depth-first over the split tree; a frame's result is added to its parent's when both halves are done
-    starts = np.empty(64, np.int64)
-    lengths = np.empty(64, np.int64)
-    state = np.zeros(64, np.int64)  # 0: left half next, 1: right half next, 2: done
-    left = np.zeros(64)
-    value = np.zeros(64)
-    top = 0
-    starts[0], lengths[0], state[0] = lo, n, 0
-    while True:
-        m = lengths[top]
-        if m <= 128 and state[top] == 0:
-            value[top] = _block_sum(a, starts[top], m)
-            state[top] = 2
-        if state[top] == 2:
-            if top == 0:
-                return value[0]
-            top -= 1
-            if state[top] == 0:
-                left[top] = value[top + 1]
-                state[top] = 1
-            else:
-                value[top] = left[top] + value[top + 1]
-                state[top] = 2
-            continue
-        h = m // 2
-        h -= h % 8
-        if state[top] == 0:
-            starts[top + 1], lengths[top + 1] = starts[top], h
-        else:
-            starts[top + 1], lengths[top + 1] = starts[top] + h, m - h
-        state[top + 1] = 0
-        top += 1
-
-
-@njit
 def _mean(a: np.ndarray) -> float:  # pragma: no cover (compiled)
-    """``a.mean()`` of a 1-D float64 array: the identity 0.0 plus numpy's pairwise sum, over n."""
-    return (0.0 + pairwise_sum(a, 0, a.shape[0])) / a.shape[0]
+    """The mean of a 1-D float64 array."""
+    total = 0.0
+    for v in a:
+        total += v
+    return total / a.shape[0]
 
 
 @njit
 def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: float, gravity: float) -> float:  # pragma: no cover (compiled)
-    """``signal.vertical_excursion_m`` (1 kHz grid, ``np.interp``, pairwise means, running sums): 34 -> 10 us a call."""
+    """Vertical excursion (m, max - min) over one step ``[start_s, stop_s)`` from the vertical specific force ``f``.
+
+    The vertical acceleration (specific force - ``gravity``) is integrated twice on a 1 kHz grid.
+    Over a step of steady running velocity and height return to where they were, so the drift is
+    removed per step: the step's mean acceleration (a sensor offset, a tilt) before the first
+    integration, its mean velocity before the second. Where the samples end before ``stop_s`` the
+    rest is taken as flight (ballistic: zero specific force). NaN when the samples do not cover
+    the step's start.
+    """
     span = stop_s - start_s
     if not (span == span and abs(span) != math.inf and span > 0) or t.shape[0] < 4 or t[0] > start_s + 0.005:
         return math.nan
@@ -970,10 +909,8 @@ def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: flo
 
 @njit
 def half_means(t: np.ndarray, h: np.ndarray, td: float, to: float) -> tuple[bool, float, float, float]:  # pragma: no cover (compiled)
-    """``ForwardAxis.update``'s mean of the second half's rows of ``h`` minus the first half's (False: a half is empty).
+    """The mean of the second half's rows of ``h`` minus the first half's, ``[td, to]`` (False: a half is empty).
 
-    ``np.mean(rows, axis=0)`` of a C-ordered (n, 3) array adds the rows in order: so do these sums.
-    Masks, two fancy-indexed copies and two means: 19 -> 1.5 us a call.
     """
     mid = 0.5 * (td + to)
     a0 = a1 = a2 = 0.0
@@ -998,10 +935,7 @@ def half_means(t: np.ndarray, h: np.ndarray, td: float, to: float) -> tuple[bool
 
 @njit
 def stance_means(t: np.ndarray, w: np.ndarray, td: float, to: float) -> tuple[int, bool, float, float, float]:  # pragma: no cover (compiled)
-    """``_foot_label``'s stance rows of the gyro: their count, whether any reads non-zero (NaN does), their mean.
-
-    The mask, its copies, ``np.any`` and the mean: 22 -> 1.1 us a call.
-    """
+    """The stance rows of the gyro ``[td, to]``: their count, whether any reads non-zero (NaN does), their mean."""
     w0 = w1 = w2 = 0.0
     n = 0
     nonzero = False
@@ -1020,10 +954,10 @@ def stance_means(t: np.ndarray, w: np.ndarray, td: float, to: float) -> tuple[in
 
 @njit
 def stance_window(t: np.ndarray, lo: float, hi: float, rate: float) -> tuple[int, int, int]:  # pragma: no cover (compiled)
-    """The stance window's rows ``lo <= t <= hi`` as ``[i0, i1)`` (i1 = -1 when not one run), and its irregular steps.
+    """The stance window's rows ``lo <= t <= hi`` of an ascending ``t`` as ``[i0, i1)``, and its irregular steps.
 
-    An irregular step: ``abs(dt * rate - 1.0) > 0.2`` between consecutive window samples, as the
-    detector's ``IRREGULAR_RATE`` check counts them. Mask, sum, ``np.diff`` and the check: 17 -> 0.7 us a call.
+    An irregular step: ``abs(dt * rate - 1.0) > 0.2`` between consecutive window samples (the
+    stance's ``IRREGULAR_RATE`` flag).
     """
     i0 = -1
     i1 = -1
@@ -1042,12 +976,10 @@ def stance_window(t: np.ndarray, lo: float, hi: float, rate: float) -> tuple[int
             i1 = i + 1
     if count == 0:
         return 0, 0, 0
-    if i1 - i0 != count:
-        return i0, -1, irregular
     return i0, i1, irregular
 
 
 __all__ = [
     "KernelState", "extremum", "first_crossing_after", "free_fall_edges", "half_means", "last_crossing_before",
-    "pairwise_sum", "refresh_levels", "run", "stance_means", "stance_window", "vertical_excursion",
+    "refresh_levels", "run", "stance_means", "stance_window", "vertical_excursion",
 ]

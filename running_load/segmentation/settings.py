@@ -12,7 +12,7 @@ ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 TOEOFF_CUES = ("auto", "edge", "ap_minimum", "free_fall_level")
-#: the detector keeps the last 8 step times (its rhythm window, ``detector._RHYTHM_WINDOW``): with the stance's own, 9 at most
+#: the detector keeps the last 8 step times (its rhythm window, ``detector.RHYTHM_WINDOW``): with the stance's own, 9 at most
 RHYTHM_STEPS_MAX = 9
 #: the step time at which the unloading edge's lag is ``edge_toeoff_lag_s`` (s): the median step of
 #: the 7 validation runners at 2-5 m/s

@@ -13,7 +13,6 @@ import numpy.typing as npt
 import scipy.signal
 
 from running_load import compiled
-from running_load.constants import STANDARD_GRAVITY_MPS2
 
 #: a 1-D (or 2-D) array of float64 samples
 FloatArray = npt.NDArray[np.float64]
@@ -125,30 +124,4 @@ def _sosfiltfilt_odd(sos: FloatArray, zi: FloatArray, x: FloatArray, edge: int) 
     return y[edge:edge + n].copy()
 
 
-def vertical_excursion_m(t_s: npt.ArrayLike, f_vertical_mps2: npt.ArrayLike, start_s: float, stop_s: float) -> float:
-    """Vertical excursion (m, max - min) over one step ``[start_s, stop_s)`` from the vertical specific force.
-
-    The vertical acceleration (specific force - g) is integrated twice on a 1 kHz grid. Over a step
-    of steady running velocity and height return to where they were, so the drift is removed per
-    step: the step's mean acceleration (a sensor offset, a tilt) before the first integration, its
-    mean velocity before the second. Where the samples end before ``stop_s`` the rest is taken as
-    flight (ballistic: zero specific force). NaN when the samples do not cover the step's start.
-    """
-    t = np.asarray(t_s, dtype=float)
-    f = np.asarray(f_vertical_mps2, dtype=float)
-    span = stop_s - start_s
-    if not (np.isfinite(span) and span > 0) or len(t) < 4 or t[0] > start_s + 0.005 or not np.all(np.isfinite(f)):
-        return float("nan")
-    n = max(int(round(span * 1000.0)), 8)
-    dt = span / n
-    grid = start_s + np.arange(n) * dt
-    spec = np.where(grid <= t[-1], np.interp(grid, t, f), 0.0)
-    acc = spec - STANDARD_GRAVITY_MPS2
-    acc -= acc.mean()
-    vel = np.cumsum(acc) * dt
-    vel -= vel.mean()
-    pos = np.cumsum(vel) * dt
-    return float(pos.max() - pos.min())
-
-
-__all__ = ["FloatArray", "level_crossing", "lowpass_sos", "sosfiltfilt", "sosfiltfilt_fast", "vertical_excursion_m"]
+__all__ = ["FloatArray", "level_crossing", "lowpass_sos", "sosfiltfilt", "sosfiltfilt_fast"]
