@@ -38,7 +38,7 @@ ENABLED: bool = os.environ.get("RUNNING_LOAD_COMPILED", "1").strip() != "0"
 #: (a test checks that every file with a kernel, and the constants they import, are listed)
 KERNEL_SOURCES: tuple[str, ...] = (
     "compiled.py", "constants.py", "parameters.py", "signal/filters.py", "signal/stance.py", "model/msd_kernels.py", "model/lm_kernels.py",
-    "model/segmented_legs.py", "segmentation/kernels.py",
+    "model/segmented_legs/mechanics.py", "segmentation/kernels.py",
 )
 #: the name of one version's cache folder: 12 hex digits of the sources' digest
 _VERSION_DIR = re.compile(r"[0-9a-f]{12}")

@@ -90,18 +90,18 @@ def _steps(t: np.ndarray, acc: np.ndarray, model_name: str = "msd") -> list[Step
 
 def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_trials, reference_path, monkeypatch) -> None:
     from running_load.evaluation import reference_stances
-    from running_load.model import fitting
+    from running_load.model.fitting import fitter as fitting, search
     from running_load.pipeline.steps import estimate_step
 
     calls = []
-    kernel = fitting.lm_search
+    kernel = search.lm_search
 
     def counted(*a):
         out = kernel(*a)
         calls.append(out[0])
         return out
 
-    monkeypatch.setattr(fitting, "lm_search", counted)
+    monkeypatch.setattr(search, "lm_search", counted)
     model = make_model("msd")
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]  # all 319
     assert len(stances) > 300
@@ -220,7 +220,8 @@ def test_modes_kernel_gives_the_exact_propagator_across_the_bounds() -> None:
 def test_pruned_grid_keeps_the_full_scorings_best_points(shared_trials, reference_path, n_starts: int) -> None:
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter
-    from running_load.model.fitting import _Problem, ConstraintWeights, ParameterPrior
+    from running_load.model.fitting import ConstraintWeights, ParameterPrior
+    from running_load.model.fitting.problem import _Problem
     from running_load.constants import STANDARD_GRAVITY_MPS2 as G
     from running_load.signal.stance import prepare_stance
 
@@ -241,7 +242,7 @@ LM_REL_TOL = 1e-9
 @pytest.fixture
 def scipy_lmder(monkeypatch):
     """A callable that runs ``fn`` with scipy's ``lmder`` and Python callbacks (the search and the final solve)."""
-    from running_load.model import fitting
+    from running_load.model.fitting import fitter as fitting, problem, search
     from running_load.model.msd_kernels import hinged_jacobian, hinged_residuals
 
     def hinged_by_scipy(a, grf, y0, rhs, weight, maxfev, ftol, xtol, gtol):
@@ -255,8 +256,8 @@ def scipy_lmder(monkeypatch):
 
     def run(fn, *args, **kwargs):
         with monkeypatch.context() as m:
-            m.setattr(fitting._Objective, "search", search_by_scipy)
-            m.setattr(fitting, "lm_hinged", hinged_by_scipy)
+            m.setattr(search._Objective, "search", search_by_scipy)
+            m.setattr(problem, "lm_hinged", hinged_by_scipy)
             # the result stage step by step, so that its re-solve of the initial state is scipy's too
             m.setattr(fitting.MsdFitter, "_finish", fitting.MsdFitter._finish_staged)
             return fn(*args, **kwargs)
@@ -278,12 +279,12 @@ def _lm_difference(fast, ref) -> float:
 def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, scipy_lmder) -> None:
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter
-    from running_load.model import fitting
+    from running_load.model.fitting import fitter as fitting, search
     from running_load.signal.stance import prepare_stance
 
     fitter = MsdFitter()
     searched = []
-    kernel = fitting.lm_search
+    kernel = search.lm_search
 
     def counted(*a):
         out = kernel(*a)
@@ -295,11 +296,11 @@ def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, 
     for stance in stances:
         prep = prepare_stance(stance, 10.0, 250.0)
         step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
-        fitting.lm_search = counted
+        search.lm_search = counted
         try:
             fast = fitter.fit(prep, step)
         finally:
-            fitting.lm_search = kernel
+            search.lm_search = kernel
         worst = max(worst, _lm_difference(fast, scipy_lmder(fitter.fit, prep, step)))
     assert worst <= LM_REL_TOL, worst
     # the compiled search ran; some starts met ill-conditioned modes, whose points the plain
@@ -330,7 +331,7 @@ def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> No
     """``final_state`` (the result stage in one kernel) against its steps one by one, on the shared and the property stances."""
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter, ParameterPrior
-    from running_load.model import fitting
+    from running_load.model.fitting import fitter as fitting, search
     from running_load.signal.stance import prepare_stance
 
     base = running_stream(duration_s=6.0, seed=5)

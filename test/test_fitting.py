@@ -179,7 +179,7 @@ def test_equilibrium_signal_fits_to_standing_force() -> None:
 
 def test_longer_contacts_share_the_grown_grid_bases() -> None:
     """Contacts past ``max_contact_s`` of several lengths reuse one grown set of grid bases (a rebuild is ~10 ms)."""
-    from running_load.model.fitting import _grid_bases
+    from running_load.model.fitting.fitter import _grid_bases
 
     prep, _, _ = _synthetic_stance(0.05)
     fitter = MsdFitter(max_contact_s=0.1)  # shorter than the synthetic contact: every fit needs more samples

@@ -523,8 +523,8 @@ def lm_search(
 ) -> tuple[bool, np.ndarray, np.ndarray, int, int]:
     """One local-stage start: ``lmder`` from ``u0`` on :func:`~running_load.model.msd_kernels.residuals_and_jacobian`.
 
-    The evaluations are those of :class:`running_load.model.fitting._Objective` around scipy's
-    ``lmder`` (through :func:`running_load.model.fitting.minpack_lm`): each new point is one
+    The evaluations are those of :class:`running_load.model.fitting.search._Objective` around scipy's
+    ``lmder`` (through :func:`running_load.model.fitting.minpack.minpack_lm`): each new point is one
     batch of five parameter sets (the point and its forward differences), the Jacobian at an
     accepted point is the one its batch gave, and ``least_squares``' evaluation of the Jacobian
     at the answer counts when the answer is not the last point evaluated. Returns ``(ok, x,
@@ -621,7 +621,7 @@ def lm_hinged(
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """``lmder`` on :func:`~running_load.model.msd_kernels.hinged_residuals` and its Jacobian from ``y0``: returns ``(y, fvec, info)``.
 
-    The final solve of the initial state (:func:`running_load.model.fitting._final_initial_state`),
+    The final solve of the initial state (:func:`running_load.model.fitting.problem._final_initial_state`),
     ``factor`` 100 as there.
     """
     factor = 100.0
@@ -677,7 +677,7 @@ def final_state(
     :meth:`running_load.model.fitting.MsdFitter._finish`: the initial offset of
     :func:`~running_load.model.msd_kernels.residuals_from_modes`, the response basis
     (:func:`~running_load.model.msd_kernels.basis_from_modes`), for the constrained objective
-    :func:`running_load.model.fitting._final_initial_state`'s re-solve with the final
+    :func:`running_load.model.fitting.problem._final_initial_state`'s re-solve with the final
     non-negativity weight (:func:`lm_hinged`, ``maxfev`` 400, tolerances 1e-10 / 1e-10 / 1e-8,
     only while the force dips below zero), then the state (offset plus the static equilibrium),
     the model's trunk specific force and force per kg on ``t``, the mean squared trunk residual

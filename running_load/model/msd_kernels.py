@@ -1,6 +1,6 @@
 """Compiled kernels of the per-step fit (numba; ``RUNNING_LOAD_COMPILED=0`` runs the plain numpy path).
 
-Why: one residual evaluation of the local stage (:func:`running_load.model.fitting._residuals_batch`,
+Why: one residual evaluation of the local stage (:func:`running_load.model.fitting.problem._residuals_batch`,
 five parameter sets: the point and its forward differences) is about twenty numpy calls on
 (5, ~60, 4) arrays, 5-10 us each of call overhead; the arithmetic is a few microseconds. The
 kernel does the same arithmetic in loops, after the same numpy ``eig``/``inv`` of the state
@@ -557,7 +557,7 @@ def basis_from_modes(
 
 @njit
 def hinged_residuals(a: np.ndarray, grf: np.ndarray, y: np.ndarray, rhs: np.ndarray, weight: float) -> np.ndarray:
-    """``[a y - rhs, weight min(g + grf y, 0)]``: the fit's final solve of the initial state (:func:`running_load.model.fitting._final_initial_state`).
+    """``[a y - rhs, weight min(g + grf y, 0)]``: the fit's final solve of the initial state (:func:`running_load.model.fitting.problem._final_initial_state`).
 
     Why: MINPACK calls it and :func:`hinged_jacobian` about four times each per fit; in numpy
     each call is five array operations (about 10 us), here one.
@@ -635,7 +635,7 @@ def residuals_and_jacobian(
     prior_scale: np.ndarray,
     use_prior: bool,
 ) -> tuple[bool, np.ndarray, np.ndarray]:
-    """One local-stage evaluation of :class:`running_load.model.fitting._Objective`: residuals at ``x`` and their forward-difference Jacobian.
+    """One local-stage evaluation of :class:`running_load.model.fitting.search._Objective`: residuals at ``x`` and their forward-difference Jacobian.
 
     The same five parameter sets as the plain path (``x`` and ``x + h e_i``, ``h = step max(1, |x|)``,
     through the logistic bound transform), their modes (:func:`modes`) and
