@@ -5,6 +5,8 @@ from __future__ import annotations
 import hashlib
 from pathlib import Path
 
+from running_load.offline.reprocess import Collect
+
 
 def tree_digest(folder: Path) -> str:
     """sha256 over every file below ``folder`` (names and bytes): the proof that an input was only read."""
@@ -67,3 +69,23 @@ def bag_messages_by_topic(bag: Path) -> dict[str, list]:
             else:
                 out.setdefault(c.topic, []).append((t, bytes(raw)))
     return out
+
+
+
+class EventLog(Collect):
+    """A reprocessing sink that keeps the steps (a ``Collect``) and logs every call, in order."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.events: list[tuple] = []
+
+    def step(self, step) -> None:  # noqa: ANN001
+        super().step(step)
+        self.events.append(("step", step.stance.touchdown_s, step.stance.toeoff_s))
+
+    def reference(self, t_s: float, force_n: float) -> None:
+        super().reference(t_s, force_n)
+        self.events.append(("reference", t_s, force_n))
+
+    def stream_time(self, t_s: float) -> None:
+        self.events.append(("imu", t_s))

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import bag_messages_by_topic
+from helpers import EventLog, bag_messages_by_topic
 from rosbags.rosbag2 import StoragePlugin, Writer, WriterError
 
 from running_load.cli import import_csv
@@ -31,7 +31,7 @@ from running_load.io.bags import (
 )
 from running_load.messages.cdr import encode_wrench
 from running_load.messages.imu_cdr import decode_imu, decode_imu_batch
-from running_load.offline.reprocess import InputError, reprocess
+from running_load.offline.reprocess import ReprocessOptions, InputError, reprocess
 from running_load.pipeline.steps import step_fields
 from running_load.segmentation import DetectorSettings
 
@@ -155,15 +155,10 @@ def bags(tmp_path_factory) -> dict[str, Path]:
 
 
 def _run(bag: Path, out: Path, chunk: int, keep_going: bool = False, reference: bool = True) -> tuple:
-    events: list[tuple] = []
-    res = reprocess(
-        bag, out, DetectorSettings(), load_model({}), 76.8, reference_topic="force_plate" if reference else None, keep_going=keep_going,
-        on_step=lambda s: events.append(("step", s.stance.touchdown_s)),
-        on_reference=lambda t, f: events.append(("reference", t, f)),
-        on_imu_stamp=lambda t: events.append(("imu", t)),
-        chunk_messages=chunk,
-    )
-    return res, events
+    log = EventLog()
+    options = ReprocessOptions(reference_topic="force_plate" if reference else None, keep_going=keep_going, chunk_messages=chunk)
+    res = reprocess(bag, out, DetectorSettings(), load_model({}), 76.8, options, log)
+    return res, log.events
 
 
 @pytest.mark.parametrize("reference", [False, True], ids=["imu_only", "with_reference"])

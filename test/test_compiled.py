@@ -90,7 +90,7 @@ def _steps(t: np.ndarray, acc: np.ndarray, model_name: str = "msd") -> list[Step
 
 def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_trials, reference_path, monkeypatch) -> None:
     from running_load.evaluation import reference_stances
-    from running_load.model.fitting import fitter as fitting, search
+    from running_load.model.fitting import search
     from running_load.pipeline.steps import estimate_step
 
     calls = []
@@ -279,7 +279,7 @@ def _lm_difference(fast, ref) -> float:
 def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, scipy_lmder) -> None:
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter
-    from running_load.model.fitting import fitter as fitting, search
+    from running_load.model.fitting import search
     from running_load.signal.stance import prepare_stance
 
     fitter = MsdFitter()
@@ -331,7 +331,7 @@ def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> No
     """``final_state`` (the result stage in one kernel) against its steps one by one, on the shared and the property stances."""
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter, ParameterPrior
-    from running_load.model.fitting import fitter as fitting, search
+    from running_load.model.fitting import fitter as fitting
     from running_load.signal.stance import prepare_stance
 
     base = running_stream(duration_s=6.0, seed=5)

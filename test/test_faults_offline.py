@@ -30,7 +30,7 @@ from running_load.io.bags import (
     imu_message,
     write_recording_bag,
 )
-from running_load.offline.reprocess import reprocess
+from running_load.offline.reprocess import ReprocessOptions, reprocess
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.signal.stance import StanceFlag
 from running_load.signal.synthetic import running_stream
@@ -214,7 +214,7 @@ def test_a_dead_recorders_mcap_is_salvaged_with_keep_going(stream, tmp_path: Pat
     assert rc == 3 and "cannot read bag" in err
     rc, err = _run_cli([str(bag), "-o", str(tmp_path / "out"), "--no-plots", "--keep-going"], capsys)
     assert rc == 0, err
-    res = reprocess(bag, None, DetectorSettings(), load_model({"model": "direct"}), 70.0, keep_going=True)
+    res = reprocess(bag, None, DetectorSettings(), load_model({"model": "direct"}), 70.0, ReprocessOptions(keep_going=True))
     assert res.counters["salvaged_truncated_bag"] == 1
     clean = _touchdowns(t_ns * 1e-9, s.accel_mps2, flush=False)
     got = [st.stance.touchdown_s for st in res.steps]

@@ -1,4 +1,4 @@
-"""Fits ahead in worker processes (``reprocess(..., fit_processes=N)``, ``reprocess_bag --fit-processes``).
+"""Fits ahead in worker processes (``ReprocessOptions.fit_processes``, ``reprocess_bag --fit-processes``).
 
 The run with fit processes must be the serial run: the same steps with the same values, the same
 callbacks in the same order, the same output bag; a worker that dies costs nothing but time.
@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from helpers import bag_messages_by_topic
+from helpers import EventLog, bag_messages_by_topic
 
 from running_load.offline import report
 from running_load.cli import import_csv, reprocess_bag
 from running_load.pipeline.config import load_model
 from running_load.pipeline.fit_pool import FitPool
-from running_load.offline.reprocess import reprocess
+from running_load.offline.reprocess import ReprocessOptions, reprocess
 from running_load.pipeline.steps import step_fields
 from running_load.offline.report import write_report
 from running_load.segmentation import DetectorSettings, StanceDetector
@@ -36,15 +36,10 @@ def sample_bag(tmp_path_factory) -> Path:
 
 
 def _run(bag: Path, out: Path, processes: int, model: Any = None) -> tuple:
-    events: list[tuple] = []
-    res = reprocess(
-        bag, out, DetectorSettings(), model or load_model({}), 76.8, reference_topic="force_plate",
-        on_step=lambda s: events.append(("step", s.stance.touchdown_s, s.stance.toeoff_s)),
-        on_reference=lambda t, f: events.append(("reference", t, f)),
-        on_imu_stamp=lambda t: events.append(("imu", t)),
-        fit_processes=processes,
-    )
-    return res, events
+    log = EventLog()
+    options = ReprocessOptions(reference_topic="force_plate", fit_processes=processes)
+    res = reprocess(bag, out, DetectorSettings(), model or load_model({}), 76.8, options, log)
+    return res, log.events
 
 
 def _same_steps(a: list, b: list) -> None:
@@ -149,7 +144,7 @@ def test_reprocess_bag_refuses_a_negative_count_of_fit_processes(sample_bag: Pat
 
 
 def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(sample_bag: Path, tmp_path: Path, monkeypatch) -> None:
-    res = reprocess(sample_bag, None, DetectorSettings(), load_model({}), 76.8, reference_topic="force_plate")
+    res = reprocess(sample_bag, None, DetectorSettings(), load_model({}), 76.8, ReprocessOptions(reference_topic="force_plate"))
     write_report(res, tmp_path / "aside", 76.8, "msd", "sample")
     monkeypatch.setattr(report, "PLOTS_ASIDE", False)
     write_report(res, tmp_path / "here", 76.8, "msd", "sample")
@@ -167,7 +162,7 @@ def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
 
 
 def _fit_in_a_daemonic_process(bag: str, out: str, queue: Any) -> None:
-    res = reprocess(Path(bag), Path(out) / "bag", DetectorSettings(), load_model({}), 76.8, fit_processes=1)
+    res = reprocess(Path(bag), Path(out) / "bag", DetectorSettings(), load_model({}), 76.8, ReprocessOptions(fit_processes=1))
     no_fit_process = multiprocessing.active_children() == []
     write_report(res, Path(out) / "report", 76.8, "msd", "sample")  # its plots drawn here too
     queue.put((len(res.steps), no_fit_process))

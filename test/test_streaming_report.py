@@ -20,7 +20,7 @@ from running_load.features.loading import compute_features
 from running_load.io.bags import write_recording_bag
 from running_load.evaluation.matching import match_contacts
 from running_load.evaluation.metrics import stance_agreement
-from running_load.offline.reprocess import reprocess
+from running_load.offline.reprocess import ReprocessOptions, reprocess
 from running_load.evaluation.reference import reference_contacts
 from running_load.evaluation.streaming import ContactStream, ReferenceScorer
 from running_load.signal.synthetic import running_stream
@@ -73,7 +73,7 @@ def _oracle(steps, t_ref: np.ndarray, f_ref: np.ndarray, mass: float) -> dict[st
 @pytest.mark.parametrize("order", ["reference_first", "steps_first", "interleaved"])
 def test_streamed_metrics_equal_the_batch_definition(sample_bag: Path, order: str) -> None:
     res = reprocess(sample_bag, None, detector_settings({"vertical_axis": "z", "ap_axis": "x"}), load_model({}), MASS,
-                    reference_topic="force_plate")
+                    ReprocessOptions(reference_topic="force_plate"))
     assert res.reference_t_s is not None and len(res.steps) >= 12
     t_ref, f_ref = res.reference_t_s, res.reference_force_n
     scorer = ReferenceScorer(MASS)
@@ -174,7 +174,7 @@ def test_memory_does_not_grow_with_the_bag(tmp_path: Path) -> None:
 
 def test_a_reference_that_stops_does_not_hold_every_later_step(sample_bag: Path) -> None:
     res = reprocess(sample_bag, None, detector_settings({"vertical_axis": "z", "ap_axis": "x"}), load_model({}), MASS,
-                    reference_topic="force_plate")
+                    ReprocessOptions(reference_topic="force_plate"))
     scorer = ReferenceScorer(MASS, lag_limit_s=1.0)
     t_ref, f_ref = res.reference_t_s, res.reference_force_n
     stop = t_ref[0] + 2.0  # the force plate stops after two seconds
@@ -199,7 +199,7 @@ def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path
     out = tmp_path / "cli"
     assert reprocess_bag.main([str(sample_bag), "-o", str(out), "--reference-topic", "force_plate",
                                "--body-mass-kg", str(MASS), "--no-plots"]) == 0
-    res = reprocess(sample_bag, None, detector_settings({}), load_model({}), MASS, reference_topic="force_plate")
+    res = reprocess(sample_bag, None, detector_settings({}), load_model({}), MASS, ReprocessOptions(reference_topic="force_plate"))
     kept = write_report(res, tmp_path / "kept", MASS, "msd", sample_bag.name, plots=False)
     streamed = json.loads((out / "metrics.json").read_text())
     assert kept is not None and kept["n_detected_stances"] >= 12

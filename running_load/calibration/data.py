@@ -12,7 +12,7 @@ from running_load.errors import CalibrationError
 from running_load.evaluation import ReferenceStance, match_reference
 from running_load.evaluation.scoring import ReferenceMatch
 from running_load.model import make_model
-from running_load.offline.reprocess import ReprocessResult, reprocess
+from running_load.offline.reprocess import ReprocessOptions, ReprocessResult, reprocess
 from running_load.segmentation import DetectorSettings
 
 
@@ -26,7 +26,8 @@ def detected_and_matched(
     tolerance_s: float,
 ) -> tuple[ReprocessResult, ReferenceMatch]:
     """The bag through the detector, paired with the force's contacts; the checks both calibrations need."""
-    res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg, imu_topic, reference_topic)
+    res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg,
+                    ReprocessOptions(imu_topic=imu_topic, reference_topic=reference_topic))
     if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
         raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
     ref_t, ref_f = res.reference_t_s, res.reference_force_n

@@ -81,7 +81,7 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     from running_load.pipeline.config import body_mass, detector_settings, load_model, runner_geometry, session_settings
     from running_load.errors import RunningLoadError, SettingsError
     from running_load.io.bags import BagError
-    from running_load.offline.reprocess import InputError, body_mass_from_reference, refusal, reprocess
+    from running_load.offline.reprocess import InputError, ReprocessOptions, body_mass_from_reference, refusal, reprocess
     from running_load.offline.report import SessionReport
 
     stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here
@@ -109,24 +109,23 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     shutil.rmtree(tmp_root, ignore_errors=True)
     tmp = tmp_root / out.name
     tmp.mkdir(parents=True)
-    progress = None
     bar = None
     if job["progress"]:
         from tqdm import tqdm
 
         bar = tqdm(desc=src.name, unit="msg", unit_scale=True, leave=False, total=_imu_message_count(src, job["imu_topic"]))
-        progress = bar.update
     report = None
     try:
         # streamed: steps and reference go to the report as they come (memory bounded by time)
         report = SessionReport(tmp, mass, job["reference_topic"] is not None, plots=job.get("plots", True), session=session)
         report.mass_note = mass_note
-        result = reprocess(
-            src, tmp / "bag", det, model, mass, job["imu_topic"], job["reference_topic"], job["storage"], job["keep_going"], progress,
-            keep=False, on_step=report.add_step, on_reference=report.add_reference, on_imu_stamp=report.progress,
-            on_foot_reference=report.add_foot_reference, geometry=geometry, fit_processes=job.get("fit_processes", 0),
+        report.progress_bar = bar
+        options = ReprocessOptions(
+            imu_topic=job["imu_topic"], reference_topic=job["reference_topic"], storage=job["storage"],
+            keep_going=job["keep_going"], geometry=geometry, fit_processes=job.get("fit_processes", 0),
         )
-        report.progress(float("inf"))
+        result = reprocess(src, tmp / "bag", det, model, mass, options, report)
+        report.stream_time(float("inf"))
         if bar is not None:
             bar.update(max(0, result.counters.get("imu_messages", 0) - bar.n))
             bar.refresh()  # drawn full once: tqdm skips a draw within 0.1 s of the last, and a short bag is done sooner

@@ -42,7 +42,7 @@ from running_load.messages.encoding import SUMMARY_FIELDS, foot_letter
 from running_load.evaluation.feet import FootScorer
 from running_load.evaluation.metrics import bland_altman
 from running_load.pipeline.fit_pool import can_fork_helpers, child_of
-from running_load.offline.reprocess import ReprocessResult
+from running_load.offline.reprocess import ReprocessResult, ReprocessSink
 from running_load.pipeline.steps import PLAUSIBLE, StepResult, step_fields
 from running_load.features.session import BALANCE_FEATURES, BONE_LOADING_EXPONENT, SessionSettings, SessionSummary
 from running_load.evaluation.streaming import EvenlySpread, ReferenceScorer
@@ -56,7 +56,7 @@ _COLUMNS = (
 )
 
 
-class SessionReport:
+class SessionReport(ReprocessSink):
     """steps.csv, plots, summary.md and metrics.json, built while the steps stream in.
 
     Memory does not grow with the recording beyond the per-step table above: the CSV is written
@@ -66,11 +66,12 @@ class SessionReport:
     Args:
         folder: the output folder (``steps.csv`` and ``report/`` go there).
         body_mass_kg: for newtons and the metrics (None: BW only, no metrics).
-        reference: a reference force will be fed (:meth:`add_reference`).
+        reference: a reference force will be fed (:meth:`reference`).
         plots: write the PNG plots.
     """
 
     MAX_CURVES = 300
+    wants_feet = True
 
     def __init__(
         self, folder: Path, body_mass_kg: float | None, reference: bool, plots: bool = True, session: SessionSettings | None = None
@@ -95,6 +96,8 @@ class SessionReport:
         self.first_error = ""
         #: where the body mass comes from when it was not given (said in summary.md)
         self.mass_note = ""
+        #: a progress bar (tqdm's) that hears the IMU messages read, or None
+        self.progress_bar: Any = None
         # (ms from touch-down, BW, step index) of an evenly spread subset, for grf_steps.png
         self.curves: EvenlySpread[tuple[np.ndarray, np.ndarray, int]] = EvenlySpread(self.MAX_CURVES)
         self.scorer = ReferenceScorer(body_mass_kg) if reference and body_mass_kg is not None else None
@@ -102,7 +105,7 @@ class SessionReport:
         self.n_rhythm_untrusted = 0
         self.feet_count = {"L": 0, "R": 0, "": 0}
 
-    def add_step(self, step: StepResult) -> None:
+    def step(self, step: StepResult) -> None:
         """One step (time order): a CSV row, a table row, maybe a curve, the scorer."""
         self.n_steps += 1
         s = step
@@ -146,17 +149,22 @@ class SessionReport:
         if self.feet is not None and s.estimate is not None:
             self.feet.add_step(s.stance.touchdown_s, foot_letter(s.stance))
 
-    def add_foot_reference(self, foot: str, t_s: float, force_n: float) -> None:
+    def foot_reference(self, foot: str, t_s: float, force_n: float) -> None:
         """One sample of one foot's force (``L``/``R``, a split plate), for the foot-label agreement."""
         if self.feet is not None:
             self.feet.add_reference(foot, t_s, force_n)
 
-    def add_reference(self, t_s: float, force_n: float) -> None:
+    def reference(self, t_s: float, force_n: float) -> None:
         """One reference force sample (sensor stamp, N), in bag order."""
         if self.scorer is not None:
             self.scorer.add_reference(t_s, force_n)
 
-    def progress(self, imu_stamp_s: float) -> None:
+    def messages_read(self, n: int) -> None:
+        """``n`` more IMU messages were read: the progress bar moves."""
+        if self.progress_bar is not None:
+            self.progress_bar.update(n)
+
+    def stream_time(self, imu_stamp_s: float) -> None:
         """The IMU stream has reached this stamp."""
         if self.scorer is not None:
             self.scorer.progress(imu_stamp_s)
@@ -310,15 +318,15 @@ def _draw_in_child(conn: Any, parent_pid: int, draw: Any, args: tuple) -> None:
 def write_report(
     result: ReprocessResult, folder: Path, body_mass_kg: float | None, model_name: str, source: str, plots: bool = True
 ) -> dict[str, Any] | None:
-    """The report of a result held in memory (``reprocess(..., keep=True)``): the same files."""
+    """The report of a result held in memory (``reprocess`` without a sink): the same files."""
     report = SessionReport(folder, body_mass_kg, result.reference_t_s is not None, plots)
     try:
         for step in result.steps:
-            report.add_step(step)
+            report.step(step)
         if result.reference_t_s is not None and result.reference_force_n is not None:
             for t, f in zip(result.reference_t_s.tolist(), result.reference_force_n.tolist()):
-                report.add_reference(t, f)
-        report.progress(math.inf)
+                report.reference(t, f)
+        report.stream_time(math.inf)
         return report.finish(result, model_name, source)
     finally:
         report.close()

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,8 +43,8 @@ class ReprocessResult:
     """What one reprocessing produced.
 
     Attributes:
-        steps: every step, in time order.
-        reference_t_s / reference_force_n: the reference force, when asked for.
+        steps: every step, in time order (when no sink was given: see :func:`reprocess`).
+        reference_t_s / reference_force_n: the reference force, sorted, when asked for (likewise).
         counters: the detector's counters plus the input checks' drops.
         imu_topic: the topic used.
         frame_id: the IMU's frame.
@@ -58,6 +58,81 @@ class ReprocessResult:
     imu_topic: str = ""
     frame_id: str = ""
     warmed_up: bool = True
+
+
+#: IMU messages decoded and pushed at once: one numpy decode and one ``push_many`` per chunk instead
+#: of a Python decode and push per message. 256: the sink hears the stream's time every 256
+#: messages, and chunks that end there keep every call in the per-message order.
+IMU_CHUNK = 256
+
+
+class ReprocessSink:
+    """What a reprocessing hands on while the bag streams, in the bag's order; each method does nothing here.
+
+    Attributes:
+        wants_feet: also hand on each foot's force (``reference_topic/left`` and ``/right``, a split plate).
+    """
+
+    wants_feet: bool = False
+
+    def step(self, step: StepResult) -> None:
+        """One step, fitted (or failed), in time order."""
+
+    def reference(self, t_s: float, force_n: float) -> None:
+        """One sample of the reference force (its header stamp, N)."""
+
+    def foot_reference(self, foot: str, t_s: float, force_n: float) -> None:
+        """One sample of a foot's force (``L`` or ``R``), when :attr:`wants_feet`."""
+
+    def stream_time(self, t_s: float) -> None:
+        """The IMU stream has reached this stamp (every 256 messages)."""
+
+    def messages_read(self, n: int) -> None:
+        """``n`` more IMU messages were read (every 5000)."""
+
+
+class Collect(ReprocessSink):
+    """Keeps every step and the reference force (memory grows with the bag): calibration and tests."""
+
+    def __init__(self) -> None:
+        self.steps: list[StepResult] = []
+        self.reference_t_s: list[float] = []
+        self.reference_force_n: list[float] = []
+
+    def step(self, step: StepResult) -> None:
+        self.steps.append(step)
+
+    def reference(self, t_s: float, force_n: float) -> None:
+        self.reference_t_s.append(t_s)
+        self.reference_force_n.append(force_n)
+
+
+@dataclass(frozen=True)
+class ReprocessOptions:
+    """How a bag is read and where its outputs go (the algorithm's settings are apart).
+
+    Attributes:
+        imu_topic: the sensor_msgs/Imu topic (None: the only one).
+        reference_topic: a geometry_msgs/WrenchStamped force plate to hand on (None: none).
+        storage: the output bag's storage (``mcap`` or ``sqlite3``).
+        keep_going: skip and count messages that do not decode, keep what precedes a damaged
+            record, salvage an MCAP bag whose recorder died.
+        geometry: leg length and speed for the leg stiffness (a ``speed`` topic in the bag overrides it).
+        fit_processes: worker processes that fit ahead (:class:`~running_load.pipeline.fit_pool.FitPool`).
+        chunk_messages: IMU messages decoded and fed at once (a divisor of 256; 1: message by message).
+    """
+
+    imu_topic: str | None = None
+    reference_topic: str | None = None
+    storage: str = "mcap"
+    keep_going: bool = False
+    geometry: RunnerGeometry | None = None
+    fit_processes: int = 0
+    chunk_messages: int = IMU_CHUNK
+
+    def __post_init__(self) -> None:
+        if self.chunk_messages < 1 or 256 % self.chunk_messages:
+            raise ValueError(f"chunk_messages must divide 256, got {self.chunk_messages}")
 
 
 #: why a sample is dropped or rejected, for the one line of a run that kept none
@@ -203,13 +278,6 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
         reader.close()
 
 
-#: IMU messages decoded and pushed at once. Why chunks: one numpy decode and one ``push_many`` per
-#: chunk instead of a Python decode and push per message (measured in lab/benchmarks/bench_reprocess.py).
-#: Why 256: ``on_imu_stamp`` hears the stream every 256 messages; chunks that end there keep every
-#: callback in the per-message order, and a chunk of 256 already makes the per-chunk cost small.
-IMU_CHUNK = 256
-
-
 def _decode_one(conn: Any, t_rec: int, raw: bytes, counters: dict[str, int], keep_going: bool) -> ImuSample | None:
     """One Imu message by :func:`decode_imu`, or None.
 
@@ -262,49 +330,35 @@ def reprocess(
     detector_settings: DetectorSettings,
     model: LoadModel,
     body_mass_kg: float | None,
-    imu_topic: str | None = None,
-    reference_topic: str | None = None,
-    storage: str = "mcap",
-    keep_going: bool = False,
-    progress: Callable[[int], None] | None = None,
-    keep: bool = True,
-    on_step: Callable[[StepResult], None] | None = None,
-    on_reference: Callable[[float, float], None] | None = None,
-    on_foot_reference: Callable[[str, float, float], None] | None = None,
-    on_imu_stamp: Callable[[float], None] | None = None,
-    geometry: RunnerGeometry | None = None,
-    chunk_messages: int = IMU_CHUNK,
-    fit_processes: int = 0,
+    options: ReprocessOptions | None = None,
+    sink: ReprocessSink | None = None,
 ) -> ReprocessResult:
-    """Run the live pipeline over a bag and write the outputs.
+    """Run the live pipeline over a bag, write the nodes' outputs to ``output_bag`` and hand the steps to ``sink``.
 
     Uses the header stamps (sensor time) for everything; the record time only orders the reading.
 
-    Streaming: with ``keep=False`` nothing grows with the bag's length (steps and reference
-    samples are handed to ``on_step`` and ``on_reference`` as they come, and ``on_imu_stamp``
-    hears the IMU stream's progress every 256 messages; ``geometry``: leg length and speed for
-    the leg stiffness); with ``keep=True`` (for calibration and
-    tests) the result holds every step and the sorted reference force as well.
+    Streaming: what grows with the bag's length goes to ``sink`` as it comes (steps, reference
+    samples, the stream's progress). With no sink, or a :class:`Collect`, the result also holds
+    every step and the sorted reference force.
 
-    With ``keep_going``: a message that does not decode is skipped and counted
+    IMU messages are decoded and fed to the detector in chunks (``options.chunk_messages``), cut
+    before every other message: the steps, the sink's calls and the output bag are those of a
+    message-by-message run. With ``options.fit_processes`` > 0 the fits run ahead in worker
+    processes; every output and call comes in the serial run's order, with the same values.
+
+    With ``options.keep_going``: a message that does not decode is skipped and counted
     (``undecodable_messages``); a bag whose records cannot be read past some point keeps what came
     before (``read_errors``); an MCAP bag that rosbags cannot open at all (no footer: the recorder
     died) is salvaged record by record (``salvaged_truncated_bag``, :mod:`running_load.io.salvage`).
-
-    IMU messages are decoded and fed to the detector in chunks of ``chunk_messages`` (a divisor of
-    256), cut before every other message: the steps, the callbacks' order and the output bag are
-    those of a message-by-message run (``chunk_messages=1``; ``test_bag_io.py`` compares them).
-
-    With ``fit_processes`` > 0 the fits run ahead in that many worker processes
-    (:class:`running_load.pipeline.fit_pool.FitPool`); every output and callback comes in the serial run's
-    order, with the same values (``test_fit_pool.py`` compares them).
 
     Raises:
         BagError: the bag cannot be opened or read (truncated, corrupt, empty of messages).
         InputError: no usable IMU topic, or a message that does not decode (unless ``keep_going``).
     """
-    if chunk_messages < 1 or 256 % chunk_messages:
-        raise ValueError(f"chunk_messages must divide 256, got {chunk_messages}")
+    opts = options or ReprocessOptions()
+    out_sink = Collect() if sink is None else sink
+    imu_topic, reference_topic, keep_going = opts.imu_topic, opts.reference_topic, opts.keep_going
+    chunk_messages = opts.chunk_messages
     res = ReprocessResult()
     detector = StanceDetector(detector_settings)
     gate = ImuGate(detector)
@@ -312,11 +366,9 @@ def reprocess(
         "imu_messages": 0, **gate.counters(), "undecodable_messages": 0, "read_errors": 0, "salvaged_truncated_bag": 0,
         "stances_unfinished_at_end": 0,
     }
-    ref_t: list[float] = []
-    ref_f: list[float] = []
     # the speed topic, where the bag has one, overrides the parameter from its first message (as live)
-    current = {"geometry": geometry}
-    fits = FitPool(model, body_mass_kg, fit_processes)
+    current = {"geometry": opts.geometry}
+    fits = FitPool(model, body_mass_kg, opts.fit_processes)
     try:
         with _open_bag(bag, keep_going, counters) as reader:
             imu_conns = choose_imu_topic(reader, imu_topic)
@@ -330,15 +382,15 @@ def reprocess(
                     raise InputError(f"no reference topic {reference_topic!r} in the bag; topics: {listing}")
                 if ref_conns[0].msgtype != WRENCH_TYPE:
                     raise InputError(f"reference topic {reference_topic!r} is {ref_conns[0].msgtype}, not {WRENCH_TYPE}")
-                if on_foot_reference is not None:
+                if out_sink.wants_feet:
                     # a split plate: each foot's force beside the total (import_trc, import_csv write them)
                     feet = {f"{reference_topic}/left": "L", f"{reference_topic}/right": "R"}
                     foot_conns = [c for c in reader.connections if c.topic in feet and c.msgtype == WRENCH_TYPE]
                     if len(foot_conns) == 2:
                         foot_of = {c.topic: feet[c.topic] for c in foot_conns}
                         ref_conns = [*ref_conns, *foot_conns]
-            sink = atomic_bag_writer(output_bag, storage) if output_bag is not None else contextlib.nullcontext()
-            with sink as writer:
+            output = atomic_bag_writer(output_bag, opts.storage) if output_bag is not None else contextlib.nullcontext()
+            with output as writer:
                 out_conns = {}
                 if writer is not None:
                     out_conns["imu"] = writer.add_connection(res.imu_topic, IMU_TYPE, typestore=TYPESTORE)
@@ -346,10 +398,7 @@ def reprocess(
                         out_conns[topic.name] = writer.add_connection(topic.name, topic.msgtype, typestore=TYPESTORE)
 
                 def fitted(step: StepResult, messages: list[tuple[str, int, bytes]]) -> None:
-                    if keep:
-                        res.steps.append(step)
-                    if on_step is not None:
-                        on_step(step)
+                    out_sink.step(step)
                     if writer is not None:
                         write_messages(writer, [(out_conns[topic], ns, data) for topic, ns, data in messages])
 
@@ -381,8 +430,8 @@ def reprocess(
                     q = s.orientation if gate.uses_orientation(s.orientation_cov0) else None
                     w = s.gyro if gate.uses_gyro(s.gyro_cov0) else None
                     emit(detector.push(s.stamp_ns * 1e-9, s.accel, q, w))
-                    if on_imu_stamp is not None and n_end % 256 == 0:
-                        fits.call(on_imu_stamp, s.stamp_ns * 1e-9)
+                    if n_end % 256 == 0:
+                        fits.call(out_sink.stream_time, s.stamp_ns * 1e-9)
 
                 def feed(chunk: list[tuple[Any, int, bytes]], n_end: int) -> None:
                     """Decode a chunk (its last message the ``n_end``-th IMU message) and feed the detector."""
@@ -423,8 +472,8 @@ def reprocess(
                             emit(detector.push_many(t_s[run], b.accel[run], q, w))
                     # the IMU stream's progress at every 256th message, as the per-message loop reported it
                     last = len(chunk) - 1
-                    if on_imu_stamp is not None and n_end % 256 == 0 and admitted[last]:
-                        fits.call(on_imu_stamp, int(b.stamp_ns[last]) * 1e-9)
+                    if n_end % 256 == 0 and admitted[last]:
+                        fits.call(out_sink.stream_time, int(b.stamp_ns[last]) * 1e-9)
 
                 speed_conns = [c for c in reader.connections if c.topic == SPEED.name and c.msgtype == TWIST_TYPE]
                 wanted = [*imu_conns, *ref_conns, *speed_conns]
@@ -456,14 +505,9 @@ def reprocess(
                         decoded = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, float(msg.wrench.force.z))
                     t_ref, force_n = decoded[0] * 1e-9, decoded[1]
                     if conn.topic in foot_of:
-                        if on_foot_reference is not None:
-                            fits.call(on_foot_reference, foot_of[conn.topic], t_ref, force_n)
+                        fits.call(out_sink.foot_reference, foot_of[conn.topic], t_ref, force_n)
                         return
-                    if keep:
-                        ref_t.append(t_ref)
-                        ref_f.append(force_n)
-                    if on_reference is not None:
-                        fits.call(on_reference, t_ref, force_n)
+                    fits.call(out_sink.reference, t_ref, force_n)
 
                 # the same messages in the same order, as runs of one topic: a plain MCAP bag's chunk
                 # by chunk (an IMU run is cut into the decoding chunks here, not message by message)
@@ -491,9 +535,8 @@ def reprocess(
                         take = min(n - i, chunk_messages - count % chunk_messages)
                         pending.extend(zip(itertools.repeat(conn, take), stamps[i : i + take], raws[i : i + take]))
                         counters["imu_messages"] = count + take
-                        if progress is not None:
-                            for _ in range((count + take) // 5000 - count // 5000):
-                                progress(5000)
+                        for _ in range((count + take) // 5000 - count // 5000):
+                            out_sink.messages_read(5000)
                         i += take
                         if counters["imu_messages"] % chunk_messages == 0:
                             flush_imu()
@@ -514,8 +557,10 @@ def reprocess(
     counters.update(detector.counters.as_dict())
     res.counters = counters
     res.warmed_up = detector.status.warmed_up
-    if ref_t:
-        order = np.argsort(ref_t)
-        res.reference_t_s = np.asarray(ref_t)[order]
-        res.reference_force_n = np.asarray(ref_f)[order]
+    if isinstance(out_sink, Collect):
+        res.steps = out_sink.steps
+        if out_sink.reference_t_s:
+            order = np.argsort(out_sink.reference_t_s)
+            res.reference_t_s = np.asarray(out_sink.reference_t_s)[order]
+            res.reference_force_n = np.asarray(out_sink.reference_force_n)[order]
     return res
