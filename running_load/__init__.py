@@ -16,7 +16,7 @@ from types import TracebackType
 
 __version__ = "0.1.0"
 
-#: the entry points that stop with their own line on Ctrl-C once running (nodes.common.run_node,
+#: the entry points that stop with their own line on Ctrl-C once running (the nodes' ``main``,
 #: replay_bag); before that, while their modules load, :func:`_quiet_interrupt` says it for them
 _NODES = ("stance_detector", "load_estimator", "replay_bag")
 
@@ -33,9 +33,10 @@ def _entry_name() -> str | None:
         module = argv[argv.index("-m") + 1]
         if module.startswith("running_load."):
             return module.rsplit(".", 1)[-1]
-    script = os.path.abspath(sys.argv[0]) if sys.argv and sys.argv[0] else ""
-    # the console scripts live in lib/running_load/ (where `ros2 run` looks; bin/ wrappers exec them)
-    if script and os.path.basename(os.path.dirname(script)) == "running_load":
+    # the console scripts live in lib/running_load/ (where `ros2 run` looks; bin/ wrappers exec them);
+    # "-c" (a user's ``python -c``) is no script, even in a folder named running_load
+    script = os.path.abspath(sys.argv[0]) if sys.argv and sys.argv[0] not in ("", "-c") else ""
+    if script and os.path.isfile(script) and os.path.basename(os.path.dirname(script)) == "running_load":
         return os.path.basename(script)
     return None
 

@@ -115,10 +115,12 @@ HANGING_TEARDOWN = '''
 import ctypes
 import sys
 import time
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from running_load.nodes import common
+from running_load.nodes import shutdown
+from running_load.nodes.common import build, end, init, spin, stopped_while_starting
 
-common.SHUTDOWN_TIMEOUT_S = float(sys.argv[1])
+shutdown.SHUTDOWN_TIMEOUT_S = float(sys.argv[1])
 
 
 class Stuck(Node):
@@ -134,7 +136,20 @@ class Stuck(Node):
         time.sleep(120)  # the middleware's teardown that never returns
 
 
-common.run_node(Stuck)
+def main():
+    init(None)
+    node = None
+    try:
+        node = build(Stuck)
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is None:
+            stopped_while_starting("stuck_teardown")
+    finally:
+        end(node)
+
+
+main()
 '''
 
 
@@ -173,7 +188,7 @@ HELD_LOCK = '''
 import ctypes
 import sys
 import time
-from running_load.nodes.common import exit_watchdog
+from running_load.nodes.shutdown import exit_watchdog
 
 code = int(sys.argv[1])
 if sys.argv[2] == "hangs":
@@ -206,8 +221,9 @@ def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(tmp
 
 
 INTERRUPTED_START = '''
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
-from running_load.nodes import common
+from running_load.nodes.common import build, end, init, spin, stopped_while_starting
 
 
 class Starting(Node):
@@ -216,7 +232,20 @@ class Starting(Node):
         raise KeyboardInterrupt  # Ctrl-C while the kernels load (or compile, on a first start)
 
 
-common.run_node(Starting)
+def main():
+    init(None)
+    node = None
+    try:
+        node = build(Starting)
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is None:
+            stopped_while_starting("starting_node")
+    finally:
+        end(node)
+
+
+main()
 '''
 
 
@@ -340,9 +369,12 @@ def test_ctrl_c_that_a_library_turns_into_an_import_error_is_still_ctrl_c(tmp_pa
 def test_ctrl_c_in_a_program_that_imports_the_package_keeps_its_traceback(tmp_path: Path) -> None:
     """The hook speaks only for the package's own programs: a user's script keeps Python's behaviour."""
     script = "import time\nimport running_load\nprint('ready', flush=True)\ntime.sleep(30)\n"
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_sigint_default)
-    assert proc.stdout.readline().strip() == "ready"
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=30)
-    assert "Traceback" in err and err.strip().endswith("KeyboardInterrupt")
+    # also from a folder named like the package (a clone, a colcon src/running_load): "-c" is no script of it
+    for cwd in (tmp_path, tmp_path / "running_load"):
+        cwd.mkdir(exist_ok=True)
+        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                preexec_fn=_sigint_default, cwd=cwd)
+        assert proc.stdout.readline().strip() == "ready"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        assert "Traceback" in err and err.strip().endswith("KeyboardInterrupt"), (cwd, err)

@@ -85,7 +85,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
 
     from running_load.messages.topics import IMU, STANCE, STEP
     from running_load.io.bags import write_recording_bag
-    from running_load.nodes.common import EXIT_WATCHDOG_S, exit_watchdog
+    from running_load.nodes.shutdown import EXIT_WATCHDOG_S, exit_watchdog
 
     start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
     write_recording_bag(bag, rec.t_s + start_stamp_s, rec.accel_mps2, rec.force_n)

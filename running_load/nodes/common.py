@@ -1,10 +1,7 @@
-"""Helpers shared by the nodes: parameters from the catalogue, QoS, diagnostics, stamps."""
+"""Helpers shared by the nodes: their ``main()``, parameters from the catalogue, QoS, diagnostics, stamps."""
 
 from __future__ import annotations
 
-import contextlib
-import ctypes
-import faulthandler
 import gc
 import math
 import os
@@ -12,8 +9,7 @@ import re
 import sys
 import tempfile
 import threading
-from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
@@ -34,6 +30,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_
 from running_load.pipeline.config import ParamSpec
 from running_load.messages.encoding import join_ns, split_ns
 from running_load.errors import SettingsError
+from running_load.nodes.shutdown import EXIT_WATCHDOG_S, bounded_teardown, exit_watchdog
 
 
 def descriptor(spec: ParamSpec) -> ParameterDescriptor:
@@ -245,16 +242,6 @@ def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None
             raise
 
 
-def spin(node: Node) -> None:
-    """Spin one node with the single-threaded executor (see :func:`drain` for the hot path)."""
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        _spin_until_shutdown(executor, node.context)
-    finally:
-        executor.shutdown()
-
-
 def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
     """The text of ``<node> --help``: what it does (its module's docstring), how to set parameters, each parameter."""
     lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", doc.strip(), "",
@@ -264,171 +251,74 @@ def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
     return "\n".join(lines)
 
 
-def run_node(make_node: Callable[[], Node], args: list[str] | None = None, help_text: Callable[[], str] | None = None) -> None:
-    """The Jazzy ``main()`` of ros2/demos: init, spin, and a clean exit on Ctrl-C or external shutdown.
+def print_help(args: list[str] | None, node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> bool:
+    """Print the node's ``--help`` when asked before any ``--ros-args``; whether it was (the node then does not start).
 
-    A node with an ``io_node`` attribute (a bare sensor subscription node) is spun with it by
-    :func:`spin_pair`. ``-h`` / ``--help`` before any ``--ros-args`` prints ``help_text()`` and
-    exits 0 without starting the node (ROS itself ignores such arguments: the node would just run).
+    ROS itself ignores such arguments: without this the node would just run.
     """
     argv = sys.argv if args is None else args
     own = argv[1 : argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
-    if help_text is not None and ({"-h", "--help"} & set(own)):
-        print(help_text())
-        sys.exit(0)
+    if {"-h", "--help"} & set(own):
+        print(node_help(node_name, doc, specs))
+        return True
+    return False
+
+
+def init(args: list[str] | None) -> None:
+    """``rclpy.init``; bad ``--ros-args`` (a misspelt flag, a malformed ``-p``, a YAML without ``ros__parameters``) exit 2 with one line."""
     try:
         _init_quietly(args)
     except UnknownROSArgsError as exc:
-        # `--ros-args --help`, a misspelt flag: rcl names them; one line and exit code 2
         print(f"error: unknown ROS argument(s) {exc} after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; "
               "--help goes before --ros-args)", file=sys.stderr)
         sys.exit(2)
     except RCLError as exc:
-        # rcl parses --ros-args (-p values, --params-file) here: a YAML without ros__parameters,
-        # a malformed -p; one line and exit code 2, as for a bad value
         print(f"error: invalid parameters: {_rcl_reason(exc)}", file=sys.stderr)
         sys.exit(2)
-    node = None
+
+
+def build(make_node: Callable[[], Node]) -> Node:
+    """Build the node; a bad parameter exits 2 with one line, not a traceback."""
     try:
-        try:
-            node = make_node()
-        except SettingsError as exc:
-            # a bad parameter file or -p value: one clear line and exit code 2, not a traceback
-            print(f"error: invalid parameters: {exc}", file=sys.stderr)
-            rclpy.try_shutdown()
-            sys.exit(2)
-        node.get_logger().info(node.start_line() if hasattr(node, "start_line") else "started")
-        # a full collection over everything imported (numpy, scipy, rclpy: ~78 000 objects) takes
-        # ~39 ms here, a latency spike of a whole step budget: move them out of the collector's reach
-        gc.collect()
-        gc.freeze()
-        io_node = getattr(node, "io_node", None)
-        if io_node is not None:
-            spin_pair(node, io_node)
-        else:
-            spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        if node is None:
-            # Ctrl-C while the node was being built (its kernels loading or compiling): no exit line of its own
-            print(f"[{Path(sys.argv[0]).stem}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
+        node = make_node()
+    except SettingsError as exc:
+        print(f"error: invalid parameters: {exc}", file=sys.stderr)
+        rclpy.try_shutdown()
+        sys.exit(2)
+    # a full collection over everything imported (numpy, scipy, rclpy: ~78 000 objects) takes tens
+    # of milliseconds, a latency spike of a whole step budget: move them out of the collector's reach
+    gc.collect()
+    gc.freeze()
+    return node
+
+
+def spin(node: Node) -> None:
+    """Log the node's start line and spin it until shutdown (with its ``io_node``, the sensor subscription, if it has one)."""
+    node.get_logger().info(node.start_line() if hasattr(node, "start_line") else "started")
+    io_node = getattr(node, "io_node", None)
+    if io_node is not None:
+        spin_pair(node, io_node)
+        return
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        _spin_until_shutdown(executor, node.context)
     finally:
-        with exit_watchdog(EXIT_WATCHDOG_S):
-            if node is not None and hasattr(node, "exit_line"):
-                # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
-                print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
-            _bounded_teardown(node)
+        executor.shutdown()
 
 
-#: how long the middleware may take to tear a stopped node down (s); it takes milliseconds here
-SHUTDOWN_TIMEOUT_S = 5.0
-#: when a tool that has stopped its work ends whatever its middleware teardown does (s; :func:`exit_watchdog`)
-EXIT_WATCHDOG_S = SHUTDOWN_TIMEOUT_S + 2.0
+def stopped_while_starting(node_name: str) -> None:
+    """Ctrl-C while the node was being built (its kernels loading or compiling): one line, no traceback."""
+    print(f"[{node_name}] stopped while starting: nothing was received or published", file=sys.stderr, flush=True)
 
 
-def _teardown(node: Node | None) -> None:
-    if node is not None:
-        io_node = getattr(node, "io_node", None)
-        if io_node is not None:
-            io_node.destroy_node()
-        node.destroy_node()
-    rclpy.try_shutdown()
-
-
-def _bounded_teardown(node: Node | None) -> None:
-    """Destroy the node and shut rclpy down, but never hang the exit on it.
-
-    About once in 5-20 runs of the live tests here, ``destroy_node`` did not return after Ctrl-C
-    (the node's work done and its exit line printed; the stack in rclpy's ``destroy_node``): a
-    ``ros2 run`` that does not end on Ctrl-C. The teardown runs in a thread; if it has not
-    finished within :data:`SHUTDOWN_TIMEOUT_S`, the process says so and exits (code 0: every
-    output was published and counted; what is skipped is the middleware's own cleanup, which
-    the other participants notice by its lease).
-    """
-    name = node.get_name() if node is not None else "node"  # read now: the handle may be half destroyed later
-    worker = threading.Thread(target=_teardown, args=(node,), name="teardown", daemon=True)
-    worker.start()
-    why = ""
-    try:
-        worker.join(SHUTDOWN_TIMEOUT_S)
-        if worker.is_alive():
-            why = f"did not end within {SHUTDOWN_TIMEOUT_S:.0f} s"
-    except KeyboardInterrupt:  # a second Ctrl-C while it tears down: no traceback, leave now
-        why = "was interrupted"
-    if why:
-        print(f"[{name}] the middleware's teardown {why}; exiting without it", file=sys.stderr, flush=True)
-        sys.stdout.flush()
-        os._exit(0)
-
-
-class _SigEvent(ctypes.Structure):
-    """Linux's ``struct sigevent`` (64 bytes on every 64-bit ABI), with the SIGEV_THREAD members."""
-
-    _fields_ = [
-        ("sigev_value", ctypes.c_void_p),
-        ("sigev_signo", ctypes.c_int),
-        ("sigev_notify", ctypes.c_int),
-        ("sigev_notify_function", ctypes.c_void_p),
-        ("sigev_notify_attributes", ctypes.c_void_p),
-        ("_pad", ctypes.c_byte * 32),
-    ]
-
-
-class _ITimerSpec(ctypes.Structure):
-    _fields_ = [("interval_s", ctypes.c_long), ("interval_ns", ctypes.c_long), ("value_s", ctypes.c_long), ("value_ns", ctypes.c_long)]
-
-
-_SIGEV_THREAD = 2
-_CLOCK_MONOTONIC = 1
-
-
-@contextlib.contextmanager
-def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
-    """End the process with ``code`` if the body has not ended ``after_s`` from now, even if a thread holds the interpreter lock.
-
-    A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C) where
-    :func:`_bounded_teardown`'s timed join could not return. Reproduced here in 1 of 21 runs of the
-    live pair with both cores loaded (0 of 37 with one loaded): the teardown thread stood in rclpy's
-    ``destroy_node``, at the node handle's ``destroy_when_not_in_use()``, and the main thread in its
-    timed join, which could not return: a call into the middleware that blocks while holding the
-    interpreter lock stops every Python thread, so no Python-level timeout can end it. Two
-    C-level timers can: faulthandler's watchdog writes every thread's stack to stderr (where it
-    hung, for a report) a second before a POSIX timer calls ``_exit(code)`` in a thread of its own
-    (``SIGEV_THREAD``: ``_exit`` with the timer's value as its argument). Both are cancelled when
-    the body ends, so that a caller in the same process goes on. A node ends with 0, as for
-    :func:`_bounded_teardown`: every output was published and counted before the stop; a tool
-    (``replay_bag``, ``live_demo``) wraps its own teardown with the code it will return. Yields
-    whether the timer is armed (Linux); elsewhere only faulthandler's is, which writes the stacks
-    and ends the process with code 1.
-    """
-    libc = None
-    timer = ctypes.c_void_p()
-    created = armed = False
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        event = _SigEvent(sigev_value=code, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
-                          sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
-        if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
-            raise OSError(ctypes.get_errno(), "timer_create")
-        created = True
-        whole = int(after_s)
-        spec = _ITimerSpec(0, 0, whole, int((after_s - whole) * 1e9))
-        if libc.timer_settime(timer, 0, ctypes.byref(spec), None) != 0:
-            raise OSError(ctypes.get_errno(), "timer_settime")
-        armed = True
-    except (OSError, AttributeError, TypeError):  # not Linux, or no POSIX timers
-        if created and libc is not None:
-            libc.timer_delete(timer)
-        armed = False
-    if armed:
-        faulthandler.dump_traceback_later(max(after_s - 1.0, 0.1))
-    else:
-        faulthandler.dump_traceback_later(after_s, exit=True)
-    try:
-        yield armed
-    finally:
-        faulthandler.cancel_dump_traceback_later()
-        if armed and libc is not None:
-            libc.timer_delete(timer)
+def end(node: Node | None) -> None:
+    """The node's exit line, then its teardown, which cannot hang the exit (:mod:`running_load.nodes.shutdown`)."""
+    with exit_watchdog(EXIT_WATCHDOG_S):
+        if node is not None and hasattr(node, "exit_line"):
+            # printed, not logged: after Ctrl-C the context (and rosout) may be gone already
+            print(f"[{node.get_name()}] {node.exit_line()}", file=sys.stderr, flush=True)
+        bounded_teardown(node)
 
 
 def _init_quietly(args: list[str] | None) -> None:

@@ -28,6 +28,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import TwistStamped, WrenchStamped
 from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -47,14 +48,7 @@ from running_load.errors import SettingsError
 from running_load.messages.topics import ESTIMATOR_OUTPUTS, GRF, JOINT_STATE_TYPE, SESSION, SPEED, STANCE, STEP, WRENCH_TYPE
 from running_load.messages.cdr import decode_stance, encode_joint_state
 from running_load.nodes.common import (
-    changed_from_defaults,
-    declare,
-    LinkWatch,
-    make_param_callback,
-    node_help,
-    report_unknown_overrides,
-    run_node,
-    status,
+    build, changed_from_defaults, declare, end, init, LinkWatch, make_param_callback, print_help, report_unknown_overrides, spin, status, stopped_while_starting,
 )
 from running_load.pipeline.config import NODE_PARAMS
 from running_load.pipeline.steps import FIRST_START_NOTE, estimate_step, estimator_kernels_cached, step_fields, step_messages, warm_up
@@ -253,7 +247,19 @@ class LoadEstimatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(LoadEstimatorNode, args, lambda: node_help("load_estimator", __doc__ or "", NODE_DECLARED_PARAMS["load_estimator"]))
+    """Run the node until Ctrl-C or an external shutdown; ``--help`` before ``--ros-args`` lists its parameters."""
+    if print_help(args, "load_estimator", __doc__ or "", NODE_DECLARED_PARAMS["load_estimator"]):
+        return
+    init(args)
+    node = None
+    try:
+        node = build(LoadEstimatorNode)
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is None:
+            stopped_while_starting("load_estimator")
+    finally:
+        end(node)
 
 
 if __name__ == "__main__":

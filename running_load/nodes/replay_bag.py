@@ -21,7 +21,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Imu
 
 from running_load.io.bags import IMU_TYPE, BagError, bag_reader, require_bag
-from running_load.nodes.common import EXIT_WATCHDOG_S, exit_watchdog, ns_to_stamp
+from running_load.nodes.common import ns_to_stamp
+from running_load.nodes.shutdown import EXIT_WATCHDOG_S, exit_watchdog
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA = 0, 2, 3
 
@@ -91,7 +92,7 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        with exit_watchdog(EXIT_WATCHDOG_S, code):  # the middleware's teardown can hang (nodes.common)
+        with exit_watchdog(EXIT_WATCHDOG_S, code):  # the middleware's teardown can hang (nodes.shutdown)
             if node is not None:
                 node.destroy_node()
             rclpy.try_shutdown()

@@ -18,6 +18,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.event_handler import QoSRequestedIncompatibleQoSInfo, SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
@@ -31,16 +32,7 @@ from running_load.io.bags import TYPESTORE
 from running_load.messages.cdr import encode_stance
 from running_load.messages.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.nodes.common import (
-    drain,
-    run_node,
-    declare,
-    changed_from_defaults,
-    LinkWatch,
-    make_param_callback,
-    node_help,
-    report_unknown_overrides,
-    sensor_qos,
-    status,
+    build, changed_from_defaults, declare, drain, end, init, LinkWatch, make_param_callback, print_help, report_unknown_overrides, sensor_qos, spin, status, stopped_while_starting,
 )
 from running_load.pipeline.steps import FIRST_START_NOTE, detector_kernels_cached, warm_up_detector
 from running_load.segmentation import DetectedStance, StanceDetector
@@ -259,7 +251,19 @@ class StanceDetectorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    run_node(StanceDetectorNode, args, lambda: node_help("stance_detector", __doc__ or "", NODE_DECLARED_PARAMS["stance_detector"]))
+    """Run the node until Ctrl-C or an external shutdown; ``--help`` before ``--ros-args`` lists its parameters."""
+    if print_help(args, "stance_detector", __doc__ or "", NODE_DECLARED_PARAMS["stance_detector"]):
+        return
+    init(args)
+    node = None
+    try:
+        node = build(StanceDetectorNode)
+        spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        if node is None:
+            stopped_while_starting("stance_detector")
+    finally:
+        end(node)
 
 
 if __name__ == "__main__":
