@@ -1,4 +1,4 @@
-"""config/params.yaml documents every parameter and stays in step with the catalogue."""
+"""config/params.yaml and docs/parameters.md document every parameter, by tier, as the declarations say."""
 
 from __future__ import annotations
 
@@ -6,28 +6,43 @@ from pathlib import Path
 
 import pytest
 
-from running_load.pipeline.config import (
-    DETECTOR_PARAMS,
-    ESTIMATOR_PARAMS,
-    detector_settings,
-    load_model,
-    read_params_file,
-    render_params_yaml,
-)
+import yaml
+
 from running_load.errors import SettingsError
+from running_load.parameters import USER
+from running_load.pipeline.config import (
+    NODE_DECLARED_PARAMS, detector_settings, load_model, read_params_file, render_parameters_md, render_params_yaml,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_params_yaml_is_the_rendered_catalogue() -> None:
+def test_params_yaml_and_the_reference_are_the_rendered_declarations() -> None:
     assert (REPO / "config" / "params.yaml").read_text() == render_params_yaml()
+    assert (REPO / "docs" / "parameters.md").read_text() == render_parameters_md()
 
 
-def test_params_yaml_loads_into_both_configs() -> None:
+def test_params_yaml_sets_the_users_tier_and_templates_the_rest() -> None:
+    import re
+
+    text = (REPO / "config" / "params.yaml").read_text()
+    raw = yaml.safe_load(text)
+    blocks = re.split(r"^(?=\w+:$)", text, flags=re.M)
+    for node, specs in NODE_DECLARED_PARAMS.items():
+        active = raw[node]["ros__parameters"]
+        assert set(active) == {s.name for s in specs if s.tier == USER}
+        block = next(b for b in blocks if b.startswith(f"{node}:"))
+        # every other parameter is in the node's template, commented, with its default
+        template = dict(re.findall(r"^    # (\w+): (.+)$", block, flags=re.M))
+        for s in specs:
+            if s.tier == USER:
+                assert active[s.name] == s.default, s.name
+            elif s.default == ():
+                assert template[s.name].startswith("[]"), s.name
+            else:
+                value = yaml.safe_load(template[s.name])
+                assert (tuple(value) if isinstance(value, list) else value) == s.default, s.name
     p = read_params_file(REPO / "config" / "params.yaml")
-    assert set(p["stance_detector"]) == {s.name for s in DETECTOR_PARAMS}
-    # array parameters have no default a parameter file can hold (an empty list has no type)
-    assert set(p["load_estimator"]) == {s.name for s in ESTIMATOR_PARAMS if s.default != ()}
     detector_settings(p["stance_detector"])
     load_model(p["load_estimator"])
 

@@ -224,8 +224,8 @@ def flags_for(stance: Stance, uses_step_time: bool, step_time_s: float | None) -
 
 #: the parameters of the shared preparation, as the nodes and parameter files name them
 PREPROCESSING_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("cutoff_hz", 10.0, "zero-phase low-pass of the trunk signal before fitting (Hz)", 1.0, 100.0),
-    ParamSpec("grid_rate_hz", 250.0, "rate of the model's uniform grid and of the grf output (Hz)", 20.0, 2000.0),
+    ParamSpec("cutoff_hz", 10.0, "zero-phase low-pass of the trunk signal before fitting", 1.0, 100.0, unit="Hz"),
+    ParamSpec("grid_rate_hz", 250.0, "rate of the model's uniform grid and of the grf output", 20.0, 2000.0, unit="Hz"),
 )
 
 

@@ -34,7 +34,7 @@ import scipy.signal
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError, StanceInputError
 from running_load.model.base import PREPROCESSING_KEYS, ModelEntry, Preprocessing, StepEstimate
-from running_load.parameters import ParamSpec
+from running_load.parameters import CALIBRATION, ParamSpec
 from running_load.signal.filters import FloatArray, lowpass_sos
 from running_load.signal.stance import Stance, StanceFlag, check_stance_samples
 
@@ -253,13 +253,13 @@ def _build(**settings: Any) -> LinearTransferModel:
 
 
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("lt_coefficients", (), "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)"),
-    ParamSpec("lt_half_taps", 10, "linear_transfer: FIR taps on each side of a sample", 0, 200),
-    ParamSpec("lt_harmonics", 6, "linear_transfer: sine harmonics of the stance shape", 0, 50),
-    ParamSpec("lt_step_ratio_nominal", 2.5, "linear_transfer: step time over contact time when no step time is known", 1.01, 20.0),
+    ParamSpec("lt_coefficients", (), "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)", tier=CALIBRATION),
+    ParamSpec("lt_half_taps", 10, "linear_transfer: FIR taps on each side of a sample", 0, 200, tier=CALIBRATION),
+    ParamSpec("lt_harmonics", 6, "linear_transfer: sine harmonics of the stance shape", 0, 50, tier=CALIBRATION),
+    ParamSpec("lt_step_ratio_nominal", 2.5, "linear_transfer: step time over contact time when no step time is known", 1.01, 20.0, tier=CALIBRATION),
     ParamSpec("lt_balance_impulse", False, "linear_transfer: rescale each step so its impulse balances body weight"),
-    ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal (Hz)", 1.0, 100.0),
-    ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at (Hz)", 20.0, 2000.0),
+    ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal", 1.0, 100.0, unit="Hz"),
+    ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at", 20.0, 2000.0, unit="Hz", tier=CALIBRATION),
 )
 
 

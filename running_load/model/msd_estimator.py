@@ -15,7 +15,7 @@ from running_load.errors import SettingsError
 from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, ModelEntry, Preprocessing, StepEstimate, Variant
 from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter, ParameterPrior
-from running_load.parameters import ParamSpec
+from running_load.parameters import CALIBRATION, ParamSpec
 from running_load.signal.stance import Stance, StanceFlag
 
 
@@ -83,19 +83,19 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("edges_weight", _W.edges, "weight of zero force at touch-down and toe-off (constrained)", 0.0, 1000.0),
     ParamSpec("nonnegativity_weight", _W.nonnegativity, "weight of negative force while searching (constrained)", 0.0, 1000.0),
     ParamSpec("nonnegativity_final_weight", _W.nonnegativity_final, "weight of negative force in the final solve (constrained)", 0.0, 10000.0),
-    ParamSpec("prior_weight", _P.weight, "weight of the prior on the dynamic parameters (0: none)", 0.0, 100.0),
-    ParamSpec("prior_lam", _P.lam, "prior centre of m1/m2 (literature default; calibrate_athlete sets the athlete's)", 0.01, 1000.0),
-    ParamSpec("prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (s^-2)", 1.0, 1e6),
-    ParamSpec("prior_w2_sq", _P.w2_sq, "prior centre of k2/m2 (s^-2)", 1.0, 1e7),
-    ParamSpec("prior_zeta", _P.zeta, "prior centre of the damping ratio", 0.001, 100.0),
-    ParamSpec("prior_log_sd", _P.log_sd, "prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0)"),
-    ParamSpec("fixed_dynamics", False, "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)"),
+    ParamSpec("prior_weight", _P.weight, "weight of the prior on the dynamic parameters (0: none)", 0.0, 100.0, tier=CALIBRATION),
+    ParamSpec("prior_lam", _P.lam, "prior centre of m1/m2 (Clark et al. 2017; calibrate_athlete sets the athlete's)", 0.01, 1000.0, tier=CALIBRATION),
+    ParamSpec("prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (Morin et al. 2005)", 1.0, 1e6, unit="s^-2", tier=CALIBRATION),
+    ParamSpec("prior_w2_sq", _P.w2_sq, "prior centre of k2/m2", 1.0, 1e7, unit="s^-2", tier=CALIBRATION),
+    ParamSpec("prior_zeta", _P.zeta, "prior centre of the damping ratio", 0.001, 100.0, tier=CALIBRATION),
+    ParamSpec("prior_log_sd", _P.log_sd, "prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0)", tier=CALIBRATION),
+    ParamSpec("fixed_dynamics", False, "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)", tier=CALIBRATION),
     ParamSpec("lam_min", _B.lam[0], "lower bound of m1/m2", 0.01, 1000.0),
     ParamSpec("lam_max", _B.lam[1], "upper bound of m1/m2", 0.01, 1000.0),
-    ParamSpec("w1_sq_min", _B.w1_sq[0], "lower bound of k1/m1 (s^-2)", 1.0, 1e6),
-    ParamSpec("w1_sq_max", _B.w1_sq[1], "upper bound of k1/m1 (s^-2)", 1.0, 1e6),
-    ParamSpec("w2_sq_min", _B.w2_sq[0], "lower bound of k2/m2 (s^-2)", 1.0, 1e7),
-    ParamSpec("w2_sq_max", _B.w2_sq[1], "upper bound of k2/m2 (s^-2)", 1.0, 1e7),
+    ParamSpec("w1_sq_min", _B.w1_sq[0], "lower bound of k1/m1", 1.0, 1e6, unit="s^-2"),
+    ParamSpec("w1_sq_max", _B.w1_sq[1], "upper bound of k1/m1", 1.0, 1e6, unit="s^-2"),
+    ParamSpec("w2_sq_min", _B.w2_sq[0], "lower bound of k2/m2", 1.0, 1e7, unit="s^-2"),
+    ParamSpec("w2_sq_max", _B.w2_sq[1], "upper bound of k2/m2", 1.0, 1e7, unit="s^-2"),
     ParamSpec("zeta_min", _B.zeta[0], "lower bound of the damping ratio", 0.001, 100.0),
     ParamSpec("zeta_max", _B.zeta[1], "upper bound of the damping ratio", 0.001, 100.0),
 )

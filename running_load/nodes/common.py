@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 
-from running_load.pipeline.config import ParamSpec
+from running_load.parameters import TIER_TITLES, TIERS, ParamSpec
 from running_load.messages.encoding import join_ns, split_ns
 from running_load.errors import SettingsError
 from running_load.nodes.shutdown import EXIT_WATCHDOG_S, bounded_teardown, exit_watchdog
@@ -243,11 +243,17 @@ def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None
 
 
 def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
-    """The text of ``<node> --help``: what it does (its module's docstring), how to set parameters, each parameter."""
+    """The text of ``<node> --help``: what it does (its module's docstring), how to set parameters, each parameter by tier."""
     lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", doc.strip(), "",
-             "parameters (name, default, range or choices, description; config/params.yaml lists them all):"]
-    for spec in specs:
-        lines.append(f"  {spec.name} = {spec.default!r}  ({spec.domain_text() or 'any'}{', read-only' if spec.read_only else ''}): {spec.description}")
+             "parameters (name = default, range or choices, unit; docs/parameters.md and config/params.yaml list them):"]
+    for tier in TIERS:
+        chosen = [s for s in specs if s.tier == tier]
+        if chosen:
+            lines += ["", f"  {TIER_TITLES[tier]}:"]
+        for spec in chosen:
+            unit = f" {spec.unit}" if spec.unit else ""
+            ro = ", read-only" if spec.read_only else ""
+            lines.append(f"    {spec.name} = {spec.default!r}  ({spec.domain_text() or 'any'}{unit}{ro}): {spec.description}")
     return "\n".join(lines)
 
 
