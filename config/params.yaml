@@ -143,13 +143,13 @@ load_estimator:
     # load model. one of: msd, direct, direct_balanced, spring_mass, linear_transfer, three_mass, clark_impulse,
     # msd_impact, ks, ksas, ksaa.
     model: "msd"
-    # runner's mass for newtons; 0 = unknown: only N/kg and BW are published. [20.0, 300.0] or 0 (unknown) kg.
+    # runner's mass for newtons; 0 = unknown: only N/kg and BW are published. [20.0, 300.0] kg or 0 (unknown).
     body_mass_kg: 0.0
     # standing leg length, great trochanter to the ground: the leg stiffness and the segmented-leg models ks, ksas,
-    # ksaa (segment lengths by Winter's ratios; required by them); 0 = unknown. [0.4, 1.4] or 0 (unknown) m.
+    # ksaa (segment lengths by Winter's ratios; required by them); 0 = unknown. [0.4, 1.4] m or 0 (unknown).
     leg_length_m: 0.0
     # running speed (a treadmill's) for the leg stiffness and the session; 0 = unknown (a geometry_msgs/TwistStamped
-    # on the 'speed' topic overrides it live). [0.5, 12.0] or 0 (unknown) m/s.
+    # on the 'speed' topic overrides it live). [0.5, 12.0] m/s or 0 (unknown).
     running_speed_mps: 0.0
     # subscription reliability. one of: best_effort, reliable. Read-only (restart to change).
     qos_reliability: "best_effort"
@@ -243,7 +243,7 @@ load_estimator:
     # lt_step_ratio_nominal: 2.5
     # linear_transfer: rate the coefficients were fitted at. [20.0, 2000.0] Hz.
     # lt_grid_rate_hz: 250.0
-    # body mass at calibration; 0: not a calibration file. [20.0, 300.0] or 0 (unknown) kg.
+    # body mass at calibration; 0: not a calibration file. [20.0, 300.0] kg or 0 (unknown).
     # calibration_body_mass_kg: 0.0
     # calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON).
     # calibration_provenance: ""

@@ -71,7 +71,6 @@ def bag_messages_by_topic(bag: Path) -> dict[str, list]:
     return out
 
 
-
 class EventLog(Collect):
     """A reprocessing sink that keeps the steps (a ``Collect``) and logs every call, in order."""
 

@@ -1,7 +1,7 @@
-"""The layers of ``docs/architecture.md``.
+"""The layers of ``docs/architecture.md``: the package's folders.
 
-Every module has one, nothing imports a higher layer, no import circle, and nothing below the
-nodes imports ROS.
+Every module lies in a documented layer's folder, nothing imports a higher layer, no import circle,
+nothing below the nodes imports ROS, and the package imports nothing of the lab.
 
 Imports are read from the source (every ``import`` statement, inside functions too), so a lazy
 import counts like any other.
@@ -10,27 +10,22 @@ import counts like any other.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PACKAGE = REPO / "running_load"
+DOC = REPO / "docs" / "architecture.md"
 
-#: bottom to top; a module may import its own layer and the layers below (docs/architecture.md)
-LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("vocabulary", ("constants", "errors", "parameters", "compiled")),
-    ("signal", ("signal",)),
-    ("features", ("features",)),
-    ("segmentation", ("segmentation",)),
-    ("model", ("model",)),
-    ("evaluation", ("evaluation",)),
-    ("messages", ("messages",)),
-    ("pipeline", ("pipeline",)),
-    ("I/O", ("io",)),
-    ("offline", ("offline",)),
-    ("calibration", ("calibration",)),
-    ("nodes", ("nodes",)),
-    ("CLI", ("cli",)),
-)
+
+def _documented_layers() -> tuple[tuple[str, str], ...]:
+    """(layer, folder) of the table's rows, bottom to top; the package's own files are the folder ``.``."""
+    rows = re.findall(r"^\| ([^|]+?) \| `([^`]+)`[^|]*\|", DOC.read_text(), flags=re.M)
+    return tuple((name.strip(), folder.strip().strip("/") or ".") for name, folder in rows if name.strip() != "layer")
+
+
+#: bottom to top; a module may import its own layer and the layers below
+LAYERS = _documented_layers()
 ROS_MODULES = (
     "rclpy",
     "builtin_interfaces",
@@ -58,16 +53,13 @@ MODULES = _modules()
 
 
 def _layer(module: str) -> int:
-    """Rank of a module: the longest matching prefix wins (``io.fast_cdr`` before ``io``)."""
-    rel = module.removeprefix("running_load.")
-    best: tuple[int, int] | None = None
-    for rank, (_name, prefixes) in enumerate(LAYERS):
-        for p in prefixes:
-            if rel == p or rel.startswith(p + "."):
-                if best is None or len(p) > best[1]:
-                    best = (rank, len(p))
-    assert best is not None, f"{module} is in no layer: add it to docs/architecture.md and LAYERS"
-    return best[0]
+    """Rank of a module: its folder's layer (the package's own files: the ``.`` layer)."""
+    parts = module.split(".")[1:]
+    folder = parts[0] if parts and (len(parts) > 1 or (PACKAGE / parts[0]).is_dir()) else "."
+    for rank, (_name, f) in enumerate(LAYERS):
+        if f == folder:
+            return rank
+    raise AssertionError(f"{module} lies in no documented layer: add its folder to docs/architecture.md")
 
 
 def _imports(path: Path) -> tuple[set[str], set[str]]:
@@ -141,9 +133,12 @@ def test_nothing_below_the_nodes_imports_ros() -> None:
     assert offenders == []
 
 
-def test_the_layers_are_the_documented_ones() -> None:
-    doc = (REPO / "docs" / "architecture.md").read_text()
-    for name, prefixes in LAYERS:
-        assert f"| {name} |" in doc, name
-        for p in prefixes:
-            assert f"`{p.replace('.', '/')}" in doc, p
+def test_the_layers_are_the_package_folders() -> None:
+    folders = {p.name for p in PACKAGE.iterdir() if p.is_dir() and (p / "__init__.py").exists()}
+    assert {f for _, f in LAYERS} == folders | {"."}
+    assert [name for name, _ in LAYERS][0] == "vocabulary" and len(LAYERS) == len(folders) + 1
+
+
+def test_the_package_imports_nothing_of_the_lab() -> None:
+    offenders = sorted(f"{m} imports {n}" for m, p in MODULES.items() for n in _imports(p)[1] if n == "lab")
+    assert offenders == []

@@ -296,8 +296,9 @@ def test_help_describes_the_node_and_its_parameters_without_starting_it(node: st
     assert res.returncode == 0 and "listening on" not in res.stdout + res.stderr, res.stderr
     assert res.stdout.startswith(f"usage: {node} [--ros-args")
     for spec in NODE_DECLARED_PARAMS[node]:
-        assert f"\n  {spec.name} = {spec.default!r}  ({spec.domain_text() or 'any'}" in res.stdout, spec.name
-    assert node != "load_estimator" or "body_mass_kg = 0.0  ([20.0, 300.0] or 0 (unknown))" in res.stdout  # 0 is a value it takes
+        assert f"\n    {spec.name} = {spec.default!r}  ({spec.range_text() or 'any'}" in res.stdout, spec.name
+    assert "What you set:" in res.stdout and "``" not in res.stdout and ":mod:" not in res.stdout  # plain text, no markup
+    assert node != "load_estimator" or "body_mass_kg = 0.0  ([20.0, 300.0] kg or 0 (unknown))" in res.stdout  # 0 is a value it takes
     # after --ros-args it is rcl's to parse: an unknown ROS argument, one line and exit code 2
     bad = subprocess.run([sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", "--help"], capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [

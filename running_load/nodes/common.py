@@ -244,16 +244,16 @@ def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None
 
 def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
     """The text of ``<node> --help``: what it does (its module's docstring), how to set parameters, each parameter by tier."""
-    lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", doc.strip(), "",
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", doc.strip()).replace("``", "")  # the docstring's markup, for a terminal
+    lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", text, "",
              "parameters (name = default, range or choices, unit; docs/parameters.md and config/params.yaml list them):"]
     for tier in TIERS:
         chosen = [s for s in specs if s.tier == tier]
         if chosen:
             lines += ["", f"  {TIER_TITLES[tier]}:"]
         for spec in chosen:
-            unit = f" {spec.unit}" if spec.unit else ""
             ro = ", read-only" if spec.read_only else ""
-            lines.append(f"    {spec.name} = {spec.default!r}  ({spec.domain_text() or 'any'}{unit}{ro}): {spec.description}")
+            lines.append(f"    {spec.name} = {spec.default!r}  ({spec.range_text() or 'any'}{ro}): {spec.description}")
     return "\n".join(lines)
 
 

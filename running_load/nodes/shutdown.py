@@ -132,4 +132,3 @@ def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
         faulthandler.cancel_dump_traceback_later()
         if armed and libc is not None:
             libc.timer_delete(timer)
-

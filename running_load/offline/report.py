@@ -106,7 +106,7 @@ class SessionReport(ReprocessSink):
         self.feet_count = {"L": 0, "R": 0, "": 0}
 
     def step(self, step: StepResult) -> None:
-        """One step (time order): a CSV row, a table row, maybe a curve, the scorer."""
+        """Take one step, in time order: a CSV row, a table row, maybe a curve, the scorer."""
         self.n_steps += 1
         s = step
         if s.flags & StanceFlag.FIT_FAILED:

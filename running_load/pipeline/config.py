@@ -230,12 +230,8 @@ def _yaml_value(value: Any) -> str:
 def _spec_note(s: ParamSpec) -> str:
     """What a parameter takes, after its description: range and unit, or choices; read-only."""
     note = s.description + "."
-    if s.low is not None:
-        note += f" {s.domain_text()}" + (f" {s.unit}" if s.unit else "") + "."
-    elif s.unit:
-        note += f" In {s.unit}."
-    if s.choices:
-        note += f" {s.domain_text()}."
+    if s.range_text():
+        note += f" {s.range_text()}."
     if s.read_only:
         note += " Read-only (restart to change)."
     return note

@@ -909,9 +909,7 @@ def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: flo
 
 @njit
 def half_means(t: np.ndarray, h: np.ndarray, td: float, to: float) -> tuple[bool, float, float, float]:  # pragma: no cover (compiled)
-    """The mean of the second half's rows of ``h`` minus the first half's, ``[td, to]`` (False: a half is empty).
-
-    """
+    """The mean of the second half's rows of ``h`` minus the first half's, ``[td, to]`` (False: a half is empty)."""
     mid = 0.5 * (td + to)
     a0 = a1 = a2 = 0.0
     b0 = b1 = b2 = 0.0

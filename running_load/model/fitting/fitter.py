@@ -359,4 +359,3 @@ def load_rare_paths(fitter: MsdFitter) -> None:
     prob = _Problem(t, 3.0 * np.sin(np.pi * t / t[-1]), 0.35, True, fitter.weights, fitter.prior)
     lo, hi = _bounds_arrays(fitter.bounds)
     _residuals_batch_plain(np.log(np.sqrt(lo * hi))[None, :], prob)
-

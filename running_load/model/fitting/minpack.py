@@ -67,4 +67,3 @@ def minpack_lm(
     f = info["fvec"]
     success, message = _LM_OUTCOME[ier]
     return scipy.optimize.OptimizeResult(x=x, cost=0.5 * float(np.dot(f, f)), fun=f, success=success, message=message)
-

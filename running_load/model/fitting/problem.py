@@ -26,7 +26,6 @@ from running_load.model.fitting.settings import ConstraintWeights, LtiSystem, Pa
 from running_load.model.fitting.minpack import _LM_OUTCOME, minpack_lm
 
 
-
 class _Problem:
     """The data of one fit, shared by the grid and local stages.
 

@@ -129,5 +129,3 @@ class _Objective:
             self._evaluate(x)
         assert self._j is not None
         return self._j
-
-

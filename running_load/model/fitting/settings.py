@@ -25,7 +25,6 @@ from running_load.model.msd import (
 from running_load.signal.filters import FloatArray
 
 
-
 OBJECTIVES: tuple[str, ...] = ("constrained", "seed")
 
 
@@ -246,4 +245,3 @@ def _log_bounds(bounds: MsdBounds) -> tuple[FloatArray, FloatArray, FloatArray, 
     lo, hi = _bounds_arrays(bounds)
     log_lo, log_hi = np.log(lo), np.log(hi)
     return log_lo, log_hi, log_lo + 1e-6 * (log_hi - log_lo), log_hi - 1e-6 * (log_hi - log_lo)
-

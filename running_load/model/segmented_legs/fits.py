@@ -372,4 +372,3 @@ def fit_trunk(model: str, t_s: FloatArray, f_vertical_mps2: FloatArray, contact_
     for j in JOINTS[model]:
         params[f"k_{j}_per_kg"] = params.pop(f"k_{j}") / NOMINAL_MASS_KG
     return FitResult(model, params, tr, float(tr.t_s[-1] / contact_s), time.perf_counter() - start, float(res.cost))
-

@@ -568,4 +568,3 @@ def simulate_sm(params: FloatArray, mass_kg: float, p0: FloatArray, contact_m: F
         out.append(Trajectory(sol.t, ys[:, i, :2], a, (a + np.array([0.0, G])) * mass_kg,
                               bool(sol.status == 0 and len(sol.t) == len(t_eval))))
     return out
-

@@ -99,4 +99,3 @@ def _entry(kind: str) -> ModelEntry:
 
 
 KS, KSAS, KSAA = _entry("ks"), _entry("ksas"), _entry("ksaa")
-
