@@ -45,6 +45,7 @@ validate: venv
 		--alcantara $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md
 	$(PY) -m lab.validation.runner_metrics --hamner $(SHARED_DATA)/hamner2013_running --out lab/results/validation.md
 	$(PY) -m lab.validation.segmented_legs --hamner $(SHARED_DATA)/hamner2013_running --out lab/results/validation.md --jobs 2
+	$(PY) -m lab.validation.accuracy --figures lab/results/figures.json --out docs/accuracy.md
 
 bench: venv
 	$(PY) lab/benchmarks/bench_fit.py --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf

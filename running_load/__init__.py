@@ -45,8 +45,8 @@ def caused_by_ctrl_c(exc: BaseException | None) -> bool:
     """Whether ``exc`` is a Ctrl-C, or an error raised because of one.
 
     A Ctrl-C inside a compiled module's initialisation comes back as "ImportError: initialization
-    failed" (pybind11's wrapping, measured in scipy's HiGHS bindings 0.6 s into a tool's start) with
-    the KeyboardInterrupt as its cause.
+    failed" (pybind11's wrapping, as in scipy's HiGHS bindings early in a tool's start) with the
+    KeyboardInterrupt as its cause.
     """
     seen: set[int] = set()
     while exc is not None and id(exc) not in seen:
@@ -61,7 +61,8 @@ def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: Traceb
     """Ctrl-C that no handler caught in one of the package's own programs: one line, not a traceback.
 
     The nodes and tools import numpy, scipy, numba and rclpy before their first line of their own
-    runs (1-2 s): a Ctrl-C then ended in a KeyboardInterrupt traceback out of an import.
+    runs, which takes a while: without this hook a Ctrl-C then ends in a KeyboardInterrupt
+    traceback out of an import.
     """
     name = _entry_name() if caused_by_ctrl_c(value) else None
     if name is None:
@@ -111,7 +112,7 @@ def stop_if_ctrl_c_was_lost() -> None:
 
     A library that tries an optional import (``try: import x except ImportError``) drops a
     Ctrl-C that arrives inside a compiled module's initialisation (it comes back as an
-    ImportError): the program would have gone on as if nothing was pressed. The tools call this
+    ImportError): the program would otherwise go on as if nothing was pressed. The tools call this
     once their modules are loaded.
     """
     if _ctrl_c:

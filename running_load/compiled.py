@@ -7,15 +7,15 @@ path too where numba is not installed). The choice is read once, at import.
 Kernels are compiled with ``cache=True``: the machine code is written to a cache directory and
 loaded by the next process (no compile time at a node's start after the first run). numba checks
 a cached kernel only against its own file: not against the kernels it calls in other files, whose
-code it compiled in, nor the constants it imported (measured: a change to
-``msd_kernels.residuals_into`` left ``lm_kernels.lm_search``'s cached code, and every fit, as
-they were). So the cache lives in a folder named by a digest of the kernels' sources
-(:data:`KERNEL_SOURCES`): a changed kernel file, an upgrade, gets a fresh folder and compiles
-once; ``compile_kernels`` removes the folders of other versions. The folder lies under the
-package's ``__pycache__/numba``, or, where the package folder is read-only (a colcon or system
-install), under the user's cache folder (``$XDG_CACHE_HOME/running_load/numba``, else
-``~/.cache/running_load/numba``). A ``NUMBA_CACHE_DIR`` set in the environment is used as it is
-(then clearing it after a change is its owner's).
+code it compiled in, nor the constants it imported (a change to ``msd_kernels.residuals_into``
+alone would leave ``lm_kernels.lm_search``'s cached code, and every fit, unchanged). So the cache
+lives in a folder named by a digest of the kernels' sources (:data:`KERNEL_SOURCES`): a changed
+kernel file, an upgrade, gets a fresh folder and compiles once; ``compile_kernels`` removes the
+folders of other versions. The folder lies under the package's ``__pycache__/numba``, or, where
+the package folder is read-only (a colcon or system install), under the user's cache folder
+(``$XDG_CACHE_HOME/running_load/numba``, else ``~/.cache/running_load/numba``). A
+``NUMBA_CACHE_DIR`` set in the environment is used as it is (then clearing it after a change is
+its owner's).
 """
 
 from __future__ import annotations
@@ -98,7 +98,10 @@ def remove_other_versions(package_dir: Path | None = None) -> list[Path]:
 
 
 def _ours(path: str) -> bool:
-    """Whether ``path`` is a version folder of this package's caches (``.../numba/<12 hex>``), not a user's own setting."""
+    """Whether ``path`` is a version folder of this package's caches, not a user's own setting.
+
+    A version folder is ``.../numba/<12 hex>``.
+    """
     p = Path(path)
     return bool(path) and p.parent.name == "numba" and _VERSION_DIR.fullmatch(p.name) is not None
 
@@ -144,7 +147,7 @@ def kernels_cached(*kernels: Any) -> bool:
     """Whether numba's disk cache holds these compiled kernels (their index files exist).
 
     False means that the next call compiles them: a process's first start after an install
-    spends most of a minute there (``compile_kernels`` does it ahead). True on the plain path
+    spends a long time there (``compile_kernels`` does it ahead). True on the plain path
     and for anything that is not a cached numba function (nothing to compile, nothing to say).
     """
     for kernel in kernels:

@@ -5,7 +5,7 @@ from typing import Final
 #: Standard gravity (m/s^2), ISO 80000-3. Body weight is ``mass_kg * STANDARD_GRAVITY_MPS2``.
 STANDARD_GRAVITY_MPS2: Final[float] = 9.80665
 
-#: Contact threshold of a measured vertical force (N): a foot is on the ground above it (the papers').
+#: Contact threshold of a recorded vertical force (N): a foot is on the ground above it (the papers').
 CONTACT_THRESHOLD_N: Final[float] = 20.0
 #: Shortest reference contact kept (s).
 MIN_REFERENCE_CONTACT_S: Final[float] = 0.08

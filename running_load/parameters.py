@@ -62,14 +62,20 @@ class ParamSpec:
             raise ValueError(f"{self.name}: tier must be one of {TIERS}, got {self.tier!r}")
 
     def range_text(self) -> str:
-        """The values it takes with its unit: ``[low, high] unit`` (``or 0 (unknown)``), ``one of: a, b``, or the unit alone."""
+        """The values it takes with its unit.
+
+        ``[low, high] unit`` (``or 0 (unknown)``), ``one of: a, b``, or the unit alone.
+        """
         unit = f" {self.unit}" if self.unit else ""
         if self.low is not None:
             return f"[{self.low}, {self.high}]{unit}" + (" or 0 (unknown)" if self.zero_means_unset else "")
         return self.domain_text() or self.unit
 
     def domain_text(self) -> str:
-        """The values it takes, as the docs print them: ``[low, high]`` (``or 0 (unknown)``), ``one of: a, b``, or ``""``."""
+        """The values it takes, as the docs print them.
+
+        ``[low, high]`` (``or 0 (unknown)``), ``one of: a, b``, or ``""``.
+        """
         if self.low is not None:
             return f"[{self.low}, {self.high}]" + (" or 0 (unknown)" if self.zero_means_unset else "")
         if self.choices:

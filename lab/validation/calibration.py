@@ -33,7 +33,7 @@ from lab.datasets.alcantara import Trial, load_trials
 from running_load.segmentation import DetectorSettings
 from running_load.evaluation import ModelScore, ReferenceStance, mape, merge_scores, reference_stances, score_model
 from lab.validation.grf import detected_stances
-from lab.validation.report import replace_section, timings_path
+from lab.validation.report import replace_section, row_figures, timings_path
 
 #: what each row calibrates: (label, calibrator, settings)
 VARIANTS: tuple[tuple[str, str, str], ...] = (
@@ -115,6 +115,10 @@ def render(tables: dict[str, list[dict[str, Any]]], notes: list[str], elapsed_s:
     return "\n".join(lines) + "\n"
 
 
+#: the figures of a calibration's row that go to the results file
+FIGURE_KEYS = ("n", "failed", "rmse_median", "rmse_mean", "active_mape", "impulse_mape", "ct_mape")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("../shared/data/alcantara2022_sacral_accel_grf"))
@@ -181,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     notes.append("")
     elapsed = time.perf_counter() - start
     text = render(tables, notes, elapsed)
-    replace_section(args.out, "calibration", text)
+    replace_section(args.out, "calibration", text, {name: row_figures(rows, FIGURE_KEYS) for name, rows in tables.items()})
     replace_section(
         timings_path(args.out), "calibration",
         f"calibration: {elapsed:.0f} s\n\n"

@@ -592,6 +592,38 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
             "ct_spread": contact_time_spread(per_trial)}
 
 
+def _event_figures(g: EventRow) -> dict[str, Any]:
+    td, to = _stats(g.td_err), _stats(g.to_err)
+    return {
+        "f1": g.f1, "f1_min": min(g.f1_trials) if g.f1_trials else math.nan,
+        "trials": len(g.f1_trials), "trials_f1_098": sum(f >= 0.98 for f in g.f1_trials),
+        "td_bias_ms": td[0], "td_loa_low_ms": td[1], "td_loa_high_ms": td[2],
+        "to_bias_ms": to[0], "to_loa_low_ms": to[1], "to_loa_high_ms": to[2],
+        "ct_mape": float(np.mean(g.ct_ape)) if g.ct_ape else math.nan,
+        "feet_correct_pct": g.foot_ok / g.foot_labelled * 100 if g.foot_labelled else math.nan,
+        "feet_labelled_pct": g.foot_labelled / g.foot_total * 100 if g.foot_total else math.nan,
+    }
+
+
+def figures(res: dict[str, Any]) -> dict[str, Any]:
+    """The section's figures: events by site and speed, after the athlete's timing, load by runner and site, every trial."""
+    out: dict[str, Any] = {"groups": {g.label: _event_figures(g) for _, g in sorted(res["groups"].items())}}
+    cal = res.get("timing_calibrated") or {}
+    out["timing_calibrated"] = {w: {label: _event_figures(t) for label, t in sorted(cal.get(w, {}).items())}
+                                for w in ("before", "after")}
+    out["runner_load"] = {
+        f"{r['runner']} {r['site']}": {"n": r["n"], "rmse_median": r["rmse"], "rmse_baseline": r["rmse_base"],
+                                       "active_mape": r["active_mape"], "impulse_mape": r["impulse_mape"],
+                                       "rmse_calibrated": r["cal"]["rmse_median"], "rmse_uncalibrated_rest": r["cal"].get("uncal_rest")}
+        for r in res["runner_load"]
+    }
+    out["trials"] = {t["label"]: {"f1": t["f1"], "td_bias_ms": t["td"][0], "to_bias_ms": t["to"][0], "ct_mape": t["ct_mape"],
+                                  "rmse_median": t["rmse"]} for t in res["trials"]}
+    f1 = [t["f1"] for t in res["trials"]]
+    out["trials_f1_098"] = {"of": len(f1), "n": sum(v >= 0.98 for v in f1), "n_090": sum(v >= 0.90 for v in f1)}
+    return out
+
+
 def render(res: dict[str, Any]) -> str:
     lines = [
         "## Generalisation: every runner, speed and site (leave one runner out)",
@@ -619,128 +651,9 @@ def render(res: dict[str, Any]) -> str:
                     f"{_fmt(v.get('td_c7', math.nan) * 1e3)} / {v['to'] * 1e3:+.1f}, {_fmt(v.get('to_gain', math.nan) * 1e2)}"
                     for r, v in res["lags"].items()) + ".",
         "",
-        "### What was wrong, and what changed",
-        "",
-        "- **Touch-down 20-50 ms early at 4-5 m/s on the sacrum.** In flight, the pelvis point of a fast runner is not "
-        "in clean free fall: the pelvis rotates, and the PSIS point swings about the hips, so its vertical specific "
-        "force carries a 5-8 m/s^2 bump before contact and a dip to -10 m/s^2 after toe-off. The old detector took its "
-        "flight baseline from the 5th percentile (the dips), which put its hysteresis levels low enough for the bumps, "
-        "and its events (the AP maximum before braking, low vertical crossings) fell on the bump, before the contact, "
-        "on every step of such a runner. Now the flight baseline is never below free fall (0 m/s^2: whatever the "
-        "mounting, a body in flight reads zero) and touch-down is the tangent of the main loading edge (the first rise "
-        "through 30 % of the stance peak, at its steepest point) extrapolated to free fall. A zero-phase low-pass keeps "
-        "a linear edge linear, so the tangent's foot does not move with the filter's cut-off. It moves a little with "
-        "the sample rate: the steepest point is taken at the samples, and between samples 10-20 ms apart it is "
-        "flatter than the edge, so its foot lies further out. Resampled from these signals (cubic spline, a 0.4 x "
-        "rate anti-alias filter), against 500 Hz: touch-down -0.7 to -1.6 ms at 100 Hz and -3 to -8 ms at 50 Hz, "
-        "toe-off +0.3 to +1.7 ms at 100 Hz and +3 to +6 ms at 50 Hz; the population lags are medians over runners "
-        "recorded at 100-120 Hz (Hamner) and 500 Hz (Alcantara). Finding the edges on a 500 Hz cubic spline of the "
-        "filtered window made the events agree across rates (Hamner touch-downs within 0.5 ms from 50 to 500 Hz; the "
-        "real sensor's per-trial median toe-off at 100 Hz within 3.3 ms RMS of its 500 Hz one, 12.1 ms without) and "
-        "took the real sensor's worst trial at 100 Hz from F1 0.72 to 0.88, but on the shared data at their own rates "
-        "it lost more than it gained, held out by runner: F1 >= 0.98 in 64 of 69 trials (67 without), duty factor "
-        "within 0.01 in 15 of 48 (18), contact-time balance within 3 pp in 33 of 47 (36); per stance it moved the "
-        "Hamner touch-downs by +0.8 ms (5-95 %: +0.4 to +1.5) and 10 of 698 toe-offs by more than 15 ms (the walk to "
-        "the unloading edge's top stopped at a different shoulder), of the 31 that moved by more than 5 ms 11 towards "
-        "the force. Not adopted; streams far below 100 Hz keep this bias. It lies "
-        "8-24 ms after the force's 20 N contact for every runner (the force's first rise is concave): that lag is "
-        "the population offset, per site (`td_offset_s` at the pelvis, 12 ms; `upper_back_td_shift_s`, a further 6 ms "
-        "at C7, where the force arrives later through the spine), and `calibrate_athlete` fits the athlete's own.",
-        "- **The sensor sits behind the hips.** A sacral sensor is 8-9 cm behind the pelvis' centre (half the "
-        "PSIS-ASIS distance, 8.4-8.9 cm on the six runners). The pelvis tilts and rolls through each stance, and that "
-        "adds tangential and centripetal accelerations to the sensor's reading that the body's centre of mass, whose "
-        "specific force is the force, does not have. With the gyro, the detector times the edges on the specific force "
-        "of the pelvis' centre (rigid-body transfer: f_P = f_S + alpha x r + omega x (omega x r), r = 8 cm along the "
-        "learned forward axis), and the stance carries that point's signal to the models. Held out by runner, the "
-        "Hamner pelvis trials below F1 0.98 went from 5 to 1, the toe-off bias at 5 m/s from +16 to +6 ms, and the "
-        "default model's median stance RMSE per runner from 0.155-0.207 to 0.126-0.173 BW. At C7 the same transfer toward the trunk's centre made the events "
-        "worse, so it applies only at the pelvis.",
-        "- **F1 0.07-0.42.** The same bumps opened spurious contacts whose refractory time then blocked the real "
-        "touch-down (C7 at 5 m/s); stances whose next contact began before the toe-off search ended (little flight) "
-        "were lost; and a real sensor's dip after the impact transient split a stance. Fixed in the detector "
-        "(baseline, a pending stance completed at the next touch-down, no contact shorter than `min_contact_s` ends).",
-        "- **Toe-off** is the weak event: the force's last 50-80 ms at 2 m/s carry under 3 m/s^2 per kg, which no trunk "
-        "signal resolves. With one lag for every speed, toe-off ran 20-25 ms early at 2 m/s on the pelvis and at C7 "
-        "and 6-8 ms late at 4-5 m/s. The unloading edge's lag grows with the rhythm: a slower rhythm ends its stance "
-        "with a longer, flatter push-off tail. Each runner's lag rises with the step time, by 0.24-0.44 ms per ms on "
-        "five of the six Hamner runners and by 0.30 on the real Alcantara sensor (subject10: -0.06). So the detector's "
-        "lag is `edge_toeoff_lag_s` + `edge_toeoff_lag_step_gain` x (the stream's rhythm - 0.35 s; the rhythm is the median of recent step times, see below), the "
-        "rhythm clamped to 0.25-0.45 s. Held out by runner, this took the toe-off bias at 2 m/s from -24.5 to "
-        "-9.3 ms on the pelvis and from -20.6 to -5.6 ms at C7, and contact-time MAPE at 2 m/s on the pelvis from "
-        "10.3 to 6.8 %; pelvis 4 m/s went from +6.3 to +10.9 ms. The pelvis' centre's own lag grows faster with the "
-        "rhythm than the upper back's (0.05-0.72 ms per ms, median 0.54, against the 0.30 of every runner and site), so "
-        "where the events are timed there its lag and slope are its own (`pelvis_centre_edge_lag_shift_s` -4 ms, "
-        "`pelvis_centre_edge_gain_shift` +0.24, held out by runner): the pelvis groups' toe-off bias went from -9.3 / "
-        "+6.1 / +10.9 / +3.8 to -8.1 / +4.0 / +4.1 / -5.5 ms at 2-5 m/s and their contact-time MAPE from 6.8 / 4.4 / "
-        "6.5 / 6.2 to 6.5 / 4.0 / 4.8 / 6.5 % (C7's own lags, the same way, made the C7 groups worse: +5.5 -> +7.4 ms "
-        "at 3 m/s, the 4 m/s limits +24.7 -> +30 ms; they keep every site's). Per stream the detector takes the toe-off cue whose "
-        "contact times vary less (the AP minimum on the real sacral accelerometer, mostly the unloading edge on the "
-        "marker-derived pelvis signals); at the upper back (`sensor_site: upper_back`) it takes the unloading edge "
-        "always: there it beat the AP minimum and the per-stream choice on each of the 6 runners (the upper trunk's "
-        "rotation blurs its AP minimum), and held out the C7 groups' contact-time MAPE went from 5.6 / 4.6 / 5.9 / "
-        "6.0 % to 4.7 / 4.7 / 5.3 / 5.3 % (2-5 m/s). The per-step scatter that remains (95 % limits up to +-45 ms at "
-        "2 m/s; within one runner at one speed +-12-35 ms) is not a population lag, and no trunk feature tested "
-        "predicted it across runners: the stance's timing and shape, the edge's own duration, the Morin impulse "
-        "relation with the trunk's peak (its scale differs between the marker-derived and the real sensor's peaks), "
-        "the curvature at the end of unloading, the specific force's magnitude in place of its vertical component, "
-        "the angular velocity's extrema and zero crossings near toe-off. Nor did the filtering: a 12 Hz event "
-        "cut-off (20 Hz is the default) narrowed the spread within a runner on the pelvis, but the real sensor's F1 fell "
-        "from 0.995 to 0.919; a 25 ms toe-off search (40 ms) declared stances sooner but lost pelvis stances at 2 m/s "
-        "and widened its limits. Nor is it the AP minimum's search window: where the minimum lies inside it (the "
-        "OFF crossing -20 to +40 ms) it times toe-off within a few ms (the pelvis at 4 / 5 m/s: -0.4 / -0.7 ms, 95 % "
-        "limits +-14 / +-18 ms, on the 16 / 45 % of stances where it is inside; the real sensor +8 +- 16 ms on its 35 %), but a longer "
-        "search for it (20, 40 or 60 ms more) finds later minima that time worse (the pelvis at 5 m/s, limits +-34 -> "
-        "+-34 / +-38 / +-39 ms; the real sensor +-36 -> +-40 / +-44 / +-47 ms) and declares every stance as much later. "
-        "Nor is it a foot's: the left-right difference of a runner's toe-off "
-        "error changes sign between speeds for 4 of the 6 runners, so a per-foot offset would not calibrate.",
-        "- **The free-fall level at the pelvis' centre.** On the pelvis the toe-off scattered from stance to stance "
-        "within a trial (SD up to 30 ms, where C7's stayed at 2-17 ms) because the unloading edge often carries a "
-        "shoulder that tilts its steepest tangent. At toe-off the force goes to zero and a point near the centre of mass "
-        "to free fall: where the centre's zero-phase vertical specific force falls through `level_toeoff_g` (0.3 g) "
-        "after the stance's peak is a cue that the shoulder does not move. Its lag, fitted like the edge's (a line "
-        "against the step time through each runner's trials, the median over the other runners: +33 ms at a 0.35 s "
-        "step, 0.51 ms per ms), and its choice per stream (the first choice where it exists, replaced once another "
-        "cue's contact times vary less) took the pelvis groups' toe-off limits, held out, from -22/+30, -19/+28, "
-        "-40/+29 to about -15/+25, -8/+18, -30/+24 ms at 3-5 m/s (then; the table below has today's) and their contact-time MAPE "
-        "from 4.0 / 4.8 / 6.5 to about 3.0 / 3.5 / 5.2 %; at 2 m/s, where the signal lingers near its minimum, it "
-        "changes little. Levels of 0.2-0.5 g gave the same picture within a few ms; 0.4 put the 2 m/s bias at "
-        "-11 ms, 0.3 kept every group within 10 ms (a mild choice on these held-out figures). Without a gyro (the "
-        "Alcantara sensor) the sensor's own signal carries the pelvis' rotation and the cue is not used: there its "
-        "limits were wider than the edge's and AP's (offline: at 0.3 g a 26 ms SD; lower levels steadier but 25-37 ms off the marker-derived runners' lag). With it, the stream's first step sets the "
-        "lags' rhythm from its own step time instead of the reference step's (the second stance's toe-off had run "
-        "15-30 ms late at 5 m/s).",
-        "- **A change of pace.** The lags' rhythm was the median of the 8 step times before the stance: after a "
-        "change of pace it held the old pace for 4-5 stances, and the toe-off ran late after a speed-up (the old, "
-        "longer step gave a longer lag) and early after a slow-down. Measured on each Hamner runner's trials joined "
-        "in flight into one stream (2, 5, 3, then 4 m/s: two speed-ups and a slow-down; population lags, both sites): the mean "
-        "toe-off error of the 3rd-5th stances after a speed-up minus that after a slow-down was +34 ms at the pelvis "
-        "and +17 ms at C7 (the median of the stance's own step and the 8 before it; `test_generalisation.py`). Now "
-        "the rhythm is the median of `rhythm_steps` (4) step times, the stance's own (its touch-down minus the last, "
-        "known when it is declared) and the 3 before it: two strides, so both feet count alike (an asymmetric "
-        "runner's steps alternate) and one odd step does not move it. The difference fell to +10 ms at the pelvis "
-        "and -2 ms at C7; on the trials cross-faded in flight in three orders of the speeds, the pelvis' mean toe-off "
-        "error is within 5 ms from the 4th stance after a change (from the 6th-7th before). At a steady pace, held "
-        "out by runner, the figures moved by a few ms: the pelvis' toe-off limits at 2 / 3 / 5 m/s narrowed from "
-        "-48.5/+30.8, -15.1/+24.8, -30.1/+23.9 to -47.3/+29.1, -12.8/+24.1, -26.8/+22.1 ms and its contact-time "
-        "MAPE at 2-5 m/s from 6.4 / 3.0 / 3.5 / 5.2 to 6.4 / 2.8 / 3.4 / 5.0 %, C7's within about 1 ms and 0.1 points; after the "
-        "athlete's timing calibration the pelvis at 2 m/s went from -24.6 to -25.1 ms (limits within 25 ms in 6 of "
-        "8 groups, was 7), the duty factor within 0.01 in 22 of 48 trials (23). Windows of 2-9 steps gave the same "
-        "steady figures within about 1 ms; one step alone (the stance's own) widened the pelvis' 4 m/s limits to "
-        "-11/+20 ms.",
-        "- **The athlete's own timing.** At C7 most of the toe-off's spread lies between runners (each runner's mean "
-        "lag differs from the others' by 10-11 ms SD at 3-4 m/s, its steps by 4-5 ms SD about it), which a population "
-        "default cannot know and `calibrate_athlete` measures, with how the athlete's toe-off lag changes with the "
-        "rhythm when the lab session covers several speeds: see the table after calibration below. Where the "
-        "scatter lies within the athlete, calibration gains little: at 2 m/s, and on the Alcantara runner, whose "
-        "trials' mean touch-down lag differs by up to 25 ms between trials of one condition (3.33 m/s at +5 deg: "
-        "-1 to +24 ms, raw events), which no offset of the athlete's can follow.",
-        "- **Feet**: the pelvis rolls toward the swing side in a right-foot stance and the upper trunk turns left; "
-        "each held for every runner and speed; the pelvis' yaw and the sideways acceleration do not (see "
-        "`running_load/segmentation/foot.py`). Without a gyro (the Alcantara sensor) there are no labels.",
-        "",
         "### By site and speed (pooled over runners)",
         "",
-        "| group | F1 (min per trial) | touch-down bias [95 % LoA] | toe-off bias [95 % LoA] | contact-time MAPE | feet correct / labelled | F1 of `ap_extrema` (the old default) |",
+        "| group | F1 (min per trial) | touch-down bias [95 % LoA] | toe-off bias [95 % LoA] | contact-time MAPE | feet correct / labelled | F1 of `ap_extrema` |",
         "|---|---|---|---|---|---|---|",
     ]
     for key in sorted(res["groups"]):
@@ -886,7 +799,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res = run(recs, DetectorSettings(), calibrate_load=not args.no_calibration, log=lambda m: print(m, file=sys.stderr))
     text = render(res)
     if args.out:
-        replace_section(args.out, "generalisation", text)
+        replace_section(args.out, "generalisation", text, figures(res))
     else:
         print(text)
     return 0

@@ -25,7 +25,7 @@ from running_load.evaluation import WINDOW_PAD_S, ReferenceStance, match_referen
 from lab.datasets.alcantara import Trial, load_trials
 from running_load.model import REGISTRY, LoadModel, make_model
 from running_load.segmentation import DetectorSettings, StanceDetector
-from lab.validation.report import replace_section, timings_path
+from lab.validation.report import replace_section, row_figures, timings_path
 
 
 def detected_stances(trial: Trial, settings: DetectorSettings) -> tuple[list[ReferenceStance], int]:
@@ -101,6 +101,21 @@ def render(rows: list[dict[str, Any]], n_trials: int, n_stances: int, elapsed_s:
     return "\n".join(lines) + "\n"
 
 
+#: the figures of a model's row that go to the results file
+FIGURE_KEYS = ("n", "failed", "rmse_median", "rmse_mean", "active_mape", "impulse_mape", "impact_bias", "mse_nkg2", "trunk_mse")
+
+
+def figures(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The section's figures by row: every model on the force-defined stances, then end to end."""
+    out = row_figures(rows, FIGURE_KEYS)
+    for r in rows:
+        ia = r.get("impact_agreement") or {}
+        out[str(r["label"]).strip("*")].update(
+            transient_agreement=ia.get("transient_agreement"), loading_rate_avg_mape=ia.get("loading_rate_avg_mape"),
+        )
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("../shared/data/alcantara2022_sacral_accel_grf"))
@@ -142,7 +157,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"{row['label']:70s} median={row['rmse_median']:.3f} mean={row['rmse_mean']:.3f} AP={row['active_mape']:.1f}% imp={row['impulse_mape']:.1f}%")
     elapsed = time.perf_counter() - start
     text = render(rows, len(trials), len(by_step["next"]), elapsed)
-    replace_section(args.out, "grf", text)
+    replace_section(args.out, "grf", text, figures(rows))
     replace_section(
         timings_path(args.out), "grf",
         f"grf: {elapsed:.0f} s\n\n" + "\n".join(f"- {r['label']}: fit {_fmt(r['fit_ms_median'], 1)} ms (median)" for r in rows),
@@ -155,4 +170,4 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["detected_stances", "main", "model_table", "render"]
+__all__ = ["detected_stances", "figures", "main", "model_table", "render"]

@@ -362,6 +362,20 @@ def render(res: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def figures(res: dict[str, Any]) -> dict[str, Any]:
+    """The section's figures: each stance set's rows (load, transient agreement, impact peak, loading rate)."""
+    keys = ("transient_precision", "transient_recall", "transient_agreement", "impact_peak_n_pairs", "impact_peak_bias_bw",
+            "impact_peak_loa_low_bw", "impact_peak_loa_high_bw", "loading_rate_avg_mape", "loading_rate_avg_bias_bwps")
+    out: dict[str, Any] = {}
+    for set_name, rows in res["tables"].items():
+        out[set_name] = {
+            str(r["label"]).strip("*"): {k: r[k] for k in ("n", "rmse_median", "active_mape", "impulse_mape")}
+            | {k: r["impact_agreement"][k] for k in keys}
+            for r in rows
+        }
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("../shared/data"))
@@ -373,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     start = time.perf_counter()
     res = run(args.data, not args.no_hamner)
-    replace_section(args.out, "impact", render(res))
+    replace_section(args.out, "impact", render(res), figures(res))
     replace_section(timings_path(args.out), "impact", f"impact: {time.perf_counter() - start:.0f} s")
     print(f"wrote the impact section of {args.out}")
     return 0

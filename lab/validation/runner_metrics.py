@@ -276,16 +276,18 @@ def _floor_lines(floors: dict[str, list[dict[str, float]]], observed: dict[str, 
     ]
 
 
-def render(trials: list[dict[str, Any]]) -> str:
-    """The markdown section."""
+def median_abs(rows: list[tuple[float, float, int]]) -> float:
+    """The median over rows of their median absolute error."""
+    return float(np.nanmedian([r[1] for r in rows])) if rows else math.nan
+
+
+def headline(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """The section's figures over the trials: per-trial errors, how many within the targets, balance, stiffness."""
     duty = [_median_error(t["duty"]) for t in trials]
     osc = [_median_error(t["osc"]) for t in trials]
     n_duty_ok = sum(abs(d[0]) <= TARGETS["duty_factor"] for d in duty if math.isfinite(d[0]))
     halves = {w: [_median_error(t.get("duty_second_half", {})[w]) for t in trials if w in t.get("duty_second_half", {})]
               for w in ("population", "athlete")}
-
-    def median_abs(rows: list[tuple[float, float, int]]) -> float:
-        return float(np.nanmedian([r[1] for r in rows])) if rows else math.nan
 
     n_half_ok = {w: sum(abs(d[0]) <= TARGETS["duty_factor"] for d in v if math.isfinite(d[0])) for w, v in halves.items()}
     n_osc_ok = sum(abs(o[0]) <= TARGETS["oscillation_m"] for o in osc if math.isfinite(o[0]))
@@ -304,6 +306,13 @@ def render(trials: list[dict[str, Any]]) -> str:
     pool_err = {f: [b[f][0] - b[f][1] for b in pooled.values()] for f in BALANCE_FEATURES}
     pool_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in pool_err.items()}
     inside = {f: sum(abs(b[f][0] - b[f][1]) <= b[f][4] for b in pooled.values() if math.isfinite(b[f][4])) for f in BALANCE_FEATURES}
+    return {"duty": duty, "osc": osc, "n_duty_ok": n_duty_ok, "halves": halves, "n_half_ok": n_half_ok, "n_osc_ok": n_osc_ok, "forced_duty": forced_duty, "n_forced_ok": n_forced_ok, "bal_err": bal_err, "bal_ok": bal_ok, "bal_n": bal_n, "floors": floors, "stiff_pct": stiff_pct, "pooled": pooled, "counts": counts, "pool_err": pool_err, "pool_ok": pool_ok, "inside": inside}
+
+
+def render(trials: list[dict[str, Any]]) -> str:
+    """The markdown section."""
+    h = headline(trials)
+    duty, osc, n_duty_ok, halves, n_half_ok, n_osc_ok, forced_duty, n_forced_ok, bal_err, bal_ok, bal_n, floors, stiff_pct, pooled, counts, pool_err, pool_ok, inside = (h[k] for k in ("duty", "osc", "n_duty_ok", "halves", "n_half_ok", "n_osc_ok", "forced_duty", "n_forced_ok", "bal_err", "bal_ok", "bal_n", "floors", "stiff_pct", "pooled", "counts", "pool_err", "pool_ok", "inside"))
     # only where the force itself was run through the detector (the sacrum trials of `run`)
     forced_line = [] if not forced_duty else [
         f"- Duty factor with the force itself as the signal (GRF / m as the vertical specific force, what a perfect "
@@ -372,14 +381,31 @@ def render(trials: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def figures(trials: list[dict[str, Any]]) -> dict[str, Any]:
+    """The section's figures for the results file."""
+    h = headline(trials)
+    return {
+        "trials": len(trials),
+        "duty_factor_within_target": h["n_duty_ok"], "duty_factor_median_abs": median_abs(h["duty"]),
+        "duty_factor_athlete_within_target": h["n_half_ok"].get("athlete"),
+        "oscillation_within_target": h["n_osc_ok"], "oscillation_median_abs_m": median_abs(h["osc"]),
+        "balance_within_target": h["bal_ok"], "balance_trials": h["bal_n"],
+        "balance_pooled_within_target": h["pool_ok"], "balance_pooled_inside_interval": h["inside"],
+        "stiffness_median_error_pct": float(np.median(h["stiff_pct"])) if h["stiff_pct"] else math.nan,
+        "per_trial": {t["label"]: {"duty_factor_error": _median_error(t["duty"])[0], "oscillation_error_m": _median_error(t["osc"])[0]}
+                      for t in trials},
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--hamner", type=Path, required=True)
     parser.add_argument("--out", type=Path, default=None, help="markdown file whose runner_metrics section is replaced")
     args = parser.parse_args(argv)
-    text = render(run(args.hamner, log=lambda m: print(m, file=sys.stderr)))
+    trials = run(args.hamner, log=lambda m: print(m, file=sys.stderr))
+    text = render(trials)
     if args.out:
-        replace_section(args.out, "runner_metrics", text)
+        replace_section(args.out, "runner_metrics", text, figures(trials))
     else:
         print(text)
     return 0

@@ -27,7 +27,7 @@ from running_load.evaluation.matching import EventTally
 from running_load.segmentation import DetectorSettings, StanceDetector
 from lab.validation.baseline import baseline_events
 from running_load.signal.synthetic import rotation_matrix
-from lab.validation.report import replace_section, timings_path
+from lab.validation.report import replace_section, row_figures, timings_path
 
 
 @dataclass
@@ -146,6 +146,11 @@ def render(rows: list[dict[str, float]], raw_lines: list[str], n_trials: int, el
     return "\n".join(out) + "\n"
 
 
+#: the figures of a method's row that go to the results file
+FIGURE_KEYS = ("tp", "fp", "fn", "precision", "recall", "f1", "td_medabs", "td_bias", "td_loa", "to_medabs", "to_bias",
+               "to_loa", "ct_mape", "latency_median", "latency_max")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=Path("../shared/data/alcantara2022_sacral_accel_grf"))
@@ -180,7 +185,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     raw = raw_sample_check(args.data / "Sample_test_data.csv")
     print("\n".join(raw))
     elapsed = time.perf_counter() - start
-    replace_section(args.out, "segmentation", render(rows, raw, len(trials), elapsed))
+    replace_section(args.out, "segmentation", render(rows, raw, len(trials), elapsed), row_figures(rows, FIGURE_KEYS))
     replace_section(timings_path(args.out), "segmentation", f"segmentation: {elapsed:.0f} s")
     print(f"wrote the segmentation section of {args.out}")
     return 0

@@ -233,6 +233,24 @@ def _fmt(v: float, nd: int = 2) -> str:
     return "n/a" if not np.isfinite(v) else f"{v:.{nd}f}"
 
 
+def figures(res: dict[str, Any]) -> dict[str, Any]:
+    """The section's figures: median RMSD (BW) and peak difference (%) by model, input and speed."""
+    cases, results = res["cases"], res["results"]
+    by_key = {i: c for i, c in enumerate(cases)}
+    out: dict[str, Any] = {}
+    for r in results:
+        key = f"{r['model']} {r['source']} {by_key[r['key']].speed_mps:.0f} m/s"
+        out.setdefault(key, {"rmsd": [], "peak": [], "failed": 0})
+        if r["ok"]:
+            out[key]["rmsd"].append(r["rmsd"])
+            out[key]["peak"].append(r["peak"])
+        else:
+            out[key]["failed"] += 1
+    return {k: {"stances": len(v["rmsd"]), "failed": v["failed"],
+                "rmsd_median_bw": float(np.median(v["rmsd"])) if v["rmsd"] else math.nan,
+                "peak_median_pct": float(np.median(v["peak"])) if v["peak"] else math.nan} for k, v in sorted(out.items())}
+
+
 def render(res: dict[str, Any], per_trial: int) -> str:
     cases, results = res["cases"], res["results"]
     speeds = sorted({c.speed_mps for c in cases})
@@ -367,7 +385,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     res["skipped"] = skipped
     text = render(res, args.per_trial)
     if args.out:
-        replace_section(args.out, "segmented_legs", text)
+        replace_section(args.out, "segmented_legs", text, figures(res))
         with open(timings_path(args.out), "a") as fh:  # times change from run to run: kept out of the report
             fh.write(f"segmented_legs: {res['elapsed_s']:.0f} s for {len(cases)} stances; median fit per stance: "
                      + ", ".join(f"{m} {src} {t:.2f} s" for (m, src), t in fit_times(res).items()) + "\n")

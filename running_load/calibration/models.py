@@ -8,9 +8,9 @@ stances:
   the athlete's (empirical Bayes: centre and spread of the dynamics fitted stance by stance to the
   force, weight chosen through the full per-step fit). Mode
   ``fixed``: the four dynamic parameters themselves, fixed, so that each step only solves the
-  initial state (a linear problem, about 1 ms). On the shared recordings the fixed dynamics
-  predict unseen trials *worse* than the uncalibrated fit (stance-to-stance changes of speed and
-  slope need the per-step freedom), the calibrated prior better; ``lab/results/validation.md`` has both.
+  initial state (a linear problem). Fixed dynamics leave a step no freedom for the
+  stance-to-stance changes of speed and slope, which the calibrated prior keeps, hence the
+  default; ``lab/results/validation.md`` scores both on unseen trials.
 * ``linear_transfer``: the ridge FIR of :mod:`running_load.model.linear_transfer`.
 
 :func:`calibrate` cross-validates by group (a bag, or a block of consecutive stances), keeps
@@ -49,7 +49,7 @@ class CalibrationSettings:
     Attributes:
         msd_mode: ``prior`` (calibrate the prior of the per-step fit) or ``fixed`` (fix the dynamics).
         max_msd_stances: stances (evenly spread) that the MSD search fits per evaluation; each
-            evaluation fits all of them (about 10 ms each), so this bounds the time.
+            evaluation runs the full per-step fit on all of them, so this bounds the time.
         max_evaluations: Powell's evaluation budget for the fixed-dynamics search (mode ``fixed``).
         min_stances: fewest calibration stances accepted.
         cv_folds: folds of the cross-validation (by bag when there are several, else by blocks
@@ -185,8 +185,8 @@ def refine_fit_settings(
     replaces the current setting only when it lowers that cost by more than ``margin``
     (relative) on *each* of two halves of the stances that share no recording
     (:func:`_halves`): a gain that one set of trials shows and the other does not is a fit to
-    those trials. Scored on the whole set instead, the refinement made unseen trials worse on
-    the shared recordings (leave one slope out: median 0.176 -> 0.185 BW with a 2 % margin).
+    those trials. Scored on the whole set instead, the refinement fits the calibration trials
+    themselves and predicts unseen trials worse.
 
     Returns:
         The values (changed where it helped) and a record of what was tried and kept.

@@ -24,9 +24,9 @@ TIMING_WINDOW_S = 0.15
 #: fewest paired stances for a timing calibration
 MIN_TIMING_STANCES = 10
 #: the calibration's stances must span rhythms this far apart (s) before it fits the athlete's
-#: toe-off slope against the rhythm: with a toe-off scatter of about 12 ms per stance and 40
-#: stances, a slope over a 20 ms span would carry a standard error near 0.2 s/s, as large as the
-#: population's gain (0.30)
+#: toe-off slope against the rhythm: at a typical toe-off scatter and a session's few dozen
+#: stances, a slope over a narrower span carries a standard error as large as the population's
+#: gain itself (``edge_toeoff_lag_step_gain``, 0.30 s/s)
 MIN_RHYTHM_SPAN_S = 0.05
 
 
@@ -110,7 +110,10 @@ def _timing_pairs(contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[in
 
 
 def paired_rhythms(stances: Sequence[Stance], contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[int, int]]) -> list[float]:
-    """Detection ``i``'s rhythm (its stance's ``extra["rhythm_s"]``, NaN if absent) for each pair :func:`paired_differences` keeps, in its order."""
+    """Detection ``i``'s rhythm for each pair :func:`paired_differences` keeps, in its order.
+
+    The rhythm is the stance's ``extra["rhythm_s"]``, NaN if absent.
+    """
     return [float(stances[i].extra.get("rhythm_s", math.nan)) for i, _ in _timing_pairs(contacts, pairs)]
 
 
@@ -141,10 +144,9 @@ def timing_from_differences(
     speeds), the toe-off difference is a line in the rhythm (Theil-Sen: robust to the stances
     whose cue failed), its slope added to ``to_offset_step_gain`` and its value at the reference
     rhythm to ``to_offset_s``: a runner's toe-off lag changes with the rhythm by its own amount
-    (on the Hamner runners' second halves, calibrated on their first halves: contact-time MAPE
-    <= 5 % in 5 of 8 site-and-speed groups with one toe-off offset per athlete, in 8 of 8 with
-    the line; see ``lab/results/validation.md``). What :func:`calibrate_timing` does with a bag's
-    pairs; the validation calls it on recordings.
+    (``lab/results/validation.md`` compares the line with one toe-off offset per athlete on the
+    Hamner runners). What :func:`calibrate_timing` does with a bag's pairs; the validation calls
+    it on recordings.
 
     Raises:
         CalibrationError: fewer than :data:`MIN_TIMING_STANCES` pairs, or lists of different lengths.

@@ -1,8 +1,8 @@
 """Compile the numba kernels into their disk cache, so that the nodes' first start is as quick as the next ones.
 
-A node compiles what is not cached at its start, before its first sample: 30-70 s on a 2-core
-machine after an install (the fit's MINPACK port and the detector's per-sample kernel are most of
-it), about a second once cached. Run this once after installing (``make venv`` does; after
+A node compiles what is not cached at its start, before its first sample: a long wait after an
+install (the fit's MINPACK port and the detector's per-sample kernel are most of it), a short
+load once cached. Run this once after installing (``make venv`` does; after
 ``colcon build``: ``ros2 run running_load compile_kernels``). It runs the nodes' own warm-ups (the
 detector, then each model's estimate of a few synthetic stances), so it compiles what they load.
 The cache goes where the nodes look for it (:mod:`running_load.compiled`: a folder per version of

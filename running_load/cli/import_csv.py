@@ -2,10 +2,11 @@
 
 Columns: ``time_s, acc_x, acc_y, acc_z`` (specific force, gravity included) and an optional
 ``force_z`` (N) reference; ``force_left_z`` and ``force_right_z`` (each foot's, a split treadmill)
-become ``force_plate/left`` and ``force_plate/right``. Bad rows (non-numeric, non-finite, time not increasing) are reported
-with their line numbers and left out; more than 1 % of them is an error. Other columns are named in
-a warning and left out. Acceleration whose mean is not gravity's size in the units claimed (a file in
-g imported as m/s^2, or the reverse) is refused: exit code 3 with the reason.
+become ``force_plate/left`` and ``force_plate/right``. Bad rows (non-numeric, non-finite, time not
+increasing) are reported with their line numbers and left out; more than 1 % of them is an error.
+Other columns are named in a warning and left out. Acceleration whose mean is not gravity's size in
+the units claimed (a file in g imported as m/s^2, or the reverse) is refused: exit code 3 with the
+reason.
 """
 
 from __future__ import annotations

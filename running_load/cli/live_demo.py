@@ -25,7 +25,7 @@ import numpy as np
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "params.yaml"
 EXIT_USAGE, EXIT_INPUT = 2, 3
-#: how long the nodes may take to come up (s): a first start compiles their kernels (30-70 s here)
+#: how long the nodes may take to come up (s): a first start compiles their kernels (see compile_kernels)
 NODES_UP_TIMEOUT_S = 240.0
 
 
@@ -134,8 +134,8 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
     code = 0
     show_logs = False
     try:
-        # each node subscribes only after its warm-up: a second with the kernels in numba's cache,
-        # 30-70 s on a machine's first start (they compile; `make venv` compiles them ahead)
+        # each node subscribes only after its warm-up: short with the kernels in numba's cache, long
+        # on a machine's first start (they compile; `make venv` compiles them ahead)
         started = time.monotonic()
         said = False
         # DDS matches endpoints some time after the graph lists them (seconds on a loaded machine),

@@ -4,16 +4,17 @@ The algorithm uses the messages' header stamps (sensor time), never the record t
 the live nodes do. For each INPUT, OUTPUT holds ``bag/`` (the IMU topic and every output topic of
 the nodes, same types, names and stamps), ``steps.csv``, ``report/`` (PNG plots and summary.md) and,
 with ``--reference-topic``, ``metrics.json`` (without a body mass, the mass is estimated from the
-reference force, and said so). With several inputs OUTPUT is a folder
-with one such folder per input. The output is written under a temporary name and renamed when
-complete; the input is only read. The bag is streamed: memory does not grow with its length.
+reference force, and said so). With several inputs OUTPUT is a folder with one such folder per
+input. The output is written under a temporary name and renamed when complete; the input is only
+read. The bag is streamed: memory does not grow with its length.
 
 Exit codes: 0 done; 2 usage or settings; 3 an input cannot be processed (unreadable, truncated or
 empty bag, missing or ambiguous topic, wrong type, a message that does not decode without
---keep-going, no step because its samples or stances were all refused or every fit failed); 4 the output exists or would overwrite an input; 130/143 interrupted (Ctrl-C /
-SIGTERM: nothing is left under OUTPUT). With --keep-going, undecodable messages are skipped and
-counted, a bag unreadable past a damaged record keeps what came before, and an MCAP bag whose
-recorder died (no footer) is salvaged up to its last complete chunk.
+--keep-going, no step because its samples or stances were all refused or every fit failed); 4 the
+output exists or would overwrite an input; 130/143 interrupted (Ctrl-C / SIGTERM: nothing is left
+under OUTPUT). With --keep-going, undecodable messages are skipped and counted, a bag unreadable
+past a damaged record keeps what came before, and an MCAP bag whose recorder died (no footer) is
+salvaged up to its last complete chunk.
 
 --jobs N runs N inputs at once on this machine; --scheduler ADDRESS runs one task per input on a
 Dask distributed cluster (the workers must see the inputs and OUTPUT at the same absolute paths):
@@ -175,15 +176,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return _main(argv)
     except BaseException:
-        # a SIGTERM during an import (numpy's, scipy's) comes back as "ImportError: initialization
-        # failed" around the handler's SystemExit (seen once in CI): the run was terminated all the same
+        # a SIGTERM during an import (numpy's, scipy's) can come back as "ImportError: initialization
+        # failed" around the handler's SystemExit: the run was terminated all the same
         if _terminated:
             raise SystemExit(_terminated[0]) from None
         raise
     finally:
         # every output is complete or removed now; a SIGTERM from here on would raise inside the
         # interpreter's shutdown (the progress bar's monitor thread is joined there) and end the
-        # process with status 1 (seen once in CI): the default action is right again
+        # process with status 1: the default action is right again
         if on_main:
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
 

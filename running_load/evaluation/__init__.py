@@ -1,4 +1,4 @@
-"""Agreement with a measured force (no ROS import): reference contacts, matching, metrics, scoring.
+"""Agreement with a recorded force (no ROS import): reference contacts, matching, metrics, scoring.
 
 * :mod:`.reference`: contacts of a force-plate or treadmill force (20 N, ``CONTACT_THRESHOLD_N``);
 * :mod:`.matching`: detections paired one to one with them (20 ms, ``MATCH_TOLERANCE_S``);

@@ -10,7 +10,7 @@ so that both count the same way:
   the two has no impact peak to compare);
 * average loading rate: each curve's own (to its impact peak, or to its active peak without a
   transient: what a user of either would read), over the stances where both are finite; MAPE and
-  bias, and how many pairs were measured over different peaks.
+  bias, and how many pairs were taken over different peaks.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ class ImpactAgreement:
         ``n_transient_reference``, ``n_transient_estimate``; ``impact_peak_n_pairs``,
         ``impact_peak_bias_bw``, ``impact_peak_loa_low_bw``, ``impact_peak_loa_high_bw``;
         ``loading_rate_avg_n_pairs``, ``loading_rate_avg_mape`` (%), ``loading_rate_avg_bias_bwps``,
-        ``loading_rate_avg_basis_differs`` (pairs measured to different peaks).
+        ``loading_rate_avg_basis_differs`` (pairs taken to different peaks).
         """
         nan = math.nan
         n_est = self.both + self.est_only

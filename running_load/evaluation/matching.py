@@ -52,7 +52,7 @@ def match_contacts(
             missing one a false negative. None: every reference is one contact.
     """
     # candidates from the references near each detection (touch-downs in time order): O(n log m),
-    # where all pairs cost 3 million comparisons for a 10-minute run
+    # where all pairs would cost O(n m) comparisons, millions for a long run
     ref_td = [r.touchdown_s for r in refs]
     order = sorted(range(len(refs)), key=ref_td.__getitem__)
     sorted_td = [ref_td[j] for j in order]

@@ -1,4 +1,4 @@
-"""Agreement of an estimated force with a measured one (the papers' analyses)."""
+"""Agreement of an estimated force with a recorded one (the papers' analyses)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Reference contacts from a measured force (force plate or instrumented treadmill)."""
+"""Reference contacts from a recorded force (force plate or instrumented treadmill)."""
 
 from __future__ import annotations
 

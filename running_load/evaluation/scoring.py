@@ -1,4 +1,4 @@
-"""Stances against a measured force: reference contacts -> matching -> scoring, in one chain.
+"""Stances against a recorded force: reference contacts -> matching -> scoring, in one chain.
 
 :func:`match_reference` finds the force's contacts (:data:`~running_load.constants.CONTACT_THRESHOLD_N`)
 and pairs detected touch-downs with them (:data:`~running_load.constants.MATCH_TOLERANCE_S`);
@@ -34,7 +34,7 @@ WINDOW_PAD_S = 0.04
 
 @dataclass
 class ReferenceStance:
-    """A stance with the measured force to compare against.
+    """A stance with the recorded force to compare against.
 
     Attributes:
         trial: where it comes from (a trial index, a bag path).
@@ -70,7 +70,7 @@ class MatchedForce:
 
 @dataclass(frozen=True)
 class ReferenceMatch:
-    """Detections paired with the contacts of a measured force.
+    """Detections paired with the contacts of a recorded force.
 
     Attributes:
         contacts: every complete reference contact.
@@ -103,12 +103,12 @@ def match_reference(
     tolerance_s: float = MATCH_TOLERANCE_S,
     merged_longer_than_s: float | None = None,
 ) -> ReferenceMatch:
-    """Find the contacts of a measured force and pair detected touch-downs with them.
+    """Find the contacts of a recorded force and pair detected touch-downs with them.
 
     Args:
         touchdowns_s: the detections' touch-downs (s, the force's clock).
-        t_s: the measured vertical force's stamps (s).
-        force_n: the measured vertical force (N).
+        t_s: the recorded vertical force's stamps (s).
+        force_n: the recorded vertical force (N).
         body_mass_kg: for the force per kg of the pairs.
         threshold_n: contact threshold (N).
         tolerance_s: largest touch-down difference of a pair (s).
@@ -128,7 +128,7 @@ def match_reference(
 
 
 class Recording(Protocol):
-    """A recording with a measured force (:class:`lab.datasets.alcantara.Trial` is one)."""
+    """A recording with a reference force (:class:`lab.datasets.alcantara.Trial` is one)."""
 
     index: Any
     t_s: FloatArray

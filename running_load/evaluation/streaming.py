@@ -202,7 +202,7 @@ class ReferenceScorer:
         self.est_features: dict[str, list[float]] = {k: [] for k in FEATURE_KEYS}
         self.impact = ImpactAgreement()
         self.ref_features: dict[str, list[float]] = {k: [] for k in FEATURE_KEYS}
-        # (ms from touch-down, measured BW, estimated BW) of a few pairs, for the overlay plot
+        # (ms from touch-down, reference BW, estimated BW) of a few pairs, for the overlay plot
         self.overlays: EvenlySpread[tuple[FloatArray, FloatArray, FloatArray]] = EvenlySpread(self.MAX_OVERLAYS)
         # whole trial: samples from the first ok stance window's start to the last one's end
         self._lo = math.nan

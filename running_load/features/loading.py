@@ -12,7 +12,7 @@ Definitions (times from touch-down; ``Tc`` the contact time):
 * average loading rate: slope between 20 % and 80 % of the impact peak on the rising edge
   (BW/s); without an impact transient the active peak is used instead (as is common), and
   ``loading_rate_over_impact`` says which (1: the impact peak, 0: the active peak), since the two
-  differ by a factor of 2-3 on the same step;
+  differ severalfold on the same step;
 * peak loading rate: largest force slope between touch-down and that peak (BW/s).
 """
 
@@ -33,7 +33,7 @@ IMPACT_WINDOW = (0.0, 0.25)
 ACTIVE_WINDOW = (0.25, 0.75)
 #: how far (BW) the force must fall after a local maximum in the impact window for it to count as a
 #: transient: a sampled smooth hump has no such dip; 0.02 BW is well above a force plate's noise
-#: (about 0.002 BW here) and below the smallest clear transients of the shared recordings (0.05 BW)
+#: and below the smallest clear transients of the shared recordings
 IMPACT_DIP_BW = 0.02
 
 
@@ -56,7 +56,7 @@ class StepFeatures:
         impulse_bws / impulse_nskg / impulse_ns: stance impulse (BW s, N s/kg, N s).
         loading_rate_avg_bwps: average loading rate (BW/s).
         loading_rate_peak_bwps: peak loading rate (BW/s).
-        loading_rate_over_impact: True when both loading rates were measured up to the impact peak,
+        loading_rate_over_impact: True when both loading rates are taken up to the impact peak,
             False when up to the active peak (no transient).
         body_mass_kg: the mass used for newtons, NaN when unknown.
     """
@@ -86,7 +86,7 @@ class StepFeatures:
 
     def as_dict(self) -> dict[str, float]:
         """Every feature by name (booleans as 0/1)."""
-        # the fields are scalars: dataclasses.asdict's recursive deep copy cost 0.2 ms a call
+        # the fields are scalars: dataclasses.asdict's recursive deep copy is slow and not needed
         return {k: float(getattr(self, k)) for k in _FEATURE_NAMES}
 
 
@@ -185,12 +185,13 @@ def compute_features(
 def _impact_transient(t: FloatArray, bw: FloatArray, t_end_s: float) -> int:
     """Index of the impact peak (-1: none), the highest peak in ``[0, t_end_s]`` of enough prominence.
 
-    The prominence must reach :data:`IMPACT_DIP_BW`. A transient's left base is the force at touch-down, its right base the dip before the active
-    rise, so its prominence is how far the force falls after it (``scipy.signal.find_peaks``). A
-    peak's height alone would not do: the active rise often passes the transient's height before the
-    window ends, so the window's maximum lies on its edge even where a clear transient exists. An
-    impact peak higher than the active one (fast downhill running) counts as well: its right base is
-    where the force falls below its height for good.
+    The prominence must reach :data:`IMPACT_DIP_BW`. A transient's left base is the force at
+    touch-down, its right base the dip before the active rise, so its prominence is how far the
+    force falls after it (``scipy.signal.find_peaks``). A peak's height alone would not do: the
+    active rise often passes the transient's height before the window ends, so the window's maximum
+    lies on its edge even where a clear transient exists. An impact peak higher than the active one
+    (fast downhill running) counts as well: its right base is where the force falls below its
+    height for good.
     """
     peaks, _ = scipy.signal.find_peaks(bw, prominence=IMPACT_DIP_BW)
     early = peaks[(t[peaks] >= 0.0) & (t[peaks] <= t_end_s)]

@@ -18,16 +18,14 @@ Figures (NaN where nothing stands behind them):
 * balance of contact time, active peak, impulse and average loading rate:
   ``(mean_L - mean_R) / ((mean_L + mean_R) / 2)`` in %, with a 95 % interval (Welch's standard
   error of the difference, Student t) and the labelled steps of each foot (``n_left``, ``n_right``).
-  The average loading rate is measured to the impact peak where a step's curve has a transient
-  and to the active peak where it has none, two rates 2-3 times apart on one step
+  The average loading rate is taken to the impact peak where a step's curve has a transient
+  and to the active peak where it has none, two rates severalfold apart on one step
   (:mod:`running_load.features.loading`): its balance and mean take only the steps of the session's
   majority (``loading_rate_over_impact``: 1 the impact peak, 0 the active peak; a tie is 0), so
-  that a few steps with a transient do not pass as a foot's higher loading rate. Measured on
-  the Hamner trials (``runner_metrics``): the estimate draws a transient on 1-3 steps of seven of
-  the 48 trials (four runners at 5 m/s), where the force has none, and the force has one on most steps of one runner;
-  mixing the two put the balance up to 76 points off the force's; like with like, its median
-  difference from the force's fell from 4.9 to 3.6 points, its largest to 33, and the trials more
-  than 20 points off from 9 to 4.
+  that a few steps with a transient do not pass as a foot's higher loading rate. The estimate can
+  draw a transient on a few steps where the force has none, and the force can have one on most
+  steps of a runner: mixing the two bases puts the balance far off the force's, like with like
+  brings it closer (``runner_metrics`` compares them on the Hamner trials).
 * cumulative load: ``impulse_bws`` summed (BW s), and the bone-loading index
   ``sum(peak_bw^k)`` (BW^k) with ``k = 4``: the daily stress stimulus of Carter, Fyhrie & Whalen
   (1987, J Biomech 20:785-794), with the exponent Whalen, Carter & Steele (1988, J Biomech

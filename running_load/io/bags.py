@@ -145,12 +145,12 @@ def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -
     """Write ``(connection, timestamp ns, CDR bytes)`` in order: the bag ``writer.write`` one by one would write.
 
     Why: rosbags' per-message ``write`` builds each MCAP record through a ``BytesIO`` and five
-    small writes (about 10 us a message here; the output bag of a 10-minute reprocessing holds
-    418 000 messages). Into rosbags' own uncompressed MCAP storage (the pinned 0.11.9) this
+    small writes, a cost that adds up over the hundreds of thousands of messages of a
+    reprocessing's output bag. Into rosbags' own uncompressed MCAP storage (the pinned 0.11.9) this
     appends the same records, index entries and statistics for many messages at once, closing
     each chunk after the same message as ``write`` does, so the file is byte for byte the same
     (``test_bag_io.py`` compares them); any other storage or compression goes through ``write``.
-    The measured gain is printed by ``lab/benchmarks/bench_reprocess.py``.
+    ``lab/benchmarks/bench_reprocess.py`` times both ways.
     """
     storage = writer.storage
     if type(storage) is not McapWriter or writer.compression_mode != CompressionMode.NONE:
@@ -240,7 +240,7 @@ def _mcap_message_dtype(data_bytes: int) -> np.dtype:
 def _close_chunk(storage: McapWriter) -> None:
     """The ``McapWriter.close_chunk`` of rosbags 0.11.9, each message index packed at once (the same bytes).
 
-    Its two small writes per indexed message were a quarter of the batched writes' time.
+    Its two small writes per indexed message are a large share of the batched writes' time.
     """
     chunk = storage.chunk
     rec = BytesIO()
@@ -382,15 +382,15 @@ def fast_message_runs(reader: AnyReader, connections: Sequence[Any]) -> Iterator
     The messages are ``reader.messages(connections=connections)``'s, in its order.
     Why: rosbags reads a message through two ``BytesIO`` objects, a named tuple and three
     generators (sort within the chunk, merge across chunks, merge across files, merge across
-    bags), about 6-9 us a message; the ``mcap`` library's reader is slower still (7.6 s in time
-    order, 4.0 s in file order against rosbags' 2.6 s for the 300 000 messages of the 10-minute
-    bag, one run side by side). Here each chunk is decompressed by rosbags and its message records
-    walked directly, runs of records of one size read as one numpy array; the order is rosbags':
-    each chunk's messages sorted by log time (stable), chunks concatenated, which equals rosbags'
-    merge when no chunk starts before the previous one ends (checked; otherwise None). A chunk
-    whose records do not parse goes through rosbags' own chunk reader, so a damaged chunk raises
-    rosbags' error at the same message. None (use ``reader.messages``): several bags or files,
-    per-message compression, no chunk index, overlapping chunks, another storage.
+    bags), a per-message cost that adds up over the hundreds of thousands of messages of a bag;
+    the ``mcap`` library's reader is slower still, in time order and in file order. Here each
+    chunk is decompressed by rosbags and its message records walked directly, runs of records of
+    one size read as one numpy array; the order is rosbags': each chunk's messages sorted by log
+    time (stable), chunks concatenated, which equals rosbags' merge when no chunk starts before
+    the previous one ends (checked; otherwise None). A chunk whose records do not parse goes
+    through rosbags' own chunk reader, so a damaged chunk raises rosbags' error at the same
+    message. None (use ``reader.messages``): several bags or files, per-message compression, no
+    chunk index, overlapping chunks, another storage.
     """
     if not isinstance(reader, AnyReader) or len(reader.readers) != 1 or not isinstance(reader.readers[0], Rosbag2Reader):
         return None
@@ -449,7 +449,7 @@ def _same_record(data: bytes, pos: int, size: int) -> bool:
 
 
 def _chunk_records(data: bytes, connmap: dict[int, Any], start: int, stop: int) -> tuple[list[Any], list[int], list[bytes]] | None:
-    """A chunk's wanted messages (connections, log times, bytes), sorted by log time (stable); None if it does not parse."""
+    """A chunk's wanted messages (connections, log times, bytes), stably sorted by log time; None if unparsable."""
     conns: list[Any] = []
     stamps: list[int] = []
     raws: list[bytes] = []

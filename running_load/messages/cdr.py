@@ -1,13 +1,13 @@
 """CDR bytes of the package's own output messages, written and read without message objects.
 
 Building a ``trajectory_msgs/JointTrajectory`` stance as rclpy objects (one
-``JointTrajectoryPoint`` per sample) and serialising it cost about 3 ms per stance here, and
-rclpy's deserialisation on the other side 2.4 ms more (measured on the shared machine, 154-point
-stances); rosbags' per-message path is slower still. That is a tenth of the live latency budget, so
-the nodes publish and take these messages as serialised bytes (rclpy's ``publish(bytes)`` and
-``raw=True`` subscriptions) and the offline writer writes the same bytes. The layouts are plain
-little-endian CDR (XCDR1, as rmw_fastrtps and rosbags write them); ``test_fast_cdr.py`` checks
-every byte against rosbags' serialiser and rclpy's, and the reader against both.
+``JointTrajectoryPoint`` per sample), serialising it, and rclpy's deserialisation on the other
+side take a sizeable share of the live latency budget per stance; rosbags' per-message path is
+slower still. So the nodes publish and take these messages as serialised bytes (rclpy's
+``publish(bytes)`` and ``raw=True`` subscriptions) and the offline writer writes the same bytes.
+The layouts are plain little-endian CDR (XCDR1, as rmw_fastrtps and rosbags write them);
+``test_fast_cdr.py`` checks every byte against rosbags' serialiser and rclpy's, and the reader
+against both.
 """
 
 from __future__ import annotations
@@ -216,7 +216,7 @@ _WRENCH = struct.Struct("<6d")
 
 @functools.lru_cache(maxsize=16)
 def _frame_then_align8(frame_id: str) -> bytes:
-    """A header's ``frame_id`` string after its stamp, padded to the 8-byte alignment of the doubles that follow."""
+    """A header's ``frame_id`` string after its stamp, padded to the 8-byte alignment of the next doubles."""
     data = frame_id.encode("utf-8")
     string = _U32.pack(len(data) + 1) + data + b"\x00"
     return string + b"\x00" * (-(8 + len(string)) % 8)  # 8: the stamp before it
@@ -226,8 +226,8 @@ def encode_wrench(stamp_ns: int, force_z_n: float, frame_id: str) -> bytes:
     """``geometry_msgs/WrenchStamped`` bytes with only ``force.z`` set (N).
 
     One concatenation of fixed parts (the frame's string cached): an output bag holds one of these
-    per model sample (113 000 in a 10-minute reprocessing), and the general writer's alignment
-    steps cost 3.2 us a message against 1.05 us this way (timeit, 100 000 calls each, side by side).
+    per model sample, and on so small a message the general writer's alignment steps would cost
+    several times the concatenation.
     """
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
     return _HEADER + _I32U32.pack(sec, nsec) + _frame_then_align8(frame_id) + _WRENCH.pack(0.0, 0.0, float(force_z_n), 0.0, 0.0, 0.0)
@@ -254,11 +254,10 @@ def decode_wrench_force(raw: bytes | memoryview) -> tuple[int, float] | None:
     """``(header stamp ns, wrench.force.z)`` of little-endian CDR ``geometry_msgs/WrenchStamped`` bytes.
 
     Why: a force plate's reference comes at the IMU's rate, and rosbags' ``deserialize_cdr`` of
-    a WrenchStamped (its message objects) costs 16.7 us a message against 1.6 us for these unpacks
-    (timeit, 100 000 calls each, side by side). Returns None for
-    anything but a little-endian message whose six doubles end it where its ``frame_id`` length
-    puts them: the caller then asks rosbags, so malformed bytes are rosbags' error, never a number
-    from here.
+    a WrenchStamped builds its message objects, at many times the cost of these unpacks. Returns
+    None for anything but a little-endian message whose six doubles end it where its ``frame_id``
+    length puts them: the caller then asks rosbags, so malformed bytes are rosbags' error, never a
+    number from here.
     """
     n = len(raw)
     if n < 16 or raw[0] != 0 or raw[1] != 1:

@@ -121,7 +121,7 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
     if np.all(np.isfinite(t_s)):
         # to_ns per sample in one pass: np.rint rounds half to even as round() does, and the
         # rounded float64 converts to int64 exactly (a 1.7e18 ns stamp included): the same ints
-        # (a per-sample to_ns was 10 % of a step's Python outside the fit)
+        # (a per-sample to_ns call is a large share of a step's Python outside the fit)
         offsets = (np.rint(t_s * 1e9).astype(np.int64) - td_ns).tolist()
     else:
         offsets = [to_ns(t) - td_ns for t in t_s]
@@ -162,7 +162,7 @@ def stance_from_wire(wire: StanceWire) -> Stance:
         t = (np.asarray(wire.offsets_ns, dtype=np.int64) + np.int64(wire.stamp_ns)) * 1e-9
     except (OverflowError, TypeError, ValueError):
         t = np.array([(wire.stamp_ns + o) * 1e-9 for o in wire.offsets_ns])
-    # older writers had no impulse period: the models then balance over the step time
+    # a shorter effort has no impulse period: the models then balance over the step time
     period = float(wire.meta[10]) if len(wire.meta) > 10 else math.nan
     return Stance(
         t_s=t,
@@ -174,11 +174,11 @@ def stance_from_wire(wire: StanceWire) -> Stance:
         extra={
             "saturated_fraction": float(wire.meta[3]) if len(wire.meta) > 3 else 0.0,
             "declared_at_s": td_s + float(wire.meta[6]) if len(wire.meta) > 6 else math.nan,
-            # older writers had no foot fields: unknown
+            # a shorter effort has no foot fields: unknown
             "foot_left": float(wire.meta[7]) if len(wire.meta) > 7 else math.nan,
             "foot_confidence": float(wire.meta[8]) if len(wire.meta) > 8 else 0.0,
             "vertical_oscillation_m": float(wire.meta[9]) if len(wire.meta) > 9 else math.nan,
-            # the rhythm that scaled the toe-off lags (calibrate_athlete's slope); older writers: unknown
+            # the rhythm that scaled the toe-off lags (calibrate_athlete's slope); absent: unknown
             "rhythm_s": float(wire.meta[11]) if len(wire.meta) > 11 else math.nan,
         },
         impulse_period_s=period if math.isfinite(period) and period > 0 else None,

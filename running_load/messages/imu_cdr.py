@@ -1,11 +1,11 @@
 """Fast decoding of sensor_msgs/Imu from its CDR bytes (rosbag2's storage format).
 
-rosbags' per-message ``deserialize_cdr`` of an Imu runs at about 40 000 messages/s here; the
-Imu layout is fixed after its ``frame_id`` string (37 float64 values), so reading the stamp, the
-string's length and the doubles directly runs an order of magnitude faster (measured by
-``lab/benchmarks/bench_reprocess.py``). Anything that does not match the expected length or
-encapsulation goes through rosbags' deserializer instead, so a malformed message is an error
-from rosbags, never a wrong number from here.
+rosbags' per-message ``deserialize_cdr`` of an Imu builds its message objects; the Imu layout is
+fixed after its ``frame_id`` string (37 float64 values), so reading the stamp, the string's length
+and the doubles directly is much faster (``lab/benchmarks/bench_reprocess.py`` times both).
+Anything that does not match the expected length or encapsulation goes through rosbags'
+deserializer instead, so a malformed message is an error from rosbags, never a wrong number from
+here.
 """
 
 from __future__ import annotations
@@ -118,10 +118,10 @@ class ImuBatch:
 def decode_imu_batch(raws: list[bytes]) -> ImuBatch | None:
     """Decode a chunk of CDR Imu messages at once: one numpy view of their joined bytes.
 
-    Why: :func:`decode_imu` costs about 5-8 us a message in Python (struct calls and the sample's
+    Why: :func:`decode_imu` runs Python code per message (struct calls and the sample's
     object); a bag's messages almost always share one length (one ``frame_id``), and then the
-    chunk is one (N, length) byte array whose columns are the fields (measured on 300 000
-    messages: see ``lab/benchmarks/bench_reprocess.py``). A row is read here under exactly the
+    chunk is one (N, length) byte array whose columns are the fields
+    (``lab/benchmarks/bench_reprocess.py`` times both). A row is read here under exactly the
     conditions of :func:`decode_imu`'s fast path (little-endian encapsulation, the doubles ending
     the message where its string length puts them), so it gives the same numbers; any other row
     is marked not decoded for the caller to hand to :func:`decode_imu`.
@@ -140,7 +140,7 @@ def decode_imu_batch(raws: list[bytes]) -> ImuBatch | None:
 
     def column(offset: int, dtype: str, width: int = 0) -> np.ndarray:
         # a field of every message, read in place: a strided view of the joined bytes in the
-        # field's own type (copying the byte rows first, element by element, took 2x as long)
+        # field's own type (faster than copying the byte rows first, element by element)
         if width:
             return np.ndarray((n, width), dtype=dtype, buffer=joined, offset=offset, strides=(length, 8))
         return np.ndarray((n,), dtype=dtype, buffer=joined, offset=offset, strides=(length,))

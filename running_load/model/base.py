@@ -241,7 +241,8 @@ class Variant:
     Attributes:
         label: the row's label.
         settings: the builder's settings.
-        step_time: ``"next"``, ``"previous"`` or ``"half_stride"`` (see :func:`running_load.evaluation.reference_stances`).
+        step_time: ``"next"``, ``"previous"`` or ``"half_stride"`` (see
+            :func:`running_load.evaluation.reference_stances`).
     """
 
     label: str

@@ -17,12 +17,12 @@ impulses, each a raised cosine::
 Inputs here: contact time and step time (the stance), and ``t1`` from the trunk signal's own
 transient: the most prominent peak of the trunk's vertical specific force in the first quarter of
 the contact (its prominence at least ``impact_trunk_prominence_bw``); without one the step has no
-impact impulse (``J1 = 0``) and so no transient. The paper measured ``dv1`` at the ankle; a trunk
+impact impulse (``J1 = 0``) and so no transient. The paper takes ``dv1`` from the ankle; a trunk
 sensor does not see it, so ``impact_velocity_mps`` is a parameter. The defaults are set a priori
 (Clark's geometry, ``C1 = t1``; 1 m/s), not fitted: ``python -m lab.validation.impact``
-tunes them leaving one speed-and-slope condition out and reports the held-out figures, and there
-the impact-window error of ``msd_impact`` is lowest with the smallest impact tried (the trunk's
-transient, 20 Hz low-passed at the source, does not time or size the force's well enough to pay).
+tunes them leaving one speed-and-slope condition out and reports the held-out figures. The
+limit: the trunk's transient, 20 Hz low-passed at the source, times and sizes the force's
+impact only roughly.
 
 ``msd_impact`` keeps the fitted two-mass model (``msd``, :mod:`running_load.model.msd_estimator`)
 for the body's impulse instead of Clark's raised cosine ``F2``, scaled by ``1 - J1 / J_msd`` so that

@@ -11,14 +11,14 @@ The vertical GRF per body mass at each stance sample is a linear function of
 * a constant.
 
 Its coefficients come from a ridge regression on one force-plate session
-(:func:`fit_linear_transfer`, used by ``calibrate_athlete``). Measured on the shared recordings
-(``lab/results/validation.md``), the FIR alone reaches 0.20 BW median stance RMSE on unseen trials and
-the shape terms bring it to about 0.15 BW. Without a step time (the first step of a bout) the
-calibration's median ``T_step / t_c`` is used and the stance is flagged ``NO_STEP_TIME``.
+(:func:`fit_linear_transfer`, used by ``calibrate_athlete``). The shape terms carry the part of
+the stance's shape that the FIR alone misses on unseen trials (``lab/results/validation.md``
+scores both). Without a step time (the first step of a bout) the calibration's median
+``T_step / t_c`` is used and the stance is flagged ``NO_STEP_TIME``.
 
 The impulse check: every estimate reports ``impulse_ratio`` (its impulse over ``g T_step``);
-``balance_impulse`` rescales each step to a ratio of 1, which the validation found to lower the
-impulse error but to raise the active-peak error, so it is off by default.
+``balance_impulse`` rescales each step to a ratio of 1, which lowers the impulse error but raises
+the active-peak error (``lab/results/validation.md``), so it is off by default.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class TransferDesign:
     Attributes:
         t_s: times from touch-down of the rows (s), on the grid, the last one at toe-off.
         matrix: regressors, shape ``(len(t_s), n_coefficients)``.
-        step_ratio: ``T_step / t_c`` used (measured or nominal).
+        step_ratio: ``T_step / t_c`` used (the stance's own or nominal).
         measured_step: whether the stance had its own step time.
         trunk_mps2: the low-passed specific force at ``t_s`` (m/s^2).
     """
@@ -204,7 +204,7 @@ def fit_linear_transfer(
     cutoff_hz: float = 10.0,
     grid_rate_hz: float = 250.0,
 ) -> TransferFit:
-    """Ridge regression of the measured force on the regressors, over calibration stances.
+    """Ridge regression of the reference force on the regressors, over calibration stances.
 
     Args:
         stances: the calibration stances (the detector's or the force's events).

@@ -1,15 +1,14 @@
 """MINPACK's Levenberg-Marquardt (``lmder``) compiled with the fit's residuals: the whole local search in one call.
 
-Why: the local stage ran scipy's MINPACK ``lmder`` with Python callbacks into the compiled
-residual kernel; the callbacks' Python (argument marshalling, the cache test, the Jacobian's
-transpose) cost more than the arithmetic. Here ``lmder`` with its ``lmpar``, ``qrfac``,
-``qrsolv`` and ``enorm`` is ported to numba from scipy's bundled MINPACK (the C translation of
-Moré, Garbow and Hillstrom's Fortran, Argonne National Laboratory, 1980; "This product includes
-software developed by the University of Chicago, as Operator of Argonne National Laboratory"):
-the same operations in the same order, ``mode`` 1 (``diag`` from the Jacobian's column norms),
-the same ``ftol``/``xtol``/``gtol``/``maxfev`` tests and ``info`` codes. Fed the same residuals
-it takes the same steps as scipy's (``test/test_compiled.py`` compares the two on the shared
-stances). Measured: see :func:`lm_search`.
+Why: scipy's MINPACK ``lmder`` needs Python callbacks into the compiled residual kernel, and
+the callbacks' Python (argument marshalling, the cache test, the Jacobian's transpose) costs more
+than the arithmetic. Here ``lmder`` with its ``lmpar``, ``qrfac``, ``qrsolv`` and ``enorm`` is
+ported to numba from scipy's bundled MINPACK (the C translation of Moré, Garbow and
+Hillstrom's Fortran, Argonne National Laboratory, 1980; "This product includes software developed
+by the University of Chicago, as Operator of Argonne National Laboratory"): the same operations
+in the same order, ``mode`` 1 (``diag`` from the Jacobian's column norms), the same
+``ftol``/``xtol``/``gtol``/``maxfev`` tests and ``info`` codes. Fed the same residuals it takes
+the same steps as scipy's (``test/test_compiled.py`` compares the two on the shared stances).
 
 Arrays follow MINPACK's column-major layout: the Jacobian is a flat array ``a`` with
 ``a[i + m * j]`` the derivative of residual ``i`` in parameter ``j`` (one spare element at the
@@ -314,7 +313,10 @@ def _outer(
     m: int, n: int, a: np.ndarray, x: np.ndarray, fvec: np.ndarray, ipvt: np.ndarray, diag: np.ndarray, qtf: np.ndarray,
     wa1: np.ndarray, wa2: np.ndarray, wa3: np.ndarray, wa4: np.ndarray, st: np.ndarray, factor: float, gtol: float,
 ) -> int:
-    """``lmder``'s outer iteration from its Jacobian in ``a``: QR, scaling, ``Q^T f``, the gradient test; returns ``info`` (4 or 0)."""
+    """``lmder``'s outer iteration from its Jacobian in ``a``: QR, scaling, ``Q^T f``, the gradient test.
+
+    Returns ``info`` (4 or 0).
+    """
     qrfac(m, n, a, ipvt, wa1, wa2, wa3)
     if st[_ITER] == 1.0:
         for j in range(n):
@@ -468,7 +470,10 @@ def _same_bits(x: np.ndarray, y: np.ndarray) -> bool:
 
 @njit(ieee_division=True)
 def _jacobian_into(res: np.ndarray, h: np.ndarray, m: int, a: np.ndarray) -> None:
-    """The forward-difference Jacobian from the evaluated sets' residuals (``res`` rows 1..P against row 0), column-major."""
+    """The forward-difference Jacobian from the evaluated sets' residuals, column-major.
+
+    ``res`` rows 1..P against row 0.
+    """
     n = h.shape[0]
     for k in range(m):
         for i in range(n):
@@ -489,7 +494,10 @@ def _known_index(x: np.ndarray, known_x: np.ndarray) -> int:
 def _workspace(m: int, n: int, fvec: np.ndarray) -> tuple[
     np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
 ]:
-    """The work arrays of ``lmder`` for ``m`` residuals and ``n`` parameters, and its state at the start (``fvec``'s norm, iteration 1)."""
+    """The work arrays of ``lmder`` for ``m`` residuals and ``n`` parameters, and its state at the start.
+
+    The state at the start: ``fvec``'s norm, iteration 1.
+    """
     st = np.zeros(7)
     st[_FNORM] = enorm(fvec, 0, m)
     st[_ITER] = 1.0
@@ -539,12 +547,9 @@ def lm_search(
     last point), and the Jacobian at the answer is counted, not recomputed (its value is
     unused). All five sets' modes are computed at every point, so ``ok`` is the batch's.
 
-    Why hand-rolled: measured on the 319 shared stances, the previous fit (scipy's ``lmder``
-    with Python callbacks, the previous kernels) and this one alternating per stance in one
-    process, 5 rounds: median ``model.estimate`` 1.105 -> 0.947 ms, p95 1.855 -> 1.609 ms, p99
-    2.247 -> 2.176 ms (with the faster residual kernel,
-    :func:`~running_load.model.msd_kernels.residuals_into`); one start's search alone, 32
-    stances, side by side with the same residual kernel: 265 -> 213 us.
+    Why hand-rolled: scipy's ``lmder`` with Python callbacks spends more in the callbacks'
+    Python than in the arithmetic (see the module text); ``lab/benchmarks/bench_fit.py`` prints
+    this kernel's share of a fit's time.
     """
     n = u0.shape[0]
     x = u0.copy()
@@ -619,10 +624,10 @@ def lm_search(
 def lm_hinged(
     a_rows: np.ndarray, grf: np.ndarray, y0: np.ndarray, rhs: np.ndarray, weight: float, maxfev: int, ftol: float, xtol: float, gtol: float
 ) -> tuple[np.ndarray, np.ndarray, int]:
-    """``lmder`` on :func:`~running_load.model.msd_kernels.hinged_residuals` and its Jacobian from ``y0``: returns ``(y, fvec, info)``.
+    """``lmder`` on :func:`~running_load.model.msd_kernels.hinged_residuals` and its Jacobian from ``y0``.
 
-    The final solve of the initial state (:func:`running_load.model.fitting.problem._final_initial_state`),
-    ``factor`` 100 as there.
+    Returns ``(y, fvec, info)``. The final solve of the initial state
+    (:func:`running_load.model.fitting.problem._final_initial_state`), ``factor`` 100 as there.
     """
     factor = 100.0
     n = y0.shape[0]
@@ -671,7 +676,9 @@ def final_state(
     w_final: float,
     f_measured: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, float, int]:
-    """The fit's result at the chosen dynamics in one call: ``(initial state, trunk model, force, trunk MSE, cost, info)``.
+    """The fit's result at the chosen dynamics in one call.
+
+    Returns ``(initial state, trunk model, force, trunk MSE, cost, info)``.
 
     ``theta``/``log_theta`` are ``(1, 4)``, ``mu``, ``v``, ``v_inv`` their modes. The steps of
     :meth:`running_load.model.fitting.MsdFitter._finish`: the initial offset of
@@ -683,10 +690,9 @@ def final_state(
     the model's trunk specific force and force per kg on ``t``, the mean squared trunk residual
     against ``f_measured`` and the cost ``0.5 |r|^2``. ``info`` is MINPACK's (-1: no re-solve);
     outside 1-5 the caller raises as that function does.
-    Why: those steps were about 30 numpy calls, closures and result arithmetic around three
-    kernels: 0.13 ms of Python a fit against 0.05 ms of arithmetic (cProfile, the 319 shared
-    stances; the fit 0.82 -> 0.74 ms median, measured side by side). Sums run in order here
-    (numpy's matmul and mean block theirs): the two paths agree to rounding.
+    Why: in Python those steps are about 30 numpy calls, closures and result arithmetic around
+    three kernels, whose overhead exceeds the arithmetic. Sums run in order here (numpy's matmul
+    and mean block theirs): the two paths agree to rounding.
     """
     res_all, ys = residuals_from_modes(
         mu, v, v_inv, theta, log_theta, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior

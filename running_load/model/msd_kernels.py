@@ -1,12 +1,13 @@
 """Compiled kernels of the per-step fit (numba; ``RUNNING_LOAD_COMPILED=0`` runs the plain numpy path).
 
-Why: one residual evaluation of the local stage (:func:`running_load.model.fitting.problem._residuals_batch`,
-five parameter sets: the point and its forward differences) is about twenty numpy calls on
-(5, ~60, 4) arrays, 5-10 us each of call overhead; the arithmetic is a few microseconds. The
-kernel does the same arithmetic in loops, after the same numpy ``eig``/``inv`` of the state
-matrices (so the modes are the reference path's): the modal basis, the constraint rows, the
-column-scaled normal equations of the initial state and the residual vector. Measured gain: see
-``lab/benchmarks/bench_fit.py`` (it prints the fit time of both paths in the same run).
+Why: one residual evaluation of the local stage
+(:func:`running_load.model.fitting.problem._residuals_batch`, five parameter sets: the point and
+its forward differences) is about twenty numpy calls on (5, N, 4) arrays of a stance's N samples,
+whose per-call overhead dwarfs the arithmetic. The kernel does the same arithmetic in loops,
+after the same numpy ``eig``/``inv`` of the state matrices (so the modes are the reference
+path's): the modal basis, the constraint rows, the column-scaled normal equations of the initial
+state and the residual vector. ``lab/benchmarks/bench_fit.py`` prints the fit time of both paths
+in the same run.
 
 The loops accumulate in another order than numpy's matmul: the two paths agree to rounding
 (``test/test_compiled.py`` compares them).
@@ -27,9 +28,8 @@ def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """``a x = b`` for a small square ``a`` (4 to 6 here) by LU with partial pivoting, as LAPACK's ``gesv``.
 
     Why: numba's ``np.linalg.solve`` copies, checks and calls LAPACK with a workspace for each
-    solve; the grid stage makes ~180 of them per fit: the grid's kernel went from 0.36 to 0.28 ms
-    a fit with this (cProfile, the 319 shared stances). The elimination is LAPACK's algorithm;
-    its rounding may differ in the last bit.
+    solve, and the grid stage makes one per grid point (180 with the default grid) per fit. The
+    elimination is LAPACK's algorithm; its rounding may differ in the last bit.
     """
     x = np.empty_like(b)
     solve_small_into(a, b, np.empty_like(a), x)
@@ -40,7 +40,7 @@ def solve_small(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def solve_small_into(a: np.ndarray, b: np.ndarray, lu: np.ndarray, x: np.ndarray) -> None:
     """:func:`solve_small` into ``x``, with ``lu`` as its work array (the same operations)."""
     n = a.shape[0]
-    for i in range(n):  # loops, not slice assignments: those compile a shape check (seconds of a cold start)
+    for i in range(n):  # loops, not slice assignments: those compile a shape check (a longer cold start)
         x[i] = b[i]
         for j in range(n):
             lu[i, j] = a[i, j]
@@ -101,13 +101,19 @@ def residuals_from_modes(
 
 @njit
 def residual_workspace(n: int, m_c: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The work arrays of :func:`residuals_into` for ``n`` samples and ``m_c`` constraint rows (one allocation per search, not per call)."""
+    """The work arrays of :func:`residuals_into` for ``n`` samples and ``m_c`` constraint rows.
+
+    One allocation per search, not per call.
+    """
     return np.empty((n + m_c, 4)), np.empty((n, 4)), np.empty((n + m_c, 4)), np.empty((8, 4, 4))
 
 
 @njit
 def n_residuals(n: int, m_c: int, hinge_scale: float, use_prior: bool) -> int:
-    """The length of a residual vector: ``n`` trunk samples, ``m_c`` constraint rows, the hinge's ``n``, the prior's 4."""
+    """The length of a residual vector.
+
+    ``n`` trunk samples, ``m_c`` constraint rows, the hinge's ``n``, the prior's 4.
+    """
     return n + m_c + (n if hinge_scale > 0 else 0) + (4 if use_prior else 0)
 
 
@@ -132,14 +138,13 @@ def residuals_into(
     ys: np.ndarray,
     work: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
-    """:func:`residuals_from_modes` of the sets ``b0 <= b < b1`` into rows ``b`` of ``res`` and ``ys`` (each set on its own).
+    """:func:`residuals_from_modes` of the sets ``b0 <= b < b1`` into rows ``b`` of ``res`` and ``ys``.
 
-    Every sum is accumulated in the order of the plain loops it replaced (over the samples, then
-    the modes), so the results are those bit for bit; the independent sums run side by side
-    (one pass over the samples for the four column norms, one for the fourteen entries of the
-    normal equations) rather than one after another, and no allocation per call (the work
-    arrays come in): 7.4 against 4.3 us a set (batches of five sets on 46 shared stances,
-    measured side by side).
+    Each set is computed on its own. The independent sums run side by side (one pass over the
+    samples for the four column norms, one for the fourteen entries of the normal equations)
+    rather than one after another, and nothing is allocated per call (the work arrays come in);
+    each sum still accumulates in the order of a plain loop (over the samples, then the modes), so
+    running them side by side changes no bit.
     """
     n = t.shape[0]
     m_c = cons.shape[0]
@@ -163,7 +168,7 @@ def residuals_into(
                 p_fr[j, c] = pf.real
                 p_fi[j, c] = pf.imag
         # exp(mu t_k) = exp(mu t_(k-1)) exp(mu (t_k - t_(k-1))): on the fit's uniform grid one
-        # complex product per sample instead of an exp, a cos and a sin (these were 80 % of the
+        # complex product per sample instead of an exp, a cos and a sin (which would dominate the
         # kernel's time); relative rounding grows as k eps (1e-14 at the stance's end)
         for j in range(4):
             mag = math.exp(mu[b, j].real * t[0])
@@ -296,13 +301,12 @@ def grid_costs(
 ) -> np.ndarray:
     """The global stage's cost of the grid points but the prior (:meth:`MsdFitter._global_stage`), any state size.
 
-    Why: the plain path scores the ~180 grid points in a dozen batched numpy calls on
-    (180, n, 4) arrays, allocating each intermediate; here one pass per point, same algebra
-    (cached trunk Gram, constraint rows, an S x S solve, the quadratic cost, the hinge). The two
-    products over the samples come in from BLAS (``atb_all`` ``(G, S)``: each point's basis
-    against the measured trunk signal, unscaled; ``rows_all`` ``(G, S, m_c)``: the constraint
-    rows): in this kernel's scalar loops they were 80 % of its time (258 against 80 us a stance,
-    the shared stances, measured side by side).
+    Why: the plain path scores the grid points (180 with the default grid) in a dozen batched
+    numpy calls on (180, n, 4) arrays, allocating each intermediate; here one pass per point,
+    same algebra (cached trunk Gram, constraint rows, an S x S solve, the quadratic cost, the
+    hinge). The two products over the samples come in from BLAS (``atb_all`` ``(G, S)``: each
+    point's basis against the IMU's trunk signal, unscaled; ``rows_all`` ``(G, S, m_c)``: the
+    constraint rows), which does them much faster than this kernel's scalar loops would.
 
     Only the ``n_keep`` lowest totals (with ``prior_cost``) are needed: the hinge (a third of the
     work) is added in ascending order of quadratic cost plus prior, and a point whose quadratic
@@ -337,7 +341,7 @@ def grid_costs(
                 for j in range(ns):
                     ata[i, j] += rows_all[g, i, r] * rows_all[g, j, r]
             ata[i, i] *= 1.0 + 1e-12
-        solve_small_into(ata, atb, lu, y)  # no allocation per point: the kernel 71 -> 49 us a stance
+        solve_small_into(ata, atb, lu, y)  # no allocation per point
         c_g = btb
         for i in range(ns):
             q = 0.0
@@ -455,13 +459,13 @@ def _invert_small(a: np.ndarray, out: np.ndarray) -> bool:
 
 @njit
 def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-    """Eigen-decompositions of the two-mass state matrices of ``B`` parameter sets, and whether all are well conditioned.
+    """Eigen-decompositions of the two-mass state matrices of ``B`` sets, and whether all are well conditioned.
 
     Why: numpy's ``eig`` and ``inv`` of a (5, 4, 4) batch, with the state matrices built around
-    them, were 40 % of a fit's time (about 150 us per residual evaluation, mostly numpy's
-    per-call checks); numba's ``eig`` (complex ``zgeev``, a workspace query each call) still cost
-    17 us a matrix. The two-mass matrix's modes have a closed structure: an eigenvalue ``s`` is
-    a root of ``det(sI - A) = s^4 + c s^3 + (w1 (1 + lam) + w2) s^2 + c w1 s + w1 w2`` (``c = 2
+    them, are a large share of a fit's time, mostly numpy's per-call checks; numba's ``eig``
+    (complex ``zgeev``, a workspace query each call) is still slow for a 4 x 4 matrix. The
+    two-mass matrix's modes have a closed structure: an eigenvalue ``s`` is a root of
+    ``det(sI - A) = s^4 + c s^3 + (w1 (1 + lam) + w2) s^2 + c w1 s + w1 w2`` (``c = 2
     zeta sqrt(w2)``; from eliminating ``p2 = (1 + s^2 / w1) p1`` in the equations of motion),
     with eigenvector ``(1, s, q, s q)``, ``q = 1 + s^2 / w1``. Roots by :func:`quartic_roots`,
     the vectors scaled to unit norm as LAPACK's (so the conditioning test of
@@ -491,8 +495,8 @@ def modes_into(theta: np.ndarray, cond_limit: float, mu: np.ndarray, v: np.ndarr
         c = 2.0 * zeta * math.sqrt(w2_sq)
         c2, c1, c0 = w1_sq * (1.0 + lam) + w2_sq, c * w1_sq, w1_sq * w2_sq
         # the batches are a point and its forward-difference neighbours: from the previous set's
-        # roots the iteration takes one or two steps, not six to ten (modes of the five sets of a
-        # local-stage evaluation: 20 against 8 us); a warm start that fails is retried cold
+        # roots the iteration takes one or two steps, far fewer than from a cold start; a warm
+        # start that fails is retried cold
         if not (warm and quartic_roots(c, c2, c1, c0, z, True)) and not quartic_roots(c, c2, c1, c0, z, False):
             ok = False
             warm = False
@@ -528,8 +532,9 @@ def basis_from_modes(
 ) -> tuple[np.ndarray, np.ndarray]:
     """The response basis ``(trunk, grf)``, each ``(N, 4)``, of one parameter set (``msd.response_basis``' algebra).
 
-    Why: the fit's final solve and its result used numpy's basis and ``simulate`` (``eig``, an
-    SVD for the condition number, a solve: about 0.4 ms a fit in per-call overhead).
+    Why: the fit's final solve and its result need the basis of one set, for which numpy's
+    basis and ``simulate`` (``eig``, an SVD for the condition number, a solve) are mostly
+    per-call overhead.
     """
     n = t.shape[0]
     lam, w1_sq, w2_sq, zeta = theta[0], theta[1], theta[2], theta[3]
@@ -557,10 +562,11 @@ def basis_from_modes(
 
 @njit
 def hinged_residuals(a: np.ndarray, grf: np.ndarray, y: np.ndarray, rhs: np.ndarray, weight: float) -> np.ndarray:
-    """``[a y - rhs, weight min(g + grf y, 0)]``: the fit's final solve of the initial state (:func:`running_load.model.fitting.problem._final_initial_state`).
+    """``[a y - rhs, weight min(g + grf y, 0)]``: the residuals of the fit's final solve of the initial state.
 
-    Why: MINPACK calls it and :func:`hinged_jacobian` about four times each per fit; in numpy
-    each call is five array operations (about 10 us), here one.
+    That solve is :func:`running_load.model.fitting.problem._final_initial_state`. Why: MINPACK
+    calls it and :func:`hinged_jacobian` a few times each per fit; in numpy each call is five
+    array operations, here one.
     """
     m = a.shape[0]
     n = grf.shape[0]
@@ -603,7 +609,10 @@ def hinged_jacobian(a: np.ndarray, grf: np.ndarray, y: np.ndarray, weight: float
 def difference_sets(
     x: np.ndarray, step: float, log_lo: np.ndarray, log_span: np.ndarray, h: np.ndarray, log_theta: np.ndarray, theta: np.ndarray
 ) -> None:
-    """The parameter sets of one evaluation into ``log_theta`` and ``theta`` (``(P + 1, P)``): ``x`` and ``x + h e_i`` through the bound transform."""
+    """The parameter sets of one evaluation into ``log_theta`` and ``theta`` (``(P + 1, P)``).
+
+    The sets are ``x`` and ``x + h e_i``, through the bound transform.
+    """
     n_par = x.shape[0]
     xs = np.empty((n_par + 1, n_par))
     for i in range(n_par):
@@ -635,13 +644,14 @@ def residuals_and_jacobian(
     prior_scale: np.ndarray,
     use_prior: bool,
 ) -> tuple[bool, np.ndarray, np.ndarray]:
-    """One local-stage evaluation of :class:`running_load.model.fitting.search._Objective`: residuals at ``x`` and their forward-difference Jacobian.
+    """One local-stage evaluation: residuals at ``x`` and their forward-difference Jacobian.
 
-    The same five parameter sets as the plain path (``x`` and ``x + h e_i``, ``h = step max(1, |x|)``,
-    through the logistic bound transform), their modes (:func:`modes`) and
-    :func:`residuals_from_modes`, in one call: the Python around them (stacking, the transform,
-    the differences) cost as much as the arithmetic. Returns ``ok=False`` when a set's modes are
-    ill-conditioned (the caller then takes the plain path, scipy's ``expm``).
+    The evaluation of :class:`running_load.model.fitting.search._Objective`: the same five
+    parameter sets as the plain path (``x`` and ``x + h e_i``, ``h = step max(1, |x|)``, through
+    the logistic bound transform), their modes (:func:`modes`) and :func:`residuals_from_modes`,
+    in one call: the Python around them (stacking, the transform, the differences) costs as much
+    as the arithmetic. Returns ``ok=False`` when a set's modes are ill-conditioned (the caller
+    then takes the plain path, scipy's ``expm``).
     """
     n_par = x.shape[0]
     h = np.empty(n_par)
@@ -668,7 +678,9 @@ def residuals_and_jacobian(
 def trapezoid_weights(t: np.ndarray) -> np.ndarray:
     """The trapezoid rule's weights on the samples ``t`` (the impulse row).
 
-    The plain path's two slice additions in the same order, so the same doubles. Why: four numpy calls (zeros, diff, two in-place adds) cost 25 us a fit; this 1 us.
+    The plain path's two slice additions in the same order, so the same doubles. Why: the plain
+    path's four numpy calls (zeros, diff, two in-place adds) are mostly per-call overhead on a
+    stance's samples.
     """
     n = t.shape[0]
     w = np.zeros(n)
@@ -681,12 +693,13 @@ def trapezoid_weights(t: np.ndarray) -> np.ndarray:
 
 @njit
 def best_points(cost: np.ndarray, prior_cost: np.ndarray, add_prior: bool, n_keep: int) -> np.ndarray:
-    """The indices of the ``n_keep`` lowest totals (``cost`` plus ``prior_cost`` when ``add_prior``; non-finite as infinite), lowest first.
+    """The indices of the ``n_keep`` lowest totals, lowest first.
 
-    The plain path's ``argsort`` of those totals, its first ``n_keep``; among exactly equal
-    totals the lower index comes first (argsort's order among ties is unspecified).
-    Why: four numpy calls (the sum, ``isfinite``, ``where``, ``argsort``) on the grid's ~180
-    totals cost 10 us a fit; this selection 1 us.
+    The totals are ``cost`` plus ``prior_cost`` when ``add_prior``, non-finite ones taken as
+    infinite. The plain path's ``argsort`` of those totals, its first ``n_keep``; among exactly
+    equal totals the lower index comes first (argsort's order among ties is unspecified).
+    Why: the plain path's four numpy calls (the sum, ``isfinite``, ``where``, ``argsort``) on the
+    grid's totals are mostly per-call overhead; this is one selection pass.
     """
     n = cost.shape[0]
     keep = min(max(n_keep, 0), n)

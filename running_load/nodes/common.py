@@ -177,15 +177,15 @@ def said_matched(text: str, topic: str, side: str) -> bool:
 
 
 class LinkWatch:
-    """Each endpoint's matched count, polled every :attr:`PERIOD_S` of steady time; a :func:`matched_line` at INFO on each change.
+    """Each endpoint's matched count, polled every :attr:`PERIOD_S`; a :func:`matched_line` at INFO on each change.
 
     DDS matches two endpoints some time after the graph lists them (seconds on a loaded machine),
     and a reliable message sent before the match reaches no one: the line says when a link holds.
-    Polled rather than from rclpy's matched events: with those handlers a node hung once (CI, 1
-    run in 5) in ``destroy_node`` after Ctrl-C in a way :func:`_bounded_teardown` could not end
-    (its timed join did not return in 15 s: the interpreter lock held). Whether the handlers
-    caused it is not known; a poll adds no handle to tear down. Steady time: with
-    ``use_sim_time`` a replay's ``/clock`` starts only after the links have matched.
+    Polled rather than from rclpy's matched events: with those handlers a node may hang in
+    ``destroy_node`` after Ctrl-C in a way :func:`bounded_teardown` cannot end (its timed join
+    does not return while the interpreter lock is held). Whether the handlers are the cause is
+    not known; a poll adds no handle to tear down. Polled on steady time: with ``use_sim_time`` a
+    replay's ``/clock`` starts only after the links have matched.
 
     Attributes:
         counts: matched endpoints by key, as last polled.
@@ -229,9 +229,8 @@ def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None
     """``executor.spin()``; a shutdown that lands while a message is being taken ends it quietly.
 
     rclpy raises a bare ``RuntimeError`` ("Unable to convert call argument ...") from
-    ``take_message`` when Ctrl-C shuts the context down mid-take (seen here: exit code 1 in three
-    runs of three of a test that stops the nodes while they drain a backlog). With the context
-    still up, the error is real and propagates.
+    ``take_message`` when Ctrl-C shuts the context down mid-take (as when the nodes are stopped
+    while they drain a backlog). With the context still up, the error is real and propagates.
     """
     try:
         executor.spin()
@@ -243,7 +242,10 @@ def _spin_until_shutdown(executor: SingleThreadedExecutor, context: Any) -> None
 
 
 def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
-    """The text of ``<node> --help``: what it does (its module's docstring), how to set parameters, each parameter by tier."""
+    """The text of ``<node> --help``.
+
+    What the node does (its module's docstring), how to set parameters, and each parameter by tier.
+    """
     text = re.sub(r":\w+:`~?([^`]+)`", r"\1", doc.strip()).replace("``", "")  # the docstring's markup, for a terminal
     lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", text, "",
              "parameters (name = default, range or choices, unit; docs/parameters.md and config/params.yaml list them):"]
@@ -258,9 +260,10 @@ def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
 
 
 def print_help(args: list[str] | None, node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> bool:
-    """Print the node's ``--help`` when asked before any ``--ros-args``; whether it was (the node then does not start).
+    """Print the node's ``--help`` when asked before any ``--ros-args``; return whether it was.
 
-    ROS itself ignores such arguments: without this the node would just run.
+    The node then does not start. ROS itself ignores such arguments: without this the node would
+    just run.
     """
     argv = sys.argv if args is None else args
     own = argv[1 : argv.index("--ros-args")] if "--ros-args" in argv else argv[1:]
@@ -271,7 +274,10 @@ def print_help(args: list[str] | None, node_name: str, doc: str, specs: tuple[Pa
 
 
 def init(args: list[str] | None) -> None:
-    """``rclpy.init``; bad ``--ros-args`` (a misspelt flag, a malformed ``-p``, a YAML without ``ros__parameters``) exit 2 with one line."""
+    """``rclpy.init``; bad ``--ros-args`` exit 2 with one line.
+
+    Bad: a misspelt flag, a malformed ``-p``, a YAML without ``ros__parameters``.
+    """
     try:
         _init_quietly(args)
     except UnknownROSArgsError as exc:
@@ -291,15 +297,18 @@ def build(make_node: Callable[[], Node]) -> Node:
         print(f"error: invalid parameters: {exc}", file=sys.stderr)
         rclpy.try_shutdown()
         sys.exit(2)
-    # a full collection over everything imported (numpy, scipy, rclpy: ~78 000 objects) takes tens
-    # of milliseconds, a latency spike of a whole step budget: move them out of the collector's reach
+    # a full collection over everything imported (numpy, scipy, rclpy: many thousands of objects)
+    # is a latency spike as long as a whole step budget: move them out of the collector's reach
     gc.collect()
     gc.freeze()
     return node
 
 
 def spin(node: Node) -> None:
-    """Log the node's start line and spin it until shutdown (with its ``io_node``, the sensor subscription, if it has one)."""
+    """Log the node's start line and spin it until shutdown.
+
+    With its ``io_node`` (the sensor subscription), if it has one: see :func:`spin_pair`.
+    """
     node.get_logger().info(node.start_line() if hasattr(node, "start_line") else "started")
     io_node = getattr(node, "io_node", None)
     if io_node is not None:
@@ -374,11 +383,12 @@ def spin_pair(node: Node, io_node: Node) -> None:
 def drain(subscription: Any, msg_type: type, handle: Callable[[Any], None], limit: int = 10000, raw: bool = False) -> int:
     """Take and handle every message already queued on ``subscription``; return how many.
 
-    rclpy's executor rebuilds its wait set for each message it dispatches: with a node's
-    parameter services, timer and QoS-event handles that costs about 0.8 ms per Imu message here
-    (measured: 48 % of a core at 500 Hz, steps lost at 5x). Taking the queued messages from the
-    subscription callback with the same call the executor uses (``handle.take_message``) pays that
-    cost once per burst. (rclpy's experimental EventsExecutor delivered no message here.)
+    rclpy's executor rebuilds its wait set for each message it dispatches, and with a node's
+    parameter services, timer and QoS-event handles that costs more than the message's own work
+    at 500 Hz (a replay faster than real time then loses steps). Taking the queued messages from
+    the subscription callback with the same call the executor uses (``handle.take_message``)
+    pays that cost once per burst. (rclpy's experimental EventsExecutor is no alternative: it
+    delivers no message in this setup.)
     ``raw``: take the CDR bytes (a subscription created with ``raw=True``).
     """
     n = 0

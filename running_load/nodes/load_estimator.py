@@ -70,7 +70,7 @@ class LoadEstimatorNode(Node):
         est_values = {s.name: self._params[s.name] for s in ESTIMATOR_PARAMS}
         self.model = load_model(est_values)
         if not estimator_kernels_cached():
-            self.get_logger().info(FIRST_START_NOTE)  # a minute without a word looks like a hang
+            self.get_logger().info(FIRST_START_NOTE)  # a long wait without a word looks like a hang
         self._warm_up_s = warm_up(self.model)  # kernels loaded before the first stance (see start_line)
         self.body_mass_kg = body_mass(est_values)
         self._calibration_warnings = calibration_warnings(est_values)
@@ -101,7 +101,8 @@ class LoadEstimatorNode(Node):
         self.create_subscription(
             TwistStamped, SPEED.name, self._on_speed, QoSProfile(depth=SPEED.depth, reliability=ReliabilityPolicy.RELIABLE)
         )
-        # wall (steady) time: with use_sim_time a replay's /clock stops at its end, and the last steps still need a message
+        # wall (steady) time: with use_sim_time a replay's /clock stops at its end, and the last steps
+        # still need a message
         self.create_timer(self.session.settings.period_s, self._publish_session, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
@@ -150,7 +151,8 @@ class LoadEstimatorNode(Node):
         self._calibration_warnings = warnings
 
     def _on_stance(self, raw: bytes) -> None:
-        # taken as CDR bytes (raw subscription): rclpy's per-point objects cost ~2.4 ms (fast_cdr)
+        # taken as CDR bytes (raw subscription): rclpy's message (one object per trajectory point,
+        # fast_cdr) costs far more than decoding the bytes here
         received = time.perf_counter()
         self.counts["stances"] += 1
         try:

@@ -1,8 +1,9 @@
 """``replay_bag``: publish a recorded bag's IMU topic with its original timing (``ros2 bag play`` stand-in).
 
-``replay_bag BAG [--topic imu] [--rate 1.0] [--clock] [--remap-to imu]`` publishes the raw CDR of
-each message (no re-serialisation), paced by the bag's record time divided by ``--rate``; with
-``--clock`` it also publishes /clock from the record time, for nodes run with ``use_sim_time``.
+``replay_bag BAG [--topic imu] [--out-topic imu] [--rate 1.0] [--clock] [--best-effort]`` publishes
+the raw CDR of each message (no re-serialisation) on ``--out-topic``, paced by the bag's record
+time divided by ``--rate``; with ``--clock`` it also publishes /clock from the record time, for
+nodes run with ``use_sim_time``.
 """
 
 from __future__ import annotations

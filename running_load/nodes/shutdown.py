@@ -1,7 +1,8 @@
 """A stopped node's or tool's teardown that cannot hang its exit.
 
 Why: after Ctrl-C, rclpy's ``destroy_node`` now and then blocks inside the middleware, sometimes
-holding the interpreter lock, which no Python-level timeout can end; a thread and a C-level timer end the process.
+holding the interpreter lock, which no Python-level timeout can end; a thread and a C-level timer
+end the process.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import rclpy
 from rclpy.node import Node
 
 
-#: how long the middleware may take to tear a stopped node down (s); it takes milliseconds here
+#: how long the middleware may take to tear a stopped node down (s); a normal teardown is far quicker
 SHUTDOWN_TIMEOUT_S = 5.0
 
 
@@ -38,12 +39,12 @@ def _teardown(node: Node | None) -> None:
 def bounded_teardown(node: Node | None) -> None:
     """Destroy the node and shut rclpy down, but never hang the exit on it.
 
-    About once in 5-20 runs of the live tests here, ``destroy_node`` did not return after Ctrl-C
-    (the node's work done and its exit line printed; the stack in rclpy's ``destroy_node``): a
-    ``ros2 run`` that does not end on Ctrl-C. The teardown runs in a thread; if it has not
-    finished within :data:`SHUTDOWN_TIMEOUT_S`, the process says so and exits (code 0: every
-    output was published and counted; what is skipped is the middleware's own cleanup, which
-    the other participants notice by its lease).
+    Now and then ``destroy_node`` does not return after Ctrl-C (the node's work done and its exit
+    line printed; the stack in rclpy's ``destroy_node``): a ``ros2 run`` that does not end on
+    Ctrl-C. The teardown runs in a thread; if it has not finished within
+    :data:`SHUTDOWN_TIMEOUT_S`, the process says so and exits (code 0: every output was published
+    and counted; what is skipped is the middleware's own cleanup, which the other participants
+    notice by its lease).
     """
     name = node.get_name() if node is not None else "node"  # read now: the handle may be half destroyed later
     worker = threading.Thread(target=_teardown, args=(node,), name="teardown", daemon=True)
@@ -86,16 +87,15 @@ _CLOCK_MONOTONIC = 1
 
 @contextlib.contextmanager
 def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
-    """End the process with ``code`` if the body has not ended ``after_s`` from now, even if a thread holds the interpreter lock.
+    """End the process with ``code`` if the body has not ended within ``after_s``, even with the interpreter lock held.
 
-    A stopped node hung in CI (1 full suite run in about 10, after Ctrl-C) where
-    :func:`bounded_teardown`'s timed join could not return. Reproduced here in 1 of 21 runs of the
-    live pair with both cores loaded (0 of 37 with one loaded): the teardown thread stood in rclpy's
-    ``destroy_node``, at the node handle's ``destroy_when_not_in_use()``, and the main thread in its
-    timed join, which could not return: a call into the middleware that blocks while holding the
-    interpreter lock stops every Python thread, so no Python-level timeout can end it. Two
-    C-level timers can: faulthandler's watchdog writes every thread's stack to stderr (where it
-    hung, for a report) a second before a POSIX timer calls ``_exit(code)`` in a thread of its own
+    A stopped node can hang after Ctrl-C where :func:`bounded_teardown`'s timed join cannot
+    return: the teardown thread stands in rclpy's ``destroy_node``, at the node handle's
+    ``destroy_when_not_in_use()``, and the main thread in its timed join: a call into the
+    middleware that blocks while holding the interpreter lock stops every Python thread, so no
+    Python-level timeout can end it. Two C-level timers can: faulthandler's watchdog writes every
+    thread's stack to stderr (where it hung, for a report) a second before a POSIX timer calls
+    ``_exit(code)`` in a thread of its own
     (``SIGEV_THREAD``: ``_exit`` with the timer's value as its argument). Both are cancelled when
     the body ends, so that a caller in the same process goes on. A node ends with 0, as for
     :func:`bounded_teardown`: every output was published and counted before the stop; a tool

@@ -58,7 +58,7 @@ class StanceDetectorNode(Node):
         report_unknown_overrides(self, specs)
         self.detector = StanceDetector(detector_settings({s.name: self._params[s.name] for s in DETECTOR_PARAMS}))
         if not detector_kernels_cached():
-            self.get_logger().info(FIRST_START_NOTE)  # a minute without a word looks like a hang
+            self.get_logger().info(FIRST_START_NOTE)  # a long wait without a word looks like a hang
         self._warm_up_s = warm_up_detector()  # kernels loaded before the first sample
         self.add_on_set_parameters_callback(make_param_callback(specs, self._params, self._apply))
         self.gate = ImuGate(self.detector)
@@ -80,8 +80,8 @@ class StanceDetectorNode(Node):
         self._callback_ms: deque[float] = deque(maxlen=2000)  # per wake-up (one drained batch)
         self._batch_period_s = float(self._params["batch_period_s"])
         # taken as CDR bytes (raw) and decoded by io.imu_cdr, as the offline reprocessing does:
-        # rclpy's Imu object (nested messages, three covariance arrays) cost 31 us a message
-        # against 3.6 us (measured in one process), at 500-1000 messages a second
+        # rclpy's Imu object (nested messages, three covariance arrays) costs several times that
+        # decoding, at 500-1000 messages a second
         self.undecodable = 0
         self.sub = self.io_node.create_subscription(
             Imu,
@@ -148,8 +148,8 @@ class StanceDetectorNode(Node):
             self._callback_ms.append((time.perf_counter() - start) * 1e3)
             # let the next samples queue up: one wake-up then serves several (this thread only
             # serves the IMU subscription; parameters and diagnostics run in the other). Not while
-            # a stance's toe-off search runs (about 30 ms a step, 7 % of a stream): the sample that ends it is
-            # handled as it arrives, not up to a nap later
+            # a stance's toe-off search runs: the sample that ends it is handled as it arrives, not
+            # up to a nap later
             nap = 0.0 if self.detector.declaration_pending else self._batch_period_s
         if nap > 0:
             time.sleep(nap)
@@ -174,7 +174,7 @@ class StanceDetectorNode(Node):
             self._publish(detected)
 
     def _publish(self, d: DetectedStance) -> None:
-        # the CDR bytes directly: one rclpy object per sample would cost ~3 ms here (fast_cdr)
+        # the CDR bytes directly: one rclpy object per sample (fast_cdr) would cost far more
         self.pub.publish(encode_stance(stance_to_wire(d.stance, d.tilt_deg, d.index), self._frame_id))
         self._published += 1
         if not self.pub.get_subscription_count():  # this stance's own moment, not the last poll's

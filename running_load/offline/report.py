@@ -177,9 +177,9 @@ class SessionReport(ReprocessSink):
     def finish(self, result: ReprocessResult, model_name: str, source: str) -> dict[str, Any] | None:
         """Write the plots, metrics.json and summary.md; return the metrics (None without them).
 
-        The plots take most of this (about 2.5 s for a 10-minute session): where the platform
-        forks, the reference and session plots are drawn in a child process while this one draws
-        the per-step plots and writes the text files (:class:`_PlotsAside`).
+        The plots take most of this: where the platform forks, the reference and session plots
+        are drawn in a child process while this one draws the per-step plots and writes the text
+        files (:class:`_PlotsAside`).
         """
         self.close()
         rep = self.folder / "report"
@@ -213,8 +213,8 @@ class SessionReport(ReprocessSink):
         fig, ax = plt.subplots(figsize=(8.5, 4.5))
         cmap = plt.get_cmap("viridis")
         norm = plt.Normalize(vmin=1, vmax=max(n_ok, 2))
-        # the curves as one collection: 300 line artists took 0.5-0.6 s to build and draw, one
-        # collection of the same lines and colours 0.18 s (measured side by side, one process)
+        # the curves as one collection: it builds and draws far faster than one line artist per
+        # curve, with the same lines and colours
         curves = self.curves.items
         if curves:
             from matplotlib.collections import LineCollection
@@ -269,10 +269,11 @@ PLOTS_ASIDE = True
 class _PlotsAside:
     """Run ``draw(*args)`` in a forked child process (or here, where this process may not fork one).
 
-    Why: a report's plots are independent of each other and about 2.5 s of a 10-minute
-    session's reprocessing; split over two processes they take about half (measured in
-    ``lab/benchmarks/bench_reprocess.py``). The child inherits the report's data (nothing is pickled)
-    and only writes PNG files; its failure is raised here, with its message, by :meth:`join`.
+    Why: a report's plots are independent of each other and a sizeable share of a session's
+    reprocessing; split over two processes they take less wall-clock time
+    (``lab/benchmarks/bench_reprocess.py`` times it). The child inherits the report's data (nothing
+    is pickled) and only writes PNG files; its failure is raised here, with its message, by
+    :meth:`join`.
     """
 
     def __init__(self, draw: Any, *args: Any) -> None:

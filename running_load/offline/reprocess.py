@@ -470,7 +470,7 @@ def reprocess(
                             q = b.orientation[run] if use_q[run[0]] else None
                             w = b.gyro[run] if use_w[run[0]] else None
                             emit(detector.push_many(t_s[run], b.accel[run], q, w))
-                    # the IMU stream's progress at every 256th message, as the per-message loop reported it
+                    # the IMU stream's progress at every 256th message, as feed_one reports it
                     last = len(chunk) - 1
                     if n_end % 256 == 0 and admitted[last]:
                         fits.call(out_sink.stream_time, int(b.stamp_ns[last]) * 1e-9)

@@ -45,7 +45,8 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
               tier=CALIBRATION),
 )
 
-#: the runner-facing figures (running_load.features.step_metrics) and the session summary (running_load.features.session)
+#: the runner-facing figures (running_load.features.step_metrics) and the session summary
+#: (running_load.features.session)
 RUNNER_PARAMS: tuple[ParamSpec, ...] = (
     LEG_LENGTH_SPEC,
     ParamSpec(
@@ -280,7 +281,10 @@ def render_params_yaml() -> str:
 
 
 def render_parameters_md() -> str:
-    """``docs/parameters.md``: every parameter of both nodes by tier, as a table (generated, as ``config/params.yaml``)."""
+    """``docs/parameters.md``: every parameter of both nodes by tier, as a table.
+
+    Generated from the declarations, as ``config/params.yaml`` is.
+    """
     out = [
         "# Parameters",
         "",

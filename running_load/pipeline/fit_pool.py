@@ -1,11 +1,9 @@
 """The fits of a reprocessing computed ahead in worker processes, their results taken in serial order.
 
-Why: reprocessing a bag on one core spends about a third of its time in the fits and in encoding
-their messages (sampled over a whole 10-minute 500 Hz run); the detector, which is sequential,
-the reading, the writes and the report take the rest. With the fits in one more process the two
-halves run side by side on a 2-core machine: the 10-minute bag in 4.4 s against 5.0 s in one process
-(1.16x; ``lab/benchmarks/bench_reprocess.py`` prints both, side by side), about 1.4x while the detector's
-stance completions were not yet compiled and the main process had more to do.
+Why: the fits and the encoding of their messages are a large share of a reprocessing's work on
+one core; the detector, which is sequential, the reading, the writes and the report take the rest.
+With the fits in one more process the two halves run side by side on a machine with two cores or
+more (``lab/benchmarks/bench_reprocess.py`` times both ways, side by side).
 
 The results are those of the serial run, in its order: every side effect of the reprocessing (the
 output bag's writes, the step and reference callbacks, the progress stamps) goes through one FIFO,
@@ -82,11 +80,11 @@ def child_of(parent_pid: int) -> None:
 
 
 def _worker_main(parent_pid: int, requests: Connection, results: Connection, model: LoadModel, body_mass_kg: float | None) -> None:
-    """A fit process: pickled stances in, pickled ``("ok", (step, messages))`` or ``("error", exception)`` out, in order.
+    """A fit process: pickled stances in, pickled ``("ok", (step, messages))`` or ``("error", exception)`` out.
 
-    A thread sends the results, so that this loop never waits for the parent to read them: the
-    parent may itself be waiting to hand over its next stance (neither pipe can then fill up
-    for good).
+    The results leave in the order of the stances. A thread sends them, so that this loop never
+    waits for the parent to read them: the parent may itself be waiting to hand over its next
+    stance (neither pipe can then fill up for good).
     """
     child_of(parent_pid)
     outbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
@@ -151,9 +149,8 @@ class FitPool:
     """Stances in, fitted steps out through ``on_fitted``, with every other effect kept in its place.
 
     Why not ``concurrent.futures.ProcessPoolExecutor``: its manager and feeder threads cost the
-    parent about 310-420 us of CPU a stance (pickling both ways included; 1665 stances of the
-    10-minute bag, measured side by side in one process), two pipes per worker about 95 us: the
-    parent is the side that limits a reprocessing.
+    parent several times more CPU per stance than two plain pipes per worker do, and the parent
+    is the side that limits a reprocessing.
 
     Args:
         model, body_mass_kg: as for :func:`running_load.pipeline.steps.estimate_detected`.

@@ -44,10 +44,11 @@ class StepResult:
 
     @functools.cached_property
     def summary(self) -> tuple[list[str], list[float]] | None:
-        """The step summary's names and values (:func:`running_load.messages.encoding.summary_fields`), None without an estimate.
+        """The step summary's names and values, None without an estimate.
 
-        Computed once (the ``step`` message, steps.csv and the session all read it; a fit
-        process computes it before the step is sent back). Read-only by contract.
+        As :func:`running_load.messages.encoding.summary_fields` gives them. Computed once (the
+        ``step`` message, steps.csv and the session all read it; a fit process computes it before
+        the step is sent back). Read-only by contract.
         """
         if self.estimate is None or self.features is None:
             return None
@@ -147,7 +148,10 @@ class StepPipeline:
     def push_many(
         self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None, gyro: npt.ArrayLike | None = None
     ) -> list[StepResult]:
-        """Feed samples (angular velocity, rad/s in the sensor frame, when the IMU has it); return the steps they completed."""
+        """Feed samples; return the steps they completed.
+
+        ``gyro`` is the angular velocity, rad/s in the sensor frame, when the IMU has it.
+        """
         return self._fit(self.detector.push_many(t_s, accel, orientation, gyro))
 
     def flush(self) -> list[StepResult]:
@@ -161,8 +165,8 @@ class StepPipeline:
         """End of a recording as the live nodes see it: nothing more is emitted.
 
         A stance whose declaration the recording's end cut off is not fitted (its window is cut
-        short: trial 13 of the bundled sample fitted such a one to a 4.9 BW, 573 BW/s spike);
-        returns how many there were (see :func:`end_of_recording`).
+        short, and a fit of it can give an implausible spike); returns how many there were (see
+        :func:`end_of_recording`).
         """
         return end_of_recording(self.detector)
 
@@ -193,8 +197,8 @@ def warm_up_detector() -> float:
     """Run a few seconds of synthetic running through a throw-away detector; returns the seconds it took.
 
     The stance detector node calls it at start, before it subscribes: the zero-phase filter's
-    kernel is loaded (numba's import and cache, about half a second) before the first stance,
-    not while 5x-10x replayed samples queue behind it.
+    kernel is loaded (numba's import and its cache) before the first stance, not while samples
+    replayed faster than real time queue behind it.
     """
     from running_load.signal.synthetic import running_stream
 
@@ -223,7 +227,7 @@ def detector_kernels_cached() -> bool:
 
 
 def estimator_kernels_cached() -> bool:
-    """Whether the default model's fit kernels are in numba's cache (False: the estimator's next start compiles them)."""
+    """Whether the default model's fit kernels are in numba's cache (False: the next estimator start compiles them)."""
     from running_load.model import lm_kernels, msd_kernels
 
     return compiled.kernels_cached(lm_kernels.lm_search, msd_kernels.grid_costs)

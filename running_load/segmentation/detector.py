@@ -23,8 +23,7 @@ durations within bounds, a refractory time, a minimum stance amplitude: walking,
 sensor on a table yield no steps), the events (:func:`.events.time_events`), the foot
 (:mod:`.foot`), the step's vertical oscillation and the stance handed to the models.
 
-Where numba is missing the same kernels run as plain Python (about 25 us a sample instead of
-under 1 us): the same stances, more slowly.
+Where numba is missing the same kernels run as plain Python: the same stances, more slowly.
 """
 
 from __future__ import annotations
@@ -406,9 +405,10 @@ class StanceDetector:
         self.status.warmed_up, self.status.units_refused = bool(i[6]), bool(i[7])
 
     def _kernel_counts(self, r: int) -> int:
-        """What the kernel changed that others read between calls (counters, ``status.running``, the feet); returns the event.
+        """What the kernel changed that others read between calls; returns the event.
 
-        ``r`` is :func:`kernels.run`'s packed return value.
+        That is the counters, ``status.running`` and the feet; ``r`` is :func:`kernels.run`'s packed
+        return value.
         """
         c = self.counters
         c.samples_received += r >> kn.RET_RECEIVED_SHIFT

@@ -121,8 +121,8 @@ def rhythm_s(steps_before: Sequence[float], own_step_s: float, n_steps: int) -> 
 
     The median of the last ``n_steps`` step times, the stance's own (``own_step_s``, NaN when
     unknown) and the known ones before it (``steps_before``, NaN or 0 for a rejected or an unknown
-    one): robust to a missed or a rejected contact. Clamped to the range the lags were measured
-    over (``EDGE_LAG_STEP_RANGE_S``).
+    one): robust to a missed or a rejected contact. Clamped to the range of step times the lags
+    were fitted over (``EDGE_LAG_STEP_RANGE_S``).
     """
     recent = list(steps_before)[-(n_steps - 1):] if n_steps > 1 else []
     steps = [v for v in recent if math.isfinite(v) and v > 0]

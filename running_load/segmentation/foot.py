@@ -4,11 +4,9 @@ What the six Hamner runners (2-5 m/s, pelvis and C7 virtual IMUs) show, as the r
 left-stance mean of the stance-mean angular velocity:
 
 - the **upper trunk** turns left about the vertical (yaw rate > 0, z up) and rolls to the left
-  (roll rate about the forward axis < 0) in a right-foot stance: every runner and speed, 0.9-3.8
-  and 0.7-3.0 rad/s;
+  (roll rate about the forward axis < 0) in a right-foot stance: every runner and speed;
 - the **pelvis** rolls to the right (roll rate > 0: the swing side drops) in a right-foot stance:
-  every runner and speed, 0.1-1.9 rad/s; its yaw has the upper trunk's sign for five runners and
-  the opposite one for the sixth, so it does not decide;
+  every runner and speed; the sign of its yaw differs between runners, so it does not decide;
 - the mediolateral acceleration flips its sign with speed at the sacrum (the sensor sits behind
   the hips and swings with the pelvis' rotation): not used.
 

@@ -1,10 +1,10 @@
 """The stance detector's per-sample path and its stance completion's helpers, compiled (numba; no ROS import).
 
-Why compiled: the per-sample steps are a few dozen float operations a sample, which the Python
-interpreter runs at 10-20 us a sample; numpy does not help at one sample. :func:`run` takes a
-chunk of samples through the input checks, the reorder window, the gravity mean, the projection
-on the vertical, the saturation count, the causal low-pass, the adaptive levels and the
-hysteresis, and returns to Python only where Python has work: a stance to complete
+Why compiled: the per-sample steps are a few dozen float operations a sample, where the Python
+interpreter's overhead per operation dominates; numpy does not help at one sample. :func:`run`
+takes a chunk of samples through the input checks, the reorder window, the gravity mean, the
+projection on the vertical, the saturation count, the causal low-pass, the adaptive levels and
+the hysteresis, and returns to Python only where Python has work: a stance to complete
 (``StanceDetector._complete``), a contact rejected as too long (the rhythm), the end of the
 warm-up, a backwards time jump (a reset), or an array to grow. The completion's helpers below
 replace numpy's per-call overhead on windows of a few hundred samples.
@@ -417,7 +417,10 @@ def run(
     reorder: np.ndarray,
     warm: np.ndarray,
 ) -> int:  # pragma: no cover (compiled)
-    """:func:`feed`, its event and the counts in one integer (reading them from ``ist`` cost the live node 2-3 us a sample).
+    """:func:`feed`, its event and the counts in one integer.
+
+    Why one integer: reading the counts out of ``ist`` after every call would be a per-sample cost
+    of the live node.
 
     ``event | RET_SYNC? | accepted << RET_ACCEPTED_SHIFT | received << RET_RECEIVED_SHIFT``:
     the samples received and accepted during the call (taken out of ``ist``); ``RET_SYNC`` when
@@ -806,7 +809,10 @@ def _level_crossing(t0: float, t1: float, f0: float, f1: float, level: float) ->
 def last_crossing_before(
     t: np.ndarray, f: np.ndarray, level: float, before: float, not_before: float, rising: bool, default: float
 ) -> float:  # pragma: no cover (compiled)
-    """Last crossing of ``level`` (upward when ``rising``, else downward) in ``[not_before, before]``; else ``default``."""
+    """Last crossing of ``level`` (upward when ``rising``, else downward) in ``[not_before, before]``.
+
+    ``default`` where there is none.
+    """
     for k in range(t.shape[0] - 1, 0, -1):
         if t[k] <= before and t[k] >= not_before:
             if (f[k - 1] <= level and level < f[k]) if rising else (f[k - 1] > level and level >= f[k]):
@@ -816,7 +822,10 @@ def last_crossing_before(
 
 @njit
 def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, after_s: float, level: float) -> float:  # pragma: no cover (compiled)
-    """The first fall of ``f`` through ``level`` after its peak in ``[rise_t, fall_t]``, before ``fall_t + after_s``; NaN if none."""
+    """The first fall of ``f`` through ``level`` after its peak in ``[rise_t, fall_t]``; NaN if none.
+
+    The fall must come before ``fall_t + after_s``.
+    """
     n = t.shape[0]
     ip = -1
     for i in range(n):
@@ -839,7 +848,10 @@ def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, 
 
 @njit
 def first_crossing_after(t: np.ndarray, f: np.ndarray, level: float, after: float, not_after: float) -> float:  # pragma: no cover (compiled)
-    """First downward crossing of ``level`` in ``[after, not_after]``; ``not_after`` where none, NaN without samples there."""
+    """First downward crossing of ``level`` in ``[after, not_after]``.
+
+    ``not_after`` where there is none, NaN without samples there.
+    """
     any_in = False
     for k in range(t.shape[0]):
         if t[k] >= after and t[k] <= not_after:

@@ -12,13 +12,14 @@ ACCEL_UNITS = ("auto", "mps2", "g")
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 TOEOFF_CUES = ("auto", "edge", "ap_minimum", "free_fall_level")
-#: the detector keeps the last 8 step times (its rhythm window, ``detector.RHYTHM_WINDOW``): with the stance's own, 9 at most
+#: the detector keeps the last 8 step times (its rhythm window, ``detector.RHYTHM_WINDOW``): with the
+#: stance's own, 9 at most
 RHYTHM_STEPS_MAX = 9
 #: the step time at which the unloading edge's lag is ``edge_toeoff_lag_s`` (s): the median step of
 #: the 7 validation runners at 2-5 m/s
 EDGE_LAG_REF_STEP_S = 0.35
-#: the rhythm that scales the lag is clamped to this range (s): the step times it was measured over
-#: (1st-99th percentile 0.25-0.41 s); beyond it the lag is not extrapolated
+#: the rhythm that scales the lag is clamped to this range (s): about the step times the lag is
+#: fitted over (the validation runners'); beyond it the lag is not extrapolated
 EDGE_LAG_STEP_RANGE_S = (0.25, 0.45)
 
 

@@ -22,8 +22,8 @@ FloatArray = npt.NDArray[np.float64]
 def lowpass_sos(order: int, cutoff_hz: float, rate_hz: float) -> FloatArray:
     """Butterworth low-pass design as second-order sections, cached.
 
-    Designing costs more than filtering a stance (measured 1.2 ms), so every caller shares one
-    cache of designs by ``(order, cutoff_hz, rate_hz)``.
+    Designing costs more than filtering a stance, so every caller shares one cache of designs by
+    ``(order, cutoff_hz, rate_hz)``.
     """
     return scipy.signal.butter(order, cutoff_hz / (0.5 * rate_hz), output="sos")
 
@@ -48,12 +48,12 @@ def _sos_zi(sos_bytes: bytes, n_sections: int) -> FloatArray:
 def sosfiltfilt(sos: FloatArray, x: npt.ArrayLike) -> FloatArray:
     """Zero-phase filter of a 1-D signal: scipy's ``sosfiltfilt`` (odd padding of its default length), the same numbers.
 
-    Why compiled: the detector filters three short windows per stance and the fit one, and
-    scipy's ``sosfiltfilt`` spends about 0.3 ms per call on argument handling, padding and its
-    ``sosfilt_zi`` design for a few hundred samples (about 5 us of arithmetic). The kernel runs
-    scipy's steps (odd extension, forward ``sosfilt`` from ``zi * x[0]``, backward from
-    ``zi * y[-1]``, the same transposed direct form II in the same operation order), so the
-    result is bit for bit scipy's (``test/test_compiled.py``); on the plain path it is scipy's.
+    Why compiled: the detector filters three short windows per stance and the fit one, and on a
+    few hundred samples scipy's ``sosfiltfilt`` spends most of a call on argument handling, padding
+    and its ``sosfilt_zi`` design rather than on the arithmetic. The kernel runs scipy's steps
+    (odd extension, forward ``sosfilt`` from ``zi * x[0]``, backward from ``zi * y[-1]``, the same
+    transposed direct form II in the same operation order), so the result is bit for bit scipy's
+    (``test/test_compiled.py``); on the plain path it is scipy's.
     """
     xa = np.asarray(x, dtype=float)
     sos = np.ascontiguousarray(sos, dtype=float)
@@ -74,9 +74,8 @@ def sosfiltfilt_fast(sos: FloatArray, x: FloatArray) -> FloatArray:
     """:func:`sosfiltfilt` with the per-design work done once: the same numbers.
 
     For the stance detector's compiled path, which filters two or three windows a stance with
-    one design: the checks, the ``zi`` lookup and the conversions of :func:`sosfiltfilt` were
-    three quarters of its cost (measured on the windows of a 2-minute stream: 20 -> 4.9 us a
-    call). ``x`` is 1-D float64.
+    one design: on such windows the checks, the ``zi`` lookup and the conversions of
+    :func:`sosfiltfilt` are most of its cost. ``x`` is 1-D float64.
     """
     plan = _PLANS.get(id(sos))
     if plan is None or plan[0] is not sos:

@@ -85,17 +85,15 @@ class Stance:
         touch-down holds the previous stance's contact instead, so a runner whose feet differ
         gets each foot's impulse from the other foot's step; the detector gives half the last
         stride (:class:`running_load.segmentation.StanceDetector`), shared between the stride's
-        two stances as the trunk's own impulses share it. With the force's own events over the
-        24 Hamner pelvis trials, the period's left/right balance against the force's impulse
-        balance: 6.3 pp off (median) with the step, 4.0 pp with half the stride; end to end, the
-        default model's impulse balance within 3 pp in 40 of 48 trials (26 with the step) and its
-        active peak's in 33 (27), before the trunk's share (see ``StanceDetector._impulse_period``).
+        two stances as the trunk's own impulses share it
+        (:func:`running_load.segmentation.events.impulse_period`).
         """
         return self.impulse_period_s if self.impulse_period_s is not None else self.step_time_s
 
 
-#: the largest share of a stride's impulse one stance is given over the other (a ratio); the force's
-#: asymmetry reaches 1.10 here (Hamner subject10 at 5 m/s): beyond 1.15 a stance's events are suspect
+#: the largest share of a stride's impulse one stance is given over the other (a ratio): above the
+#: force's largest asymmetry in the Hamner data (subject10 at 5 m/s); beyond it a stance's events are
+#: suspect
 MAX_IMPULSE_SPLIT = 1.15
 
 
@@ -185,8 +183,8 @@ def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int)
 def _samples_usable(t: FloatArray, f: FloatArray, touchdown_s: float, toeoff_s: float, min_samples: int) -> bool:
     """Whether :func:`check_stance_samples`' checks on the samples all pass, in one pass each.
 
-    Why: those checks were ten numpy calls: 34.8 -> 7.6 us a stance (64 shared stances,
-    measured side by side); the same tests (finite, enough samples inside, increasing stamps, a
+    Why compiled: the plain checks are ten numpy calls, whose per-call overhead dominates on a
+    stance's samples; these are the same tests (finite, enough samples inside, increasing stamps, a
     signal that moves), their messages left to the plain code.
     """
     n = t.shape[0]
@@ -224,8 +222,9 @@ def prepare_stance(stance: Stance, cutoff_hz: float, grid_rate_hz: float, filter
 
     The grid is anchored at the (interpolated) touch-down so that model bases computed once per
     grid step serve every step (see :mod:`running_load.model.fitting`). The filter is a zero-phase
-    Butterworth (``scipy.signal.sosfiltfilt``, :func:`running_load.signal.filters.sosfiltfilt`) over the whole window, padding included; a cut-off at
-    or above the grid's Nyquist frequency disables it.
+    Butterworth (``scipy.signal.sosfiltfilt``, :func:`running_load.signal.filters.sosfiltfilt`) over
+    the whole window, padding included; a cut-off at or above the grid's Nyquist frequency disables
+    it.
 
     Args:
         stance: the stance (validated by the caller).
@@ -253,7 +252,7 @@ def prepare_stance(stance: Stance, cutoff_hz: float, grid_rate_hz: float, filter
     rel = grid - td
     tc = stance.contact_time_s
     # the grid points from touch-down to just before toe-off (rel >= -1e-12 and < tc - 1e-9: one run
-    # of an increasing grid), then toe-off itself: two searches, not masks and appends (10 us a stance)
+    # of an increasing grid), then toe-off itself: two searches, cheaper than masks and appends
     i0, i1 = np.searchsorted(rel, (-1e-12, tc - 1e-9))
     t_fit = np.empty(i1 - i0 + 1)
     f_fit = np.empty(i1 - i0 + 1)

@@ -55,9 +55,8 @@ def _grid_bases(
     log_grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
     t = dt_s * np.arange(n_max)
     trunk, grf = system.response_basis(np.exp(log_grid), t)
-    # C order: the basis comes back as a strided view; the grid kernel's loops over it (now the
-    # hinge's over the force basis) ran 1.6x slower strided (375 against 238 us a stance, measured
-    # side by side before the products over the samples moved to BLAS)
+    # C order: the basis comes back as a strided view, and the grid kernel's loops over it (the
+    # hinge's over the force basis) run faster on contiguous rows
     trunk, grf = np.ascontiguousarray(trunk), np.ascontiguousarray(grf)
     gram = np.cumsum(trunk[..., :, None] * trunk[..., None, :], axis=1)
     trunk_rows = np.ascontiguousarray(np.swapaxes(trunk, 1, 2)).reshape(-1, n_max)
@@ -95,8 +94,8 @@ class MsdFitter:
         grid_counts: grid points per dynamic parameter in the global stage.
         n_starts: distinct grid points refined by the local stage.
         max_nfev: evaluation budget per local start (scipy's ``max_nfev``; each evaluation is one
-            batch with its Jacobian). 12 bounds the slowest fits (p95 10 ms against 22 ms with
-            40, the 334 shared stances) at the same median stance RMSE (0.187 BW; mean +0.0005 BW).
+            batch with its Jacobian). The default 12 bounds the slowest fits without losing
+            accuracy against a larger budget (the validation's ``40 evaluations`` row compares).
         tolerance: ``ftol``, ``xtol`` and ``gtol`` of the local stage (the force needs no more).
         max_contact_s: longest contact the cached grid covers (longer ones get fresh bases).
         fixed_dynamics: take the dynamic parameters as the prior's centre (a per-athlete
@@ -135,8 +134,8 @@ class MsdFitter:
         n = prob.n
         if n > n_max:
             # a longer contact: the bases on 64 more samples at a time, so that the cache holds a
-            # few lengths, not one per contact (each new one rebuilt the grid's bases: ~10 ms,
-            # the 3 slowest of the 319 shared stances; the bases at k dt do not depend on n_max)
+            # few lengths, not one per contact (each new length rebuilds the grid's bases, a slow
+            # step; the bases at k dt do not depend on n_max)
             n_max += 64 * int(np.ceil((n - n_max) / 64))
         log_grid, trunk_all, grf_all, gram_all, trunk_rows, grf_rows = _grid_bases(
             tuple(lo), tuple(hi), tuple(int(c) for c in self.grid_counts), float(dt_s), n_max, self.system
@@ -144,7 +143,7 @@ class MsdFitter:
         # the grid treats the last (toe-off) point as k = n-1: at most one grid step off
         if compiled.ENABLED:
             cons_w = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
-            # the prior's cost: the same figures as the plain path's, once per grid and prior
+            # the prior's cost: the same values as the plain path's, once per grid and prior
             prior_cost = _grid_prior_cost(log_grid, prob.prior) if prob.prior.weight > 0 else np.zeros(len(log_grid))
             n_grid, n_state = len(log_grid), trunk_all.shape[2]
             atb_all = (trunk_rows[:, :n] @ prob.trunk_accel).reshape(n_grid, n_state)
@@ -154,13 +153,13 @@ class MsdFitter:
                 for r, k in enumerate(prob.constraint_sample):
                     if k >= 0:
                         # the edge rows weigh one sample: a column, not a product over the stance
-                        # (the product of one term, w[k] grf[k], as the matmul of that column gave,
-                        # bit for bit; without the search for the non-zeros: the stage 117 -> 108 us)
+                        # (the product of one term, w[k] grf[k], is what the matmul of that column
+                        # gives, bit for bit, without searching for the non-zeros)
                         np.multiply(grf_rows[:, k], cons_w[r, k], out=rows[:, r])
                     elif n > 8:
                         # the impulse row: trapezoid weights, none zero on increasing stamps
                         rows[:, r] = grf_rows[:, :n] @ cons_w[r]
-                    else:  # a few samples: the product over the non-zeros, as before
+                    else:  # a few samples: the product over the non-zeros only
                         nz = np.flatnonzero(cons_w[r])
                         rows[:, r] = grf_rows[:, nz] @ cons_w[r, nz]
                 rows_all = rows.reshape(n_grid, n_state, -1)
@@ -258,7 +257,10 @@ class MsdFitter:
         n_eval: int,
         start: float,
     ) -> MsdFitResult:
-        """Solve the initial state at the chosen dynamics and build the result (:func:`final_state` where the kernel applies)."""
+        """Solve the initial state at the chosen dynamics and build the result.
+
+        In one call of :func:`final_state` where the kernel applies, else :meth:`_finish_staged`.
+        """
         system = self.system
         if compiled.ENABLED and system is TWO_MASS:
             theta_1 = np.exp(log_theta[None, :])
@@ -288,7 +290,11 @@ class MsdFitter:
         n_eval: int,
         start: float,
     ) -> MsdFitResult:
-        """:meth:`_finish` step by step: the plain path, and the compiled one where the modes are ill-conditioned (or for another system)."""
+        """:meth:`_finish` step by step.
+
+        The plain path, and the compiled one where the modes are ill-conditioned (or for another
+        system).
+        """
         system = self.system
         fast = compiled.ENABLED and system is TWO_MASS
         r_all, y_all = _residuals_batch(log_theta[None, :], prob)
@@ -300,7 +306,7 @@ class MsdFitter:
         x0_state = y + system.equilibrium_state(theta)
         if basis is not None:
             # the exact response from the basis the fit used: simulate()'s eig, SVD and solve again
-            # gave the same curves to rounding for 0.2 ms a fit of numpy overhead
+            # would give the same curves to rounding, at the cost of numpy's per-call overhead
             trunk_sf, grf_per_kg = G - basis[0] @ y, G + basis[1] @ y
         else:
             trunk_sf, grf_per_kg = system.simulate(theta, x0_state, prob.t)
@@ -349,9 +355,9 @@ def load_rare_paths(fitter: MsdFitter) -> None:
     """Run once what only a rare stance takes, before the first stance (a node's warm-up).
 
     A point of the search whose batch of modes is ill-conditioned is evaluated on the plain path
-    (scipy's ``expm``; 7 of the 319 shared stances have one): its first call in a process cost
-    about 0.5 ms more (the first such stance 3.8 against 3.3 ms after this), here rather than
-    on a live step. Nothing to do on the plain path or for another system.
+    (scipy's ``expm``; a few stances have one): its first call in a process is slower than the
+    next, so that cost is paid here rather than on a live step. Nothing to do on the plain path
+    or for another system.
     """
     if not (compiled.ENABLED and fitter.system is TWO_MASS):
         return

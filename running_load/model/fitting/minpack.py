@@ -40,19 +40,17 @@ def minpack_lm(
 
     The same routine with the same arguments (``diag=None``, ``factor=100``, the Jacobian at
     the solution evaluated after it, as ``least_squares`` does), hence the same ``x``, cost and
-    evaluations (checked on the shared stances); ``least_squares``' own wrapping of the
-    callbacks cost about a quarter of a fit's local stage here (11.2 against 8.1 ms on 20
-    stances, measured side by side). Returns ``x``, ``cost`` (0.5 |f|^2), ``success`` and
-    ``message`` like ``least_squares``.
+    evaluations (checked on the shared stances). Why not ``least_squares`` itself: its own
+    wrapping of the callbacks is a sizeable share of a fit's local stage. Returns ``x``,
+    ``cost`` (0.5 |f|^2), ``success`` and ``message`` like ``least_squares``.
 
     Raises:
         ValueError: MINPACK refused the input (``info`` 0), as ``least_squares`` does.
     """
     if _LMDER is not None:
         # leastsq's own wrapping (input checks that call fun and jac once more, the covariance from
-        # the final QR, the messages' formatting) cost 0.45 ms a call here, with two calls a fit:
-        # measured 3296 evaluations / 595 calls, leastsq 1.41 s against lmder 1.15 s cumulative.
-        # Its Fortran routine is called with leastsq's own arguments, so the iterates are the same.
+        # the final QR, the messages' formatting) is overhead on each of a fit's calls; its Fortran
+        # routine is called here with leastsq's own arguments, so the iterates are the same.
         # a copy: lmder writes its iterates into the array it is given (the caller's y0 or u0)
         x, info, ier = _LMDER(
             fun, jac, np.array(x0, dtype=float).ravel(), (), 1, 0, ftol, xtol, gtol, max_nfev, 100.0, None

@@ -30,7 +30,8 @@ class _Problem:
     """The data of one fit, shared by the grid and local stages.
 
     Everything that does not depend on the dynamic parameters is computed once here: a residual
-    evaluation then costs about twenty numpy calls (each costs 5-10 us on this machine).
+    evaluation is then about twenty numpy calls, whose per-call overhead dominates on arrays this
+    small.
     """
 
     def __init__(
@@ -47,7 +48,7 @@ class _Problem:
         self.n_state = len(system.state_names)
         self.t = t
         self.n = len(t)
-        self.trunk_accel = trunk_accel  # measured a1 = g - f (m/s^2, downward)
+        self.trunk_accel = trunk_accel  # the IMU's a1 = g - f (m/s^2, downward)
         self.step_time_s = step_time_s
         self.constrained = constrained
         self.weights = weights
@@ -57,7 +58,7 @@ class _Problem:
         impulse = constrained and step_time_s is not None and weights.impulse > 0
         edges = constrained and weights.edges > 0
         n_rows = int(impulse) + 2 * int(edges)
-        # the rows filled in place (a list of rows and np.array: 10 us a fit of a 60 us set-up)
+        # the rows filled in place: a list of rows and np.array would be a large share of the set-up
         w_rows = np.zeros((n_rows, self.n))
         targets: list[float] = []
         #: each row's one weighted sample (the edges), or -1 (a row over the stance): the grid's
@@ -118,9 +119,9 @@ def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray,
     """Residual vectors ``(B, m)`` and projected initial offsets ``(B, 4)`` for ``B`` parameter sets.
 
     The inner linear problem is solved by column-scaled normal equations, batched: per-call
-    ``numpy.linalg.lstsq`` cannot batch and cost 4x more here (measured, 60x4 rows). With the
-    compiled kernels (:mod:`running_load.compiled`) the same arithmetic runs in
-    :func:`~running_load.model.msd_kernels.residuals_from_modes` after the same eigen-decomposition;
+    ``numpy.linalg.lstsq`` cannot batch, and its per-call overhead dominates on (N, 4) systems
+    this small. With the compiled kernels (:mod:`running_load.compiled`) the same arithmetic runs
+    in :func:`~running_load.model.msd_kernels.residuals_from_modes` after the same eigen-decomposition;
     a parameter set whose modes are ill-conditioned takes this plain path (scipy's ``expm``).
     """
     if compiled.ENABLED and prob.system is TWO_MASS:  # the kernel knows the two-mass model's modes

@@ -27,14 +27,14 @@ class _Objective:
 
     The parameters are searched as ``u`` with ``ln theta = ln lo + (ln hi - ln lo) sigmoid(u)``,
     so MINPACK's Levenberg-Marquardt (``method='lm'``) keeps the bounds exactly. ``trf`` with
-    explicit bounds costs 2.2 ms of Python overhead per call before any evaluation (measured
-    here on a trivial 4-parameter problem; ``lm`` 0.4 ms): more than the whole fit budget.
+    explicit bounds has more Python overhead per call, before any evaluation, than the whole fit
+    budget; ``lm`` has little.
 
     Each call of ``fun(x)`` evaluates ``x`` and its four forward-difference neighbours in one
     batched basis evaluation and keeps the Jacobian for the ``jac(x)`` call that follows an
-    accepted step. On this machine a numpy call costs 5-10 us, so one batch of five costs about
-    1.5 single evaluations, where scipy's ``jac='2-point'`` costs five (measured: 3x fewer seconds
-    per fit). The optimiser is MINPACK's ``lm`` either way; only the Jacobian is computed here.
+    accepted step. numpy's per-call overhead dominates on arrays this small, so one batch of five
+    costs little more than a single evaluation, where scipy's ``jac='2-point'`` costs five
+    evaluations. The optimiser is MINPACK's ``lm`` either way; only the Jacobian is computed here.
     """
 
     _STEP = 1e-6
@@ -74,23 +74,26 @@ class _Objective:
         self.n_evaluations += 5
 
     def _plain_evaluation(self, x: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Residuals and forward-difference Jacobian at ``x`` without the kernel's modes (scipy's ``expm`` where they fail)."""
+        """Residuals and forward-difference Jacobian at ``x`` without the kernel's modes.
+
+        Scipy's ``expm`` is used where those modes fail.
+        """
         h = self._STEP * np.maximum(1.0, np.abs(x))
         xs = np.vstack([x, x + np.diag(h)])
         rs = _residuals_batch(self.to_log_theta(xs), self.prob)[0]
         return rs[0], ((rs[1:] - rs[0]) / h[:, None]).T
 
     def search(self, u0: FloatArray, max_nfev: int, tol: float) -> scipy.optimize.OptimizeResult:
-        """:func:`minpack_lm` on :meth:`fun` and :meth:`jac` from ``u0`` in one compiled call (:func:`~running_load.model.lm_kernels.lm_search`).
+        """:func:`minpack_lm` on :meth:`fun` and :meth:`jac` from ``u0`` in one compiled call.
 
-        The same iterates, evaluations, ``info`` and cost as that call (``test/test_compiled.py``);
-        an empty ``x`` where :func:`minpack_lm` raises ``ValueError``. A point whose batch of modes
-        is ill-conditioned is evaluated here as the callbacks do (:meth:`_plain_evaluation`) and
-        the search runs again with it (7 of the 319 shared stances, one to three such points;
-        running the start on the callbacks instead cost 0.3-0.6 ms more than before this kernel).
-        Raises what that evaluation raises (``LinAlgError``), as :func:`minpack_lm` would.
-        Why: the Python callbacks around scipy's ``lmder`` were about a third of the local stage;
-        measured figures at :func:`~running_load.model.lm_kernels.lm_search`.
+        The call is :func:`~running_load.model.lm_kernels.lm_search`: the same iterates,
+        evaluations, ``info`` and cost as :func:`minpack_lm` (``test/test_compiled.py``); an empty
+        ``x`` where :func:`minpack_lm` raises ``ValueError``. A point whose batch of modes is
+        ill-conditioned is evaluated here as the callbacks do (:meth:`_plain_evaluation`) and the
+        search runs again with it (rare, and cheaper than running the whole start on the
+        callbacks). Raises what that evaluation raises (``LinAlgError``), as :func:`minpack_lm`
+        would. Why: the Python callbacks around scipy's ``lmder`` are a large share of the local
+        stage.
         """
         prob = self.prob
         cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
@@ -114,8 +117,8 @@ class _Objective:
         return scipy.optimize.OptimizeResult(x=x, cost=0.5 * float(np.dot(fvec, fvec)), fun=fvec, success=success, message=message)
 
     def _is_cached(self, x: FloatArray) -> bool:
-        # the bytes, not np.array_equal (5 us a call, two calls per evaluation): a -0.0 for 0.0
-        # only re-evaluates the same point
+        # the bytes, not np.array_equal (its per-call overhead, twice per evaluation): a -0.0 for
+        # 0.0 only re-evaluates the same point
         return self._x is not None and x.tobytes() == self._x.tobytes()
 
     def fun(self, x: FloatArray) -> FloatArray:

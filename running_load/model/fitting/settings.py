@@ -118,10 +118,10 @@ class ConstraintWeights:
         impulse: weight of the relative impulse error ``(int GRF dt - M g T_step) / (M g T_step)``.
         edges: weight of the force at touch-down and at toe-off, in body weights.
         nonnegativity: weight of the RMS of the negative part of the force, in body weights, while
-            the dynamic parameters are searched (a stiff weight there triples the iterations).
+            the dynamic parameters are searched (a stiff weight there multiplies the iterations).
         nonnegativity_final: the same weight when, with the dynamic parameters fixed, the initial
             state is solved once more (a convex problem): this is what keeps the published force
-            non-negative (worst stance on the shared data: about 0.01 BW below zero).
+            non-negative.
     """
 
     impulse: float = 3.0
@@ -187,7 +187,7 @@ class MsdFitResult:
         t_s: times from touch-down of the fit grid (s).
         grf_per_kg: model force on the fit grid (N/kg).
         trunk_model_mps2: model trunk specific force ``g - a1`` on the fit grid (m/s^2).
-        trunk_measured_mps2: the filtered measured trunk specific force it was fitted to (m/s^2).
+        trunk_measured_mps2: the filtered trunk specific force from the IMU that the fit matches (m/s^2).
         trunk_rmse_mps2: RMS of the trunk residual (m/s^2).
         trunk_mse_mps2sq: mean squared trunk residual ((m/s^2)^2), the paper's figure.
         cost: final objective value (``0.5 * sum(residual^2)``).

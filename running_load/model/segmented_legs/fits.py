@@ -43,7 +43,7 @@ def fit_batched(sim: Callable[[FloatArray], list[Trajectory]], residual: Callabl
 
 
 # --------------------------------------------------------------------------------------------
-# fitting to a measured hip trajectory (markers)
+# fitting to the hip trajectory of markers
 
 
 @dataclass
@@ -166,7 +166,7 @@ def fit_markers(model: str, ms: MarkerStance, contact: HuntCrossley | None = Non
     intermediate fit whose values are then kept). Segment lengths and initial angles are the
     markers' at touch-down. ``sm`` fits its stiffness, rest length and initial velocity. The objective
     is the hip's trajectory: its position and, weighted by ``acc_scale`` (m/s^2 worth 1 cm), its
-    acceleration (the paper used the position only).
+    acceleration (the paper fits the position only).
     """
     start = time.perf_counter()
     t_obs, hip_obs = ms.t_s, ms.hip_m
@@ -230,8 +230,8 @@ def fit_markers(model: str, ms: MarkerStance, contact: HuntCrossley | None = Non
         # the hip's position (1 cm) and acceleration (acc_scale): the position alone leaves a
         # chain free to ring at frequencies the markers cannot see, with forces of many BW
         # optionally the ground's physics: it pushes, never pulls (a pin can pull; 1 BW of pull weighs
-        # as ``pull_weight`` cm). Off: at 20 the 48-stance table got worse for KS, KSAS (the fits
-        # trade the pull for a force near zero) and mixed for KSAA
+        # as ``pull_weight`` cm). Off by default: a large weight makes the fits trade the pull for a
+        # force near zero, not for a better force
         out = np.full((len(t_obs), 5), 50.0)  # per sample the simulation did not reach
         m = len(tr.t_s)
         out[:m, :2] = (tr.hip_m - hip_obs[:m]) / scale

@@ -163,7 +163,7 @@ class LegChain:
 def _solve_spd(mat: FloatArray, vec: FloatArray) -> FloatArray:  # pragma: no cover - compiled
     """``mat^-1 vec`` by Cholesky, for the small symmetric positive definite mass matrices (m <= 5).
 
-    Written out: LAPACK's per-call overhead through numba was half the kernel's time for 3 x 3.
+    Written out: LAPACK's per-call overhead through numba dominates for matrices this small.
     """
     m = len(vec)
     low = np.zeros((m, m))
@@ -194,8 +194,8 @@ def _kernel(t: float, y: FloatArray, n: int, floating: bool, a: FloatArray, b: F
             cp_y: float) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     """Accelerations ``(B, 2 + n)`` (p'', theta'') and GRF ``(B, 2)`` of a batch (the module's equations).
 
-    Compiled (numba): the Python/numpy version of these lines took 400 us per call on this
-    machine (40 small numpy calls), 90 % of a fit's time; compiled it takes a few us.
+    Compiled (numba): in numpy these lines are some forty small calls per evaluation, whose
+    per-call overhead would dominate a fit's time.
     """
     size = 2 * (n + 2) if floating else 2 * n
     nb = y.shape[0] // size
@@ -494,10 +494,10 @@ def simulate(dyn: Dynamics, y0: FloatArray, t_eval: FloatArray, rtol: float = 1e
     """Integrate every member from ``t_eval[0]``; hip, hip acceleration and GRF at ``t_eval``.
 
     ``method``: ``rk4``, the compiled fixed-step integrator (:data:`RK4_STEP_S`; what the fits use:
-    ``solve_ivp``'s own per-step Python overhead made a KSAA stance 40 ms per simulation against
-    a few ms compiled, 0.25 ms steps included), or any ``solve_ivp`` method with ``rtol``/``atol``
-    (the reference). ``y0`` is (B, size). A member whose hip falls below a fifth of the leg's
-    length has collapsed (a joint folded through): its trajectory ends at the last sample before.
+    ``solve_ivp``'s per-step Python overhead dominates a simulation of these small systems), or
+    any ``solve_ivp`` method with ``rtol``/``atol`` (the reference). ``y0`` is (B, size). A
+    member whose hip falls below a fifth of the leg's length has collapsed (a joint folded
+    through): its trajectory ends at the last sample before.
     """
     y0 = np.atleast_2d(np.asarray(y0, dtype=float))
     t_eval = np.asarray(t_eval, dtype=float)

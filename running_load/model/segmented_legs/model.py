@@ -25,8 +25,8 @@ from running_load.model.segmented_legs.mechanics import SEGMENTS, HuntCrossley
 # the registry models: ``ks``, ``ksas``, ``ksaa`` from the trunk signal alone
 
 #: ``ksaa``'s ground from a trunk IMU: the median of the intermediate fits (contact free) over the
-#: six Hamner runners' sampled stances (``lab/results/validation.md``, segmented legs; each runner's own
-#: figures there use the other five runners' median)
+#: six Hamner runners' sampled stances (``lab/results/validation.md``, segmented legs; there each
+#: runner is scored with the other five runners' median)
 POPULATION_CONTACT = HuntCrossley(stiffness=1.75e5, damping_spm=0.42)
 
 #: the leg length of a model built in Python without one (m); from parameters (the nodes, the
@@ -38,8 +38,9 @@ DEFAULT_LEG_LENGTH_M = 0.90
 class SegmentedLegModel:
     """``ks``, ``ksas``, ``ksaa`` fitted to one stance's trunk signal (:func:`fit_trunk`).
 
-    Offline models: a fit takes seconds (the README's model table). A simulation that collapses
-    before toe-off keeps its estimate (zero after the collapse) and is flagged FIT_FAILED.
+    Offline models: a fit is far too slow for a live step (the README's model table). A
+    simulation that collapses before toe-off keeps its estimate (zero after the collapse) and is
+    flagged FIT_FAILED.
     """
 
     kind: str
