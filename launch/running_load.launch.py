@@ -17,27 +17,39 @@ from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-PACKAGE = 'running_load'
+PACKAGE = "running_load"
 
 
 def generate_launch_description():
     """Return the detector and the estimator, parameter file and topics as launch arguments."""
-    default_params = os.path.join(get_package_share_directory(PACKAGE), 'config', 'params.yaml')
-    params_file = LaunchConfiguration('params_file')
-    imu_topic = LaunchConfiguration('imu_topic')
-    stance_topic = LaunchConfiguration('stance_topic')
+    default_params = os.path.join(get_package_share_directory(PACKAGE), "config", "params.yaml")
+    params_file = LaunchConfiguration("params_file")
+    imu_topic = LaunchConfiguration("imu_topic")
+    stance_topic = LaunchConfiguration("stance_topic")
     return LaunchDescription([
         DeclareLaunchArgument(
-            'params_file', default_value=default_params,
-            description='parameter YAML of both nodes (config/params.yaml, or an athlete file)'),
+            "params_file",
+            default_value=default_params,
+            description="parameter YAML of both nodes (config/params.yaml, or an athlete file)",
+        ),
+        DeclareLaunchArgument("imu_topic", default_value="imu", description="sensor_msgs/Imu topic of the trunk IMU"),
         DeclareLaunchArgument(
-            'imu_topic', default_value='imu', description='sensor_msgs/Imu topic of the trunk IMU'),
-        DeclareLaunchArgument(
-            'stance_topic', default_value='stance', description='stance messages, detector to estimator'),
+            "stance_topic", default_value="stance", description="stance messages, detector to estimator"
+        ),
         Node(
-            package=PACKAGE, executable='stance_detector', name='stance_detector', output='screen',
-            parameters=[params_file], remappings=[('imu', imu_topic), ('stance', stance_topic)]),
+            package=PACKAGE,
+            executable="stance_detector",
+            name="stance_detector",
+            output="screen",
+            parameters=[params_file],
+            remappings=[("imu", imu_topic), ("stance", stance_topic)],
+        ),
         Node(
-            package=PACKAGE, executable='load_estimator', name='load_estimator', output='screen',
-            parameters=[params_file], remappings=[('stance', stance_topic)]),
+            package=PACKAGE,
+            executable="load_estimator",
+            name="load_estimator",
+            output="screen",
+            parameters=[params_file],
+            remappings=[("stance", stance_topic)],
+        ),
     ])

@@ -121,7 +121,9 @@ def stop_if_ctrl_c_was_lost() -> None:
 
 # in the package's own programs only (a user's script keeps Python's handler), and only where
 # Ctrl-C is Python's to handle (a program started with it ignored, as a background job is, keeps it so)
-if _entry_name() is not None and threading.current_thread() is threading.main_thread() and (
-    signal.getsignal(signal.SIGINT) is signal.default_int_handler
+if (
+    _entry_name() is not None
+    and threading.current_thread() is threading.main_thread()
+    and (signal.getsignal(signal.SIGINT) is signal.default_int_handler)
 ):
     signal.signal(signal.SIGINT, _record_ctrl_c)

@@ -37,8 +37,15 @@ ENABLED: bool = os.environ.get("RUNNING_LOAD_COMPILED", "1").strip() != "0"
 #: the package's files whose code numba compiles into a kernel, or whose constants it freezes there
 #: (a test checks that every file with a kernel, and the constants they import, are listed)
 KERNEL_SOURCES: tuple[str, ...] = (
-    "compiled.py", "constants.py", "parameters.py", "signal/filters.py", "signal/stance.py", "model/msd_kernels.py", "model/lm_kernels.py",
-    "model/segmented_legs/mechanics.py", "segmentation/kernels.py",
+    "compiled.py",
+    "constants.py",
+    "parameters.py",
+    "signal/filters.py",
+    "signal/stance.py",
+    "model/msd_kernels.py",
+    "model/lm_kernels.py",
+    "model/segmented_legs/mechanics.py",
+    "segmentation/kernels.py",
 )
 #: the name of one version's cache folder: 12 hex digits of the sources' digest
 _VERSION_DIR = re.compile(r"[0-9a-f]{12}")
@@ -161,6 +168,13 @@ def kernels_cached(*kernels: Any) -> bool:
 
 
 __all__ = [
-    "ENABLED", "KERNEL_SOURCES", "cache_dir_for", "cache_root_for", "kernel_sources_digest", "kernels_cached", "njit",
-    "remove_other_versions", "user_cache_dir",
+    "ENABLED",
+    "KERNEL_SOURCES",
+    "cache_dir_for",
+    "cache_root_for",
+    "kernel_sources_digest",
+    "kernels_cached",
+    "njit",
+    "remove_other_versions",
+    "user_cache_dir",
 ]

@@ -113,8 +113,15 @@ class ParamSpec:
 
 
 def param(
-    default: Any, description: str, low: float | None = None, high: float | None = None, *,
-    choices: tuple[str, ...] | None = None, unit: str = "", tier: str = ADVANCED, read_only: bool = False,
+    default: Any,
+    description: str,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    choices: tuple[str, ...] | None = None,
+    unit: str = "",
+    tier: str = ADVANCED,
+    read_only: bool = False,
 ) -> Any:
     """A settings dataclass field that is a parameter: its default, and its :class:`ParamSpec` as the field's metadata.
 
@@ -143,7 +150,13 @@ __all__ = ["ADVANCED", "CALIBRATION", "TIERS", "TIER_TITLES", "USER", "ParamSpec
 #: the athlete's leg length, one parameter for the leg stiffness (``running_load.features.step_metrics``) and
 #: the segmented-leg models' segment lengths (``running_load.model.segmented_legs``)
 LEG_LENGTH_SPEC = ParamSpec(
-    "leg_length_m", 0.0, "standing leg length, great trochanter to the ground: the leg stiffness and the segmented-leg "
+    "leg_length_m",
+    0.0,
+    "standing leg length, great trochanter to the ground: the leg stiffness and the segmented-leg "
     "models ks, ksas, ksaa (segment lengths by Winter's ratios; required by them); 0 = unknown",
-    0.4, 1.4, zero_means_unset=True, unit="m", tier=USER,
+    0.4,
+    1.4,
+    zero_means_unset=True,
+    unit="m",
+    tier=USER,
 )

@@ -89,7 +89,8 @@ SLOW_TESTS = {
     "test_colcon.py::test_colcon_build_installs_executables_and_index",
     "test_calibration.py::test_reprocess_with_athlete_file_equals_the_core",
     "test_nodes.py::test_live_nodes_give_the_offline_steps",  # test_trial13_live_offline.py stays
-    "test_faults_live.py::test_a_node_started_with_invalid_parameters_says_why_and_exits_2",  # test_node_startup.py stays
+    # test_node_startup.py stays
+    "test_faults_live.py::test_a_node_started_with_invalid_parameters_says_why_and_exits_2",
     "test_cluster.py::test_cluster_run_equals_serial_with_a_lost_worker_and_a_failing_bag",
     "test_session_live.py::test_live_session_topic_equals_session_json",
     "test_node_startup.py::test_the_demo_that_gets_no_step_fails",

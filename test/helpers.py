@@ -25,13 +25,22 @@ def zero_lag_settings(**kw: object) -> "DetectorSettings":  # noqa: F821 (import
     from running_load.segmentation import DetectorSettings
 
     # and the events at the sensor itself (its synthetic gyro, where a test gives one, moves no lever arm)
-    settings: dict[str, object] = dict(td_offset_s=0.0, upper_back_td_shift_s=0.0, edge_toeoff_lag_s=0.0, edge_toeoff_lag_step_gain=0.0,
-                                       pelvis_centre_td_shift_s=0.0, pelvis_centre_edge_lag_shift_s=0.0, pelvis_centre_edge_gain_shift=0.0,
-                                       pelvis_lever_arm_m=0.0)
+    settings: dict[str, object] = dict(
+        td_offset_s=0.0,
+        upper_back_td_shift_s=0.0,
+        edge_toeoff_lag_s=0.0,
+        edge_toeoff_lag_step_gain=0.0,
+        pelvis_centre_td_shift_s=0.0,
+        pelvis_centre_edge_lag_shift_s=0.0,
+        pelvis_centre_edge_gain_shift=0.0,
+        pelvis_lever_arm_m=0.0,
+    )
     return DetectorSettings(**{**settings, **kw})  # type: ignore[arg-type]
 
 
-def stumbling_stream(n_steps: int = 30, seed: int = 1, start_s: float = 0.0) -> tuple["np.ndarray", "np.ndarray"]:  # noqa: F821
+def stumbling_stream(
+    n_steps: int = 30, seed: int = 1, start_s: float = 0.0
+) -> tuple["np.ndarray", "np.ndarray"]:  # noqa: F821
     """Running whose step times jump between 0.25 and 0.6 s at random (CV about 0.4): no rhythm to trust."""
     import numpy as np
 
@@ -53,9 +62,10 @@ def stumbling_stream(n_steps: int = 30, seed: int = 1, start_s: float = 0.0) -> 
 
 
 def bag_messages_by_topic(bag: Path) -> dict[str, list]:
-    """Every message of a bag by topic: ``(stamp, bytes)``; a ``step`` as ``(stamp, names, values)`` without its wall-clock ``fit_time_s``.
+    """Every message of a bag by topic: ``(stamp, bytes)``; a ``step`` as ``(stamp, names, values)``.
 
-    Two runs over the same input must give equal results (the step summary's fit time aside).
+    The step's wall-clock ``fit_time_s`` is left out: two runs over the same input must give equal results
+    but for it.
     """
     from running_load.io.bags import TYPESTORE, bag_reader
 

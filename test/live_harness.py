@@ -28,7 +28,9 @@ def _start(module: str, *ros_args: str, log: Path) -> subprocess.Popen:
     cmd = [sys.executable, "-m", module, "--ros-args", *ros_args]
     # the fault handler on: a node that has not ended after Ctrl-C is sent SIGABRT (see _stop), and its
     # log then holds every thread's stack
-    return subprocess.Popen(cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+    return subprocess.Popen(
+        cmd, stdout=open(log, "w"), stderr=subprocess.STDOUT, env={**os.environ, "PYTHONFAULTHANDLER": "1"}
+    )
 
 
 def _start_pair(tmp_path: Path, detector_args: list[str], estimator_args: list[str]) -> list[subprocess.Popen]:
@@ -89,13 +91,15 @@ class Harness:
         return False
 
     def wait_for_graph_of(self, sub, log: Path) -> None:
-        """Until this node's IMU publisher and ``sub`` (this node's subscription to the detector's stances) have matched.
+        """Until this node's IMU publisher and ``sub`` (its subscription to the detector's stances) have matched.
 
         Both sides of the stance link: the subscription's count is its own match, ``log`` (the
         detector's) says when the detector's publisher matched it.
         """
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and sub.get_publisher_count() >= 1 and matched(log, "/stance", "subscriber")
+            lambda: self.pub.get_subscription_count() >= 1
+            and sub.get_publisher_count() >= 1
+            and matched(log, "/stance", "subscriber")
         ), f"no node publishing {sub.topic_name} came up"
         time.sleep(0.2)
 
@@ -109,14 +113,23 @@ class Harness:
         """
         det, est = logs / "det.log", logs / "est.log"
         assert self.wait_for(
-            lambda: self.pub.get_subscription_count() >= 1 and self.step_sub.get_publisher_count() >= 1
-            and matched(det, "/imu", "publisher") and matched(det, "/stance", "subscriber")
-            and matched(est, "/stance", "publisher") and matched(est, "/step", "subscriber")
+            lambda: self.pub.get_subscription_count() >= 1
+            and self.step_sub.get_publisher_count() >= 1
+            and matched(det, "/imu", "publisher")
+            and matched(det, "/stance", "subscriber")
+            and matched(est, "/stance", "publisher")
+            and matched(est, "/step", "subscriber")
         ), "nodes did not come up"
         time.sleep(0.2)
 
-    def publish(self, t_ns: np.ndarray, acc: np.ndarray, rate_factor: float = 2.0, rate_hz: float = 500.0,
-                gyro: np.ndarray | None = None) -> None:
+    def publish(
+        self,
+        t_ns: np.ndarray,
+        acc: np.ndarray,
+        rate_factor: float = 2.0,
+        rate_hz: float = 500.0,
+        gyro: np.ndarray | None = None,
+    ) -> None:
         start = time.monotonic()
         for k in range(len(t_ns)):
             m = Imu()
@@ -158,7 +171,9 @@ def parameter_msg(name: str, value) -> ParameterMsg:
     return ParameterMsg(name=name, value=v)
 
 
-def replay_with_sim_time(harness: Harness, tmp_path: Path, bag: Path, estimator_args: list[str], min_steps: int) -> None:
+def replay_with_sim_time(
+    harness: Harness, tmp_path: Path, bag: Path, estimator_args: list[str], min_steps: int
+) -> None:
     """Both nodes on ``use_sim_time``, ``replay_bag --clock`` at 2x; returns once ``min_steps`` arrived."""
     sim = ["-p", "use_sim_time:=true"]
     procs = _start_pair(tmp_path, [*sim, "-p", "qos_reliability:=reliable"], [*sim, *estimator_args])
@@ -166,7 +181,10 @@ def replay_with_sim_time(harness: Harness, tmp_path: Path, bag: Path, estimator_
         harness.wait_for_graph(tmp_path)
         res = subprocess.run(
             [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "2", "--clock"],
-            capture_output=True, text=True, timeout=120, env=dict(os.environ),
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=dict(os.environ),
         )
         assert res.returncode == 0, res.stderr
         assert harness.wait_for(lambda: len(harness.steps) >= min_steps)

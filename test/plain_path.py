@@ -63,8 +63,9 @@ def in_plain_process(fn_name: str, *args: Any) -> Any:
         "import pickle, sys, plain_path; fn, args = pickle.load(sys.stdin.buffer); "
         "sys.stdout.buffer.write(pickle.dumps(getattr(plain_path, fn)(*args)))"
     )
-    proc = subprocess.run([sys.executable, "-c", code], input=pickle.dumps((fn_name, args)), capture_output=True,
-                          env=env, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, "-c", code], input=pickle.dumps((fn_name, args)), capture_output=True, env=env, timeout=600
+    )
     if proc.returncode:
         raise AssertionError(proc.stderr.decode(errors="replace")[-3000:])
     return pickle.loads(proc.stdout)

@@ -156,14 +156,18 @@ def bags(tmp_path_factory) -> dict[str, Path]:
 
 def _run(bag: Path, out: Path, chunk: int, keep_going: bool = False, reference: bool = True) -> tuple:
     log = EventLog()
-    options = ReprocessOptions(reference_topic="force_plate" if reference else None, keep_going=keep_going, chunk_messages=chunk)
+    options = ReprocessOptions(
+        reference_topic="force_plate" if reference else None, keep_going=keep_going, chunk_messages=chunk
+    )
     res = reprocess(bag, out, DetectorSettings(), load_model({}), 76.8, options, log)
     return res, log.events
 
 
 @pytest.mark.parametrize("reference", [False, True], ids=["imu_only", "with_reference"])
 @pytest.mark.parametrize("name", ["sample", "damaged"])
-def test_chunked_reprocessing_equals_message_by_message(name: str, reference: bool, bags: dict[str, Path], tmp_path: Path) -> None:
+def test_chunked_reprocessing_equals_message_by_message(
+    name: str, reference: bool, bags: dict[str, Path], tmp_path: Path
+) -> None:
     # with the reference (a force sample between every two Imu messages) the chunks are cut at each
     # one; without it (the force topic is not read) they hold 256 messages
     chunked, events = _run(bags[name], tmp_path / "chunked", 256, keep_going=True, reference=reference)
@@ -189,7 +193,9 @@ def test_chunked_reprocessing_equals_message_by_message(name: str, reference: bo
     assert len(topics["step"]) == len(chunked.steps)
 
 
-def test_a_malformed_message_without_keep_going_is_the_same_one_line_error(bags: dict[str, Path], tmp_path: Path) -> None:
+def test_a_malformed_message_without_keep_going_is_the_same_one_line_error(
+    bags: dict[str, Path], tmp_path: Path
+) -> None:
     errors = []
     for chunk in (256, 1):
         with pytest.raises(InputError) as info:
@@ -211,7 +217,10 @@ def _read_all(messages) -> tuple[list, str]:
 
 
 def _stream_bag(path: Path, compression: bool = False, n: int = 9000, lag_ns: int = 1_000_000) -> Path:
-    """IMU every 2 ms and, every 9th, a force stamped ``lag_ns`` before it (1 ms: unsorted within chunks, chunks in time order)."""
+    """IMU every 2 ms and, every 9th, a force stamped ``lag_ns`` before it (1 ms.
+
+    Unsorted within chunks, chunks in time order).
+    """
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     if compression:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode

@@ -74,7 +74,9 @@ def test_fixed_dynamics_calibration_recovers_known_parameters() -> None:
     stances = _synthetic_stances(truth, 24)
     # the paper's trunk-only objective: at the true dynamics the per-step fit reproduces the force
     base = {"objective": "seed", "cutoff_hz": 100.0}
-    values = calibrate_msd(stances, base, CalibrationSettings(msd_mode="fixed", max_evaluations=400, max_msd_stances=24))
+    values = calibrate_msd(
+        stances, base, CalibrationSettings(msd_mode="fixed", max_evaluations=400, max_msd_stances=24)
+    )
     got = [values[k] for k in ("prior_lam", "prior_w1_sq", "prior_w2_sq", "prior_zeta")]
     assert values["fixed_dynamics"] is True
     for name, g, t in zip(("lam", "w1_sq", "w2_sq", "zeta"), got, truth):
@@ -107,8 +109,19 @@ def sample_bags(tmp_path_factory) -> list[Path]:
 def athlete_file(sample_bags: list[Path], tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("athlete") / "athlete.yaml"
     rc = calibrate_athlete.main([
-        *map(str, sample_bags), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", str(MASS),
-        "--cv-folds", "2", "--max-evaluations", "8", "--max-msd-stances", "10",
+        *map(str, sample_bags),
+        "-o",
+        str(out),
+        "--reference-topic",
+        "force_plate",
+        "--body-mass-kg",
+        str(MASS),
+        "--cv-folds",
+        "2",
+        "--max-evaluations",
+        "8",
+        "--max-msd-stances",
+        "10",
     ])
     assert rc == 0
     return out
@@ -139,9 +152,13 @@ def test_athlete_file_holds_models_and_provenance(athlete_file: Path, sample_bag
     assert calibration_warnings(values) == []
 
 
-def test_reprocess_with_athlete_file_equals_the_core(athlete_file: Path, sample_bags: list[Path], tmp_path: Path) -> None:
+def test_reprocess_with_athlete_file_equals_the_core(
+    athlete_file: Path, sample_bags: list[Path], tmp_path: Path
+) -> None:
     out = tmp_path / "out"
-    rc = reprocess_bag.main([str(sample_bags[0]), "-o", str(out), "--params-file", str(athlete_file), "--reference-topic", "force_plate"])
+    rc = reprocess_bag.main(
+        [str(sample_bags[0]), "-o", str(out), "--params-file", str(athlete_file), "--reference-topic", "force_plate"]
+    )
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["grf_rmse_bw_median"] < 0.3
@@ -155,7 +172,9 @@ def test_other_body_mass_at_use_is_warned(athlete_file: Path, sample_bags: list[
     values = read_params_file(athlete_file)["load_estimator"]
     (warning,) = calibration_warnings(dict(values, body_mass_kg=82.0))
     assert "82.0 kg differs from the calibration's 76.8 kg" in warning
-    rc = reprocess_bag.main([str(sample_bags[0]), "-o", str(tmp_path / "o"), "--params-file", str(athlete_file), "--body-mass-kg", "82"])
+    rc = reprocess_bag.main(
+        [str(sample_bags[0]), "-o", str(tmp_path / "o"), "--params-file", str(athlete_file), "--body-mass-kg", "82"]
+    )
     assert rc == 0
     assert "differs from the calibration's 76.8 kg" in capsys.readouterr().err
     with pytest.raises(SettingsError, match="calibration_body_mass_kg"):
@@ -186,10 +205,17 @@ def _bag(path: Path, csv: Path, force_shift_s: float = 0.0, force_scale: float =
 )
 def test_calibration_inputs_that_cannot_calibrate(kind: str, message: str, tmp_path: Path, capsys) -> None:
     csv = SAMPLES[0]
-    bag = _bag(tmp_path / "b", csv, force_shift_s=100.0 if kind == "no_overlap" else 0.0, force_scale=0.01 if kind == "no_contacts" else 1.0)
+    bag = _bag(
+        tmp_path / "b",
+        csv,
+        force_shift_s=100.0 if kind == "no_overlap" else 0.0,
+        force_scale=0.01 if kind == "no_contacts" else 1.0,
+    )
     topic = "plate" if kind == "missing_topic" else "force_plate"
     out = tmp_path / "a.yaml"
-    rc = calibrate_athlete.main([str(bag), "-o", str(out), "--reference-topic", topic, "--body-mass-kg", "76.8", "--cv-folds", "0"])
+    rc = calibrate_athlete.main(
+        [str(bag), "-o", str(out), "--reference-topic", topic, "--body-mass-kg", "76.8", "--cv-folds", "0"]
+    )
     err = capsys.readouterr().err
     assert rc == 3 and message in err, err
     assert not out.exists()
@@ -197,7 +223,9 @@ def test_calibration_inputs_that_cannot_calibrate(kind: str, message: str, tmp_p
 
 def test_existing_output_is_refused(athlete_file: Path, sample_bags: list[Path]) -> None:
     before = athlete_file.read_bytes()
-    rc = calibrate_athlete.main([str(sample_bags[0]), "-o", str(athlete_file), "--reference-topic", "force_plate", "--body-mass-kg", "70"])
+    rc = calibrate_athlete.main(
+        [str(sample_bags[0]), "-o", str(athlete_file), "--reference-topic", "force_plate", "--body-mass-kg", "70"]
+    )
     assert rc == 4 and athlete_file.read_bytes() == before
 
 
@@ -234,8 +262,14 @@ def test_refinement_keeps_only_the_changes_that_pay(sample_bags: list[Path]) -> 
     ("edit", "message"),
     [
         (lambda p: p.update(model="msd2"), "model must be one of"),
-        (lambda p: p.update(lt_half_taps=p["lt_half_taps"] + 1, model="linear_transfer"), "coefficients for half_taps="),
-        (lambda p: p.update(lt_coefficients=[float("nan")] * len(p["lt_coefficients"]), model="linear_transfer"), "must be a list of finite numbers"),
+        (
+            lambda p: p.update(lt_half_taps=p["lt_half_taps"] + 1, model="linear_transfer"),
+            "coefficients for half_taps=",
+        ),
+        (
+            lambda p: p.update(lt_coefficients=[float("nan")] * len(p["lt_coefficients"]), model="linear_transfer"),
+            "must be a list of finite numbers",
+        ),
         (lambda p: p.pop("calibration_body_mass_kg"), "no calibration_body_mass_kg"),
         (lambda p: p.update(prior_zeta=1e9), "prior_zeta=1000000000.0 is outside"),
         (lambda p: p.update(cutoff_hz="ten"), "cutoff_hz must be a number"),

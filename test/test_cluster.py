@@ -56,7 +56,9 @@ def _cluster(tmp_path: Path) -> Iterator[tuple[str, dict[str, subprocess.Popen]]
     procs: list[subprocess.Popen] = [
         subprocess.Popen(
             [str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-            stdout=logs[0], stderr=subprocess.STDOUT, env=env,
+            stdout=logs[0],
+            stderr=subprocess.STDOUT,
+            env=env,
         )
     ]
     workers: dict[str, subprocess.Popen] = {}
@@ -65,10 +67,24 @@ def _cluster(tmp_path: Path) -> Iterator[tuple[str, dict[str, subprocess.Popen]]
             wport = _free_port()
             p = subprocess.Popen(
                 [
-                    str(BIN / "dask"), "worker", address, "--host", "127.0.0.1", "--worker-port", str(wport), "--no-nanny",
-                    "--nthreads", "1", "--no-dashboard", "--name", f"w{i}",
+                    str(BIN / "dask"),
+                    "worker",
+                    address,
+                    "--host",
+                    "127.0.0.1",
+                    "--worker-port",
+                    str(wport),
+                    "--no-nanny",
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--name",
+                    f"w{i}",
                 ],
-                stdout=logs[i], stderr=subprocess.STDOUT, env=env, cwd=tmp_path,  # another folder than the client's
+                stdout=logs[i],
+                stderr=subprocess.STDOUT,
+                env=env,
+                cwd=tmp_path,  # another folder than the client's
             )
             procs.append(p)
             workers[f"tcp://127.0.0.1:{wport}"] = p
@@ -110,7 +126,7 @@ def _steps_without_wall_time(path: Path) -> str:
     rows = list(csv.reader(path.open(newline="")))
     drop = rows[0].index("fit_time_s")
     out = io.StringIO()
-    csv.writer(out).writerows([r[:drop] + r[drop + 1:] for r in rows])
+    csv.writer(out).writerows([r[:drop] + r[drop + 1 :] for r in rows])
     return out.getvalue()
 
 
@@ -123,14 +139,27 @@ def test_cluster_run_equals_serial_with_a_lost_worker_and_a_failing_bag(tmp_path
     assert "force_only" in capsys.readouterr().err
     with _cluster(tmp_path) as (address, workers):
         run = subprocess.Popen(
-            [str(BIN / "reprocess_bag"), *map(str, bags), "-o", str(tmp_path / "cluster"), *common, "--scheduler", address],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+            [
+                str(BIN / "reprocess_bag"),
+                *map(str, bags),
+                "-o",
+                str(tmp_path / "cluster"),
+                *common,
+                "--scheduler",
+                address,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
         )
         # kill a worker while it runs a bag: its task must be run again on the other worker
         busy: list[str] = []
         with distributed.Client(address, timeout="30s") as client:
+
             def running_a_bag() -> bool:
-                busy[:] = [w for w, keys in client.processing().items() if any(str(k).startswith("reprocess-") for k in keys)]
+                busy[:] = [
+                    w for w, keys in client.processing().items() if any(str(k).startswith("reprocess-") for k in keys)
+                ]
                 return bool(busy)
 
             _wait_for(running_a_bag, 60, "a worker running a bag")
@@ -164,8 +193,13 @@ def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path: Path, capsys, mo
     write_recording_bag(bag, s.t_s, s.accel_mps2)
     other = tmp_path / "bag2"
     write_recording_bag(other, s.t_s, np.asarray(s.accel_mps2))
-    rc = reprocess_bag.main([str(bag), str(other), "-o", str(tmp_path / "out"), "--scheduler", f"tcp://127.0.0.1:{_free_port()}"])
+    rc = reprocess_bag.main(
+        [str(bag), str(other), "-o", str(tmp_path / "out"), "--scheduler", f"tcp://127.0.0.1:{_free_port()}"]
+    )
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and err[0].startswith("error: cannot reach the Dask scheduler at tcp://127.0.0.1:")
     assert not (tmp_path / "out").exists()
-    assert reprocess_bag.main([str(bag), "-o", str(tmp_path / "o2"), "--scheduler", "tcp://127.0.0.1:1", "--jobs", "2"]) == 2
+    assert (
+        reprocess_bag.main([str(bag), "-o", str(tmp_path / "o2"), "--scheduler", "tcp://127.0.0.1:1", "--jobs", "2"])
+        == 2
+    )

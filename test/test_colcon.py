@@ -11,7 +11,16 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-EXECUTABLES = ("stance_detector", "load_estimator", "replay_bag", "estimate_csv", "import_csv", "reprocess_bag", "live_demo", "compile_kernels")
+EXECUTABLES = (
+    "stance_detector",
+    "load_estimator",
+    "replay_bag",
+    "estimate_csv",
+    "import_csv",
+    "reprocess_bag",
+    "live_demo",
+    "compile_kernels",
+)
 
 
 def test_colcon_build_installs_executables_and_index(tmp_path: Path) -> None:
@@ -61,12 +70,28 @@ def test_colcon_build_installs_executables_and_index(tmp_path: Path) -> None:
     setup_sh = tmp_path / "ws" / "install" / "setup.sh"
     out = subprocess.run(
         ["sh", "-c", f". {setup_sh} && command -v reprocess_bag && reprocess_bag --help"],
-        env=env, capture_output=True, text=True, timeout=60, cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
     )
-    assert out.returncode == 0 and str(prefix / "bin" / "reprocess_bag") in out.stdout and "usage: reprocess_bag" in out.stdout, out.stderr
+    assert (
+        out.returncode == 0
+        and str(prefix / "bin" / "reprocess_bag") in out.stdout
+        and "usage: reprocess_bag" in out.stdout
+    ), out.stderr
     out = subprocess.run(
-        [str(lib / "import_csv"), str(REPO / "data/sample/alcantara2022_trial03_3.33mps_0deg.csv"), "-o", str(tmp_path / "bag")],
-        env=run_env, capture_output=True, text=True, timeout=120,
+        [
+            str(lib / "import_csv"),
+            str(REPO / "data/sample/alcantara2022_trial03_3.33mps_0deg.csv"),
+            "-o",
+            str(tmp_path / "bag"),
+        ],
+        env=run_env,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "bag" / "metadata.yaml").is_file()

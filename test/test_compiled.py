@@ -42,6 +42,7 @@ BUDGET_SHARE = 0.01
 @pytest.fixture
 def reference_path(monkeypatch):
     """A callable that runs ``fn`` on the plain path (the kernels are bypassed at call time)."""
+
     def run(fn, *args, **kwargs):
         monkeypatch.setattr(compiled, "ENABLED", False)
         try:
@@ -88,7 +89,9 @@ def _steps(t: np.ndarray, acc: np.ndarray, model_name: str = "msd") -> list[Step
     return pipe.push_many(t, acc)
 
 
-def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(shared_trials, reference_path, monkeypatch) -> None:
+def test_fit_kernel_gives_the_reference_steps_on_the_shared_recordings(
+    shared_trials, reference_path, monkeypatch
+) -> None:
     from running_load.evaluation import reference_stances
     from running_load.model.fitting import search
     from running_load.pipeline.steps import estimate_step
@@ -186,7 +189,9 @@ def test_read_only_package_puts_the_kernel_cache_in_the_user_cache(tmp_path: Pat
     assert cache_dir == str(tmp_path / "xdg" / "running_load" / "numba" / compiled.kernel_sources_digest())
     assert kernel_path.startswith(cache_dir)
     # a writable package keeps its cache in its own __pycache__, and NUMBA_CACHE_DIR wins
-    assert compiled.cache_dir_for(tmp_path) == tmp_path / "__pycache__" / "numba" / compiled.kernel_sources_digest(tmp_path)
+    assert compiled.cache_dir_for(tmp_path) == tmp_path / "__pycache__" / "numba" / compiled.kernel_sources_digest(
+        tmp_path
+    )
     env["NUMBA_CACHE_DIR"] = str(tmp_path / "mine")
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.stdout.split()[0] == str(tmp_path / "mine")
@@ -229,7 +234,9 @@ def test_pruned_grid_keeps_the_full_scorings_best_points(shared_trials, referenc
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)][::9]
     for stance in stances:
         prep = prepare_stance(stance, 10.0, 250.0)
-        prob = _Problem(prep.t_s, G - prep.f_vertical_mps2, stance.step_time_s, True, ConstraintWeights(), ParameterPrior())
+        prob = _Problem(
+            prep.t_s, G - prep.f_vertical_mps2, stance.step_time_s, True, ConstraintWeights(), ParameterPrior()
+        )
         fast = fitter._global_stage(prob, prep.dt_s)
         assert np.array_equal(fast, reference_path(fitter._global_stage, prob, prep.dt_s))
 
@@ -247,7 +254,13 @@ def scipy_lmder(monkeypatch):
 
     def hinged_by_scipy(a, grf, y0, rhs, weight, maxfev, ftol, xtol, gtol):
         sol = fitting.minpack_lm(
-            lambda y: hinged_residuals(a, grf, y, rhs, weight), lambda y: hinged_jacobian(a, grf, y, weight), y0, maxfev, ftol, xtol, gtol
+            lambda y: hinged_residuals(a, grf, y, rhs, weight),
+            lambda y: hinged_jacobian(a, grf, y, weight),
+            y0,
+            maxfev,
+            ftol,
+            xtol,
+            gtol,
         )
         return sol.x, sol.fun, 1
 
@@ -266,11 +279,18 @@ def scipy_lmder(monkeypatch):
 
 
 def _lm_difference(fast, ref) -> float:
-    """The largest relative difference of two fits (parameters, initial state, cost, force); asserts what must be equal."""
+    """The largest relative difference of two fits (parameters, initial state, cost, force).
+
+    Asserts what must be equal.
+    """
     assert fast.n_evaluations == ref.n_evaluations
     assert fast.success == ref.success and fast.message == ref.message
     worst = 0.0
-    for a, b in ((fast.params.as_array(), ref.params.as_array()), (fast.initial_state, ref.initial_state), (fast.cost, ref.cost)):
+    for a, b in (
+        (fast.params.as_array(), ref.params.as_array()),
+        (fast.initial_state, ref.initial_state),
+        (fast.cost, ref.cost),
+    ):
         worst = max(worst, float(np.max(np.abs(np.subtract(a, b)) / np.maximum(np.abs(b), 1e-3))))
     peak = float(np.max(np.abs(ref.grf_per_kg)))
     return max(worst, float(np.max(np.abs(fast.grf_per_kg - ref.grf_per_kg))) / peak)
@@ -295,7 +315,11 @@ def test_compiled_lm_takes_scipys_steps_on_the_shared_recordings(shared_trials, 
     stances = [rs.stance for tr in shared_trials for rs in reference_stances(tr)]
     for stance in stances:
         prep = prepare_stance(stance, 10.0, 250.0)
-        step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
+        step = (
+            stance.balance_period_s
+            if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s
+            else None
+        )
         search.lm_search = counted
         try:
             fast = fitter.fit(prep, step)
@@ -319,16 +343,27 @@ def test_compiled_lm_takes_scipys_steps_on_property_streams(scipy_lmder) -> None
         d.stance for s in (base, fast_stream) for d in StanceDetector(DetectorSettings()).push_many(s.t_s, s.accel_mps2)
     ]
     assert len(stances) > 20
-    fitters = [MsdFitter(), MsdFitter(objective="seed", prior=ParameterPrior(weight=0.0), n_starts=2), MsdFitter(max_nfev=40, tolerance=1e-8)]
+    fitters = [
+        MsdFitter(),
+        MsdFitter(objective="seed", prior=ParameterPrior(weight=0.0), n_starts=2),
+        MsdFitter(max_nfev=40, tolerance=1e-8),
+    ]
     for fitter in fitters:
         for stance in stances:
             prep = prepare_stance(stance, 10.0, 250.0)
-            step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
+            step = (
+                stance.balance_period_s
+                if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s
+                else None
+            )
             assert _lm_difference(fitter.fit(prep, step), scipy_lmder(fitter.fit, prep, step)) <= LM_REL_TOL
 
 
 def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> None:
-    """``final_state`` (the result stage in one kernel) against its steps one by one, on the shared and the property stances."""
+    """``final_state`` (the result stage in one kernel) against its steps one by one.
+
+    On the shared and the property stances.
+    """
     from running_load.evaluation import reference_stances
     from running_load.model import MsdFitter, ParameterPrior
     from running_load.model.fitting import fitter as fitting
@@ -349,7 +384,11 @@ def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> No
     for fitter in (MsdFitter(), MsdFitter(objective="seed", prior=ParameterPrior(weight=0.0))):
         for stance in stances:
             prep = prepare_stance(stance, 10.0, 250.0)
-            step = stance.balance_period_s if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s else None
+            step = (
+                stance.balance_period_s
+                if stance.balance_period_s and stance.balance_period_s > prep.contact_time_s
+                else None
+            )
             with monkeypatch.context() as m:
                 m.setattr(fitting, "final_state", counted)
                 fast = fitter.fit(prep, step)
@@ -363,14 +402,14 @@ def test_result_kernel_gives_the_staged_result(shared_trials, monkeypatch) -> No
     assert len(kernel_calls) > 1.9 * len(stances) and any(info > 0 for info in kernel_calls)
 
 
-KERNEL_MODULE = '''
+KERNEL_MODULE = """
 from running_load.compiled import njit
 
 
 @njit
 def twice(x):
     return 2.0 * x
-'''
+"""
 
 
 def test_a_changed_kernel_source_gets_a_cache_of_its_own(tmp_path: Path) -> None:
@@ -389,7 +428,9 @@ def test_a_changed_kernel_source_gets_a_cache_of_its_own(tmp_path: Path) -> None
     assert compiled.kernel_sources_digest(copy) == compiled.kernel_sources_digest(pkg)
     before = compiled.cache_dir_for(copy)
     callee = copy / "model" / "msd_kernels.py"  # residuals_into, compiled into lm_kernels.lm_search
-    callee.write_text(callee.read_text().replace("solve_small_into(ata, atb, lu, y)", "solve_small_into(ata, atb, lu, y)  # edited"))
+    callee.write_text(
+        callee.read_text().replace("solve_small_into(ata, atb, lu, y)", "solve_small_into(ata, atb, lu, y)  # edited")
+    )
     after = compiled.cache_dir_for(copy)
     assert after != before and after.parent == before.parent
 
@@ -423,7 +464,7 @@ def test_compile_kernels_removes_only_other_versions_of_the_cache(tmp_path: Path
     assert current.exists() and foreign.exists() and not other.exists()
 
 
-CACHED_BEFORE_AND_AFTER = '''
+CACHED_BEFORE_AND_AFTER = """
 import sys
 sys.path.insert(0, sys.argv[1])
 from running_load import compiled
@@ -431,16 +472,26 @@ import tiny_kernel
 before = compiled.kernels_cached(tiny_kernel.twice)
 tiny_kernel.twice(1.5)
 print(before, compiled.kernels_cached(tiny_kernel.twice), compiled.kernels_cached(len, "not a kernel"))
-'''
+"""
 
 
 def test_kernels_cached_tells_a_first_start_from_the_next(tmp_path: Path) -> None:
     """False until numba has written the kernel's cache (the node then says it is compiling), True after."""
     (tmp_path / "tiny_kernel.py").write_text(KERNEL_MODULE)
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    runs = [subprocess.run([sys.executable, "-c", CACHED_BEFORE_AND_AFTER, str(tmp_path)], env=env, capture_output=True, text=True, timeout=120)
-            for _ in range(2)]
-    assert [r.stdout.split() for r in runs] == [["False", "True", "True"], ["True", "True", "True"]], [r.stderr for r in runs]
+    runs = [
+        subprocess.run(
+            [sys.executable, "-c", CACHED_BEFORE_AND_AFTER, str(tmp_path)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        for _ in range(2)
+    ]
+    assert [r.stdout.split() for r in runs] == [["False", "True", "True"], ["True", "True", "True"]], [
+        r.stderr for r in runs
+    ]
 
 
 def test_compile_kernels_leaves_the_nodes_kernels_in_the_cache(capsys) -> None:
@@ -465,9 +516,17 @@ print(" ".join(sorted(after - before)))
 
 
 def test_the_detector_warm_up_loads_the_kernels_of_a_sacral_imu_with_a_gyro() -> None:
-    """The pelvis' centre's path (a gyro at the sacrum) runs in the warm-up: no kernel is first loaded at a live stance."""
-    run = subprocess.run([sys.executable, "-c", WARMED_KERNELS], capture_output=True, text=True, timeout=300,
-                         env=dict(os.environ, RUNNING_LOAD_COMPILED="1"))
+    """The pelvis' centre's path (a gyro at the sacrum) runs in the warm-up.
+
+    No kernel is first loaded at a live stance.
+    """
+    run = subprocess.run(
+        [sys.executable, "-c", WARMED_KERNELS],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, RUNNING_LOAD_COMPILED="1"),
+    )
     assert run.returncode == 0, run.stderr
     warmed = set(run.stdout.split())
     assert {"free_fall_level", "free_fall_edges", "stance_means", "run"} <= warmed, warmed

@@ -136,7 +136,11 @@ def test_noise_does_not_invent_or_lose_steps() -> None:
     assert len(out) == len(s.touchdowns_s)
 
 
-@pytest.mark.parametrize("maker", [walking_stream, standing_stream, lambda: standing_stream(tilt_deg=80)], ids=["walking", "standing", "table"])
+@pytest.mark.parametrize(
+    "maker",
+    [walking_stream, standing_stream, lambda: standing_stream(tilt_deg=80)],
+    ids=["walking", "standing", "table"],
+)
 def test_not_running_gives_no_steps(maker) -> None:
     s = maker()
     det, out = _run(s.t_s, s.accel_mps2)
@@ -259,7 +263,10 @@ def test_real_recordings(shared_trials) -> None:
 
 
 def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
-    """A sensor 8 cm behind the pelvis' centre, the pelvis pitching: the gyro's rigid-body transfer gives the centre's events."""
+    """A sensor 8 cm behind the pelvis' centre, the pelvis pitching.
+
+    The gyro's rigid-body transfer gives the centre's events.
+    """
     from running_load.signal.synthetic import running_stream
 
     s = running_stream(duration_s=12.0, noise_g=0.0, seed=3, jitter_s=0.0)
@@ -297,8 +304,9 @@ def test_events_are_timed_at_the_pelvis_centre_from_the_gyro() -> None:
     assert det.counters.stances_at_sensor_gyro_implausible == 33
 
 
-def _limping_stream(steps: tuple[float, float] = (0.33, 0.39), n_steps: int = 30,
-                    gains: tuple[float, float] = (1.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+def _limping_stream(
+    steps: tuple[float, float] = (0.33, 0.39), n_steps: int = 30, gains: tuple[float, float] = (1.0, 1.0)
+) -> tuple[np.ndarray, np.ndarray]:
     """Steady running whose two feet's steps differ (touch-down to touch-down alternates ``steps``).
 
     ``gains`` scale each foot's specific force (its stance impulse with it).
@@ -330,11 +338,15 @@ def test_impulse_period_is_half_the_stride_for_both_feet() -> None:
     assert first and all(s.impulse_period_s is None and s.balance_period_s is None for s in first)
     # so the two feet's estimated impulses agree (0.02 %), where touch-down to touch-down split them by 15 %
     model = make_model("msd")
-    impulse = np.array([float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (model.estimate(d.stance) for d in found[3:])])
+    impulse = np.array(
+        [float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (model.estimate(d.stance) for d in found[3:])]
+    )
     odd, even = impulse[1::2].mean(), impulse[0::2].mean()
     assert abs(odd - even) / (0.5 * (odd + even)) < 0.03
-    by_step = np.array([float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (
-        model.estimate(dataclasses.replace(d.stance, impulse_period_s=None)) for d in found[3:])])
+    by_step = np.array([
+        float(np.trapezoid(e.grf_per_kg, e.t_s))
+        for e in (model.estimate(dataclasses.replace(d.stance, impulse_period_s=None)) for d in found[3:])
+    ])
     assert abs(by_step[1::2].mean() - by_step[0::2].mean()) / by_step.mean() > 0.08
 
 
@@ -352,8 +364,15 @@ def test_the_stride_impulse_is_shared_as_the_trunk_shares_it() -> None:
     _, found = _run(t, acc)
     assert len(found) >= 25
     stances = [d.stance for d in found[3:]]
-    trunk = np.array([float(np.trapezoid(s.f_vertical_mps2[(s.t_s >= s.touchdown_s) & (s.t_s <= s.toeoff_s)],
-                                         s.t_s[(s.t_s >= s.touchdown_s) & (s.t_s <= s.toeoff_s)])) for s in stances])
+    trunk = np.array([
+        float(
+            np.trapezoid(
+                s.f_vertical_mps2[(s.t_s >= s.touchdown_s) & (s.t_s <= s.toeoff_s)],
+                s.t_s[(s.t_s >= s.touchdown_s) & (s.t_s <= s.toeoff_s)],
+            )
+        )
+        for s in stances
+    ])
     periods = np.array([s.impulse_period_s for s in stances], dtype=float)
     assert abs(_balance_pct(trunk)) > 10
     # the periods share the stride (their mean is half of it) as the trunk's impulses do
@@ -363,8 +382,10 @@ def test_the_stride_impulse_is_shared_as_the_trunk_shares_it() -> None:
     model = make_model("msd")
     shared = np.array([float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (model.estimate(s) for s in stances)])
     assert _balance_pct(shared) == pytest.approx(_balance_pct(trunk), abs=2.0)
-    alike = np.array([float(np.trapezoid(e.grf_per_kg, e.t_s)) for e in (
-        model.estimate(dataclasses.replace(s, impulse_period_s=0.36)) for s in stances)])
+    alike = np.array([
+        float(np.trapezoid(e.grf_per_kg, e.t_s))
+        for e in (model.estimate(dataclasses.replace(s, impulse_period_s=0.36)) for s in stances)
+    ])
     assert abs(_balance_pct(alike)) < 0.5 * abs(_balance_pct(trunk))
 
 

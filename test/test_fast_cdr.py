@@ -14,7 +14,13 @@ from builtin_interfaces.msg import Duration
 
 from running_load.messages.encoding import STANCE_JOINT, StanceDecodeError, StanceWire, split_ns
 from running_load.io.bags import TYPESTORE, WRENCH_TYPE, header_message, wrench_message
-from running_load.messages.cdr import decode_stance, decode_wrench_force, encode_joint_state, encode_stance, encode_wrench
+from running_load.messages.cdr import (
+    decode_stance,
+    decode_wrench_force,
+    encode_joint_state,
+    encode_stance,
+    encode_wrench,
+)
 
 JT = "trajectory_msgs/msg/JointTrajectory"
 
@@ -32,11 +38,15 @@ def _rosbags_stance(wire: StanceWire, frame: str) -> bytes:
     points = []
     for k, (off, v) in enumerate(zip(wire.offsets_ns, wire.values)):
         sec, nsec = split_ns(off)
-        points.append(types["trajectory_msgs/msg/JointTrajectoryPoint"](
-            positions=np.array([v]), velocities=np.array([]), accelerations=np.array([]),
-            effort=np.asarray(wire.meta if k == 0 else [], dtype=float),
-            time_from_start=types["builtin_interfaces/msg/Duration"](sec=sec, nanosec=nsec),
-        ))
+        points.append(
+            types["trajectory_msgs/msg/JointTrajectoryPoint"](
+                positions=np.array([v]),
+                velocities=np.array([]),
+                accelerations=np.array([]),
+                effort=np.asarray(wire.meta if k == 0 else [], dtype=float),
+                time_from_start=types["builtin_interfaces/msg/Duration"](sec=sec, nanosec=nsec),
+            )
+        )
     msg = types[JT](header=header_message(wire.stamp_ns, frame), joint_names=[STANCE_JOINT], points=points)
     return bytes(TYPESTORE.serialize_cdr(msg, JT))
 
@@ -67,8 +77,13 @@ def test_reads_what_rclpy_writes_including_other_point_layouts() -> None:
     for k, (off, v) in enumerate(zip(wire.offsets_ns, wire.values)):
         sec, nsec = split_ns(off)
         # another writer may fill velocities on some points: the reader must not lose step
-        pts.append(JointTrajectoryPoint(positions=[v], velocities=[1.0, 2.0] if k % 17 == 5 else [],
-                                        time_from_start=Duration(sec=sec, nanosec=nsec)))
+        pts.append(
+            JointTrajectoryPoint(
+                positions=[v],
+                velocities=[1.0, 2.0] if k % 17 == 5 else [],
+                time_from_start=Duration(sec=sec, nanosec=nsec),
+            )
+        )
     pts[0].effort = wire.meta
     msg.points = pts
     back, frame = decode_stance(serialize_message(msg))
@@ -76,20 +91,39 @@ def test_reads_what_rclpy_writes_including_other_point_layouts() -> None:
 
 
 def test_wrench_and_joint_state_bytes_equal_rosbags() -> None:
-    for ns, fz, frame in ((1_700_000_000_000_000_001, 812.25, "imu"), (5, -0.0, ""), (-1_500_000_000, 1e4, "a"), (7, 1.5, "imu_link"), (8, 2.5, "ab")):
-        assert encode_wrench(ns, fz, frame) == bytes(TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
+    for ns, fz, frame in (
+        (1_700_000_000_000_000_001, 812.25, "imu"),
+        (5, -0.0, ""),
+        (-1_500_000_000, 1e4, "a"),
+        (7, 1.5, "imu_link"),
+        (8, 2.5, "ab"),
+    ):
+        assert encode_wrench(ns, fz, frame) == bytes(
+            TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE)
+        )
     names, values = ["contact_time_s", "x", "param.w1_sq"], np.array([0.25, math.nan, 400.0])
     js = TYPESTORE.types["sensor_msgs/msg/JointState"](
         header=header_message(77, "imu"), name=names, position=values, velocity=np.array([]), effort=np.array([])
     )
-    assert encode_joint_state(77, "imu", names, values) == bytes(TYPESTORE.serialize_cdr(js, "sensor_msgs/msg/JointState"))
+    assert encode_joint_state(77, "imu", names, values) == bytes(
+        TYPESTORE.serialize_cdr(js, "sensor_msgs/msg/JointState")
+    )
 
 
 def test_wrench_force_decoding_reads_what_rosbags_reads_or_leaves_it_to_rosbags() -> None:
-    for ns, fz, frame in ((1_700_000_000_000_000_001, 812.25, "force_plate"), (5, -0.0, ""), (-1_500_000_000, 1e4, "a"), (9, 3.5, "imu")):
+    for ns, fz, frame in (
+        (1_700_000_000_000_000_001, 812.25, "force_plate"),
+        (5, -0.0, ""),
+        (-1_500_000_000, 1e4, "a"),
+        (9, 3.5, "imu"),
+    ):
         raw = bytes(TYPESTORE.serialize_cdr(wrench_message(ns, fz, frame), WRENCH_TYPE))
         msg = TYPESTORE.deserialize_cdr(raw, WRENCH_TYPE)
-        assert decode_wrench_force(raw) == (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, msg.wrench.force.z) == (ns, fz)
+        assert (
+            decode_wrench_force(raw)
+            == (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, msg.wrench.force.z)
+            == (ns, fz)
+        )
     # a full wrench: force.z is the third double, whatever the others hold
     full = TYPESTORE.types[WRENCH_TYPE](
         header=header_message(7, "plate"),
@@ -123,7 +157,9 @@ def test_malformed_bytes_raise_only_the_decode_error() -> None:
         except StanceDecodeError:
             outcomes["error"] += 1
     assert outcomes["error"] > 100 and outcomes["read"] > 100, outcomes  # flips in values still decode
-    other = _rosbags_stance(StanceWire(5, [0], [1.0], [0.2]), "imu").replace(STANCE_JOINT.encode(), b"x" * len(STANCE_JOINT))
+    other = _rosbags_stance(StanceWire(5, [0], [1.0], [0.2]), "imu").replace(
+        STANCE_JOINT.encode(), b"x" * len(STANCE_JOINT)
+    )
     with pytest.raises(StanceDecodeError, match="joint_names"):
         decode_stance(other)
 

@@ -74,12 +74,26 @@ def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path
         JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     )
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
-    burst_pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=30000, reliability=ReliabilityPolicy.RELIABLE))
-    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=30000", log=tmp_path / "det.log")
+    burst_pub = harness.node.create_publisher(
+        Imu, "imu", QoSProfile(depth=30000, reliability=ReliabilityPolicy.RELIABLE)
+    )
+    proc = _start(
+        "running_load.nodes.stance_detector",
+        "-p",
+        "qos_reliability:=reliable",
+        "-p",
+        "qos_depth:=30000",
+        log=tmp_path / "det.log",
+    )
     t_ns, acc = _stream(30.0)
     a, b, c = 1500, 3000, 8000
     try:
-        assert harness.wait_for(lambda: burst_pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and matched(tmp_path / "det.log", "/stance", "subscriber"), 20)
+        assert harness.wait_for(
+            lambda: burst_pub.get_subscription_count() >= 1
+            and stance_sub.get_publisher_count() >= 1
+            and matched(tmp_path / "det.log", "/stance", "subscriber"),
+            20,
+        )
         time.sleep(0.5)
         _publish_paced(burst_pub, _raw(t_ns[:a], acc[:a], cov0=-1.0), 5000.0)  # REP-145: not reported
         _publish_paced(burst_pub, _raw(np.zeros(b - a, dtype=np.int64), acc[a:b]), 5000.0)  # zero stamps
@@ -134,7 +148,9 @@ def _mounted_in_g_and_clipped(range_g: float = 8.0) -> tuple[np.ndarray, np.ndar
 
 
 @pytest.mark.parametrize("units", ["auto", "mps2"])
-def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str, harness: Harness, tmp_path: Path) -> None:
+def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(
+    units: str, harness: Harness, tmp_path: Path
+) -> None:
     """Live, the same core as offline: the same stances, CLIPPED flags, units, tilt; refused when g is not allowed."""
     from running_load.signal.stance import StanceFlag
 
@@ -145,13 +161,28 @@ def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(units: str
     )
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
     pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
-    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=10000",
-                  "-p", "accel_range_g:=8.0", "-p", f"accel_units:={units}", log=tmp_path / "det.log")
+    proc = _start(
+        "running_load.nodes.stance_detector",
+        "-p",
+        "qos_reliability:=reliable",
+        "-p",
+        "qos_depth:=10000",
+        "-p",
+        "accel_range_g:=8.0",
+        "-p",
+        f"accel_units:={units}",
+        log=tmp_path / "det.log",
+    )
     t_ns, acc_g = _mounted_in_g_and_clipped()
     det = StanceDetector(detector_settings({"accel_range_g": 8.0, "accel_units": units}))
     expected = det.push_many(t_ns * 1e-9, acc_g)
     try:
-        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and matched(tmp_path / "det.log", "/stance", "subscriber"), 20)
+        assert harness.wait_for(
+            lambda: pub.get_subscription_count() >= 1
+            and stance_sub.get_publisher_count() >= 1
+            and matched(tmp_path / "det.log", "/stance", "subscriber"),
+            20,
+        )
         time.sleep(0.5)
         _publish_paced(pub, _raw(t_ns, acc_g), 2500.0)
         assert harness.wait_for(lambda: len(stances) >= len(expected), 30)
@@ -215,7 +246,14 @@ def test_stances_that_reached_no_subscriber_are_counted(harness: Harness, tmp_pa
     """A detector whose stance topic nobody matched says so at exit (and in /diagnostics), stance by stance."""
     diags: list[DiagnosticArray] = []
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 100)
-    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "diagnostics_period_s:=0.5", log=tmp_path / "det.log")
+    proc = _start(
+        "running_load.nodes.stance_detector",
+        "-p",
+        "qos_reliability:=reliable",
+        "-p",
+        "diagnostics_period_s:=0.5",
+        log=tmp_path / "det.log",
+    )
     log = tmp_path / "det.log"
     try:
         assert harness.wait_for(lambda: harness.pub.get_subscription_count() >= 1, 30)
@@ -231,11 +269,19 @@ def test_stances_that_reached_no_subscriber_are_counted(harness: Harness, tmp_pa
     assert m and int(m.group(1)) == int(m.group(2)) >= 5, exit_line
     assert "subscriber(s) matched" not in log.read_text()
     # /diagnostics said it while it happened: WARN, the count, no subscriber
-    warned = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("stance_detector")
-              and "no subscriber on /stance" in d.status[0].message]
+    warned = [
+        d.status[0]
+        for d in diags
+        if d.status
+        and d.status[0].name.startswith("stance_detector")
+        and "no subscriber on /stance" in d.status[0].message
+    ]
     assert warned and all(s.level == DiagnosticStatus.WARN for s in warned)
     values = _diag_values(diags, "stance_detector")
-    assert values["stance_subscribers"] == "0" and int(values["stances_published_unheard"]) == int(values["stances_published"]) >= 1
+    assert (
+        values["stance_subscribers"] == "0"
+        and int(values["stances_published_unheard"]) == int(values["stances_published"]) >= 1
+    )
 
 
 def _bad_values(spec) -> list:
@@ -256,7 +302,9 @@ def _bad_values(spec) -> list:
     return [3]  # free strings: only a wrong type is wrong
 
 
-def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing(harness: Harness, tmp_path: Path) -> None:
+def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing(
+    harness: Harness, tmp_path: Path
+) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     tried = 0
     try:
@@ -266,14 +314,21 @@ def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing
             before = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
             for spec in specs:
                 for bad in _bad_values(spec):
-                    res = harness.call(SetParameters, f"/{node}/set_parameters", SetParameters.Request(parameters=[parameter_msg(spec.name, bad)]))
+                    res = harness.call(
+                        SetParameters,
+                        f"/{node}/set_parameters",
+                        SetParameters.Request(parameters=[parameter_msg(spec.name, bad)]),
+                    )
                     assert not res.results[0].successful, (node, spec.name, bad)
                     assert res.results[0].reason, (node, spec.name)
                     tried += 1
             # an inconsistent pair, each value valid alone
             pair = ("min_contact_s", "max_contact_s") if node == "stance_detector" else ("lam_min", "lam_max")
-            res = harness.call(SetParameters, f"/{node}/set_parameters",
-                               SetParameters.Request(parameters=[parameter_msg(pair[0], 0.9 if node == "stance_detector" else 30.0)]))
+            res = harness.call(
+                SetParameters,
+                f"/{node}/set_parameters",
+                SetParameters.Request(parameters=[parameter_msg(pair[0], 0.9 if node == "stance_detector" else 30.0)]),
+            )
             assert not res.results[0].successful and pair[0] in res.results[0].reason
             after = harness.call(GetParameters, f"/{node}/get_parameters", GetParameters.Request(names=names)).values
             assert [str(v) for v in after] == [str(v) for v in before], node
@@ -294,7 +349,9 @@ def test_a_node_started_with_invalid_parameters_says_why_and_exits_2(tmp_path: P
 
     res = subprocess.run(
         [sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "model:=linear_transfer"],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert res.returncode == 2 and "needs lt_coefficients" in res.stderr and "Traceback" not in res.stderr
 
@@ -310,7 +367,14 @@ def test_an_irregular_rhythm_is_reported_live_and_clears(harness: Harness, tmp_p
         JointTrajectory, "stance", stances.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
     )
     pub = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE))
-    proc = _start("running_load.nodes.stance_detector", "-p", "qos_reliability:=reliable", "-p", "qos_depth:=10000", log=tmp_path / "det.log")
+    proc = _start(
+        "running_load.nodes.stance_detector",
+        "-p",
+        "qos_reliability:=reliable",
+        "-p",
+        "qos_depth:=10000",
+        log=tmp_path / "det.log",
+    )
     t0 = 1_700_000_000.0
     t_s, acc = stumbling_stream(n_steps=30, seed=1, start_s=t0)
     steady = running_stream(duration_s=12.0, start_s=float(t_s[-1]) + 0.002, seed=3)
@@ -320,7 +384,12 @@ def test_an_irregular_rhythm_is_reported_live_and_clears(harness: Harness, tmp_p
     det = StanceDetector(detector_settings({}))
     expected = det.push_many(t_ns * 1e-9, acc_all)
     try:
-        assert harness.wait_for(lambda: pub.get_subscription_count() >= 1 and stance_sub.get_publisher_count() >= 1 and matched(tmp_path / "det.log", "/stance", "subscriber"), 20)
+        assert harness.wait_for(
+            lambda: pub.get_subscription_count() >= 1
+            and stance_sub.get_publisher_count() >= 1
+            and matched(tmp_path / "det.log", "/stance", "subscriber"),
+            20,
+        )
         time.sleep(0.5)
         n_stumble = len(t_s)
         _publish_paced(pub, _raw(t_ns[:n_stumble], acc_all[:n_stumble]), 1000.0)

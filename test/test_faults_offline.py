@@ -38,15 +38,23 @@ from running_load.signal.synthetic import running_stream
 START = 1_700_000_000.0
 
 
-def _touchdowns(t: np.ndarray, acc: np.ndarray, settings: DetectorSettings | None = None, flush: bool = True) -> list[float]:
+def _touchdowns(
+    t: np.ndarray, acc: np.ndarray, settings: DetectorSettings | None = None, flush: bool = True
+) -> list[float]:
     """The detector's touch-downs; ``flush=False``: as a live node and the offline tools (nothing at the end)."""
     det = StanceDetector(settings or DetectorSettings())
     found = det.push_many(t, acc)
     return [d.stance.touchdown_s for d in found + (det.flush() if flush else [])]
 
 
-def _write_imu(path: Path, t_ns: np.ndarray, acc: np.ndarray, cov0: np.ndarray | None = None, frames: dict[int, str] | None = None,
-               storage: str = "mcap") -> Path:
+def _write_imu(
+    path: Path,
+    t_ns: np.ndarray,
+    acc: np.ndarray,
+    cov0: np.ndarray | None = None,
+    frames: dict[int, str] | None = None,
+    storage: str = "mcap",
+) -> Path:
     with atomic_bag_writer(path, storage) as w:
         c = w.add_connection("imu", IMU_TYPE, typestore=TYPESTORE)
         for k in range(len(t_ns)):
@@ -69,7 +77,13 @@ def test_zero_stamps_and_unreported_covariance_are_refused_and_counted(stream, t
     stamps[:n1] = 0
     cov = np.zeros(len(t_ns))
     cov[n1:n2] = -1.0  # REP-145: this sensor does not report acceleration
-    res = reprocess(_write_imu(tmp_path / "b", stamps, s.accel_mps2, cov), None, DetectorSettings(), load_model({"model": "direct"}), 70.0)
+    res = reprocess(
+        _write_imu(tmp_path / "b", stamps, s.accel_mps2, cov),
+        None,
+        DetectorSettings(),
+        load_model({"model": "direct"}),
+        70.0,
+    )
     assert res.counters["rejected_zero_stamp"] == n1 and res.counters["rejected_covariance_not_reported"] == n2 - n1
     clean = _touchdowns(t_ns[n2:] * 1e-9, s.accel_mps2[n2:], flush=False)
     assert [st.stance.touchdown_s for st in res.steps] == pytest.approx(clean, abs=1e-6) and len(clean) >= 30
@@ -81,7 +95,9 @@ def test_a_10_mb_frame_id_is_carried_cut_to_256_characters(stream, tmp_path: Pat
     res = reprocess(bag, tmp_path / "out", DetectorSettings(), load_model({"model": "direct"}), 70.0)
     assert res.frame_id == "x" * 256
     assert len(res.steps) == len(_touchdowns(t_ns[:3000] * 1e-9, s.accel_mps2[:3000], flush=False)) >= 5
-    assert (tmp_path / "out").stat().st_size < 10_000_000 or sum(p.stat().st_size for p in (tmp_path / "out").rglob("*")) > 0
+    assert (tmp_path / "out").stat().st_size < 10_000_000 or sum(
+        p.stat().st_size for p in (tmp_path / "out").rglob("*")
+    ) > 0
 
 
 @pytest.mark.parametrize("rate_hz", [100.0, 200.0, 1000.0, 2000.0])
@@ -146,8 +162,13 @@ def test_saturation_flags_clipped_stances_and_refuses_mostly_clipped_ones(range_
 def small_bags(tmp_path_factory, stream) -> dict[str, Path]:
     s, t_ns = stream
     root = tmp_path_factory.mktemp("bags")
-    force = 700.0 * np.clip(np.sin(np.pi * ((s.t_s - START) % 0.36) / 0.24), 0, None) * (((s.t_s - START) % 0.36) < 0.24)
-    return {st: write_recording_bag(root / st, s.t_s[:3000], s.accel_mps2[:3000], force[:3000], storage=st) and root / st for st in ("mcap", "sqlite3")}
+    force = (
+        700.0 * np.clip(np.sin(np.pi * ((s.t_s - START) % 0.36) / 0.24), 0, None) * (((s.t_s - START) % 0.36) < 0.24)
+    )
+    return {
+        st: write_recording_bag(root / st, s.t_s[:3000], s.accel_mps2[:3000], force[:3000], storage=st) and root / st
+        for st in ("mcap", "sqlite3")
+    }
 
 
 def _data_file(bag: Path) -> Path:
@@ -214,7 +235,9 @@ def test_a_dead_recorders_mcap_is_salvaged_with_keep_going(stream, tmp_path: Pat
     assert rc == 3 and "cannot read bag" in err
     rc, err = _run_cli([str(bag), "-o", str(tmp_path / "out"), "--no-plots", "--keep-going"], capsys)
     assert rc == 0, err
-    res = reprocess(bag, None, DetectorSettings(), load_model({"model": "direct"}), 70.0, ReprocessOptions(keep_going=True))
+    res = reprocess(
+        bag, None, DetectorSettings(), load_model({"model": "direct"}), 70.0, ReprocessOptions(keep_going=True)
+    )
     assert res.counters["salvaged_truncated_bag"] == 1
     clean = _touchdowns(t_ns * 1e-9, s.accel_mps2, flush=False)
     got = [st.stance.touchdown_s for st in res.steps]
@@ -285,8 +308,12 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
     results = []
     for k in range(4):
         out = tmp_path / f"out{k}"
-        proc = subprocess.Popen([sys.executable, "-m", "running_load.cli.reprocess_bag", str(bag), "-o", str(out), "--no-plots"],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=dict(os.environ))
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "running_load.cli.reprocess_bag", str(bag), "-o", str(out), "--no-plots"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            env=dict(os.environ),
+        )
         time.sleep(rng.uniform(0.5, 6.0))
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)  # drains stderr: a full pipe must not stall the run
@@ -302,8 +329,15 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
     # a later run removes what a SIGKILL left and completes
     final = tmp_path / "out0"
     shutil.rmtree(final, ignore_errors=True)
-    assert subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", str(bag), "-o", str(final), "--no-plots"],
-                          capture_output=True, timeout=300, env=dict(os.environ)).returncode == 0
+    assert (
+        subprocess.run(
+            [sys.executable, "-m", "running_load.cli.reprocess_bag", str(bag), "-o", str(final), "--no-plots"],
+            capture_output=True,
+            timeout=300,
+            env=dict(os.environ),
+        ).returncode
+        == 0
+    )
     assert _assert_complete_or_absent(final) and not list(tmp_path.glob(".out0.partial*"))
     assert any(not c for _, c in results), results  # at least one run was really interrupted
     if sig == signal.SIGTERM:
@@ -311,7 +345,10 @@ def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -
 
 
 def test_a_sigterm_during_an_import_still_exits_143(tmp_path: Path, monkeypatch) -> None:
-    """A SIGTERM while a C extension initialises (numpy's, scipy's) comes back as ImportError around the handler's exit (CI once)."""
+    """A SIGTERM while a C extension initialises.
+
+    (numpy's, scipy's) comes back as ImportError around the handler's exit (CI once).
+    """
     import importlib.abc
     import importlib.machinery
 

@@ -50,7 +50,7 @@ def test_impact_transient_and_loading_rate() -> None:
     tc = 0.24
     t = np.linspace(0, tc, 2401)
     # a linear rise to 1.8 BW at 30 ms, a dip, then the active hump
-    impact = np.where(t <= 0.03, 1.8 * t / 0.03, 1.8 * np.exp(-((t - 0.03) / 0.01) ** 2))
+    impact = np.where(t <= 0.03, 1.8 * t / 0.03, 1.8 * np.exp(-(((t - 0.03) / 0.01) ** 2)))
     active = 2.4 * np.sin(np.pi * t / tc) ** 2
     bw = np.maximum(impact, active)
     feat = compute_features(t, bw * G, tc)

@@ -45,7 +45,10 @@ def _run(bag: Path, out: Path, processes: int, model: Any = None) -> tuple:
 def _same_steps(a: list, b: list) -> None:
     assert len(a) == len(b)
     for x, y in zip(a, b):
-        assert (x.stance.touchdown_s, x.stance.toeoff_s, x.flags, x.error) == (y.stance.touchdown_s, y.stance.toeoff_s, y.flags, y.error)
+        assert (
+            (x.stance.touchdown_s, x.stance.toeoff_s, x.flags, x.error)
+            == (y.stance.touchdown_s, y.stance.toeoff_s, y.flags, y.error)
+        )
         fx, fy = step_fields(x), step_fields(y)
         assert fx is not None and fy is not None
         fx.pop("fit_time_s")
@@ -126,7 +129,13 @@ def test_effects_keep_their_place_behind_the_fits(max_ahead: int) -> None:
         try:
             for k, d in enumerate(detected):
                 pool.call(log.append, ("before", k))
-                pool.submit(d, None, "imu", True, lambda step, messages: log.append(("step", step.stance.touchdown_s, len(messages))))
+                pool.submit(
+                    d,
+                    None,
+                    "imu",
+                    True,
+                    lambda step, messages: log.append(("step", step.stance.touchdown_s, len(messages))),
+                )
                 pool.call(log.append, ("after", k))
             pool.finish()
         finally:
@@ -143,8 +152,12 @@ def test_reprocess_bag_refuses_a_negative_count_of_fit_processes(sample_bag: Pat
     assert not (tmp_path / "out").exists()
 
 
-def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(sample_bag: Path, tmp_path: Path, monkeypatch) -> None:
-    res = reprocess(sample_bag, None, DetectorSettings(), load_model({}), 76.8, ReprocessOptions(reference_topic="force_plate"))
+def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
+    sample_bag: Path, tmp_path: Path, monkeypatch
+) -> None:
+    res = reprocess(
+        sample_bag, None, DetectorSettings(), load_model({}), 76.8, ReprocessOptions(reference_topic="force_plate")
+    )
     write_report(res, tmp_path / "aside", 76.8, "msd", "sample")
     monkeypatch.setattr(report, "PLOTS_ASIDE", False)
     write_report(res, tmp_path / "here", 76.8, "msd", "sample")
@@ -162,17 +175,24 @@ def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
 
 
 def _fit_in_a_daemonic_process(bag: str, out: str, queue: Any) -> None:
-    res = reprocess(Path(bag), Path(out) / "bag", DetectorSettings(), load_model({}), 76.8, ReprocessOptions(fit_processes=1))
+    res = reprocess(
+        Path(bag), Path(out) / "bag", DetectorSettings(), load_model({}), 76.8, ReprocessOptions(fit_processes=1)
+    )
     no_fit_process = multiprocessing.active_children() == []
     write_report(res, Path(out) / "report", 76.8, "msd", "sample")  # its plots drawn here too
     queue.put((len(res.steps), no_fit_process))
 
 
 def test_a_daemonic_process_fits_and_draws_in_itself(sample_bag: Path, tmp_path: Path) -> None:
-    """A Dask worker's (under its nanny) or a pool's process may not have children: no fit process, no plot child, the same run."""
+    """A Dask worker's (under its nanny) or a pool's process may not have children.
+
+    No fit process, no plot child, the same run.
+    """
     ctx = multiprocessing.get_context("fork")
     queue = ctx.SimpleQueue()
-    proc = ctx.Process(target=_fit_in_a_daemonic_process, args=(str(sample_bag), str(tmp_path / "out"), queue), daemon=True)
+    proc = ctx.Process(
+        target=_fit_in_a_daemonic_process, args=(str(sample_bag), str(tmp_path / "out"), queue), daemon=True
+    )
     proc.start()
     proc.join(120)
     assert proc.exitcode == 0

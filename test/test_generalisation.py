@@ -51,11 +51,19 @@ def _pelvis(t: np.ndarray, bounce_m: float, freq_hz: float, yaw_radps: float) ->
     """Four pelvis markers of a pelvis that bounces vertically and turns about the vertical at a constant rate."""
     yaw = yaw_radps * t
     centre = np.c_[np.zeros_like(t), 1.0 + bounce_m * np.sin(2 * np.pi * freq_hz * t), np.zeros_like(t)]
-    local = {"RASI": (0.1, 0.0, 0.12), "LASI": (0.1, 0.0, -0.12), "RPSI": (-0.08, 0.02, 0.05), "LPSI": (-0.08, 0.02, -0.05)}
+    local = {
+        "RASI": (0.1, 0.0, 0.12),
+        "LASI": (0.1, 0.0, -0.12),
+        "RPSI": (-0.08, 0.02, 0.05),
+        "LPSI": (-0.08, 0.02, -0.05),
+    }
     out = {}
     for name, (x, y, z) in local.items():
-        # yaw about lab Y (up): x' = x cos + z sin, z' = -x sin + z cos (right-handed: +yaw turns X toward -Z, i.e. left)
-        out[name] = centre + np.c_[x * np.cos(yaw) + z * np.sin(yaw), np.full_like(t, y), -x * np.sin(yaw) + z * np.cos(yaw)]
+        # yaw about lab Y (up): x' = x cos + z sin, z' = -x sin + z cos
+        # (right-handed: +yaw turns X toward -Z, i.e. left)
+        out[name] = (
+            centre + np.c_[x * np.cos(yaw) + z * np.sin(yaw), np.full_like(t, y), -x * np.sin(yaw) + z * np.cos(yaw)]
+        )
     return out
 
 
@@ -89,7 +97,11 @@ def test_marker_gaps_short_filled_long_reported(tmp_path: Path, capsys) -> None:
     trc = tmp_path / "g.trc"
     _write_trc(trc, t, markers)
     imu = virtual_imu(read_trc(trc), "sacrum")
-    assert len(imu.gaps) == 1 and imu.gaps[0][0] == pytest.approx(2.49, abs=0.011) and imu.gaps[0][1] == pytest.approx(3.0, abs=0.011)
+    assert (
+        len(imu.gaps) == 1
+        and imu.gaps[0][0] == pytest.approx(2.49, abs=0.011)
+        and imu.gaps[0][1] == pytest.approx(3.0, abs=0.011)
+    )
     assert np.any((imu.t_s > 1.0) & (imu.t_s < 1.05)) and not np.any((imu.t_s > 2.5) & (imu.t_s < 2.99))
     # the tool names a missing marker in one line and writes nothing
     del markers["LASI"]
@@ -113,7 +125,10 @@ def test_marker_gaps_short_filled_long_reported(tmp_path: Path, capsys) -> None:
 
 
 def test_other_labs_marker_names_are_recognised(tmp_path: Path, capsys) -> None:
-    """R.ASIS-style and CAST names, with a Vicon ``Subject:`` prefix, give the same virtual IMU; two candidates do not."""
+    """R.ASIS-style and CAST names, with a Vicon ``Subject:`` prefix, give the same virtual IMU.
+
+    Two candidates do not.
+    """
     t = np.arange(0, 4.0, 0.01)
     markers = _pelvis(t, 0.04, 2.0, 0.3)
     std_trc, other_trc = tmp_path / "std.trc", tmp_path / "other.trc"
@@ -124,7 +139,10 @@ def test_other_labs_marker_names_are_recognised(tmp_path: Path, capsys) -> None:
     np.testing.assert_array_equal(ref.accel_mps2, other.accel_mps2)
     np.testing.assert_array_equal(ref.gyro_radps, other.gyro_radps)
     mot = tmp_path / "f.mot"
-    rows = "".join(f"{k * 0.001:.3f}\t{700.0 if (k // 300) % 2 else 0.0}\t{0.0 if (k // 300) % 2 else 700.0}\n" for k in range(4000))
+    rows = "".join(
+        f"{k * 0.001:.3f}\t{700.0 if (k // 300) % 2 else 0.0}\t{0.0 if (k // 300) % 2 else 700.0}\n"
+        for k in range(4000)
+    )
     mot.write_text("name x\nendheader\ntime\tR_ground_force_vy\tL_ground_force_vy\n" + rows)
     rc = import_trc.main([str(other_trc), str(mot), "-o", str(tmp_path / "bag"), "--body-mass-kg", "70"])
     err = capsys.readouterr().err
@@ -141,8 +159,16 @@ def test_other_labs_marker_names_are_recognised(tmp_path: Path, capsys) -> None:
 
 def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) -> None:
     bag = tmp_path / "run"
-    rc = import_trc.main([str(hamner / "subject01" / "Run_4.trc"), str(hamner / "subject01" / "Run_4_grf.mot"),
-                          "-o", str(bag), "--site", "c7", "--body-mass-kg", "72.84"])
+    rc = import_trc.main([
+        str(hamner / "subject01" / "Run_4.trc"),
+        str(hamner / "subject01" / "Run_4_grf.mot"),
+        "-o",
+        str(bag),
+        "--site",
+        "c7",
+        "--body-mass-kg",
+        "72.84",
+    ])
     assert rc == 0
     topics = {t.name: t for t in bag_topics(bag)}
     assert set(topics) == {"imu", "force_plate", "force_plate/left", "force_plate/right"}
@@ -150,8 +176,20 @@ def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) 
     out = tmp_path / "out"
     params = tmp_path / "site.yaml"
     params.write_text("stance_detector:\n  ros__parameters:\n    sensor_site: upper_back\n")
-    assert reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "72.84",
-                               "--params-file", str(params)]) == 0
+    assert (
+        reprocess_bag.main([
+            str(bag),
+            "-o",
+            str(out),
+            "--reference-topic",
+            "force_plate",
+            "--body-mass-kg",
+            "72.84",
+            "--params-file",
+            str(params),
+        ])
+        == 0
+    )
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["stance_f1"] >= 0.95 and metrics["grf_rmse_bw_median"] < 0.2
     # the split plate's feet against the labels (the first two steps are never labelled)
@@ -164,7 +202,9 @@ def test_import_trc_writes_imu_and_force_per_foot(hamner: Path, tmp_path: Path) 
 def _hamner_runs(hamner: Path):
     import csv
 
-    masses = {r["subject"]: float(r["body_mass_kg_scaled_model"]) for r in csv.DictReader(open(hamner / "subjects.csv"))}
+    masses = {
+        r["subject"]: float(r["body_mass_kg_scaled_model"]) for r in csv.DictReader(open(hamner / "subjects.csv"))
+    }
     from running_load.io.trc import read_mot_grf
     from running_load.evaluation.reference import reference_contacts
 
@@ -198,7 +238,9 @@ def test_events_and_feet_hold_for_every_hamner_runner_speed_and_site(hamner: Pat
         for i, j in m.pairs:
             td_err[site].append(found[i].stance.touchdown_s - refs[j][0].touchdown_s)
             to_err[site].append(found[i].stance.toeoff_s - refs[j][0].toeoff_s)
-            ct_ape[site].append(abs(found[i].stance.contact_time_s - refs[j][0].contact_time_s) / refs[j][0].contact_time_s * 100)
+            ct_ape[site].append(
+                abs(found[i].stance.contact_time_s - refs[j][0].contact_time_s) / refs[j][0].contact_time_s * 100
+            )
             if found[i].foot.foot is not None:
                 feet[0] += found[i].foot.foot == refs[j][1]
                 feet[1] += 1
@@ -235,11 +277,18 @@ def test_a_sensor_mounted_any_way_round_times_the_same_events_and_feet(hamner: P
 
     ref = detect(np.eye(3))
     assert len(ref) >= 14 and sum(d.foot.foot is not None for d in ref) >= 10
-    for rot in (rotation_matrix("z", 180.0), rotation_matrix("x", 180.0), rotation_matrix("y", 90.0) @ rotation_matrix("z", -120.0)):
+    for rot in (
+        rotation_matrix("z", 180.0),
+        rotation_matrix("x", 180.0),
+        rotation_matrix("y", 90.0) @ rotation_matrix("z", -120.0),
+    ):
         got = detect(rot)
         assert len(got) == len(ref)
         for a, b in zip(got, ref):
-            assert abs(a.stance.touchdown_s - b.stance.touchdown_s) < 5e-4 and abs(a.stance.toeoff_s - b.stance.toeoff_s) < 5e-4
+            assert (
+                abs(a.stance.touchdown_s - b.stance.touchdown_s) < 5e-4
+                and abs(a.stance.toeoff_s - b.stance.toeoff_s) < 5e-4
+            )
             assert a.foot.foot == b.foot.foot
 
 
@@ -397,8 +446,24 @@ def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_p
     start = tmp_path / "shifted.yaml"
     shifted = DetectorSettings().td_offset_s - 0.040  # every touch-down 40 ms early
     start.write_text(f"stance_detector:\n  ros__parameters:\n    td_offset_s: {shifted}\n")
-    common = ["--reference-topic", "force_plate", "--body-mass-kg", "76.8", "--params-file", str(start), "--cv-folds", "0",
-              "--models", "msd", "--max-evaluations", "5", "--max-msd-stances", "10", "--refine-margin", "-1"]
+    common = [
+        "--reference-topic",
+        "force_plate",
+        "--body-mass-kg",
+        "76.8",
+        "--params-file",
+        str(start),
+        "--cv-folds",
+        "0",
+        "--models",
+        "msd",
+        "--max-evaluations",
+        "5",
+        "--max-msd-stances",
+        "10",
+        "--refine-margin",
+        "-1",
+    ]
     out = tmp_path / "athlete.yaml"
     assert calibrate_athlete.main([*map(str, sample_bags), "-o", str(out), *common]) == 0
     det = yaml.safe_load(out.read_text())["stance_detector"]["ros__parameters"]
@@ -407,7 +472,9 @@ def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_p
     assert record["n_stances"] >= 28 and record["event_timing"]["td_shift_s"] == pytest.approx(0.040, abs=0.01)
     # the toe-off's slope against the rhythm is in the file with what it was fitted from (0 when the span is too narrow)
     timing = record["event_timing"]
-    assert det["to_offset_step_gain"] == pytest.approx(timing["to_gain_shift"]) and abs(det["to_offset_step_gain"]) <= 1.0
+    assert (
+        det["to_offset_step_gain"] == pytest.approx(timing["to_gain_shift"]) and abs(det["to_offset_step_gain"]) <= 1.0
+    )
     lo, hi = timing["rhythm_range_s"]
     assert 0.25 <= lo <= hi <= 0.45
     assert (timing["to_gain_shift"] == 0.0) == (hi - lo < 0.05)
@@ -417,7 +484,12 @@ def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_p
     assert rc == 3 and "within 20 ms" in capsys.readouterr().err
     # the athlete file carries the timing into reprocessing
     res = tmp_path / "res"
-    assert reprocess_bag.main([str(sample_bags[0]), "-o", str(res), "--params-file", str(out), "--reference-topic", "force_plate"]) == 0
+    assert (
+        reprocess_bag.main(
+            [str(sample_bags[0]), "-o", str(res), "--params-file", str(out), "--reference-topic", "force_plate"]
+        )
+        == 0
+    )
     assert json.loads((res / "metrics.json").read_text())["stance_f1"] >= 0.95
 
 
@@ -425,13 +497,20 @@ def test_import_csv_writes_each_foot_force(tmp_path: Path, capsys) -> None:
     s = running_stream(duration_s=6.0)
     left = np.where(np.arange(len(s.t_s)) % 2 == 0, s.grf_per_kg * 70.0, 0.0)
     rows = ["time_s,acc_x,acc_y,acc_z,force_z,force_left_z,force_right_z"]
-    rows += [f"{t:.4f},{a[0]:.4f},{a[1]:.4f},{a[2]:.4f},{f * 70:.3f},{fl:.3f},{f * 70 - fl:.3f}"
-             for t, a, f, fl in zip(s.t_s, s.accel_mps2, s.grf_per_kg, left)]
+    rows += [
+        f"{t:.4f},{a[0]:.4f},{a[1]:.4f},{a[2]:.4f},{f * 70:.3f},{fl:.3f},{f * 70 - fl:.3f}"
+        for t, a, f, fl in zip(s.t_s, s.accel_mps2, s.grf_per_kg, left)
+    ]
     csv = tmp_path / "feet.csv"
     csv.write_text("\n".join(rows) + "\n")
     assert import_csv.main([str(csv), "-o", str(tmp_path / "bag")]) == 0
     topics = {t.name: t.count for t in bag_topics(tmp_path / "bag")}
-    assert topics == {"imu": len(s.t_s), "force_plate": len(s.t_s), "force_plate/left": len(s.t_s), "force_plate/right": len(s.t_s)}
+    assert topics == {
+        "imu": len(s.t_s),
+        "force_plate": len(s.t_s),
+        "force_plate/left": len(s.t_s),
+        "force_plate/right": len(s.t_s),
+    }
     assert "force_plate/left" in capsys.readouterr().out
     # one foot column alone is refused with the reason
     (tmp_path / "one.csv").write_text("time_s,acc_x,acc_y,acc_z,force_left_z\n0,0,0,9.8,0\n0.002,0,0,9.8,0\n")
@@ -507,8 +586,14 @@ def test_import_trc_reads_the_labs_axes_from_the_files(hamner: Path, tmp_path: P
         if "ground_force_v" in c:
             base = c[:-1]
             # the new lab's axes, and the plate's sign turned (it reports the force on it)
-            new[:, i] = -{"x": -data[:, cols.index(base + "x")], "y": data[:, cols.index(base + "z")], "z": data[:, cols.index(base + "y")]}[c[-1]]
-    np.savetxt(tmp_path / "z.mot", new, delimiter="\t", header="\n".join(text[: end + 1]) + "\n" + "\t".join(cols), comments="")
+            new[:, i] = -{
+                "x": -data[:, cols.index(base + "x")],
+                "y": data[:, cols.index(base + "z")],
+                "z": data[:, cols.index(base + "y")],
+            }[c[-1]]
+    np.savetxt(
+        tmp_path / "z.mot", new, delimiter="\t", header="\n".join(text[: end + 1]) + "\n" + "\t".join(cols), comments=""
+    )
     args = ["--site", "sacrum", "--body-mass-kg", "72.84"]
     assert import_trc.main([str(trc), str(mot), "-o", str(tmp_path / "a"), *args]) == 0
     capsys.readouterr()
@@ -530,7 +615,9 @@ def test_hamner_recordings_leave_out_what_they_cannot_read(hamner: Path, tmp_pat
 
     (tmp_path / "subject01").mkdir()
     lines = (hamner / "subjects.csv").read_text().splitlines()
-    (tmp_path / "subjects.csv").write_text("\n".join([lines[0]] + [ln for ln in lines[1:] if ln.startswith("subject01")]) + "\n")
+    (tmp_path / "subjects.csv").write_text(
+        "\n".join([lines[0]] + [ln for ln in lines[1:] if ln.startswith("subject01")]) + "\n"
+    )
     for name in ("Run_4.trc", "Run_4_grf.mot", "Run_3_grf.mot"):
         (tmp_path / "subject01" / name).symlink_to(hamner / "subject01" / name)
     trc = (hamner / "subject01" / "Run_3.trc").read_text().splitlines()
@@ -544,7 +631,10 @@ def test_hamner_recordings_leave_out_what_they_cannot_read(hamner: Path, tmp_pat
 
 
 def test_the_free_fall_level_narrows_the_pelvis_toeoffs_held_out(hamner: Path) -> None:
-    """At the pelvis' centre the free-fall level cue narrows the toe-off limits, held out by runner; C7 keeps the edge."""
+    """At the pelvis' centre the free-fall level cue narrows the toe-off limits, held out by runner.
+
+    C7 keeps the edge.
+    """
     from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner)
@@ -563,7 +653,9 @@ def test_the_free_fall_level_narrows_the_pelvis_toeoffs_held_out(hamner: Path) -
         assert cues["c7"] == {"edge"}
         assert ("free_fall_level" in cues["sacrum"]) == (level_g > 0)
         # the wider of the 95 % limits of agreement (bias +- 1.96 SD), ms
-        spread[level_g] = {f"{site} {speed:g}": 1e3 * (abs(np.mean(e)) + 1.96 * np.std(e)) for (site, speed), e in errors.items()}
+        spread[level_g] = {
+            f"{site} {speed:g}": 1e3 * (abs(np.mean(e)) + 1.96 * np.std(e)) for (site, speed), e in errors.items()
+        }
     without, with_level = spread[0.0], spread[DetectorSettings().level_toeoff_g]
     # measured (ms): sacrum 3/4/5 m/s 30.0/25.6/37.6 -> 24.8/17.4/30.0 (2 m/s 50.6 -> 48.3); C7 unchanged
     for group in ("sacrum 3", "sacrum 4", "sacrum 5"):
@@ -585,19 +677,24 @@ def _paced(recs: list, speeds: tuple[float, ...]) -> tuple[np.ndarray, np.ndarra
     for place, speed in enumerate(speeds):
         rec = by_speed[speed]
         c = [x[0] for x in rec.contacts]
-        keep = (rec.t_s >= 0.5 * (c[0].toeoff_s + c[1].touchdown_s)) & (rec.t_s < 0.5 * (c[-2].toeoff_s + c[-1].touchdown_s))
+        keep = (rec.t_s >= 0.5 * (c[0].toeoff_s + c[1].touchdown_s)) & (
+            rec.t_s < 0.5 * (c[-2].toeoff_s + c[-1].touchdown_s)
+        )
         shift = t_next - rec.t_s[keep][0]
         ts.append(rec.t_s[keep] + shift)
         accs.append(rec.accel_mps2[keep])
         gyros.append(None if rec.gyro_radps is None else rec.gyro_radps[keep])
-        contacts += [(dataclasses.replace(x, touchdown_s=x.touchdown_s + shift, toeoff_s=x.toeoff_s + shift), place, k) for k, x in enumerate(c[1:-1])]
+        contacts += [
+            (dataclasses.replace(x, touchdown_s=x.touchdown_s + shift, toeoff_s=x.toeoff_s + shift), place, k)
+            for k, x in enumerate(c[1:-1])
+        ]
         t_next = ts[-1][-1] + float(np.median(np.diff(rec.t_s)))
     gyro = None if gyros[0] is None else np.concatenate(gyros)
     return np.concatenate(ts), np.concatenate(accs), gyro, contacts
 
 
 def test_the_toeoff_lags_take_a_change_of_pace_within_three_stances(hamner: Path) -> None:
-    """The lags' rhythm holds the stance's own step: after a change of pace the toe-offs take the new pace within three stances.
+    """The lags' rhythm holds the stance's own step: after a change of pace the toe-offs take it within three stances.
 
     Each runner's trials at 2, 5, 3 and 4 m/s are joined in flight into one stream (a change of
     pace between steps, both sites). With the rhythm the median of the 8 steps before the stance,
@@ -627,14 +724,17 @@ def test_the_toeoff_lags_take_a_change_of_pace_within_three_stances(hamner: Path
                         change = "up" if speeds[place] > speeds[place - 1] else "down"
                         after.setdefault((site, change), []).append(found[i].stance.toeoff_s - refs[j].toeoff_s)
         for site in ("sacrum", "c7"):
-            signature[(site, steps)] = 1e3 * (np.mean(after[(site, "up")]) - np.mean(after[(site, "down")]))
+            signature[site, steps] = 1e3 * (np.mean(after[site, "up"]) - np.mean(after[site, "down"]))
     for site in ("sacrum", "c7"):
-        assert abs(signature[(site, 4)]) < 0.4 * abs(signature[(site, 9)]), (site, signature)
-        assert abs(signature[(site, 4)]) < 12.0, (site, signature)
+        assert abs(signature[site, 4]) < 0.4 * abs(signature[site, 9]), (site, signature)
+        assert abs(signature[site, 4]) < 12.0, (site, signature)
 
 
 def test_the_rhythm_window_holds_the_longest_rhythm_steps() -> None:
-    """``rhythm_steps`` reads the stance's own step and up to 8 kept ones: the detector keeps that many; others are refused."""
+    """``rhythm_steps`` reads the stance's own step and up to 8 kept ones.
+
+    The detector keeps that many; others are refused.
+    """
     from running_load.segmentation import detector, settings
 
     assert detector.RHYTHM_WINDOW >= settings.RHYTHM_STEPS_MAX - 1
@@ -649,7 +749,10 @@ def test_the_rhythm_window_holds_the_longest_rhythm_steps() -> None:
 
 
 def test_the_force_tail_runs_from_its_last_fall_through_the_level_to_the_toeoff() -> None:
-    """A force falling linearly from 2.5 BW to zero over 100 ms: its tail below 0.3 BW is 12 % of the fall, less what lies under 20 N."""
+    """A force falling linearly from 2.5 BW to zero over 100 ms.
+
+    Its tail below 0.3 BW is 12 % of the fall, less what lies under 20 N.
+    """
     from lab.validation import generalisation as gen
 
     t = np.arange(0.0, 0.2001, 0.001)
@@ -675,21 +778,24 @@ def test_at_2_mps_the_runners_force_tails_alone_fill_the_toeoff_limits(hamner: P
     recs = gen.hamner_recordings(hamner)
     tails = gen.force_tails(recs)
     # measured (ms): between-runner SD 12.6 / 5.6 / 6.2 / 4.3 at 2-5 m/s, within a trial 5.2 / 1.1 / 0.7 / 1.0
-    assert tails[("sacrum", "2")]["between_sd_s"] * 1.96 > 0.022
+    assert tails["sacrum", "2"]["between_sd_s"] * 1.96 > 0.022
     for speed in ("3", "4", "5"):
-        assert tails[("sacrum", speed)]["between_sd_s"] < 0.008, speed
-        assert tails[("sacrum", speed)]["within_sd_s"] < 0.003, speed
+        assert tails["sacrum", speed]["between_sd_s"] < 0.008, speed
+        assert tails["sacrum", speed]["within_sd_s"] < 0.003, speed
     forced = gen.force_signal_events(recs, DetectorSettings())
-    limits = {speed: gen._stats(forced[("sacrum", speed)].to_err)[1:] for speed in ("2", "5")}  # 95 % limits, ms
+    limits = {speed: gen._stats(forced["sacrum", speed].to_err)[1:] for speed in ("2", "5")}  # 95 % limits, ms
     # measured: -34 / +34 ms at 2 m/s, -11 / +7 at 5 m/s (the six runners; lab/results/validation.md, with the Alcantara
     # runner among the held-out lags: -37 / +32 and -12 / +7; the pelvis' trunk signal at 5 m/s: -27 / +22)
     assert max(-limits["2"][0], limits["2"][1]) > 28.0, limits
     assert max(-limits["5"][0], limits["5"][1]) < 15.0, limits
-    assert all(f >= 0.98 for f in forced[("sacrum", "5")].f1_trials)
+    assert all(f >= 0.98 for f in forced["sacrum", "5"].f1_trials)
 
 
 def test_the_contact_time_spread_splits_each_runners_offset_from_the_rest() -> None:
-    """Two runners 20 ms apart with 2 ms scatter: the split names both, and taking each one's mean off leaves the scatter."""
+    """Two runners 20 ms apart with 2 ms scatter.
+
+    The split names both, and taking each one's mean off leaves the scatter.
+    """
     from lab.validation import generalisation as gen
 
     rng = np.random.default_rng(5)
@@ -698,11 +804,15 @@ def test_the_contact_time_spread_splits_each_runners_offset_from_the_rest() -> N
         for _ in range(2):
             err = offset_s + rng.normal(0.0, 0.002, 40)
             trials.append({"group": ("sacrum", "4"), "runner": runner, "ct_err_s": list(err), "ct_ref_s": [0.2] * 40})
-    trials.append({"group": ("c7", "4"), "runner": "a", "ct_err_s": [0.0, 0.001], "ct_ref_s": [0.2, 0.2]})  # too few: no group
+    trials.append(
+        {"group": ("c7", "4"), "runner": "a", "ct_err_s": [0.0, 0.001], "ct_ref_s": [0.2, 0.2]}
+    )  # too few: no group
     spread = gen.contact_time_spread(trials)
     assert list(spread) == [("sacrum", "4")]
-    sp = spread[("sacrum", "4")]
-    assert sp["runner_means_s"]["a"] == pytest.approx(0.010, abs=0.001) and sp["runner_means_s"]["b"] == pytest.approx(-0.010, abs=0.001)
+    sp = spread["sacrum", "4"]
+    assert sp["runner_means_s"]["a"] == pytest.approx(0.010, abs=0.001) and sp["runner_means_s"]["b"] == pytest.approx(
+        -0.010, abs=0.001
+    )
     assert sp["between_sd_s"] == pytest.approx(0.0141, abs=0.001)  # two means 20 ms apart
     assert sp["within_sd_s"] == pytest.approx(0.002, abs=0.0005)
     assert sp["mape_pct"] == pytest.approx(5.0, abs=0.2)  # 10 ms of 200
@@ -710,7 +820,10 @@ def test_the_contact_time_spread_splits_each_runners_offset_from_the_rest() -> N
 
 
 def test_at_the_upper_back_the_contact_time_error_is_each_runners_own_offset(hamner: Path) -> None:
-    """C7 at 4 m/s, lags held out by runner: the runners' mean contact-time errors spread far more than the stances within a trial."""
+    """C7 at 4 m/s, lags held out by runner.
+
+    The runners' mean contact-time errors spread far more than the stances within a trial.
+    """
     from lab.validation import generalisation as gen
 
     recs = gen.hamner_recordings(hamner)
@@ -719,9 +832,11 @@ def test_at_the_upper_back_the_contact_time_error_is_each_runners_own_offset(ham
     for rec in [r for r in recs if r.speed_mps == 4.0]:
         row = gen.EventRow(rec.label)
         row.add(rec, gen.detect(rec, gen.held_out_settings(lags, rec.runner, DetectorSettings())))
-        trials.append({"group": (rec.site, "4"), "runner": rec.runner, "ct_ref_s": row.ct_ref_s, "ct_err_s": row.ct_err})
+        trials.append(
+            {"group": (rec.site, "4"), "runner": rec.runner, "ct_ref_s": row.ct_ref_s, "ct_err_s": row.ct_err}
+        )
     sp = gen.contact_time_spread(trials)
-    c7, pelvis = sp[("c7", "4")], sp[("sacrum", "4")]
+    c7, pelvis = sp["c7", "4"], sp["sacrum", "4"]
     # measured (ms): c7 runner SD 14.2, within a trial 3.9, MAPE 5.2 % -> 1.4 % less each runner's mean; the pelvis
     # 6.2 / 6.9 (lab/results/validation.md, with the Alcantara runner among the lags: c7 13.9 / 3.9, 5.1 -> 1.4 %)
     assert c7["between_sd_s"] > 2.5 * c7["within_sd_s"], c7

@@ -100,7 +100,9 @@ def test_no_impact_peak_is_published_without_a_transient() -> None:
     assert step.flags & StanceFlag.NO_IMPACT_TRANSIENT
     topics = [topic for topic, _, _ in step_messages(step, 0, "imu", 70.0)]
     assert "grf/impact_peak" not in topics and "grf/active_peak" in topics
-    with_impact = estimate_step(_stance(), make_model("clark_impulse", impact_velocity_mps=3.0, half_width_ratio=0.5), 70.0)
+    with_impact = estimate_step(
+        _stance(), make_model("clark_impulse", impact_velocity_mps=3.0, half_width_ratio=0.5), 70.0
+    )
     assert with_impact.features is not None and with_impact.features.has_impact_transient
     assert not with_impact.flags & StanceFlag.NO_IMPACT_TRANSIENT
     assert "grf/impact_peak" in [topic for topic, _, _ in step_messages(with_impact, 0, "imu", 70.0)]

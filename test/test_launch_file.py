@@ -81,9 +81,10 @@ def test_launch_file_starts_the_real_executables_with_the_real_params_file(monke
         assert n["name"] == n["executable"]  # the node names the parameter file's sections use
     det = next(n for n in nodes if n["executable"] == "stance_detector")
     est = next(n for n in nodes if n["executable"] == "load_estimator")
-    assert {(a, repr(b)) for a, b in det["remappings"]} == {
-        ("imu", "LaunchConfiguration('imu_topic')"), ("stance", "LaunchConfiguration('stance_topic')")
-    }
+    assert (
+        {(a, repr(b)) for a, b in det["remappings"]}
+        == {("imu", "LaunchConfiguration('imu_topic')"), ("stance", "LaunchConfiguration('stance_topic')")}
+    )
     assert {(a, repr(b)) for a, b in est["remappings"]} == {("stance", "LaunchConfiguration('stance_topic')")}
     # the topics remapped are the nodes' real ones
     from running_load.messages.topics import IMU, STANCE

@@ -19,7 +19,13 @@ import yaml
 from running_load.calibration import CALIBRATED_MODELS, CALIBRATORS
 from running_load.pipeline.config import ESTIMATOR_PARAMS, load_model, read_params_file
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
-from running_load.errors import NonFiniteInputError, SaturatedSignalError, SettingsError, StanceInputError, StanceTooShortError
+from running_load.errors import (
+    NonFiniteInputError,
+    SaturatedSignalError,
+    SettingsError,
+    StanceInputError,
+    StanceTooShortError,
+)
 from running_load.features.loading import compute_features
 from running_load.model import REGISTRY, make_model
 from running_load.model.base import LoadModel, ModelEntry, StepEstimate

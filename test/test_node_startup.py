@@ -48,7 +48,9 @@ def test_a_bad_parameter_is_one_line_and_exit_2(tmp_path: Path, node: str, args:
     args = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
     res = subprocess.run(
         [sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", *args],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     out = (res.stdout + res.stderr).strip()
     assert res.returncode == 2, out
@@ -68,10 +70,14 @@ def test_integer_for_float_runs_and_the_nodes_say_what_they_do(harness: Harness,
     procs = _start_pair(tmp_path, ["--params-file", str(params)], ["-p", "body_mass_kg:=72"])
     try:
         harness.wait_for_graph(tmp_path)
-        got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg"]))
+        got = harness.call(
+            GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg"])
+        )
         assert got.values[0].double_value == 72.0
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("body_mass_kg", 73)])
+            SetParameters,
+            "/load_estimator/set_parameters",
+            SetParameters.Request(parameters=[parameter_msg("body_mass_kg", 73)]),
         )
         assert res.results[0].successful, res.results[0].reason
         t_ns, acc = _stream()
@@ -111,7 +117,7 @@ def test_log_steps_false_keeps_only_start_and_exit(harness: Harness, tmp_path: P
     assert not [line for line in est.splitlines() if "]: step " in line]
 
 
-HANGING_TEARDOWN = '''
+HANGING_TEARDOWN = """
 import ctypes
 import sys
 import time
@@ -150,20 +156,32 @@ def main():
 
 
 main()
-'''
+"""
 
 
-@pytest.mark.parametrize(("timeout_s", "interrupts", "how", "said"), [
-    (1.0, 1, "in Python", "did not end within 1 s; exiting without it"),  # the bound
-    (60.0, 2, "in Python", "was interrupted; exiting without it"),  # a second Ctrl-C leaves at once, without a traceback
-    # no Python thread can run: the C-level watchdog writes the stacks, then ends the process
-    (1.0, 1, "holding the interpreter lock", "in destroy_node"),
-])
-def test_a_teardown_that_hangs_does_not_hang_the_exit(tmp_path: Path, timeout_s: float, interrupts: int, how: str, said: str) -> None:
+@pytest.mark.parametrize(
+    ("timeout_s", "interrupts", "how", "said"),
+    [
+        (1.0, 1, "in Python", "did not end within 1 s; exiting without it"),  # the bound
+        (
+            60.0,
+            2,
+            "in Python",
+            "was interrupted; exiting without it",
+        ),  # a second Ctrl-C leaves at once, without a traceback
+        # no Python thread can run: the C-level watchdog writes the stacks, then ends the process
+        (1.0, 1, "holding the interpreter lock", "in destroy_node"),
+    ],
+)
+def test_a_teardown_that_hangs_does_not_hang_the_exit(
+    tmp_path: Path, timeout_s: float, interrupts: int, how: str, said: str
+) -> None:
     script = tmp_path / "stuck.py"
     script.write_text(HANGING_TEARDOWN)
     log = tmp_path / "stuck.log"
-    proc = subprocess.Popen([sys.executable, str(script), str(timeout_s), how], stdout=log.open("w"), stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, str(script), str(timeout_s), how], stdout=log.open("w"), stderr=subprocess.STDOUT, text=True
+    )
     try:
         deadline = time.monotonic() + 60
         while "started" not in log.read_text():  # up and spinning (rclpy installs its Ctrl-C handler in init)
@@ -184,7 +202,7 @@ def test_a_teardown_that_hangs_does_not_hang_the_exit(tmp_path: Path, timeout_s:
     assert waited_s < 10.0, (waited_s, out)
 
 
-HELD_LOCK = '''
+HELD_LOCK = """
 import ctypes
 import sys
 import time
@@ -200,11 +218,13 @@ else:
         pass  # the teardown ended: both timers cancelled
     time.sleep(2.5)
     print("alive", flush=True)
-'''
+"""
 
 
 @pytest.mark.parametrize(("code", "body"), [(0, "hangs"), (3, "hangs"), (3, "ends")])
-def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(tmp_path: Path, code: int, body: str) -> None:
+def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(
+    tmp_path: Path, code: int, body: str
+) -> None:
     """replay_bag and live_demo wrap their teardown with the code they will return; a caller goes on once it ended."""
     script = tmp_path / "held.py"
     script.write_text(HELD_LOCK)
@@ -212,15 +232,20 @@ def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(tmp
     res = subprocess.run([sys.executable, str(script), str(code), body], capture_output=True, text=True, timeout=30)
     waited_s = time.monotonic() - t0
     if body == "ends":
-        assert res.returncode == 0 and res.stdout.strip() == "alive" and "Timeout" not in res.stderr, (res.stdout, res.stderr)
+        assert res.returncode == 0 and res.stdout.strip() == "alive" and "Timeout" not in res.stderr, (
+            res.stdout,
+            res.stderr,
+        )
         return
     assert res.stdout.strip() == "armed", res.stdout + res.stderr  # Linux: the POSIX timer, not faulthandler's exit
     assert res.returncode == code, res.stderr
-    assert "Timeout (0:00:00.500000)!" in res.stderr and "in <module>" in res.stderr, res.stderr  # the stacks, a second before
+    assert (
+        "Timeout (0:00:00.500000)!" in res.stderr and "in <module>" in res.stderr
+    ), res.stderr  # the stacks, a second before
     assert waited_s < 10.0, waited_s
 
 
-INTERRUPTED_START = '''
+INTERRUPTED_START = """
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from running_load.nodes.common import build, end, init, spin, stopped_while_starting
@@ -246,7 +271,7 @@ def main():
 
 
 main()
-'''
+"""
 
 
 def test_a_node_stopped_while_starting_says_so(tmp_path: Path) -> None:
@@ -255,7 +280,9 @@ def test_a_node_stopped_while_starting_says_so(tmp_path: Path) -> None:
     script.write_text(INTERRUPTED_START)
     res = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60)
     assert res.returncode == 0 and "Traceback" not in res.stderr, res.stderr
-    assert res.stderr.strip().splitlines() == ["[starting_node] stopped while starting: nothing was received or published"]
+    assert res.stderr.strip().splitlines() == [
+        "[starting_node] stopped while starting: nothing was received or published"
+    ]
 
 
 def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
@@ -266,8 +293,12 @@ def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
     csv = tmp_path / "standing.csv"
     rows = "\n".join(f"{t - s.t_s[0]:.4f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f}" for t, a in zip(s.t_s, s.accel_mps2))
     csv.write_text("time_s,acc_x,acc_y,acc_z\n" + rows + "\n")
-    res = subprocess.run([sys.executable, "-m", "running_load.cli.live_demo", str(csv), "--body-mass-kg", "70"],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [sys.executable, "-m", "running_load.cli.live_demo", str(csv), "--body-mass-kg", "70"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 1, res.stdout + res.stderr
     assert "summary: 0 steps received" in res.stdout and "error: no step came back from the nodes" in res.stderr
     assert "stance_detector: " in res.stderr and "Traceback" not in res.stderr  # the nodes' own lines say why
@@ -281,35 +312,66 @@ def test_the_demo_names_the_node_that_did_not_start(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text(re.sub(r"(?m)^(\s*)model: .*$", r"\1model: msdd", params))
     sample = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
-    res = subprocess.run([sys.executable, "-m", "running_load.cli.live_demo", str(sample), "--body-mass-kg", "76.8", "--params-file", str(bad)],
-                         capture_output=True, text=True, timeout=300)
+    res = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "running_load.cli.live_demo",
+            str(sample),
+            "--body-mass-kg",
+            "76.8",
+            "--params-file",
+            str(bad),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert res.returncode == 1, res.stdout + res.stderr
     assert "error: load_estimator exited with 2 before it came up" in res.stderr
-    assert "load_estimator: error: invalid parameters: model must be one of" in res.stderr and "Traceback" not in res.stderr
+    assert (
+        "load_estimator: error: invalid parameters: model must be one of" in res.stderr
+        and "Traceback" not in res.stderr
+    )
 
 
 @pytest.mark.parametrize("node", ["stance_detector", "load_estimator"])
 def test_help_describes_the_node_and_its_parameters_without_starting_it(node: str) -> None:
     from running_load.pipeline.config import NODE_DECLARED_PARAMS
 
-    res = subprocess.run([sys.executable, "-m", f"running_load.nodes.{node}", "--help"], capture_output=True, text=True, timeout=60)
+    res = subprocess.run(
+        [sys.executable, "-m", f"running_load.nodes.{node}", "--help"], capture_output=True, text=True, timeout=60
+    )
     assert res.returncode == 0 and "listening on" not in res.stdout + res.stderr, res.stderr
     assert res.stdout.startswith(f"usage: {node} [--ros-args")
     for spec in NODE_DECLARED_PARAMS[node]:
         assert f"\n    {spec.name} = {spec.default!r}  ({spec.range_text() or 'any'}" in res.stdout, spec.name
-    assert "What you set:" in res.stdout and "``" not in res.stdout and ":mod:" not in res.stdout  # plain text, no markup
-    assert node != "load_estimator" or "body_mass_kg = 0.0  ([20.0, 300.0] kg or 0 (unknown))" in res.stdout  # 0 is a value it takes
+    assert (
+        "What you set:" in res.stdout and "``" not in res.stdout and ":mod:" not in res.stdout
+    )  # plain text, no markup
+    assert (
+        node != "load_estimator" or "body_mass_kg = 0.0  ([20.0, 300.0] kg or 0 (unknown))" in res.stdout
+    )  # 0 is a value it takes
     # after --ros-args it is rcl's to parse: an unknown ROS argument, one line and exit code 2
-    bad = subprocess.run([sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", "--help"], capture_output=True, text=True, timeout=60)
+    bad = subprocess.run(
+        [sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", "--help"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert bad.returncode == 2 and bad.stderr.strip().splitlines() == [
-        "error: unknown ROS argument(s) ['--help'] after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; --help goes before --ros-args)"
+        "error: unknown ROS argument(s) ['--help'] after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO;"
+        " --help goes before --ros-args)"
     ], bad.stderr
 
 
 @pytest.mark.parametrize(
     "args, line",
     [
-        (["-m", "running_load.nodes.stance_detector"], "[stance_detector] stopped while starting: nothing was received or published"),
+        (
+            ["-m", "running_load.nodes.stance_detector"],
+            "[stance_detector] stopped while starting: nothing was received or published",
+        ),
         (["-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], "reprocess_bag: interrupted (Ctrl-C)"),
     ],
 )
@@ -317,8 +379,14 @@ def test_ctrl_c_while_the_modules_load_is_one_line(tmp_path: Path, args: list[st
     """Ctrl-C in the first second (numpy, scipy, numba, rclpy loading): the program's own line, no traceback."""
     # Ctrl-C as a terminal delivers it: to a program whose SIGINT is at its default (a test run
     # started as a background job would otherwise hand its children SIGINT ignored)
-    proc = subprocess.Popen([sys.executable, *args], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_sigint_default)
+    proc = subprocess.Popen(
+        [sys.executable, *args],
+        cwd=tmp_path,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_sigint_default,
+    )
     time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
@@ -360,9 +428,20 @@ sys.meta_path.insert(0, CtrlCInAnImport())
 def test_ctrl_c_that_a_library_turns_into_an_import_error_is_still_ctrl_c(tmp_path: Path, library: str) -> None:
     """The tool stops with its one line: not "no such bag" as if nothing was pressed, not an ImportError traceback."""
     (tmp_path / "sitecustomize.py").write_text(INTERRUPTED_IMPORT)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]), "LIBRARY": library}
-    res = subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], cwd=tmp_path,
-                         env=env, capture_output=True, text=True, timeout=60, preexec_fn=_sigint_default)
+    env = {
+        **os.environ,
+        "PYTHONPATH": os.pathsep.join([str(tmp_path), os.environ.get("PYTHONPATH", "")]),
+        "LIBRARY": library,
+    }
+    res = subprocess.run(
+        [sys.executable, "-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=_sigint_default,
+    )
     assert res.stderr.strip().splitlines() == ["reprocess_bag: interrupted (Ctrl-C)"], res.stderr
     assert res.returncode == -signal.SIGINT and not (tmp_path / "out").exists()  # the shell's 130, as for any Ctrl-C
 
@@ -373,8 +452,14 @@ def test_ctrl_c_in_a_program_that_imports_the_package_keeps_its_traceback(tmp_pa
     # also from a folder named like the package (a clone, a colcon src/running_load): "-c" is no script of it
     for cwd in (tmp_path, tmp_path / "running_load"):
         cwd.mkdir(exist_ok=True)
-        proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                preexec_fn=_sigint_default, cwd=cwd)
+        proc = subprocess.Popen(
+            [sys.executable, "-c", script],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_sigint_default,
+            cwd=cwd,
+        )
         assert proc.stdout.readline().strip() == "ready"
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)

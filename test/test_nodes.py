@@ -122,30 +122,42 @@ def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> 
 def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, tmp_path: Path) -> None:
     params = tmp_path / "params.yaml"
     params.write_text(
-        "stance_detector:\n  ros__parameters:\n    qos_reliability: reliable\n    min_step_s: 0.25\n    not_a_parameter: 3\n"
-        "load_estimator:\n  ros__parameters:\n    body_mass_kg: 60.0\n    model: direct_balanced\n"
+        "stance_detector:\n  ros__parameters:\n    qos_reliability: reliable\n    min_step_s: 0.25\n   "
+        " not_a_parameter: 3\nload_estimator:\n  ros__parameters:\n    body_mass_kg: 60.0\n    model: direct_balanced\n"
     )
     procs = _start_pair(tmp_path, ["--params-file", str(params)], ["--params-file", str(params)])
     try:
         harness.wait_for_graph(tmp_path)
-        got = harness.call(GetParameters, "/stance_detector/get_parameters", GetParameters.Request(names=["min_step_s"]))
+        got = harness.call(
+            GetParameters, "/stance_detector/get_parameters", GetParameters.Request(names=["min_step_s"])
+        )
         assert got.values[0].double_value == pytest.approx(0.25)
-        got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["model", "body_mass_kg"]))
+        got = harness.call(
+            GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["model", "body_mass_kg"])
+        )
         assert got.values[0].string_value == "direct_balanced" and got.values[1].double_value == 60.0
         # invalid changes are rejected with a reason and change nothing
         res = harness.call(
-            SetParameters, "/stance_detector/set_parameters", SetParameters.Request(parameters=[parameter_msg("min_contact_s", 0.6)])
+            SetParameters,
+            "/stance_detector/set_parameters",
+            SetParameters.Request(parameters=[parameter_msg("min_contact_s", 0.6)]),
         )
         assert not res.results[0].successful and "min_contact_s" in res.results[0].reason
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("body_mass_kg", float("nan"))])
+            SetParameters,
+            "/load_estimator/set_parameters",
+            SetParameters.Request(parameters=[parameter_msg("body_mass_kg", float("nan"))]),
         )
         assert not res.results[0].successful
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("model", "knee")])
+            SetParameters,
+            "/load_estimator/set_parameters",
+            SetParameters.Request(parameters=[parameter_msg("model", "knee")]),
         )
         assert not res.results[0].successful
-        got = harness.call(GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg", "model"]))
+        got = harness.call(
+            GetParameters, "/load_estimator/get_parameters", GetParameters.Request(names=["body_mass_kg", "model"])
+        )
         assert got.values[0].double_value == 60.0 and got.values[1].string_value == "direct_balanced"
         # first half of the stream at 60 kg, then a live change to 80 kg
         t_ns, acc = _stream()
@@ -154,7 +166,9 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
         assert harness.wait_for(lambda: len(harness.steps) >= 5)
         n_before = len(harness.steps)
         res = harness.call(
-            SetParameters, "/load_estimator/set_parameters", SetParameters.Request(parameters=[parameter_msg("body_mass_kg", 80.0)])
+            SetParameters,
+            "/load_estimator/set_parameters",
+            SetParameters.Request(parameters=[parameter_msg("body_mass_kg", 80.0)]),
         )
         assert res.results[0].successful
         harness.publish(t_ns[half:], acc[half:])
@@ -222,17 +236,29 @@ def test_replay_bag_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
     from running_load.io.bags import write_recording_bag
 
     missing = subprocess.run(
-        [sys.executable, "-m", "running_load.nodes.replay_bag", str(tmp_path / "nope")], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "running_load.nodes.replay_bag", str(tmp_path / "nope")],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
-    assert missing.returncode == 3 and missing.stderr.strip() == f"error: no such bag (file or folder): {tmp_path / 'nope'}"
+    assert (
+        missing.returncode == 3
+        and missing.stderr.strip() == f"error: no such bag (file or folder): {tmp_path / 'nope'}"
+    )
     bag = tmp_path / "b"
     write_recording_bag(bag, np.arange(10) * 0.002, np.zeros((10, 3)), imu_topic="imu_a")
     wrong = subprocess.run(
-        [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--topic", "imu_b"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--topic", "imu_b"],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert wrong.returncode == 3 and "imu_a" in wrong.stderr  # lists what the bag holds
     bad_rate = subprocess.run(
-        [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "0"], capture_output=True, text=True, timeout=60
+        [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert bad_rate.returncode == 2
 
@@ -243,7 +269,9 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
     diags: list[DiagnosticArray] = []
     harness.node.create_subscription(DiagnosticArray, "/diagnostics", diags.append, 10)
     # a best-effort publisher cannot serve a reliable subscription: the detector must say so
-    best_effort = harness.node.create_publisher(Imu, "imu", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    best_effort = harness.node.create_publisher(
+        Imu, "imu", QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
+    )
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
         harness.wait_for_graph(tmp_path)
@@ -254,8 +282,12 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
         harness.publish(t_ns[:3000], acc[:3000])
         assert harness.wait_for(lambda: len(harness.steps) >= 5)
         assert harness.wait_for(
-            lambda: any(d.status and d.status[0].name.startswith("stance_detector") and
-                        dict((kv.key, kv.value) for kv in d.status[0].values).get("dropped_non_finite") == "10" for d in diags),
+            lambda: any(
+                d.status
+                and d.status[0].name.startswith("stance_detector")
+                and dict((kv.key, kv.value) for kv in d.status[0].values).get("dropped_non_finite") == "10"
+                for d in diags
+            ),
             10,
         )
     finally:
@@ -264,7 +296,15 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
     det = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("stance_detector")][-1]
     values = {kv.key: kv.value for kv in det.values}
     assert det.level == DiagnosticStatus.ERROR and "incompatible QoS" in det.message
-    for key in ("input_rate_hz", "steps_per_minute", "dropped_duplicate", "gaps", "time_resets", "rejected_zero_stamp", "tilt_deg"):
+    for key in (
+        "input_rate_hz",
+        "steps_per_minute",
+        "dropped_duplicate",
+        "gaps",
+        "time_resets",
+        "rejected_zero_stamp",
+        "tilt_deg",
+    ):
         assert key in values
     est = [d.status[0] for d in diags if d.status and d.status[0].name.startswith("load_estimator")][-1]
     est_values = {kv.key: kv.value for kv in est.values}
@@ -288,8 +328,17 @@ def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp
     bag = bags[0]
     athlete = tmp_path / "athlete.yaml"
     rc = calibrate_athlete.main([
-        *map(str, bags), "-o", str(athlete), "--reference-topic", "force_plate", "--body-mass-kg", "76.8",
-        "--models", "linear_transfer", "--cv-folds", "0",
+        *map(str, bags),
+        "-o",
+        str(athlete),
+        "--reference-topic",
+        "force_plate",
+        "--body-mass-kg",
+        "76.8",
+        "--models",
+        "linear_transfer",
+        "--cv-folds",
+        "0",
     ])
     assert rc == 0
     replay_with_sim_time(harness, tmp_path, bag, ["--params-file", str(athlete)], 12)

@@ -39,7 +39,15 @@ def test_package_xml_matches_setup_py() -> None:
     assert root.findtext("maintainer") == kw["maintainer"]
     assert root.find("maintainer").get("email") == kw["maintainer_email"]
     deps = {e.text for e in root.findall("exec_depend")}
-    assert {"rclpy", "sensor_msgs", "geometry_msgs", "std_msgs", "diagnostic_msgs", "python3-numpy", "python3-scipy"} <= deps
+    assert {
+        "rclpy",
+        "sensor_msgs",
+        "geometry_msgs",
+        "std_msgs",
+        "diagnostic_msgs",
+        "python3-numpy",
+        "python3-scipy",
+    } <= deps
     assert root.find("export/build_type").text == "ament_python"
 
 

@@ -11,7 +11,12 @@ import yaml
 from running_load.errors import SettingsError
 from running_load.parameters import USER
 from running_load.pipeline.config import (
-    NODE_DECLARED_PARAMS, detector_settings, load_model, read_params_file, render_parameters_md, render_params_yaml,
+    NODE_DECLARED_PARAMS,
+    detector_settings,
+    load_model,
+    read_params_file,
+    render_parameters_md,
+    render_params_yaml,
 )
 
 REPO = Path(__file__).resolve().parents[1]

@@ -18,8 +18,20 @@ EXCLUDE: tuple[str, ...] = ()
 def test_pep257() -> None:
     ament_pep257 = pytest.importorskip("ament_pep257.main")
     argv = [
-        "--convention", "google", "--add-ignore", "D100", "D101", "D102", "D103", "D104", "D105", "D106", "D107",
-        "--exclude", *(str(REPO / p) for p in EXCLUDE), "--",
+        "--convention",
+        "google",
+        "--add-ignore",
+        "D100",
+        "D101",
+        "D102",
+        "D103",
+        "D104",
+        "D105",
+        "D106",
+        "D107",
+        "--exclude",
+        *(str(REPO / p) for p in EXCLUDE),
+        "--",
         *(str(REPO / p) for p in PATHS),
     ]
     rc = ament_pep257.main(argv=argv)

@@ -21,7 +21,11 @@ from running_load.signal.stance import StanceFlag
 from running_load.signal.synthetic import rotation_matrix, running_stream
 
 BASE = running_stream(duration_s=3.5, seed=21)
-MODELS = {"msd": make_model("msd"), "direct_balanced": make_model("direct_balanced"), "spring_mass": make_model("spring_mass")}
+MODELS = {
+    "msd": make_model("msd"),
+    "direct_balanced": make_model("direct_balanced"),
+    "spring_mass": make_model("spring_mass"),
+}
 EXAMPLES = int(os.environ.get("RUNNING_LOAD_PROPERTY_EXAMPLES", "2000"))
 
 
@@ -33,7 +37,9 @@ def hostile_streams(draw):
     rng = np.random.default_rng(draw(st.integers(0, 2**31 - 1)))
     if draw(st.booleans()):  # a NaN / Inf burst
         k = draw(st.integers(0, n - 50))
-        acc[k : k + draw(st.integers(1, 40)), draw(st.integers(0, 2))] = draw(st.sampled_from([np.nan, np.inf, -np.inf]))
+        acc[k : k + draw(st.integers(1, 40)), draw(st.integers(0, 2))] = draw(
+            st.sampled_from([np.nan, np.inf, -np.inf])
+        )
     if draw(st.booleans()):  # duplicated stamps
         idx = rng.choice(n, size=draw(st.integers(1, 30)), replace=False)
         t = np.insert(t, idx, t[idx])
@@ -68,7 +74,9 @@ def _run(t, acc, chunk, model="msd"):
     return out + pipe.flush(), pipe.detector
 
 
-@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+@settings(
+    max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]
+)
 @given(hostile_streams())
 def test_hostile_streams_keep_the_invariants(stream) -> None:
     t, acc, chunk, model = stream
@@ -98,5 +106,8 @@ def test_hostile_streams_keep_the_invariants(stream) -> None:
     ref = StanceDetector(DetectorSettings())
     ref_stances = ref.push_many(t, acc) + ref.flush()
     # (the pipeline's stances went through the stance message's integer nanoseconds)
-    assert [round(s.stance.touchdown_s * 1e9) for s in steps] == [round(d.stance.touchdown_s * 1e9) for d in ref_stances]
+    assert (
+        [round(s.stance.touchdown_s * 1e9) for s in steps]
+        == [round(d.stance.touchdown_s * 1e9) for d in ref_stances]
+    )
     assert ref.counters.as_dict() == det.counters.as_dict()

@@ -60,7 +60,9 @@ def _env(tmp: Path) -> dict[str, str]:
 
 def _run(line: str, cwd: Path, env: dict[str, str], timeout: float = 600) -> subprocess.CompletedProcess:
     res = subprocess.run(["bash", "-c", line], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
-    assert res.returncode == 0, f"README command failed ({res.returncode}): {line}\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
+    assert (
+        res.returncode == 0
+    ), f"README command failed ({res.returncode}): {line}\n{res.stdout[-3000:]}\n{res.stderr[-3000:]}"
     return res
 
 
@@ -111,7 +113,8 @@ def _stacks_first(text: str) -> str:
 def _colcon_block(block: list[str], tmp: Path, env: dict[str, str]) -> None:
     ws = tmp / "ws"
     shutil.copytree(
-        REPO, ws / "src" / "running_load",
+        REPO,
+        ws / "src" / "running_load",
         ignore=shutil.ignore_patterns(".venv", ".git", "build", "install", "log", "*.egg-info", "__pycache__", "data"),
     )
     script = " && ".join(block) + " && command -v reprocess_bag && reprocess_bag --help"

@@ -18,9 +18,21 @@ from running_load.io.bags import bag_topics, write_recording_bag
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
 METRIC_KEYS = {
-    "n_reference_stances", "n_detected_stances", "stance_f1", "touchdown_error_ms_median", "toeoff_error_ms_median",
-    "contact_time_mape", "grf_rmse_bw_median", "grf_rmse_bw_mean", "whole_trial_rmse_bw", "active_peak_mape",
-    "impact_peak_bias_bw", "impulse_mape", "grf_mse_nkg2_mean", "trunk_mse_mps2_mean", "bland_altman",
+    "n_reference_stances",
+    "n_detected_stances",
+    "stance_f1",
+    "touchdown_error_ms_median",
+    "toeoff_error_ms_median",
+    "contact_time_mape",
+    "grf_rmse_bw_median",
+    "grf_rmse_bw_mean",
+    "whole_trial_rmse_bw",
+    "active_peak_mape",
+    "impact_peak_bias_bw",
+    "impulse_mape",
+    "grf_mse_nkg2_mean",
+    "trunk_mse_mps2_mean",
+    "bland_altman",
 }
 
 
@@ -37,7 +49,9 @@ def test_reprocess_writes_bag_csv_report_and_metrics(tmp_path: Path, storage: st
     assert import_csv.main([str(SAMPLE), "-o", str(bag), "--storage", storage]) == 0
     before = tree_digest(bag)
     out = tmp_path / "out"
-    rc = reprocess_bag.main([str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "76.8", "--storage", storage])
+    rc = reprocess_bag.main(
+        [str(bag), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "76.8", "--storage", storage]
+    )
     assert rc == 0
     assert tree_digest(bag) == before  # the input is only read
     topics = {t.name: t for t in bag_topics(out / "bag")}
@@ -99,7 +113,10 @@ def test_no_imu_topic_empty_bag_and_not_a_bag(tmp_path: Path, capsys) -> None:
     assert "no message" in capsys.readouterr().err
     assert reprocess_bag.main([str(tmp_path / "typo"), "-o", str(tmp_path / "o3")]) == 3
     err = capsys.readouterr().err
-    assert err.strip().endswith(f"no such bag (file or folder): {tmp_path / 'typo'}") and len(err.strip().splitlines()) == 1
+    assert (
+        err.strip().endswith(f"no such bag (file or folder): {tmp_path / 'typo'}")
+        and len(err.strip().splitlines()) == 1
+    )
     assert not (tmp_path / "o3").exists()
     # what a newcomer hands it instead of a bag: the export itself, or a folder that holds no bag
     export = tmp_path / "run.csv"
@@ -107,8 +124,13 @@ def test_no_imu_topic_empty_bag_and_not_a_bag(tmp_path: Path, capsys) -> None:
     folder = tmp_path / "folder"
     (folder / "sub").mkdir(parents=True)
     (folder / "notes.txt").write_text("x")
-    for path, words in ((export, f"not a bag but a CSV export: {export} (`estimate_csv {export}` estimates it; `import_csv {export} -o BAG`"),
-                        (folder, f"not a bag (a folder without metadata.yaml, .mcap or .db3 file): {folder}")):
+    for path, words in (
+        (
+            export,
+            f"not a bag but a CSV export: {export} (`estimate_csv {export}` estimates it; `import_csv {export} -o BAG`",
+        ),
+        (folder, f"not a bag (a folder without metadata.yaml, .mcap or .db3 file): {folder}"),
+    ):
         assert reprocess_bag.main([str(path), "-o", str(tmp_path / "o4")]) == 3
         err = capsys.readouterr().err.strip()
         assert words in err and len(err.splitlines()) == 1, err
@@ -132,7 +154,9 @@ def test_several_inputs_in_parallel(sample_bag: Path, tmp_path: Path) -> None:
     second = tmp_path / "second"
     assert import_csv.main([str(REPO / "data/sample/alcantara2022_trial13_4.17mps_-10deg.csv"), "-o", str(second)]) == 0
     out = tmp_path / "many"
-    assert reprocess_bag.main([str(sample_bag), str(second), "-o", str(out), "--jobs", "2", "--body-mass-kg", "76.8"]) == 0
+    assert (
+        reprocess_bag.main([str(sample_bag), str(second), "-o", str(out), "--jobs", "2", "--body-mass-kg", "76.8"]) == 0
+    )
     assert (out / "session" / "steps.csv").exists() and (out / "second" / "steps.csv").exists()
 
 
@@ -173,8 +197,16 @@ def test_progress_bar_knows_its_total(tmp_path: Path, capsys) -> None:
     assert _imu_message_count(tmp_path / "bag", "imu") == 2480
     capsys.readouterr()
     job = {
-        "input": str(tmp_path / "bag"), "output": str(tmp_path / "out"), "detector": {}, "estimator": {"model": "direct"},
-        "imu_topic": None, "reference_topic": None, "storage": "mcap", "keep_going": False, "progress": True, "plots": False,
+        "input": str(tmp_path / "bag"),
+        "output": str(tmp_path / "out"),
+        "detector": {},
+        "estimator": {"model": "direct"},
+        "imu_topic": None,
+        "reference_topic": None,
+        "storage": "mcap",
+        "keep_going": False,
+        "progress": True,
+        "plots": False,
     }
     _, rc, _ = _process_one(job)
     err = capsys.readouterr().err

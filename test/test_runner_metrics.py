@@ -1,4 +1,7 @@
-"""Runner figures against the lab on a real Hamner trial: oscillation against the markers, duty factor and stiffness against the force."""
+"""Runner figures against the lab on a real Hamner trial.
+
+Oscillation against the markers, duty factor and stiffness against the force.
+"""
 
 from __future__ import annotations
 
@@ -54,17 +57,35 @@ def test_oscillation_duty_factor_and_stiffness_on_a_hamner_trial(hamner: Path) -
     # the balance's floor, once computed for every trial, is reported with its counts
     from running_load.features.session import BALANCE_FEATURES
 
-    floored = [t | {"floor": {f: balance_floor(t["est_steps"], t["ref_steps"], f, np.random.default_rng(0)) for f in BALANCE_FEATURES}}
-               for t in trials]
+    floored = [
+        t | {
+            "floor": {
+                f: balance_floor(t["est_steps"], t["ref_steps"], f, np.random.default_rng(0)) for f in BALANCE_FEATURES
+            }
+        }
+        for t in trials
+    ]
     assert all(0.0 <= t["floor"]["impulse_bws"]["p_within"] <= 1.0 for t in floored)
     assert "per-step scatter alone" in render(floored) and "of 2 trials (observed" in render(floored)
 
 
-def _steps(values: list[float], feet: list[float], over_impact: list[float] | None = None) -> list[tuple[float, dict[str, float]]]:
+def _steps(
+    values: list[float], feet: list[float], over_impact: list[float] | None = None
+) -> list[tuple[float, dict[str, float]]]:
     basis = over_impact or [0.0] * len(values)
-    return [(0.4 * i, {"active_peak_bw": v, "loading_rate_avg_bwps": 50 * v, "loading_rate_over_impact": b, "foot_left": f,
-                       "contact_time_s": 0.2})
-            for i, (v, f, b) in enumerate(zip(values, feet, basis))]
+    return [
+        (
+            0.4 * i,
+            {
+                "active_peak_bw": v,
+                "loading_rate_avg_bwps": 50 * v,
+                "loading_rate_over_impact": b,
+                "foot_left": f,
+                "contact_time_s": 0.2,
+            },
+        )
+        for i, (v, f, b) in enumerate(zip(values, feet, basis))
+    ]
 
 
 def test_the_balance_floor_keeps_the_scatter_and_drops_what_differs_by_foot() -> None:
@@ -86,8 +107,15 @@ def test_the_balance_floor_keeps_the_scatter_and_drops_what_differs_by_foot() ->
     assert fl["p_within"] < 0.5 and fl["scatter_pct"] > 8.0
     # the loading rate takes each side's majority basis: a minority step is left out
     basis = [1.0] * 11 + [0.0]
-    fl = balance_floor(_steps(tight, feet, basis), _steps(force, feet, basis), "loading_rate_avg_bwps", np.random.default_rng(0))
+    fl = balance_floor(
+        _steps(tight, feet, basis), _steps(force, feet, basis), "loading_rate_avg_bwps", np.random.default_rng(0)
+    )
     assert (fl["n_left"], fl["n_right"]) == (6.0, 5.0)
     # one foot with one step: no floor
-    fl = balance_floor(_steps(tight[:3], [1.0, 0.0, 1.0]), _steps(force[:3], [1.0, 0.0, 1.0]), "active_peak_bw", np.random.default_rng(0))
+    fl = balance_floor(
+        _steps(tight[:3], [1.0, 0.0, 1.0]),
+        _steps(force[:3], [1.0, 0.0, 1.0]),
+        "active_peak_bw",
+        np.random.default_rng(0),
+    )
     assert np.isnan(fl["p_within"]) and fl["n_right"] == 1.0

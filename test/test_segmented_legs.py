@@ -17,7 +17,14 @@ from lab.datasets.leg_markers import joint_centre
 from running_load.io.trc import MarkerData
 from running_load.model import make_model
 from running_load.model.segmented_legs import (
-    LEG_RATIOS, SEGMENTS, Dynamics, HuntCrossley, LegChain, fit_markers, simulate, touchdown_state,
+    LEG_RATIOS,
+    SEGMENTS,
+    Dynamics,
+    HuntCrossley,
+    LegChain,
+    fit_markers,
+    simulate,
+    touchdown_state,
 )
 from running_load.signal.stance import Stance
 from lab.validation import segmented_legs as validation
@@ -42,8 +49,9 @@ def test_passive_models_conserve_energy(model: str, contact: HuntCrossley | None
     dyn, y0 = _dynamics(model, contact)
     import scipy.integrate
 
-    sol = scipy.integrate.solve_ivp(dyn.rhs, (0.0, 0.25), y0, method="DOP853", rtol=1e-11, atol=1e-12,
-                                    t_eval=np.linspace(0, 0.25, 60))
+    sol = scipy.integrate.solve_ivp(
+        dyn.rhs, (0.0, 0.25), y0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=np.linspace(0, 0.25, 60)
+    )
     energy = dyn.energy(sol.y.T)
     kinetic_scale = 0.5 * 70.0 * 3.5**2
     assert np.ptp(energy) / kinetic_scale < 1e-7
@@ -52,7 +60,9 @@ def test_passive_models_conserve_energy(model: str, contact: HuntCrossley | None
     assert np.ptp(wrong.energy(sol.y.T)) / kinetic_scale > 1e-3
 
 
-@pytest.mark.parametrize("model,contact,active", [("ks", None, False), ("ksas", None, False), ("ksaa", HuntCrossley(), True)])
+@pytest.mark.parametrize(
+    "model,contact,active", [("ks", None, False), ("ksas", None, False), ("ksaa", HuntCrossley(), True)]
+)
 def test_compiled_rk4_agrees_with_solve_ivp(model: str, contact: HuntCrossley | None, active: bool) -> None:
     dyn, y0 = _dynamics(model, contact, active)
     if contact is not None:
@@ -68,9 +78,14 @@ def test_compiled_rk4_agrees_with_solve_ivp(model: str, contact: HuntCrossley | 
     assert np.max(np.abs(fast.hip_m - ref.hip_m)) < 1e-4
     # the compiled kernel is the numpy formulation
     ys = np.vstack([y0, y0 * 1.01])
-    batch = Dynamics(dyn.chain, np.repeat(dyn.stiffness_nm_per_rad, 2, 0), np.repeat(dyn.rest_rad, 2, 0),
-                     np.repeat(dyn.act_mu_s, 2, 0), np.repeat(dyn.act_sigma_s, 2, 0),
-                     None if dyn.contact is None else np.repeat(dyn.contact, 2, 0))
+    batch = Dynamics(
+        dyn.chain,
+        np.repeat(dyn.stiffness_nm_per_rad, 2, 0),
+        np.repeat(dyn.rest_rad, 2, 0),
+        np.repeat(dyn.act_mu_s, 2, 0),
+        np.repeat(dyn.act_sigma_s, 2, 0),
+        None if dyn.contact is None else np.repeat(dyn.contact, 2, 0),
+    )
     for a, b in zip(batch.accelerations(0.07, ys), batch.accelerations_numpy(0.07, ys)):
         np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-6)
 
@@ -78,7 +93,9 @@ def test_compiled_rk4_agrees_with_solve_ivp(model: str, contact: HuntCrossley | 
 def test_grf_is_the_rate_of_the_total_momentum() -> None:
     dyn, y0 = _dynamics("ksas")
     t = np.linspace(0.0, 0.2, 2001)
-    sol = __import__("scipy.integrate").integrate.solve_ivp(dyn.rhs, (0, 0.2), y0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=t)
+    sol = __import__("scipy.integrate").integrate.solve_ivp(
+        dyn.rhs, (0, 0.2), y0, method="DOP853", rtol=1e-11, atol=1e-12, t_eval=t
+    )
     ys = sol.y.T
     joints, centres = dyn.points(ys)
     chain = dyn.chain

@@ -26,12 +26,22 @@ def _session_steps(seed: int = 3) -> list[tuple[float, dict[str, float]]]:
         left = k % 2 == 0
         ct = 0.250 * (1 + 0.05 * t / 1800.0) * (1 + 0.04 * rng.standard_normal())
         peak = 2.4 * (1.0 if left else 1.08) * (1 + 0.04 * rng.standard_normal())
-        out.append((1000.0 + t, {
-            "contact_time_s": ct, "step_time_s": step_s if k else math.nan, "duty_factor": ct / (2 * step_s),
-            "active_peak_bw": peak, "impact_peak_bw": 1.6, "impulse_bws": 0.36, "loading_rate_avg_bwps": 60.0,
-            "vertical_stiffness_kn_per_m": 30.0 * (1 + 0.03 * rng.standard_normal()), "foot_left": 1.0 if left else 0.0,
-            "flags": 0.0, "speed_mps": 3.5,
-        }))
+        out.append((
+            1000.0 + t,
+            {
+                "contact_time_s": ct,
+                "step_time_s": step_s if k else math.nan,
+                "duty_factor": ct / (2 * step_s),
+                "active_peak_bw": peak,
+                "impact_peak_bw": 1.6,
+                "impulse_bws": 0.36,
+                "loading_rate_avg_bwps": 60.0,
+                "vertical_stiffness_kn_per_m": 30.0 * (1 + 0.03 * rng.standard_normal()),
+                "foot_left": 1.0 if left else 0.0,
+                "flags": 0.0,
+                "speed_mps": 3.5,
+            },
+        ))
     return out
 
 
@@ -70,13 +80,25 @@ def test_the_loading_rate_balance_compares_rates_to_the_same_peak(with_transient
         left = k % 2 == 0
         over_impact = k in with_transient
         rate = (66.0 if left else 60.0) * (3.0 if over_impact else 1.0)
-        s.add(1000.0 + 0.35 * k, {"contact_time_s": 0.25, "step_time_s": 0.35, "active_peak_bw": 2.4, "impulse_bws": 0.36,
-                                  "loading_rate_avg_bwps": rate * (1 + 0.01 * (k % 3 - 1)), "loading_rate_over_impact": float(over_impact),
-                                  "foot_left": float(left), "flags": 0.0})
+        s.add(
+            1000.0 + 0.35 * k,
+            {
+                "contact_time_s": 0.25,
+                "step_time_s": 0.35,
+                "active_peak_bw": 2.4,
+                "impulse_bws": 0.36,
+                "loading_rate_avg_bwps": rate * (1 + 0.01 * (k % 3 - 1)),
+                "loading_rate_over_impact": float(over_impact),
+                "foot_left": float(left),
+                "flags": 0.0,
+            },
+        )
     f = s.figures()
     majority_impact = len(with_transient) > 20
     assert f["loading_rate_over_impact"] == float(majority_impact)
-    assert f["balance.loading_rate_avg_bwps_pct"] == pytest.approx(100 * 6 / 63, abs=1.0)  # mixing the two: -8.6 % and +27.6 %
+    assert f["balance.loading_rate_avg_bwps_pct"] == pytest.approx(
+        100 * 6 / 63, abs=1.0
+    )  # mixing the two: -8.6 % and +27.6 %
     n = len(with_transient) if majority_impact else 40 - len(with_transient)
     assert f["balance.loading_rate_avg_bwps_n_left"] + f["balance.loading_rate_avg_bwps_n_right"] == n
     assert f["mean.loading_rate_avg_bwps"] == pytest.approx(63.0 * (3.0 if majority_impact else 1.0), rel=0.02)
@@ -100,9 +122,28 @@ def test_walking_steps_and_implausible_steps_are_not_running() -> None:
     s = SessionSummary()
     for k in range(200):
         # walking: contact 0.65 s at a 0.55 s step (double support), duty factor 0.59
-        s.add(k * 0.55, {"contact_time_s": 0.65, "step_time_s": 0.55, "duty_factor": 0.59, "active_peak_bw": 1.2,
-                         "impulse_bws": 0.7, "flags": 0.0})
-    s.add(200.0, {"contact_time_s": 0.25, "step_time_s": 0.35, "duty_factor": 0.36, "active_peak_bw": 6.0, "impulse_bws": 1.0, "flags": 64.0})
+        s.add(
+            k * 0.55,
+            {
+                "contact_time_s": 0.65,
+                "step_time_s": 0.55,
+                "duty_factor": 0.59,
+                "active_peak_bw": 1.2,
+                "impulse_bws": 0.7,
+                "flags": 0.0,
+            },
+        )
+    s.add(
+        200.0,
+        {
+            "contact_time_s": 0.25,
+            "step_time_s": 0.35,
+            "duty_factor": 0.36,
+            "active_peak_bw": 6.0,
+            "impulse_bws": 1.0,
+            "flags": 64.0,
+        },
+    )
     f = s.figures()
     assert f["steps"] == 0 and f["steps_not_running"] == 201
     assert f["cumulative_impulse_bws"] == 0 and f["bone_loading_index"] == 0 and f["bouts"] == 0
@@ -169,16 +210,28 @@ def test_a_speed_topic_in_the_bag_gives_speed_and_leg_stiffness(tmp_path: Path) 
         speed = w.add_connection("speed", "geometry_msgs/msg/TwistStamped", typestore=TYPESTORE)
         t0 = int(s.t_s[0] * 1e9)
         # a treadmill at 3 m/s forward and 1.5 m/s sideways in its own frame: 3.354 m/s
-        msg = Twist(Header(Time(t0 // 10**9, t0 % 10**9), "belt"),
-                    TwistBody(Vector3(3.0, 1.5, 0.0), Vector3(0.0, 0.0, 0.0)))
+        msg = Twist(
+            Header(Time(t0 // 10**9, t0 % 10**9), "belt"), TwistBody(Vector3(3.0, 1.5, 0.0), Vector3(0.0, 0.0, 0.0))
+        )
         w.write(speed, t0, TYPESTORE.serialize_cdr(msg, "geometry_msgs/msg/TwistStamped"))
         for _conn, t_rec, raw in reader.messages():
             w.write(imu, t_rec, raw)
     reader.close()
     params = tmp_path / "p.yaml"
     params.write_text("load_estimator:\n  ros__parameters:\n    leg_length_m: 0.9\n    running_speed_mps: 5.0\n")
-    assert main([str(tmp_path / "with_speed"), "-o", str(tmp_path / "out"), "--params-file", str(params),
-                 "--body-mass-kg", "70", "--no-plots"]) == 0
+    assert (
+        main([
+            str(tmp_path / "with_speed"),
+            "-o",
+            str(tmp_path / "out"),
+            "--params-file",
+            str(params),
+            "--body-mass-kg",
+            "70",
+            "--no-plots",
+        ])
+        == 0
+    )
     fig = json.loads((tmp_path / "out" / "session.json").read_text())["figures"]
     assert fig["speed_mps"] == pytest.approx(np.hypot(3.0, 1.5))  # the topic, not the parameter's 5 m/s
     assert fig["steps"] >= 10 and 3 < fig["mean.leg_stiffness_kn_per_m"] < 30

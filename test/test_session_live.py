@@ -48,4 +48,8 @@ def test_live_session_topic_equals_session_json(harness: Harness, tmp_path: Path
     assert 3 < offline["mean.leg_stiffness_kn_per_m"] < 30 and offline["cumulative_impulse_bws"] > 0
     # stamped at the last step's touch-down (sensor time)
     stamp = sessions[-1].header.stamp
-    assert stamp.sec * 1_000_000_000 + stamp.nanosec == harness.steps[-1].header.stamp.sec * 1_000_000_000 + harness.steps[-1].header.stamp.nanosec
+    assert (
+        stamp.sec * 1_000_000_000 + stamp.nanosec == harness.steps[-1].header.stamp.sec * 1_000_000_000 + harness.steps[
+            -1
+        ].header.stamp.nanosec
+    )

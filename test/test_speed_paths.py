@@ -25,7 +25,12 @@ def test_wire_offsets_are_the_per_sample_rounding() -> None:
     assert len(stances) > 10
     rng = np.random.default_rng(1)
     # sensor stamps of 2026 (1.7e18 ns: past float64's integers), small ones with exact half nanoseconds
-    half = Stance(t_s=np.array([0.5e-9, 1.5e-9, 2.5e-9, 3.0e-9, 1.0e-3]), f_vertical_mps2=np.ones(5), touchdown_s=0.5e-9, toeoff_s=1e-3)
+    half = Stance(
+        t_s=np.array([0.5e-9, 1.5e-9, 2.5e-9, 3.0e-9, 1.0e-3]),
+        f_vertical_mps2=np.ones(5),
+        touchdown_s=0.5e-9,
+        toeoff_s=1e-3,
+    )
     jittered = dataclasses.replace(stances[0], t_s=stances[0].t_s + rng.uniform(-1e-6, 1e-6, len(stances[0].t_s)))
     for stance in [*stances, half, jittered]:
         wire = stance_to_wire(stance, 3.0, 7)

@@ -72,8 +72,14 @@ def _oracle(steps, t_ref: np.ndarray, f_ref: np.ndarray, mass: float) -> dict[st
 
 @pytest.mark.parametrize("order", ["reference_first", "steps_first", "interleaved"])
 def test_streamed_metrics_equal_the_batch_definition(sample_bag: Path, order: str) -> None:
-    res = reprocess(sample_bag, None, detector_settings({"vertical_axis": "z", "ap_axis": "x"}), load_model({}), MASS,
-                    ReprocessOptions(reference_topic="force_plate"))
+    res = reprocess(
+        sample_bag,
+        None,
+        detector_settings({"vertical_axis": "z", "ap_axis": "x"}),
+        load_model({}),
+        MASS,
+        ReprocessOptions(reference_topic="force_plate"),
+    )
     assert res.reference_t_s is not None and len(res.steps) >= 12
     t_ref, f_ref = res.reference_t_s, res.reference_force_n
     scorer = ReferenceScorer(MASS)
@@ -137,17 +143,18 @@ def test_contact_stream_finds_the_batch_contacts_for_any_chunking() -> None:
 def _peak_rss_kb(bag: Path, out: Path) -> int:
     # the synthetic trunk signal is the force itself: no trunk lag, so no population offsets
     params = out.parent / "zero_lag.yaml"
-    params.write_text("stance_detector:\n  ros__parameters:\n    td_offset_s: 0.0\n    edge_toeoff_lag_s: 0.0\n    edge_toeoff_lag_step_gain: 0.0\n")
+    params.write_text(
+        "stance_detector:\n  ros__parameters:\n    td_offset_s: 0.0\n    edge_toeoff_lag_s: 0.0\n   "
+        " edge_toeoff_lag_step_gain: 0.0\n"
+    )
     # VmHWM: the peak RSS of this process's own memory since its exec. ru_maxrss is not: Linux carries
     # the parent's peak across fork and exec, so a pytest process grown past the child's size by
     # earlier tests (matplotlib, in-process runs) was measured instead of the child
     code = (
-        "import sys\n"
-        "from running_load.cli.reprocess_bag import main\n"
-        f"rc = main([{str(bag)!r}, '-o', {str(out)!r}, '--reference-topic', 'force_plate', '--body-mass-kg', '70', '--no-plots',"
-        f" '--params-file', {str(params)!r}])\n"
-        "print(next(int(line.split()[1]) for line in open('/proc/self/status') if line.startswith('VmHWM:')))\n"
-        "sys.exit(rc)\n"
+        f"import sys\nfrom running_load.cli.reprocess_bag import main\nrc = main([{str(bag)!r}, '-o', {str(out)!r},"
+        " '--reference-topic', 'force_plate', '--body-mass-kg', '70', '--no-plots', '--params-file',"
+        f" {str(params)!r}])\nprint(next(int(line.split()[1]) for line in open('/proc/self/status') if"
+        " line.startswith('VmHWM:')))\nsys.exit(rc)\n"
     )
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600, env=dict(os.environ))
     assert p.returncode == 0, p.stderr[-2000:]
@@ -173,8 +180,14 @@ def test_memory_does_not_grow_with_the_bag(tmp_path: Path) -> None:
 
 
 def test_a_reference_that_stops_does_not_hold_every_later_step(sample_bag: Path) -> None:
-    res = reprocess(sample_bag, None, detector_settings({"vertical_axis": "z", "ap_axis": "x"}), load_model({}), MASS,
-                    ReprocessOptions(reference_topic="force_plate"))
+    res = reprocess(
+        sample_bag,
+        None,
+        detector_settings({"vertical_axis": "z", "ap_axis": "x"}),
+        load_model({}),
+        MASS,
+        ReprocessOptions(reference_topic="force_plate"),
+    )
     scorer = ReferenceScorer(MASS, lag_limit_s=1.0)
     t_ref, f_ref = res.reference_t_s, res.reference_force_n
     stop = t_ref[0] + 2.0  # the force plate stops after two seconds
@@ -197,9 +210,22 @@ def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path
     from running_load.offline.report import write_report
 
     out = tmp_path / "cli"
-    assert reprocess_bag.main([str(sample_bag), "-o", str(out), "--reference-topic", "force_plate",
-                               "--body-mass-kg", str(MASS), "--no-plots"]) == 0
-    res = reprocess(sample_bag, None, detector_settings({}), load_model({}), MASS, ReprocessOptions(reference_topic="force_plate"))
+    assert (
+        reprocess_bag.main([
+            str(sample_bag),
+            "-o",
+            str(out),
+            "--reference-topic",
+            "force_plate",
+            "--body-mass-kg",
+            str(MASS),
+            "--no-plots",
+        ])
+        == 0
+    )
+    res = reprocess(
+        sample_bag, None, detector_settings({}), load_model({}), MASS, ReprocessOptions(reference_topic="force_plate")
+    )
     kept = write_report(res, tmp_path / "kept", MASS, "msd", sample_bag.name, plots=False)
     streamed = json.loads((out / "metrics.json").read_text())
     assert kept is not None and kept["n_detected_stances"] >= 12

@@ -57,7 +57,7 @@ def test_trial13_same_steps_live_and_offline(harness: Harness, tmp_path: Path) -
 
 
 def test_the_cut_off_stance_is_flagged_implausible_where_it_is_still_fitted() -> None:
-    """StepPipeline.flush() still completes it (the detector's own end of stream): the flag says whether it is plausible.
+    """StepPipeline.flush() still completes it (the detector's own end of stream); the flag says if it is plausible.
 
     (With the ap_extrema events this last stance was 168 ms long with 4.87 BW of impact; the
     free_fall_edges events time it within the limits, and offline drops it anyway.)

@@ -84,7 +84,9 @@ def test_a_run_whose_every_sample_is_refused_exits_non_zero(tmp_path: Path, caps
     write_recording_bag(tmp_path / "g_bag", rec.t_s + 1.0, rec.accel_mps2 / G)  # a sensor in g
     params = tmp_path / "mps2.yaml"
     params.write_text("stance_detector:\n  ros__parameters:\n    accel_units: mps2\n")
-    rc = reprocess_bag.main([str(tmp_path / "g_bag"), "-o", str(tmp_path / "out"), "--params-file", str(params), "--no-plots"])
+    rc = reprocess_bag.main(
+        [str(tmp_path / "g_bag"), "-o", str(tmp_path / "out"), "--params-file", str(params), "--no-plots"]
+    )
     err = capsys.readouterr().err
     assert rc == 3 and "dropped_units_refused" in err and "in g while accel_units is mps2" in err
     assert len(err.strip().splitlines()) == 1
@@ -102,7 +104,9 @@ def test_every_fit_failing_exits_non_zero(tmp_path: Path, capsys) -> None:
     params = tmp_path / "p.yaml"
     # a sensor range at 1 g: every stance clipped, every fit refused (SaturatedSignalError)
     params.write_text("stance_detector:\n  ros__parameters:\n    accel_range_g: 1.0\n")
-    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--params-file", str(params), "--no-plots"])
+    rc = reprocess_bag.main(
+        [str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--params-file", str(params), "--no-plots"]
+    )
     err = capsys.readouterr().err
     assert rc == 3 and "failed to give an estimate" in err, err
 
@@ -110,7 +114,9 @@ def test_every_fit_failing_exits_non_zero(tmp_path: Path, capsys) -> None:
 def test_reference_without_body_mass_estimates_it(tmp_path: Path, capsys) -> None:
     assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
     capsys.readouterr()
-    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--no-plots"])
+    rc = reprocess_bag.main(
+        [str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--no-plots"]
+    )
     out = capsys.readouterr().out
     assert rc == 0 and "estimated from force_plate" in out and "M g" in out
     mass = float(out.split("body mass ")[1].split(" kg")[0])
@@ -129,14 +135,20 @@ def test_one_body_mass_limit_one_message(tmp_path: Path, capsys, value: str) -> 
         estimate_csv.main([str(SAMPLE), "--body-mass-kg", value]),
         import_csv.main([str(SAMPLE), "-o", str(tmp_path / "b"), "--body-mass-kg", value]),
         reprocess_bag.main([str(tmp_path / "none"), "-o", str(tmp_path / "o"), "--body-mass-kg", value]),
-        calibrate_athlete.main([str(tmp_path / "none"), "-o", str(tmp_path / "a.yaml"), "--reference-topic", "f", "--body-mass-kg", value]),
+        calibrate_athlete.main(
+            [str(tmp_path / "none"), "-o", str(tmp_path / "a.yaml"), "--reference-topic", "f", "--body-mass-kg", value]
+        ),
     ]
     from running_load.cli import live_demo
 
     runs.append(live_demo.main([str(SAMPLE), "--body-mass-kg", value]))
     from running_load.cli import import_trc
 
-    runs.append(import_trc.main([str(tmp_path / "m.trc"), str(tmp_path / "f.mot"), "-o", str(tmp_path / "t"), "--body-mass-kg", value]))
+    runs.append(
+        import_trc.main(
+            [str(tmp_path / "m.trc"), str(tmp_path / "f.mot"), "-o", str(tmp_path / "t"), "--body-mass-kg", value]
+        )
+    )
     errors = capsys.readouterr().err.strip().splitlines()
     assert runs == [2, 2, 2, 2, 2, 2] and len(errors) == 6
     assert len({e for e in errors}) == 1, errors  # word for word the same line
@@ -147,7 +159,15 @@ def test_one_body_mass_limit_one_message(tmp_path: Path, capsys, value: str) -> 
 
 def test_text_reports_hold_no_dict_none_or_nan_and_compare_every_feature(tmp_path: Path, capsys) -> None:
     assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
-    rc = reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--body-mass-kg", "76.8"])
+    rc = reprocess_bag.main([
+        str(tmp_path / "bag"),
+        "-o",
+        str(tmp_path / "out"),
+        "--reference-topic",
+        "force_plate",
+        "--body-mass-kg",
+        "76.8",
+    ])
     assert rc == 0
     summary = (tmp_path / "out" / "report" / "summary.md").read_text()
     for bad in ("{", "}", "None", "nan", "NaN"):
@@ -169,7 +189,10 @@ def test_text_reports_hold_no_dict_none_or_nan_and_compare_every_feature(tmp_pat
 
 
 def test_report_figures_have_their_colour_bar_titles_and_panels(tmp_path: Path, monkeypatch) -> None:
-    """grf_steps.png has a colour bar, overlay.png a title and more than 6 stances, the Bland-Altman panels names and labelled lines."""
+    """grf_steps.png has a colour bar.
+
+    Overlay.png a title and more than 6 stances, the Bland-Altman panels names and labelled lines.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -185,7 +208,18 @@ def test_report_figures_have_their_colour_bar_titles_and_panels(tmp_path: Path, 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
     monkeypatch.setattr(report, "PLOTS_ASIDE", False)  # every figure drawn in this process, where the test sees it
     assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
-    assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--reference-topic", "force_plate", "--body-mass-kg", "76.8"]) == 0
+    assert (
+        reprocess_bag.main([
+            str(tmp_path / "bag"),
+            "-o",
+            str(tmp_path / "out"),
+            "--reference-topic",
+            "force_plate",
+            "--body-mass-kg",
+            "76.8",
+        ])
+        == 0
+    )
     grf = saved["grf_steps.png"]
     assert any(ax.get_ylabel().startswith("step number") for ax in grf.axes)  # the colour bar's axis
     overlay = saved["overlay.png"]
@@ -212,7 +246,9 @@ def test_the_csv_tools_refuse_a_missing_or_foreign_csv_in_one_line(tmp_path: Pat
         runs = [estimate_csv.main([str(path)]), live_demo.main([str(path), "--body-mass-kg", "70"])]
         errors = capsys.readouterr().err.strip().splitlines()
         assert runs == [3, 3], (path, runs)
-        assert len(errors) == 2 and all(e.startswith("error: ") and said in e and str(path) in e for e in errors), errors
+        assert len(errors) == 2 and all(
+            e.startswith("error: ") and said in e and str(path) in e for e in errors
+        ), errors
     assert live_demo.main([str(SAMPLE), "--body-mass-kg", "70", "--rate", "0"]) == 2
     assert capsys.readouterr().err.strip() == "error: --rate must be within (0, 1000), got 0.0"
 
@@ -223,8 +259,16 @@ def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_pat
     half.write_text("".join(SAMPLE.open().readlines()[:251]))  # the header and 0.5 s at 500 Hz
     assert estimate_csv.main([str(half)]) == 3
     out, err = capsys.readouterr()
-    assert "None" not in out and "nan" not in out and "not known: the stream ended within the detector's warm-up (1 s)" in out
-    assert err.strip() == f"error: {half}: no step: the stream ended within the detector's warm-up (1 s of samples to learn the units, rate and gravity; 250 samples came)"
+    assert (
+        "None" not in out
+        and "nan" not in out
+        and "not known: the stream ended within the detector's warm-up (1 s)" in out
+    )
+    assert (
+        err.strip()
+        == f"error: {half}: no step: the stream ended within the detector's warm-up (1 s of samples to learn the units,"
+        " rate and gravity; 250 samples came)"
+    )
     assert import_csv.main([str(half), "-o", str(tmp_path / "bag")]) == 0
     assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-plots"]) == 3
     assert "ended within the detector's warm-up" in capsys.readouterr().err
@@ -234,5 +278,8 @@ def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_pat
 
     s = standing_stream(duration_s=3.0)
     still = tmp_path / "still.csv"
-    still.write_text("time_s,acc_x,acc_y,acc_z\n" + "".join(f"{t:.4f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f}\n" for t, a in zip(s.t_s, s.accel_mps2)))
+    still.write_text(
+        "time_s,acc_x,acc_y,acc_z\n"
+        + "".join(f"{t:.4f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f}\n" for t, a in zip(s.t_s, s.accel_mps2))
+    )
     assert estimate_csv.main([str(still)]) == 0

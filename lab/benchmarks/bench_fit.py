@@ -73,13 +73,15 @@ def main() -> int:
     print(f"default model (msd:constrained), {len(stances)} stances, one core:")
     print(
         f"  per step: median {np.median(times_ms):.2f} ms, p95 {np.percentile(times_ms, 95):.2f} ms, "
-        f"p99 {np.percentile(times_ms, 99):.2f} ms" + ("" if compiled.ENABLED else " (RUNNING_LOAD_COMPILED=0: plain path)")
+        f"p99 {np.percentile(times_ms, 99):.2f} ms"
+        + ("" if compiled.ENABLED else " (RUNNING_LOAD_COMPILED=0: plain path)")
     )
     if plain_path:
         plain_ms = np.array(plain_path) * 1e3
         print(
-            f"  plain numpy path (RUNNING_LOAD_COMPILED=0) on the same stances: median {np.median(plain_ms):.2f} ms, "
-            f"p99 {np.percentile(plain_ms, 99):.2f} ms; compiled / plain median {np.median(times_ms) / np.median(plain_ms):.2f}"
+            f"  plain numpy path (RUNNING_LOAD_COMPILED=0) on the same stances: median {np.median(plain_ms):.2f} ms,"
+            f" p99 {np.percentile(plain_ms, 99):.2f} ms; compiled / plain median"
+            f" {np.median(times_ms) / np.median(plain_ms):.2f}"
         )
     if compiled.ENABLED:
         # where a fit's time goes, for the figure the issue asks (<= 1 ms median)
@@ -92,15 +94,27 @@ def main() -> int:
         total = max(v[3] for v in stats.values())
         shares = {
             "local search (_Objective.search)": ("fitting.py", "search"),
-            "  of which the compiled MINPACK lmder with its evaluations (one call a start)": ("lm_kernels.py", "lm_search"),
-            "  of which points evaluated on the plain path (ill-conditioned modes)": ("fitting.py", "_plain_evaluation"),
+            "  of which the compiled MINPACK lmder with its evaluations (one call a start)": (
+                "lm_kernels.py",
+                "lm_search",
+            ),
+            "  of which points evaluated on the plain path (ill-conditioned modes)": (
+                "fitting.py",
+                "_plain_evaluation",
+            ),
             "global stage (grid scoring)": ("fitting.py", "_global_stage"),
             "  of which the compiled grid kernel": ("msd_kernels.py", "grid_costs"),
             "final initial state and result (_finish)": ("fitting.py", "_finish"),
-            "  of which the compiled result kernel (the initial state, its hinged re-solve, the curves)": ("lm_kernels.py", "final_state"),
+            "  of which the compiled result kernel (the initial state, its hinged re-solve, the curves)": (
+                "lm_kernels.py",
+                "final_state",
+            ),
             "preprocessing (checks, resampling, zero-phase filter)": ("base.py", "prepare"),
         }
-        cum = {k: sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func) for k, (file, func) in shares.items()}
+        cum = {
+            k: sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func)
+            for k, (file, func) in shares.items()
+        }
         print("  share of a profiled fit's time:")
         for label, value in cum.items():
             print(f"    {label}: {100 * value / total:.0f} %")

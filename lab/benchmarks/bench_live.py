@@ -53,14 +53,29 @@ def cpu_seconds(pid: int) -> float:
 
 
 def run(
-    rate_factor: float, t_s: np.ndarray, accel_mps2: np.ndarray, expected: int, true_toeoffs_s: np.ndarray, detector_args: Sequence[str] = ()
+    rate_factor: float,
+    t_s: np.ndarray,
+    accel_mps2: np.ndarray,
+    expected: int,
+    true_toeoffs_s: np.ndarray,
+    detector_args: Sequence[str] = (),
 ) -> dict[str, float]:
     """Publish the stream at ``rate_factor`` through both nodes; latencies of the steps received."""
     env = dict(os.environ)
     det_params = [a for kv in ["qos_reliability:=reliable", *detector_args] for a in ("-p", kv)]
     procs = [
-        subprocess.Popen([sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", *det_params], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
-        subprocess.Popen([sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "body_mass_kg:=70.0"], env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+        subprocess.Popen(
+            [sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", *det_params],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        ),
+        subprocess.Popen(
+            [sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "body_mass_kg:=70.0"],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        ),
     ]
     node = Node(f"bench_live_{int(rate_factor * 10)}")
     qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
@@ -97,7 +112,9 @@ def run(
         for k in range(len(t_s)):
             m = Imu()
             m.header.stamp = ns_to_stamp(int(round(t_s[k] * 1e9)))
-            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (float(v) for v in accel_mps2[k])
+            m.linear_acceleration.x, m.linear_acceleration.y, m.linear_acceleration.z = (
+                float(v) for v in accel_mps2[k]
+            )
             frames.append(serialize_message(m))
         cpu0 = [cpu_seconds(p.pid) for p in procs]
         sent_wall = np.empty(len(t_s))
@@ -189,19 +206,22 @@ def main() -> int:
         core = StanceDetector(DetectorSettings(vertical_axis="z", ap_axis="x"))
         expected_real = len(core.push_many(t_real, a_real))
         for rate in (1.0, 5.0):
-            rows.append({"stream": "bundled real sample", **run(rate, t_real, a_real, expected_real, np.array(to_all), real_args)})
+            rows.append({
+                "stream": "bundled real sample",
+                **run(rate, t_real, a_real, expected_real, np.array(to_all), real_args),
+            })
     finally:
         rclpy.try_shutdown()
     print("live pipeline (two node processes, DDS on loopback, 500 Hz):")
     for r in rows:
         print(
-            f"  {r['stream']}, {r['rate']:.0f}x: {r['steps']} of {r['expected']} steps received, latency toe-off sample -> summary "
-            f"median {r['lat_median']:.1f} ms, p99 {r['lat_p99']:.1f} ms, first step {r['lat_first']:.1f} ms (from the true toe-off: median "
-            f"{r['true_median']:.1f} ms, p99 {r['true_p99']:.1f} ms; declaring sample -> summary median "
-            f"{r['proc_median']:.1f} ms, p99 {r['proc_p99']:.1f} ms); CPU detector {r['cpu_detector']:.0f} %, "
-            f"estimator {r['cpu_estimator']:.0f} % of one core; in the estimator, stance received -> summary published "
-            f"median {r.get('estimator_processing_latency_ms_median', float('nan')):.1f} ms (last diagnostics window), "
-            f"fit {r.get('estimator_fit_time_ms_median', float('nan')):.1f} ms"
+            f"  {r['stream']}, {r['rate']:.0f}x: {r['steps']} of {r['expected']} steps received, latency toe-off sample"
+            f" -> summary median {r['lat_median']:.1f} ms, p99 {r['lat_p99']:.1f} ms, first step {r['lat_first']:.1f}"
+            f" ms (from the true toe-off: median {r['true_median']:.1f} ms, p99 {r['true_p99']:.1f} ms; declaring"
+            f" sample -> summary median {r['proc_median']:.1f} ms, p99 {r['proc_p99']:.1f} ms); CPU detector"
+            f" {r['cpu_detector']:.0f} %, estimator {r['cpu_estimator']:.0f} % of one core; in the estimator, stance"
+            f" received -> summary published median {r.get('estimator_processing_latency_ms_median', float('nan')):.1f}"
+            f" ms (last diagnostics window), fit {r.get('estimator_fit_time_ms_median', float('nan')):.1f} ms"
         )
     return 0
 

@@ -54,7 +54,13 @@ def _write_batched(path: Path, raws: list[bytes]) -> None:
     writer.open()
     conn = writer.add_connection("imu", IMU_TYPE, typestore=TYPESTORE)
     for i in range(0, len(raws), IMU_CHUNK):
-        write_messages(writer, [(conn, 1_700_000_000_000_000_000 + 2_000_000 * k, raws[k]) for k in range(i, min(i + IMU_CHUNK, len(raws)))])
+        write_messages(
+            writer,
+            [
+                (conn, 1_700_000_000_000_000_000 + 2_000_000 * k, raws[k])
+                for k in range(i, min(i + IMU_CHUNK, len(raws)))
+            ],
+        )
     writer.close()
 
 
@@ -98,9 +104,11 @@ def _detector_per_sample(t: np.ndarray, acc: np.ndarray) -> None:
                 for tk, ak in rows:
                     n += len(det.push(tk, ak))
             wall = time.perf_counter() - t0
-            print(f"detector, {feed}: {wall:.2f} s for {len(t)} samples, {n} stances; per-sample part "
-                  f"{wall - spent[0]:.2f} s ({(wall - spent[0]) / len(t) * 1e6:.1f} us a sample), "
-                  f"stance completions {spent[0]:.2f} s ({spent[0] / max(n, 1) * 1e3:.2f} ms a stance)")
+            print(
+                f"detector, {feed}: {wall:.2f} s for {len(t)} samples, {n} stances; per-sample part "
+                f"{wall - spent[0]:.2f} s ({(wall - spent[0]) / len(t) * 1e6:.1f} us a sample), "
+                f"stance completions {spent[0]:.2f} s ({spent[0] / max(n, 1) * 1e3:.2f} ms a stance)"
+            )
     finally:
         StanceDetector._complete = complete  # type: ignore[method-assign]
 
@@ -124,8 +132,11 @@ def main() -> int:
                 source = reader.messages() if label.startswith("rosbags") else fast_messages(reader, reader.connections)
                 count = sum(1 for _ in source)
                 rates[label] = count / (time.perf_counter() - t0)
-        print("reading: " + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
-              + f"; chunk reader / rosbags {rates['chunk reader'] / rates['rosbags messages()']:.1f}x")
+        print(
+            "reading: "
+            + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
+            + f"; chunk reader / rosbags {rates['chunk reader'] / rates['rosbags messages()']:.1f}x"
+        )
         with AnyReader([bag], default_typestore=TYPESTORE) as reader:
             raws = [bytes(raw) for _, _, raw in reader.messages()][:50_000]
         rates = {}
@@ -147,12 +158,17 @@ def main() -> int:
         # the output bag's writer: rosbags' one by one, the mcap library's, and the batched writes (what
         # reprocess_bag uses), the same raw messages into an uncompressed MCAP file, side by side
         rates = {}
-        for label, write in (("rosbags write()", _write_rosbags), ("mcap library Writer", _write_mcap), ("batched", _write_batched)):
+        for label, write in (
+            ("rosbags write()", _write_rosbags),
+            ("mcap library Writer", _write_mcap),
+            ("batched", _write_batched),
+        ):
             t0 = time.perf_counter()
             write(tmp / label.replace(" ", "_").replace("()", ""), raws)
             rates[label] = len(raws) / (time.perf_counter() - t0)
         print(
-            "output bag writes: " + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
+            "output bag writes: "
+            + ", ".join(f"{k} {v:,.0f} msg/s" for k, v in rates.items())
             + f"; batched / rosbags write() {rates['batched'] / rates['rosbags write()']:.1f}x"
         )
         # the compiled kernels (as installed) with the fits in a second process (the default on a
@@ -163,10 +179,21 @@ def main() -> int:
         short = running_stream(duration_s=120.0, start_s=1_700_000_000.0, seed=3)
         write_recording_bag(tmp / "short", short.t_s, short.accel_mps2)
         installed = compiled.ENABLED
-        modes = {1: "compiled kernels, fits in a second process (default)", 0: "compiled kernels, one process (--fit-processes 0)"}
+        modes = {
+            1: "compiled kernels, fits in a second process (default)",
+            0: "compiled kernels, one process (--fit-processes 0)",
+        }
         if compiled.ENABLED:
             for processes in modes:
-                reprocess_bag.main([str(tmp / "short"), "-o", str(tmp / f"warm{processes}"), "--body-mass-kg", "70", "--fit-processes", str(processes)])
+                reprocess_bag.main([
+                    str(tmp / "short"),
+                    "-o",
+                    str(tmp / f"warm{processes}"),
+                    "--body-mass-kg",
+                    "70",
+                    "--fit-processes",
+                    str(processes),
+                ])
         walls: dict[str, list[float]] = {}
         runs = [(modes[p], True, p) for _ in range(2) for p in modes] if compiled.ENABLED else []
         runs.append(("plain path (RUNNING_LOAD_COMPILED=0), one process", False, 0))
@@ -174,31 +201,58 @@ def main() -> int:
             compiled.ENABLED = enabled
             out = tmp / f"out{k}"
             t0 = time.perf_counter()
-            rc = reprocess_bag.main([str(bag), "-o", str(out), "--body-mass-kg", "70", "--fit-processes", str(processes)])
+            rc = reprocess_bag.main(
+                [str(bag), "-o", str(out), "--body-mass-kg", "70", "--fit-processes", str(processes)]
+            )
             wall = time.perf_counter() - t0
             walls.setdefault(label, []).append(wall)
             steps = sum(1 for _ in open(out / "steps.csv")) - 1
-            print(f"reprocess_bag end to end, {label}: exit {rc}, {steps} steps, {wall:.1f} s for {args.minutes * 60:.0f} s "
-                  f"of data: {args.minutes * 60 / wall:.1f}x real time (target >= 100x, goal 300x)")
+            print(
+                f"reprocess_bag end to end, {label}: exit {rc}, {steps} steps, {wall:.1f} s for {args.minutes * 60:.0f}"
+                f" s of data: {args.minutes * 60 / wall:.1f}x real time (target >= 100x, goal 300x)"
+            )
         compiled.ENABLED = installed
         best = {label: min(w) for label, w in walls.items()}
         for label, wall in best.items():
             print(f"  {label}: the faster of {len(walls[label])} runs {args.minutes * 60 / wall:.1f}x real time")
         if len(best) == 3:
-            one, two, plain = (best[modes[0]], best[modes[1]], best["plain path (RUNNING_LOAD_COMPILED=0), one process"])
-            print(f"  one process / two processes wall time: {one / two:.2f}; plain / compiled (one process each): {plain / one:.2f}")
+            one, two, plain = (
+                best[modes[0]],
+                best[modes[1]],
+                best["plain path (RUNNING_LOAD_COMPILED=0), one process"],
+            )
+            print(
+                f"  one process / two processes wall time: {one / two:.2f}; plain / compiled (one process each):"
+                f" {plain / one:.2f}"
+            )
         # as a command: the interpreter's start and the imports (numpy, scipy, numba's cached
         # kernels, rosbags) come on top, once per invocation (several bags share them)
         t0 = time.perf_counter()
-        rc = subprocess.run([sys.executable, "-m", "running_load.cli.reprocess_bag", str(bag), "-o", str(tmp / "out_cmd"), "--body-mass-kg", "70"],
-                            capture_output=True).returncode
+        rc = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "running_load.cli.reprocess_bag",
+                str(bag),
+                "-o",
+                str(tmp / "out_cmd"),
+                "--body-mass-kg",
+                "70",
+            ],
+            capture_output=True,
+        ).returncode
         wall = time.perf_counter() - t0
-        print(f"reprocess_bag as a command (interpreter start and imports included): exit {rc}, {wall:.1f} s: {args.minutes * 60 / wall:.1f}x real time")
+        print(
+            f"reprocess_bag as a command (interpreter start and imports included): exit {rc}, {wall:.1f} s:"
+            f" {args.minutes * 60 / wall:.1f}x real time"
+        )
         # where the time goes: the same run under cProfile (slower; the shares are what matter)
         prof = cProfile.Profile()
         prof.enable()
         # in one process: the profiler sees the fits only there
-        reprocess_bag.main([str(tmp / "short"), "-o", str(tmp / "out_profiled"), "--body-mass-kg", "70", "--fit-processes", "0"])
+        reprocess_bag.main(
+            [str(tmp / "short"), "-o", str(tmp / "out_profiled"), "--body-mass-kg", "70", "--fit-processes", "0"]
+        )
         prof.disable()
         stats = pstats.Stats(prof).stats  # type: ignore[attr-defined]
         total = max(v[3] for v in stats.values())
@@ -207,15 +261,18 @@ def main() -> int:
             return sum(v[3] for (f, _, fn), v in stats.items() if f.endswith(file) and fn == func)
 
         stages = {
-            "reading the input bag (chunk reader; rosbags' where it does not apply)": cum("bags.py", "_chunked_runs")
-            + cum("storage_mcap.py", "messages"),
+            "reading the input bag (chunk reader; rosbags' where it does not apply)": (
+                cum("bags.py", "_chunked_runs") + cum("storage_mcap.py", "messages")
+            ),
             "Imu decoding (chunks)": cum("offline/reprocess.py", "_decode_chunk"),
             "detector (push_many)": cum("detector.py", "push_many"),
             "  of which the compiled per-sample kernel (kernels.run)": cum("kernels.py", "run"),
             "  of which stance completions (event timing, windows)": cum("detector.py", "_complete"),
             "fits and features (estimate_detected)": cum("pipeline/steps.py", "estimate_detected"),
             "  of which the local search (compiled MINPACK lmder with its evaluations)": cum("fitting.py", "search"),
-            "output messages' encoding (step_messages, encode_stance)": cum("pipeline/steps.py", "step_messages") + cum("fast_cdr.py", "encode_stance"),
+            "output messages' encoding (step_messages, encode_stance)": (
+                cum("pipeline/steps.py", "step_messages") + cum("fast_cdr.py", "encode_stance")
+            ),
             "output bag writes (write_messages)": cum("bags.py", "write_messages"),
         }
         own = cum("offline/reprocess.py", "reprocess") - sum(v for k, v in stages.items() if not k.startswith(" "))

@@ -20,7 +20,15 @@ import numpy as np
 from running_load.evaluation import reference_stances
 from lab.datasets.alcantara import load_trials
 from running_load.model import make_model
-from running_load.model.segmented_legs import LEG_RATIOS, SEGMENTS, Dynamics, HuntCrossley, LegChain, simulate, touchdown_state
+from running_load.model.segmented_legs import (
+    LEG_RATIOS,
+    SEGMENTS,
+    Dynamics,
+    HuntCrossley,
+    LegChain,
+    simulate,
+    touchdown_state,
+)
 
 
 def main() -> int:
@@ -42,8 +50,10 @@ def main() -> int:
             times.append(time.perf_counter() - t0)
         ms = np.array(times) * 1e3
         medians[name] = float(np.median(ms))
-        print(f"{name:5s} per step ({len(subset)} stances): median {np.median(ms):8.1f} ms, p95 {np.percentile(ms, 95):8.1f} ms, "
-              f"{medians[name] / medians['msd']:6.0f}x msd")
+        print(
+            f"{name:5s} per step ({len(subset)} stances): median {np.median(ms):8.1f} ms, p95"
+            f" {np.percentile(ms, 95):8.1f} ms, {medians[name] / medians['msd']:6.0f}x msd"
+        )
     for model_name, contact in (("ksas", None), ("ksaa", HuntCrossley())):
         lengths = 0.9 * np.array([LEG_RATIOS[n] for n in SEGMENTS[model_name]])
         chain = LegChain.dempster(SEGMENTS[model_name], lengths, 70.0)
@@ -58,8 +68,10 @@ def main() -> int:
             for _ in range(5):
                 simulate(dyn, y0, t, method=method, rtol=1e-5, atol=1e-7)
             out[method] = (time.perf_counter() - t0) / 5 * 1e3
-        print(f"{model_name} one simulation: compiled RK4 {out['rk4']:.1f} ms, solve_ivp RK45 {out['RK45']:.1f} ms "
-              f"({out['RK45'] / out['rk4']:.1f}x)")
+        print(
+            f"{model_name} one simulation: compiled RK4 {out['rk4']:.1f} ms, solve_ivp RK45 {out['RK45']:.1f} ms "
+            f"({out['RK45'] / out['rk4']:.1f}x)"
+        )
     return 0
 
 

@@ -67,10 +67,18 @@ def main() -> int:
     env = dict(os.environ)
     deep = ["-p", "qos_reliability:=reliable", "-p", "qos_depth:=20000"]
     procs = [
-        subprocess.Popen([sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", *deep], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
-        subprocess.Popen([sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "body_mass_kg:=70.0"], env=env,
-                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL),
+        subprocess.Popen(
+            [sys.executable, "-m", "running_load.nodes.stance_detector", "--ros-args", *deep],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        ),
+        subprocess.Popen(
+            [sys.executable, "-m", "running_load.nodes.load_estimator", "--ros-args", "-p", "body_mass_kg:=70.0"],
+            env=env,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        ),
     ]
     rclpy.init()
     node = Node("soak")
@@ -87,7 +95,9 @@ def main() -> int:
             if "callback_ms_p99" in values and values["callback_ms_p99"] != "nan":
                 worst[st.name] = max(worst.get(st.name, 0.0), float(values["callback_ms_p99"]))
 
-    node.create_subscription(JointTrajectory, "stance", lambda _m: counts.__setitem__("stance", counts["stance"] + 1), reliable)
+    node.create_subscription(
+        JointTrajectory, "stance", lambda _m: counts.__setitem__("stance", counts["stance"] + 1), reliable
+    )
     node.create_subscription(JointState, "step", lambda _m: counts.__setitem__("step", counts["step"] + 1), reliable)
     node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, 100)
     ex = SingleThreadedExecutor()
@@ -109,15 +119,22 @@ def main() -> int:
     next_report = start
     for k in range(len(t_ns)):
         msg.header.stamp = ns_to_stamp(int(t_ns[k]))
-        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = float(acc[k, 0]), float(acc[k, 1]), float(acc[k, 2])
+        msg.linear_acceleration.x, msg.linear_acceleration.y, msg.linear_acceleration.z = (
+            float(acc[k, 0]),
+            float(acc[k, 1]),
+            float(acc[k, 2]),
+        )
         pub.publish(serialize_message(msg))
         if k == warm_k:
             baseline = [rss_mb(p.pid) for p in procs]
         now = time.monotonic()
         if now >= next_report:
             samples.append((t_ns[k] * 1e-9 - t_ns[0] * 1e-9, *[rss_mb(p.pid) for p in procs]))
-            print(f"stream {samples[-1][0] / 60:6.1f} min: RSS detector {samples[-1][1]:.1f} MB, estimator {samples[-1][2]:.1f} MB; "
-                  f"stances {counts['stance']}, steps {counts['step']}", flush=True)
+            print(
+                f"stream {samples[-1][0] / 60:6.1f} min: RSS detector {samples[-1][1]:.1f} MB, estimator"
+                f" {samples[-1][2]:.1f} MB; stances {counts['stance']}, steps {counts['step']}",
+                flush=True,
+            )
             next_report = now + 60.0
         delay = start + (k + 1) / rate_hz - now
         if delay > 0:
@@ -139,11 +156,20 @@ def main() -> int:
     print()
     print(f"soak: {args.hours:g} h of 500 Hz stream ({len(t_ns)} messages) at {args.rate:g}x in {wall / 60:.1f} min")
     for name, b, f in zip(("stance_detector", "load_estimator"), baseline or final, final):
-        print(f"  {name}: RSS after {args.warmup_min:g} min warm-up {b:.1f} MB, at the end {f:.1f} MB, growth {f - b:+.2f} MB")
-    print(f"  stances received {counts['stance']} of {expected} (lost {expected - counts['stance']}); steps received {counts['step']}")
+        print(
+            f"  {name}: RSS after {args.warmup_min:g} min warm-up {b:.1f} MB, at the end {f:.1f} MB, growth"
+            f" {f - b:+.2f} MB"
+        )
+    print(
+        f"  stances received {counts['stance']} of {expected} (lost {expected - counts['stance']}); steps received"
+        f" {counts['step']}"
+    )
     for name, values in diags.items():
-        print(f"  {name}: callback p99 last {values.get('callback_ms_p99')} ms, worst p99 over the run {worst.get(name, float('nan')):.2f} ms, "
-              f"max {values.get('callback_ms_max', values.get('processing_latency_ms_max'))} ms")
+        print(
+            f"  {name}: callback p99 last {values.get('callback_ms_p99')} ms, worst p99 over the run"
+            f" {worst.get(name, float('nan')):.2f} ms, max"
+            f" {values.get('callback_ms_max', values.get('processing_latency_ms_max'))} ms"
+        )
     return 0
 
 

@@ -31,12 +31,17 @@ CLUSTERS: dict[str, tuple[str, str, str]] = {
     "shank": ("TB1", "TB2", "TB3"),
     "foot": ("CAL", "TOE", "MT5"),
 }
-JOINT_SEGMENTS: dict[str, tuple[str, str]] = {"hip": ("pelvis", "thigh"), "knee": ("thigh", "shank"), "ankle": ("shank", "foot")}
+JOINT_SEGMENTS: dict[str, tuple[str, str]] = {
+    "hip": ("pelvis", "thigh"),
+    "knee": ("thigh", "shank"),
+    "ankle": ("shank", "foot"),
+}
 
 
 def _names(segment: str, side: str) -> tuple[str, str, str]:
     other = "L" if side == "R" else "R"
-    return tuple(other + n[1:] if n.startswith("O") else side + n for n in CLUSTERS[segment])  # type: ignore[return-value]
+    names = tuple(other + n[1:] if n.startswith("O") else side + n for n in CLUSTERS[segment])
+    return names  # type: ignore[return-value]
 
 
 def _frames(markers: MarkerData, segment: str, side: str) -> tuple[FloatArray, FloatArray]:

@@ -34,10 +34,21 @@ import numpy as np
 import scipy.stats
 
 from running_load.calibration import (
-    TIMING_WINDOW_S, CalibrationError, CalibrationSettings, calibrate, paired_differences, paired_rhythms, timing_from_differences,
+    TIMING_WINDOW_S,
+    CalibrationError,
+    CalibrationSettings,
+    calibrate,
+    paired_differences,
+    paired_rhythms,
+    timing_from_differences,
 )
 from running_load.pipeline.config import load_model
-from running_load.constants import CONTACT_THRESHOLD_N, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S, STANDARD_GRAVITY_MPS2
+from running_load.constants import (
+    CONTACT_THRESHOLD_N,
+    MATCH_TOLERANCE_S,
+    MERGED_REFERENCE_CONTACT_S,
+    STANDARD_GRAVITY_MPS2,
+)
 from running_load.errors import DataFormatError, RunningLoadError
 from lab.datasets.alcantara import load_trials
 from running_load.io.trc import read_mot_grf, read_trc, virtual_imu
@@ -93,7 +104,9 @@ def hamner_masses(folder: Path) -> dict[str, float]:
     return masses
 
 
-def hamner_recordings(folder: Path, subjects: Sequence[str] | None = None, speeds: Sequence[float] | None = None) -> list[Recording]:
+def hamner_recordings(
+    folder: Path, subjects: Sequence[str] | None = None, speeds: Sequence[float] | None = None
+) -> list[Recording]:
     """Both sites of every Hamner trial (per-foot contacts from each belt, 20 N); ``subjects``/``speeds`` select some.
 
     Trials are the ``Run_<speed>.trc`` files beside their ``_grf.mot`` (every speed found, unless
@@ -125,16 +138,34 @@ def hamner_recordings(folder: Path, subjects: Sequence[str] | None = None, speed
             if force.left_n is not None and force.right_n is not None:
                 contacts = _per_foot_contacts(force.t_s, force.left_n, force.right_n, masses[sub])
             else:
-                contacts = [(c, None, force.t_s[c.start_index:c.stop_index], force.total_n[c.start_index:c.stop_index] / masses[sub])
-                            for c in reference_contacts(force.t_s, force.total_n, threshold_n=CONTACT_THRESHOLD_N)]
+                contacts = [
+                    (
+                        c,
+                        None,
+                        force.t_s[c.start_index : c.stop_index],
+                        force.total_n[c.start_index : c.stop_index] / masses[sub],
+                    )
+                    for c in reference_contacts(force.t_s, force.total_n, threshold_n=CONTACT_THRESHOLD_N)
+                ]
             for site in ("sacrum", "c7"):
                 try:
                     imu = virtual_imu(markers, site)
                 except DataFormatError as exc:
                     print(f"note: {sub} {speed:g} m/s {site} left out: {exc}", file=sys.stderr)
                     continue
-                out.append(Recording(sub, speed, site, imu.t_s, imu.accel_mps2, imu.gyro_radps, masses[sub],
-                                     _within(contacts, imu.t_s), f"{sub} {speed:g} m/s {site}"))
+                out.append(
+                    Recording(
+                        sub,
+                        speed,
+                        site,
+                        imu.t_s,
+                        imu.accel_mps2,
+                        imu.gyro_radps,
+                        masses[sub],
+                        _within(contacts, imu.t_s),
+                        f"{sub} {speed:g} m/s {site}",
+                    )
+                )
     return out
 
 
@@ -144,8 +175,9 @@ def _within(contacts: list[Any], t_s: np.ndarray) -> list[Any]:
     return [c for c in contacts if c[0].touchdown_s >= lo and c[0].toeoff_s <= hi]
 
 
-def _per_foot_contacts(t_s: np.ndarray, left_n: np.ndarray | None, right_n: np.ndarray | None, mass_kg: float
-                       ) -> list[tuple[ReferenceContact, str | None, np.ndarray, np.ndarray]]:
+def _per_foot_contacts(
+    t_s: np.ndarray, left_n: np.ndarray | None, right_n: np.ndarray | None, mass_kg: float
+) -> list[tuple[ReferenceContact, str | None, np.ndarray, np.ndarray]]:
     """Contacts of each belt, a foot that straddles both belts counted once.
 
     Running has no double support: when a contact of one belt overlaps the other belt's by more
@@ -165,8 +197,9 @@ def _per_foot_contacts(t_s: np.ndarray, left_n: np.ndarray | None, right_n: np.n
             p, p_foot, *_ = out[-1]
             overlap_s = min(p.toeoff_s, c.toeoff_s) - c.touchdown_s
             if p_foot != foot and overlap_s > 0.5 * min(p.contact_time_s, c.contact_time_s):
-                u = ReferenceContact(p.touchdown_s, max(p.toeoff_s, c.toeoff_s), p.start_index,
-                                     max(p.stop_index, c.stop_index))
+                u = ReferenceContact(
+                    p.touchdown_s, max(p.toeoff_s, c.toeoff_s), p.start_index, max(p.stop_index, c.stop_index)
+                )
                 sl = slice(u.start_index, u.stop_index)
                 out[-1] = (u, None, t_s[sl], total[sl] / mass_kg)
                 continue
@@ -185,8 +218,19 @@ def alcantara_recordings(folder: Path) -> list[Recording]:
             sl = slice(c.start_index, c.stop_index)
             contacts.append((c, None, tr.t_s[sl], tr.force_n[sl] / tr.body_mass_kg))
         acc = np.c_[tr.ap_mps2, np.zeros_like(tr.ap_mps2), tr.vertical_mps2]
-        out.append(Recording("alcantara", tr.speed_mps, "sacrum", tr.t_s, acc, None, tr.body_mass_kg, _within(contacts, tr.t_s),
-                             f"alcantara trial {tr.index} {tr.speed_mps:.2f} m/s {tr.slope_deg:+.0f} deg"))
+        out.append(
+            Recording(
+                "alcantara",
+                tr.speed_mps,
+                "sacrum",
+                tr.t_s,
+                acc,
+                None,
+                tr.body_mass_kg,
+                _within(contacts, tr.t_s),
+                f"alcantara trial {tr.index} {tr.speed_mps:.2f} m/s {tr.slope_deg:+.0f} deg",
+            )
+        )
     return out
 
 
@@ -212,15 +256,29 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
     centre only; ``to_level`` and ``to_level_gain``: the same line for the pelvis' centre's
     free-fall level cue (its stances alone).
     """
-    raw = dataclasses.replace(base, td_offset_s=0.0, upper_back_td_shift_s=0.0, to_offset_s=0.0, edge_toeoff_lag_s=0.0,
-                              edge_toeoff_lag_step_gain=0.0, toeoff_cue="edge", pelvis_centre_td_shift_s=0.0,
-                              pelvis_centre_edge_lag_shift_s=0.0, pelvis_centre_edge_gain_shift=0.0,
-                              level_toeoff_lag_s=0.0, level_toeoff_lag_step_gain=0.0)
+    raw = dataclasses.replace(
+        base,
+        td_offset_s=0.0,
+        upper_back_td_shift_s=0.0,
+        to_offset_s=0.0,
+        edge_toeoff_lag_s=0.0,
+        edge_toeoff_lag_step_gain=0.0,
+        toeoff_cue="edge",
+        pelvis_centre_td_shift_s=0.0,
+        pelvis_centre_edge_lag_shift_s=0.0,
+        pelvis_centre_edge_gain_shift=0.0,
+        level_toeoff_lag_s=0.0,
+        level_toeoff_lag_step_gain=0.0,
+    )
     at_sensor = dataclasses.replace(raw, pelvis_lever_arm_m=0.0)
     by_level = dataclasses.replace(raw, toeoff_cue="free_fall_level")
     lags: dict[str, dict[str, list[float]]] = collections.defaultdict(lambda: collections.defaultdict(list))
-    trial_to: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)  # (median step, median lag) per trial
-    trial_to_centre: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)  # the trials timed at the pelvis' centre
+    trial_to: dict[str, list[tuple[float, float]]] = collections.defaultdict(
+        list
+    )  # (median step, median lag) per trial
+    trial_to_centre: dict[str, list[tuple[float, float]]] = collections.defaultdict(
+        list
+    )  # the trials timed at the pelvis' centre
     trial_to_level: dict[str, list[tuple[float, float]]] = collections.defaultdict(list)  # their free-fall level cue
     for rec in recs:
         refs = _timed(rec)
@@ -241,9 +299,11 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
                 trial_to_centre[rec.runner].append((float(np.median(steps)), float(np.median(to_lags))))
         if centre and base.level_toeoff_g > 0:
             level_found = detect(rec, by_level)
-            level_lags = [refs[j].toeoff_s - level_found[i].stance.toeoff_s
-                          for i, j in match_contacts([d.stance.touchdown_s for d in level_found], refs, LAG_PAIRING_S).pairs
-                          if level_found[i].toeoff_cue == "free_fall_level"]
+            level_lags = [
+                refs[j].toeoff_s - level_found[i].stance.toeoff_s
+                for i, j in match_contacts([d.stance.touchdown_s for d in level_found], refs, LAG_PAIRING_S).pairs
+                if level_found[i].toeoff_cue == "free_fall_level"
+            ]
             level_steps = [d.stance.step_time_s for d in level_found if d.stance.step_time_s is not None]
             if len(level_lags) >= 3 and level_steps:
                 trial_to_level[rec.runner].append((float(np.median(level_steps)), float(np.median(level_lags))))
@@ -265,7 +325,10 @@ def runner_lags(recs: Sequence[Recording], base: DetectorSettings) -> dict[str, 
 
 
 def _lag_line(pts: list[tuple[float, float]]) -> tuple[float, float]:
-    """A runner's unloading-edge lag at the reference step and its slope against the step time, from (step, lag) per trial."""
+    """A runner's unloading-edge lag at the reference step and its slope against the step time, from.
+
+    (step, lag) per trial.
+    """
     step, lag = np.array(pts).T
     if len(pts) >= 3 and np.ptp(step) > 0.02:
         # Theil-Sen: a trial whose edge cue failed (the clipped Alcantara signal has two) does not tilt it
@@ -292,7 +355,10 @@ def held_out_settings(lags: dict[str, dict[str, float]], runner: str, base: Dete
     level = [v for v in others if "to_level" in v]
     level_gains = [v["to_level_gain"] for v in level if math.isfinite(v["to_level_gain"])]
     return dataclasses.replace(
-        base, td_offset_s=sacrum, upper_back_td_shift_s=c7 - sacrum, edge_toeoff_lag_s=to_lag,
+        base,
+        td_offset_s=sacrum,
+        upper_back_td_shift_s=c7 - sacrum,
+        edge_toeoff_lag_s=to_lag,
         pelvis_centre_td_shift_s=float(np.median(shifts)) if shifts else 0.0,
         edge_toeoff_lag_step_gain=to_gain,
         # the pelvis' centre's own edge lag and slope, as shifts from every runner's and site's
@@ -316,11 +382,17 @@ class EventRow(EventTally):
 
     def add(self, rec: Recording, found: list[DetectedStance]) -> list[tuple[int, int]]:
         refs = [c for c, *_ in rec.contacts]
-        match = match_contacts([d.stance.touchdown_s for d in found], refs, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S)
+        match = match_contacts(
+            [d.stance.touchdown_s for d in found], refs, MATCH_TOLERANCE_S, MERGED_REFERENCE_CONTACT_S
+        )
         one = EventTally(rec.label)
         for tally in (self, one):
-            tally.add_pairs(match, [(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs,
-                            timed=lambda c: c.contact_time_s <= MAX_REFERENCE_CONTACT_S)
+            tally.add_pairs(
+                match,
+                [(d.stance.touchdown_s, d.stance.toeoff_s) for d in found],
+                refs,
+                timed=lambda c: c.contact_time_s <= MAX_REFERENCE_CONTACT_S,
+            )
         self.f1_trials.append(one.f1)
         for i, j in match.pairs:
             foot = rec.contacts[j][1]
@@ -354,7 +426,9 @@ def _fmt(v: float, nd: int = 1) -> str:
     return "n/a" if not np.isfinite(v) else f"{v:.{nd}f}"
 
 
-def trial_halves(rec: Recording, found: list[DetectedStance]) -> tuple[tuple[list[Any], list[DetectedStance]], tuple[list[Any], list[DetectedStance]]]:
+def trial_halves(
+    rec: Recording, found: list[DetectedStance]
+) -> tuple[tuple[list[Any], list[DetectedStance]], tuple[list[Any], list[DetectedStance]]]:
     """The trial's first and second half: its reference contacts and the detections, split in the flight between."""
     half = len(rec.contacts) // 2
     if half == 0:
@@ -365,8 +439,13 @@ def trial_halves(rec: Recording, found: list[DetectedStance]) -> tuple[tuple[lis
     return (list(rec.contacts[:half]), early), (list(rec.contacts[half:]), late)
 
 
-def _timing_differences(contacts: list[Any], found: list[DetectedStance]) -> tuple[list[float], list[float], list[float]]:
-    """Force minus trunk at touch-down and toe-off, and the stances' rhythms, paired as ``calibrate_athlete`` pairs them (within 150 ms)."""
+def _timing_differences(
+    contacts: list[Any], found: list[DetectedStance]
+) -> tuple[list[float], list[float], list[float]]:
+    """Force minus trunk at touch-down and toe-off.
+
+    And the stances' rhythms, paired as ``calibrate_athlete`` pairs them (within 150 ms).
+    """
     refs = [c for c, *_ in contacts]
     match = match_contacts([d.stance.touchdown_s for d in found], refs, TIMING_WINDOW_S, MERGED_REFERENCE_CONTACT_S)
     d_td, d_to = paired_differences([(d.stance.touchdown_s, d.stance.toeoff_s) for d in found], refs, match.pairs)
@@ -398,27 +477,36 @@ def timing_calibrated_events(
 def athlete_timings(
     recs: Sequence[Recording], held_out: dict[str, DetectorSettings], found: dict[str, list[DetectedStance]]
 ) -> dict[str, DetectorSettings]:
-    """Each recording's detector with its athlete's timing, calibrated on the first halves of the runner's trials at that site.
+    """Each recording's detector with its athlete's timing, calibrated on the first halves of the runner's trials.
+
+    The timing is per runner and site.
 
     What ``calibrate_athlete`` does with a lab session (:func:`running_load.calibration.timing_from_differences`
     on the pairs within 150 ms, with the stances' rhythms); a runner and site with too few pairs has no entry.
     """
-    pairs: dict[tuple[str, str], tuple[list[float], list[float], list[float]]] = collections.defaultdict(lambda: ([], [], []))
+    pairs: dict[tuple[str, str], tuple[list[float], list[float], list[float]]] = collections.defaultdict(
+        lambda: ([], [], [])
+    )
     for rec in recs:
         (contacts, early), _ = trial_halves(rec, found[rec.label])
-        for kept, new in zip(pairs[(rec.runner, rec.site)], _timing_differences(contacts, early)):
+        for kept, new in zip(pairs[rec.runner, rec.site], _timing_differences(contacts, early)):
             kept.extend(new)
     out = {}
     for rec in recs:
         try:
-            out[rec.label] = timing_from_differences(held_out[rec.label], *pairs[(rec.runner, rec.site)]).settings(held_out[rec.label])
+            out[rec.label] = timing_from_differences(held_out[rec.label], *pairs[rec.runner, rec.site]).settings(
+                held_out[rec.label]
+            )
         except CalibrationError:
             continue
     return out
 
 
 def _group_key(rec: Recording) -> tuple[str, str]:
-    return (rec.site if rec.runner != "alcantara" else "alcantara sacrum", f"{rec.speed_mps:.0f}" if rec.runner != "alcantara" else "all")
+    return (
+        rec.site if rec.runner != "alcantara" else "alcantara sacrum",
+        f"{rec.speed_mps:.0f}" if rec.runner != "alcantara" else "all",
+    )
 
 
 #: the force level (body weights) down to which a trunk cue reads the unloading: the pelvis' centre's
@@ -427,13 +515,18 @@ TAIL_FROM_BW = 0.3
 
 
 def force_tail_s(t_s: np.ndarray, f_per_kg: np.ndarray, toeoff_s: float, from_bw: float = TAIL_FROM_BW) -> float:
-    """Time from the contact force's last fall through ``from_bw`` body weights to ``toeoff_s`` (s); NaN if it never exceeds it."""
+    """Time from the contact force's last fall through ``from_bw`` body weights to ``toeoff_s`` (s).
+
+    NaN if it never exceeds it.
+    """
     level = from_bw * STANDARD_GRAVITY_MPS2
     above = np.flatnonzero(f_per_kg > level)
     if not len(above) or above[-1] + 1 >= len(f_per_kg):
         return math.nan
     k = int(above[-1])
-    return toeoff_s - level_crossing(float(t_s[k]), float(t_s[k + 1]), float(f_per_kg[k]), float(f_per_kg[k + 1]), level)
+    return toeoff_s - level_crossing(
+        float(t_s[k]), float(t_s[k + 1]), float(f_per_kg[k]), float(f_per_kg[k + 1]), level
+    )
 
 
 def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, Any]]:
@@ -442,7 +535,9 @@ def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, An
     Per group: ``mean_s``, ``runner_means_s`` (each runner's mean), ``between_sd_s`` (their SD),
     ``within_sd_s`` (the median over trials of the SD within a trial).
     """
-    by_group: dict[tuple[str, str], dict[tuple[str, str], list[float]]] = collections.defaultdict(lambda: collections.defaultdict(list))
+    by_group: dict[tuple[str, str], dict[tuple[str, str], list[float]]] = collections.defaultdict(
+        lambda: collections.defaultdict(list)
+    )
     for rec in recs:
         if rec.site != "sacrum":
             continue
@@ -450,7 +545,7 @@ def force_tails(recs: Sequence[Recording]) -> dict[tuple[str, str], dict[str, An
             if c.contact_time_s <= MAX_REFERENCE_CONTACT_S:
                 tail = force_tail_s(t, f, c.toeoff_s)
                 if math.isfinite(tail):
-                    by_group[_group_key(rec)][(rec.runner, rec.label)].append(tail)
+                    by_group[_group_key(rec)][rec.runner, rec.label].append(tail)
     out: dict[tuple[str, str], dict[str, Any]] = {}
     for key, trials in sorted(by_group.items()):
         by_runner: dict[str, list[float]] = collections.defaultdict(list)
@@ -482,7 +577,10 @@ def contact_time_spread(trials: Sequence[dict[str, Any]]) -> dict[tuple[str, str
             by_group[tuple(t["group"])].append(t)
     out: dict[tuple[str, str], dict[str, Any]] = {}
     for key, rows in sorted(by_group.items()):
-        err = {r: np.concatenate([t["ct_err_s"] for t in rows if t["runner"] == r]) for r in sorted({t["runner"] for t in rows})}
+        err = {
+            r: np.concatenate([t["ct_err_s"] for t in rows if t["runner"] == r])
+            for r in sorted({t["runner"] for t in rows})
+        }
         ref = {r: np.concatenate([t["ct_ref_s"] for t in rows if t["runner"] == r]) for r in err}
         means = {r: float(np.mean(e)) for r, e in err.items()}
         all_err, all_ref = np.concatenate(list(err.values())), np.concatenate(list(ref.values()))
@@ -512,7 +610,9 @@ def force_as_signal(rec: Recording) -> Recording:
     acc = np.zeros((len(rec.t_s), 3))
     acc[:, 2] = f
     # a gyro reading no rotation: the events are timed as at the pelvis' centre, which is then the sensor
-    return dataclasses.replace(rec, accel_mps2=acc, gyro_radps=np.zeros((len(rec.t_s), 3)), label=rec.label + " (force)")
+    return dataclasses.replace(
+        rec, accel_mps2=acc, gyro_radps=np.zeros((len(rec.t_s), 3)), label=rec.label + " (force)"
+    )
 
 
 def force_signal_events(recs: Sequence[Recording], base: DetectorSettings) -> dict[tuple[str, str], EventRow]:
@@ -526,16 +626,22 @@ def force_signal_events(recs: Sequence[Recording], base: DetectorSettings) -> di
     return groups
 
 
-def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool = True, log: Any = print) -> dict[str, Any]:
+def run(
+    recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool = True, log: Any = print
+) -> dict[str, Any]:
     """Every figure of the section, leave one runner out."""
     lags = runner_lags(recs, base)
-    log("per-runner lags (touch-down, unloading edge; ms; the edge's gain, ms per 100 ms of step): "
-        + ", ".join(f"{r} {v['td'] * 1e3:+.1f}/{v['to'] * 1e3:+.1f}/{v['to_gain'] * 1e2:+.1f}" for r, v in lags.items()))
+    log(
+        "per-runner lags (touch-down, unloading edge; ms; the edge's gain, ms per 100 ms of step): "
+        + ", ".join(f"{r} {v['td'] * 1e3:+.1f}/{v['to'] * 1e3:+.1f}/{v['to_gain'] * 1e2:+.1f}" for r, v in lags.items())
+    )
     msd, baseline = make_model("msd"), make_model("direct_balanced")
     per_trial: list[dict[str, Any]] = []
     groups: dict[tuple[str, str], EventRow] = {}
     old_groups: dict[tuple[str, str], EventRow] = {}
-    by_runner_site: dict[tuple[str, str], dict[str, list[ReferenceStance]]] = collections.defaultdict(lambda: {"first": [], "rest": [], "all": []})
+    by_runner_site: dict[tuple[str, str], dict[str, list[ReferenceStance]]] = collections.defaultdict(
+        lambda: {"first": [], "rest": [], "all": []}
+    )
     old = dataclasses.replace(base, event_method="ap_extrema")
     held_out: dict[str, DetectorSettings] = {}
     found_by: dict[str, list[DetectedStance]] = {}
@@ -550,7 +656,7 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         old_groups.setdefault(key, EventRow(" ".join(key))).add(rec, detect(rec, old))
         stances = _load_stances(rec, found, pairs)
         uncal, base_score = score_model("msd", msd, stances), score_model("baseline", baseline, stances)
-        rs = by_runner_site[(rec.runner, rec.site)]
+        rs = by_runner_site[rec.runner, rec.site]
         rs["all"] += stances
         # calibration protocol: the first half of every trial's stances (all speeds, as a lab session
         # would cover them) calibrates, the second half is scored
@@ -559,13 +665,24 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         rs["rest"] += stances[half:]
         td, to = _stats(row.td_err), _stats(row.to_err)
         per_trial.append({
-            "label": rec.label, "runner": rec.runner, "site": rec.site, "speed": rec.speed_mps, "f1": row.f1, "n_ref": len(rec.contacts),
-            "td": td, "to": to, "ct_mape": float(np.mean(row.ct_ape)) if row.ct_ape else math.nan,
+            "label": rec.label,
+            "runner": rec.runner,
+            "site": rec.site,
+            "speed": rec.speed_mps,
+            "f1": row.f1,
+            "n_ref": len(rec.contacts),
+            "td": td,
+            "to": to,
+            "ct_mape": float(np.mean(row.ct_ape)) if row.ct_ape else math.nan,
             "foot_acc": row.foot_ok / row.foot_labelled * 100 if row.foot_labelled else math.nan,
             "foot_cov": row.foot_labelled / row.foot_total * 100 if row.foot_total else math.nan,
-            "rmse": uncal.row()["rmse_median"], "rmse_base": base_score.row()["rmse_median"],
-            "active_mape": uncal.row()["active_mape"], "impulse_mape": uncal.row()["impulse_mape"],
-            "group": key, "ct_err_s": row.ct_err, "ct_ref_s": list(row.ct_ref_s),
+            "rmse": uncal.row()["rmse_median"],
+            "rmse_base": base_score.row()["rmse_median"],
+            "active_mape": uncal.row()["active_mape"],
+            "impulse_mape": uncal.row()["impulse_mape"],
+            "group": key,
+            "ct_err_s": row.ct_err,
+            "ct_ref_s": list(row.ct_ref_s),
         })
     runner_load: list[dict[str, Any]] = []
     for (runner, site), rs in sorted(by_runner_site.items()):
@@ -574,31 +691,58 @@ def run(recs: Sequence[Recording], base: DetectorSettings, calibrate_load: bool 
         if calibrate_load and len(rs["first"]) >= 20 and rs["rest"]:
             try:
                 result = calibrate(
-                    rs["first"], None,
+                    rs["first"],
+                    None,
                     CalibrationSettings(cv_folds=0, refine_margin=None, max_evaluations=20, max_msd_stances=30),
                     {"body_mass_kg": 70.0},
                 )
-                cal_row = score_model("calibrated", load_model(result.params), rs["rest"]).row() | {"chosen": result.chosen_model}
+                cal_row = score_model("calibrated", load_model(result.params), rs["rest"]).row() | {
+                    "chosen": result.chosen_model
+                }
                 unc_rest = score_model("msd", msd, rs["rest"]).row()
                 cal_row["uncal_rest"] = unc_rest["rmse_median"]
             except RunningLoadError as exc:
                 log(f"{runner} {site}: calibration failed: {exc}")
-        runner_load.append({"runner": runner, "site": site, "n": u["n"], "rmse": u["rmse_median"], "rmse_base": b["rmse_median"],
-                            "active_mape": u["active_mape"], "impulse_mape": u["impulse_mape"], "cal": cal_row})
-        log(f"{runner} {site}: uncalibrated {u['rmse_median']:.3f} BW, baseline {b['rmse_median']:.3f}, calibrated {cal_row['rmse_median']:.3f}")
-    return {"lags": lags, "trials": per_trial, "groups": groups, "old_groups": old_groups, "runner_load": runner_load,
-            "timing_calibrated": timing_calibrated_events(recs, held_out, found_by),
-            "force_tails": force_tails(recs), "force_events": force_signal_events(recs, base),
-            "ct_spread": contact_time_spread(per_trial)}
+        runner_load.append({
+            "runner": runner,
+            "site": site,
+            "n": u["n"],
+            "rmse": u["rmse_median"],
+            "rmse_base": b["rmse_median"],
+            "active_mape": u["active_mape"],
+            "impulse_mape": u["impulse_mape"],
+            "cal": cal_row,
+        })
+        log(
+            f"{runner} {site}: uncalibrated {u['rmse_median']:.3f} BW, baseline {b['rmse_median']:.3f}, calibrated"
+            f" {cal_row['rmse_median']:.3f}"
+        )
+    return {
+        "lags": lags,
+        "trials": per_trial,
+        "groups": groups,
+        "old_groups": old_groups,
+        "runner_load": runner_load,
+        "timing_calibrated": timing_calibrated_events(recs, held_out, found_by),
+        "force_tails": force_tails(recs),
+        "force_events": force_signal_events(recs, base),
+        "ct_spread": contact_time_spread(per_trial),
+    }
 
 
 def _event_figures(g: EventRow) -> dict[str, Any]:
     td, to = _stats(g.td_err), _stats(g.to_err)
     return {
-        "f1": g.f1, "f1_min": min(g.f1_trials) if g.f1_trials else math.nan,
-        "trials": len(g.f1_trials), "trials_f1_098": sum(f >= 0.98 for f in g.f1_trials),
-        "td_bias_ms": td[0], "td_loa_low_ms": td[1], "td_loa_high_ms": td[2],
-        "to_bias_ms": to[0], "to_loa_low_ms": to[1], "to_loa_high_ms": to[2],
+        "f1": g.f1,
+        "f1_min": min(g.f1_trials) if g.f1_trials else math.nan,
+        "trials": len(g.f1_trials),
+        "trials_f1_098": sum(f >= 0.98 for f in g.f1_trials),
+        "td_bias_ms": td[0],
+        "td_loa_low_ms": td[1],
+        "td_loa_high_ms": td[2],
+        "to_bias_ms": to[0],
+        "to_loa_low_ms": to[1],
+        "to_loa_high_ms": to[2],
         "ct_mape": float(np.mean(g.ct_ape)) if g.ct_ape else math.nan,
         "feet_correct_pct": g.foot_ok / g.foot_labelled * 100 if g.foot_labelled else math.nan,
         "feet_labelled_pct": g.foot_labelled / g.foot_total * 100 if g.foot_total else math.nan,
@@ -606,19 +750,37 @@ def _event_figures(g: EventRow) -> dict[str, Any]:
 
 
 def figures(res: dict[str, Any]) -> dict[str, Any]:
-    """The section's figures: events by site and speed, after the athlete's timing, load by runner and site, every trial."""
+    """The section's figures: events by site and speed.
+
+    After the athlete's timing, load by runner and site, every trial.
+    """
     out: dict[str, Any] = {"groups": {g.label: _event_figures(g) for _, g in sorted(res["groups"].items())}}
     cal = res.get("timing_calibrated") or {}
-    out["timing_calibrated"] = {w: {label: _event_figures(t) for label, t in sorted(cal.get(w, {}).items())}
-                                for w in ("before", "after")}
+    out["timing_calibrated"] = {
+        w: {label: _event_figures(t) for label, t in sorted(cal.get(w, {}).items())} for w in ("before", "after")
+    }
     out["runner_load"] = {
-        f"{r['runner']} {r['site']}": {"n": r["n"], "rmse_median": r["rmse"], "rmse_baseline": r["rmse_base"],
-                                       "active_mape": r["active_mape"], "impulse_mape": r["impulse_mape"],
-                                       "rmse_calibrated": r["cal"]["rmse_median"], "rmse_uncalibrated_rest": r["cal"].get("uncal_rest")}
+        f"{r['runner']} {r['site']}": {
+            "n": r["n"],
+            "rmse_median": r["rmse"],
+            "rmse_baseline": r["rmse_base"],
+            "active_mape": r["active_mape"],
+            "impulse_mape": r["impulse_mape"],
+            "rmse_calibrated": r["cal"]["rmse_median"],
+            "rmse_uncalibrated_rest": r["cal"].get("uncal_rest"),
+        }
         for r in res["runner_load"]
     }
-    out["trials"] = {t["label"]: {"f1": t["f1"], "td_bias_ms": t["td"][0], "to_bias_ms": t["to"][0], "ct_mape": t["ct_mape"],
-                                  "rmse_median": t["rmse"]} for t in res["trials"]}
+    out["trials"] = {
+        t["label"]: {
+            "f1": t["f1"],
+            "td_bias_ms": t["td"][0],
+            "to_bias_ms": t["to"][0],
+            "ct_mape": t["ct_mape"],
+            "rmse_median": t["rmse"],
+        }
+        for t in res["trials"]
+    }
     f1 = [t["f1"] for t in res["trials"]]
     out["trials_f1_098"] = {"of": len(f1), "n": sum(v >= 0.98 for v in f1), "n_090": sum(v >= 0.90 for v in f1)}
     return out
@@ -628,58 +790,81 @@ def render(res: dict[str, Any]) -> str:
     lines = [
         "## Generalisation: every runner, speed and site (leave one runner out)",
         "",
-        "Generated by `python -m lab.validation.generalisation` (`make validate`). Six Hamner & Delp (2013) "
-        "runners at 2-5 m/s with a virtual IMU from the pelvis markers (`sacrum`) and from the upper trunk (`c7`), "
-        "per-foot force; and the Alcantara runner's 21 trials (real sacral accelerometer, one plate). Every runner's "
-        "figures use the detector offsets fitted on the other six runners (the defaults are the median over all seven: "
-        "touch-down -12 ms at the sacrum, 3 ms more at the pelvis' centre and 6 ms more at C7, unloading-edge lag +31 ms "
-        "at a 0.35 s step, growing 0.30 ms per ms of the stream's step time; at the pelvis' centre, over its six runners, "
-        "27 ms growing 0.54 ms per ms). "
-        "At the sacrum the events are timed at the pelvis' centre (`pelvis_lever_arm_m`, 8 cm forward of the sensor, "
-        "from the gyro); the Alcantara sensor has no gyro and is timed at the sensor. Events match a reference contact within 20 ms (F1); bias and "
-        "95 % limits of agreement (bias +- 1.96 SD) of matched events, in ms; contact-time MAPE. Reference contacts: "
-        "those the IMU stream holds whole (50 ms from either end); a foot on both belts (overlapping left and right "
-        "contacts) is one contact without a foot; a single-plate contact longer than 0.45 s is two steps without "
-        "flight (a detection inside it counts as the second, no event timed). Foot labels with the "
-        "site declared (`sensor_site`), accuracy over the labelled stances and the share labelled (the first two "
-        "stances of a stream have no label: three are needed). Load: median stance RMSE of the default `msd` model "
-        "(uncalibrated) and of the impulse-scaled baseline (`direct_balanced`) on the same detected stances, in BW.",
+        (
+            "Generated by `python -m lab.validation.generalisation` (`make validate`). Six Hamner & Delp (2013) runners"
+            " at 2-5 m/s with a virtual IMU from the pelvis markers (`sacrum`) and from the upper trunk (`c7`),"
+            " per-foot force; and the Alcantara runner's 21 trials (real sacral accelerometer, one plate). Every"
+            " runner's figures use the detector offsets fitted on the other six runners (the defaults are the median"
+            " over all seven: touch-down -12 ms at the sacrum, 3 ms more at the pelvis' centre and 6 ms more at C7,"
+            " unloading-edge lag +31 ms at a 0.35 s step, growing 0.30 ms per ms of the stream's step time; at the"
+            " pelvis' centre, over its six runners, 27 ms growing 0.54 ms per ms). At the sacrum the events are timed"
+            " at the pelvis' centre (`pelvis_lever_arm_m`, 8 cm forward of the sensor, from the gyro); the Alcantara"
+            " sensor has no gyro and is timed at the sensor. Events match a reference contact within 20 ms (F1); bias"
+            " and 95 % limits of agreement (bias +- 1.96 SD) of matched events, in ms; contact-time MAPE. Reference"
+            " contacts: those the IMU stream holds whole (50 ms from either end); a foot on both belts (overlapping"
+            " left and right contacts) is one contact without a foot; a single-plate contact longer than 0.45 s is two"
+            " steps without flight (a detection inside it counts as the second, no event timed). Foot labels with the"
+            " site declared (`sensor_site`), accuracy over the labelled stances and the share labelled (the first two"
+            " stances of a stream have no label: three are needed). Load: median stance RMSE of the default `msd` model"
+            " (uncalibrated) and of the impulse-scaled baseline (`direct_balanced`) on the same detected stances,"
+            " in BW."
+        ),
         "",
         "Held-out runner's lags (force minus the raw event, ms: touch-down at the sacral sensor / the pelvis' centre "
         "minus the sensor / at C7 / the unloading edge at a 0.35 s step, and its gain in ms per 100 ms of step time): "
-        + ", ".join(f"{r} {_fmt(v.get('td_sacrum', math.nan) * 1e3)} / {_fmt(v.get('centre_shift', math.nan) * 1e3)} / "
-                    f"{_fmt(v.get('td_c7', math.nan) * 1e3)} / {v['to'] * 1e3:+.1f}, {_fmt(v.get('to_gain', math.nan) * 1e2)}"
-                    for r, v in res["lags"].items()) + ".",
+        + ", ".join(
+            f"{r} {_fmt(v.get('td_sacrum', math.nan) * 1e3)} / {_fmt(v.get('centre_shift', math.nan) * 1e3)} / "
+            f"{_fmt(v.get('td_c7', math.nan) * 1e3)} / {v['to'] * 1e3:+.1f}, {_fmt(v.get('to_gain', math.nan) * 1e2)}"
+            for r, v in res["lags"].items()
+        )
+        + ".",
         "",
         "### By site and speed (pooled over runners)",
         "",
-        "| group | F1 (min per trial) | touch-down bias [95 % LoA] | toe-off bias [95 % LoA] | contact-time MAPE | feet correct / labelled | F1 of `ap_extrema` |",
+        (
+            "| group | F1 (min per trial) | touch-down bias [95 % LoA] | toe-off bias [95 % LoA] | contact-time MAPE |"
+            " feet correct / labelled | F1 of `ap_extrema` |"
+        ),
         "|---|---|---|---|---|---|---|",
     ]
     for key in sorted(res["groups"]):
         g, o = res["groups"][key], res["old_groups"][key]
         td, to = _stats(g.td_err), _stats(g.to_err)
-        foot = f"{g.foot_ok / g.foot_labelled * 100:.1f} % / {g.foot_labelled / g.foot_total * 100:.0f} %" if g.foot_total and g.foot_labelled else "n/a (no gyro)"
+        foot = (
+            f"{g.foot_ok / g.foot_labelled * 100:.1f} % / {g.foot_labelled / g.foot_total * 100:.0f} %"
+            if g.foot_total and g.foot_labelled
+            else "n/a (no gyro)"
+        )
         lines.append(
-            f"| {g.label} | {g.f1:.3f} ({min(g.f1_trials):.2f}) | {_fmt(td[0])} [{_fmt(td[1])}, {_fmt(td[2])}] | "
-            f"{_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f} ({min(o.f1_trials):.2f}) |"
+            f"| {g.label} | {g.f1:.3f} ({min(g.f1_trials):.2f}) | {_fmt(td[0])} [{_fmt(td[1])}, {_fmt(td[2])}] |"
+            f" {_fmt(to[0])} [{_fmt(to[1])}, {_fmt(to[2])}] | {_fmt(float(np.mean(g.ct_ape)))} % | {foot} | {o.f1:.3f}"
+            f" ({min(o.f1_trials):.2f}) |"
         )
     lines += _render_toeoff_limit(res)
     lines += _render_contact_time_limit(res)
     cal = res.get("timing_calibrated")
     if cal is not None and cal["after"]:
-        lines += ["", "### Events after the athlete's timing calibration", "",
-                  "The first half of each of a runner's trials at one site (all speeds, as one lab session with a force "
-                  "plate would cover them) pairs the detector's events with the force's contacts within 150 ms and sets the "
-                  "athlete's timing as `calibrate_athlete` does (the median force-minus-trunk touch-down difference added to "
-                  "the population offset; the toe-off difference as a line in the stream's rhythm, Theil-Sen, when the "
-                  "stances' rhythms span at least 50 ms, its value at a 0.35 s step added to `to_offset_s` and its slope "
-                  "to `to_offset_step_gain`: a runner's toe-off lag changes with the rhythm by its own amount, subject10's "
-                  "falls where the population's rises); the second halves are scored, with the held-out population "
-                  "offsets (before) and with the athlete's (after). Bias [95 % LoA] in ms.",
-                  "",
-                  "| group | timed stances | touch-down before | after | toe-off before | after | contact-time MAPE before | after |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            "",
+            "### Events after the athlete's timing calibration",
+            "",
+            (
+                "The first half of each of a runner's trials at one site (all speeds, as one lab session with a force"
+                " plate would cover them) pairs the detector's events with the force's contacts within 150 ms and sets"
+                " the athlete's timing as `calibrate_athlete` does (the median force-minus-trunk touch-down difference"
+                " added to the population offset; the toe-off difference as a line in the stream's rhythm, Theil-Sen,"
+                " when the stances' rhythms span at least 50 ms, its value at a 0.35 s step added to `to_offset_s` and"
+                " its slope to `to_offset_step_gain`: a runner's toe-off lag changes with the rhythm by its own amount,"
+                " subject10's falls where the population's rises); the second halves are scored, with the held-out"
+                " population offsets (before) and with the athlete's (after). Bias [95 % LoA] in ms."
+            ),
+            "",
+            (
+                "| group | timed stances | touch-down before | after | toe-off before | after | contact-time MAPE"
+                " before | after |"
+            ),
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for label in sorted(cal["after"]):
             b, a = cal["before"][label], cal["after"][label]
             cells = []
@@ -687,49 +872,79 @@ def render(res: dict[str, Any]) -> str:
                 for tally in (b, a):
                     m, lo, hi = _stats(getattr(tally, err))
                     cells.append(f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]")
-            lines.append(f"| {label} | {len(a.ct_ape)} | " + " | ".join(cells) + f" | {_fmt(float(np.mean(b.ct_ape)))} % | "
-                         f"{_fmt(float(np.mean(a.ct_ape)))} % |")
-    lines += ["", "### Load by runner and site", "",
-              "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE "
-              "| calibrated (first half of each trial -> second half) | uncalibrated on the same second halves |",
-              "|---|---|---|---|---|---|---|---|---|"]
+            lines.append(
+                f"| {label} | {len(a.ct_ape)} | "
+                + " | ".join(cells)
+                + f" | {_fmt(float(np.mean(b.ct_ape)))} % | {_fmt(float(np.mean(a.ct_ape)))} % |"
+            )
+    lines += [
+        "",
+        "### Load by runner and site",
+        "",
+        (
+            "| runner | site | stances | msd median RMSE | baseline | active-peak MAPE | impulse MAPE "
+            "| calibrated (first half of each trial -> second half) | uncalibrated on the same second halves |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in res["runner_load"]:
         cal = r["cal"]
         cal_txt = f"{_fmt(cal['rmse_median'], 3)} BW ({cal['chosen']})" if np.isfinite(cal["rmse_median"]) else "n/a"
         lines.append(
-            f"| {r['runner']} | {r['site']} | {r['n']} | {_fmt(r['rmse'], 3)} BW | {_fmt(r['rmse_base'], 3)} BW | {_fmt(r['active_mape'])} % | "
-            f"{_fmt(r['impulse_mape'])} % | {cal_txt} | {_fmt(cal.get('uncal_rest', math.nan), 3)} BW |"
+            f"| {r['runner']} | {r['site']} | {r['n']} | {_fmt(r['rmse'], 3)} BW | {_fmt(r['rmse_base'], 3)} BW |"
+            f" {_fmt(r['active_mape'])} % | {_fmt(r['impulse_mape'])} % | {cal_txt} |"
+            f" {_fmt(cal.get('uncal_rest', math.nan), 3)} BW |"
         )
-    lines += ["", "### Every trial", "",
-              "| trial | F1 | contacts | touch-down bias [LoA] | toe-off bias [LoA] | CT MAPE | feet correct / labelled | msd RMSE | baseline |",
-              "|---|---|---|---|---|---|---|---|---|"]
+    lines += [
+        "",
+        "### Every trial",
+        "",
+        (
+            "| trial | F1 | contacts | touch-down bias [LoA] | toe-off bias [LoA] | CT MAPE | feet correct / labelled |"
+            " msd RMSE | baseline |"
+        ),
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for t in res["trials"]:
         foot = f"{_fmt(t['foot_acc'], 0)} % / {_fmt(t['foot_cov'], 0)} %" if np.isfinite(t["foot_cov"]) else "n/a"
         lines.append(
-            f"| {t['label']} | {t['f1']:.2f} | {t['n_ref']} | {_fmt(t['td'][0])} [{_fmt(t['td'][1])}, {_fmt(t['td'][2])}] | "
-            f"{_fmt(t['to'][0])} [{_fmt(t['to'][1])}, {_fmt(t['to'][2])}] | {_fmt(t['ct_mape'])} % | {foot} | {_fmt(t['rmse'], 3)} | {_fmt(t['rmse_base'], 3)} |"
+            f"| {t['label']} | {t['f1']:.2f} | {t['n_ref']} | {_fmt(t['td'][0])} [{_fmt(t['td'][1])},"
+            f" {_fmt(t['td'][2])}] | {_fmt(t['to'][0])} [{_fmt(t['to'][1])}, {_fmt(t['to'][2])}] | {_fmt(t['ct_mape'])}"
+            f" % | {foot} | {_fmt(t['rmse'], 3)} | {_fmt(t['rmse_base'], 3)} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def _render_toeoff_limit(res: dict[str, Any]) -> list[str]:
-    """The subsection on what limits the toe-off: the force's tail below the trunk's cue, and the detector on the force itself."""
+    """The subsection on what limits the toe-off.
+
+    The force's tail below the trunk's cue, and the detector on the force itself.
+    """
     tails, forced = res.get("force_tails"), res.get("force_events")
     if not tails or not forced:
         return []
-    out = ["", "### What limits the toe-off: the force's tail below the cue", "",
-           f"A trunk cue reads the unloading down to about {TAIL_FROM_BW:g} BW (the pelvis' centre's free-fall level, "
-           "`level_toeoff_g`; below it the pelvis signal carries its own flight-phase motion: measured offline with the "
-           "toe-off search widened to 120 ms and each level's own lag line held out by runner, the pelvis' limits at 4 m/s "
-           "were -9 / +18 ms at 0.3 g, -17 / +27 at 0.2 g and -31 / +46 at 0.05 g, and wider at every speed); the force's toe-off, at "
-           f"{CONTACT_THRESHOLD_N:.0f} N, comes after a tail whose length a population lag can only take as typical. The "
-           f"tail: from the force's last fall through {TAIL_FROM_BW:g} BW to its toe-off, each runner's mean and their SD, "
-           "and its SD within a trial. Then the same detector, lags held out by runner, on the force itself (GRF / m as "
-           "the vertical specific force: a perfect centre-of-mass signal), and on the trunk signal (the table above). "
-           "Bias [95 % LoA] in ms.", "",
-           "| group | force's tail, mean (runner means) | between runners SD | within a trial SD | toe-off on the force itself "
-           "| contact-time MAPE | toe-off on the trunk signal | contact-time MAPE |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = [
+        "",
+        "### What limits the toe-off: the force's tail below the cue",
+        "",
+        (
+            f"A trunk cue reads the unloading down to about {TAIL_FROM_BW:g} BW (the pelvis' centre's free-fall level,"
+            " `level_toeoff_g`; below it the pelvis signal carries its own flight-phase motion: measured offline with"
+            " the toe-off search widened to 120 ms and each level's own lag line held out by runner, the pelvis'"
+            " limits at 4 m/s were -9 / +18 ms at 0.3 g, -17 / +27 at 0.2 g and -31 / +46 at 0.05 g, and wider at"
+            f" every speed); the force's toe-off, at {CONTACT_THRESHOLD_N:.0f} N, comes after a tail whose length a"
+            f" population lag can only take as typical. The tail: from the force's last fall through {TAIL_FROM_BW:g}"
+            " BW to its toe-off, each runner's mean and their SD, and its SD within a trial. Then the same detector,"
+            " lags held out by runner, on the force itself (GRF / m as the vertical specific force: a perfect"
+            " centre-of-mass signal), and on the trunk signal (the table above). Bias [95 % LoA] in ms."
+        ),
+        "",
+        (
+            "| group | force's tail, mean (runner means) | between runners SD | within a trial SD | toe-off on the"
+            " force itself | contact-time MAPE | toe-off on the trunk signal | contact-time MAPE |"
+        ),
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for key in sorted(tails):
         tl = tails[key]
         cells = []
@@ -741,17 +956,26 @@ def _render_toeoff_limit(res: dict[str, Any]) -> list[str]:
             cells += [f"{_fmt(m)} [{_fmt(lo)}, {_fmt(hi)}]", f"{_fmt(float(np.mean(row.ct_ape)))} %"]
         means = " ".join(f"{v * 1e3:.0f}" for v in tl["runner_means_s"].values())
         between = f"{tl['between_sd_s'] * 1e3:.1f} ms" if math.isfinite(tl["between_sd_s"]) else "n/a (one runner)"
-        out.append(f"| {' '.join(key)} | {tl['mean_s'] * 1e3:.1f} ms ({means}) | {between} | "
-                   f"{_fmt(tl['within_sd_s'] * 1e3)} ms | " + " | ".join(cells) + " |")
+        out.append(
+            f"| {' '.join(key)} | {tl['mean_s'] * 1e3:.1f} ms ({means}) | {between} | "
+            f"{_fmt(tl['within_sd_s'] * 1e3)} ms | "
+            + " | ".join(cells)
+            + " |"
+        )
     hamner = {k: v for k, v in tails.items() if k[0] == "sacrum" and math.isfinite(v["between_sd_s"])}
     if hamner:
         worst = max(hamner, key=lambda k: hamner[k]["between_sd_s"])
         sd = hamner[worst]["between_sd_s"] * 1e3
-        out += ["", f"At {worst[1]} m/s the runners' mean tails differ by {sd:.1f} ms SD: with one population lag that alone "
-                f"spreads the toe-off's 95 % limits over +-{1.96 * sd:.0f} ms, before any error of the signal. The force "
-                "itself, through the same cues, shows how much of the trunk's error is the cue and the lag and how much "
-                "the trunk's own motion (the difference between the two toe-off columns); per-athlete timing "
-                "(`calibrate_athlete`) is what can take a runner's tail."]
+        out += [
+            "",
+            (
+                f"At {worst[1]} m/s the runners' mean tails differ by {sd:.1f} ms SD: with one population lag that"
+                f" alone spreads the toe-off's 95 % limits over +-{1.96 * sd:.0f} ms, before any error of the signal."
+                " The force itself, through the same cues, shows how much of the trunk's error is the cue and the lag"
+                " and how much the trunk's own motion (the difference between the two toe-off columns); per-athlete"
+                " timing (`calibrate_athlete`) is what can take a runner's tail."
+            ),
+        ]
     return out
 
 
@@ -761,30 +985,47 @@ def _render_contact_time_limit(res: dict[str, Any]) -> list[str]:
     if not spread:
         return []
     after = res.get("timing_calibrated", {}).get("after", {})
-    out = ["", "### What limits the contact time: each runner's own offset", "",
-           "The contact-time error of every timed stance (the detector's contact time minus the force's, population "
-           "lags held out by runner) split into each runner's mean error and the rest: the SD of the runners' means, "
-           "the SD within a trial (median over the group's trials), and the MAPE once each runner's own mean is taken "
-           "off its stances (in-sample: what one constant per athlete, its own mean error, would leave), beside what the athlete's "
-           "timing calibration gives held out (the second halves, the table above). Errors in ms.", "",
-           "| group | contact-time MAPE | bias | runner means | SD between runners | SD within a trial "
-           "| MAPE less each runner's own mean | MAPE after the athlete's timing (second halves) |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = [
+        "",
+        "### What limits the contact time: each runner's own offset",
+        "",
+        (
+            "The contact-time error of every timed stance (the detector's contact time minus the force's, population"
+            " lags held out by runner) split into each runner's mean error and the rest: the SD of the runners' means,"
+            " the SD within a trial (median over the group's trials), and the MAPE once each runner's own mean is taken"
+            " off its stances (in-sample: what one constant per athlete, its own mean error, would leave), beside what"
+            " the athlete's timing calibration gives held out (the second halves, the table above). Errors in ms."
+        ),
+        "",
+        (
+            "| group | contact-time MAPE | bias | runner means | SD between runners | SD within a trial "
+            "| MAPE less each runner's own mean | MAPE after the athlete's timing (second halves) |"
+        ),
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for key, sp in spread.items():
         means = ", ".join(f"{r.removeprefix('subject')} {v * 1e3:+.0f}" for r, v in sp["runner_means_s"].items())
         between = f"{sp['between_sd_s'] * 1e3:.1f}" if math.isfinite(sp["between_sd_s"]) else "n/a (one runner)"
         cal = after.get(" ".join(key))
         cal_txt = f"{_fmt(float(np.mean(cal.ct_ape)))} %" if cal is not None and cal.ct_ape else "n/a"
-        out.append(f"| {' '.join(key)} | {_fmt(sp['mape_pct'])} % | {_fmt(sp['bias_s'] * 1e3)} | {means} | {between} | "
-                   f"{_fmt(sp['within_sd_s'] * 1e3)} | {_fmt(sp['offset_removed_mape_pct'])} % | {cal_txt} |")
+        out.append(
+            f"| {' '.join(key)} | {_fmt(sp['mape_pct'])} % | {_fmt(sp['bias_s'] * 1e3)} | {means} | {between} | "
+            f"{_fmt(sp['within_sd_s'] * 1e3)} | {_fmt(sp['offset_removed_mape_pct'])} % | {cal_txt} |"
+        )
     over = [k for k, sp in spread.items() if sp["mape_pct"] > 5.0 and math.isfinite(sp["between_sd_s"])]
     if over:
-        out += ["", "Where the contact time misses 5 % with several runners, the runners' own offsets spread more than "
-                "the stances within a trial ("
-                + "; ".join(f"{' '.join(k)} m/s: {spread[k]['between_sd_s'] * 1e3:.0f} ms SD between runners, "
-                            f"{spread[k]['within_sd_s'] * 1e3:.0f} within a trial" for k in over)
-                + "): a population lag cannot know a runner's offset; one constant per athlete takes it "
-                "(`calibrate_athlete`)."]
+        out += [
+            "",
+            "Where the contact time misses 5 % with several runners, the runners' own offsets spread more than "
+            "the stances within a trial ("
+            + "; ".join(
+                f"{' '.join(k)} m/s: {spread[k]['between_sd_s'] * 1e3:.0f} ms SD between runners, "
+                f"{spread[k]['within_sd_s'] * 1e3:.0f} within a trial"
+                for k in over
+            )
+            + "): a population lag cannot know a runner's offset; one constant per athlete takes it "
+            "(`calibrate_athlete`).",
+        ]
     return out
 
 

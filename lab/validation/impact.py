@@ -93,7 +93,10 @@ def held_out(
     combos = [dict(zip(keys, values)) for values in itertools.product(*(grid[k] for k in keys))]
     order = list(groups)
     # criterion of every setting on every stance, computed once
-    crit = {g: np.array([[impact_window_rmse_bw(_impact_model(name, msd, c), rs) for rs in groups[g]] for c in combos]) for g in order}
+    crit = {
+        g: np.array([[impact_window_rmse_bw(_impact_model(name, msd, c), rs) for rs in groups[g]] for c in combos])
+        for g in order
+    }
     scores, chosen = [], []
     for g in order:
         train = np.concatenate([crit[h] for h in order if h != g], axis=1)
@@ -117,19 +120,23 @@ def _fmt(v: float, nd: int = 2, sign: bool = False) -> str:
 
 def _table(rows: list[dict[str, Any]]) -> list[str]:
     lines = [
-        "| model | stances | RMSE median | active-peak MAPE | impulse MAPE | transient precision / recall / agreement "
-        "| impact peak: pairs, bias [95 % LoA] (BW) | avg loading rate MAPE, bias (BW/s) | LR pairs to different peaks |",
+        (
+            "| model | stances | RMSE median | active-peak MAPE | impulse MAPE | transient precision / recall /"
+            " agreement | impact peak: pairs, bias [95 % LoA] (BW) | avg loading rate MAPE, bias (BW/s) | LR pairs to"
+            " different peaks |"
+        ),
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         ia = r["impact_agreement"]
         lines.append(
-            f"| {r['label']} | {r['n']} | {_fmt(r['rmse_median'], 3)} | {_fmt(r['active_mape'], 1)} | {_fmt(r['impulse_mape'], 1)} "
-            f"| {_fmt(ia['transient_precision'])} / {_fmt(ia['transient_recall'])} / {_fmt(ia['transient_agreement'])} "
-            f"| {ia['impact_peak_n_pairs']}, {_fmt(ia['impact_peak_bias_bw'], 2, True)} "
-            f"[{_fmt(ia['impact_peak_loa_low_bw'], 2, True)}, {_fmt(ia['impact_peak_loa_high_bw'], 2, True)}] "
-            f"| {_fmt(ia['loading_rate_avg_mape'], 1)} %, {_fmt(ia['loading_rate_avg_bias_bwps'], 1, True)} "
-            f"| {ia['loading_rate_avg_basis_differs']} of {ia['loading_rate_avg_n_pairs']} |"
+            f"| {r['label']} | {r['n']} | {_fmt(r['rmse_median'], 3)} | {_fmt(r['active_mape'], 1)} |"
+            f" {_fmt(r['impulse_mape'], 1)} | {_fmt(ia['transient_precision'])} / {_fmt(ia['transient_recall'])} /"
+            f" {_fmt(ia['transient_agreement'])} | {ia['impact_peak_n_pairs']},"
+            f" {_fmt(ia['impact_peak_bias_bw'], 2, True)} [{_fmt(ia['impact_peak_loa_low_bw'], 2, True)},"
+            f" {_fmt(ia['impact_peak_loa_high_bw'], 2, True)}] | {_fmt(ia['loading_rate_avg_mape'], 1)} %,"
+            f" {_fmt(ia['loading_rate_avg_bias_bwps'], 1, True)} | {ia['loading_rate_avg_basis_differs']} of"
+            f" {ia['loading_rate_avg_n_pairs']} |"
         )
     return lines
 
@@ -144,8 +151,11 @@ def trunk_presence(stances: Sequence[ReferenceStance], prominence_bw: float) -> 
         est.append(imp.impact_time(rs.stance, 250.0) is not None)
     e, r = np.array(est), np.array(ref)
     return {
-        "n": len(e), "ref": int(r.sum()), "est": int(e.sum()),
-        "precision": float((e & r).sum() / max(e.sum(), 1)), "recall": float((e & r).sum() / max(r.sum(), 1)),
+        "n": len(e),
+        "ref": int(r.sum()),
+        "est": int(e.sum()),
+        "precision": float((e & r).sum() / max(e.sum(), 1)),
+        "recall": float((e & r).sum() / max(r.sum(), 1)),
         "agreement": float(np.mean(e == r)) if len(e) else float("nan"),
     }
 
@@ -182,11 +192,15 @@ def force_through_the_input_filter(trials: Sequence[Any], cutoff_hz: float = 20.
                     lr_ratio.append(fs.loading_rate_avg_bwps / fr.loading_rate_avg_bwps)
     fig = scored.as_dict()
     return {
-        "cutoff_hz": cutoff_hz, "with_transient": had, "kept": kept, "stances": scored.n,
+        "cutoff_hz": cutoff_hz,
+        "with_transient": had,
+        "kept": kept,
+        "stances": scored.n,
         "peak_change_bw": float(np.median(d_peak)) if d_peak else float("nan"),
         "lr_ratio": float(np.median(lr_ratio)) if lr_ratio else float("nan"),
         "agreement": fig["transient_agreement"],
-        "impact_loa_low_bw": fig["impact_peak_loa_low_bw"], "impact_loa_high_bw": fig["impact_peak_loa_high_bw"],
+        "impact_loa_low_bw": fig["impact_peak_loa_low_bw"],
+        "impact_loa_high_bw": fig["impact_peak_loa_high_bw"],
         "lr_mape": fig["loading_rate_avg_mape"],
     }
 
@@ -198,7 +212,11 @@ ORACLE_CUTOFFS_HZ = (20.0, 30.0, 50.0)
 def _first_band(filtered: Sequence[dict[str, float]]) -> str:
     """The narrowest band at which the filtered force itself meets the three targets, as text."""
     for f in filtered:
-        if f["agreement"] >= 0.9 and f["lr_mape"] <= 20.0 and max(abs(f["impact_loa_low_bw"]), abs(f["impact_loa_high_bw"])) <= 0.3:
+        if (
+            f["agreement"] >= 0.9
+            and f["lr_mape"] <= 20.0
+            and max(abs(f["impact_loa_low_bw"]), abs(f["impact_loa_high_bw"])) <= 0.3
+        ):
             return f"at least {f['cutoff_hz']:g} Hz"
     return f"more than {filtered[-1]['cutoff_hz']:g} Hz"
 
@@ -217,7 +235,13 @@ def trunk_ceiling(stances: Sequence[ReferenceStance]) -> dict[str, float]:
         fr = compute_features(rs.t_ref_s - rs.contact.touchdown_s, rs.force_ref_per_kg, tc)
         prep = prepare_stance(rs.stance, 1000.0, 250.0)  # no filter beyond the authors' 20 Hz
         ft = compute_features(prep.t_s, np.maximum(prep.f_vertical_mps2, 0.0), tc)
-        rows.append((fr.impact_peak_bw, ft.impact_peak_bw, ft.active_peak_bw, fr.loading_rate_avg_bwps, ft.loading_rate_avg_bwps))
+        rows.append((
+            fr.impact_peak_bw,
+            ft.impact_peak_bw,
+            ft.active_peak_bw,
+            fr.loading_rate_avg_bwps,
+            ft.loading_rate_avg_bwps,
+        ))
     a = np.array(rows, dtype=float)
     both = np.isfinite(a[:, 0]) & np.isfinite(a[:, 1])
     x = np.c_[np.ones(both.sum()), a[both, 1], a[both, 2]]
@@ -228,8 +252,10 @@ def trunk_ceiling(stances: Sequence[ReferenceStance]) -> dict[str, float]:
     scale = float(np.median(lr_f / lr_t))
     line = np.polyfit(np.log(lr_t), np.log(lr_f), 1)
     return {
-        "impact_pairs": int(both.sum()), "impact_loa_half_bw": float(1.96 * np.std(resid, ddof=3)),
-        "lr_pairs": int(ok.sum()), "lr_scale_mape": float(np.mean(np.abs(scale * lr_t - lr_f) / lr_f) * 100),
+        "impact_pairs": int(both.sum()),
+        "impact_loa_half_bw": float(1.96 * np.std(resid, ddof=3)),
+        "lr_pairs": int(ok.sum()),
+        "lr_scale_mape": float(np.mean(np.abs(scale * lr_t - lr_f) / lr_f) * 100),
         "lr_loglog_mape": float(np.mean(np.abs(np.exp(np.polyval(line, np.log(lr_t))) - lr_f) / lr_f) * 100),
     }
 
@@ -259,29 +285,49 @@ def run(data: Path, with_hamner: bool = True, log: Any = print) -> dict[str, Any
             rs for tr in trials for rs in detected_stances(tr, DetectorSettings(vertical_axis="z", ap_axis="x"))[0]
         ],
     }
-    res: dict[str, Any] = {"tables": {}, "chosen": {}, "presence": {}, "filtered": [force_through_the_input_filter(trials, fc) for fc in ORACLE_CUTOFFS_HZ]}
+    res: dict[str, Any] = {
+        "tables": {},
+        "chosen": {},
+        "presence": {},
+        "filtered": [force_through_the_input_filter(trials, fc) for fc in ORACLE_CUTOFFS_HZ],
+    }
     for set_name, stances in sets.items():
         groups: dict[Any, list[ReferenceStance]] = {}
         for rs in stances:
             groups.setdefault(cond[rs.trial], []).append(rs)
         msd = CachedModel(make_model("msd"))
         rows = [_row("**msd (default)**", score_model("msd", msd, stances))]
-        rows.append(_row("direct_balanced (baseline)", score_model("direct_balanced", make_model("direct_balanced"), stances)))
-        rows.append(_row("three_mass (prior weight 0.1, as msd)", score_model("three_mass", make_model("three_mass"), stances)))
-        rows.append(_row("three_mass, prior weight 0.3", score_model("three_mass", make_model("three_mass", three_mass_prior_weight=0.3), stances)))
+        rows.append(
+            _row("direct_balanced (baseline)", score_model("direct_balanced", make_model("direct_balanced"), stances))
+        )
+        rows.append(
+            _row("three_mass (prior weight 0.1, as msd)", score_model("three_mass", make_model("three_mass"), stances))
+        )
+        rows.append(
+            _row(
+                "three_mass, prior weight 0.3",
+                score_model("three_mass", make_model("three_mass", three_mass_prior_weight=0.3), stances),
+            )
+        )
         rows.append(_row("clark_impulse, defaults", score_model("clark_impulse", make_model("clark_impulse"), stances)))
-        rows.append(_row("msd_impact, defaults", score_model("msd_impact", _impact_model("msd_impact", msd, {}), stances)))
+        rows.append(
+            _row("msd_impact, defaults", score_model("msd_impact", _impact_model("msd_impact", msd, {}), stances))
+        )
         for name in ("clark_impulse", "msd_impact"):
             score, chosen = held_out(name, groups, msd, GRID)
             rows.append(_row(f"{name}, tuned leaving one condition out (held-out figures)", score))
-            res["chosen"][(set_name, name)] = chosen
+            res["chosen"][set_name, name] = chosen
             log(f"{set_name}: {name} held out, chosen {chosen}")
         res["tables"][set_name] = rows
         for r in rows:
             ia = r["impact_agreement"]
-            log(f"{set_name:20.20s} {r['label']:60.60s} rmse {r['rmse_median']:.3f} AP {r['active_mape']:.1f} "
-                f"agree {ia['transient_agreement']:.2f} LoA {ia['impact_peak_loa_low_bw']:+.2f}/{ia['impact_peak_loa_high_bw']:+.2f} "
-                f"LR {ia['loading_rate_avg_mape']:.1f} %", flush=True)
+            log(
+                f"{set_name:20.20s} {r['label']:60.60s} rmse {r['rmse_median']:.3f} AP {r['active_mape']:.1f} agree"
+                f" {ia['transient_agreement']:.2f} LoA"
+                f" {ia['impact_peak_loa_low_bw']:+.2f}/{ia['impact_peak_loa_high_bw']:+.2f} LR"
+                f" {ia['loading_rate_avg_mape']:.1f} %",
+                flush=True,
+            )
         res["presence"][set_name] = [(p, trunk_presence(stances, p)) for p in GRID["trunk_prominence_bw"]]
         res.setdefault("ceiling", {})[set_name] = trunk_ceiling(stances)
     if with_hamner and (data / "hamner2013_running").exists():
@@ -293,13 +339,17 @@ def render(res: dict[str, Any]) -> str:
     lines = [
         "## Impact peak, loading rate and transient presence",
         "",
-        "Generated by `python -m lab.validation.impact` (`make validate`). Alcantara trials (21, one rearfoot runner, "
-        "sacral accelerometer low-passed at 20 Hz by the authors). A curve has an impact transient when a peak in its first "
-        "quarter of contact has a prominence of at least 0.02 BW (`running_load.features.loading`); the impact peak is compared where "
-        "both curves have one, the average loading rate (20-80 % of the impact peak, or of the active peak without a "
-        "transient) where both have one, each curve by its own definition (what a user of either reads). The tuned rows "
-        "choose `impact_velocity_mps`, `half_width_ratio` and `trunk_prominence_bw` on the other speed-and-slope conditions "
-        "(by the force's RMSE over the first quarter of contact) and are scored on the condition left out.",
+        (
+            "Generated by `python -m lab.validation.impact` (`make validate`). Alcantara trials (21, one rearfoot"
+            " runner, sacral accelerometer low-passed at 20 Hz by the authors). A curve has an impact transient when a"
+            " peak in its first quarter of contact has a prominence of at least 0.02 BW"
+            " (`running_load.features.loading`); the impact peak is compared where both curves have one, the average"
+            " loading rate (20-80 % of the impact peak, or of the active peak without a transient) where both have one,"
+            " each curve by its own definition (what a user of either reads). The tuned rows choose"
+            " `impact_velocity_mps`, `half_width_ratio` and `trunk_prominence_bw` on the other speed-and-slope"
+            " conditions (by the force's RMSE over the first quarter of contact) and are scored on the condition left"
+            " out."
+        ),
         "",
     ]
     fl, *wider = res["filtered"]
@@ -312,29 +362,34 @@ def render(res: dict[str, Any]) -> str:
         "follow, and whether a stance has one would have to come from elsewhere (the strike pattern, the slope). "
         "Scored as a model would be, that filtered force (a perfect transfer of this input) reaches: "
         + "; ".join(
-            f"{f['cutoff_hz']:g} Hz: transient agreement {f['agreement']:.2f}, impact peak [{_fmt(f['impact_loa_low_bw'], 2, True)}, "
-            f"{_fmt(f['impact_loa_high_bw'], 2, True)}] BW ({f['kept']} pairs), average loading-rate MAPE {f['lr_mape']:.1f} %"
+            f"{f['cutoff_hz']:g} Hz: transient agreement {f['agreement']:.2f}, impact peak"
+            f" [{_fmt(f['impact_loa_low_bw'], 2, True)}, {_fmt(f['impact_loa_high_bw'], 2, True)}] BW ({f['kept']}"
+            f" pairs), average loading-rate MAPE {f['lr_mape']:.1f} %"
             for f in (fl, *wider)
         )
-        + f" ({fl['stances']} stances; the targets: agreement >= 0.90, limits within +-0.3 BW, MAPE <= 20 %). At the input's "
-        f"{fl['cutoff_hz']:g} Hz two of the three targets are out of reach of any model driven by it; a force-paired trunk "
-        f"recording with {_first_band(res['filtered'])} of bandwidth is what could validate them.",
+        + f" ({fl['stances']} stances; the targets: agreement >= 0.90, limits within +-0.3 BW, MAPE <= 20 %). At the"
+        f" input's {fl['cutoff_hz']:g} Hz two of the three targets are out of reach of any model driven by it; a"
+        f" force-paired trunk recording with {_first_band(res['filtered'])} of bandwidth is what could validate"
+        " them.",
         "",
     ]
     for set_name, rows in res["tables"].items():
         lines += [f"### {set_name[0].upper() + set_name[1:]} stances", ""] + _table(rows) + [""]
         for name in ("clark_impulse", "msd_impact"):
-            chosen = res["chosen"][(set_name, name)]
+            chosen = res["chosen"][set_name, name]
             text = "; ".join(
                 f"{s:.2f} m/s {sl:+.0f} deg: " + ", ".join(f"{k} {v:g}" for k, v in c.items()) for (s, sl), c in chosen
             )
             lines += [f"Chosen for each held-out condition ({name}): {text}.", ""]
         ce = res["ceiling"][set_name]
         lines += [
-            f"What the trunk signal's own features carry, fitted in-sample (a ceiling, not a model): the force's impact peak "
-            f"regressed on the trunk's impact and active peaks leaves ±{ce['impact_loa_half_bw']:.2f} BW 95 % limits "
-            f"({ce['impact_pairs']} stances); the force's average loading rate from the trunk's by one scale has a MAPE of "
-            f"{ce['lr_scale_mape']:.0f} %, by a log-log line {ce['lr_loglog_mape']:.0f} % ({ce['lr_pairs']} stances).",
+            (
+                "What the trunk signal's own features carry, fitted in-sample (a ceiling, not a model): the force's"
+                f" impact peak regressed on the trunk's impact and active peaks leaves ±{ce['impact_loa_half_bw']:.2f}"
+                f" BW 95 % limits ({ce['impact_pairs']} stances); the force's average loading rate from the trunk's by"
+                f" one scale has a MAPE of {ce['lr_scale_mape']:.0f} %, by a log-log line {ce['lr_loglog_mape']:.0f} %"
+                f" ({ce['lr_pairs']} stances)."
+            ),
             "",
         ]
         pres = res["presence"][set_name]
@@ -342,18 +397,26 @@ def render(res: dict[str, Any]) -> str:
             "The trunk signal's own transient (the impact models' input) against the force's, by threshold (g): "
             + "; ".join(
                 f"{p:g}: {d['est']} of {d['n']} stances (force {d['ref']}), precision {d['precision']:.2f}, recall "
-                f"{d['recall']:.2f}, agreement {d['agreement']:.2f}" for p, d in pres
-            ) + ".",
+                f"{d['recall']:.2f}, agreement {d['agreement']:.2f}"
+                for p, d in pres
+            )
+            + ".",
             "",
         ]
     if "hamner" in res:
         lines += [
             "### Hamner runners (reported, not fitted)",
             "",
-            "Virtual IMUs from 100-150 Hz marker trajectories low-passed at 12 Hz: a transient of 30-50 ms does not survive "
-            "them. Stances detected by the default detector, paired with the belts' contacts (20 N, ±20 ms):",
+            (
+                "Virtual IMUs from 100-150 Hz marker trajectories low-passed at 12 Hz: a transient of 30-50 ms does not"
+                " survive them. Stances detected by the default detector, paired with the belts' contacts (20 N, ±20"
+                " ms):"
+            ),
             "",
-            f"| site | stances | force with a transient | trunk signal with a transient ({ImpactSettings().trunk_prominence_bw:g} g) | agreement |",
+            (
+                "| site | stances | force with a transient | trunk signal with a transient"
+                f" ({ImpactSettings().trunk_prominence_bw:g} g) | agreement |"
+            ),
             "|---|---|---|---|---|",
         ]
         for site, d in res["hamner"]:
@@ -364,13 +427,24 @@ def render(res: dict[str, Any]) -> str:
 
 def figures(res: dict[str, Any]) -> dict[str, Any]:
     """The section's figures: each stance set's rows (load, transient agreement, impact peak, loading rate)."""
-    keys = ("transient_precision", "transient_recall", "transient_agreement", "impact_peak_n_pairs", "impact_peak_bias_bw",
-            "impact_peak_loa_low_bw", "impact_peak_loa_high_bw", "loading_rate_avg_mape", "loading_rate_avg_bias_bwps")
+    keys = (
+        "transient_precision",
+        "transient_recall",
+        "transient_agreement",
+        "impact_peak_n_pairs",
+        "impact_peak_bias_bw",
+        "impact_peak_loa_low_bw",
+        "impact_peak_loa_high_bw",
+        "loading_rate_avg_mape",
+        "loading_rate_avg_bias_bwps",
+    )
     out: dict[str, Any] = {}
     for set_name, rows in res["tables"].items():
         out[set_name] = {
-            str(r["label"]).strip("*"): {k: r[k] for k in ("n", "rmse_median", "active_mape", "impulse_mape")}
-            | {k: r["impact_agreement"][k] for k in keys}
+            str(r["label"]).strip("*"): (
+                {k: r[k] for k in ("n", "rmse_median", "active_mape", "impulse_mape")}
+                | {k: r["impact_agreement"][k] for k in keys}
+            )
             for r in rows
         }
     return out

@@ -1,4 +1,7 @@
-"""Writing generated sections into a markdown report, and their figures into a results file, without touching the rest."""
+"""Writing generated sections into a markdown report.
+
+And their figures into a results file, without touching the rest.
+"""
 
 from __future__ import annotations
 
@@ -76,10 +79,20 @@ def read_figures(path: Path) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
-def row_figures(rows: Iterable[Mapping[str, Any]], keys: Iterable[str], label: str = "label") -> dict[str, dict[str, Any]]:
+def row_figures(
+    rows: Iterable[Mapping[str, Any]], keys: Iterable[str], label: str = "label"
+) -> dict[str, dict[str, Any]]:
     """Table rows as figures: ``{row[label]: {key: row[key]}}`` for the keys a row has."""
     wanted = list(keys)
     return {str(r[label]).strip("*"): {k: r[k] for k in wanted if k in r} for r in rows}
 
 
-__all__ = ["FIGURES_NAME", "figures_path", "read_figures", "replace_section", "row_figures", "timings_path", "write_figures"]
+__all__ = [
+    "FIGURES_NAME",
+    "figures_path",
+    "read_figures",
+    "replace_section",
+    "row_figures",
+    "timings_path",
+    "write_figures",
+]

@@ -1,4 +1,4 @@
-"""The runner-facing figures against the lab: duty factor and balance against the force, oscillation against the markers.
+"""The runner-facing figures against the lab: duty factor and balance against the force, oscillation against markers.
 
 Writes the ``runner_metrics`` section of ``lab/results/validation.md``. Data: the six Hamner & Delp
 (2013) runners at 2-5 m/s, loaded by :func:`lab.validation.generalisation.hamner_recordings`
@@ -111,9 +111,10 @@ def trial_figures(folder: Path, rec: Recording, settings: DetectorSettings) -> d
         if fields is None:
             continue
         ref_feats = compute_features(t_ref - c.touchdown_s, f_ref, c.contact_time_s, None, rec.body_mass_kg)
-        ref_fields = {k: v for k, v in ref_feats.as_dict().items()} | {
-            "foot_left": {"L": 1.0, "R": 0.0}.get(foot or "", math.nan), "flags": 0.0
-        }
+        ref_fields = (
+            {k: v for k, v in ref_feats.as_dict().items()}
+            | {"foot_left": {"L": 1.0, "R": 0.0}.get(foot or "", math.nan), "flags": 0.0}
+        )
         est_steps.append((found[i].stance.touchdown_s, fields))
         ref_steps.append((c.touchdown_s, ref_fields))
         _, k_ref, _ = morin_stiffness(ref_feats.active_peak_n, c.contact_time_s, rec.body_mass_kg, 0.0, 0.0)
@@ -128,8 +129,18 @@ def trial_figures(folder: Path, rec: Recording, settings: DetectorSettings) -> d
             duty.append((fields["duty_factor"], c.contact_time_s / (2 * ref_step)))
         if math.isfinite(fields["vertical_oscillation_m"]):
             osc.append((fields["vertical_oscillation_m"], _excursion(t_mk, y_mk, prev.touchdown_s, c.touchdown_s)))
-    return {"label": rec.label, "runner": rec.runner, "site": rec.site, "speed": rec.speed_mps, "duty": duty, "osc": osc,
-            "stiff": stiff, "balance": balance(est_steps, ref_steps), "est_steps": est_steps, "ref_steps": ref_steps}
+    return {
+        "label": rec.label,
+        "runner": rec.runner,
+        "site": rec.site,
+        "speed": rec.speed_mps,
+        "duty": duty,
+        "osc": osc,
+        "stiff": stiff,
+        "balance": balance(est_steps, ref_steps),
+        "est_steps": est_steps,
+        "ref_steps": ref_steps,
+    }
 
 
 def balance(
@@ -143,8 +154,13 @@ def balance(
         ref.add(td_ref, ref_fields)
     e, r = est.figures(), ref.figures()
     return {
-        f: (e[f"balance.{f}_pct"], r[f"balance.{f}_pct"], int(e[f"balance.{f}_n_left"]), int(e[f"balance.{f}_n_right"]),
-            e[f"balance.{f}_ci95_pct"])
+        f: (
+            e[f"balance.{f}_pct"],
+            r[f"balance.{f}_pct"],
+            int(e[f"balance.{f}_n_left"]),
+            int(e[f"balance.{f}_n_right"]),
+            e[f"balance.{f}_ci95_pct"],
+        )
         for f in BALANCE_FEATURES
     }
 
@@ -162,8 +178,11 @@ def _lr_majority(steps: list[tuple[float, dict[str, float]]]) -> bool:
 
 
 def balance_floor(
-    est_steps: list[tuple[float, dict[str, float]]], ref_steps: list[tuple[float, dict[str, float]]], feature: str,
-    rng: np.random.Generator, shuffles: int = FLOOR_SHUFFLES,
+    est_steps: list[tuple[float, dict[str, float]]],
+    ref_steps: list[tuple[float, dict[str, float]]],
+    feature: str,
+    rng: np.random.Generator,
+    shuffles: int = FLOOR_SHUFFLES,
 ) -> dict[str, float]:
     """How far a trial's balance could be off from its per-step scatter alone, its errors shuffled between the feet.
 
@@ -180,17 +199,32 @@ def balance_floor(
     est, ref, left = [], [], []
     for (_, e), (_, r) in zip(est_steps, ref_steps):
         foot = e.get("foot_left", math.nan)
-        if not (math.isfinite(e.get(feature, math.nan)) and math.isfinite(r.get(feature, math.nan)) and math.isfinite(foot)) or r[feature] == 0:
+        if (
+            not (
+                math.isfinite(e.get(feature, math.nan))
+                and math.isfinite(r.get(feature, math.nan))
+                and math.isfinite(foot)
+            )
+            or r[feature] == 0
+        ):
             continue
-        if use_lr and ((e.get("loading_rate_over_impact", math.nan) >= 0.5) != e_basis
-                       or (r.get("loading_rate_over_impact", math.nan) >= 0.5) != r_basis):
+        if use_lr and (
+            (e.get("loading_rate_over_impact", math.nan) >= 0.5) != e_basis
+            or (r.get("loading_rate_over_impact", math.nan) >= 0.5) != r_basis
+        ):
             continue
         est.append(e[feature])
         ref.append(r[feature])
         left.append(foot >= 0.5)
     f_ref, on_left = np.asarray(ref), np.asarray(left, dtype=bool)
     n_left, n_right = int(on_left.sum()), int((~on_left).sum())
-    nan = {"p_within": math.nan, "scatter_pct": math.nan, "foot_difference_pp": math.nan, "n_left": float(n_left), "n_right": float(n_right)}
+    nan = {
+        "p_within": math.nan,
+        "scatter_pct": math.nan,
+        "foot_difference_pp": math.nan,
+        "n_left": float(n_left),
+        "n_right": float(n_right),
+    }
     if n_left < 2 or n_right < 2:
         return nan
 
@@ -201,8 +235,13 @@ def balance_floor(
     rel = np.asarray(est) / f_ref - 1
     truth = pct(f_ref)
     within = sum(abs(pct(f_ref * (1 + rng.permutation(rel))) - truth) <= TARGETS["balance_pp"] for _ in range(shuffles))
-    return {"p_within": within / shuffles, "scatter_pct": float(100 * np.std(rel, ddof=1)),
-            "foot_difference_pp": float(100 * (rel[on_left].mean() - rel[~on_left].mean())), "n_left": float(n_left), "n_right": float(n_right)}
+    return {
+        "p_within": within / shuffles,
+        "scatter_pct": float(100 * np.std(rel, ddof=1)),
+        "foot_difference_pp": float(100 * (rel[on_left].mean() - rel[~on_left].mean())),
+        "n_left": float(n_left),
+        "n_right": float(n_right),
+    }
 
 
 def _median_error(pairs: list[tuple[float, float]]) -> tuple[float, float, int]:
@@ -227,7 +266,10 @@ def run(folder: Path, log: Any = print) -> list[dict[str, Any]]:
         res = trial_figures(folder, rec, held[rec.label])
         rng = np.random.default_rng(0)  # the same shuffles on every run: the section is reproducible
         res["floor"] = {f: balance_floor(res["est_steps"], res["ref_steps"], f, rng) for f in BALANCE_FEATURES}
-        log(f"{rec.label}: duty {_median_error(res['duty'])[0]:+.3f}, oscillation {_median_error(res['osc'])[0] * 1e3:+.1f} mm")
+        log(
+            f"{rec.label}: duty {_median_error(res['duty'])[0]:+.3f}, oscillation"
+            f" {_median_error(res['osc'])[0] * 1e3:+.1f} mm"
+        )
         res["duty_second_half"] = {}
         if rec.label in timed:
             (_, _), (late, _) = trial_halves(rec, [])
@@ -241,7 +283,9 @@ def run(folder: Path, log: Any = print) -> list[dict[str, Any]]:
     forced_lags = runner_lags(list(forced.values()), base)
     for rec, res in zip(recs, out):
         if rec.label in forced:
-            res["duty_force_itself"] = trial_figures(folder, forced[rec.label], held_out_settings(forced_lags, rec.runner, base))["duty"]
+            res["duty_force_itself"] = trial_figures(
+                folder, forced[rec.label], held_out_settings(forced_lags, rec.runner, base)
+            )["duty"]
     return out
 
 
@@ -260,19 +304,23 @@ def _floor_lines(floors: dict[str, list[dict[str, float]]], observed: dict[str, 
     per_foot = float(np.median(counts))
     needed_pct = TARGETS["balance_pp"] / (1.96 * math.sqrt(2 / per_foot))
     return [
-        f"- What the per-step scatter alone gives the balance: each trial's per-step relative errors (estimate / force - 1) "
-        f"dealt to its labelled steps at random, {FLOOR_SHUFFLES} times (nothing left that differs by foot; {min(counts)}-"
-        f"{max(counts)} steps per foot, median {per_foot:.0f}): expected within ±{TARGETS['balance_pp']:g} pp in "
-        + ", ".join(f"{f} {sum(fl['p_within'] for fl in v):.1f}" for f, v in floors.items()) + f" of {n} trials (observed "
-        + ", ".join(f"{observed[f]}" for f in floors) + "); the per-step scatter, median SD "
+        "- What the per-step scatter alone gives the balance: each trial's per-step relative errors (estimate / force"
+        f" - 1) dealt to its labelled steps at random, {FLOOR_SHUFFLES} times (nothing left that differs by foot;"
+        f" {min(counts)}-{max(counts)} steps per foot, median {per_foot:.0f}): expected within"
+        f" ±{TARGETS['balance_pp']:g} pp in "
+        + ", ".join(f"{f} {sum(fl['p_within'] for fl in v):.1f}" for f, v in floors.items())
+        + f" of {n} trials (observed "
+        + ", ".join(f"{observed[f]}" for f in floors)
+        + "); the per-step scatter, median SD "
         + ", ".join(f"{f} {np.median([fl['scatter_pct'] for fl in v]):.1f} %" for f, v in floors.items())
         + "; the feet's mean errors differ by (median absolute) "
         + ", ".join(f"{f} {np.median([abs(fl['foot_difference_pp']) for fl in v]):.1f} pp" for f, v in floors.items())
-        + f". With {per_foot:.0f} steps a foot, a balance within ±{TARGETS['balance_pp']:g} pp 95 % of the time needs a per-step "
-        f"SD of {needed_pct:.1f} % or less with nothing that differs by foot: the loading rate's scatter alone keeps "
-        f"{n - sum(fl['p_within'] for fl in floors[lr]):.0f} of {n} trials outside (the rate's per-step error is the trunk "
-        "signal's bandwidth: the impact section), while the active peak and the contact time miss it mostly by an error "
-        "that differs by foot, which their per-step scatter does not explain."
+        + f". With {per_foot:.0f} steps a foot, a balance within ±{TARGETS['balance_pp']:g} pp 95 % of the time"
+        + " needs a"
+        f" per-step SD of {needed_pct:.1f} % or less with nothing that differs by foot: the loading rate's scatter"
+        f" alone keeps {n - sum(fl['p_within'] for fl in floors[lr]):.0f} of {n} trials outside (the rate's per-step"
+        " error is the trunk signal's bandwidth: the impact section), while the active peak and the contact time"
+        " miss it mostly by an error that differs by foot, which their per-step scatter does not explain."
     ]
 
 
@@ -286,98 +334,218 @@ def headline(trials: list[dict[str, Any]]) -> dict[str, Any]:
     duty = [_median_error(t["duty"]) for t in trials]
     osc = [_median_error(t["osc"]) for t in trials]
     n_duty_ok = sum(abs(d[0]) <= TARGETS["duty_factor"] for d in duty if math.isfinite(d[0]))
-    halves = {w: [_median_error(t.get("duty_second_half", {})[w]) for t in trials if w in t.get("duty_second_half", {})]
-              for w in ("population", "athlete")}
+    halves = {
+        w: [_median_error(t.get("duty_second_half", {})[w]) for t in trials if w in t.get("duty_second_half", {})]
+        for w in ("population", "athlete")
+    }
 
-    n_half_ok = {w: sum(abs(d[0]) <= TARGETS["duty_factor"] for d in v if math.isfinite(d[0])) for w, v in halves.items()}
+    n_half_ok = {
+        w: sum(abs(d[0]) <= TARGETS["duty_factor"] for d in v if math.isfinite(d[0])) for w, v in halves.items()
+    }
     n_osc_ok = sum(abs(o[0]) <= TARGETS["oscillation_m"] for o in osc if math.isfinite(o[0]))
     forced_duty = [_median_error(t["duty_force_itself"]) for t in trials if "duty_force_itself" in t]
     n_forced_ok = sum(abs(d[0]) <= TARGETS["duty_factor"] for d in forced_duty if math.isfinite(d[0]))
     bal_err = {f: [t["balance"][f][0] - t["balance"][f][1] for t in trials] for f in BALANCE_FEATURES}
     bal_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in bal_err.items()}
     bal_n = {f: sum(math.isfinite(e) for e in v) for f, v in bal_err.items()}
-    floors = {f: [t["floor"][f] for t in trials if "floor" in t and math.isfinite(t["floor"][f]["p_within"])] for f in BALANCE_FEATURES}
+    floors = {
+        f: [t["floor"][f] for t in trials if "floor" in t and math.isfinite(t["floor"][f]["p_within"])]
+        for f in BALANCE_FEATURES
+    }
     stiff_pct = [100 * (a - b) / b for t in trials for a, b in t["stiff"]]
     pooled: dict[tuple[str, str], dict[str, tuple[float, float, int, int, float]]] = {}
     for runner, site in sorted({(t["runner"], t["site"]) for t in trials}):
         mine = [t for t in trials if (t["runner"], t["site"]) == (runner, site)]
-        pooled[(runner, site)] = balance([x for t in mine for x in t["est_steps"]], [x for t in mine for x in t["ref_steps"]])
+        pooled[runner, site] = balance(
+            [x for t in mine for x in t["est_steps"]], [x for t in mine for x in t["ref_steps"]]
+        )
     counts = [n for b in pooled.values() for n in b["contact_time_s"][2:4]]
     pool_err = {f: [b[f][0] - b[f][1] for b in pooled.values()] for f in BALANCE_FEATURES}
     pool_ok = {f: sum(abs(e) <= TARGETS["balance_pp"] for e in v if math.isfinite(e)) for f, v in pool_err.items()}
-    inside = {f: sum(abs(b[f][0] - b[f][1]) <= b[f][4] for b in pooled.values() if math.isfinite(b[f][4])) for f in BALANCE_FEATURES}
-    return {"duty": duty, "osc": osc, "n_duty_ok": n_duty_ok, "halves": halves, "n_half_ok": n_half_ok, "n_osc_ok": n_osc_ok, "forced_duty": forced_duty, "n_forced_ok": n_forced_ok, "bal_err": bal_err, "bal_ok": bal_ok, "bal_n": bal_n, "floors": floors, "stiff_pct": stiff_pct, "pooled": pooled, "counts": counts, "pool_err": pool_err, "pool_ok": pool_ok, "inside": inside}
+    inside = {
+        f: sum(abs(b[f][0] - b[f][1]) <= b[f][4] for b in pooled.values() if math.isfinite(b[f][4]))
+        for f in BALANCE_FEATURES
+    }
+    return {
+        "duty": duty,
+        "osc": osc,
+        "n_duty_ok": n_duty_ok,
+        "halves": halves,
+        "n_half_ok": n_half_ok,
+        "n_osc_ok": n_osc_ok,
+        "forced_duty": forced_duty,
+        "n_forced_ok": n_forced_ok,
+        "bal_err": bal_err,
+        "bal_ok": bal_ok,
+        "bal_n": bal_n,
+        "floors": floors,
+        "stiff_pct": stiff_pct,
+        "pooled": pooled,
+        "counts": counts,
+        "pool_err": pool_err,
+        "pool_ok": pool_ok,
+        "inside": inside,
+    }
 
 
 def render(trials: list[dict[str, Any]]) -> str:
     """The markdown section."""
     h = headline(trials)
-    duty, osc, n_duty_ok, halves, n_half_ok, n_osc_ok, forced_duty, n_forced_ok, bal_err, bal_ok, bal_n, floors, stiff_pct, pooled, counts, pool_err, pool_ok, inside = (h[k] for k in ("duty", "osc", "n_duty_ok", "halves", "n_half_ok", "n_osc_ok", "forced_duty", "n_forced_ok", "bal_err", "bal_ok", "bal_n", "floors", "stiff_pct", "pooled", "counts", "pool_err", "pool_ok", "inside"))
+    (
+        duty,
+        osc,
+        n_duty_ok,
+        halves,
+        n_half_ok,
+        n_osc_ok,
+        forced_duty,
+        n_forced_ok,
+        bal_err,
+        bal_ok,
+        bal_n,
+        floors,
+        stiff_pct,
+        pooled,
+        counts,
+        pool_err,
+        pool_ok,
+        inside,
+    ) = (
+        h[k]
+        for k in (
+            "duty",
+            "osc",
+            "n_duty_ok",
+            "halves",
+            "n_half_ok",
+            "n_osc_ok",
+            "forced_duty",
+            "n_forced_ok",
+            "bal_err",
+            "bal_ok",
+            "bal_n",
+            "floors",
+            "stiff_pct",
+            "pooled",
+            "counts",
+            "pool_err",
+            "pool_ok",
+            "inside",
+        )
+    )
     # only where the force itself was run through the detector (the sacrum trials of `run`)
-    forced_line = [] if not forced_duty else [
-        f"- Duty factor with the force itself as the signal (GRF / m as the vertical specific force, what a perfect "
-        f"centre-of-mass accelerometer would read, through the same detector, its offsets held out by runner; one per "
-        f"trial): within ±{TARGETS['duty_factor']} in {n_forced_ok} of {len(forced_duty)} trials, median absolute error "
-        f"{_fmt(median_abs(forced_duty), '.3f')}"
-        + (": the 0.01 target asks more than the events' timing against the force's 20 N contact gives even on a perfect "
-           "signal (the generalisation section's \"What limits the toe-off\")." if n_forced_ok < len(forced_duty) else ".")
-    ]
-    lines = [
-        "## Runner metrics: duty factor, vertical oscillation, balance (Hamner markers and per-foot force)",
-        "",
-        "Generated by `python -m lab.validation.runner_metrics` (`make validate`). Six Hamner & Delp (2013) "
-        "runners at 2-5 m/s, virtual IMU at the pelvis (`sacrum`) and the upper trunk (`c7`); detector offsets fitted "
-        "on the other runners (leave one runner out), model `msd` with its defaults; nothing else is fitted. Per trial, "
-        "on the detected stances matched to a force contact: duty factor (contact / two step times) against the "
-        "force's; vertical oscillation (the step's trunk excursion from the integrated acceleration, drift removed per "
-        "step) against the excursion of the marker point (mid-PSIS or C7, 12 Hz low-pass as the virtual IMU) over the "
-        "force's step; balance `(L - R) / mean` from the detector's foot labels and the estimate against the same "
-        "computation on each belt's contacts. Errors are estimate - reference; per trial the median over its steps.",
-        "",
-        f"- Duty factor: per-trial median error within ±{TARGETS['duty_factor']} in {n_duty_ok} of {len(duty)} trials; "
-        f"median over trials of the per-trial median absolute error {_fmt(float(np.nanmedian([d[1] for d in duty])), '.3f')}.",
-        f"- Duty factor after the athlete's timing calibration (the first half of each of a runner's trials at a site calibrates, "
-        f"as `calibrate_athlete` on a lab session at the four speeds: the offsets and the toe-off's slope against the rhythm; "
-        f"the second halves are scored): within ±{TARGETS['duty_factor']} in {n_half_ok['athlete']} of {len(halves['athlete'])} "
-        f"trials, against {n_half_ok['population']} of {len(halves['population'])} with the held-out population offsets on the same "
-        f"second halves; median absolute error {_fmt(median_abs(halves['athlete']), '.3f')} "
-        f"({_fmt(median_abs(halves['population']), '.3f')}).",
-    ] + forced_line + [
-        f"- Vertical oscillation: per-trial median error within ±{TARGETS['oscillation_m'] * 1e3:.0f} mm in {n_osc_ok} of "
-        f"{len(osc)} trials; median absolute error per step (median over trials) "
-        f"{_fmt(float(np.nanmedian([o[1] for o in osc])) * 1e3, '.1f')} mm.",
-        "- Balance within ±3 percentage points of the force's: "
-        + ", ".join(f"{f} {bal_ok[f]} of {bal_n[f]} trials" for f in BALANCE_FEATURES) + "; median absolute difference "
-        + ", ".join(f"{f} {_fmt(float(np.nanmedian(np.abs(bal_err[f]))), '.1f')} pp" for f in BALANCE_FEATURES) + ".",
-        f"- Balance pooled over a runner's four speeds (one runner and site, {min(counts)}-{max(counts)} labelled steps per "
-        "foot): within ±3 pp in "
-        + ", ".join(f"{f} {pool_ok[f]} of {len(pooled)}" for f in BALANCE_FEATURES)
-        + "; the force's figure inside the estimate's stated 95 % interval in "
-        + ", ".join(f"{f} {inside[f]} of {len(pooled)}" for f in BALANCE_FEATURES) + ".",
-    ] + _floor_lines(floors, bal_ok) + [
-        f"- Vertical stiffness (Morin 2005) against the same formula on the force: median error "
-        f"{_fmt(float(np.median(stiff_pct)) if stiff_pct else math.nan, '+.1f')} % ({len(stiff_pct)} stances).",
-        "",
-        "| trial | duty factor: median error (median abs, steps) | second half: population / athlete's timing "
-        "| oscillation: median error mm (median abs, steps) "
-        "| balance est / force, pp: contact time | active peak | impulse | loading rate | labelled L / R |",
-        "|---|---|---|---|---|---|---|---|---|",
-    ]
+    forced_line = (
+        []
+        if not forced_duty
+        else [
+            "- Duty factor with the force itself as the signal (GRF / m as the vertical specific force, what a perfect"
+            " centre-of-mass accelerometer would read, through the same detector, its offsets held out by runner; one"
+            f" per trial): within ±{TARGETS['duty_factor']} in {n_forced_ok} of {len(forced_duty)} trials, median"
+            f" absolute error {_fmt(median_abs(forced_duty), '.3f')}"
+            + (
+                ": the 0.01 target asks more than the events' timing against the force's 20 N contact gives even on a"
+                ' perfect signal (the generalisation section\'s "What limits the toe-off").'
+                if n_forced_ok < len(forced_duty)
+                else "."
+            )
+        ]
+    )
+    lines = (
+        [
+            "## Runner metrics: duty factor, vertical oscillation, balance (Hamner markers and per-foot force)",
+            "",
+            (
+                "Generated by `python -m lab.validation.runner_metrics` (`make validate`). Six Hamner & Delp (2013)"
+                " runners at 2-5 m/s, virtual IMU at the pelvis (`sacrum`) and the upper trunk (`c7`); detector offsets"
+                " fitted on the other runners (leave one runner out), model `msd` with its defaults; nothing else is"
+                " fitted. Per trial, on the detected stances matched to a force contact: duty factor (contact / two"
+                " step times) against the force's; vertical oscillation (the step's trunk excursion from the integrated"
+                " acceleration, drift removed per step) against the excursion of the marker point (mid-PSIS or C7, 12"
+                " Hz low-pass as the virtual IMU) over the force's step; balance `(L - R) / mean` from the detector's"
+                " foot labels and the estimate against the same computation on each belt's contacts. Errors are"
+                " estimate - reference; per trial the median over its steps."
+            ),
+            "",
+            (
+                f"- Duty factor: per-trial median error within ±{TARGETS['duty_factor']} in {n_duty_ok} of {len(duty)}"
+                " trials; median over trials of the per-trial median absolute error"
+                f" {_fmt(float(np.nanmedian([d[1] for d in duty])), '.3f')}."
+            ),
+            (
+                "- Duty factor after the athlete's timing calibration (the first half of each of a runner's trials at"
+                " a site calibrates, as `calibrate_athlete` on a lab session at the four speeds: the offsets and the"
+                f" toe-off's slope against the rhythm; the second halves are scored): within ±{TARGETS['duty_factor']}"
+                f" in {n_half_ok['athlete']} of {len(halves['athlete'])} trials, against {n_half_ok['population']} of"
+                f" {len(halves['population'])} with the held-out population offsets on the same second halves; median"
+                f" absolute error {_fmt(median_abs(halves['athlete']), '.3f')}"
+                f" ({_fmt(median_abs(halves['population']), '.3f')})."
+            ),
+        ]
+        + forced_line
+        + [
+            (
+                f"- Vertical oscillation: per-trial median error within ±{TARGETS['oscillation_m'] * 1e3:.0f} mm in"
+                f" {n_osc_ok} of {len(osc)} trials; median absolute error per step (median over trials)"
+                f" {_fmt(float(np.nanmedian([o[1] for o in osc])) * 1e3, '.1f')} mm."
+            ),
+            "- Balance within ±3 percentage points of the force's: "
+            + ", ".join(f"{f} {bal_ok[f]} of {bal_n[f]} trials" for f in BALANCE_FEATURES)
+            + "; median absolute difference "
+            + ", ".join(f"{f} {_fmt(float(np.nanmedian(np.abs(bal_err[f]))), '.1f')} pp" for f in BALANCE_FEATURES)
+            + ".",
+            f"- Balance pooled over a runner's four speeds (one runner and site, {min(counts)}-{max(counts)} labelled"
+            " steps per foot): within ±3 pp in "
+            + ", ".join(f"{f} {pool_ok[f]} of {len(pooled)}" for f in BALANCE_FEATURES)
+            + "; the force's figure inside the estimate's stated 95 % interval in "
+            + ", ".join(f"{f} {inside[f]} of {len(pooled)}" for f in BALANCE_FEATURES)
+            + ".",
+        ]
+        + _floor_lines(floors, bal_ok)
+        + [
+            (
+                "- Vertical stiffness (Morin 2005) against the same formula on the force: median error "
+                f"{_fmt(float(np.median(stiff_pct)) if stiff_pct else math.nan, '+.1f')} % ({len(stiff_pct)} stances)."
+            ),
+            "",
+            (
+                "| trial | duty factor: median error (median abs, steps) | second half: population / athlete's timing "
+                "| oscillation: median error mm (median abs, steps) "
+                "| balance est / force, pp: contact time | active peak | impulse | loading rate | labelled L / R |"
+            ),
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+    )
     for t, d, o in zip(trials, duty, osc):
         bal = t["balance"]
         cells = [f"{_fmt(bal[f][0], '+.1f')} / {_fmt(bal[f][1], '+.1f')}" for f in BALANCE_FEATURES]
         nl, nr = bal["contact_time_s"][2], bal["contact_time_s"][3]
         second = t.get("duty_second_half", {})
-        half = " / ".join(_fmt(_median_error(second[w])[0], "+.3f") if w in second else "n/a" for w in ("population", "athlete"))
-        lines.append(
-            f"| {t['label']} | {_fmt(d[0], '+.3f')} ({_fmt(d[1], '.3f')}, {d[2]}) | {half} | {_fmt(o[0] * 1e3, '+.1f')} "
-            f"({_fmt(o[1] * 1e3, '.1f')}, {o[2]}) | " + " | ".join(cells) + f" | {nl} / {nr} |"
+        half = " / ".join(
+            _fmt(_median_error(second[w])[0], "+.3f") if w in second else "n/a" for w in ("population", "athlete")
         )
-    lines += ["", "Pooled over the four speeds (the speeds' steps in one balance; est / force, pp, ± the estimate's 95 % interval):", "",
-              "| runner | site | contact time | active peak | impulse | loading rate | labelled L / R |", "|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {t['label']} | {_fmt(d[0], '+.3f')} ({_fmt(d[1], '.3f')}, {d[2]}) | {half} | {_fmt(o[0] * 1e3, '+.1f')}"
+            f" ({_fmt(o[1] * 1e3, '.1f')}, {o[2]}) | "
+            + " | ".join(cells)
+            + f" | {nl} / {nr} |"
+        )
+    lines += [
+        "",
+        (
+            "Pooled over the four speeds (the speeds' steps in one balance; est / force, pp, ± the estimate's 95 %"
+            " interval):"
+        ),
+        "",
+        "| runner | site | contact time | active peak | impulse | loading rate | labelled L / R |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for (runner, site), b in pooled.items():
-        cells = [f"{_fmt(b[f][0], '+.1f')} / {_fmt(b[f][1], '+.1f')} ± {_fmt(b[f][4], '.1f')}" for f in BALANCE_FEATURES]
-        lines.append(f"| {runner} | {site} | " + " | ".join(cells) + f" | {b['contact_time_s'][2]} / {b['contact_time_s'][3]} |")
+        cells = [
+            f"{_fmt(b[f][0], '+.1f')} / {_fmt(b[f][1], '+.1f')} ± {_fmt(b[f][4], '.1f')}" for f in BALANCE_FEATURES
+        ]
+        lines.append(
+            f"| {runner} | {site} | " + " | ".join(cells) + f" | {b['contact_time_s'][2]} / {b['contact_time_s'][3]} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -386,14 +554,23 @@ def figures(trials: list[dict[str, Any]]) -> dict[str, Any]:
     h = headline(trials)
     return {
         "trials": len(trials),
-        "duty_factor_within_target": h["n_duty_ok"], "duty_factor_median_abs": median_abs(h["duty"]),
+        "duty_factor_within_target": h["n_duty_ok"],
+        "duty_factor_median_abs": median_abs(h["duty"]),
         "duty_factor_athlete_within_target": h["n_half_ok"].get("athlete"),
-        "oscillation_within_target": h["n_osc_ok"], "oscillation_median_abs_m": median_abs(h["osc"]),
-        "balance_within_target": h["bal_ok"], "balance_trials": h["bal_n"],
-        "balance_pooled_within_target": h["pool_ok"], "balance_pooled_inside_interval": h["inside"],
+        "oscillation_within_target": h["n_osc_ok"],
+        "oscillation_median_abs_m": median_abs(h["osc"]),
+        "balance_within_target": h["bal_ok"],
+        "balance_trials": h["bal_n"],
+        "balance_pooled_within_target": h["pool_ok"],
+        "balance_pooled_inside_interval": h["inside"],
         "stiffness_median_error_pct": float(np.median(h["stiff_pct"])) if h["stiff_pct"] else math.nan,
-        "per_trial": {t["label"]: {"duty_factor_error": _median_error(t["duty"])[0], "oscillation_error_m": _median_error(t["osc"])[0]}
-                      for t in trials},
+        "per_trial": {
+            t["label"]: {
+                "duty_factor_error": _median_error(t["duty"])[0],
+                "oscillation_error_m": _median_error(t["osc"])[0],
+            }
+            for t in trials
+        },
     }
 
 

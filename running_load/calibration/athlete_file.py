@@ -51,9 +51,12 @@ def calibration_yaml(
     params["calibration_body_mass_kg"] = float(body_mass_kg)
     params["calibration_provenance"] = json.dumps(record, sort_keys=True, allow_nan=True)
     known = [s.name for s in ESTIMATOR_PARAMS]
-    lines = ["# Athlete calibration written by calibrate_athlete. Load with:",
-             "#   ros2 run running_load load_estimator --ros-args --params-file THIS_FILE",
-             "#   reprocess_bag BAG -o OUT --params-file THIS_FILE", "#"]
+    lines = [
+        "# Athlete calibration written by calibrate_athlete. Load with:",
+        "#   ros2 run running_load load_estimator --ros-args --params-file THIS_FILE",
+        "#   reprocess_bag BAG -o OUT --params-file THIS_FILE",
+        "#",
+    ]
     for k in ("created_utc", "n_stances", "chosen_model"):
         lines.append(f"# {k}: {record[k]}")
     for k, v in provenance.items():
@@ -68,14 +71,21 @@ def calibration_yaml(
     if timing is not None:
         lines.append(
             f"# event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms, toe-off {timing.to_shift_s * 1e3:+.1f} ms"
-            + (f" at a {EDGE_LAG_REF_STEP_S:g} s step and {timing.to_gain_shift * 10:+.1f} ms per 10 ms of step time"
-               if timing.to_gain_shift != 0.0 else "")
+            + (
+                f" at a {EDGE_LAG_REF_STEP_S:g} s step and {timing.to_gain_shift * 10:+.1f} ms per 10 ms of step time"
+                if timing.to_gain_shift != 0.0
+                else ""
+            )
             + f" from {timing.n_paired} stances paired within {TIMING_WINDOW_S * 1e3:.0f} ms"
         )
     # the detector as it ran for the calibration: the starting parameters and the athlete's timing
     det = dict(detector_params or {})
     if timing is not None:
-        det.update(td_offset_s=timing.td_offset_s, to_offset_s=timing.to_offset_s, to_offset_step_gain=timing.to_offset_step_gain)
+        det.update(
+            td_offset_s=timing.td_offset_s,
+            to_offset_s=timing.to_offset_s,
+            to_offset_step_gain=timing.to_offset_step_gain,
+        )
     if det:
         lines += ["stance_detector:", "  ros__parameters:"]
         lines += [f"    {k}: {_yaml_value(v)}" for k, v in det.items()]

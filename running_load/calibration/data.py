@@ -26,12 +26,20 @@ def detected_and_matched(
     tolerance_s: float,
 ) -> tuple[ReprocessResult, ReferenceMatch]:
     """The bag through the detector, paired with the force's contacts; the checks both calibrations need."""
-    res = reprocess(bag, None, detector, make_model("direct"), body_mass_kg,
-                    ReprocessOptions(imu_topic=imu_topic, reference_topic=reference_topic))
+    res = reprocess(
+        bag,
+        None,
+        detector,
+        make_model("direct"),
+        body_mass_kg,
+        ReprocessOptions(imu_topic=imu_topic, reference_topic=reference_topic),
+    )
     if res.reference_t_s is None or res.reference_force_n is None or len(res.reference_t_s) == 0:
         raise CalibrationError(f"{bag}: the force topic {reference_topic!r} holds no message")
     ref_t, ref_f = res.reference_t_s, res.reference_force_n
-    matched = match_reference([s.stance.touchdown_s for s in res.steps], ref_t, ref_f, body_mass_kg, threshold_n, tolerance_s)
+    matched = match_reference(
+        [s.stance.touchdown_s for s in res.steps], ref_t, ref_f, body_mass_kg, threshold_n, tolerance_s
+    )
     if not matched.contacts:
         raise CalibrationError(
             f"{bag}: the force on {reference_topic!r} has no contact above {threshold_n:g} N "
@@ -70,7 +78,9 @@ def stances_from_bag(
             the IMU and the force, or no detected stance matching a contact.
         BagError / InputError: the bag or a topic cannot be read (see :func:`reprocess`).
     """
-    res, matched = detected_and_matched(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, MATCH_TOLERANCE_S)
+    res, matched = detected_and_matched(
+        bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, MATCH_TOLERANCE_S
+    )
     contacts = matched.contacts
     out = matched.stances(str(bag), [s.stance for s in res.steps])
     if not out:

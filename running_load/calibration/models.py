@@ -136,8 +136,10 @@ def _spread(stances: Sequence[ReferenceStance], n: int) -> list[ReferenceStance]
 
 def _bounds_of(p: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     lo, hi = MsdBounds(
-        lam=(p["lam_min"], p["lam_max"]), w1_sq=(p["w1_sq_min"], p["w1_sq_max"]),
-        w2_sq=(p["w2_sq_min"], p["w2_sq_max"]), zeta=(p["zeta_min"], p["zeta_max"]),
+        lam=(p["lam_min"], p["lam_max"]),
+        w1_sq=(p["w1_sq_min"], p["w1_sq_max"]),
+        w2_sq=(p["w2_sq_min"], p["w2_sq_max"]),
+        zeta=(p["zeta_min"], p["zeta_max"]),
     ).arrays()
     return np.log(lo), np.log(hi)
 
@@ -214,7 +216,9 @@ def refine_fit_settings(
     return best, record
 
 
-def stance_dynamics(stance: ReferenceStance, base: dict[str, Any], start: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+def stance_dynamics(
+    stance: ReferenceStance, base: dict[str, Any], start: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
     """``ln (lam, w1_sq, w2_sq, zeta)`` that best predict one stance's force from its trunk signal.
 
     The initial state is fitted to the trunk (and the constraints) as live; only the dynamics see
@@ -226,7 +230,9 @@ def stance_dynamics(stance: ReferenceStance, base: dict[str, Any], start: np.nda
         e = est.evaluate(stance.t_ref_s)
         return (e - stance.force_ref_per_kg) / (G * np.sqrt(len(e)))
 
-    sol = scipy.optimize.least_squares(residual, np.clip(start, lower + 1e-3, upper - 1e-3), bounds=(lower, upper), max_nfev=60)
+    sol = scipy.optimize.least_squares(
+        residual, np.clip(start, lower + 1e-3, upper - 1e-3), bounds=(lower, upper), max_nfev=60
+    )
     return sol.x
 
 
@@ -251,7 +257,10 @@ def calibrate_msd(
     if settings.msd_mode == "fixed":
         start = np.clip(np.log([p[k] for k in _PRIOR_KEYS]), lower + 1e-3, upper - 1e-3)
         sol = scipy.optimize.minimize(
-            lambda x: _mean_rmse(_fixed_values(base, x), subset), start, method="Powell", bounds=list(zip(lower, upper)),
+            lambda x: _mean_rmse(_fixed_values(base, x), subset),
+            start,
+            method="Powell",
+            bounds=list(zip(lower, upper)),
             options={"maxfev": int(settings.max_evaluations), "xtol": 0.05, "ftol": 1e-3},
         )
         return _refined(_fixed_values(base, sol.x), subset, settings)
@@ -270,7 +279,9 @@ def calibrate_msd(
     return _refined(best[1], subset, settings)
 
 
-def _refined(values: dict[str, Any], subset: Sequence[ReferenceStance], settings: CalibrationSettings) -> dict[str, Any]:
+def _refined(
+    values: dict[str, Any], subset: Sequence[ReferenceStance], settings: CalibrationSettings
+) -> dict[str, Any]:
     if settings.refine_margin is None:
         return values
     return refine_fit_settings(values, subset, settings.refine_margin)[0]
@@ -349,7 +360,9 @@ def calibrate(
             f"{settings.min_stances} are needed for a calibration"
         )
     groups = list(groups) if groups is not None else [0] * len(stances)
-    result = CalibrationResult(params={}, chosen_model=models[0], n_stances=len(stances), groups=len(set(map(str, groups))))
+    result = CalibrationResult(
+        params={}, chosen_model=models[0], n_stances=len(stances), groups=len(set(map(str, groups)))
+    )
     uncal = dict(base, model="msd")
     fitted: dict[str, dict[str, Any]] = {}
     for m in models:
@@ -358,7 +371,9 @@ def calibrate(
         result.train[m] = summarise(stances, fitted[m])
     if "msd" in fitted:
         start = _with_defaults(base)
-        result.refined = {k: float(fitted["msd"][k]) for k in REFINED_KEYS if k in fitted["msd"] and fitted["msd"][k] != start[k]}
+        result.refined = {
+            k: float(fitted["msd"][k]) for k in REFINED_KEYS if k in fitted["msd"] and fitted["msd"][k] != start[k]
+        }
         if result.refined:
             log(f"msd fit settings changed by the calibration: {result.refined}")
     if settings.cv_folds >= 2:

@@ -63,7 +63,10 @@ class TimingCalibration:
     def settings(self, detector: DetectorSettings) -> DetectorSettings:
         """``detector`` with the athlete's offsets."""
         return dataclasses.replace(
-            detector, td_offset_s=self.td_offset_s, to_offset_s=self.to_offset_s, to_offset_step_gain=self.to_offset_step_gain
+            detector,
+            td_offset_s=self.td_offset_s,
+            to_offset_s=self.to_offset_s,
+            to_offset_step_gain=self.to_offset_step_gain,
         )
 
 
@@ -91,8 +94,12 @@ def calibrate_timing(
     d_to: list[float] = []
     rhythm: list[float] = []
     for bag in bags:
-        res, matched = detected_and_matched(bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, TIMING_WINDOW_S)
-        a, b = paired_differences([(s.stance.touchdown_s, s.stance.toeoff_s) for s in res.steps], matched.contacts, matched.match.pairs)
+        res, matched = detected_and_matched(
+            bag, reference_topic, body_mass_kg, detector, imu_topic, threshold_n, TIMING_WINDOW_S
+        )
+        a, b = paired_differences(
+            [(s.stance.touchdown_s, s.stance.toeoff_s) for s in res.steps], matched.contacts, matched.match.pairs
+        )
         d_td += a
         d_to += b
         rhythm += paired_rhythms([s.stance for s in res.steps], matched.contacts, matched.match.pairs)
@@ -109,7 +116,9 @@ def _timing_pairs(contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[in
     return [(i, j) for i, j in pairs if contacts[j].contact_time_s <= MERGED_REFERENCE_CONTACT_S]
 
 
-def paired_rhythms(stances: Sequence[Stance], contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[int, int]]) -> list[float]:
+def paired_rhythms(
+    stances: Sequence[Stance], contacts: Sequence[ReferenceContact], pairs: Sequence[tuple[int, int]]
+) -> list[float]:
     """Detection ``i``'s rhythm for each pair :func:`paired_differences` keeps, in its order.
 
     The rhythm is the stance's ``extra["rhythm_s"]``, NaN if absent.
@@ -134,7 +143,10 @@ def paired_differences(
 
 
 def timing_from_differences(
-    detector: DetectorSettings, d_td_s: Sequence[float], d_to_s: Sequence[float], rhythm_s: Sequence[float] | None = None
+    detector: DetectorSettings,
+    d_td_s: Sequence[float],
+    d_to_s: Sequence[float],
+    rhythm_s: Sequence[float] | None = None,
 ) -> TimingCalibration:
     """The athlete's offsets from paired events: the median of force minus trunk added to ``detector``'s.
 
@@ -151,9 +163,14 @@ def timing_from_differences(
     Raises:
         CalibrationError: fewer than :data:`MIN_TIMING_STANCES` pairs, or lists of different lengths.
     """
-    if len(d_td_s) != len(d_to_s) or len(d_td_s) < MIN_TIMING_STANCES or (rhythm_s is not None and len(rhythm_s) != len(d_to_s)):
+    if (
+        len(d_td_s) != len(d_to_s)
+        or len(d_td_s) < MIN_TIMING_STANCES
+        or (rhythm_s is not None and len(rhythm_s) != len(d_to_s))
+    ):
         raise CalibrationError(
-            f"{min(len(d_td_s), len(d_to_s))} paired stances; at least {MIN_TIMING_STANCES} are needed to calibrate the timing"
+            f"{min(len(d_td_s), len(d_to_s))} paired stances; at least {MIN_TIMING_STANCES} are needed to calibrate the"
+            " timing"
         )
     d_td, d_to = np.asarray(d_td_s, dtype=float), np.asarray(d_to_s, dtype=float)
     # an unknown rhythm (NaN) is the reference's: the detector then scales nothing by it

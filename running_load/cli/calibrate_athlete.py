@@ -27,7 +27,9 @@ EXIT_OK, EXIT_USAGE, EXIT_INPUT, EXIT_OUTPUT = 0, 2, 3, 4
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="calibrate_athlete", description=__doc__.splitlines()[0], epilog=__doc__.split("\n\n", 1)[1],
+        prog="calibrate_athlete",
+        description=__doc__.splitlines()[0],
+        epilog=__doc__.split("\n\n", 1)[1],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("inputs", nargs="+", type=Path, metavar="BAG", help="rosbag2 folders of one athlete")
@@ -37,16 +39,31 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--imu-topic", default=None, help="sensor_msgs/Imu topic (default: the only one)")
     parser.add_argument("--params-file", type=Path, default=None, help="starting parameters (detector and estimator)")
     parser.add_argument("--models", default="msd,linear_transfer", help="models to calibrate, comma-separated")
-    parser.add_argument("--msd-mode", choices=("prior", "fixed"), default="prior",
-                        help="prior: calibrate the per-step fit's prior (default, better on unseen trials); fixed: fix the dynamics")
+    parser.add_argument(
+        "--msd-mode",
+        choices=("prior", "fixed"),
+        default="prior",
+        help="prior: calibrate the per-step fit's prior (default, better on unseen trials); fixed: fix the dynamics",
+    )
     parser.add_argument("--cv-folds", type=int, default=3, help="cross-validation folds (0: none)")
-    parser.add_argument("--max-evaluations", type=int, default=60, help="MSD search budget (each fits the stances once)")
+    parser.add_argument(
+        "--max-evaluations", type=int, default=60, help="MSD search budget (each fits the stances once)"
+    )
     parser.add_argument("--max-msd-stances", type=int, default=60, help="stances the MSD search fits per evaluation")
-    parser.add_argument("--refine-margin", type=float, default=0.02,
-                        help="keep a changed MSD cut-off or constraint weight only if it lowers the calibration error by more "
-                             "than this fraction (default 0.02); negative: do not search them")
-    parser.add_argument("--no-timing", action="store_true",
-                        help="keep the detector's touch-down and toe-off offsets (default: fit the athlete's, stored in the file)")
+    parser.add_argument(
+        "--refine-margin",
+        type=float,
+        default=0.02,
+        help=(
+            "keep a changed MSD cut-off or constraint weight only if it lowers the calibration error by more "
+            "than this fraction (default 0.02); negative: do not search them"
+        ),
+    )
+    parser.add_argument(
+        "--no-timing",
+        action="store_true",
+        help="keep the detector's touch-down and toe-off offsets (default: fit the athlete's, stored in the file)",
+    )
     args = parser.parse_args(argv)
 
     from running_load import stop_if_ctrl_c_was_lost
@@ -75,10 +92,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: output {args.output} exists; refusing to overwrite it", file=sys.stderr)
         return EXIT_OUTPUT
     try:
-        params = read_params_file(args.params_file) if args.params_file else {"stance_detector": {}, "load_estimator": {}}
+        params = (
+            read_params_file(args.params_file) if args.params_file else {"stance_detector": {}, "load_estimator": {}}
+        )
         det = detector_settings(params["stance_detector"])
         settings = CalibrationSettings(
-            msd_mode=args.msd_mode, cv_folds=args.cv_folds, max_evaluations=args.max_evaluations,
+            msd_mode=args.msd_mode,
+            cv_folds=args.cv_folds,
+            max_evaluations=args.max_evaluations,
             max_msd_stances=args.max_msd_stances,
             refine_margin=None if args.refine_margin < 0 else args.refine_margin,
         )
@@ -97,17 +118,24 @@ def main(argv: Sequence[str] | None = None) -> int:
             return EXIT_INPUT
         det = timing.settings(det)
         print(
-            f"event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms (spread {timing.td_spread_s * 1e3:.1f}), "
-            f"toe-off {timing.to_shift_s * 1e3:+.1f} ms (spread {timing.to_spread_s * 1e3:.1f}) from {timing.n_paired} stances",
+            f"event timing: touch-down {timing.td_shift_s * 1e3:+.1f} ms (spread {timing.td_spread_s * 1e3:.1f}),"
+            f" toe-off {timing.to_shift_s * 1e3:+.1f} ms (spread {timing.to_spread_s * 1e3:.1f}) from {timing.n_paired}"
+            " stances",
             file=sys.stderr,
         )
         lo, hi = timing.rhythm_range_s
         if timing.to_gain_shift != 0.0:
-            print(f"toe-off slope against the rhythm: {timing.to_gain_shift * 10:+.1f} ms per 10 ms of step time "
-                  f"(rhythms {lo:.3f}-{hi:.3f} s)", file=sys.stderr)
+            print(
+                f"toe-off slope against the rhythm: {timing.to_gain_shift * 10:+.1f} ms per 10 ms of step time "
+                f"(rhythms {lo:.3f}-{hi:.3f} s)",
+                file=sys.stderr,
+            )
         elif hi - lo < MIN_RHYTHM_SPAN_S:
-            print(f"toe-off slope against the rhythm: not fitted (rhythms {lo:.3f}-{hi:.3f} s span less than "
-                  f"{MIN_RHYTHM_SPAN_S * 1e3:.0f} ms: record several speeds to fit it)", file=sys.stderr)
+            print(
+                f"toe-off slope against the rhythm: not fitted (rhythms {lo:.3f}-{hi:.3f} s span less than "
+                f"{MIN_RHYTHM_SPAN_S * 1e3:.0f} ms: record several speeds to fit it)",
+                file=sys.stderr,
+            )
     stances, groups, inputs = [], [], []
     for bag in args.inputs:
         try:
@@ -115,7 +143,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         except RunningLoadError as exc:
             print(f"error: {bag}: {exc}" if not str(exc).startswith(str(bag)) else f"error: {exc}", file=sys.stderr)
             return EXIT_INPUT
-        print(f"{bag}: {summary['matched_stances']} of {summary['force_contacts']} force contacts matched a detected stance", file=sys.stderr)
+        print(
+            f"{bag}: {summary['matched_stances']} of {summary['force_contacts']} force contacts matched a detected"
+            " stance",
+            file=sys.stderr,
+        )
         stances += found
         groups += [str(bag)] * len(found)
         inputs.append(summary)
@@ -130,15 +162,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     provenance = {"inputs": inputs, "msd_mode": args.msd_mode, "body_mass_kg": args.body_mass_kg}
     if timing is not None:
         provenance["event_timing"] = {
-            "td_shift_s": round(timing.td_shift_s, 4), "to_shift_s": round(timing.to_shift_s, 4), "paired_stances": timing.n_paired,
-            "to_gain_shift": round(timing.to_gain_shift, 4), "rhythm_range_s": [round(v, 4) if math.isfinite(v) else None for v in timing.rhythm_range_s],
+            "td_shift_s": round(timing.td_shift_s, 4),
+            "to_shift_s": round(timing.to_shift_s, 4),
+            "paired_stances": timing.n_paired,
+            "to_gain_shift": round(timing.to_gain_shift, 4),
+            "rhythm_range_s": [round(v, 4) if math.isfinite(v) else None for v in timing.rhythm_range_s],
         }
     text = calibration_yaml(result, args.body_mass_kg, provenance, timing, params["stance_detector"])
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     tmp.write_text(text)
     os.replace(tmp, out)
     for m, row in result.cv.items():
-        print(f"cross-validated {m}: median {row['rmse_bw_median']:.3f} BW, active-peak MAPE {row['active_peak_mape']:.1f} %", file=sys.stderr)
+        print(
+            f"cross-validated {m}: median {row['rmse_bw_median']:.3f} BW, active-peak MAPE"
+            f" {row['active_peak_mape']:.1f} %",
+            file=sys.stderr,
+        )
     print(f"{len(stances)} stances -> {args.output} (model {result.chosen_model})")
     return EXIT_OK
 

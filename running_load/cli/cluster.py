@@ -59,7 +59,11 @@ def run_on_cluster(
                 try:
                     results[i] = fut.result()
                 except Exception as exc:  # the task's own error, or KilledWorker: that input failed
-                    results[i] = (jobs[i]["input"], failure_code, f"error: {jobs[i]['input']}: failed on the cluster: {type(exc).__name__}: {exc}")
+                    results[i] = (
+                        jobs[i]["input"],
+                        failure_code,
+                        f"error: {jobs[i]['input']}: failed on the cluster: {type(exc).__name__}: {exc}",
+                    )
                 bar.update(1)
         return [r for r in results if r is not None]
     finally:

@@ -26,12 +26,24 @@ from running_load.pipeline.steps import detector_kernels_cached, estimator_kerne
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="compile_kernels", description=__doc__.splitlines()[0])
-    parser.add_argument("--model", action="append", choices=MODEL_NAMES, default=None,
-                        help="a model to compile for (repeatable; default: the default model, msd)")
-    parser.add_argument("--all-models", action="store_true", help="every model of the registry (the segmented legs take a few seconds more)")
+    parser.add_argument(
+        "--model",
+        action="append",
+        choices=MODEL_NAMES,
+        default=None,
+        help="a model to compile for (repeatable; default: the default model, msd)",
+    )
+    parser.add_argument(
+        "--all-models",
+        action="store_true",
+        help="every model of the registry (the segmented legs take a few seconds more)",
+    )
     args = parser.parse_args(argv)
     if not compiled.ENABLED:
-        print("compile_kernels: the compiled kernels are off (RUNNING_LOAD_COMPILED=0 or numba missing): nothing to compile")
+        print(
+            "compile_kernels: the compiled kernels are off (RUNNING_LOAD_COMPILED=0 or numba missing): nothing to"
+            " compile"
+        )
         return 0
     names = list(MODEL_NAMES) if args.all_models else (args.model or [MODEL_NAMES[0]])
     before = detector_kernels_cached() and estimator_kernels_cached()
@@ -46,8 +58,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             continue
         print(f"compile_kernels: model {name} ready ({warm_up(model):.1f} s)", flush=True)
     cached = detector_kernels_cached() and estimator_kernels_cached()
-    print(f"compile_kernels: {'loaded from' if before else 'compiled into'} the cache in {time.perf_counter() - start:.1f} s"
-          + ("" if cached else "; the cache could not be written (a read-only install: set NUMBA_CACHE_DIR)"))
+    print(
+        f"compile_kernels: {'loaded from' if before else 'compiled into'} the cache in"
+        f" {time.perf_counter() - start:.1f} s"
+        + ("" if cached else "; the cache could not be written (a read-only install: set NUMBA_CACHE_DIR)")
+    )
     if cached:
         removed = compiled.remove_other_versions()
         if removed:

@@ -47,9 +47,10 @@ def fits_failed_text(results: list[StepResult]) -> str:
     """The one meaning of "fits failed": steps whose flags carry FIT_FAILED (16)."""
     failed = [r for r in results if r.flags & StanceFlag.FIT_FAILED]
     no_est = sum(r.features is None for r in failed)
-    return (
-        f"fits failed (flag 16): {len(failed)} of {len(results)}"
-        + (f" ({len(failed) - no_est} not converged within max_nfev, estimate kept; {no_est} without an estimate)" if failed else "")
+    return f"fits failed (flag 16): {len(failed)} of {len(results)}" + (
+        f" ({len(failed) - no_est} not converged within max_nfev, estimate kept; {no_est} without an estimate)"
+        if failed
+        else ""
     )
 
 
@@ -61,7 +62,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
     parser = argparse.ArgumentParser(prog="estimate_csv", description=__doc__.splitlines()[0])
     parser.add_argument("csv", help="the recording")
-    parser.add_argument("--body-mass-kg", type=float, default=None, help="the runner's mass (kg, 20-300) for newtons; absent or 0: N/kg and BW only")
+    parser.add_argument(
+        "--body-mass-kg",
+        type=float,
+        default=None,
+        help="the runner's mass (kg, 20-300) for newtons; absent or 0: N/kg and BW only",
+    )
     parser.add_argument("--model", choices=MODEL_NAMES, default="msd")
     parser.add_argument("--objective", choices=("constrained", "seed"), default="constrained")
     parser.add_argument("--accel-units", choices=("auto", "mps2", "g"), default="auto")
@@ -96,46 +102,71 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(_line(len(results), r), flush=True)
     unfinished = pipe.end()  # as a live node: the recording's end completes no stance
     _summary(results, detector, rec, args.body_mass_kg, unfinished)
-    why = refusal(detector.counters.as_dict(), len(results), sum(r.features is not None for r in results),
-                  next((r.error for r in results if r.error), ""), detector.status.warmed_up, detector.settings.warmup_s)
+    why = refusal(
+        detector.counters.as_dict(),
+        len(results),
+        sum(r.features is not None for r in results),
+        next((r.error for r in results if r.error), ""),
+        detector.status.warmed_up,
+        detector.settings.warmup_s,
+    )
     if why:
         print(f"error: {args.csv}: {why}", file=sys.stderr)
         return EXIT_DATA
     return EXIT_OK
 
 
-def _summary(results: list[StepResult], detector: StanceDetector, rec, body_mass_kg: float | None, unfinished: int = 0) -> None:
+def _summary(
+    results: list[StepResult], detector: StanceDetector, rec, body_mass_kg: float | None, unfinished: int = 0
+) -> None:
     estimated = [r for r in results if r.features is not None]
     ok = [r for r in estimated if not r.flags & StanceFlag.IMPLAUSIBLE]
     st = detector.status
     print(f"\nsummary: {len(results)} steps; {fits_failed_text(results)}")
     if len(ok) < len(estimated):
-        print(f"  {len(estimated) - len(ok)} step(s) flagged implausible (flag 64: a feature outside {_limits_text()}), left out of the means")
+        print(
+            f"  {len(estimated) - len(ok)} step(s) flagged implausible (flag 64: a feature outside {_limits_text()}),"
+            " left out of the means"
+        )
     if unfinished:
-        print(f"  {unfinished} stance(s) cut off by the end of the recording, not estimated (a live node would not see them end)")
+        print(
+            f"  {unfinished} stance(s) cut off by the end of the recording, not estimated (a live node would not see"
+            " them end)"
+        )
     if st.warmed_up:
         print(
             f"  units {st.units} (converted: {st.units_converted}), rate {st.rate_hz:.0f} Hz, "
             f"tilt {st.tilt_deg:.1f} deg, upside down: {st.upside_down}"
         )
     else:
-        print(f"  units, rate and tilt not known: the stream ended within the detector's warm-up ({detector.settings.warmup_s:g} s)")
-    dropped = {k: v for k, v in detector.counters.as_dict().items() if v and k.startswith(("dropped", "stances_r", "stances_a", "gaps", "time"))}
+        print(
+            "  units, rate and tilt not known: the stream ended within the detector's warm-up"
+            f" ({detector.settings.warmup_s:g} s)"
+        )
+    dropped = {
+        k: v
+        for k, v in detector.counters.as_dict().items()
+        if v and k.startswith(("dropped", "stances_r", "stances_a", "gaps", "time"))
+    }
     print("  counters: " + (", ".join(f"{k} {v}" for k, v in dropped.items()) if dropped else "nothing dropped"))
     if not ok:
         return
     feats = [r.features for r in ok]
     steps = [f.step_time_s for f in feats if np.isfinite(f.step_time_s)]
     print(
-        f"  cadence {60 / np.median(steps):.0f} steps/min, contact {np.mean([f.contact_time_s for f in feats]) * 1e3:.0f} ms, "
-        f"active peak {np.mean([f.active_peak_bw for f in feats]):.2f} BW, impulse {np.mean([f.impulse_bws for f in feats]):.3f} BW s"
+        f"  cadence {60 / np.median(steps):.0f} steps/min, contact"
+        f" {np.mean([f.contact_time_s for f in feats]) * 1e3:.0f} ms, active peak"
+        f" {np.mean([f.active_peak_bw for f in feats]):.2f} BW, impulse {np.mean([f.impulse_bws for f in feats]):.3f}"
+        " BW s"
     )
     if rec.force_n is not None and body_mass_kg:
         matched = match_reference([r.stance.touchdown_s for r in ok], rec.t_s, rec.force_n, body_mass_kg)
         rmse = matched.score("csv", [r.estimate for r in ok]).rmse_bw
         print(
             f"  against the reference force: {len(rmse)} of {len(matched.contacts)} reference stances matched, "
-            f"stance RMSE median {np.median(rmse):.3f} BW" if rmse else "  no stance matched the reference force"
+            f"stance RMSE median {np.median(rmse):.3f} BW"
+            if rmse
+            else "  no stance matched the reference force"
         )
 
 

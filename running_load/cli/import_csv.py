@@ -31,7 +31,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="import_csv", description=__doc__.splitlines()[0])
     parser.add_argument("csv")
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")
-    parser.add_argument("--accel-units", choices=("mps2", "g"), default="mps2", help="units of acc_* (converted to m/s^2)")
+    parser.add_argument(
+        "--accel-units", choices=("mps2", "g"), default="mps2", help="units of acc_* (converted to m/s^2)"
+    )
     parser.add_argument("--frame-id", default="imu")
     parser.add_argument("--body-mass-kg", type=float, default=None, help="recorded in the summary line only")
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
@@ -39,7 +41,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--start-stamp-s",
         type=float,
         default=1.0,
-        help="added to time_s for the header stamps (default 1 s: CSV clocks start at 0, and a ROS stamp of 0 means unset)",
+        help=(
+            "added to time_s for the header stamps (default 1 s: CSV clocks start at 0, and a ROS stamp of 0 means"
+            " unset)"
+        ),
     )
     args = parser.parse_args(argv)
     try:
@@ -55,7 +60,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for line_no, why in rec.bad_rows:
         print(f"warning: {args.csv} line {line_no} left out: {why}", file=sys.stderr)
     if rec.extra_columns:
-        print(f"warning: {args.csv}: column(s) {', '.join(rec.extra_columns)} not imported (only time_s, acc_x, acc_y, acc_z, force_z, force_left_z, force_right_z are)", file=sys.stderr)
+        print(
+            f"warning: {args.csv}: column(s) {', '.join(rec.extra_columns)} not imported (only time_s, acc_x, acc_y,"
+            " acc_z, force_z, force_left_z, force_right_z are)",
+            file=sys.stderr,
+        )
     mismatch = units_mismatch(rec.accel_mps2, args.accel_units)
     if mismatch:
         print(f"error: {args.csv}: {mismatch}", file=sys.stderr)
@@ -64,8 +73,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         t = rec.t_s + args.start_stamp_s
         forces = [] if rec.force_n is None else [ForceSeries("force_plate", t, rec.force_n, args.frame_id)]
         if rec.force_left_n is not None and rec.force_right_n is not None:
-            forces += [ForceSeries("force_plate/left", t, rec.force_left_n, args.frame_id),
-                       ForceSeries("force_plate/right", t, rec.force_right_n, args.frame_id)]
+            forces += [
+                ForceSeries("force_plate/left", t, rec.force_left_n, args.frame_id),
+                ForceSeries("force_plate/right", t, rec.force_right_n, args.frame_id),
+            ]
         n = write_lab_bag(args.output, t, rec.accel_mps2, forces=forces, frame_id=args.frame_id, storage=args.storage)
     except BagError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -22,7 +22,14 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.bags import BagError, ForceSeries, write_lab_bag
 from running_load.io.trc import (
-    SITE_MARKERS, ForceData, lab_axes, read_mot_grf, read_trc, site_marker_names, vertical_force_axis, virtual_imu,
+    SITE_MARKERS,
+    ForceData,
+    lab_axes,
+    read_mot_grf,
+    read_trc,
+    site_marker_names,
+    vertical_force_axis,
+    virtual_imu,
 )
 
 EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
@@ -47,24 +54,33 @@ def _negated(force: ForceData) -> ForceData:
 def main(argv: Sequence[str] | None = None) -> int:
     stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
     parser = argparse.ArgumentParser(prog="import_trc", description=__doc__.splitlines()[0])
-    parser.add_argument("trc", help="OpenSim marker file (.trc; the lab's up and forward axes are read from the site's markers)")
+    parser.add_argument(
+        "trc", help="OpenSim marker file (.trc; the lab's up and forward axes are read from the site's markers)"
+    )
     parser.add_argument("mot", help="OpenSim force file (_grf.mot, *_ground_force_vy columns, or _vz in a Z-up lab)")
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")
     parser.add_argument("--site", choices=sorted(SITE_MARKERS), default="sacrum", help="where the virtual IMU is worn")
     parser.add_argument(
         "--markers",
         default=None,
-        help="the file's names for the site's markers, comma-separated in this order (without it, common other "
-        "names such as R.ASIS, RIAS, RSHO are recognised): "
+        help=(
+            "the file's names for the site's markers, comma-separated in this order (without it, common other "
+            "names such as R.ASIS, RIAS, RSHO are recognised): "
+        )
         + "; ".join(f"{site}: {','.join(names)}" for site, names in SITE_MARKERS.items()),
     )
-    parser.add_argument("--body-mass-kg", type=float, required=True, help="the runner's mass (kg): checked against the force")
+    parser.add_argument(
+        "--body-mass-kg", type=float, required=True, help="the runner's mass (kg): checked against the force"
+    )
     parser.add_argument("--cutoff-hz", type=float, default=12.0, help="zero-lag low-pass of the markers (Hz)")
     parser.add_argument("--max-gap-s", type=float, default=0.1, help="longest marker gap filled by interpolation (s)")
     parser.add_argument("--frame-id", default="imu")
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     parser.add_argument(
-        "--start-stamp-s", type=float, default=1.0, help="added to the files' time for the header stamps (a ROS stamp of 0 means unset)"
+        "--start-stamp-s",
+        type=float,
+        default=1.0,
+        help="added to the files' time for the header stamps (a ROS stamp of 0 means unset)",
     )
     args = parser.parse_args(argv)
     try:
@@ -73,7 +89,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
         return EXIT_USAGE
     if mass is None:
-        print("error: --body-mass-kg must be the runner's mass (the force is checked against it), not 0", file=sys.stderr)
+        print(
+            "error: --body-mass-kg must be the runner's mass (the force is checked against it), not 0", file=sys.stderr
+        )
         return EXIT_USAGE
     args.body_mass_kg = mass
     if not (np.isfinite(args.cutoff_hz) and args.cutoff_hz > 0):
@@ -89,31 +107,52 @@ def main(argv: Sequence[str] | None = None) -> int:
         alias = dict(zip(std, names))
     try:
         markers = read_trc(args.trc)
-        other_names = {std: name for std, name in site_marker_names(markers, args.site, alias).items()
-                       if name != std and not (alias and std in alias) and name in markers.markers}
+        other_names = {
+            std: name
+            for std, name in site_marker_names(markers, args.site, alias).items()
+            if name != std and not (alias and std in alias) and name in markers.markers
+        }
         if other_names:
-            print("note: the site's markers by this file's names: " + ", ".join(f"{std} = {name}" for std, name in other_names.items()),
-                  file=sys.stderr)
+            print(
+                "note: the site's markers by this file's names: "
+                + ", ".join(f"{std} = {name}" for std, name in other_names.items()),
+                file=sys.stderr,
+            )
         # the plate tells which lab axis is vertical (its mean is the body weight), the markers its sign
         up_index = vertical_force_axis(args.mot)
         to_world = lab_axes(markers, args.site, alias, up_index=up_index)
         force = read_mot_grf(args.mot, vertical_axis="xyz"[up_index])
         imu = virtual_imu(
-            markers, args.site, cutoff_hz=args.cutoff_hz, max_gap_s=args.max_gap_s, marker_names=alias, lab_to_world=to_world
+            markers,
+            args.site,
+            cutoff_hz=args.cutoff_hz,
+            max_gap_s=args.max_gap_s,
+            marker_names=alias,
+            lab_to_world=to_world,
         )
     except DataFormatError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_DATA
     if to_world[2] @ np.array([0.0, 1.0, 0.0]) < 1.0 or to_world[0] @ np.array([1.0, 0.0, 0.0]) < 1.0:
-        print(f"note: the markers say the lab's up is {_axis_name(to_world[2])} and forward {_axis_name(to_world[0])} (not OpenSim's +Y, +X)", file=sys.stderr)
+        print(
+            f"note: the markers say the lab's up is {_axis_name(to_world[2])} and forward {_axis_name(to_world[0])}"
+            " (not OpenSim's +Y, +X)",
+            file=sys.stderr,
+        )
     if to_world[2][up_index] < 0:
         force = _negated(force)  # the force along the lab's -axis: up is its negative
     if np.mean(force.total_n) < 0:
         # a plate that reports the action on it, not the reaction: the force is read with its sign turned
-        print("warning: the vertical force is negative on average (the plate's sign convention): its sign is turned", file=sys.stderr)
+        print(
+            "warning: the vertical force is negative on average (the plate's sign convention): its sign is turned",
+            file=sys.stderr,
+        )
         force = _negated(force)
     for start, stop in imu.gaps:
-        print(f"warning: markers missing from {start:.3f} to {stop:.3f} s (longer than {args.max_gap_s} s): left out", file=sys.stderr)
+        print(
+            f"warning: markers missing from {start:.3f} to {stop:.3f} s (longer than {args.max_gap_s} s): left out",
+            file=sys.stderr,
+        )
     mean_mass = float(np.mean(force.total_n)) / G
     if abs(mean_mass - args.body_mass_kg) > MASS_CHECK_FRACTION * args.body_mass_kg:
         print(
@@ -124,7 +163,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     off = args.start_stamp_s
     forces = [ForceSeries("force_plate", force.t_s + off, force.total_n)]
     if force.left_n is not None and force.right_n is not None:
-        forces += [ForceSeries("force_plate/left", force.t_s + off, force.left_n), ForceSeries("force_plate/right", force.t_s + off, force.right_n)]
+        forces += [
+            ForceSeries("force_plate/left", force.t_s + off, force.left_n),
+            ForceSeries("force_plate/right", force.t_s + off, force.right_n),
+        ]
     try:
         n = write_lab_bag(
             args.output,

@@ -89,8 +89,10 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
 
     start_stamp_s = 1.0  # as import_csv: a ROS stamp of 0 means "unset"
     write_recording_bag(bag, rec.t_s + start_stamp_s, rec.accel_mps2, rec.force_n)
-    print(f"demo: {args.csv.name} -> {bag} ({len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.1f} s); "
-          f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}")
+    print(
+        f"demo: {args.csv.name} -> {bag} ({len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.1f} s); "
+        f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery {os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE']}"
+    )
     procs = {
         "stance_detector": subprocess.Popen(
             _node_cmd(
@@ -98,11 +100,15 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
                 args.params_file,
                 {"vertical_axis": args.vertical_axis, "ap_axis": args.ap_axis, "qos_reliability": "reliable"},
             ),
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         ),
         "load_estimator": subprocess.Popen(
             _node_cmd("running_load.nodes.load_estimator", args.params_file, {"body_mass_kg": str(args.body_mass_kg)}),
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
         ),
     }
     # the nodes' output, read as it comes: their "matched" lines say when a link holds (below)
@@ -126,7 +132,9 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             flush=True,
         )
 
-    step_sub = node.create_subscription(JointState, STEP.name, on_step, QoSProfile(depth=STEP.depth, reliability=ReliabilityPolicy.RELIABLE))
+    step_sub = node.create_subscription(
+        JointState, STEP.name, on_step, QoSProfile(depth=STEP.depth, reliability=ReliabilityPolicy.RELIABLE)
+    )
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     spinner = threading.Thread(target=ex.spin, daemon=True)
@@ -141,22 +149,34 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
         # DDS matches endpoints some time after the graph lists them (seconds on a loaded machine),
         # and a stance sent before the match reaches no one: each link is waited for on both sides
         waiting = {
-            "stance_detector": lambda: node.count_subscribers(IMU.name) >= 1 and _matched(output["stance_detector"], STANCE.name, "subscriber"),
-            "load_estimator": lambda: _matched(output["load_estimator"], STANCE.name, "publisher")
-            and _matched(output["load_estimator"], STEP.name, "subscriber") and step_sub.get_publisher_count() >= 1,
+            "stance_detector": (
+                lambda: node.count_subscribers(IMU.name) >= 1
+                and _matched(output["stance_detector"], STANCE.name, "subscriber")
+            ),
+            "load_estimator": (
+                lambda: _matched(output["load_estimator"], STANCE.name, "publisher")
+                and _matched(output["load_estimator"], STEP.name, "subscriber")
+                and step_sub.get_publisher_count() >= 1
+            ),
         }
         while time.monotonic() - started < NODES_UP_TIMEOUT_S and not all(up() for up in waiting.values()):
             if any(p.poll() is not None for p in procs.values()):
                 break  # a node ended: the loop below says which
             if not said and time.monotonic() - started > 5.0:
-                print("demo: waiting for the nodes (a first start compiles their kernels: up to a minute or two)", flush=True)
+                print(
+                    "demo: waiting for the nodes (a first start compiles their kernels: up to a minute or two)",
+                    flush=True,
+                )
                 said = True
             time.sleep(0.1)
         ended = {name: p.returncode for name, p in procs.items() if p.poll() is not None}
         missing = [name for name, up in waiting.items() if not up()]
         if ended or missing:
-            why = (", ".join(f"{name} exited with {code} before it came up" for name, code in ended.items()) if ended
-                   else f"{', '.join(missing)} did not come up within {time.monotonic() - started:.0f} s")
+            why = (
+                ", ".join(f"{name} exited with {code} before it came up" for name, code in ended.items())
+                if ended
+                else f"{', '.join(missing)} did not come up within {time.monotonic() - started:.0f} s"
+            )
             print(f"error: {why} (the nodes' output follows)", file=sys.stderr)
             code, show_logs = 1, True
             return code
@@ -164,7 +184,9 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
         t0 = time.monotonic()
         replay = subprocess.run(
             [sys.executable, "-m", "running_load.nodes.replay_bag", str(bag), "--rate", str(args.rate)],
-            capture_output=True, text=True, timeout=600,
+            capture_output=True,
+            text=True,
+            timeout=600,
         )
         if replay.returncode != 0:
             print(replay.stdout + replay.stderr, file=sys.stderr)
@@ -191,7 +213,10 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             out = "".join(output[name])
             print(f"demo: {name} exited with {p.returncode}")
             if show_logs and out:
-                print("\n".join(f"  {name}: {line.removeprefix(f'[{name}] ')}" for line in out.splitlines()[-15:]), file=sys.stderr)
+                print(
+                    "\n".join(f"  {name}: {line.removeprefix(f'[{name}] ')}" for line in out.splitlines()[-15:]),
+                    file=sys.stderr,
+                )
             if p.returncode not in (0, -signal.SIGINT):
                 code = 1
         ex.shutdown()
@@ -232,10 +257,10 @@ def _summary(steps, rec, body_mass_kg: float, wall_s: float) -> None:
     ct = np.array([s["contact_time_s"] for s in steps])
     st = np.array([s["step_time_s"] for s in steps])
     print(
-        f"  means over the steps: cadence {60 / np.nanmedian(st):.0f} steps/min (median), contact {np.mean(ct) * 1e3:.0f} ms, "
-        f"active peak {np.mean([s['active_peak_bw'] for s in steps]):.2f} BW, "
-        f"impulse {np.mean([s['impulse_bws'] for s in steps]):.3f} BW s, "
-        f"fit {np.median([s['fit_time_s'] for s in steps]) * 1e3:.1f} ms (median)"
+        f"  means over the steps: cadence {60 / np.nanmedian(st):.0f} steps/min (median), contact"
+        f" {np.mean(ct) * 1e3:.0f} ms, active peak {np.mean([s['active_peak_bw'] for s in steps]):.2f} BW, impulse"
+        f" {np.mean([s['impulse_bws'] for s in steps]):.3f} BW s, fit"
+        f" {np.median([s['fit_time_s'] for s in steps]) * 1e3:.1f} ms (median)"
     )
     if rec.force_n is None:
         return

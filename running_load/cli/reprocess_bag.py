@@ -82,7 +82,13 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     from running_load.pipeline.config import body_mass, detector_settings, load_model, runner_geometry, session_settings
     from running_load.errors import RunningLoadError, SettingsError
     from running_load.io.bags import BagError
-    from running_load.offline.reprocess import InputError, ReprocessOptions, body_mass_from_reference, refusal, reprocess
+    from running_load.offline.reprocess import (
+        InputError,
+        ReprocessOptions,
+        body_mass_from_reference,
+        refusal,
+        reprocess,
+    )
     from running_load.offline.report import SessionReport
 
     stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here
@@ -114,16 +120,24 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
     if job["progress"]:
         from tqdm import tqdm
 
-        bar = tqdm(desc=src.name, unit="msg", unit_scale=True, leave=False, total=_imu_message_count(src, job["imu_topic"]))
+        bar = tqdm(
+            desc=src.name, unit="msg", unit_scale=True, leave=False, total=_imu_message_count(src, job["imu_topic"])
+        )
     report = None
     try:
         # streamed: steps and reference go to the report as they come (memory bounded by time)
-        report = SessionReport(tmp, mass, job["reference_topic"] is not None, plots=job.get("plots", True), session=session)
+        report = SessionReport(
+            tmp, mass, job["reference_topic"] is not None, plots=job.get("plots", True), session=session
+        )
         report.mass_note = mass_note
         report.progress_bar = bar
         options = ReprocessOptions(
-            imu_topic=job["imu_topic"], reference_topic=job["reference_topic"], storage=job["storage"],
-            keep_going=job["keep_going"], geometry=geometry, fit_processes=job.get("fit_processes", 0),
+            imu_topic=job["imu_topic"],
+            reference_topic=job["reference_topic"],
+            storage=job["storage"],
+            keep_going=job["keep_going"],
+            geometry=geometry,
+            fit_processes=job.get("fit_processes", 0),
         )
         result = reprocess(src, tmp / "bag", det, model, mass, options, report)
         report.stream_time(float("inf"))
@@ -163,7 +177,8 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         rmse, f1 = metrics["grf_rmse_bw_median"], metrics["stance_f1"]
         msg += (
             f"; against {job['reference_topic']}: stance RMSE median "
-            + (f"{rmse:.3f} BW" if rmse == rmse else "n/a (no stance matched)") + f", F1 {f1:.3f}"
+            + (f"{rmse:.3f} BW" if rmse == rmse else "n/a (no stance matched)")
+            + f", F1 {f1:.3f}"
         )
     return str(src), EXIT_OK, msg
 
@@ -190,7 +205,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _main(argv: Sequence[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="reprocess_bag", description=__doc__.splitlines()[0], epilog=__doc__.split("\n\n", 1)[1], formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        prog="reprocess_bag",
+        description=__doc__.splitlines()[0],
+        epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("inputs", nargs="+", type=Path, metavar="INPUT", help="rosbag2 folders (mcap, sqlite3, ...)")
     parser.add_argument("-o", "--output", required=True, type=Path, help="result folder (must not exist)")
     parser.add_argument("--imu-topic", default=None, help="sensor_msgs/Imu topic (default: the only one)")
@@ -200,16 +220,32 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
     parser.add_argument("--jobs", type=int, default=1, help="inputs processed in parallel")
     parser.add_argument(
-        "--scheduler", default=None, metavar="ADDRESS",
-        help="a Dask distributed scheduler (tcp://HOST:8786): one task per input on its workers (paths as the workers see them)",
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help=(
+            "a Dask distributed scheduler (tcp://HOST:8786): one task per input on its workers (paths as the workers"
+            " see them)"
+        ),
     )
     parser.add_argument(
-        "--fit-processes", type=int, default=None, metavar="N",
-        help="worker processes that fit ahead while the bag is read (same results; default: 1 on a machine with two or more "
-             "CPUs when one input runs at a time, else 0)",
+        "--fit-processes",
+        type=int,
+        default=None,
+        metavar="N",
+        help=(
+            "worker processes that fit ahead while the bag is read (same results; default: 1 on a machine with two or"
+            " more CPUs when one input runs at a time, else 0)"
+        ),
     )
-    parser.add_argument("--keep-going", action="store_true", help="skip and count messages that do not decode; salvage truncated MCAP bags")
-    parser.add_argument("--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG")
+    parser.add_argument(
+        "--keep-going",
+        action="store_true",
+        help="skip and count messages that do not decode; salvage truncated MCAP bags",
+    )
+    parser.add_argument(
+        "--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG"
+    )
     args = parser.parse_args(argv)
     from running_load.pipeline.config import read_params_file
     from running_load.errors import SettingsError
@@ -221,10 +257,15 @@ def _main(argv: Sequence[str] | None) -> int:
         print(f"error: --fit-processes must be >= 0, got {args.fit_processes}", file=sys.stderr)
         return EXIT_USAGE
     if args.scheduler is not None and args.jobs != 1:
-        print("error: --jobs and --scheduler exclude each other (the cluster's workers set the parallelism)", file=sys.stderr)
+        print(
+            "error: --jobs and --scheduler exclude each other (the cluster's workers set the parallelism)",
+            file=sys.stderr,
+        )
         return EXIT_USAGE
     try:
-        params = read_params_file(args.params_file) if args.params_file else {"stance_detector": {}, "load_estimator": {}}
+        params = (
+            read_params_file(args.params_file) if args.params_file else {"stance_detector": {}, "load_estimator": {}}
+        )
     except SettingsError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_USAGE
@@ -278,8 +319,7 @@ def _main(argv: Sequence[str] | None) -> int:
             "progress": sys.stderr.isatty() and not cluster,  # on a cluster: one bar over the bags
             "plots": not args.no_plots,
             "fit_processes": fit_processes,
-        }
-        for src in args.inputs
+        } for src in args.inputs
     ]
     code = EXIT_OK
     if cluster:

@@ -79,7 +79,11 @@ def match_contacts(
         for r in refs:
             if r.contact_time_s <= merged_longer_than_s:
                 continue
-            inside = [i for i, td in enumerate(touchdowns_s) if i not in used_i and r.touchdown_s + tolerance_s < td < r.toeoff_s]
+            inside = [
+                i
+                for i, td in enumerate(touchdowns_s)
+                if i not in used_i and r.touchdown_s + tolerance_s < td < r.toeoff_s
+            ]
             if inside:
                 used_i.add(inside[0])
                 second += 1

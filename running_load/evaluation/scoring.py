@@ -163,8 +163,11 @@ def reference_stances(trial: Recording, step_time: str = "next") -> list[Referen
         if step_time == "half_stride" and prev is not None:
             period = 0.5 * (c.touchdown_s - contacts[k - 2].touchdown_s) if k > 1 else prev
             p = contacts[k - 1]
-            period = shared_impulse_period(period, trunk_impulse(trial.t_s, trial.vertical_mps2, c.touchdown_s, c.toeoff_s),
-                                           trunk_impulse(trial.t_s, trial.vertical_mps2, p.touchdown_s, p.toeoff_s))
+            period = shared_impulse_period(
+                period,
+                trunk_impulse(trial.t_s, trial.vertical_mps2, c.touchdown_s, c.toeoff_s),
+                trunk_impulse(trial.t_s, trial.vertical_mps2, p.touchdown_s, p.toeoff_s),
+            )
         m = (trial.t_s >= c.touchdown_s - WINDOW_PAD_S) & (trial.t_s <= c.toeoff_s + WINDOW_PAD_S)
         stance = Stance(trial.t_s[m], trial.vertical_mps2[m], c.touchdown_s, c.toeoff_s, step, impulse_period_s=period)
         sl = slice(c.start_index, c.stop_index)
@@ -186,7 +189,9 @@ class ModelScore:
     failures: list[str] = field(default_factory=list)
     impact: ImpactAgreement = field(default_factory=ImpactAgreement)
 
-    def add(self, est: StepEstimate, contact: ReferenceContact, t_ref_s: FloatArray, force_ref_per_kg: FloatArray) -> None:
+    def add(
+        self, est: StepEstimate, contact: ReferenceContact, t_ref_s: FloatArray, force_ref_per_kg: FloatArray
+    ) -> None:
         """Score one estimate against the force over its reference contact."""
         e = est.evaluate(t_ref_s)
         self.rmse_bw.append(stance_agreement(e, force_ref_per_kg).rmse_bw)

@@ -114,7 +114,11 @@ class ContactStream:
                 continue  # touches the recording's first or last sample: incomplete
             c = reference_contacts(t[a - 1 : b + 1], f[a - 1 : b + 1], self.threshold_n, 0.0, self.merge_gap_s)
             if c and c[0].contact_time_s >= self.min_contact_s:
-                out.append(ContactSamples(ReferenceContact(c[0].touchdown_s, c[0].toeoff_s, 0, b - a), t[a:b].copy(), f[a:b].copy()))
+                out.append(
+                    ContactSamples(
+                        ReferenceContact(c[0].touchdown_s, c[0].toeoff_s, 0, b - a), t[a:b].copy(), f[a:b].copy()
+                    )
+                )
         if final:
             keep_from = n
         if keep_from > 0:
@@ -178,7 +182,13 @@ class ReferenceScorer:
 
     MAX_OVERLAYS = 24  # twice the overlay picture's 12 panels: at least 12 stay after a halving
 
-    def __init__(self, body_mass_kg: float, horizon_s: float = 1.5, tolerance_s: float = MATCH_TOLERANCE_S, lag_limit_s: float = 30.0) -> None:
+    def __init__(
+        self,
+        body_mass_kg: float,
+        horizon_s: float = 1.5,
+        tolerance_s: float = MATCH_TOLERANCE_S,
+        lag_limit_s: float = 30.0,
+    ) -> None:
         self.body_mass_kg = body_mass_kg
         self.horizon_s = horizon_s
         self.lag_limit_s = lag_limit_s
@@ -265,7 +275,9 @@ class ReferenceScorer:
         # longer holds the steps back: what it would bring later is scored as missing
         cut = max(min(self._imu_t, self._last_ref_t), self._imu_t - self.lag_limit_s) - self.horizon_s
         # never between a step and a contact that could pair: move the cut before such a touch-down
-        tds = sorted([s.stance.touchdown_s for s in self._steps] + [c.contact.touchdown_s for c in self._refs], reverse=True)
+        tds = sorted(
+            [s.stance.touchdown_s for s in self._steps] + [c.contact.touchdown_s for c in self._refs], reverse=True
+        )
         for td in tds:
             if td < cut + self.tolerance_s and td >= cut - self.tolerance_s:
                 cut = td - self.tolerance_s - 1e-9

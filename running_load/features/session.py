@@ -61,8 +61,16 @@ TREND_FEATURES: tuple[str, ...] = ("contact_time_s", "vertical_stiffness_kn_per_
 BALANCE_TREND_FEATURES: tuple[str, ...] = ("contact_time_s", "active_peak_bw")
 #: per-step figures whose session mean is reported
 MEAN_FEATURES: tuple[str, ...] = (
-    "contact_time_s", "flight_time_s", "duty_factor", "vertical_oscillation_m", "vertical_stiffness_kn_per_m",
-    "leg_stiffness_kn_per_m", "active_peak_bw", "impact_peak_bw", "loading_rate_avg_bwps", "confidence",
+    "contact_time_s",
+    "flight_time_s",
+    "duty_factor",
+    "vertical_oscillation_m",
+    "vertical_stiffness_kn_per_m",
+    "leg_stiffness_kn_per_m",
+    "active_peak_bw",
+    "impact_peak_bw",
+    "loading_rate_avg_bwps",
+    "confidence",
 )
 #: a step with a duty factor above this is walking, not running
 MAX_RUNNING_DUTY_FACTOR = 0.5
@@ -157,8 +165,12 @@ class Bout:
     def as_dict(self) -> dict[str, float]:
         """The bout's figures by name."""
         return {
-            "start_s": self.start_s, "end_s": self.end_s, "duration_s": self.end_s - self.start_s, "steps": float(self.steps),
-            "impulse_bws": self.impulse_bws, "bone_loading_index": self.bone_loading_index,
+            "start_s": self.start_s,
+            "end_s": self.end_s,
+            "duration_s": self.end_s - self.start_s,
+            "steps": float(self.steps),
+            "impulse_bws": self.impulse_bws,
+            "bone_loading_index": self.bone_loading_index,
         }
 
 
@@ -236,7 +248,11 @@ class SessionSummary:
             if math.isfinite(step_time):
                 self._distance_m += speed * step_time
         impulse = _finite(fields, "impulse_bws")
-        peak = max(_finite(fields, "impact_peak_bw"), _finite(fields, "active_peak_bw"), key=lambda v: -math.inf if math.isnan(v) else v)
+        peak = max(
+            _finite(fields, "impact_peak_bw"),
+            _finite(fields, "active_peak_bw"),
+            key=lambda v: -math.inf if math.isnan(v) else v,
+        )
         if math.isfinite(impulse):
             self._impulse_bws += impulse
             bout.impulse_bws += impulse
@@ -363,11 +379,15 @@ class SessionSummary:
 
     def as_json(self) -> dict[str, Any]:
         """``session.json``: the figures (NaN as null), the bouts and the settings."""
+
         def clean(v: float) -> float | None:
             return v if math.isfinite(v) else None
 
         return {
             "figures": {k: clean(v) for k, v in self.figures().items()},
             "bouts": [{k: clean(v) for k, v in b.as_dict().items()} for b in self.bouts],
-            "settings": {"running_timeout_s": self.settings.running_timeout_s, "bone_loading_exponent": BONE_LOADING_EXPONENT},
+            "settings": {
+                "running_timeout_s": self.settings.running_timeout_s,
+                "bone_loading_exponent": BONE_LOADING_EXPONENT,
+            },
         }

@@ -95,7 +95,9 @@ def wrench_message(stamp_ns: int, force_z_n: float, frame_id: str) -> Any:
     v3 = t["geometry_msgs/msg/Vector3"]
     return t[WRENCH_TYPE](
         header=header_message(stamp_ns, frame_id),
-        wrench=t["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=float(force_z_n)), torque=v3(x=0.0, y=0.0, z=0.0)),
+        wrench=t["geometry_msgs/msg/Wrench"](
+            force=v3(x=0.0, y=0.0, z=float(force_z_n)), torque=v3(x=0.0, y=0.0, z=0.0)
+        ),
     )
 
 
@@ -232,7 +234,12 @@ def write_messages(writer: Writer, messages: Sequence[tuple[Any, int, bytes]]) -
 def _mcap_message_dtype(data_bytes: int) -> np.dtype:
     """An MCAP message record (packed, little endian) holding ``data_bytes`` of message."""
     return np.dtype([
-        ("op", "u1"), ("length", "<u8"), ("channel", "<u2"), ("sequence", "<u4"), ("log_time", "<u8"), ("publish_time", "<u8"),
+        ("op", "u1"),
+        ("length", "<u8"),
+        ("channel", "<u2"),
+        ("sequence", "<u4"),
+        ("log_time", "<u8"),
+        ("publish_time", "<u8"),
         ("data", np.void, data_bytes),
     ])
 
@@ -303,8 +310,12 @@ def write_recording_bag(
 #: files a user may hand a bag tool by mistake, and the tool that takes them
 NOT_A_BAG = {
     ".csv": "a CSV export: {p} (`estimate_csv {p}` estimates it; `import_csv {p} -o BAG` makes a bag of it)",
-    ".trc": "an OpenSim marker file: {p} (`import_trc {p} MOT -o BAG --site sacrum --body-mass-kg KG` makes a bag of it)",
-    ".mot": "an OpenSim force file: {p} (`import_trc TRC {p} -o BAG --site sacrum --body-mass-kg KG` makes a bag of it)",
+    ".trc": (
+        "an OpenSim marker file: {p} (`import_trc {p} MOT -o BAG --site sacrum --body-mass-kg KG` makes a bag of it)"
+    ),
+    ".mot": (
+        "an OpenSim force file: {p} (`import_trc TRC {p} -o BAG --site sacrum --body-mass-kg KG` makes a bag of it)"
+    ),
 }
 
 
@@ -321,8 +332,10 @@ def require_bag(path: str | Path) -> None:
     hint = NOT_A_BAG.get(p.suffix.lower()) if p.is_file() else None
     if hint:
         raise BagError(f"not a bag but {hint.format(p=path)}")
-    if p.is_dir() and not (p / "metadata.yaml").is_file() and not any(
-        q.suffix in (".mcap", ".db3") for q in p.iterdir() if q.is_file()
+    if (
+        p.is_dir()
+        and not (p / "metadata.yaml").is_file()
+        and not any(q.suffix in (".mcap", ".db3") for q in p.iterdir() if q.is_file())
     ):
         raise BagError(f"not a bag (a folder without metadata.yaml, .mcap or .db3 file): {path}")
 
@@ -392,10 +405,18 @@ def fast_message_runs(reader: AnyReader, connections: Sequence[Any]) -> Iterator
     message. None (use ``reader.messages``): several bags or files, per-message compression, no
     chunk index, overlapping chunks, another storage.
     """
-    if not isinstance(reader, AnyReader) or len(reader.readers) != 1 or not isinstance(reader.readers[0], Rosbag2Reader):
+    if (
+        not isinstance(reader, AnyReader)
+        or len(reader.readers) != 1
+        or not isinstance(reader.readers[0], Rosbag2Reader)
+    ):
         return None
     directory = getattr(reader.readers[0], "storage", None)
-    if type(directory) is not DirectoryReader or directory.metadata.compression_mode == "message" or len(directory.storages) != 1:
+    if (
+        type(directory) is not DirectoryReader
+        or directory.metadata.compression_mode == "message"
+        or len(directory.storages) != 1
+    ):
         return None
     storage = directory.storages[0]
     if type(storage) is not McapReader or not storage.chunks or storage.bio is None:
@@ -403,10 +424,17 @@ def fast_message_runs(reader: AnyReader, connections: Sequence[Any]) -> Iterator
     # the connection mapping of rosbags' DirectoryReader.messages
     connmap: dict[int, Any] = {}
     for x in storage.connections:
-        match = next((
-            y for y in connections
-            if y.topic == x.topic and y.msgtype == x.msgtype and y.ext == x.ext and (not x.digest or not y.digest or y.digest == x.digest)
-        ), None)
+        match = next(
+            (
+                y
+                for y in connections
+                if y.topic == x.topic
+                and y.msgtype == x.msgtype
+                and y.ext == x.ext
+                and (not x.digest or not y.digest or y.digest == x.digest)
+            ),
+            None,
+        )
         if match is not None:
             connmap[x.id] = match
     chunks = [c for c in storage.chunks if any(c.channel_count.get(cid, 0) for cid in connmap)]
@@ -425,7 +453,9 @@ def _chunked_runs(storage: McapReader, chunks: list[Any], connmap: dict[int, Any
         data = decompress(bio.read(chunk.compressed_size), chunk.compression, chunk.uncompressed_size, crc)
         found = _chunk_records(data, connmap, chunk.message_start_time, chunk.message_end_time + 1)
         if found is None:  # rosbags' reading of this chunk: its error, or what it reads
-            storage_conns = {storage_conn.id: storage_conn for storage_conn in storage.connections if storage_conn.id in connmap}
+            storage_conns = {
+                storage_conn.id: storage_conn for storage_conn in storage.connections if storage_conn.id in connmap
+            }
             source = msgsrc(chunk, storage_conns, chunk.message_start_time, chunk.message_end_time + 1, bio)
             yield from ((connmap[m.connection.id], [m.timestamp], [m.data]) for m in source if m.offset)
             continue
@@ -448,7 +478,9 @@ def _same_record(data: bytes, pos: int, size: int) -> bool:
     return data[pos] == 0x05 and int.from_bytes(data[pos + 1 : pos + 9], "little") == size
 
 
-def _chunk_records(data: bytes, connmap: dict[int, Any], start: int, stop: int) -> tuple[list[Any], list[int], list[bytes]] | None:
+def _chunk_records(
+    data: bytes, connmap: dict[int, Any], start: int, stop: int
+) -> tuple[list[Any], list[int], list[bytes]] | None:
     """A chunk's wanted messages (connections, log times, bytes), stably sorted by log time; None if unparsable."""
     conns: list[Any] = []
     stamps: list[int] = []
@@ -626,6 +658,8 @@ def write_lab_bag(
                 value = float(fs.force_n[k])
                 if not math.isfinite(value):
                     continue
-                w.write(c_force[src - 1], ns, TYPESTORE.serialize_cdr(wrench_message(ns, value, fs.frame_id), WRENCH_TYPE))
+                w.write(
+                    c_force[src - 1], ns, TYPESTORE.serialize_cdr(wrench_message(ns, value, fs.frame_id), WRENCH_TYPE)
+                )
             n += 1
     return n

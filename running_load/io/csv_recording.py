@@ -64,14 +64,16 @@ def units_mismatch(accel_mps2: npt.ArrayLike, claimed: str) -> str | None:
         return None
     norm = float(np.linalg.norm(np.mean(acc, axis=0)))
     if norm < G_UNITS_LIMIT:
-        return (
-            f"the mean specific force is {norm:.2f} m/s^2 read as {claimed}, gravity is {G:.2f}: "
-            + ("the values are in g (use --accel-units g)" if claimed == "mps2" and abs(norm - 1.0) < 0.5 else "not a body's acceleration")
+        return f"the mean specific force is {norm:.2f} m/s^2 read as {claimed}, gravity is {G:.2f}: " + (
+            "the values are in g (use --accel-units g)"
+            if claimed == "mps2" and abs(norm - 1.0) < 0.5
+            else "not a body's acceleration"
         )
     if norm > G * G_UNITS_LIMIT:
-        return (
-            f"the mean specific force is {norm:.1f} m/s^2 read as {claimed}, gravity is {G:.2f}: "
-            + ("the values are in m/s^2 (use --accel-units mps2)" if claimed == "g" and abs(norm / G - G) < 0.5 * G else "not a body's acceleration")
+        return f"the mean specific force is {norm:.1f} m/s^2 read as {claimed}, gravity is {G:.2f}: " + (
+            "the values are in m/s^2 (use --accel-units mps2)"
+            if claimed == "g" and abs(norm / G - G) < 0.5 * G
+            else "not a body's acceleration"
         )
     return None
 
@@ -140,7 +142,10 @@ def read_csv_recording(path: str | Path, accel_units: str = "mps2", max_bad_frac
     extra = tuple(h for h in header if h not in REQUIRED_COLUMNS and h not in ("force_z", *FOOT_COLUMNS))
     k = 5 if fidx is not None else 4  # the first foot column in ``arr``
     return CsvRecording(
-        t_s=arr[:, 0], accel_mps2=acc, force_n=arr[:, 4] if fidx is not None else None, bad_rows=bad,
+        t_s=arr[:, 0],
+        accel_mps2=acc,
+        force_n=arr[:, 4] if fidx is not None else None,
+        bad_rows=bad,
         extra_columns=extra,
         force_left_n=arr[:, k] if feet else None,
         force_right_n=arr[:, k + 1] if feet else None,

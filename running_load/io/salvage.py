@@ -94,7 +94,8 @@ class SalvagedMcap:
                 elif isinstance(rec, Message):
                     counts[rec.channel_id] = counts.get(rec.channel_id, 0) + 1
         self.connections = [
-            SalvagedConnection(cid, topic, schemas.get(sid, ""), counts.get(cid, 0)) for cid, (topic, sid) in sorted(channels.items())
+            SalvagedConnection(cid, topic, schemas.get(sid, ""), counts.get(cid, 0))
+            for cid, (topic, sid) in sorted(channels.items())
         ]
 
     def messages(self, connections: list[SalvagedConnection]) -> Iterator[tuple[SalvagedConnection, int, bytes]]:

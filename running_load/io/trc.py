@@ -38,7 +38,6 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import DataFormatError
 from running_load.signal.filters import FloatArray
 
-
 #: markers of each site: the sensor's position, and the markers its frame is built from
 SITE_MARKERS: dict[str, tuple[str, ...]] = {
     "sacrum": ("RASI", "LASI", "RPSI", "LPSI"),
@@ -232,7 +231,9 @@ def read_mot_grf(path: str | Path, vertical_axis: str = "y") -> ForceData:
     if right is None or left is None or len(vy) != 2:
         right = left = None
     cop = {c[0].upper(): data[:, i] for i, c in enumerate(cols) if c.endswith("ground_force_px")}
-    return ForceData(t_s=t, total_n=total, right_n=right, left_n=left, right_cop_x_m=cop.get("R"), left_cop_x_m=cop.get("L"))
+    return ForceData(
+        t_s=t, total_n=total, right_n=right, left_n=left, right_cop_x_m=cop.get("R"), left_cop_x_m=cop.get("L")
+    )
 
 
 def lab_axes(
@@ -265,7 +266,7 @@ def lab_axes(
         if abs(v[k]) < (AXIS_MIN_COSINE if index is None else 0.5):
             raise DataFormatError(
                 f"site {site}: the segment's mean {what} direction ({', '.join(f'{c:+.2f}' for c in v)} in the lab's "
-                f"X, Y, Z) is near no lab axis: the file's axes cannot be told"
+                "X, Y, Z) is near no lab axis: the file's axes cannot be told"
             )
         unit = np.zeros(3)
         unit[k] = np.sign(v[k])
@@ -304,7 +305,11 @@ def site_marker_names(markers: MarkerData, site: str, marker_names: dict[str, st
 def _site_markers(markers: MarkerData, site: str, marker_names: dict[str, str] | None) -> dict[str, FloatArray]:
     """The site's markers under their standard names; the missing ones named in the error."""
     wanted = site_marker_names(markers, site, marker_names)
-    missing = [f"{std}" + (f" (as {name})" if name != std else "") for std, name in wanted.items() if name not in markers.markers]
+    missing = [
+        f"{std}" + (f" (as {name})" if name != std else "")
+        for std, name in wanted.items()
+        if name not in markers.markers
+    ]
     if missing:
         have = ", ".join(sorted(markers.markers))
         raise DataFormatError(f"site {site} needs markers {', '.join(missing)}, not in the file (it has: {have})")

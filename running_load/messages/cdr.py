@@ -109,9 +109,15 @@ def encode_stance(wire: StanceWire, frame_id: str) -> bytes:
 
 
 #: a JointTrajectoryPoint with one position and empty other sequences, starting at 4 mod 8
-_POINT_AT_4 = np.dtype(
-    [("n_pos", "<u4"), ("pos", "<f8"), ("n_vel", "<u4"), ("n_acc", "<u4"), ("n_eff", "<u4"), ("sec", "<i4"), ("nsec", "<u4")]
-)
+_POINT_AT_4 = np.dtype([
+    ("n_pos", "<u4"),
+    ("pos", "<f8"),
+    ("n_vel", "<u4"),
+    ("n_acc", "<u4"),
+    ("n_eff", "<u4"),
+    ("sec", "<i4"),
+    ("nsec", "<u4"),
+])
 assert _POINT_AT_4.itemsize == 32
 
 
@@ -230,7 +236,12 @@ def encode_wrench(stamp_ns: int, force_z_n: float, frame_id: str) -> bytes:
     several times the concatenation.
     """
     sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
-    return _HEADER + _I32U32.pack(sec, nsec) + _frame_then_align8(frame_id) + _WRENCH.pack(0.0, 0.0, float(force_z_n), 0.0, 0.0, 0.0)
+    return (
+        _HEADER
+        + _I32U32.pack(sec, nsec)
+        + _frame_then_align8(frame_id)
+        + _WRENCH.pack(0.0, 0.0, float(force_z_n), 0.0, 0.0, 0.0)
+    )
 
 
 def encode_joint_state(stamp_ns: int, frame_id: str, names: list[str], values: np.ndarray) -> bytes:

@@ -19,7 +19,14 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.parameters import ParamSpec
 from running_load.signal.filters import FloatArray
-from running_load.signal.stance import PreparedStance, Stance, StanceFlag, check_saturation, check_stance_samples, prepare_stance
+from running_load.signal.stance import (
+    PreparedStance,
+    Stance,
+    StanceFlag,
+    check_saturation,
+    check_stance_samples,
+    prepare_stance,
+)
 
 
 @dataclass(frozen=True)
@@ -188,7 +195,9 @@ class InterpEvaluator:
     values: FloatArray
 
     def __call__(self, t_abs: FloatArray) -> FloatArray:
-        return np.interp(np.asarray(t_abs, dtype=float) - self.touchdown_s, self.t_rel_s, self.values, left=0.0, right=0.0)
+        return np.interp(
+            np.asarray(t_abs, dtype=float) - self.touchdown_s, self.t_rel_s, self.values, left=0.0, right=0.0
+        )
 
 
 def interp_evaluator(td: float, t_rel: FloatArray, values: FloatArray) -> Callable[[FloatArray], FloatArray]:

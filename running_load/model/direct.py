@@ -46,7 +46,9 @@ class DirectModel:
                 raise StanceInputError("trunk signal has no positive impulse over the stance; cannot balance it")
             force = force * (G * step / impulse)
         flags = flags_for(stance, self.balance_impulse, step)
-        return StepEstimate.without_trunk_model(self.name, stance, step, prep.t_s, force, prep.f_vertical_mps2, {}, flags, start)
+        return StepEstimate.without_trunk_model(
+            self.name, stance, step, prep.t_s, force, prep.f_vertical_mps2, {}, flags, start
+        )
 
 
 def _entry(balance_impulse: bool, *variants: Variant) -> ModelEntry:
@@ -57,6 +59,8 @@ def _entry(balance_impulse: bool, *variants: Variant) -> ModelEntry:
 
 
 DIRECT = _entry(False, Variant("direct (10 Hz)"))
-DIRECT_BALANCED = _entry(True, Variant("direct_balanced (10 Hz)"), Variant("direct_balanced (6 Hz)", {"cutoff_hz": 6.0}))
+DIRECT_BALANCED = _entry(
+    True, Variant("direct_balanced (10 Hz)"), Variant("direct_balanced (6 Hz)", {"cutoff_hz": 6.0})
+)
 
 __all__ = ["DIRECT", "DIRECT_BALANCED", "DirectModel"]

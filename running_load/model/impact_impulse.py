@@ -205,11 +205,41 @@ IMPACT_KEYS: frozenset[str] = frozenset(
 
 _I = ImpactSettings()
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("impact_velocity_mps", _I.impact_velocity_mps, "clark_impulse, msd_impact: lower limb's vertical touch-down velocity the impact stops (m/s)", 0.0, 20.0),
-    ParamSpec("lower_limb_fraction", _I.lower_limb_fraction, "clark_impulse, msd_impact: lower limb's share of body mass (Clark et al. 2017)", 0.0, 0.5),
-    ParamSpec("trunk_prominence_bw", _I.trunk_prominence_bw, "clark_impulse, msd_impact: smallest trunk peak prominence (g) taken as an impact transient", 0.0, 10.0),
-    ParamSpec("half_width_ratio", _I.half_width_ratio, "clark_impulse, msd_impact: impact half-width over its peak time (Clark et al. 2017: 1)", 0.1, 1.0),
-    ParamSpec("trunk_cutoff_hz", _I.trunk_cutoff_hz, "clark_impulse, msd_impact: low-pass of the trunk signal before its transient is searched (Hz)", 1.0, 1000.0),
+    ParamSpec(
+        "impact_velocity_mps",
+        _I.impact_velocity_mps,
+        "clark_impulse, msd_impact: lower limb's vertical touch-down velocity the impact stops (m/s)",
+        0.0,
+        20.0,
+    ),
+    ParamSpec(
+        "lower_limb_fraction",
+        _I.lower_limb_fraction,
+        "clark_impulse, msd_impact: lower limb's share of body mass (Clark et al. 2017)",
+        0.0,
+        0.5,
+    ),
+    ParamSpec(
+        "trunk_prominence_bw",
+        _I.trunk_prominence_bw,
+        "clark_impulse, msd_impact: smallest trunk peak prominence (g) taken as an impact transient",
+        0.0,
+        10.0,
+    ),
+    ParamSpec(
+        "half_width_ratio",
+        _I.half_width_ratio,
+        "clark_impulse, msd_impact: impact half-width over its peak time (Clark et al. 2017: 1)",
+        0.1,
+        1.0,
+    ),
+    ParamSpec(
+        "trunk_cutoff_hz",
+        _I.trunk_cutoff_hz,
+        "clark_impulse, msd_impact: low-pass of the trunk signal before its transient is searched (Hz)",
+        1.0,
+        1000.0,
+    ),
 )
 
 
@@ -250,4 +280,12 @@ MSD_IMPACT = ModelEntry(
     variants=(Variant("msd_impact (msd + Clark's impact impulse)"),),
 )
 
-__all__ = ["CLARK_IMPULSE", "IMPACT_KEYS", "MSD_IMPACT", "ClarkImpulseModel", "ImpactSettings", "raised_cosine", "trunk_impact_time"]
+__all__ = [
+    "CLARK_IMPULSE",
+    "IMPACT_KEYS",
+    "MSD_IMPACT",
+    "ClarkImpulseModel",
+    "ImpactSettings",
+    "raised_cosine",
+    "trunk_impact_time",
+]

@@ -102,15 +102,24 @@ class LinearTransferModel:
         if not np.all(np.isfinite(coef)):
             raise SettingsError("linear_transfer coefficients must all be finite")
         if not (np.isfinite(self.step_ratio_nominal) and self.step_ratio_nominal > 1.0):
-            raise SettingsError(f"step_ratio_nominal must be > 1 (a step is longer than its contact), got {self.step_ratio_nominal!r}")
+            raise SettingsError(
+                f"step_ratio_nominal must be > 1 (a step is longer than its contact), got {self.step_ratio_nominal!r}"
+            )
         self._coef = coef
 
     def design(self, stance: Stance) -> TransferDesign:
         """The regressors of a stance (raises :class:`StanceInputError` on unusable input)."""
         pre = self.preprocessing
         return transfer_design(
-            stance, self.half_taps, self.harmonics, self.step_ratio_nominal, pre.cutoff_hz, pre.grid_rate_hz,
-            self.filter_order, pre.min_contact_s, pre.min_samples,
+            stance,
+            self.half_taps,
+            self.harmonics,
+            self.step_ratio_nominal,
+            pre.cutoff_hz,
+            pre.grid_rate_hz,
+            self.filter_order,
+            pre.min_contact_s,
+            pre.min_samples,
         )
 
     def estimate(self, stance: Stance) -> StepEstimate:
@@ -123,13 +132,17 @@ class LinearTransferModel:
         impulse = float(np.trapezoid(force, d.t_s))
         expected = G * d.step_ratio * stance.contact_time_s
         if impulse <= 0:
-            raise StanceInputError("linear_transfer predicts no positive force over the stance; the signal is not a running contact")
+            raise StanceInputError(
+                "linear_transfer predicts no positive force over the stance; the signal is not a running contact"
+            )
         ratio = impulse / expected
         if self.balance_impulse and step is not None:
             force = force / ratio
         flags = stance.flags | (StanceFlag.NONE if d.measured_step else StanceFlag.NO_STEP_TIME)
         params = {"impulse_ratio": ratio, "step_ratio": d.step_ratio}
-        return StepEstimate.without_trunk_model(self.name, stance, step, d.t_s, force, d.trunk_mps2, params, flags, start)
+        return StepEstimate.without_trunk_model(
+            self.name, stance, step, d.t_s, force, d.trunk_mps2, params, flags, start
+        )
 
 
 def transfer_design(
@@ -175,7 +188,9 @@ def transfer_design(
     shape = [G * np.sin((h + 1) * np.pi * s) for h in range(int(harmonics))]
     cols += shape + [ratio * c for c in shape] + [np.ones_like(s)]
     trunk = np.interp(pos, np.arange(len(fg)), fg)
-    return TransferDesign(t_s=rel, matrix=np.stack(cols, axis=1), step_ratio=ratio, measured_step=measured, trunk_mps2=trunk)
+    return TransferDesign(
+        t_s=rel, matrix=np.stack(cols, axis=1), step_ratio=ratio, measured_step=measured, trunk_mps2=trunk
+    )
 
 
 @dataclass(frozen=True)
@@ -222,7 +237,11 @@ def fit_linear_transfer(
         raise SettingsError(f"linear_transfer needs at least 10 calibration stances, got {len(stances)}")
     if not (np.isfinite(ridge) and ridge >= 0):
         raise SettingsError(f"ridge must be finite and >= 0, got {ridge!r}")
-    ratios = [s.balance_period_s / s.contact_time_s for s in stances if s.balance_period_s and s.balance_period_s > s.contact_time_s]
+    ratios = [
+        s.balance_period_s / s.contact_time_s
+        for s in stances
+        if s.balance_period_s and s.balance_period_s > s.contact_time_s
+    ]
     nominal = float(np.median(ratios)) if ratios else 2.5
     rows, targets = [], []
     for stance, (t_ref, f_ref) in zip(stances, forces_per_kg):
@@ -253,13 +272,33 @@ def _build(**settings: Any) -> LinearTransferModel:
 
 
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("lt_coefficients", (), "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)", tier=CALIBRATION),
+    ParamSpec(
+        "lt_coefficients",
+        (),
+        "linear_transfer: coefficients from calibrate_athlete (empty: not calibrated)",
+        tier=CALIBRATION,
+    ),
     ParamSpec("lt_half_taps", 10, "linear_transfer: FIR taps on each side of a sample", 0, 200, tier=CALIBRATION),
     ParamSpec("lt_harmonics", 6, "linear_transfer: sine harmonics of the stance shape", 0, 50, tier=CALIBRATION),
-    ParamSpec("lt_step_ratio_nominal", 2.5, "linear_transfer: step time over contact time when no step time is known", 1.01, 20.0, tier=CALIBRATION),
+    ParamSpec(
+        "lt_step_ratio_nominal",
+        2.5,
+        "linear_transfer: step time over contact time when no step time is known",
+        1.01,
+        20.0,
+        tier=CALIBRATION,
+    ),
     ParamSpec("lt_balance_impulse", False, "linear_transfer: rescale each step so its impulse balances body weight"),
     ParamSpec("lt_cutoff_hz", 10.0, "linear_transfer: zero-phase low-pass of the trunk signal", 1.0, 100.0, unit="Hz"),
-    ParamSpec("lt_grid_rate_hz", 250.0, "linear_transfer: rate the coefficients were fitted at", 20.0, 2000.0, unit="Hz", tier=CALIBRATION),
+    ParamSpec(
+        "lt_grid_rate_hz",
+        250.0,
+        "linear_transfer: rate the coefficients were fitted at",
+        20.0,
+        2000.0,
+        unit="Hz",
+        tier=CALIBRATION,
+    ),
 )
 
 
@@ -290,4 +329,12 @@ LINEAR_TRANSFER = ModelEntry(
 )
 
 
-__all__ = ["LINEAR_TRANSFER", "LinearTransferModel", "TransferDesign", "TransferFit", "fit_linear_transfer", "n_coefficients", "transfer_design"]
+__all__ = [
+    "LINEAR_TRANSFER",
+    "LinearTransferModel",
+    "TransferDesign",
+    "TransferFit",
+    "fit_linear_transfer",
+    "n_coefficients",
+    "transfer_design",
+]

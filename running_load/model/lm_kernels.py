@@ -24,7 +24,15 @@ import numpy as np
 from running_load.compiled import njit
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.model.msd_kernels import (
-    basis_from_modes, difference_sets, hinged_jacobian, hinged_residuals, modes_into, n_residuals, residual_workspace, residuals_from_modes, residuals_into,
+    basis_from_modes,
+    difference_sets,
+    hinged_jacobian,
+    hinged_residuals,
+    modes_into,
+    n_residuals,
+    residual_workspace,
+    residuals_from_modes,
+    residuals_into,
 )
 
 _EPSMCH = 2.220446049250313e-16  # MINPACK's dpmpar(1)
@@ -107,7 +115,9 @@ def enorm(x: np.ndarray, start: int, count: int) -> float:
 
 
 @njit(ieee_division=True)
-def qrfac(m: int, n: int, a: np.ndarray, ipvt: np.ndarray, rdiag: np.ndarray, acnorm: np.ndarray, wa: np.ndarray) -> None:
+def qrfac(
+    m: int, n: int, a: np.ndarray, ipvt: np.ndarray, rdiag: np.ndarray, acnorm: np.ndarray, wa: np.ndarray
+) -> None:
     """Householder QR with column pivoting of the ``m x n`` matrix in ``a`` (lda ``m``): MINPACK's ``qrfac``.
 
     The column norm's recomputation after cancellation reads ``m - j`` elements from row ``j + 1``
@@ -166,7 +176,15 @@ def qrfac(m: int, n: int, a: np.ndarray, ipvt: np.ndarray, rdiag: np.ndarray, ac
 
 @njit(ieee_division=True)
 def qrsolv(
-    n: int, r: np.ndarray, ldr: int, ipvt: np.ndarray, diag: np.ndarray, qtb: np.ndarray, x: np.ndarray, sdiag: np.ndarray, wa: np.ndarray
+    n: int,
+    r: np.ndarray,
+    ldr: int,
+    ipvt: np.ndarray,
+    diag: np.ndarray,
+    qtb: np.ndarray,
+    x: np.ndarray,
+    sdiag: np.ndarray,
+    wa: np.ndarray,
 ) -> None:
     """The least-squares solution of ``a x = b, d x = 0`` from ``a``'s QR (Givens rotations): MINPACK's ``qrsolv``."""
     for j in range(n):
@@ -221,8 +239,18 @@ def qrsolv(
 
 @njit(ieee_division=True)
 def lmpar(
-    n: int, r: np.ndarray, ldr: int, ipvt: np.ndarray, diag: np.ndarray, qtb: np.ndarray, delta: float, par: float,
-    x: np.ndarray, sdiag: np.ndarray, wa1: np.ndarray, wa2: np.ndarray,
+    n: int,
+    r: np.ndarray,
+    ldr: int,
+    ipvt: np.ndarray,
+    diag: np.ndarray,
+    qtb: np.ndarray,
+    delta: float,
+    par: float,
+    x: np.ndarray,
+    sdiag: np.ndarray,
+    wa1: np.ndarray,
+    wa2: np.ndarray,
 ) -> float:
     """The Levenberg-Marquardt parameter for the step bound ``delta`` (MINPACK's ``lmpar``); returns the new ``par``."""
     nsing = n
@@ -310,8 +338,21 @@ _DELTA, _PAR, _FNORM, _XNORM, _GNORM, _PNORM, _ITER = 0, 1, 2, 3, 4, 5, 6
 
 @njit(ieee_division=True)
 def _outer(
-    m: int, n: int, a: np.ndarray, x: np.ndarray, fvec: np.ndarray, ipvt: np.ndarray, diag: np.ndarray, qtf: np.ndarray,
-    wa1: np.ndarray, wa2: np.ndarray, wa3: np.ndarray, wa4: np.ndarray, st: np.ndarray, factor: float, gtol: float,
+    m: int,
+    n: int,
+    a: np.ndarray,
+    x: np.ndarray,
+    fvec: np.ndarray,
+    ipvt: np.ndarray,
+    diag: np.ndarray,
+    qtf: np.ndarray,
+    wa1: np.ndarray,
+    wa2: np.ndarray,
+    wa3: np.ndarray,
+    wa4: np.ndarray,
+    st: np.ndarray,
+    factor: float,
+    gtol: float,
 ) -> int:
     """``lmder``'s outer iteration from its Jacobian in ``a``: QR, scaling, ``Q^T f``, the gradient test.
 
@@ -361,8 +402,18 @@ def _outer(
 
 @njit(ieee_division=True)
 def _trial(
-    m: int, n: int, a: np.ndarray, x: np.ndarray, ipvt: np.ndarray, diag: np.ndarray, qtf: np.ndarray,
-    wa1: np.ndarray, wa2: np.ndarray, wa3: np.ndarray, wa4: np.ndarray, st: np.ndarray,
+    m: int,
+    n: int,
+    a: np.ndarray,
+    x: np.ndarray,
+    ipvt: np.ndarray,
+    diag: np.ndarray,
+    qtf: np.ndarray,
+    wa1: np.ndarray,
+    wa2: np.ndarray,
+    wa3: np.ndarray,
+    wa4: np.ndarray,
+    st: np.ndarray,
 ) -> None:
     """``lmder``'s inner iteration up to the evaluation: the step ``wa1`` and the trial point ``wa2``."""
     st[_PAR] = lmpar(n, a, m, ipvt, diag, qtf, st[_DELTA], st[_PAR], wa1, wa2, wa3, wa4)
@@ -377,9 +428,22 @@ def _trial(
 
 @njit(ieee_division=True)
 def _judge(
-    m: int, n: int, a: np.ndarray, x: np.ndarray, fvec: np.ndarray, ipvt: np.ndarray, diag: np.ndarray,
-    wa1: np.ndarray, wa2: np.ndarray, wa3: np.ndarray, wa4: np.ndarray, st: np.ndarray,
-    nfev: int, maxfev: int, ftol: float, xtol: float,
+    m: int,
+    n: int,
+    a: np.ndarray,
+    x: np.ndarray,
+    fvec: np.ndarray,
+    ipvt: np.ndarray,
+    diag: np.ndarray,
+    wa1: np.ndarray,
+    wa2: np.ndarray,
+    wa3: np.ndarray,
+    wa4: np.ndarray,
+    st: np.ndarray,
+    nfev: int,
+    maxfev: int,
+    ftol: float,
+    xtol: float,
 ) -> tuple[int, bool]:
     """``lmder``'s inner iteration after the evaluation (``wa4``): the ratio, the step bound, acceptance and the tests.
 
@@ -491,9 +555,9 @@ def _known_index(x: np.ndarray, known_x: np.ndarray) -> int:
 
 
 @njit(ieee_division=True)
-def _workspace(m: int, n: int, fvec: np.ndarray) -> tuple[
-    np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
-]:
+def _workspace(
+    m: int, n: int, fvec: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The work arrays of ``lmder`` for ``m`` residuals and ``n`` parameters, and its state at the start.
 
     The state at the start: ``fvec``'s norm, iteration 1.
@@ -501,8 +565,17 @@ def _workspace(m: int, n: int, fvec: np.ndarray) -> tuple[
     st = np.zeros(7)
     st[_FNORM] = enorm(fvec, 0, m)
     st[_ITER] = 1.0
-    return (np.empty(m * n + 1), np.empty(n, dtype=np.int64), np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n),
-            np.empty(m), st)
+    return (
+        np.empty(m * n + 1),
+        np.empty(n, dtype=np.int64),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(n),
+        np.empty(m),
+        st,
+    )
 
 
 @njit(ieee_division=True)
@@ -574,7 +647,26 @@ def lm_search(
         difference_sets(x, step, log_lo, log_span, h, log_theta, theta)
         if not modes_into(theta, cond_limit, mu, v, v_inv, z):
             return False, x, res[0], 0, n_eval
-        residuals_into(mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
+        residuals_into(
+            mu,
+            v,
+            v_inv,
+            theta,
+            log_theta,
+            0,
+            1,
+            t,
+            trunk_scale,
+            cons,
+            rhs,
+            hinge_scale,
+            prior_centre,
+            prior_scale,
+            use_prior,
+            res,
+            ys,
+            work,
+        )
     fvec = res[0].copy()
     last = x.copy()
     a, ipvt, diag, qtf, wa1, wa2, wa3, wa4, st = _workspace(m, n, fvec)
@@ -587,7 +679,26 @@ def lm_search(
         if known >= 0:
             _load_jacobian(known_jac[known], a)
         else:
-            residuals_into(mu, v, v_inv, theta, log_theta, 1, n + 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work)
+            residuals_into(
+                mu,
+                v,
+                v_inv,
+                theta,
+                log_theta,
+                1,
+                n + 1,
+                t,
+                trunk_scale,
+                cons,
+                rhs,
+                hinge_scale,
+                prior_centre,
+                prior_scale,
+                use_prior,
+                res,
+                ys,
+                work,
+            )
             _jacobian_into(res, h, m, a)
         info = _outer(m, n, a, x, fvec, ipvt, diag, qtf, wa1, wa2, wa3, wa4, st, factor, gtol)
         if info != 0:
@@ -605,7 +716,24 @@ def lm_search(
                     if not modes_into(theta, cond_limit, mu, v, v_inv, z):
                         return False, wa2.copy(), fvec, 0, n_eval
                     residuals_into(
-                        mu, v, v_inv, theta, log_theta, 0, 1, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys, work
+                        mu,
+                        v,
+                        v_inv,
+                        theta,
+                        log_theta,
+                        0,
+                        1,
+                        t,
+                        trunk_scale,
+                        cons,
+                        rhs,
+                        hinge_scale,
+                        prior_centre,
+                        prior_scale,
+                        use_prior,
+                        res,
+                        ys,
+                        work,
                     )
                 for j in range(n):
                     last[j] = wa2[j]
@@ -622,7 +750,15 @@ def lm_search(
 
 @njit(ieee_division=True)
 def lm_hinged(
-    a_rows: np.ndarray, grf: np.ndarray, y0: np.ndarray, rhs: np.ndarray, weight: float, maxfev: int, ftol: float, xtol: float, gtol: float
+    a_rows: np.ndarray,
+    grf: np.ndarray,
+    y0: np.ndarray,
+    rhs: np.ndarray,
+    weight: float,
+    maxfev: int,
+    ftol: float,
+    xtol: float,
+    gtol: float,
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """``lmder`` on :func:`~running_load.model.msd_kernels.hinged_residuals` and its Jacobian from ``y0``.
 

@@ -12,7 +12,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from running_load.errors import SettingsError
-from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, ModelEntry, Preprocessing, StepEstimate, Variant
+from running_load.model.base import (
+    PREPROCESSING_KEYS,
+    PREPROCESSING_PARAMS,
+    ModelEntry,
+    Preprocessing,
+    StepEstimate,
+    Variant,
+)
 from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import OBJECTIVES, ConstraintWeights, MsdBounds, MsdFitter, ParameterPrior
 from running_load.parameters import CALIBRATION, ParamSpec
@@ -64,7 +71,9 @@ class MsdModel:
 
 
 #: the fitter's settings that ``make_model("msd", ...)`` accepts
-FIT_KEYS: frozenset[str] = frozenset({"objective", "bounds", "weights", "prior", "n_starts", "grid_counts", "max_nfev", "fixed_dynamics"})
+FIT_KEYS: frozenset[str] = frozenset(
+    {"objective", "bounds", "weights", "prior", "n_starts", "grid_counts", "max_nfev", "fixed_dynamics"}
+)
 
 
 def _build(**settings: Any) -> MsdModel:
@@ -76,20 +85,59 @@ def _build(**settings: Any) -> MsdModel:
 _W, _P, _B = ConstraintWeights(), ParameterPrior(), MsdBounds()
 _BOUNDED = ("lam", "w1_sq", "w2_sq", "zeta")
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("objective", "constrained", "msd objective: constrained (physics added) or seed (the paper's)", choices=OBJECTIVES),
+    ParamSpec(
+        "objective",
+        "constrained",
+        "msd objective: constrained (physics added) or seed (the paper's)",
+        choices=OBJECTIVES,
+    ),
     ParamSpec("n_starts", 1, "grid points refined by the local fit", 1, 20),
     ParamSpec("max_nfev", 12, "evaluation budget of each local fit: bounds a step's worst-case fit time", 4, 200),
     ParamSpec("impulse_weight", _W.impulse, "weight of the impulse balance (constrained)", 0.0, 1000.0),
     ParamSpec("edges_weight", _W.edges, "weight of zero force at touch-down and toe-off (constrained)", 0.0, 1000.0),
-    ParamSpec("nonnegativity_weight", _W.nonnegativity, "weight of negative force while searching (constrained)", 0.0, 1000.0),
-    ParamSpec("nonnegativity_final_weight", _W.nonnegativity_final, "weight of negative force in the final solve (constrained)", 0.0, 10000.0),
-    ParamSpec("prior_weight", _P.weight, "weight of the prior on the dynamic parameters (0: none)", 0.0, 100.0, tier=CALIBRATION),
-    ParamSpec("prior_lam", _P.lam, "prior centre of m1/m2 (Clark et al. 2017; calibrate_athlete sets the athlete's)", 0.01, 1000.0, tier=CALIBRATION),
-    ParamSpec("prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (Morin et al. 2005)", 1.0, 1e6, unit="s^-2", tier=CALIBRATION),
+    ParamSpec(
+        "nonnegativity_weight", _W.nonnegativity, "weight of negative force while searching (constrained)", 0.0, 1000.0
+    ),
+    ParamSpec(
+        "nonnegativity_final_weight",
+        _W.nonnegativity_final,
+        "weight of negative force in the final solve (constrained)",
+        0.0,
+        10000.0,
+    ),
+    ParamSpec(
+        "prior_weight",
+        _P.weight,
+        "weight of the prior on the dynamic parameters (0: none)",
+        0.0,
+        100.0,
+        tier=CALIBRATION,
+    ),
+    ParamSpec(
+        "prior_lam",
+        _P.lam,
+        "prior centre of m1/m2 (Clark et al. 2017; calibrate_athlete sets the athlete's)",
+        0.01,
+        1000.0,
+        tier=CALIBRATION,
+    ),
+    ParamSpec(
+        "prior_w1_sq", _P.w1_sq, "prior centre of k1/m1 (Morin et al. 2005)", 1.0, 1e6, unit="s^-2", tier=CALIBRATION
+    ),
     ParamSpec("prior_w2_sq", _P.w2_sq, "prior centre of k2/m2", 1.0, 1e7, unit="s^-2", tier=CALIBRATION),
     ParamSpec("prior_zeta", _P.zeta, "prior centre of the damping ratio", 0.001, 100.0, tier=CALIBRATION),
-    ParamSpec("prior_log_sd", _P.log_sd, "prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0)", tier=CALIBRATION),
-    ParamSpec("fixed_dynamics", False, "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)", tier=CALIBRATION),
+    ParamSpec(
+        "prior_log_sd",
+        _P.log_sd,
+        "prior spread of (lam, w1_sq, w2_sq, zeta) in natural-log units (4 values > 0)",
+        tier=CALIBRATION,
+    ),
+    ParamSpec(
+        "fixed_dynamics",
+        False,
+        "msd: use the prior centre as the dynamics and fit the initial state only (linear, fast)",
+        tier=CALIBRATION,
+    ),
     ParamSpec("lam_min", _B.lam[0], "lower bound of m1/m2", 0.01, 1000.0),
     ParamSpec("lam_max", _B.lam[1], "upper bound of m1/m2", 0.01, 1000.0),
     ParamSpec("w1_sq_min", _B.w1_sq[0], "lower bound of k1/m1", 1.0, 1e6, unit="s^-2"),
@@ -122,8 +170,12 @@ def from_params(p: Mapping[str, Any]) -> dict[str, Any]:
             nonnegativity_final=p["nonnegativity_final_weight"],
         ),
         prior=ParameterPrior(
-            lam=p["prior_lam"], w1_sq=p["prior_w1_sq"], w2_sq=p["prior_w2_sq"], zeta=p["prior_zeta"],
-            log_sd=p["prior_log_sd"], weight=p["prior_weight"],
+            lam=p["prior_lam"],
+            w1_sq=p["prior_w1_sq"],
+            w2_sq=p["prior_w2_sq"],
+            zeta=p["prior_zeta"],
+            log_sd=p["prior_log_sd"],
+            weight=p["prior_weight"],
         ),
         fixed_dynamics=p["fixed_dynamics"],
         bounds=MsdBounds(**{name: (p[f"{name}_min"], p[f"{name}_max"]) for name in _BOUNDED}),
@@ -140,7 +192,10 @@ MSD = ModelEntry(
     calibrated=True,
     variants=(
         # the paper's objective converges slowly: given 40 evaluations, so that it is compared at its best
-        Variant("msd seed (paper objective, 40 evaluations)", {"objective": "seed", "prior": ParameterPrior(weight=0.0), "max_nfev": 40}),
+        Variant(
+            "msd seed (paper objective, 40 evaluations)",
+            {"objective": "seed", "prior": ParameterPrior(weight=0.0), "max_nfev": 40},
+        ),
         Variant("msd seed + prior", {"objective": "seed"}),
         Variant("msd constrained, no prior", {"prior": ParameterPrior(weight=0.0)}),
         Variant("**msd constrained (default)**"),

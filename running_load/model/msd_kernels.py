@@ -93,7 +93,23 @@ def residuals_from_modes(
     res = np.empty((n_sets, n_residuals(t.shape[0], cons.shape[0], hinge_scale, use_prior)))
     ys = np.empty((n_sets, 4))
     residuals_into(
-        mu, v, v_inv, theta, log_theta, 0, n_sets, t, trunk_scale, cons, rhs, hinge_scale, prior_centre, prior_scale, use_prior, res, ys,
+        mu,
+        v,
+        v_inv,
+        theta,
+        log_theta,
+        0,
+        n_sets,
+        t,
+        trunk_scale,
+        cons,
+        rhs,
+        hinge_scale,
+        prior_centre,
+        prior_scale,
+        use_prior,
+        res,
+        ys,
         residual_workspace(t.shape[0], cons.shape[0]),
     )
     return res, ys
@@ -483,7 +499,9 @@ def modes(theta: np.ndarray, cond_limit: float) -> tuple[np.ndarray, np.ndarray,
 
 
 @njit
-def modes_into(theta: np.ndarray, cond_limit: float, mu: np.ndarray, v: np.ndarray, v_inv: np.ndarray, z: np.ndarray) -> bool:
+def modes_into(
+    theta: np.ndarray, cond_limit: float, mu: np.ndarray, v: np.ndarray, v_inv: np.ndarray, z: np.ndarray
+) -> bool:
     """:func:`modes` into ``mu``, ``v``, ``v_inv`` (each set's roots warm-started from the previous set's, in ``z``)."""
     n_sets = theta.shape[0]
     vv = np.empty((4, 4), dtype=np.complex128)
@@ -607,7 +625,13 @@ def hinged_jacobian(a: np.ndarray, grf: np.ndarray, y: np.ndarray, weight: float
 
 @njit
 def difference_sets(
-    x: np.ndarray, step: float, log_lo: np.ndarray, log_span: np.ndarray, h: np.ndarray, log_theta: np.ndarray, theta: np.ndarray
+    x: np.ndarray,
+    step: float,
+    log_lo: np.ndarray,
+    log_span: np.ndarray,
+    h: np.ndarray,
+    log_theta: np.ndarray,
+    theta: np.ndarray,
 ) -> None:
     """The parameter sets of one evaluation into ``log_theta`` and ``theta`` (``(P + 1, P)``).
 
@@ -727,6 +751,21 @@ def best_points(cost: np.ndarray, prior_cost: np.ndarray, add_prior: bool, n_kee
 
 
 __all__ = [
-    "basis_from_modes", "best_points", "difference_sets", "grid_costs", "hinged_jacobian", "hinged_residuals", "modes", "modes_into", "n_residuals", "quartic_roots",
-    "residuals_and_jacobian", "residual_workspace", "residuals_from_modes", "residuals_into",
-    "solve_small", "solve_small_into", "trapezoid_weights"]
+    "basis_from_modes",
+    "best_points",
+    "difference_sets",
+    "grid_costs",
+    "hinged_jacobian",
+    "hinged_residuals",
+    "modes",
+    "modes_into",
+    "n_residuals",
+    "quartic_roots",
+    "residuals_and_jacobian",
+    "residual_workspace",
+    "residuals_from_modes",
+    "residuals_into",
+    "solve_small",
+    "solve_small_into",
+    "trapezoid_weights",
+]

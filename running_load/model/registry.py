@@ -25,7 +25,17 @@ from running_load.parameters import ParamSpec
 
 #: every model, the default first
 REGISTRY: tuple[ModelEntry, ...] = (
-    MSD, DIRECT, DIRECT_BALANCED, SPRING_MASS, LINEAR_TRANSFER, THREE_MASS, CLARK_IMPULSE, MSD_IMPACT, KS, KSAS, KSAA,
+    MSD,
+    DIRECT,
+    DIRECT_BALANCED,
+    SPRING_MASS,
+    LINEAR_TRANSFER,
+    THREE_MASS,
+    CLARK_IMPULSE,
+    MSD_IMPACT,
+    KS,
+    KSAS,
+    KSAA,
 )
 
 MODELS: dict[str, ModelEntry] = {e.name: e for e in REGISTRY}

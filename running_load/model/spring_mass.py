@@ -41,8 +41,15 @@ class SpringMassModel:
         fmax = G * 0.5 * np.pi * (tf / tc + 1.0)
         sine = HalfSine(stance.touchdown_s, tc, fmax)
         return StepEstimate.without_trunk_model(
-            self.name, stance, step, prep.t_s, sine.per_kg(prep.t_s), prep.f_vertical_mps2,
-            {"peak_per_kg": float(fmax), "flight_time_s": float(tf)}, flags_for(stance, True, step), start,
+            self.name,
+            stance,
+            step,
+            prep.t_s,
+            sine.per_kg(prep.t_s),
+            prep.f_vertical_mps2,
+            {"peak_per_kg": float(fmax), "flight_time_s": float(tf)},
+            flags_for(stance, True, step),
+            start,
             evaluate=sine,
         )
 
@@ -59,7 +66,9 @@ class HalfSine:
         """The force at times from touch-down."""
         t_rel = np.asarray(t_rel, dtype=float)
         inside = (t_rel >= 0) & (t_rel <= self.contact_s)
-        return np.where(inside, self.peak_per_kg * np.sin(np.pi * np.clip(t_rel, 0, self.contact_s) / self.contact_s), 0.0)
+        return np.where(
+            inside, self.peak_per_kg * np.sin(np.pi * np.clip(t_rel, 0, self.contact_s) / self.contact_s), 0.0
+        )
 
     def __call__(self, t_abs: FloatArray) -> FloatArray:
         return self.per_kg(np.asarray(t_abs, dtype=float) - self.touchdown_s)
@@ -69,6 +78,8 @@ def _build(**settings: Any) -> SpringMassModel:
     return SpringMassModel(preprocessing=Preprocessing.from_settings(settings))
 
 
-SPRING_MASS = ModelEntry(name="spring_mass", build=_build, baseline=True, variants=(Variant("spring_mass (Morin 2005)"),))
+SPRING_MASS = ModelEntry(
+    name="spring_mass", build=_build, baseline=True, variants=(Variant("spring_mass (Morin 2005)"),)
+)
 
 __all__ = ["SPRING_MASS", "SpringMassModel"]

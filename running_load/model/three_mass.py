@@ -48,7 +48,14 @@ import scipy.linalg
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
-from running_load.model.base import PREPROCESSING_KEYS, PREPROCESSING_PARAMS, ModelEntry, Preprocessing, StepEstimate, Variant
+from running_load.model.base import (
+    PREPROCESSING_KEYS,
+    PREPROCESSING_PARAMS,
+    ModelEntry,
+    Preprocessing,
+    StepEstimate,
+    Variant,
+)
 from running_load.model.base import ContactEvaluator, flags_for, preprocessing_settings
 from running_load.model.fitting import ConstraintWeights, LtiSystem, MsdFitter
 from running_load.parameters import ParamSpec
@@ -165,7 +172,11 @@ class ThreeMassParameters:
 
 
 THREE_MASS_SYSTEM = LtiSystem(
-    PARAMETER_NAMES, STATE_NAMES, response_basis, equilibrium_state, simulate,
+    PARAMETER_NAMES,
+    STATE_NAMES,
+    response_basis,
+    equilibrium_state,
+    simulate,
     lambda theta: ThreeMassParameters(tuple(float(v) for v in np.asarray(theta).ravel())),
     ref="running_load.model.three_mass:THREE_MASS_SYSTEM",
 )
@@ -189,8 +200,10 @@ class ThreeMassBounds:
 
     def arrays(self) -> tuple[FloatArray, FloatArray]:
         """Lower and upper bounds in :data:`PARAMETER_NAMES` order."""
-        return (np.array([getattr(self, n)[0] for n in PARAMETER_NAMES], dtype=float),
-                np.array([getattr(self, n)[1] for n in PARAMETER_NAMES], dtype=float))
+        return (
+            np.array([getattr(self, n)[0] for n in PARAMETER_NAMES], dtype=float),
+            np.array([getattr(self, n)[1] for n in PARAMETER_NAMES], dtype=float),
+        )
 
 
 @dataclass(frozen=True)
@@ -260,16 +273,30 @@ class ThreeMassModel:
         params.update(trunk_rmse_mps2=fit.trunk_rmse_mps2, cost=fit.cost)
         td = stance.touchdown_s
         return StepEstimate(
-            model=self.name, touchdown_s=td, toeoff_s=stance.toeoff_s, step_time_s=step, t_s=td + fit.t_s,
-            grf_per_kg=fit.grf_per_kg, trunk_measured_mps2=fit.trunk_measured_mps2, trunk_model_mps2=fit.trunk_model_mps2,
-            params=params, flags=flags, fit_time_s=fit.fit_time_s,
+            model=self.name,
+            touchdown_s=td,
+            toeoff_s=stance.toeoff_s,
+            step_time_s=step,
+            t_s=td + fit.t_s,
+            grf_per_kg=fit.grf_per_kg,
+            trunk_measured_mps2=fit.trunk_measured_mps2,
+            trunk_model_mps2=fit.trunk_model_mps2,
+            params=params,
+            flags=flags,
+            fit_time_s=fit.fit_time_s,
             evaluate=ContactEvaluator(td, stance.toeoff_s, fit),
         )
 
 
 KEYS: frozenset[str] = frozenset({"three_mass_prior_weight", "max_nfev"})
 PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("three_mass_prior_weight", 0.1, "three_mass: weight of the prior on its six dynamic parameters (0: none)", 0.0, 100.0),
+    ParamSpec(
+        "three_mass_prior_weight",
+        0.1,
+        "three_mass: weight of the prior on its six dynamic parameters (0: none)",
+        0.0,
+        100.0,
+    ),
 )
 
 
@@ -279,16 +306,29 @@ def _build(**settings: Any) -> ThreeMassModel:
 
 
 def _from_params(p: Mapping[str, Any]) -> dict[str, Any]:
-    return preprocessing_settings(p) | {"three_mass_prior_weight": p["three_mass_prior_weight"], "max_nfev": p["max_nfev"]}
+    return preprocessing_settings(p) | {
+        "three_mass_prior_weight": p["three_mass_prior_weight"],
+        "max_nfev": p["max_nfev"],
+    }
 
 
 THREE_MASS = ModelEntry(
     name="three_mass",
     build=_build,
     settings=PREPROCESSING_KEYS | KEYS,
-    params=PREPROCESSING_PARAMS + PARAMS + (ParamSpec("max_nfev", 12, "evaluation budget of each local fit: bounds a step's worst-case fit time", 4, 200),),
+    params=PREPROCESSING_PARAMS
+    + PARAMS
+    + (ParamSpec("max_nfev", 12, "evaluation budget of each local fit: bounds a step's worst-case fit time", 4, 200),),
     from_params=_from_params,
     variants=(Variant("three_mass constrained (trunk on its own spring)"),),
 )
 
-__all__ = ["PARAMETER_NAMES", "THREE_MASS", "THREE_MASS_SYSTEM", "ThreeMassModel", "equilibrium_state", "response_basis", "simulate"]
+__all__ = [
+    "PARAMETER_NAMES",
+    "THREE_MASS",
+    "THREE_MASS_SYSTEM",
+    "ThreeMassModel",
+    "equilibrium_state",
+    "response_basis",
+    "simulate",
+]

@@ -50,8 +50,11 @@ def _as_declared(spec: ParamSpec, param: Parameter) -> Parameter:
     value = param.value
     if isinstance(spec.default, float) and isinstance(value, int) and not isinstance(value, bool):
         return Parameter(param.name, Parameter.Type.DOUBLE, float(value))
-    if isinstance(spec.default, tuple) and isinstance(value, (list, tuple)) and value and all(
-        isinstance(v, int) and not isinstance(v, bool) for v in value
+    if (
+        isinstance(spec.default, tuple)
+        and isinstance(value, (list, tuple))
+        and value
+        and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
     ):
         return Parameter(param.name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in value])
     return param
@@ -78,7 +81,9 @@ def declare(node: Node, specs: tuple[ParamSpec, ...]) -> dict[str, Any]:
     for spec in specs:
         is_array = isinstance(spec.default, tuple)
         # an empty array has no ROS type: declare the type, unset until a parameter file sets it
-        default = Parameter.Type.DOUBLE_ARRAY if spec.default == () else list(spec.default) if is_array else spec.default
+        default = (
+            Parameter.Type.DOUBLE_ARRAY if spec.default == () else list(spec.default) if is_array else spec.default
+        )
         try:
             node.declare_parameter(spec.name, default, descriptor(spec))
         except (InvalidParameterTypeException, InvalidParameterValueException) as exc:
@@ -113,7 +118,9 @@ def report_unknown_overrides(node: Node, specs: tuple[ParamSpec, ...]) -> list[s
     overrides = getattr(node, "_parameter_overrides", {})  # rclpy keeps the --params-file values here
     unknown = sorted(k for k in overrides if k not in known)
     for k in unknown:
-        node.get_logger().warning(f"parameter '{k}' from the parameter overrides matches no parameter of {node.get_name()}")
+        node.get_logger().warning(
+            f"parameter '{k}' from the parameter overrides matches no parameter of {node.get_name()}"
+        )
     return unknown
 
 
@@ -247,8 +254,13 @@ def node_help(node_name: str, doc: str, specs: tuple[ParamSpec, ...]) -> str:
     What the node does (its module's docstring), how to set parameters, and each parameter by tier.
     """
     text = re.sub(r":\w+:`~?([^`]+)`", r"\1", doc.strip()).replace("``", "")  # the docstring's markup, for a terminal
-    lines = [f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]", "", text, "",
-             "parameters (name = default, range or choices, unit; docs/parameters.md and config/params.yaml list them):"]
+    lines = [
+        f"usage: {node_name} [--ros-args [-p NAME:=VALUE]... [--params-file YAML] [-r FROM:=TO]...]",
+        "",
+        text,
+        "",
+        "parameters (name = default, range or choices, unit; docs/parameters.md and config/params.yaml list them):",
+    ]
     for tier in TIERS:
         chosen = [s for s in specs if s.tier == tier]
         if chosen:
@@ -281,8 +293,11 @@ def init(args: list[str] | None) -> None:
     try:
         _init_quietly(args)
     except UnknownROSArgsError as exc:
-        print(f"error: unknown ROS argument(s) {exc} after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; "
-              "--help goes before --ros-args)", file=sys.stderr)
+        print(
+            f"error: unknown ROS argument(s) {exc} after --ros-args (-p NAME:=VALUE, --params-file FILE, -r FROM:=TO; "
+            "--help goes before --ros-args)",
+            file=sys.stderr,
+        )
         sys.exit(2)
     except RCLError as exc:
         print(f"error: invalid parameters: {_rcl_reason(exc)}", file=sys.stderr)
@@ -368,7 +383,9 @@ def spin_pair(node: Node, io_node: Node) -> None:
     """Spin ``io_node`` (the sensor subscription) here and ``node`` (parameters, timers) in a thread."""
     side = SingleThreadedExecutor(context=node.context)
     side.add_node(node)
-    thread = threading.Thread(target=_spin_until_shutdown, args=(side, node.context), name=f"{node.get_name()}_params", daemon=True)
+    thread = threading.Thread(
+        target=_spin_until_shutdown, args=(side, node.context), name=f"{node.get_name()}_params", daemon=True
+    )
     thread.start()
     main = SingleThreadedExecutor(context=node.context)
     main.add_node(io_node)
@@ -380,7 +397,9 @@ def spin_pair(node: Node, io_node: Node) -> None:
         thread.join(timeout=5)
 
 
-def drain(subscription: Any, msg_type: type, handle: Callable[[Any], None], limit: int = 10000, raw: bool = False) -> int:
+def drain(
+    subscription: Any, msg_type: type, handle: Callable[[Any], None], limit: int = 10000, raw: bool = False
+) -> int:
     """Take and handle every message already queued on ``subscription``; return how many.
 
     rclpy's executor rebuilds its wait set for each message it dispatches, and with a node's

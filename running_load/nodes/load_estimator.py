@@ -45,13 +45,40 @@ from running_load.pipeline.config import (
 )
 from running_load.messages.encoding import StanceDecodeError, stance_from_wire
 from running_load.errors import SettingsError
-from running_load.messages.topics import ESTIMATOR_OUTPUTS, GRF, JOINT_STATE_TYPE, SESSION, SPEED, STANCE, STEP, WRENCH_TYPE
+from running_load.messages.topics import (
+    ESTIMATOR_OUTPUTS,
+    GRF,
+    JOINT_STATE_TYPE,
+    SESSION,
+    SPEED,
+    STANCE,
+    STEP,
+    WRENCH_TYPE,
+)
 from running_load.messages.cdr import decode_stance, encode_joint_state
 from running_load.nodes.common import (
-    build, changed_from_defaults, declare, end, init, LinkWatch, make_param_callback, print_help, report_unknown_overrides, spin, status, stopped_while_starting,
+    build,
+    changed_from_defaults,
+    declare,
+    end,
+    init,
+    LinkWatch,
+    make_param_callback,
+    print_help,
+    report_unknown_overrides,
+    spin,
+    status,
+    stopped_while_starting,
 )
 from running_load.pipeline.config import NODE_PARAMS
-from running_load.pipeline.steps import FIRST_START_NOTE, estimate_step, estimator_kernels_cached, step_fields, step_messages, warm_up
+from running_load.pipeline.steps import (
+    FIRST_START_NOTE,
+    estimate_step,
+    estimator_kernels_cached,
+    step_fields,
+    step_messages,
+    warm_up,
+)
 from running_load.features.session import SessionSummary
 from running_load.features.step_metrics import RunnerGeometry
 
@@ -83,15 +110,27 @@ class LoadEstimatorNode(Node):
                 "(newtons) stay silent until body_mass_kg is set"
             )
         self.sub = self.create_subscription(
-            JointTrajectory, STANCE.name, self._on_stance, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE), raw=True
+            JointTrajectory,
+            STANCE.name,
+            self._on_stance,
+            QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE),
+            raw=True,
         )
         # the outputs of interface.ESTIMATOR_OUTPUTS, by topic name (what step_messages yields)
         self._output_pubs = {
-            t.name: self.create_publisher(_MESSAGES[t.msgtype], t.name, QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE))
+            t.name: self.create_publisher(
+                _MESSAGES[t.msgtype], t.name, QoSProfile(depth=t.depth, reliability=ReliabilityPolicy.RELIABLE)
+            )
             for t in ESTIMATOR_OUTPUTS
         }
         # the input and the main output's links (the others' are not logged)
-        self.links = LinkWatch(self, {"stance_publishers": (self.sub, "publisher"), "step_subscribers": (self._output_pubs[STEP.name], "subscriber")})
+        self.links = LinkWatch(
+            self,
+            {
+                "stance_publishers": (self.sub, "publisher"),
+                "step_subscribers": (self._output_pubs[STEP.name], "subscriber"),
+            },
+        )
         self.geometry = runner_geometry(est_values)
         self._speed_topic_mps: float | None = None  # the speed topic's last value, once one came
         self.session = SessionSummary(session_settings(est_values))
@@ -99,11 +138,16 @@ class LoadEstimatorNode(Node):
         self._session_frame = ""
         self._session_td_ns = 0
         self.create_subscription(
-            TwistStamped, SPEED.name, self._on_speed, QoSProfile(depth=SPEED.depth, reliability=ReliabilityPolicy.RELIABLE)
+            TwistStamped,
+            SPEED.name,
+            self._on_speed,
+            QoSProfile(depth=SPEED.depth, reliability=ReliabilityPolicy.RELIABLE),
         )
         # wall (steady) time: with use_sim_time a replay's /clock stops at its end, and the last steps
         # still need a message
-        self.create_timer(self.session.settings.period_s, self._publish_session, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(
+            self.session.settings.period_s, self._publish_session, clock=Clock(clock_type=ClockType.STEADY_TIME)
+        )
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         self.counts = {"stances": 0, "steps": 0, "fit_failures": 0, "bad_messages": 0, "time_resets": 0}
@@ -191,7 +235,11 @@ class LoadEstimatorNode(Node):
                 + (f"impact {f.impact_peak_bw:.2f} BW, " if f.has_impact_transient else "no impact transient, ")
                 + f"active {f.active_peak_bw:.2f} BW"
                 + (f" ({f.active_peak_n:.0f} N)" if self.body_mass_kg else "")
-                + (f", loading rate {f.loading_rate_avg_bwps:.0f} BW/s" if math.isfinite(f.loading_rate_avg_bwps) else "")
+                + (
+                    f", loading rate {f.loading_rate_avg_bwps:.0f} BW/s"
+                    if math.isfinite(f.loading_rate_avg_bwps)
+                    else ""
+                )
                 + (f", flags {int(result.flags)}" if result.flags else "")
                 + f", fit {result.estimate.fit_time_s * 1e3:.0f} ms",
                 throttle_duration_sec=1.0,
@@ -212,7 +260,9 @@ class LoadEstimatorNode(Node):
             return
         self._session_published = self.session.steps_seen
         figures = self.session.figures()
-        data = encode_joint_state(self._session_td_ns, self._session_frame, list(figures), np.array(list(figures.values())))
+        data = encode_joint_state(
+            self._session_td_ns, self._session_frame, list(figures), np.array(list(figures.values()))
+        )
         self._output_pubs[SESSION.name].publish(data)
 
     def _publish_diagnostics(self) -> None:

@@ -37,9 +37,13 @@ def replay(node: Node, bag: Path, topic: str | None, rate: float, clock: bool, o
         conns = [c for c in reader.connections if c.msgtype == IMU_TYPE and (topic is None or c.topic == topic)]
         if not conns:
             listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections)
-            raise AnyReaderError(f"no {IMU_TYPE} topic{'' if topic is None else ' ' + topic} in {bag}; topics: {listing}")
+            raise AnyReaderError(
+                f"no {IMU_TYPE} topic{'' if topic is None else ' ' + topic} in {bag}; topics: {listing}"
+            )
         if topic is None and len({c.topic for c in conns}) > 1:
-            raise AnyReaderError(f"several IMU topics in {bag}: {sorted({c.topic for c in conns})}; choose with --topic")
+            raise AnyReaderError(
+                f"several IMU topics in {bag}: {sorted({c.topic for c in conns})}; choose with --topic"
+            )
         # wait (up to 10 s) for the subscriber so that the first samples are not lost
         deadline = time.monotonic() + 10.0
         while pub.get_subscription_count() == 0 and time.monotonic() < deadline:

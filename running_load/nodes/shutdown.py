@@ -18,7 +18,6 @@ from typing import Iterator
 import rclpy
 from rclpy.node import Node
 
-
 #: how long the middleware may take to tear a stopped node down (s); a normal teardown is far quicker
 SHUTDOWN_TIMEOUT_S = 5.0
 
@@ -76,7 +75,12 @@ class _SigEvent(ctypes.Structure):
 
 
 class _ITimerSpec(ctypes.Structure):
-    _fields_ = [("interval_s", ctypes.c_long), ("interval_ns", ctypes.c_long), ("value_s", ctypes.c_long), ("value_ns", ctypes.c_long)]
+    _fields_ = [
+        ("interval_s", ctypes.c_long),
+        ("interval_ns", ctypes.c_long),
+        ("value_s", ctypes.c_long),
+        ("value_ns", ctypes.c_long),
+    ]
 
 
 _SIGEV_THREAD = 2
@@ -108,8 +112,12 @@ def exit_watchdog(after_s: float, code: int = 0) -> Iterator[bool]:
     created = armed = False
     try:
         libc = ctypes.CDLL(None, use_errno=True)
-        event = _SigEvent(sigev_value=code, sigev_signo=0, sigev_notify=_SIGEV_THREAD,
-                          sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value)
+        event = _SigEvent(
+            sigev_value=code,
+            sigev_signo=0,
+            sigev_notify=_SIGEV_THREAD,
+            sigev_notify_function=ctypes.cast(libc._exit, ctypes.c_void_p).value,
+        )
         if libc.timer_create(_CLOCK_MONOTONIC, ctypes.byref(event), ctypes.byref(timer)) != 0:
             raise OSError(ctypes.get_errno(), "timer_create")
         created = True

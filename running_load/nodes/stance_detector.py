@@ -24,7 +24,13 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory
 
-from running_load.pipeline.config import DETECTOR_NODE_PARAMS, DETECTOR_PARAMS, NODE_DECLARED_PARAMS, NODE_PARAMS, detector_settings
+from running_load.pipeline.config import (
+    DETECTOR_NODE_PARAMS,
+    DETECTOR_PARAMS,
+    NODE_DECLARED_PARAMS,
+    NODE_PARAMS,
+    detector_settings,
+)
 from running_load.messages.encoding import stance_to_wire
 from running_load.messages.input_gate import ImuGate
 from running_load.messages.topics import IMU, STANCE
@@ -32,11 +38,23 @@ from running_load.io.bags import TYPESTORE
 from running_load.messages.cdr import encode_stance
 from running_load.messages.imu_cdr import ImuDecodeError, decode_imu, imu_frame_id
 from running_load.nodes.common import (
-    build, changed_from_defaults, declare, drain, end, init, LinkWatch, make_param_callback, print_help, report_unknown_overrides, sensor_qos, spin, status, stopped_while_starting,
+    build,
+    changed_from_defaults,
+    declare,
+    drain,
+    end,
+    init,
+    LinkWatch,
+    make_param_callback,
+    print_help,
+    report_unknown_overrides,
+    sensor_qos,
+    spin,
+    status,
+    stopped_while_starting,
 )
 from running_load.pipeline.steps import FIRST_START_NOTE, detector_kernels_cached, warm_up_detector
 from running_load.segmentation import DetectedStance, StanceDetector
-
 
 MAX_FRAME_ID = 256  # a frame_id is copied to the outputs only up to this length
 
@@ -91,11 +109,15 @@ class StanceDetectorNode(Node):
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_incompatible_qos),
             raw=True,
         )
-        self.pub = self.create_publisher(JointTrajectory, STANCE.name, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE))
+        self.pub = self.create_publisher(
+            JointTrajectory, STANCE.name, QoSProfile(depth=STANCE.depth, reliability=ReliabilityPolicy.RELIABLE)
+        )
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(self._params["diagnostics_period_s"], self._publish_diagnostics)
         # polled on this node, not the helper node whose wait set the 500-1000 Hz stream wakes
-        self.links = LinkWatch(self, {"imu_publishers": (self.sub, "publisher"), "stance_subscribers": (self.pub, "subscriber")})
+        self.links = LinkWatch(
+            self, {"imu_publishers": (self.sub, "publisher"), "stance_subscribers": (self.pub, "subscriber")}
+        )
         self._diag_wall = time.monotonic()
         self.get_logger().debug("parameters: " + ", ".join(f"{k}={v}" for k, v in sorted(self._params.items())))
 
@@ -103,9 +125,9 @@ class StanceDetectorNode(Node):
         """The INFO line at start: topics, QoS, the settings that decide detection, what differs from the defaults."""
         changed = changed_from_defaults(DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS, self._params)
         return (
-            f"listening on {self.sub.topic_name} ({self._params['qos_reliability']}, depth {self._params['qos_depth']}), "
-            f"publishing {self.pub.topic_name}; units {self._params['accel_units']}, vertical axis "
-            f"{self._params['vertical_axis']}, AP axis {self._params['ap_axis']}; "
+            f"listening on {self.sub.topic_name} ({self._params['qos_reliability']}, depth"
+            f" {self._params['qos_depth']}), publishing {self.pub.topic_name}; units {self._params['accel_units']},"
+            f" vertical axis {self._params['vertical_axis']}, AP axis {self._params['ap_axis']}; "
             + (f"parameters changed: {changed}" if changed else "default parameters")
             + f"; ready in {self._warm_up_s:.2f} s"
         )
@@ -113,12 +135,19 @@ class StanceDetectorNode(Node):
     def exit_line(self) -> str:
         """The line at exit: samples, stances, what was dropped or rejected."""
         c = self.detector.counters.as_dict()
-        lost = {k: v for k, v in {**c, **{f"rejected_{k}": v for k, v in self.rejected.items()}}.items()
-                if v and k.startswith(("dropped", "rejected", "stances_r", "stances_at_sensor"))}
+        lost = {
+            k: v
+            for k, v in {**c, **{f"rejected_{k}": v for k, v in self.rejected.items()}}.items()
+            if v and k.startswith(("dropped", "rejected", "stances_r", "stances_at_sensor"))
+        }
         unheard = f" ({self._unheard} before any subscriber matched)" if self._unheard else ""
         return (
             f"stopped: {c.get('samples_received', 0)} IMU samples, {self._published} stances published{unheard}; "
-            + ("dropped or rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(lost.items())) if lost else "nothing dropped")
+            + (
+                "dropped or rejected: " + ", ".join(f"{k} {v}" for k, v in sorted(lost.items()))
+                if lost
+                else "nothing dropped"
+            )
         )
 
     # ------------------------------------------------------------------------------ parameters
@@ -207,24 +236,33 @@ class StanceDetectorNode(Node):
         message = "running" if st.running else "not running"
         if st.units_refused or self.rejected["covariance_not_reported"] or self.rejected["incompatible_qos"]:
             level, message = DiagnosticStatus.ERROR, "input refused: " + (
-                "stream in g while accel_units=mps2" if st.units_refused else
-                "linear_acceleration_covariance[0] = -1 (not reported)" if self.rejected["covariance_not_reported"] else
-                "incompatible QoS"
+                "stream in g while accel_units=mps2"
+                if st.units_refused
+                else (
+                    "linear_acceleration_covariance[0] = -1 (not reported)"
+                    if self.rejected["covariance_not_reported"]
+                    else "incompatible QoS"
+                )
             )
         elif not stamps:
             level, message = DiagnosticStatus.WARN, "no IMU data"
         elif st.units_converted:
             level, message = DiagnosticStatus.WARN, message + "; input in g converted to m/s^2 (REP-145 wants m/s^2)"
         elif c["stances_at_sensor_gyro_implausible"]:
-            level, message = DiagnosticStatus.WARN, message + (
-                "; angular velocity faster than a trunk turns (deg/s sent as rad/s?): stances timed at the sensor"
+            level, message = (
+                DiagnosticStatus.WARN,
+                message
+                + "; angular velocity faster than a trunk turns (deg/s sent as rad/s?): stances timed at the sensor",
             )
         elif st.running and not st.rhythm_trusted:
             # steps are still published, each with its rhythm_trusted value; none is invented
             level, message = DiagnosticStatus.WARN, message + "; irregular rhythm: the steps are not to be trusted"
         elif steps and not self.links.counts["stance_subscribers"]:
             # published into the void: the estimator (or a recorder) is not there or has not matched yet
-            level, message = DiagnosticStatus.WARN, message + f"; no subscriber on {self.pub.topic_name}: its stances reach no one"
+            level, message = (
+                DiagnosticStatus.WARN,
+                message + f"; no subscriber on {self.pub.topic_name}: its stances reach no one",
+            )
         cb = np.array(self._callback_ms) if self._callback_ms else np.array([math.nan])
         values: dict[str, Any] = {
             "input_rate_hz": rate,

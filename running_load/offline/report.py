@@ -48,11 +48,17 @@ from running_load.features.session import BALANCE_FEATURES, BONE_LOADING_EXPONEN
 from running_load.evaluation.streaming import EvenlySpread, ReferenceScorer
 from running_load.signal.stance import StanceFlag
 
-
 #: per-step columns the plots and the summary draw (float64 arrays: ~80 bytes per step)
 _COLUMNS = (
-    "touchdown_s", "toeoff_s", "contact_time_s", "impact_peak_bw", "active_peak_bw", "impulse_bws",
-    "step_frequency_hz", "loading_rate_avg_bwps", "active_peak_n",
+    "touchdown_s",
+    "toeoff_s",
+    "contact_time_s",
+    "impact_peak_bw",
+    "active_peak_bw",
+    "impulse_bws",
+    "step_frequency_hz",
+    "loading_rate_avg_bwps",
+    "active_peak_n",
 )
 
 
@@ -74,13 +80,20 @@ class SessionReport(ReprocessSink):
     wants_feet = True
 
     def __init__(
-        self, folder: Path, body_mass_kg: float | None, reference: bool, plots: bool = True, session: SessionSettings | None = None
+        self,
+        folder: Path,
+        body_mass_kg: float | None,
+        reference: bool,
+        plots: bool = True,
+        session: SessionSettings | None = None,
     ) -> None:
         self.folder = folder
         #: the session's figures (session.json, the summary's session page), as the live node's ``session``
         self.session = SessionSummary(session or SessionSettings())
         # (touch-down, cumulative impulse, cumulative bone-loading index) of the running steps, for the plot
-        self.session_series: dict[str, array.array] = {c: array.array("d") for c in ("touchdown_s", "impulse_bws", "bone_loading_index")}
+        self.session_series: dict[str, array.array] = {
+            c: array.array("d") for c in ("touchdown_s", "impulse_bws", "bone_loading_index")
+        }
         self.body_mass_kg = body_mass_kg
         self.plots = plots
         folder.mkdir(parents=True, exist_ok=True)
@@ -114,24 +127,48 @@ class SessionReport(ReprocessSink):
         if s.features is None or s.estimate is None:
             self.n_failed += 1
             self.first_error = self.first_error or s.error
-            self._csv.writerow([self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *([""] * len(SUMMARY_FIELDS)), s.error])
+            self._csv.writerow([
+                self.n_steps,
+                f"{s.stance.touchdown_s:.6f}",
+                foot_letter(s.stance),
+                *([""] * len(SUMMARY_FIELDS)),
+                s.error,
+            ])
         elif s.flags & StanceFlag.IMPLAUSIBLE:
             # in steps.csv with its flag, out of the table, the curves and the summary
             self.n_implausible += 1
             row = dict(zip(*s.summary))
-            self._csv.writerow(
-                [self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *(_fmt(row[n]) for n in SUMMARY_FIELDS), "implausible"]
-            )
+            self._csv.writerow([
+                self.n_steps,
+                f"{s.stance.touchdown_s:.6f}",
+                foot_letter(s.stance),
+                *(_fmt(row[n]) for n in SUMMARY_FIELDS),
+                "implausible",
+            ])
         else:
             row = dict(zip(*s.summary))
-            self._csv.writerow(
-                [self.n_steps, f"{s.stance.touchdown_s:.6f}", foot_letter(s.stance), *(_fmt(row[n]) for n in SUMMARY_FIELDS), ""]
-            )
+            self._csv.writerow([
+                self.n_steps,
+                f"{s.stance.touchdown_s:.6f}",
+                foot_letter(s.stance),
+                *(_fmt(row[n]) for n in SUMMARY_FIELDS),
+                "",
+            ])
             f = s.features
-            for c, v in zip(_COLUMNS, (
-                s.stance.touchdown_s, s.stance.toeoff_s, f.contact_time_s, f.impact_peak_bw, f.active_peak_bw,
-                f.impulse_bws, f.step_frequency_hz, f.loading_rate_avg_bwps, f.active_peak_n,
-            )):
+            for c, v in zip(
+                _COLUMNS,
+                (
+                    s.stance.touchdown_s,
+                    s.stance.toeoff_s,
+                    f.contact_time_s,
+                    f.impact_peak_bw,
+                    f.active_peak_bw,
+                    f.impulse_bws,
+                    f.step_frequency_hz,
+                    f.loading_rate_avg_bwps,
+                    f.active_peak_n,
+                ),
+            ):
                 self.table[c].append(float(v))
             k = len(self.table["touchdown_s"]) - 1
             est = s.estimate
@@ -225,7 +262,11 @@ class SessionReport(ReprocessSink):
             ax.autoscale_view()
         kept = len(self.curves.items)
         shown = f"{n_ok} steps" if kept == n_ok else f"{kept} of {n_ok} steps, evenly spread"
-        ax.set(xlabel="time from touch-down (ms)", ylabel="vertical GRF (BW)", title=f"every step's estimated force ({shown})")
+        ax.set(
+            xlabel="time from touch-down (ms)",
+            ylabel="vertical GRF (BW)",
+            title=f"every step's estimated force ({shown})",
+        )
         fig.colorbar(plt.cm.ScalarMappable(norm=norm, cmap=cmap), ax=ax, label="step number (session order)")
         ax.grid(alpha=0.3)
         fig.tight_layout()
@@ -234,14 +275,22 @@ class SessionReport(ReprocessSink):
         if n_ok:
             t = col["touchdown_s"] - col["touchdown_s"][0]
             _two_panels(
-                plt, rep / "loads_over_time.png", t,
-                [("impact peak", col["impact_peak_bw"]), ("active peak", col["active_peak_bw"])], "peak (BW)",
-                [("impulse", col["impulse_bws"])], "stance impulse (BW s)",
+                plt,
+                rep / "loads_over_time.png",
+                t,
+                [("impact peak", col["impact_peak_bw"]), ("active peak", col["active_peak_bw"])],
+                "peak (BW)",
+                [("impulse", col["impulse_bws"])],
+                "stance impulse (BW s)",
             )
             _two_panels(
-                plt, rep / "contact_cadence.png", t,
-                [("contact time", col["contact_time_s"] * 1e3)], "contact time (ms)",
-                [("cadence", 60.0 * col["step_frequency_hz"])], "cadence (steps/min)",
+                plt,
+                rep / "contact_cadence.png",
+                t,
+                [("contact time", col["contact_time_s"] * 1e3)],
+                "contact time (ms)",
+                [("cadence", 60.0 * col["step_frequency_hz"])],
+                "cadence (steps/min)",
             )
 
     def _other_plots(self, rep: Path, series: dict[str, np.ndarray], col: dict[str, np.ndarray]) -> None:
@@ -376,14 +425,16 @@ def _reference_plots(scorer: ReferenceScorer, rep: Path, plt) -> None:
             ax.plot(t_ms, measured_bw, "k", label="measured")
             ax.plot(t_ms, estimated_bw, "C3", label="estimated")
             ax.grid(alpha=0.3)
-        for ax in axes.flat[len(show):]:
+        for ax in axes.flat[len(show) :]:
             ax.set_visible(False)
         for ax in axes.flat[: len(show)]:
             ax.set(xlabel="ms from touch-down")
         for row in axes:
             row[0].set(ylabel="GRF (BW)")
         axes[0][0].legend(fontsize=7)
-        fig.suptitle(f"measured and estimated vertical force: {len(show)} of {n_matched} matched stances, evenly spread")
+        fig.suptitle(
+            f"measured and estimated vertical force: {len(show)} of {n_matched} matched stances, evenly spread"
+        )
         fig.tight_layout()
         fig.savefig(rep / "overlay.png", dpi=110)
         plt.close(fig)
@@ -403,7 +454,9 @@ def _reference_plots(scorer: ReferenceScorer, rep: Path, plt) -> None:
         ax.set(title=name, xlabel=f"mean of the two ({unit})", ylabel=f"estimated - measured ({unit})")
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"Bland-Altman: estimate against the force plate on {len(scorer.est_features[keys[0]])} matched stances")
+    fig.suptitle(
+        f"Bland-Altman: estimate against the force plate on {len(scorer.est_features[keys[0]])} matched stances"
+    )
     fig.tight_layout()
     fig.savefig(rep / "bland_altman.png", dpi=110)
     plt.close(fig)
@@ -416,13 +469,16 @@ def _num(value: float, spec: str, unit: str = "") -> str:
     return f"{value:{spec}}{unit}"
 
 
-def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path: Path, model_name: str, source: str, metrics) -> None:
+def _summary_md(
+    result, col: dict[str, np.ndarray], report: SessionReport, path: Path, model_name: str, source: str, metrics
+) -> None:
     mass = report.body_mass_kg
     lines = [f"# Running load: {source}", ""]
     n = len(col["touchdown_s"])
     mass_text = (
-        f", {report.mass_note}." if report.mass_note and mass else f", body mass {mass:.1f} kg." if mass
-        else " (no body mass: loads in body weights only)."
+        f", {report.mass_note}."
+        if report.mass_note and mass
+        else f", body mass {mass:.1f} kg." if mass else " (no body mass: loads in body weights only)."
     )
     if report.n_implausible:
         limits = ", ".join(f"{FEATURE_NAMES.get(k, (k, ''))[0]} {lo:g}-{hi:g}" for k, (lo, hi) in PLAUSIBLE.items())
@@ -451,15 +507,21 @@ def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path:
             lines += [implausible, ""]
         if report.n_rhythm_untrusted:
             lines += [
-                f"**Irregular rhythm**: {report.n_rhythm_untrusted} step(s) came while the step times varied by more than "
-                "25 % or many candidate contacts were rejected (walking, stumbling, a loose sensor): read them with care "
-                "(`rhythm_trusted` in the detector's status and /diagnostics).",
+                (
+                    f"**Irregular rhythm**: {report.n_rhythm_untrusted} step(s) came while the step times varied by"
+                    " more than 25 % or many candidate contacts were rejected (walking, stumbling, a loose sensor):"
+                    " read them with care (`rhythm_trusted` in the detector's status and /diagnostics)."
+                ),
                 "",
             ]
         feet = report.feet_count
         lines += [
             f"Feet: {feet['L']} left, {feet['R']} right, {feet['']} unlabelled"
-            + (" (no angular velocity, or `sensor_site` auto where the pelvis and upper-back rules disagree)." if feet[""] > 2 else "."),
+            + (
+                " (no angular velocity, or `sensor_site` auto where the pelvis and upper-back rules disagree)."
+                if feet[""] > 2
+                else "."
+            ),
             "",
         ]
         lines += [
@@ -467,17 +529,37 @@ def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path:
             "",
             "| per step | whole session | first third | last third |",
             "|---|---|---|---|",
-            f"| cadence (steps/min, median) | {_num(60 * float(np.median(step_f)), '.0f') if len(step_f) else 'n/a'} | | |",
-            f"| contact time (ms, mean) | {m('contact_time_s', scale=1e3, spec='.0f')} | {m('contact_time_s', first, 1e3, '.0f')} | {m('contact_time_s', last, 1e3, '.0f')} |",
-            f"| impact peak (BW, mean over the {n_transient} of {n} steps with an impact transient) | {m('impact_peak_bw')} "
-            f"| {m('impact_peak_bw', first)} | {m('impact_peak_bw', last)} |",
-            f"| active peak (BW, mean) | {m('active_peak_bw')} | {m('active_peak_bw', first)} | {m('active_peak_bw', last)} |",
-            f"| stance impulse (BW s, mean) | {m('impulse_bws', spec='.3f')} | {m('impulse_bws', first, spec='.3f')} | {m('impulse_bws', last, spec='.3f')} |",
-            f"| average loading rate (BW/s, mean; to the impact peak on {n_transient} steps, to the active peak on {n - n_transient}) "
-            f"| {m('loading_rate_avg_bwps', spec='.0f')} | {m('loading_rate_avg_bwps', first, spec='.0f')} | {m('loading_rate_avg_bwps', last, spec='.0f')} |",
+            (
+                "| cadence (steps/min, median) |"
+                f" {_num(60 * float(np.median(step_f)), '.0f') if len(step_f) else 'n/a'} | | |"
+            ),
+            (
+                f"| contact time (ms, mean) | {m('contact_time_s', scale=1e3, spec='.0f')} |"
+                f" {m('contact_time_s', first, 1e3, '.0f')} | {m('contact_time_s', last, 1e3, '.0f')} |"
+            ),
+            (
+                f"| impact peak (BW, mean over the {n_transient} of {n} steps with an impact transient) |"
+                f" {m('impact_peak_bw')} | {m('impact_peak_bw', first)} | {m('impact_peak_bw', last)} |"
+            ),
+            (
+                f"| active peak (BW, mean) | {m('active_peak_bw')} | {m('active_peak_bw', first)} |"
+                f" {m('active_peak_bw', last)} |"
+            ),
+            (
+                f"| stance impulse (BW s, mean) | {m('impulse_bws', spec='.3f')} |"
+                f" {m('impulse_bws', first, spec='.3f')} | {m('impulse_bws', last, spec='.3f')} |"
+            ),
+            (
+                f"| average loading rate (BW/s, mean; to the impact peak on {n_transient} steps, to the active peak on"
+                f" {n - n_transient}) | {m('loading_rate_avg_bwps', spec='.0f')} |"
+                f" {m('loading_rate_avg_bwps', first, spec='.0f')} | {m('loading_rate_avg_bwps', last, spec='.0f')} |"
+            ),
         ]
         if mass:
-            lines.append(f"| active peak (N, mean) | {m('active_peak_n', spec='.0f')} | {m('active_peak_n', first, spec='.0f')} | {m('active_peak_n', last, spec='.0f')} |")
+            lines.append(
+                f"| active peak (N, mean) | {m('active_peak_n', spec='.0f')} | {m('active_peak_n', first, spec='.0f')}"
+                f" | {m('active_peak_n', last, spec='.0f')} |"
+            )
         lines += [
             "",
             f"Cumulative vertical impulse: {float(np.sum(col['impulse_bws'])):.1f} BW s over {n} steps (the sum).",
@@ -487,35 +569,64 @@ def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path:
         ]
     c = result.counters
     dropped = {
-        k: v for k, v in c.items()
-        if v and (k.startswith(("dropped", "rejected", "stances_r", "stances_a", "undecodable", "reference_out")) or k in ("gaps", "time_resets"))
+        k: v
+        for k, v in c.items()
+        if v
+        and (
+            k.startswith(("dropped", "rejected", "stances_r", "stances_a", "undecodable", "reference_out"))
+            or k in ("gaps", "time_resets")
+        )
     }
     n_all = report.n_steps
     fits = f"fits failed (flag 16): {report.n_fit_failed} of {n_all} steps"
     if report.n_fit_failed:
         kept = report.n_fit_failed - report.n_failed
         fits += f" ({kept} not converged within max_nfev, estimate kept; {report.n_failed} without an estimate)"
-    lines += ["", "## Data quality", "", f"- IMU messages: {c.get('imu_messages', 0)} on `{result.imu_topic}`; {fits}.",
-              "- Dropped or rejected: " + (", ".join(f"{k} {v}" for k, v in dropped.items()) if dropped else "nothing") + "."]
+    lines += [
+        "",
+        "## Data quality",
+        "",
+        f"- IMU messages: {c.get('imu_messages', 0)} on `{result.imu_topic}`; {fits}.",
+        "- Dropped or rejected: " + (", ".join(f"{k} {v}" for k, v in dropped.items()) if dropped else "nothing") + ".",
+    ]
     if c.get("stances_unfinished_at_end"):
-        lines.append(f"- {c['stances_unfinished_at_end']} stance(s) cut off by the end of the recording: not estimated, as a live node would not see them end.")
+        lines.append(
+            f"- {c['stances_unfinished_at_end']} stance(s) cut off by the end of the recording: not estimated, as a"
+            " live node would not see them end."
+        )
     if c.get("salvaged_truncated_bag"):
-        lines.append("- The bag was truncated (no MCAP footer: the recorder stopped abruptly); its complete chunks were salvaged.")
+        lines.append(
+            "- The bag was truncated (no MCAP footer: the recorder stopped abruptly); its complete chunks were"
+            " salvaged."
+        )
     if c.get("read_errors"):
-        lines.append("- The bag is damaged past some record: what came before it was processed, the rest could not be read.")
+        lines.append(
+            "- The bag is damaged past some record: what came before it was processed, the rest could not be read."
+        )
     if metrics and report.scorer is not None:
         sc = report.scorer
-        lines += ["", "## Against the reference force", "",
-                  f"- {metrics['n_detected_stances']} stances detected, {metrics['n_reference_stances']} in the reference (F1 {_num(metrics['stance_f1'], '.3f')}).",
-                  f"- Stance force RMSE: median {_num(metrics['grf_rmse_bw_median'], '.3f')} BW over the matched stances.",
-                  "",
-                  "Every feature on the matched stances (means; error = estimate - reference):",
-                  "",
-                  "| feature | estimate (mean) | reference (mean) | mean error | mean absolute error |",
-                  "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "## Against the reference force",
+            "",
+            (
+                f"- {metrics['n_detected_stances']} stances detected, {metrics['n_reference_stances']} in the reference"
+                f" (F1 {_num(metrics['stance_f1'], '.3f')})."
+            ),
+            f"- Stance force RMSE: median {_num(metrics['grf_rmse_bw_median'], '.3f')} BW over the matched stances.",
+            "",
+            "Every feature on the matched stances (means; error = estimate - reference):",
+            "",
+            "| feature | estimate (mean) | reference (mean) | mean error | mean absolute error |",
+            "|---|---|---|---|---|",
+        ]
         for key, (name, unit) in FEATURE_NAMES.items():
             e, r = np.asarray(sc.est_features.get(key, ()), float), np.asarray(sc.ref_features.get(key, ()), float)
-            scale, unit_shown, spec = (1e3, "ms", ".0f") if unit == "s" else (1.0, unit, ".0f" if unit == "BW/s" else ".3f" if unit == "BW s" else ".2f")
+            scale, unit_shown, spec = (
+                (1e3, "ms", ".0f")
+                if unit == "s"
+                else (1.0, unit, ".0f" if unit == "BW/s" else ".3f" if unit == "BW s" else ".2f")
+            )
             if not len(e) and key == "impact_peak_bw":
                 # no stance where both curves have a transient: nothing to compare, and the table says why
                 lines.append(
@@ -529,20 +640,25 @@ def _summary_md(result, col: dict[str, np.ndarray], report: SessionReport, path:
             err = (e - r) * scale
             rel = np.abs(e - r) / np.abs(r) * 100 if np.all(r != 0) else np.full(len(r), np.nan)
             lines.append(
-                f"| {name} ({unit_shown}) | {_num(float(np.mean(e)) * scale, spec)} | {_num(float(np.mean(r)) * scale, spec)} | "
-                f"{_num(float(np.mean(err)), '+' + spec)} | {_num(float(np.mean(np.abs(err))), spec)} ({_num(float(np.mean(rel)), '.1f', ' %')}) |"
+                f"| {name} ({unit_shown}) | {_num(float(np.mean(e)) * scale, spec)} |"
+                f" {_num(float(np.mean(r)) * scale, spec)} | {_num(float(np.mean(err)), '+' + spec)} |"
+                f" {_num(float(np.mean(np.abs(err))), spec)} ({_num(float(np.mean(rel)), '.1f', ' %')}) |"
             )
         lines += [
             "",
-            f"Impact transient: the reference has one in {metrics['n_transient_reference']} of the matched stances, "
-            f"the estimate in {metrics['n_transient_estimate']} (precision {_num(metrics['transient_precision'], '.2f')}, "
-            f"recall {_num(metrics['transient_recall'], '.2f')}, agreement {_num(metrics['transient_agreement'], '.2f')}); "
-            f"the impact peak is compared where both have one ({metrics['impact_peak_n_pairs']} stances: 95 % limits "
-            f"{_num(metrics['impact_peak_loa_low_bw'], '+.2f')} / {_num(metrics['impact_peak_loa_high_bw'], '+.2f')} BW). "
-            f"Average loading rate: MAPE {_num(metrics['loading_rate_avg_mape'], '.1f', ' %')}, bias "
-            f"{_num(metrics['loading_rate_avg_bias_bwps'], '+.1f')} BW/s over {metrics['loading_rate_avg_n_pairs']} stances, "
-            f"{metrics['loading_rate_avg_basis_differs']} of them measured to different peaks (one curve with a transient, "
-            "the other without).",
+            (
+                f"Impact transient: the reference has one in {metrics['n_transient_reference']} of the matched stances,"
+                f" the estimate in {metrics['n_transient_estimate']} (precision"
+                f" {_num(metrics['transient_precision'], '.2f')}, recall {_num(metrics['transient_recall'], '.2f')},"
+                f" agreement {_num(metrics['transient_agreement'], '.2f')}); the impact peak is compared where both"
+                f" have one ({metrics['impact_peak_n_pairs']} stances: 95 % limits"
+                f" {_num(metrics['impact_peak_loa_low_bw'], '+.2f')} /"
+                f" {_num(metrics['impact_peak_loa_high_bw'], '+.2f')} BW). Average loading rate: MAPE"
+                f" {_num(metrics['loading_rate_avg_mape'], '.1f', ' %')}, bias"
+                f" {_num(metrics['loading_rate_avg_bias_bwps'], '+.1f')} BW/s over"
+                f" {metrics['loading_rate_avg_n_pairs']} stances, {metrics['loading_rate_avg_basis_differs']} of them"
+                " measured to different peaks (one curve with a transient, the other without)."
+            ),
             "",
             "Cadence has no reference figure (the force gives contacts, not which foot).",
         ]
@@ -579,14 +695,25 @@ def _session_md(session: SessionSummary, plots: bool) -> list[str]:
     f = session.figures()
     lines = ["", "## Session: bouts, balance, cumulative load, trends", ""]
     if not session.steps:
-        lines += [f"No running step ({session.not_running} estimated step(s) were walking or implausible): 0 steps, 0 load.", ""]
+        lines += [
+            f"No running step ({session.not_running} estimated step(s) were walking or implausible): 0 steps, 0 load.",
+            "",
+        ]
         return lines
     lines += [
-        f"{session.steps} running steps in {int(f['bouts'])} bout(s) of running, {_duration(f['running_time_s'])} running "
-        f"(a bout ends after {session.settings.running_timeout_s:g} s without a running step); cadence "
-        f"{_num(f['cadence_spm'], '.0f')} steps/min; speed {_num(f['speed_mps'], '.2f', ' m/s')}"
-        + (f", distance {_num(f['distance_m'], '.0f', ' m')}" if math.isfinite(f["distance_m"]) else " (no speed given)")
-        + (f"; {session.not_running} step(s) left out (walking: duty factor above 0.5, or implausible)." if session.not_running else "."),
+        f"{session.steps} running steps in {int(f['bouts'])} bout(s) of running, {_duration(f['running_time_s'])}"
+        f" running (a bout ends after {session.settings.running_timeout_s:g} s without a running step); cadence"
+        f" {_num(f['cadence_spm'], '.0f')} steps/min; speed {_num(f['speed_mps'], '.2f', ' m/s')}"
+        + (
+            f", distance {_num(f['distance_m'], '.0f', ' m')}"
+            if math.isfinite(f["distance_m"])
+            else " (no speed given)"
+        )
+        + (
+            f"; {session.not_running} step(s) left out (walking: duty factor above 0.5, or implausible)."
+            if session.not_running
+            else "."
+        ),
         "",
         "| per step (mean) | value |",
         "|---|---|",
@@ -612,12 +739,16 @@ def _session_md(session: SessionSummary, plots: bool) -> list[str]:
     peak = "impact" if f["loading_rate_over_impact"] else "active"
     lines += [
         "",
-        f"The loading rate's balance is over the steps measured to the {peak} peak, the session's majority "
-        "(a rate to the impact peak and one to the active peak differ 2-3 times on the same step).",
+        (
+            f"The loading rate's balance is over the steps measured to the {peak} peak, the session's majority "
+            "(a rate to the impact peak and one to the active peak differ 2-3 times on the same step)."
+        ),
         "",
-        f"Cumulative load: {f['cumulative_impulse_bws']:.1f} BW s (sum of stance impulses); bone-loading index "
-        f"{f['bone_loading_index']:.0f} BW^{BONE_LOADING_EXPONENT:g} (sum of peak^{BONE_LOADING_EXPONENT:g}: a step at twice "
-        "the peak counts 16 times, Carter et al. 1987, Whalen et al. 1988).",
+        (
+            f"Cumulative load: {f['cumulative_impulse_bws']:.1f} BW s (sum of stance impulses); bone-loading index"
+            f" {f['bone_loading_index']:.0f} BW^{BONE_LOADING_EXPONENT:g} (sum of peak^{BONE_LOADING_EXPONENT:g}: a"
+            " step at twice the peak counts 16 times, Carter et al. 1987, Whalen et al. 1988)."
+        ),
         "",
         "| bout | start (min) | duration (min) | steps | impulse (BW s) | bone-loading index |",
         "|---|---|---|---|---|---|",
@@ -632,14 +763,20 @@ def _session_md(session: SessionSummary, plots: bool) -> list[str]:
         lines.append(f"| ... | {len(session.bouts) - 50} more bouts in session.json | | | | |")
     lines += [
         "",
-        "Trends over the session (least-squares slope per 10 minutes, 95 % interval; a drift outside its interval is "
-        "real, inside it is noise; n/a for a session of less than a minute, or a balance without labelled feet):",
+        (
+            "Trends over the session (least-squares slope per 10 minutes, 95 % interval; a drift outside its interval"
+            " is real, inside it is noise; n/a for a session of less than a minute, or a balance without labelled"
+            " feet):"
+        ),
         "",
         "| feature | change per 10 min | 95 % interval |",
         "|---|---|---|",
     ]
     for key, name in _TREND_NAMES.items():
-        lines.append(f"| {name} | {_num(f[f'trend.{key}_pct_per_10min'], '+.2f', ' %')} | {_pm(f[f'trend.{key}_ci95_pct_per_10min'], '.2f', ' %')} |")
+        lines.append(
+            f"| {name} | {_num(f[f'trend.{key}_pct_per_10min'], '+.2f', ' %')} |"
+            f" {_pm(f[f'trend.{key}_ci95_pct_per_10min'], '.2f', ' %')} |"
+        )
     for key in ("contact_time_s", "active_peak_bw"):
         name = _BALANCE_NAMES[key][0]
         lines.append(
@@ -647,12 +784,19 @@ def _session_md(session: SessionSummary, plots: bool) -> list[str]:
             f"{_pm(f[f'trend.balance.{key}_ci95_pp_per_10min'], '.2f', ' pp')} |"
         )
     if plots:
-        lines += ["", "Plots: `session_balance.png` (left/right pairs), `session_load.png` (cumulative load and bouts), "
-                  "`session_trends.png` (contact time and active peak with their trend lines)."]
+        lines += [
+            "",
+            (
+                "Plots: `session_balance.png` (left/right pairs), `session_load.png` (cumulative load and bouts), "
+                "`session_trends.png` (contact time and active peak with their trend lines)."
+            ),
+        ]
     return lines
 
 
-def _session_plots(plt, rep: Path, session: SessionSummary, series: dict[str, np.ndarray], col: dict[str, np.ndarray]) -> None:
+def _session_plots(
+    plt, rep: Path, session: SessionSummary, series: dict[str, np.ndarray], col: dict[str, np.ndarray]
+) -> None:
     """session_balance.png, session_load.png, session_trends.png."""
     f = session.figures()
     fig, axes = plt.subplots(1, len(BALANCE_FEATURES), figsize=(3.2 * len(BALANCE_FEATURES), 3.6), squeeze=False)
@@ -661,7 +805,10 @@ def _session_plots(plt, rep: Path, session: SessionSummary, series: dict[str, np
         b = f"balance.{key}"
         values = [f[b + "_left"] * scale, f[b + "_right"] * scale]
         ax.bar(["left", "right"], values, color=["C0", "C1"])
-        ax.set(title=f"{name}\n{_num(f[b + '_pct'], '+.1f', ' %')} {_pm(f[b + '_ci95_pct'], '.1f', ' pp')}", ylabel=f"{name} ({unit}, mean)")
+        ax.set(
+            title=f"{name}\n{_num(f[b + '_pct'], '+.1f', ' %')} {_pm(f[b + '_ci95_pct'], '.1f', ' pp')}",
+            ylabel=f"{name} ({unit}, mean)",
+        )
         ax.grid(alpha=0.3, axis="y")
     fig.suptitle("left/right balance, (L - R) / mean with its 95 % interval")
     fig.tight_layout()
@@ -686,13 +833,21 @@ def _session_plots(plt, rep: Path, session: SessionSummary, series: dict[str, np
         return
     t = (col["touchdown_s"] - t0) / 60
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
-    for a, key, scale, label in ((ax[0], "contact_time_s", 1e3, "contact time (ms)"), (ax[1], "active_peak_bw", 1.0, "active peak (BW)")):
+    for a, key, scale, label in (
+        (ax[0], "contact_time_s", 1e3, "contact time (ms)"),
+        (ax[1], "active_peak_bw", 1.0, "active peak (BW)"),
+    ):
         y = col[key] * scale
         ok = np.isfinite(y)
         a.plot(t[ok], y[ok], ".", ms=3, alpha=0.5, label="one step")
         if ok.sum() >= 3:
             slope, icpt = np.polyfit(t[ok], y[ok], 1)
-            a.plot(t[ok], icpt + slope * t[ok], "k", label=f"trend {_num(f[f'trend.{key}_pct_per_10min'], '+.2f', ' %')} per 10 min")
+            a.plot(
+                t[ok],
+                icpt + slope * t[ok],
+                "k",
+                label=f"trend {_num(f[f'trend.{key}_pct_per_10min'], '+.2f', ' %')} per 10 min",
+            )
             a.legend(fontsize=8)
         a.set(ylabel=label)
         a.grid(alpha=0.3)

@@ -24,9 +24,25 @@ from running_load.errors import RunningLoadError
 from running_load.pipeline.fit_pool import FitPool
 from running_load.messages.input_gate import NOT_REPORTED, ImuGate
 from running_load.messages.topics import IMU_TYPE, OUTPUT_TOPICS, SPEED, TWIST_TYPE, WRENCH_TYPE
-from running_load.io.bags import TYPESTORE, BagError, atomic_bag_writer, bag_reader, fast_messages, message_runs, require_bag, write_messages
+from running_load.io.bags import (
+    TYPESTORE,
+    BagError,
+    atomic_bag_writer,
+    bag_reader,
+    fast_messages,
+    message_runs,
+    require_bag,
+    write_messages,
+)
 from running_load.messages.cdr import decode_wrench_force
-from running_load.messages.imu_cdr import ImuBatch, ImuDecodeError, ImuSample, decode_imu, decode_imu_batch, imu_frame_id
+from running_load.messages.imu_cdr import (
+    ImuBatch,
+    ImuDecodeError,
+    ImuSample,
+    decode_imu,
+    decode_imu_batch,
+    imu_frame_id,
+)
 from running_load.io.salvage import BagReadError, SalvagedMcap, guarded
 from running_load.model.base import LoadModel
 from running_load.pipeline.steps import StepResult, end_of_recording
@@ -155,7 +171,12 @@ _STANCE_REFUSALS = {
 
 
 def refusal(
-    counters: dict[str, int], n_steps: int, n_estimated: int, first_error: str = "", warmed_up: bool = True, warmup_s: float = 0.0
+    counters: dict[str, int],
+    n_steps: int,
+    n_estimated: int,
+    first_error: str = "",
+    warmed_up: bool = True,
+    warmup_s: float = 0.0,
 ) -> str | None:
     """Why a run gave no usable step although it had data, in one line; None when it did, or refused nothing.
 
@@ -179,8 +200,10 @@ def refusal(
         listed = ", ".join(f"{k} {v}" for k, v in rejected.items())
         return f"no step: every stance was rejected: {_STANCE_REFUSALS[main]} ({listed})"
     if received and not warmed_up:
-        return (f"no step: the stream ended within the detector's warm-up ({warmup_s:g} s of samples to learn the units, "
-                f"rate and gravity; {received} samples came)")
+        return (
+            f"no step: the stream ended within the detector's warm-up ({warmup_s:g} s of samples to learn the units, "
+            f"rate and gravity; {received} samples came)"
+        )
     return None
 
 
@@ -227,7 +250,9 @@ def body_mass_from_reference(
                     rises = [rises[0], mark] if rises else [mark]
             last = (t, f)
     if n_rises < 2 or len(rises) < 2 or rises[1][0] <= rises[0][0]:
-        raise InputError(f"{reference_topic!r} has {n_rises} contacts: too few to estimate the body mass (give --body-mass-kg)")
+        raise InputError(
+            f"{reference_topic!r} has {n_rises} contacts: too few to estimate the body mass (give --body-mass-kg)"
+        )
     mean_n = (rises[1][1] - rises[0][1]) / (rises[1][0] - rises[0][0])
     return mean_n / STANDARD_GRAVITY_MPS2, n_rises - 1
 
@@ -306,8 +331,14 @@ def _decode_chunk(
     n = len(raws)
     if batch is None:
         batch = ImuBatch(
-            np.zeros(n, dtype=bool), np.zeros(n, dtype=np.int64), np.zeros((n, 3)), np.zeros(n), np.zeros((n, 4)),
-            np.zeros(n), np.zeros((n, 3)), np.zeros(n),
+            np.zeros(n, dtype=bool),
+            np.zeros(n, dtype=np.int64),
+            np.zeros((n, 3)),
+            np.zeros(n),
+            np.zeros((n, 4)),
+            np.zeros(n),
+            np.zeros((n, 3)),
+            np.zeros(n),
         )
     ok = batch.decoded.copy()
     for k in np.flatnonzero(~ok).tolist():
@@ -363,7 +394,11 @@ def reprocess(
     detector = StanceDetector(detector_settings)
     gate = ImuGate(detector)
     counters = {
-        "imu_messages": 0, **gate.counters(), "undecodable_messages": 0, "read_errors": 0, "salvaged_truncated_bag": 0,
+        "imu_messages": 0,
+        **gate.counters(),
+        "undecodable_messages": 0,
+        "read_errors": 0,
+        "salvaged_truncated_bag": 0,
         "stances_unfinished_at_end": 0,
     }
     # the speed topic, where the bag has one, overrides the parameter from its first message (as live)
@@ -381,7 +416,9 @@ def reprocess(
                     listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections)
                     raise InputError(f"no reference topic {reference_topic!r} in the bag; topics: {listing}")
                 if ref_conns[0].msgtype != WRENCH_TYPE:
-                    raise InputError(f"reference topic {reference_topic!r} is {ref_conns[0].msgtype}, not {WRENCH_TYPE}")
+                    raise InputError(
+                        f"reference topic {reference_topic!r} is {ref_conns[0].msgtype}, not {WRENCH_TYPE}"
+                    )
                 if out_sink.wants_feet:
                     # a split plate: each foot's force beside the total (import_trc, import_csv write them)
                     feet = {f"{reference_topic}/left": "L", f"{reference_topic}/right": "R"}
@@ -450,7 +487,11 @@ def reprocess(
                     ok, b = rows
                     first = int(np.argmax(ok))
                     if writer is not None:
-                        fits.call(write_messages, writer, [(out_conns["imu"], chunk[k][1], chunk[k][2]) for k in np.flatnonzero(ok).tolist()])
+                        fits.call(
+                            write_messages,
+                            writer,
+                            [(out_conns["imu"], chunk[k][1], chunk[k][2]) for k in np.flatnonzero(ok).tolist()],
+                        )
                     if not res.frame_id:
                         res.frame_id = imu_frame_id(chunk[first][2])
                     # the node's gate: refused messages are counted by the gate itself, one by one (few)
@@ -486,7 +527,9 @@ def reprocess(
                         except Exception as exc:  # rosbags raises several types for malformed bytes
                             counters["undecodable_messages"] += 1
                             if not keep_going:
-                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                                raise InputError(
+                                    f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}"
+                                ) from exc
                             return
                         speed = float(np.sqrt(v.x * v.x + v.y * v.y + v.z * v.z))
                         if np.isfinite(speed):
@@ -500,9 +543,14 @@ def reprocess(
                         except Exception as exc:  # rosbags raises several types for malformed bytes
                             counters["undecodable_messages"] += 1
                             if not keep_going:
-                                raise InputError(f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}") from exc
+                                raise InputError(
+                                    f"a {conn.topic} message at record time {t_rec} ns does not decode: {exc}"
+                                ) from exc
                             return
-                        decoded = (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec, float(msg.wrench.force.z))
+                        decoded = (
+                            msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec,
+                            float(msg.wrench.force.z),
+                        )
                     t_ref, force_n = decoded[0] * 1e-9, decoded[1]
                     if conn.topic in foot_of:
                         fits.call(out_sink.foot_reference, foot_of[conn.topic], t_ref, force_n)

@@ -33,16 +33,30 @@ BODY_MASS_RANGE_KG = (20.0, 300.0)
 ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec("model", DEFAULT_MODEL, "load model", choices=MODEL_NAMES, tier=USER),
     ParamSpec(
-        "body_mass_kg", 0.0, "runner's mass for newtons; 0 = unknown: only N/kg and BW are published",
-        *BODY_MASS_RANGE_KG, zero_means_unset=True, unit="kg", tier=USER,
+        "body_mass_kg",
+        0.0,
+        "runner's mass for newtons; 0 = unknown: only N/kg and BW are published",
+        *BODY_MASS_RANGE_KG,
+        zero_means_unset=True,
+        unit="kg",
+        tier=USER,
     ),
     *model_params(),
     ParamSpec(
-        "calibration_body_mass_kg", 0.0, "body mass at calibration; 0: not a calibration file",
-        *BODY_MASS_RANGE_KG, zero_means_unset=True, unit="kg", tier=CALIBRATION,
+        "calibration_body_mass_kg",
+        0.0,
+        "body mass at calibration; 0: not a calibration file",
+        *BODY_MASS_RANGE_KG,
+        zero_means_unset=True,
+        unit="kg",
+        tier=CALIBRATION,
     ),
-    ParamSpec("calibration_provenance", "", "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)",
-              tier=CALIBRATION),
+    ParamSpec(
+        "calibration_provenance",
+        "",
+        "calibrate_athlete's record: inputs, stance count, date, cross-validated metrics (JSON)",
+        tier=CALIBRATION,
+    ),
 )
 
 #: the runner-facing figures (running_load.features.step_metrics) and the session summary
@@ -50,39 +64,80 @@ ESTIMATOR_PARAMS: tuple[ParamSpec, ...] = (
 RUNNER_PARAMS: tuple[ParamSpec, ...] = (
     LEG_LENGTH_SPEC,
     ParamSpec(
-        "running_speed_mps", 0.0, "running speed (a treadmill's) for the leg stiffness and the session; 0 = unknown "
-        "(a geometry_msgs/TwistStamped on the 'speed' topic overrides it live)", 0.5, 12.0, zero_means_unset=True,
-        unit="m/s", tier=USER,
+        "running_speed_mps",
+        0.0,
+        "running speed (a treadmill's) for the leg stiffness and the session; 0 = unknown "
+        "(a geometry_msgs/TwistStamped on the 'speed' topic overrides it live)",
+        0.5,
+        12.0,
+        zero_means_unset=True,
+        unit="m/s",
+        tier=USER,
     ),
-    ParamSpec("session_period_s", 10.0, "period of the 'session' summary (wall clock; sent only when steps came)", 0.1, 3600.0,
-              read_only=True, unit="s"),
-    ParamSpec("running_timeout_s", 5.0, "a bout of running ends after this long without a running step", 0.5, 600.0,
-              read_only=True, unit="s"),
+    ParamSpec(
+        "session_period_s",
+        10.0,
+        "period of the 'session' summary (wall clock; sent only when steps came)",
+        0.1,
+        3600.0,
+        read_only=True,
+        unit="s",
+    ),
+    ParamSpec(
+        "running_timeout_s",
+        5.0,
+        "a bout of running ends after this long without a running step",
+        0.5,
+        600.0,
+        read_only=True,
+        unit="s",
+    ),
 )
 ESTIMATOR_PARAMS = ESTIMATOR_PARAMS + RUNNER_PARAMS
 
 
 #: parameters that every node declares besides its own catalogue
 NODE_PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec("qos_depth", 1000, "subscription queue depth (a 500-1000 Hz stream needs about 1 s)", 1, 100000, read_only=True),
-    ParamSpec("qos_reliability", "best_effort", "subscription reliability", choices=("best_effort", "reliable"), read_only=True,
-              tier=USER),
+    ParamSpec(
+        "qos_depth", 1000, "subscription queue depth (a 500-1000 Hz stream needs about 1 s)", 1, 100000, read_only=True
+    ),
+    ParamSpec(
+        "qos_reliability",
+        "best_effort",
+        "subscription reliability",
+        choices=("best_effort", "reliable"),
+        read_only=True,
+        tier=USER,
+    ),
     ParamSpec("diagnostics_period_s", 1.0, "period of /diagnostics", 0.1, 60.0, read_only=True, unit="s"),
-    ParamSpec("log_steps", True, "log one INFO line per stance or step (at most one per second); false: the start, exit "
-              "and link (matched) lines only", tier=USER),
+    ParamSpec(
+        "log_steps",
+        True,
+        "log one INFO line per stance or step (at most one per second); false: the start, exit "
+        "and link (matched) lines only",
+        tier=USER,
+    ),
 )
 
 #: the stance detector's input batching
 DETECTOR_NODE_PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
-        "batch_period_s", 0.005,
+        "batch_period_s",
+        0.005,
         "after handling the queued IMU messages, wait this long so that one wake-up serves several, except while a "
-        "stance's toe-off search runs; 0: one wake-up per message", 0.0, 0.05, read_only=True, unit="s",
+        "stance's toe-off search runs; 0: one wake-up per message",
+        0.0,
+        0.05,
+        read_only=True,
+        unit="s",
     ),
 )
 
 #: the algorithm's parameters of each node (what the offline tools apply from a parameter file)
-ALGORITHM_PARAMS: dict[str, tuple[ParamSpec, ...]] = {"stance_detector": DETECTOR_PARAMS, "load_estimator": ESTIMATOR_PARAMS}
+ALGORITHM_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
+    "stance_detector": DETECTOR_PARAMS,
+    "load_estimator": ESTIMATOR_PARAMS,
+}
 #: everything each node declares, in declaration order
 NODE_DECLARED_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
     "stance_detector": DETECTOR_PARAMS + NODE_PARAMS + DETECTOR_NODE_PARAMS,
@@ -91,7 +146,8 @@ NODE_DECLARED_PARAMS: dict[str, tuple[ParamSpec, ...]] = {
 #: keys a parameter file may hold that the offline tools do not apply: rclpy's own, and the
 #: nodes' QoS, diagnostics and batching
 NOT_APPLIED_OFFLINE: frozenset[str] = frozenset(
-    {"use_sim_time", "provenance"} | {s.name for specs in NODE_DECLARED_PARAMS.values() for s in specs}
+    {"use_sim_time", "provenance"}
+    | {s.name for specs in NODE_DECLARED_PARAMS.values() for s in specs}
     - {s.name for specs in ALGORITHM_PARAMS.values() for s in specs}
 )
 
@@ -299,7 +355,13 @@ def render_parameters_md() -> str:
             chosen = [s for s in specs if s.tier == tier]
             if not chosen:
                 continue
-            out += ["", f"### {TIER_TITLES[tier]}", "", "| parameter | default | range | unit | what it does |", "|---|---|---|---|---|"]
+            out += [
+                "",
+                f"### {TIER_TITLES[tier]}",
+                "",
+                "| parameter | default | range | unit | what it does |",
+                "|---|---|---|---|---|",
+            ]
             for s in chosen:
                 rng = s.domain_text().replace("one of: ", "").replace("|", "\\|") or "any"
                 ro = " Read-only." if s.read_only else ""

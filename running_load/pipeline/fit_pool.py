@@ -39,8 +39,12 @@ OnFitted = Callable[[StepResult, Messages], None]
 
 
 def fit_and_encode(
-    detected: DetectedStance, model: LoadModel, body_mass_kg: float | None, geometry: RunnerGeometry | None,
-    frame_id: str, encode: bool,
+    detected: DetectedStance,
+    model: LoadModel,
+    body_mass_kg: float | None,
+    geometry: RunnerGeometry | None,
+    frame_id: str,
+    encode: bool,
 ) -> tuple[StepResult, Messages]:
     """One detected stance: its step, and with ``encode`` its output messages as ``reprocess_bag`` writes them."""
     step = estimate_detected(detected, model, body_mass_kg, geometry)
@@ -79,7 +83,9 @@ def child_of(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _worker_main(parent_pid: int, requests: Connection, results: Connection, model: LoadModel, body_mass_kg: float | None) -> None:
+def _worker_main(
+    parent_pid: int, requests: Connection, results: Connection, model: LoadModel, body_mass_kg: float | None
+) -> None:
     """A fit process: pickled stances in, pickled ``("ok", (step, messages))`` or ``("error", exception)`` out.
 
     The results leave in the order of the stances. A thread sends them, so that this loop never
@@ -113,7 +119,9 @@ def _worker_main(parent_pid: int, requests: Connection, results: Connection, mod
         try:
             data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
         except Exception as exc:  # an exception that does not pickle: its type and message
-            data = pickle.dumps(("error", RuntimeError(f"{reply[1]!r} (in a fit process; {exc})")), protocol=pickle.HIGHEST_PROTOCOL)
+            data = pickle.dumps(
+                ("error", RuntimeError(f"{reply[1]!r} (in a fit process; {exc})")), protocol=pickle.HIGHEST_PROTOCOL
+            )
         outbox.put(data)
     outbox.put(None)
     sender.join()
@@ -125,7 +133,9 @@ class _Worker:
     def __init__(self, ctx: Any, model: LoadModel, body_mass_kg: float | None) -> None:
         req_out, self.requests = ctx.Pipe(duplex=False)
         self.results, res_in = ctx.Pipe(duplex=False)
-        self.proc = ctx.Process(target=_worker_main, args=(os.getpid(), req_out, res_in, model, body_mass_kg), daemon=True)
+        self.proc = ctx.Process(
+            target=_worker_main, args=(os.getpid(), req_out, res_in, model, body_mass_kg), daemon=True
+        )
         self.proc.start()
         req_out.close()  # the parent keeps one end of each: a dead worker is then EOF or a broken pipe
         res_in.close()
@@ -182,7 +192,14 @@ class FitPool:
             except OSError:  # no process to be had (a limit on processes, memory): the serial run
                 self.close()
 
-    def submit(self, detected: DetectedStance, geometry: RunnerGeometry | None, frame_id: str, encode: bool, on_fitted: OnFitted) -> None:
+    def submit(
+        self,
+        detected: DetectedStance,
+        geometry: RunnerGeometry | None,
+        frame_id: str,
+        encode: bool,
+        on_fitted: OnFitted,
+    ) -> None:
         """Fit a stance; ``on_fitted(step, messages)`` runs after every effect queued before it."""
         args = (detected, geometry, frame_id, encode)
         if not self._workers:
@@ -264,5 +281,8 @@ class FitPool:
             return
         self.lost_workers += 1
         self.close()
-        self._queue = collections.deque((None, args, on_fitted) if on_fitted is not None else (head, args, None) for head, args, on_fitted in self._queue)
+        self._queue = collections.deque(
+            (None, args, on_fitted) if on_fitted is not None else (head, args, None)
+            for head, args, on_fitted in self._queue
+        )
         self._in_flight = 0

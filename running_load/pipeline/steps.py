@@ -72,7 +72,10 @@ def estimate_step(
         flags |= StanceFlag.NO_IMPACT_TRANSIENT
     if implausible(feats):
         flags |= StanceFlag.IMPLAUSIBLE
-    if not (np.all(np.isfinite(est.grf_per_kg)) and all(np.isfinite(v) or k in _MAY_BE_NAN for k, v in feats.as_dict().items())):
+    if not (
+        np.all(np.isfinite(est.grf_per_kg))
+        and all(np.isfinite(v) or k in _MAY_BE_NAN for k, v in feats.as_dict().items())
+    ):
         return StepResult(stance, None, None, "non-finite estimate", stance.flags | StanceFlag.FIT_FAILED)
     metrics = compute_step_metrics(stance, feats, flags, est.trunk_rmse_mps2, geometry)
     return StepResult(stance, est, feats, "", flags, metrics)
@@ -92,10 +95,7 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
 def implausible(features: StepFeatures) -> list[str]:
     """The features of a step outside :data:`PLAUSIBLE` (empty: plausible); NaN is not judged."""
     values = features.as_dict()
-    return [
-        k for k, (lo, hi) in PLAUSIBLE.items()
-        if np.isfinite(values.get(k, np.nan)) and not lo <= values[k] <= hi
-    ]
+    return [k for k, (lo, hi) in PLAUSIBLE.items() if np.isfinite(values.get(k, np.nan)) and not lo <= values[k] <= hi]
 
 
 #: features that are NaN by definition in some steps (no impact transient, first step, no body mass, no rising edge)
@@ -146,7 +146,11 @@ class StepPipeline:
         return [estimate_detected(d, self.model, self.body_mass_kg) for d in detected]
 
     def push_many(
-        self, t_s: npt.ArrayLike, accel: npt.ArrayLike, orientation: npt.ArrayLike | None = None, gyro: npt.ArrayLike | None = None
+        self,
+        t_s: npt.ArrayLike,
+        accel: npt.ArrayLike,
+        orientation: npt.ArrayLike | None = None,
+        gyro: npt.ArrayLike | None = None,
     ) -> list[StepResult]:
         """Feed samples; return the steps they completed.
 

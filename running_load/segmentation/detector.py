@@ -251,7 +251,9 @@ class StanceDetector:
         ks = self._ks
         if ks.settings is not self.settings or self._attrs_newer:
             return self._run_kernel(self._one, has_q, has_w)
-        code = self._kernel_counts(kn.run(self._one, 0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm))
+        code = self._kernel_counts(
+            kn.run(self._one, 0, has_q, has_w, ks.cs, ks.fs, ks.ist, ks.ring, ks.reorder, ks.warm)
+        )
         return [] if code == kn.EV_END else self._run_kernel(self._one, has_q, has_w, code=code)
 
     def push_many(

@@ -124,7 +124,7 @@ def rhythm_s(steps_before: Sequence[float], own_step_s: float, n_steps: int) -> 
     one): robust to a missed or a rejected contact. Clamped to the range of step times the lags
     were fitted over (``EDGE_LAG_STEP_RANGE_S``).
     """
-    recent = list(steps_before)[-(n_steps - 1):] if n_steps > 1 else []
+    recent = list(steps_before)[-(n_steps - 1) :] if n_steps > 1 else []
     steps = [v for v in recent if math.isfinite(v) and v > 0]
     if math.isfinite(own_step_s):
         steps.append(own_step_s)
@@ -135,7 +135,11 @@ def rhythm_s(steps_before: Sequence[float], own_step_s: float, n_steps: int) -> 
 
 
 def impulse_period(
-    recent: tuple[tuple[float, bool, float], ...], last_td: float, td: float, to: float, step_time: float | None,
+    recent: tuple[tuple[float, bool, float], ...],
+    last_td: float,
+    td: float,
+    to: float,
+    step_time: float | None,
     impulse: float,
 ) -> tuple[float | None, tuple[tuple[float, bool, float], ...]]:
     """The period whose body-weight impulse a stance carries (``Stance.impulse_period_s``), and the new history.
@@ -211,8 +215,12 @@ def pelvis_centre_vertical(w: StanceWindow, settings: DetectorSettings) -> tuple
 
 
 def pick_toeoff(
-    history: Sequence[tuple[float, float, float]], cue_times: tuple[float, float, float], toeoff_cue: str,
-    to_edge: float, to_ap: float, to_level: float,
+    history: Sequence[tuple[float, float, float]],
+    cue_times: tuple[float, float, float],
+    toeoff_cue: str,
+    to_edge: float,
+    to_ap: float,
+    to_level: float,
 ) -> tuple[float, str]:
     """The toe-off of this stream's steadiest cue, and the cue's name.
 
@@ -245,7 +253,10 @@ def pick_toeoff(
 
 
 def _free_fall_edge_events(
-    w: StanceWindow, st: DetectorSettings, last_td: float, steps_before: Sequence[float],
+    w: StanceWindow,
+    st: DetectorSettings,
+    last_td: float,
+    steps_before: Sequence[float],
     cue_history: Sequence[tuple[float, float, float]],
 ) -> StanceEvents:
     """``free_fall_edges``: the loading edges' tangents to free fall, the lags, the toe-off cue."""
@@ -256,8 +267,9 @@ def _free_fall_edge_events(
         fv_stance = centre
         fv_e = sosfiltfilt_fast(w.sos, centre) if len(centre) > 15 else centre
     to_fraction = st.td_edge_fraction if st.to_edge_fraction is None else st.to_edge_fraction
-    td, to = kn.free_fall_edges(t, fv_e, w.rise_t, w.fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction,
-                                to_fraction)
+    td, to = kn.free_fall_edges(
+        t, fv_e, w.rise_t, w.fall_t, st.td_search_s, st.to_search_s, st.td_edge_fraction, to_fraction
+    )
     td_shift = st.td_offset_s + (st.upper_back_td_shift_s if st.sensor_site == "upper_back" else 0.0)
     if centre is not None:
         td_shift += st.pelvis_centre_td_shift_s
@@ -296,7 +308,10 @@ def _free_fall_edge_events(
 
 
 def time_events(
-    w: StanceWindow, settings: DetectorSettings, last_td: float, steps_before: Sequence[float],
+    w: StanceWindow,
+    settings: DetectorSettings,
+    last_td: float,
+    steps_before: Sequence[float],
     cue_history: Sequence[tuple[float, float, float]],
 ) -> StanceEvents:
     """Touch-down and toe-off of one stance by ``settings.event_method``; the vertical levels where it finds none.
@@ -326,14 +341,31 @@ def time_events(
     if math.isfinite(td) and math.isfinite(to):
         return StanceEvents(td, to, out.cue, out.rhythm_s, out.f_vertical, out.cue_times, out.gyro_implausible)
     rng = w.peak - w.base
-    td = kn.last_crossing_before(t, w.fv_f, w.base + st.td_level_fraction * rng, w.rise_t, w.rise_t - st.td_search_s,
-                                 True, w.rise_t - st.td_search_s)
+    td = kn.last_crossing_before(
+        t,
+        w.fv_f,
+        w.base + st.td_level_fraction * rng,
+        w.rise_t,
+        w.rise_t - st.td_search_s,
+        True,
+        w.rise_t - st.td_search_s,
+    )
     to = kn.first_crossing_after(t, w.fv_f, w.base + st.to_level_fraction * rng, w.fall_t, w.fall_t + st.to_search_s)
     cue = "level" if out.cue else ""  # the vertical levels timed it where free_fall_edges found no edge
     return StanceEvents(td, to, cue, out.rhythm_s, out.f_vertical, out.cue_times, out.gyro_implausible)
 
 
 __all__ = [
-    "CUE_WINDOW", "MAX_TRUNK_RATE_RADPS", "StanceEvents", "StanceWindow", "ap_signal", "axis_unit", "impulse_period",
-    "pelvis_centre_vertical", "pick_toeoff", "rhythm_s", "time_events", "up_from_quaternion",
+    "CUE_WINDOW",
+    "MAX_TRUNK_RATE_RADPS",
+    "StanceEvents",
+    "StanceWindow",
+    "ap_signal",
+    "axis_unit",
+    "impulse_period",
+    "pelvis_centre_vertical",
+    "pick_toeoff",
+    "rhythm_s",
+    "time_events",
+    "up_from_quaternion",
 ]

@@ -387,7 +387,9 @@ def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> 
 
 
 @njit
-def _crossing(fs: np.ndarray, ist: np.ndarray, ring: np.ndarray, level: float, t_now: float, f_now: float) -> float:  # pragma: no cover (compiled)
+def _crossing(
+    fs: np.ndarray, ist: np.ndarray, ring: np.ndarray, level: float, t_now: float, f_now: float
+) -> float:  # pragma: no cover (compiled)
     """The stamp at which the filtered signal crossed ``level``, between the previous sample and this one."""
     f0 = fs[F_PREV_FV]
     end = ist[I_RING_END]
@@ -631,8 +633,14 @@ class KernelState:
 
 @njit
 def free_fall_edges(
-    t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, before_s: float, after_s: float,
-    fraction: float, to_fraction: float,
+    t: np.ndarray,
+    f: np.ndarray,
+    rise_t: float,
+    fall_t: float,
+    before_s: float,
+    after_s: float,
+    fraction: float,
+    to_fraction: float,
 ) -> tuple[float, float]:  # pragma: no cover (compiled)
     """Touch-down and toe-off from the stance's loading and unloading edges (NaN where absent).
 
@@ -736,7 +744,9 @@ def free_fall_edges(
 
 
 @njit
-def _gradient_at(t: np.ndarray, f: np.ndarray, i: int, uniform: bool, dx0: float) -> float:  # pragma: no cover (compiled)
+def _gradient_at(
+    t: np.ndarray, f: np.ndarray, i: int, uniform: bool, dx0: float
+) -> float:  # pragma: no cover (compiled)
     """``np.gradient(f, t)[i]`` (edge order 1)."""
     n = t.shape[0]
     if i == 0:
@@ -754,7 +764,9 @@ def _gradient_at(t: np.ndarray, f: np.ndarray, i: int, uniform: bool, dx0: float
 
 
 @njit
-def extremum(t: np.ndarray, x: np.ndarray, lo: float, hi: float, maximum: bool, allow_edge: bool) -> float:  # pragma: no cover (compiled)
+def extremum(
+    t: np.ndarray, x: np.ndarray, lo: float, hi: float, maximum: bool, allow_edge: bool
+) -> float:  # pragma: no cover (compiled)
     """Stamp of the extremum of ``x`` in ``[lo, hi]``, refined by a parabola when interior.
 
     At the window's edge: the edge stamp when ``allow_edge`` (the cue lies at or beyond the search
@@ -821,7 +833,9 @@ def last_crossing_before(
 
 
 @njit
-def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, after_s: float, level: float) -> float:  # pragma: no cover (compiled)
+def free_fall_level(
+    t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, after_s: float, level: float
+) -> float:  # pragma: no cover (compiled)
     """The first fall of ``f`` through ``level`` after its peak in ``[rise_t, fall_t]``; NaN if none.
 
     The fall must come before ``fall_t + after_s``.
@@ -847,7 +861,9 @@ def free_fall_level(t: np.ndarray, f: np.ndarray, rise_t: float, fall_t: float, 
 
 
 @njit
-def first_crossing_after(t: np.ndarray, f: np.ndarray, level: float, after: float, not_after: float) -> float:  # pragma: no cover (compiled)
+def first_crossing_after(
+    t: np.ndarray, f: np.ndarray, level: float, after: float, not_after: float
+) -> float:  # pragma: no cover (compiled)
     """First downward crossing of ``level`` in ``[after, not_after]``.
 
     ``not_after`` where there is none, NaN without samples there.
@@ -871,7 +887,9 @@ def _mean(a: np.ndarray) -> float:  # pragma: no cover (compiled)
 
 
 @njit
-def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: float, gravity: float) -> float:  # pragma: no cover (compiled)
+def vertical_excursion(
+    t: np.ndarray, f: np.ndarray, start_s: float, stop_s: float, gravity: float
+) -> float:  # pragma: no cover (compiled)
     """Vertical excursion (m, max - min) over one step ``[start_s, stop_s)`` from the vertical specific force ``f``.
 
     The vertical acceleration (specific force - ``gravity``) is integrated twice on a 1 kHz grid.
@@ -920,7 +938,9 @@ def vertical_excursion(t: np.ndarray, f: np.ndarray, start_s: float, stop_s: flo
 
 
 @njit
-def half_means(t: np.ndarray, h: np.ndarray, td: float, to: float) -> tuple[bool, float, float, float]:  # pragma: no cover (compiled)
+def half_means(
+    t: np.ndarray, h: np.ndarray, td: float, to: float
+) -> tuple[bool, float, float, float]:  # pragma: no cover (compiled)
     """The mean of the second half's rows of ``h`` minus the first half's, ``[td, to]`` (False: a half is empty)."""
     mid = 0.5 * (td + to)
     a0 = a1 = a2 = 0.0
@@ -944,7 +964,9 @@ def half_means(t: np.ndarray, h: np.ndarray, td: float, to: float) -> tuple[bool
 
 
 @njit
-def stance_means(t: np.ndarray, w: np.ndarray, td: float, to: float) -> tuple[int, bool, float, float, float]:  # pragma: no cover (compiled)
+def stance_means(
+    t: np.ndarray, w: np.ndarray, td: float, to: float
+) -> tuple[int, bool, float, float, float]:  # pragma: no cover (compiled)
     """The stance rows of the gyro ``[td, to]``: their count, whether any reads non-zero (NaN does), their mean."""
     w0 = w1 = w2 = 0.0
     n = 0
@@ -963,7 +985,9 @@ def stance_means(t: np.ndarray, w: np.ndarray, td: float, to: float) -> tuple[in
 
 
 @njit
-def stance_window(t: np.ndarray, lo: float, hi: float, rate: float) -> tuple[int, int, int]:  # pragma: no cover (compiled)
+def stance_window(
+    t: np.ndarray, lo: float, hi: float, rate: float
+) -> tuple[int, int, int]:  # pragma: no cover (compiled)
     """The stance window's rows ``lo <= t <= hi`` of an ascending ``t`` as ``[i0, i1)``, and its irregular steps.
 
     An irregular step: ``abs(dt * rate - 1.0) > 0.2`` between consecutive window samples (the
@@ -990,6 +1014,15 @@ def stance_window(t: np.ndarray, lo: float, hi: float, rate: float) -> tuple[int
 
 
 __all__ = [
-    "KernelState", "extremum", "first_crossing_after", "free_fall_edges", "half_means", "last_crossing_before",
-    "refresh_levels", "run", "stance_means", "stance_window", "vertical_excursion",
+    "KernelState",
+    "extremum",
+    "first_crossing_after",
+    "free_fall_edges",
+    "half_means",
+    "last_crossing_before",
+    "refresh_levels",
+    "run",
+    "stance_means",
+    "stance_window",
+    "vertical_excursion",
 ]

@@ -12,7 +12,9 @@ import running_load.segmentation.kernels as kn
 from running_load.signal.filters import FloatArray
 
 
-def detection_filter(cutoff_hz: float, rate_hz: float) -> tuple[list[tuple[float, ...]], list[tuple[float, float]], float]:
+def detection_filter(
+    cutoff_hz: float, rate_hz: float
+) -> tuple[list[tuple[float, ...]], list[tuple[float, float]], float]:
     """The detection's causal low-pass: a 2nd-order Butterworth as sections, their steady-state start, its delay.
 
     Returns:

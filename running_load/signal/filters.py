@@ -93,7 +93,9 @@ def sosfiltfilt_fast(sos: FloatArray, x: FloatArray) -> FloatArray:
 
 
 @compiled.njit
-def _sosfiltfilt_odd(sos: FloatArray, zi: FloatArray, x: FloatArray, edge: int) -> FloatArray:  # pragma: no cover (compiled)
+def _sosfiltfilt_odd(
+    sos: FloatArray, zi: FloatArray, x: FloatArray, edge: int
+) -> FloatArray:  # pragma: no cover (compiled)
     n = x.shape[0]
     m = n + 2 * edge
     ext = np.empty(m)
@@ -120,7 +122,7 @@ def _sosfiltfilt_odd(sos: FloatArray, zi: FloatArray, x: FloatArray, edge: int) 
                 z[s, 1] = sos[s, 2] * xc - sos[s, 5] * xn
                 xc = xn
             y[k] = xc
-    return y[edge:edge + n].copy()
+    return y[edge : edge + n].copy()
 
 
 __all__ = ["FloatArray", "level_crossing", "lowpass_sos", "sosfiltfilt", "sosfiltfilt_fast"]

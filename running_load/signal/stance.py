@@ -148,16 +148,23 @@ def check_stance_samples(stance: Stance, min_contact_s: float, min_samples: int)
         raise NonFiniteInputError(
             f"stance touch-down {stance.touchdown_s!r} or toe-off {stance.toeoff_s!r} is not finite"
         )
-    if compiled.ENABLED and stance.contact_time_s >= min_contact_s and _samples_usable(
-        np.ascontiguousarray(t), np.ascontiguousarray(f), float(stance.touchdown_s), float(stance.toeoff_s), int(min_samples)
+    if (
+        compiled.ENABLED
+        and stance.contact_time_s >= min_contact_s
+        and _samples_usable(
+            np.ascontiguousarray(t),
+            np.ascontiguousarray(f),
+            float(stance.touchdown_s),
+            float(stance.toeoff_s),
+            int(min_samples),
+        )
     ):
         return  # the checks below would pass; they run (and name the fault) otherwise
     bad = ~np.isfinite(f) | ~np.isfinite(t)
     if np.any(bad):
         first = int(np.flatnonzero(bad)[0])
         raise NonFiniteInputError(
-            f"stance holds {int(bad.sum())} non-finite samples (first at index {first}: "
-            f"t={t[first]!r}, f={f[first]!r})"
+            f"stance holds {int(bad.sum())} non-finite samples (first at index {first}: t={t[first]!r}, f={f[first]!r})"
         )
     if stance.contact_time_s < min_contact_s:
         raise StanceTooShortError(

@@ -123,7 +123,9 @@ def walking_stream(duration_s: float = 10.0, rate_hz: float = 500.0, seed: int =
     return SyntheticStream(t, acc, np.array([]), np.array([]), vert)
 
 
-def standing_stream(duration_s: float = 10.0, rate_hz: float = 500.0, seed: int = 0, tilt_deg: float = 0.0) -> SyntheticStream:
+def standing_stream(
+    duration_s: float = 10.0, rate_hz: float = 500.0, seed: int = 0, tilt_deg: float = 0.0
+) -> SyntheticStream:
     """Standing still or a sensor on a table: gravity plus noise."""
     rng = np.random.default_rng(seed)
     t = np.arange(int(round(duration_s * rate_hz))) / rate_hz

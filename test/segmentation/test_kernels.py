@@ -61,7 +61,9 @@ def _trial_cases(shared_trials) -> list[tuple]:
         cases.append((trial.t_s, acc, {}, None, None, None))
     for trial in shared_trials[::5]:
         acc = np.c_[trial.ap_mps2, np.zeros_like(trial.ap_mps2), trial.vertical_mps2]
-        cases.append((trial.t_s, acc, dict(vertical_axis="z", ap_axis="x", event_method="ap_extrema"), None, None, None))
+        cases.append(
+            (trial.t_s, acc, dict(vertical_axis="z", ap_axis="x", event_method="ap_extrema"), None, None, None)
+        )
     return cases
 
 
@@ -117,13 +119,19 @@ def _synthetic_cases() -> list[tuple]:
     cases.append((t, acc, dict(warmup_s=3.0, buffer_s=12.0, reorder_window_s=0.1), None, None, None))
     phase = math.pi * (g.t_s - g.t_s[0]) / 0.36
     gyro = np.c_[0.4 * np.sin(phase), 0.3 * np.cos(2 * phase), 0.8 * np.sin(phase + 0.3)]
-    for kwargs in (dict(sensor_site="pelvis"), dict(toeoff_cue="ap_minimum"), dict(event_method="vertical_levels"),
-                   dict(vertical_axis="z", ap_axis="-x", sensor_site="upper_back")):
+    for kwargs in (
+        dict(sensor_site="pelvis"),
+        dict(toeoff_cue="ap_minimum"),
+        dict(event_method="vertical_levels"),
+        dict(vertical_axis="z", ap_axis="-x", sensor_site="upper_back"),
+    ):
         cases.append((g.t_s, g.accel_mps2, kwargs, None, gyro, None))
     return cases
 
 
-def test_shared_recordings_in_any_chunking_and_without_numba(shared_trials, shared_alcantara2022: Path, hamner: Path) -> None:
+def test_shared_recordings_in_any_chunking_and_without_numba(
+    shared_trials, shared_alcantara2022: Path, hamner: Path
+) -> None:
     from running_load.io.trc import read_trc, virtual_imu
 
     cases = _trial_cases(shared_trials)
@@ -155,8 +163,11 @@ def test_hostile_streams_in_any_chunking() -> None:
     from hypothesis import HealthCheck, given, settings
     from test_properties import EXAMPLES, hostile_streams
 
-    @settings(max_examples=max(EXAMPLES // 20, 20), deadline=None,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    @settings(
+        max_examples=max(EXAMPLES // 20, 20),
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    )
     @given(hostile_streams())
     def check(stream) -> None:
         t, acc, chunk, _ = stream

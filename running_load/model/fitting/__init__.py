@@ -28,10 +28,24 @@ Objectives (``objective``):
 from running_load.model.fitting.fitter import MsdFitter, load_rare_paths
 from running_load.model.fitting.minpack import minpack_lm
 from running_load.model.fitting.settings import (
-    OBJECTIVES, TWO_MASS, ConstraintWeights, LtiSystem, MsdBounds, MsdFitResult, ParameterPrior,
+    OBJECTIVES,
+    TWO_MASS,
+    ConstraintWeights,
+    LtiSystem,
+    MsdBounds,
+    MsdFitResult,
+    ParameterPrior,
 )
 
 __all__ = [
-    "OBJECTIVES", "TWO_MASS", "ConstraintWeights", "LtiSystem", "MsdBounds", "MsdFitResult", "MsdFitter",
-    "ParameterPrior", "load_rare_paths", "minpack_lm",
+    "OBJECTIVES",
+    "TWO_MASS",
+    "ConstraintWeights",
+    "LtiSystem",
+    "MsdBounds",
+    "MsdFitResult",
+    "MsdFitter",
+    "ParameterPrior",
+    "load_rare_paths",
+    "minpack_lm",
 ]

@@ -1,6 +1,5 @@
 """The per-step fitter: the grid's global stage, the local search from its best points, the result."""
 
-
 from __future__ import annotations
 
 import functools
@@ -30,28 +29,45 @@ from running_load.signal.stance import PreparedStance
 from running_load.signal.filters import FloatArray
 from running_load.model.fitting.minpack import _LM_OUTCOME, minpack_lm
 from running_load.model.fitting.problem import (
-    _NO_GRID_ROWS, _NO_ROWS, _Problem, _constraint_rows, _final_initial_state, _hinge, _one_basis, _residuals_batch,
+    _NO_GRID_ROWS,
+    _NO_ROWS,
+    _Problem,
+    _constraint_rows,
+    _final_initial_state,
+    _hinge,
+    _one_basis,
+    _residuals_batch,
     _residuals_batch_plain,
 )
 from running_load.model.fitting.search import _Objective
 from running_load.model.fitting.settings import (
-    OBJECTIVES, TWO_MASS, ConstraintWeights, LtiSystem, MsdBounds, MsdFitResult, ParameterPrior, _bounds_arrays,
+    OBJECTIVES,
+    TWO_MASS,
+    ConstraintWeights,
+    LtiSystem,
+    MsdBounds,
+    MsdFitResult,
+    ParameterPrior,
+    _bounds_arrays,
     _log_bounds,
 )
 
 
 @functools.lru_cache(maxsize=8)
 def _grid_bases(
-    lo: tuple[float, ...], hi: tuple[float, ...], counts: tuple[int, ...], dt_s: float, n_max: int, system: LtiSystem = TWO_MASS
+    lo: tuple[float, ...],
+    hi: tuple[float, ...],
+    counts: tuple[int, ...],
+    dt_s: float,
+    n_max: int,
+    system: LtiSystem = TWO_MASS,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """Grid points (log) and their bases on ``k dt``, ``k < n_max``, with cumulative trunk Gram.
 
     Also the two bases as ``(G * S, n_max)`` rows (sample axis last, C order): a stance's
     products over its first ``n`` samples are then one BLAS call each (``rows[:, :n] @ x``).
     """
-    axes = [
-        np.log(l) + (np.arange(c) + 0.5) / c * (np.log(h) - np.log(l)) for l, h, c in zip(lo, hi, counts)
-    ]
+    axes = [np.log(l) + (np.arange(c) + 0.5) / c * (np.log(h) - np.log(l)) for l, h, c in zip(lo, hi, counts)]
     log_grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, len(lo))
     t = dt_s * np.arange(n_max)
     trunk, grf = system.response_basis(np.exp(log_grid), t)
@@ -164,8 +180,16 @@ class MsdFitter:
                         rows[:, r] = grf_rows[:, nz] @ cons_w[r, nz]
                 rows_all = rows.reshape(n_grid, n_state, -1)
             cost = grid_costs(
-                atb_all, rows_all, grf_all, gram_all, n, prob.trunk_accel, prob.constraint_targets, prob.hinge_scale,
-                prior_cost, int(self.n_starts),
+                atb_all,
+                rows_all,
+                grf_all,
+                gram_all,
+                n,
+                prob.trunk_accel,
+                prob.constraint_targets,
+                prob.hinge_scale,
+                prior_cost,
+                int(self.n_starts),
             )
             return log_grid[best_points(cost, prior_cost, prob.prior.weight > 0, int(self.n_starts))]
         trunk = trunk_all[:, :n]
@@ -233,7 +257,15 @@ class MsdFitter:
                 if fused:
                     sol = objective.search(u0, int(self.max_nfev), self.tolerance)
                 else:
-                    sol = minpack_lm(objective.fun, objective.jac, u0, int(self.max_nfev), self.tolerance, self.tolerance, self.tolerance)
+                    sol = minpack_lm(
+                        objective.fun,
+                        objective.jac,
+                        u0,
+                        int(self.max_nfev),
+                        self.tolerance,
+                        self.tolerance,
+                        self.tolerance,
+                    )
             except (ValueError, np.linalg.LinAlgError):
                 continue
             if not sol.x.size:
@@ -269,15 +301,41 @@ class MsdFitter:
                 # the initial state, the final re-solve and the curves in one kernel: _finish_staged's steps
                 cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
                 x0_state, trunk_sf, grf_per_kg, mse, cost, info = final_state(
-                    mu, v, v_inv, theta_1, log_theta[None, :], prob.t, prob.trunk_scale, cons, prob.rhs, prob.hinge_scale,
-                    prob.prior_centre, prob.prior_scale, prob.prior.weight > 0, prob.constrained,
-                    prob.weights.nonnegativity_final / (G * np.sqrt(prob.n)), prepared.f_vertical_mps2,
+                    mu,
+                    v,
+                    v_inv,
+                    theta_1,
+                    log_theta[None, :],
+                    prob.t,
+                    prob.trunk_scale,
+                    cons,
+                    prob.rhs,
+                    prob.hinge_scale,
+                    prob.prior_centre,
+                    prob.prior_scale,
+                    prob.prior.weight > 0,
+                    prob.constrained,
+                    prob.weights.nonnegativity_final / (G * np.sqrt(prob.n)),
+                    prepared.f_vertical_mps2,
                 )
                 if info != -1 and info not in _LM_OUTCOME:
                     raise ValueError(f"MINPACK lmder refused the problem (info {info})")
                 th = theta_1[0]
                 params = MsdParameters(float(th[0]), float(th[1]), float(th[2]), float(th[3]))
-                return self._result(prepared, prob, params, x0_state, trunk_sf, grf_per_kg, float(mse), float(cost), success, message, n_eval, start)
+                return self._result(
+                    prepared,
+                    prob,
+                    params,
+                    x0_state,
+                    trunk_sf,
+                    grf_per_kg,
+                    float(mse),
+                    float(cost),
+                    success,
+                    message,
+                    n_eval,
+                    start,
+                )
         return self._finish_staged(prepared, prob, log_theta, success, message, n_eval, start)
 
     def _finish_staged(
@@ -313,7 +371,18 @@ class MsdFitter:
         trunk_res = trunk_sf - prepared.f_vertical_mps2
         mse = float(np.mean(trunk_res**2))
         return self._result(
-            prepared, prob, system.make_params(theta), x0_state, trunk_sf, grf_per_kg, mse, float(0.5 * res @ res), success, message, n_eval, start
+            prepared,
+            prob,
+            system.make_params(theta),
+            x0_state,
+            trunk_sf,
+            grf_per_kg,
+            mse,
+            float(0.5 * res @ res),
+            success,
+            message,
+            n_eval,
+            start,
         )
 
     def _result(

@@ -11,7 +11,6 @@ import scipy.special
 
 from running_load.signal.filters import FloatArray
 
-
 #: least_squares' wording of MINPACK's outcome (``info``), so that a fit's message does not change
 _LM_OUTCOME = {
     1: (True, "`ftol` termination condition is satisfied."),

@@ -1,6 +1,5 @@
 """One stance's fitting problem: the trunk signal, the constraint rows, and the residuals of a candidate."""
 
-
 from __future__ import annotations
 
 import functools
@@ -130,8 +129,19 @@ def _residuals_batch(log_theta: FloatArray, prob: _Problem) -> tuple[FloatArray,
         if ok:
             cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
             return residuals_from_modes(
-                mu, v, v_inv, theta, log_theta, prob.t, prob.trunk_scale, cons, prob.rhs, prob.hinge_scale,
-                prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
+                mu,
+                v,
+                v_inv,
+                theta,
+                log_theta,
+                prob.t,
+                prob.trunk_scale,
+                cons,
+                prob.rhs,
+                prob.hinge_scale,
+                prob.prior_centre,
+                prob.prior_scale,
+                prob.prior.weight > 0,
             )
     return _residuals_batch_plain(log_theta, prob)
 
@@ -224,7 +234,9 @@ def _final_initial_state(
     return y, _residuals_for_y(prob, log_theta, a, grf, y)
 
 
-def _residuals_for_y(prob: _Problem, log_theta: FloatArray, a: FloatArray, grf: FloatArray, y: FloatArray) -> FloatArray:
+def _residuals_for_y(
+    prob: _Problem, log_theta: FloatArray, a: FloatArray, grf: FloatArray, y: FloatArray
+) -> FloatArray:
     parts = [a @ y - prob.rhs]
     if prob.hinge_scale > 0:
         parts.append(prob.hinge_scale * np.minimum(G + grf @ y, 0.0))

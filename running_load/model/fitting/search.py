@@ -1,6 +1,5 @@
 """The local search: MINPACK's Levenberg-Marquardt over the dynamic parameters, bounds by a logistic transform."""
 
-
 from __future__ import annotations
 
 
@@ -63,8 +62,19 @@ class _Objective:
         if compiled.ENABLED and prob.system is TWO_MASS:
             cons = prob.constraint_matrix if prob.constraint_matrix is not None else _NO_ROWS
             ok, r, j = residuals_and_jacobian(
-                self._x, self._STEP, self.log_lo, self.log_span, MODAL_COND_LIMIT, prob.t, prob.trunk_scale, cons,
-                prob.rhs, prob.hinge_scale, prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
+                self._x,
+                self._STEP,
+                self.log_lo,
+                self.log_span,
+                MODAL_COND_LIMIT,
+                prob.t,
+                prob.trunk_scale,
+                cons,
+                prob.rhs,
+                prob.hinge_scale,
+                prob.prior_centre,
+                prob.prior_scale,
+                prob.prior.weight > 0,
             )
             if ok:
                 self._r, self._j = r, j
@@ -100,9 +110,27 @@ class _Objective:
         known_x, known_r, known_jac = _NO_POINTS[len(u0)], _NO_ROWS, _NO_JACOBIANS
         while True:
             ok, x, fvec, info, n_eval = lm_search(
-                u0, max_nfev, tol, tol, tol, 100.0, self._STEP, self.log_lo, self.log_span, MODAL_COND_LIMIT, prob.t,
-                prob.trunk_scale, cons, prob.rhs, prob.hinge_scale, prob.prior_centre, prob.prior_scale, prob.prior.weight > 0,
-                known_x, known_r, known_jac,
+                u0,
+                max_nfev,
+                tol,
+                tol,
+                tol,
+                100.0,
+                self._STEP,
+                self.log_lo,
+                self.log_span,
+                MODAL_COND_LIMIT,
+                prob.t,
+                prob.trunk_scale,
+                cons,
+                prob.rhs,
+                prob.hinge_scale,
+                prob.prior_centre,
+                prob.prior_scale,
+                prob.prior.weight > 0,
+                known_x,
+                known_r,
+                known_jac,
             )
             if ok:
                 break
@@ -114,7 +142,9 @@ class _Objective:
         if info not in _LM_OUTCOME:
             return scipy.optimize.OptimizeResult(x=np.empty(0))
         success, message = _LM_OUTCOME[info]
-        return scipy.optimize.OptimizeResult(x=x, cost=0.5 * float(np.dot(fvec, fvec)), fun=fvec, success=success, message=message)
+        return scipy.optimize.OptimizeResult(
+            x=x, cost=0.5 * float(np.dot(fvec, fvec)), fun=fvec, success=success, message=message
+        )
 
     def _is_cached(self, x: FloatArray) -> bool:
         # the bytes, not np.array_equal (its per-call overhead, twice per evaluation): a -0.0 for

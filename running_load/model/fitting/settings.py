@@ -1,6 +1,5 @@
 """The fit's settings and result: the system fitted, the bounds, the constraint weights, the prior."""
 
-
 from __future__ import annotations
 
 import functools
@@ -23,7 +22,6 @@ from running_load.model.msd import (
     simulate,
 )
 from running_load.signal.filters import FloatArray
-
 
 OBJECTIVES: tuple[str, ...] = ("constrained", "seed")
 
@@ -74,7 +72,12 @@ def _two_mass_simulate(theta: FloatArray, x0: FloatArray, t: FloatArray) -> tupl
 
 #: the two-mass model of :mod:`running_load.model.msd`
 TWO_MASS = LtiSystem(
-    DYNAMIC_PARAMETER_NAMES, STATE_NAMES, response_basis, equilibrium_state, _two_mass_simulate, MsdParameters.from_array,
+    DYNAMIC_PARAMETER_NAMES,
+    STATE_NAMES,
+    response_basis,
+    equilibrium_state,
+    _two_mass_simulate,
+    MsdParameters.from_array,
     ref="running_load.model.fitting:TWO_MASS",
 )
 

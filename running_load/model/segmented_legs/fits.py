@@ -18,12 +18,27 @@ import scipy.optimize
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.signal.filters import FloatArray
 from running_load.model.segmented_legs.mechanics import (
-    JOINTS, LEG_RATIOS, SEGMENTS, Dynamics, HuntCrossley, LegChain, Trajectory, simulate, simulate_sm,
+    JOINTS,
+    LEG_RATIOS,
+    SEGMENTS,
+    Dynamics,
+    HuntCrossley,
+    LegChain,
+    Trajectory,
+    simulate,
+    simulate_sm,
 )
 
 
-def fit_batched(sim: Callable[[FloatArray], list[Trajectory]], residual: Callable[[Trajectory], FloatArray], x0: FloatArray,
-                lo: FloatArray, hi: FloatArray, max_nfev: int, rel_step: float = 1e-4) -> scipy.optimize.OptimizeResult:
+def fit_batched(
+    sim: Callable[[FloatArray], list[Trajectory]],
+    residual: Callable[[Trajectory], FloatArray],
+    x0: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    max_nfev: int,
+    rel_step: float = 1e-4,
+) -> scipy.optimize.OptimizeResult:
     """``least_squares`` (trust-region reflective) whose forward-difference Jacobian is one batched simulation."""
     span = hi - lo
 
@@ -123,11 +138,11 @@ def _dense_grid(contact_s: float) -> FloatArray:
 
 #: starting values and bounds of the fitted parameters
 _PARAMS: dict[str, tuple[float, float, float]] = {
-    "k_knee": (400.0, 20.0, 5000.0),       # N m/rad (for 70 kg; scaled by body mass)
+    "k_knee": (400.0, 20.0, 5000.0),  # N m/rad (for 70 kg; scaled by body mass)
     "k_ankle": (400.0, 20.0, 5000.0),
-    "rest_knee": (0.0, -0.6, 0.6),         # rad, added to the touch-down relative angle
+    "rest_knee": (0.0, -0.6, 0.6),  # rad, added to the touch-down relative angle
     "rest_ankle": (0.0, -0.6, 0.6),
-    "act_mu_s": (0.10, -0.05, 0.40),       # s from touch-down
+    "act_mu_s": (0.10, -0.05, 0.40),  # s from touch-down
     "act_sigma_s": (0.12, 0.03, 0.60),
 }
 
@@ -139,8 +154,14 @@ def _param_names(model: str) -> list[str]:
     return names
 
 
-def _batch_dynamics(model: str, chain: LegChain, vals: Mapping[str, FloatArray], psi_init: FloatArray,
-                    contact_point: tuple[float, float], contact: FloatArray | None) -> Dynamics:
+def _batch_dynamics(
+    model: str,
+    chain: LegChain,
+    vals: Mapping[str, FloatArray],
+    psi_init: FloatArray,
+    contact_point: tuple[float, float],
+    contact: FloatArray | None,
+) -> Dynamics:
     """The batch's dynamics from parameter columns ``vals`` (each (B,)); ``contact`` (B, 4) rows for ``ksaa``."""
     joints = JOINTS[model]
     mass_scale = chain.total_mass_kg / NOMINAL_MASS_KG
@@ -156,8 +177,15 @@ def _contact_rows(hc: HuntCrossley, b: int) -> FloatArray:
     return np.tile([hc.stiffness, hc.damping_spm, hc.horizontal_npm, hc.horizontal_nspm], (b, 1)).astype(float)
 
 
-def fit_markers(model: str, ms: MarkerStance, contact: HuntCrossley | None = None, max_nfev: int = 30,
-                fit_contact: bool = False, acc_scale: float = 2.0, pull_weight: float = 0.0) -> FitResult:
+def fit_markers(
+    model: str,
+    ms: MarkerStance,
+    contact: HuntCrossley | None = None,
+    max_nfev: int = 30,
+    fit_contact: bool = False,
+    acc_scale: float = 2.0,
+    pull_weight: float = 0.0,
+) -> FitResult:
     """Fit one model to the hip trajectory of one stance (the paper's protocol; the whole contact simulated).
 
     Fitted: the joint stiffnesses and rest angles (offsets from the touch-down angles), the
@@ -185,6 +213,7 @@ def fit_markers(model: str, ms: MarkerStance, contact: HuntCrossley | None = Non
 
         def sim(xs: FloatArray, t: FloatArray = t_obs) -> list[Trajectory]:
             return simulate_sm(xs, ms.body_mass_kg, hip_obs[0], c, t, rtol=1e-6)
+
     else:
         pts = ms.points(model)
         lengths = np.linalg.norm(np.diff(pts, axis=0), axis=1)
@@ -222,8 +251,11 @@ def fit_markers(model: str, ms: MarkerStance, contact: HuntCrossley | None = Non
             dyn = _batch_dynamics(model, chain, vals, psi0, cp, rows)
             w = xs[:, nn:]
             b = len(xs)
-            y0 = (np.c_[np.tile(cp, (b, 1)), np.tile(th0, (b, 1)), np.zeros((b, 2)), w] if dyn.floating
-                  else np.c_[np.tile(th0, (b, 1)), w])
+            y0 = (
+                np.c_[np.tile(cp, (b, 1)), np.tile(th0, (b, 1)), np.zeros((b, 2)), w]
+                if dyn.floating
+                else np.c_[np.tile(th0, (b, 1)), w]
+            )
             return simulate(dyn, y0, t)
 
     def residual(tr: Trajectory) -> FloatArray:
@@ -241,8 +273,14 @@ def fit_markers(model: str, ms: MarkerStance, contact: HuntCrossley | None = Non
 
     res = fit_batched(sim, residual, x0, np.minimum(lo, x0), np.maximum(hi, x0 + 1e-9), max_nfev)
     tr = sim(res.x[None, :], dense)[0]
-    return FitResult(model, dict(zip(names, map(float, res.x))), tr, float(tr.t_s[-1] / ms.contact_s),
-                     time.perf_counter() - start, float(res.cost))
+    return FitResult(
+        model,
+        dict(zip(names, map(float, res.x))),
+        tr,
+        float(tr.t_s[-1] / ms.contact_s),
+        time.perf_counter() - start,
+        float(res.cost),
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -265,8 +303,9 @@ def _two_link(base: FloatArray, hip: FloatArray, l1: float, l2: float) -> FloatA
     return np.array([phi - alpha, math.atan2(hip[1] - knee[1], hip[0] - knee[0])])
 
 
-def touchdown_state(model: str, lengths_m: FloatArray, speed_mps: float, vertical_mps: float, contact_s: float,
-                    knee_flexion_rad: float) -> tuple[FloatArray, FloatArray]:
+def touchdown_state(
+    model: str, lengths_m: FloatArray, speed_mps: float, vertical_mps: float, contact_s: float, knee_flexion_rad: float
+) -> tuple[FloatArray, FloatArray]:
     """Initial angles and angular velocities from the stance's timing.
 
     The hip is half the stance's travel (``speed * contact / 2``) behind the contact point (a
@@ -284,7 +323,7 @@ def touchdown_state(model: str, lengths_m: FloatArray, speed_mps: float, vertica
     dx = float(np.clip(-0.5 * speed_mps * contact_s - base[0], -0.95 * reach, 0.95 * reach))
     hip = base + np.array([dx, math.sqrt(reach * reach - dx * dx)])
     th = np.r_[foot, _two_link(base, hip, l1, l2)]
-    leg = th[len(foot):]
+    leg = th[len(foot) :]
     jac = np.vstack([-chain_l * np.sin(leg), chain_l * np.cos(leg)])
     w = np.r_[np.zeros(len(foot)), np.linalg.solve(jac, np.array([speed_mps, vertical_mps]))]
     return th, w
@@ -310,9 +349,17 @@ class TrunkObjective:
     rate_hz: float = 100.0
 
 
-def fit_trunk(model: str, t_s: FloatArray, f_vertical_mps2: FloatArray, contact_s: float, step_s: float | None,
-              leg_length_m: float, contact: HuntCrossley | None = None, objective: TrunkObjective = TrunkObjective(),
-              max_nfev: int = 20) -> FitResult:
+def fit_trunk(
+    model: str,
+    t_s: FloatArray,
+    f_vertical_mps2: FloatArray,
+    contact_s: float,
+    step_s: float | None,
+    leg_length_m: float,
+    contact: HuntCrossley | None = None,
+    objective: TrunkObjective = TrunkObjective(),
+    max_nfev: int = 20,
+) -> FitResult:
     """Fit one model to the trunk's vertical specific force of one stance (times from touch-down).
 
     Segment lengths are ``leg_length_m`` times :data:`LEG_RATIOS`; the initial state comes from
@@ -340,13 +387,15 @@ def fit_trunk(model: str, t_s: FloatArray, f_vertical_mps2: FloatArray, contact_
 
     def sim(xs: FloatArray, t: FloatArray = grid) -> list[Trajectory]:
         vals = {n: xs[:, i] for i, n in enumerate(names)}
-        states = [touchdown_state(model, lengths, float(v), v_y0, contact_s, float(kf))
-                  for v, kf in zip(vals["speed_mps"], vals["knee_td_rad"])]
+        states = [
+            touchdown_state(model, lengths, float(v), v_y0, contact_s, float(kf))
+            for v, kf in zip(vals["speed_mps"], vals["knee_td_rad"])
+        ]
         th0 = np.array([s[0] for s in states])
         w0 = np.array([s[1] for s in states])
         # rest angles are offsets from each member's own touch-down angles
         dyn = _batch_dynamics(model, chain, vals, np.zeros(chain.n - 1), (0.0, 0.0), np.repeat(rows0, len(xs), axis=0))
-        dyn = replace(dyn, rest_rad=dyn.rest_rad + np.diff(th0, axis=1)[:, -dyn.rest_rad.shape[1]:])
+        dyn = replace(dyn, rest_rad=dyn.rest_rad + np.diff(th0, axis=1)[:, -dyn.rest_rad.shape[1] :])
         b = len(xs)
         y0 = np.c_[np.zeros((b, 2)), th0, np.zeros((b, 2)), w0] if dyn.floating else np.c_[th0, w0]
         return simulate(dyn, y0, t)
@@ -360,7 +409,10 @@ def fit_trunk(model: str, t_s: FloatArray, f_vertical_mps2: FloatArray, contact_
         trunk[:m] = (tr.hip_acc_mps2[:, 1] + G - meas[:m]) / G
         fy, fx = np.zeros(len(grid)), np.zeros(len(grid))
         fy[:m], fx[:m] = tr.grf_n[:, 1], tr.grf_n[:, 0]
-        extra = [objective.edge * fy[-1] / bw, objective.horizontal_impulse * float(np.trapezoid(fx, grid)) / (bw * period)]
+        extra = [
+            objective.edge * fy[-1] / bw,
+            objective.horizontal_impulse * float(np.trapezoid(fx, grid)) / (bw * period),
+        ]
         if step_s is not None:
             extra.append(objective.impulse * (float(np.trapezoid(fy, grid)) / (bw * step_s) - 1.0))
         pull = objective.pull * np.maximum(-fy, 0.0) / bw

@@ -125,8 +125,13 @@ class LegChain:
         lengths = np.asarray(lengths_m, dtype=float)
         frac = np.array([DEMPSTER[n] for n in names])
         masses = frac[:, 0] * body_mass_kg
-        return cls(lengths, masses, frac[:, 1] * lengths, masses * (frac[:, 2] * lengths) ** 2,
-                   float(body_mass_kg - masses.sum()))
+        return cls(
+            lengths,
+            masses,
+            frac[:, 1] * lengths,
+            masses * (frac[:, 2] * lengths) ** 2,
+            float(body_mass_kg - masses.sum()),
+        )
 
     @property
     def n(self) -> int:
@@ -141,7 +146,7 @@ class LegChain:
     def above_kg(self) -> FloatArray:
         """``S_i``: the mass above each segment (the segments further up plus the HAT)."""
         m = self.masses_kg
-        return np.array([m[i + 1:].sum() for i in range(self.n)]) + self.hat_mass_kg
+        return np.array([m[i + 1 :].sum() for i in range(self.n)]) + self.hat_mass_kg
 
     def moments(self) -> FloatArray:
         """``b_i = m_i d_i + L_i S_i`` (kg m)."""
@@ -154,8 +159,11 @@ class LegChain:
         for i in range(n):
             for j in range(n):
                 lo, hi = min(i, j), max(i, j)
-                a[i, j] = (self.masses_kg[i] * self.com_from_distal_m[i] ** 2 + self.inertia_kgm2[i] + L[i] ** 2 * s[i]
-                           if i == j else L[lo] * b[hi])
+                a[i, j] = (
+                    self.masses_kg[i] * self.com_from_distal_m[i] ** 2 + self.inertia_kgm2[i] + L[i] ** 2 * s[i]
+                    if i == j
+                    else L[lo] * b[hi]
+                )
         return a
 
 
@@ -189,9 +197,22 @@ def _solve_spd(mat: FloatArray, vec: FloatArray) -> FloatArray:  # pragma: no co
 
 
 @njit
-def _kernel(t: float, y: FloatArray, n: int, floating: bool, a: FloatArray, b: FloatArray, m_tot: float, k: FloatArray,
-            rest: FloatArray, mu: FloatArray, sigma: FloatArray, contact: FloatArray, cp_x: float,
-            cp_y: float) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
+def _kernel(
+    t: float,
+    y: FloatArray,
+    n: int,
+    floating: bool,
+    a: FloatArray,
+    b: FloatArray,
+    m_tot: float,
+    k: FloatArray,
+    rest: FloatArray,
+    mu: FloatArray,
+    sigma: FloatArray,
+    contact: FloatArray,
+    cp_x: float,
+    cp_y: float,
+) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled
     """Accelerations ``(B, 2 + n)`` (p'', theta'') and GRF ``(B, 2)`` of a batch (the module's equations).
 
     Compiled (numba): in numpy these lines are some forty small calls per evaluation, whose
@@ -207,13 +228,13 @@ def _kernel(t: float, y: FloatArray, n: int, floating: bool, a: FloatArray, b: F
         o = r * size
         if floating:
             px, py = y[o], y[o + 1]
-            th = y[o + 2:o + 2 + n]
+            th = y[o + 2 : o + 2 + n]
             vx, vy = y[o + 2 + n], y[o + 3 + n]
-            w = y[o + 4 + n:o + 4 + 2 * n]
+            w = y[o + 4 + n : o + 4 + 2 * n]
         else:
             px, py, vx, vy = cp_x, cp_y, 0.0, 0.0
-            th = y[o:o + n]
-            w = y[o + n:o + 2 * n]
+            th = y[o : o + n]
+            w = y[o + n : o + 2 * n]
         q = np.empty(n)
         cos = np.cos(th)
         sin = np.sin(th)
@@ -296,17 +317,28 @@ class Dynamics:
     contact_point_m: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
-    def single(cls, chain: LegChain, stiffness: Sequence[float], rest: Sequence[float],
-               activation: Sequence[tuple[float, float] | None] | None = None, contact: HuntCrossley | None = None,
-               contact_point_m: tuple[float, float] = (0.0, 0.0)) -> Dynamics:
+    def single(
+        cls,
+        chain: LegChain,
+        stiffness: Sequence[float],
+        rest: Sequence[float],
+        activation: Sequence[tuple[float, float] | None] | None = None,
+        contact: HuntCrossley | None = None,
+        contact_point_m: tuple[float, float] = (0.0, 0.0),
+    ) -> Dynamics:
         """One parameter set (B = 1)."""
         j = len(stiffness)
         act = list(activation) if activation is not None else [None] * j
         mu = np.array([[a[0] if a else 0.0 for a in act]])
         sigma = np.array([[a[1] if a else np.inf for a in act]])
-        rows = None if contact is None else np.array([[contact.stiffness, contact.damping_spm, contact.horizontal_npm,
-                                                       contact.horizontal_nspm]])
-        return cls(chain, np.array([stiffness], dtype=float), np.array([rest], dtype=float), mu, sigma, rows, contact_point_m)
+        rows = (
+            None
+            if contact is None
+            else np.array([[contact.stiffness, contact.damping_spm, contact.horizontal_npm, contact.horizontal_nspm]])
+        )
+        return cls(
+            chain, np.array([stiffness], dtype=float), np.array([rest], dtype=float), mu, sigma, rows, contact_point_m
+        )
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_a", self.chain.inertia_matrix())
@@ -331,18 +363,18 @@ class Dynamics:
         """``(p, theta, p', w)`` of states ``y`` (B, size)."""
         n = self.chain.n
         if self.floating:
-            return y[:, 0:2], y[:, 2:2 + n], y[:, 2 + n:4 + n], y[:, 4 + n:4 + 2 * n]
+            return y[:, 0:2], y[:, 2 : 2 + n], y[:, 2 + n : 4 + n], y[:, 4 + n : 4 + 2 * n]
         p0 = np.broadcast_to(np.asarray(self.contact_point_m, dtype=float), (len(y), 2))
         return p0, y[:, :n], np.zeros((len(y), 2)), y[:, n:]
 
     def torques(self, t: float, th: FloatArray) -> FloatArray:
         """Generalised forces (B, n) of the joint torques."""
         jn = self.stiffness_nm_per_rad.shape[1]
-        psi = th[:, 1:jn + 1] - th[:, :jn]
+        psi = th[:, 1 : jn + 1] - th[:, :jn]
         act = np.exp(-0.5 * ((t - self.act_mu_s) / self.act_sigma_s) ** 2)
         tau = -self.stiffness_nm_per_rad * (psi - self.rest_rad) * act
         q = np.zeros_like(th)
-        q[:, 1:jn + 1] += tau
+        q[:, 1 : jn + 1] += tau
         q[:, :jn] -= tau
         return q
 
@@ -356,9 +388,22 @@ class Dynamics:
 
     def _call(self, t: float, flat: FloatArray) -> tuple[FloatArray, FloatArray]:
         contact = self.contact if self.contact is not None else np.zeros((self.batch, 4))
-        return _kernel(float(t), flat, self.chain.n, self.floating, self._a, self._b, self.chain.total_mass_kg,
-                       self.stiffness_nm_per_rad, self.rest_rad, self.act_mu_s, self.act_sigma_s, contact,
-                       float(self.contact_point_m[0]), float(self.contact_point_m[1]))
+        return _kernel(
+            float(t),
+            flat,
+            self.chain.n,
+            self.floating,
+            self._a,
+            self._b,
+            self.chain.total_mass_kg,
+            self.stiffness_nm_per_rad,
+            self.rest_rad,
+            self.act_mu_s,
+            self.act_sigma_s,
+            contact,
+            float(self.contact_point_m[0]),
+            float(self.contact_point_m[1]),
+        )
 
     def rhs(self, t: float, y: FloatArray) -> FloatArray:
         """``dy/dt`` of the flattened batch, for ``solve_ivp``."""
@@ -397,7 +442,9 @@ class Dynamics:
         """Joint positions (B, n + 1, 2; contact point first, hip last) and segment centres (B, n, 2)."""
         p, th, _, _ = self.split(y)
         u = np.stack([np.cos(th), np.sin(th)], axis=2)
-        joints = np.concatenate([p[:, None, :], p[:, None, :] + np.cumsum(self.chain.lengths_m[None, :, None] * u, axis=1)], axis=1)
+        joints = np.concatenate(
+            [p[:, None, :], p[:, None, :] + np.cumsum(self.chain.lengths_m[None, :, None] * u, axis=1)], axis=1
+        )
         centres = joints[:, :-1] + self.chain.com_from_distal_m[None, :, None] * u
         return joints, centres
 
@@ -415,7 +462,7 @@ class Dynamics:
         joints, centres = self.points(y)
         potential = G * (centres[:, :, 1] @ self.chain.masses_kg + self.chain.hat_mass_kg * joints[:, -1, 1])
         jn = self.stiffness_nm_per_rad.shape[1]
-        psi = th[:, 1:jn + 1] - th[:, :jn]
+        psi = th[:, 1 : jn + 1] - th[:, :jn]
         potential += 0.5 * np.sum(self.stiffness_nm_per_rad * (psi - self.rest_rad) ** 2, axis=1)
         if self.contact is not None:
             delta = np.maximum(-p[:, 1], 0.0)
@@ -452,9 +499,23 @@ RK4_STEP_CONTACT_S = 2.5e-4
 
 
 @njit
-def _rk4(t_eval: FloatArray, y0: FloatArray, h_max: float, n: int, floating: bool, a: FloatArray, b: FloatArray,
-         m_tot: float, k: FloatArray, rest: FloatArray, mu: FloatArray, sigma: FloatArray, contact: FloatArray,
-         cp_x: float, cp_y: float) -> FloatArray:  # pragma: no cover - compiled
+def _rk4(
+    t_eval: FloatArray,
+    y0: FloatArray,
+    h_max: float,
+    n: int,
+    floating: bool,
+    a: FloatArray,
+    b: FloatArray,
+    m_tot: float,
+    k: FloatArray,
+    rest: FloatArray,
+    mu: FloatArray,
+    sigma: FloatArray,
+    contact: FloatArray,
+    cp_x: float,
+    cp_y: float,
+) -> FloatArray:  # pragma: no cover - compiled
     """States at ``t_eval`` by fixed-step RK4, every interval cut into equal steps of at most ``h_max``."""
     size = 2 * (n + 2) if floating else 2 * n
     half = size // 2
@@ -489,8 +550,9 @@ def _rk4(t_eval: FloatArray, y0: FloatArray, h_max: float, n: int, floating: boo
     return out
 
 
-def simulate(dyn: Dynamics, y0: FloatArray, t_eval: FloatArray, rtol: float = 1e-6, atol: float = 1e-8,
-             method: str = "rk4") -> list[Trajectory]:
+def simulate(
+    dyn: Dynamics, y0: FloatArray, t_eval: FloatArray, rtol: float = 1e-6, atol: float = 1e-8, method: str = "rk4"
+) -> list[Trajectory]:
     """Integrate every member from ``t_eval[0]``; hip, hip acceleration and GRF at ``t_eval``.
 
     ``method``: ``rk4``, the compiled fixed-step integrator (:data:`RK4_STEP_S`; what the fits use:
@@ -504,15 +566,36 @@ def simulate(dyn: Dynamics, y0: FloatArray, t_eval: FloatArray, rtol: float = 1e
     if method == "rk4":
         contact = dyn.contact if dyn.contact is not None else np.zeros((dyn.batch, 4))
         step = RK4_STEP_CONTACT_S if dyn.floating else RK4_STEP_S
-        flat = _rk4(t_eval, np.ascontiguousarray(y0).ravel(), step, dyn.chain.n, dyn.floating, dyn._a, dyn._b,
-                    dyn.chain.total_mass_kg, dyn.stiffness_nm_per_rad, dyn.rest_rad, dyn.act_mu_s, dyn.act_sigma_s, contact,
-                    float(dyn.contact_point_m[0]), float(dyn.contact_point_m[1]))
+        flat = _rk4(
+            t_eval,
+            np.ascontiguousarray(y0).ravel(),
+            step,
+            dyn.chain.n,
+            dyn.floating,
+            dyn._a,
+            dyn._b,
+            dyn.chain.total_mass_kg,
+            dyn.stiffness_nm_per_rad,
+            dyn.rest_rad,
+            dyn.act_mu_s,
+            dyn.act_sigma_s,
+            contact,
+            float(dyn.contact_point_m[0]),
+            float(dyn.contact_point_m[1]),
+        )
         good = np.all(np.isfinite(flat), axis=1)
         stop = int(np.argmin(good)) if not good.all() else len(t_eval)
         t_out, ys, status = t_eval[:stop], flat[:stop].reshape(stop, dyn.batch, dyn.size), 0
     else:
-        sol = scipy.integrate.solve_ivp(dyn.rhs, (float(t_eval[0]), float(t_eval[-1])), y0.ravel(), method=method,
-                                        t_eval=t_eval, rtol=rtol, atol=atol)
+        sol = scipy.integrate.solve_ivp(
+            dyn.rhs,
+            (float(t_eval[0]), float(t_eval[-1])),
+            y0.ravel(),
+            method=method,
+            t_eval=t_eval,
+            rtol=rtol,
+            atol=atol,
+        )
         t_out, ys, status = sol.t, sol.y.T.reshape(len(sol.t), dyn.batch, dyn.size), sol.status
     lengths = dyn.chain.lengths_m
     hip = np.empty((dyn.batch, len(t_out), 2))
@@ -522,8 +605,13 @@ def simulate(dyn: Dynamics, y0: FloatArray, t_eval: FloatArray, rtol: float = 1e
         pdd, thdd, f = dyn.accelerations(t, ys[k])
         _, th, _, w = dyn.split(ys[k])
         hip[:, k] = dyn.points(ys[k])[0][:, -1]
-        acc[:, k] = pdd + np.c_[np.sum(lengths * (-np.sin(th) * thdd - np.cos(th) * w * w), axis=1),
-                                np.sum(lengths * (np.cos(th) * thdd - np.sin(th) * w * w), axis=1)]
+        acc[:, k] = (
+            pdd
+            + np.c_[
+                np.sum(lengths * (-np.sin(th) * thdd - np.cos(th) * w * w), axis=1),
+                np.sum(lengths * (np.cos(th) * thdd - np.sin(th) * w * w), axis=1),
+            ]
+        )
         grf[:, k] = f
     out = []
     floor = 0.2 * lengths.sum() + (dyn.contact_point_m[1] if not dyn.floating else 0.0)
@@ -539,8 +627,9 @@ def simulate(dyn: Dynamics, y0: FloatArray, t_eval: FloatArray, rtol: float = 1e
 # the spring-mass model fitted the same way (SM of the hierarchy; ``spring_mass`` is Morin's sine)
 
 
-def simulate_sm(params: FloatArray, mass_kg: float, p0: FloatArray, contact_m: FloatArray, t_eval: FloatArray,
-                rtol: float = 1e-6) -> list[Trajectory]:
+def simulate_sm(
+    params: FloatArray, mass_kg: float, p0: FloatArray, contact_m: FloatArray, t_eval: FloatArray, rtol: float = 1e-6
+) -> list[Trajectory]:
     """A point mass on a linear leg spring to a fixed contact point (pushing only), for a batch.
 
     ``params`` rows: ``(stiffness N/m, rest length m, v0_x, v0_y)``; every member starts at ``p0``.
@@ -560,11 +649,20 @@ def simulate_sm(params: FloatArray, mass_kg: float, p0: FloatArray, contact_m: F
         return np.concatenate([ys[:, 2:], acc(ys)], axis=1).ravel()
 
     y0 = np.c_[np.broadcast_to(p0, (len(params), 2)), params[:, 2:4]]
-    sol = scipy.integrate.solve_ivp(rhs, (float(t_eval[0]), float(t_eval[-1])), y0.ravel(), t_eval=t_eval, rtol=rtol, atol=1e-9)
+    sol = scipy.integrate.solve_ivp(
+        rhs, (float(t_eval[0]), float(t_eval[-1])), y0.ravel(), t_eval=t_eval, rtol=rtol, atol=1e-9
+    )
     ys = sol.y.T.reshape(len(sol.t), len(params), 4)
     out = []
     for i in range(len(params)):
         a = acc(ys[:, i], k[i], rest[i])
-        out.append(Trajectory(sol.t, ys[:, i, :2], a, (a + np.array([0.0, G])) * mass_kg,
-                              bool(sol.status == 0 and len(sol.t) == len(t_eval))))
+        out.append(
+            Trajectory(
+                sol.t,
+                ys[:, i, :2],
+                a,
+                (a + np.array([0.0, G])) * mass_kg,
+                bool(sol.status == 0 and len(sol.t) == len(t_eval)),
+            )
+        )
     return out
