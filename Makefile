@@ -29,12 +29,12 @@ demo: venv
 		--body-mass-kg 76.8 --vertical-axis z --ap-axis x
 
 test: venv
-	$(PY) -m pytest -q -p no:cacheprovider test
+	$(PY) -m pytest -q -p no:cacheprovider test lab/tests
 
-# the quick loop while working (under 2 minutes here): the slowest tests left out (SLOW_TESTS in
-# test/conftest.py), the property test on 20 streams; `make test` before a commit
+# the quick loop while working: the package's tests without those marked slow, the property test on 20 streams;
+# `make test` (every test, the lab's included) before a commit
 test-fast: venv
-	RUNNING_LOAD_FAST=1 RUNNING_LOAD_PROPERTY_EXAMPLES=20 $(PY) -m pytest -q -p no:cacheprovider test
+	RUNNING_LOAD_PROPERTY_EXAMPLES=20 $(PY) -m pytest -q -p no:cacheprovider -m "not slow" test
 
 validate: venv
 	$(PY) -m lab.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md

@@ -23,6 +23,7 @@ EXECUTABLES = (
 )
 
 
+@pytest.mark.slow
 def test_colcon_build_installs_executables_and_index(tmp_path: Path) -> None:
     colcon = Path(sys.executable).parent / "colcon"
     if not colcon.exists():

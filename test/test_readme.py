@@ -14,6 +14,8 @@ folder.
 
 from __future__ import annotations
 
+import pytest
+
 import os
 import re
 import shlex
@@ -122,6 +124,7 @@ def _colcon_block(block: list[str], tmp: Path, env: dict[str, str]) -> None:
     assert str(ws / "install" / "running_load" / "bin" / "reprocess_bag") in res.stdout, res.stdout
 
 
+@pytest.mark.slow
 def test_every_readme_command_runs_as_typed(tmp_path: Path) -> None:
     work = tmp_path / "work"
     work.mkdir()

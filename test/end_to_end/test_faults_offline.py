@@ -245,6 +245,7 @@ def test_a_dead_recorders_mcap_is_salvaged_with_keep_going(stream, tmp_path: Pat
     assert len(got) >= 0.6 * len(clean)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
 def test_byte_flips_never_crash_nor_damage(storage: str, small_bags: dict[str, Path], tmp_path: Path, capsys) -> None:
     src = small_bags[storage]
@@ -300,6 +301,7 @@ def _long_bag(path: Path) -> Path:
     return path
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
 def test_killed_runs_leave_a_complete_output_or_none(sig: int, tmp_path: Path) -> None:
     bag = _long_bag(tmp_path / "long")

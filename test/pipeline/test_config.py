@@ -19,7 +19,7 @@ from running_load.pipeline.config import (
     render_params_yaml,
 )
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_params_yaml_and_the_reference_are_the_rendered_declarations() -> None:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-SETUP = (Path(__file__).resolve().parents[1] / "setup.py").read_text()
+SETUP = (Path(__file__).resolve().parents[2] / "setup.py").read_text()
 SCRIPTS = re.findall(r'"(\w+) = (running_load\.[\w.]+):main"', SETUP)
 
 

@@ -130,6 +130,7 @@ def _steps_without_wall_time(path: Path) -> str:
     return out.getvalue()
 
 
+@pytest.mark.slow
 def test_cluster_run_equals_serial_with_a_lost_worker_and_a_failing_bag(tmp_path: Path, capsys) -> None:
     inputs = tmp_path / "in"
     inputs.mkdir()

@@ -26,7 +26,7 @@ from running_load.pipeline.steps import PLAUSIBLE, StepPipeline  # noqa: E402
 from running_load.segmentation import StanceDetector  # noqa: E402
 from running_load.signal.stance import StanceFlag  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 TRIAL13 = REPO / "data" / "sample" / "alcantara2022_trial13_4.17mps_-10deg.csv"
 MASS = 76.8
 

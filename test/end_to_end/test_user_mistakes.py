@@ -22,7 +22,7 @@ from running_load.io.bags import write_recording_bag
 from running_load.io.csv_recording import read_csv_recording
 from running_load.offline import report
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
 MASS = 76.8
 

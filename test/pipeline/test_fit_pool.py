@@ -24,7 +24,7 @@ from running_load.offline.report import write_report
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.signal.synthetic import running_stream
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
 
 
@@ -152,6 +152,7 @@ def test_reprocess_bag_refuses_a_negative_count_of_fit_processes(sample_bag: Pat
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
     sample_bag: Path, tmp_path: Path, monkeypatch
 ) -> None:

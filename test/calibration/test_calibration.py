@@ -42,7 +42,7 @@ from running_load.evaluation.reference import ReferenceContact
 from running_load.signal.stance import Stance
 from running_load.evaluation import ReferenceStance
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLES = sorted((REPO / "data" / "sample").glob("alcantara2022_trial*.csv"))
 MASS = 76.8
 
@@ -69,6 +69,7 @@ def _synthetic_stances(theta: tuple[float, float, float, float], n: int, seed: i
     return out
 
 
+@pytest.mark.slow
 def test_fixed_dynamics_calibration_recovers_known_parameters() -> None:
     truth = (4.0, 700.0, 5000.0, 0.35)
     stances = _synthetic_stances(truth, 24)
@@ -127,6 +128,7 @@ def athlete_file(sample_bags: list[Path], tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_athlete_file_holds_models_and_provenance(athlete_file: Path, sample_bags: list[Path]) -> None:
     data = yaml.safe_load(athlete_file.read_text())
     p = data["load_estimator"]["ros__parameters"]
@@ -152,6 +154,7 @@ def test_athlete_file_holds_models_and_provenance(athlete_file: Path, sample_bag
     assert calibration_warnings(values) == []
 
 
+@pytest.mark.slow
 def test_reprocess_with_athlete_file_equals_the_core(
     athlete_file: Path, sample_bags: list[Path], tmp_path: Path
 ) -> None:
@@ -237,6 +240,7 @@ def test_stances_from_bag_pairs_detector_and_force(sample_bags: list[Path]) -> N
         assert 1.5 < s.force_ref_per_kg.max() / G < 4.0  # an active peak in body weights
 
 
+@pytest.mark.slow
 def test_refinement_keeps_only_the_changes_that_pay(sample_bags: list[Path]) -> None:
     """The fit's cut-off and constraint weights change only when the force error drops by the margin on both trials."""
     stances = [s for b in sample_bags for s in stances_from_bag(b, "force_plate", MASS, detector_settings({}))[0]]

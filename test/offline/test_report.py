@@ -26,7 +26,7 @@ from running_load.evaluation.streaming import ContactStream, ReferenceScorer
 from running_load.signal.synthetic import running_stream
 
 MASS = 76.8
-SAMPLE = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+SAMPLE = Path(__file__).resolve().parents[2] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
 
 
 @pytest.fixture(scope="module")
@@ -161,6 +161,7 @@ def _peak_rss_kb(bag: Path, out: Path) -> int:
     return int(p.stdout.strip().splitlines()[-1])
 
 
+@pytest.mark.slow
 def test_memory_does_not_grow_with_the_bag(tmp_path: Path) -> None:
     rss = {}
     for minutes in (1, 6):

@@ -15,7 +15,7 @@ from helpers import tree_digest
 from running_load.cli import import_csv, reprocess_bag
 from running_load.io.bags import bag_topics, write_recording_bag
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
 METRIC_KEYS = {
     "n_reference_stances",
@@ -191,7 +191,7 @@ def test_progress_bar_knows_its_total(tmp_path: Path, capsys) -> None:
     from running_load.cli import import_csv
     from running_load.cli.reprocess_bag import _imu_message_count, _process_one
 
-    sample = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+    sample = Path(__file__).resolve().parents[2] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
     assert import_csv.main([str(sample), "-o", str(tmp_path / "bag")]) == 0
     assert _imu_message_count(tmp_path / "bag", None) == 2480
     assert _imu_message_count(tmp_path / "bag", "imu") == 2480

@@ -41,6 +41,7 @@ def _stream() -> tuple[np.ndarray, np.ndarray]:
     return t_ns, s.accel_mps2
 
 
+@pytest.mark.slow
 def test_live_nodes_time_a_pitching_pelvis_at_its_centre(harness: Harness, tmp_path: Path) -> None:
     """With a gyro, live and offline both time a pelvis-worn sensor's events at the pelvis' centre: the same steps."""
     s = running_stream(duration_s=8.0, start_s=1_700_000_000.0, seed=5, noise_g=0.0)
@@ -75,6 +76,7 @@ def _exit_lines(tmp_path: Path) -> str:
     return " | ".join((tmp_path / log).read_text().strip().splitlines()[-1] for log in ("det.log", "est.log"))
 
 
+@pytest.mark.slow
 def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "body_mass_kg:=70.0"])
     try:
@@ -119,6 +121,7 @@ def test_live_nodes_give_the_offline_steps(harness: Harness, tmp_path: Path) -> 
     assert g0.wrench.force.z == pytest.approx(offline[0].estimate.grf_per_kg[0] * 70.0, rel=1e-9, abs=1e-6)
 
 
+@pytest.mark.slow
 def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, tmp_path: Path) -> None:
     params = tmp_path / "params.yaml"
     params.write_text(
@@ -184,6 +187,7 @@ def test_params_file_is_applied_and_live_changes_take_effect(harness: Harness, t
     assert "not_a_parameter" in (tmp_path / "det.log").read_text()  # unknown key reported
 
 
+@pytest.mark.slow
 def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
     procs = _start_pair(tmp_path, ["-p", "qos_reliability:=reliable"], ["-p", "model:=direct"])
     try:
@@ -200,6 +204,7 @@ def test_without_body_mass_no_newtons(harness: Harness, tmp_path: Path) -> None:
     assert "body_mass_kg is not set" in (tmp_path / "est.log").read_text()
 
 
+@pytest.mark.slow
 def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
     """Replay_bag --clock drives nodes run with use_sim_time.
 
@@ -232,6 +237,7 @@ def test_bag_replay_with_sim_time(harness: Harness, tmp_path: Path) -> None:
     assert sim_stamps and all(abs(s - 1_700_000_000) < 60 for s in sim_stamps[-2:])
 
 
+@pytest.mark.slow
 def test_replay_bag_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
     from running_load.io.bags import write_recording_bag
 
@@ -263,6 +269,7 @@ def test_replay_bag_refuses_what_it_cannot_replay(tmp_path: Path) -> None:
     assert bad_rate.returncode == 2
 
 
+@pytest.mark.slow
 def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harness, tmp_path: Path) -> None:
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
@@ -311,6 +318,7 @@ def test_incompatible_qos_is_logged_and_diagnostics_report_drops(harness: Harnes
     assert int(est_values["steps"]) >= 5 and "fit_time_ms_median" in est_values and est_values["fit_failures"] == "0"
 
 
+@pytest.mark.slow
 def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp_path: Path) -> None:
     """An athlete file drives the live nodes as it drives reprocess_bag.
 
@@ -322,7 +330,7 @@ def test_athlete_file_drives_the_live_nodes_like_reprocess(harness: Harness, tmp
     from running_load.offline.reprocess import reprocess
 
     bags = []
-    for sample in sorted((Path(__file__).resolve().parents[1] / "data" / "sample").glob("*.csv")):
+    for sample in sorted((Path(__file__).resolve().parents[2] / "data" / "sample").glob("*.csv")):
         bags.append(tmp_path / sample.stem)
         assert import_csv.main([str(sample), "-o", str(bags[-1])]) == 0
     bag = bags[0]

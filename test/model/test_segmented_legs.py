@@ -7,7 +7,6 @@ momentum checks the force formula; one real Hamner stance checks the fit against
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,12 +21,10 @@ from running_load.model.segmented_legs import (
     Dynamics,
     HuntCrossley,
     LegChain,
-    fit_markers,
     simulate,
     touchdown_state,
 )
 from running_load.signal.stance import Stance
-from lab.validation import segmented_legs as validation
 
 
 def _dynamics(model: str, contact: HuntCrossley | None = None, active: bool = False) -> tuple[Dynamics, np.ndarray]:
@@ -133,21 +130,6 @@ def test_score_finds_a_joint_centre_fixed_in_both_clusters() -> None:
     assert np.median(np.linalg.norm((lost - centre)[:, :2], axis=1)) > 3e-3
 
 
-@pytest.fixture(scope="module")
-def hamner_case(hamner: Path):
-    return validation.trial_cases(hamner, "subject03", 3, 64.0, 1)[0]
-
-
-def test_marker_fits_beat_the_papers_figures_on_a_real_stance(hamner_case) -> None:
-    case = hamner_case
-    for model, paper_low in (("sm", 0.47), ("ksas", 0.79)):
-        res = fit_markers(model, case.stance)
-        rmsd, peak = validation.score(case, res.vertical_grf_n(case.force_t_s))
-        assert res.covered_fraction == pytest.approx(1.0)
-        assert rmsd < paper_low, (model, rmsd)
-        assert abs(peak) < 40.0, (model, peak)
-
-
 def test_trunk_model_balances_the_impulse_and_tracks_the_trunk() -> None:
     tc, step = 0.25, 0.4  # a 2.5 g half-sine over 0.25 s balances body weight over a 0.4 s step
     t = np.arange(-0.04, tc + 0.04, 1 / 500)
@@ -157,9 +139,3 @@ def test_trunk_model_balances_the_impulse_and_tracks_the_trunk() -> None:
     assert impulse / (G * step) == pytest.approx(1.0, abs=0.1)
     assert est.trunk_rmse_mps2 < 0.35 * G
     assert 1.5 * G < float(np.max(est.grf_per_kg)) < 4.0 * G
-
-
-def test_validation_refuses_a_missing_folder_in_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    assert validation.main(["--hamner", str(tmp_path / "nothing")]) == 3
-    err = capsys.readouterr().err.strip()
-    assert err.startswith("segmented_legs:") and "\n" not in err

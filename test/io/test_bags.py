@@ -35,7 +35,7 @@ from running_load.offline.reprocess import ReprocessOptions, InputError, reproce
 from running_load.pipeline.steps import step_fields
 from running_load.segmentation import DetectorSettings
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
 T0_NS = 1_700_000_000_000_000_000
 

@@ -15,7 +15,7 @@ from running_load.segmentation import DetectorSettings
 from lab.validation.generalisation import force_as_signal, hamner_recordings
 from lab.validation.runner_metrics import _median_error, balance_floor, render, trial_figures
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

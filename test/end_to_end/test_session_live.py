@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState  # noqa: E402
 from running_load.signal.synthetic import running_stream  # noqa: E402
 
 
+@pytest.mark.slow
 def test_live_session_topic_equals_session_json(harness: Harness, tmp_path: Path) -> None:
     from running_load.cli.reprocess_bag import main
     from running_load.io.bags import write_recording_bag

@@ -66,6 +66,7 @@ def _diag_values(diags: list[DiagnosticArray], prefix: str) -> dict[str, str]:
     return {kv.key: kv.value for kv in mine[-1].values} if mine else {}
 
 
+@pytest.mark.slow
 def test_refused_samples_bursts_jumps_and_huge_frames(harness: Harness, tmp_path: Path) -> None:
     """One detector, one stream that does everything wrong in turn; the clean parts' steps all arrive."""
     stances: list[JointTrajectory] = []
@@ -147,6 +148,7 @@ def _mounted_in_g_and_clipped(range_g: float = 8.0) -> tuple[np.ndarray, np.ndar
     return np.round(s.t_s * 1e9).astype(np.int64), np.clip((rot @ acc.T).T, -range_g * G, range_g * G) / G
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("units", ["auto", "mps2"])
 def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(
     units: str, harness: Harness, tmp_path: Path
@@ -211,6 +213,7 @@ def test_a_stream_in_g_upside_down_tilted_and_clipped_live_as_offline(
     assert float(values["tilt_deg"]) == pytest.approx(det.status.tilt_deg, abs=1e-3) and 20 < det.status.tilt_deg < 40
 
 
+@pytest.mark.slow
 def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harness, tmp_path: Path) -> None:
     stances: list[JointTrajectory] = []
     stance_sub = harness.node.create_subscription(
@@ -242,6 +245,7 @@ def test_detector_restarted_mid_stream_discards_the_partial_stance(harness: Harn
     assert _stance_stamps(stances[n_first:])[0] > int(round(s.toeoffs_s[k] * 1e9))  # the cut stance is gone
 
 
+@pytest.mark.slow
 def test_stances_that_reached_no_subscriber_are_counted(harness: Harness, tmp_path: Path) -> None:
     """A detector whose stance topic nobody matched says so at exit (and in /diagnostics), stance by stance."""
     diags: list[DiagnosticArray] = []
@@ -302,6 +306,7 @@ def _bad_values(spec) -> list:
     return [3]  # free strings: only a wrong type is wrong
 
 
+@pytest.mark.slow
 def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing(
     harness: Harness, tmp_path: Path
 ) -> None:
@@ -343,6 +348,7 @@ def test_every_parameter_set_out_of_range_or_nan_is_rejected_and_changes_nothing
     assert not any(math.isinf(v) for m in harness.steps for v in m.position)  # NaN marks 'not available'; never Inf
 
 
+@pytest.mark.slow
 def test_a_node_started_with_invalid_parameters_says_why_and_exits_2(tmp_path: Path) -> None:
     import subprocess
     import sys
@@ -356,6 +362,7 @@ def test_a_node_started_with_invalid_parameters_says_why_and_exits_2(tmp_path: P
     assert res.returncode == 2 and "needs lt_coefficients" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.slow
 def test_an_irregular_rhythm_is_reported_live_and_clears(harness: Harness, tmp_path: Path) -> None:
     """/diagnostics says WARN "irregular rhythm" while the step times jump, and clears once they settle."""
     from helpers import stumbling_stream

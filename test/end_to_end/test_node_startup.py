@@ -63,6 +63,7 @@ def _stream():
     return (s.t_s * 1e9).round().astype("int64"), s.accel_mps2
 
 
+@pytest.mark.slow
 def test_integer_for_float_runs_and_the_nodes_say_what_they_do(harness: Harness, tmp_path: Path) -> None:
     """``-p body_mass_kg:=72`` (and a YAML 16, a SetParameters integer) is taken as the float."""
     params = tmp_path / "params.yaml"
@@ -101,6 +102,7 @@ def test_integer_for_float_runs_and_the_nodes_say_what_they_do(harness: Harness,
     assert "Traceback" not in det + est
 
 
+@pytest.mark.slow
 def test_log_steps_false_keeps_only_start_and_exit(harness: Harness, tmp_path: Path) -> None:
     quiet = ["-p", "log_steps:=false"]
     procs = _start_pair(tmp_path, [*quiet, "-p", "qos_reliability:=reliable"], [*quiet, "-p", "model:=direct"])
@@ -159,6 +161,7 @@ main()
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("timeout_s", "interrupts", "how", "said"),
     [
@@ -221,6 +224,7 @@ else:
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("code", "body"), [(0, "hangs"), (3, "hangs"), (3, "ends")])
 def test_a_tool_ends_with_its_code_while_a_thread_holds_the_interpreter_lock(
     tmp_path: Path, code: int, body: str
@@ -285,6 +289,7 @@ def test_a_node_stopped_while_starting_says_so(tmp_path: Path) -> None:
     ]
 
 
+@pytest.mark.slow
 def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
     """A demo on a recording without running (standing) shows no step: it says so and exits 1, not 0."""
     from running_load.signal.synthetic import standing_stream
@@ -304,14 +309,15 @@ def test_the_demo_that_gets_no_step_fails(tmp_path: Path) -> None:
     assert "stance_detector: " in res.stderr and "Traceback" not in res.stderr  # the nodes' own lines say why
 
 
+@pytest.mark.slow
 def test_the_demo_names_the_node_that_did_not_start(tmp_path: Path) -> None:
     """A node that ends before it comes up (a bad parameter file): the demo says which, with its line, and exits 1."""
     import re
 
-    params = (Path(__file__).resolve().parents[1] / "config" / "params.yaml").read_text()
+    params = (Path(__file__).resolve().parents[2] / "config" / "params.yaml").read_text()
     bad = tmp_path / "bad.yaml"
     bad.write_text(re.sub(r"(?m)^(\s*)model: .*$", r"\1model: msdd", params))
-    sample = Path(__file__).resolve().parents[1] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
+    sample = Path(__file__).resolve().parents[2] / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
     res = subprocess.run(
         [
             sys.executable,
