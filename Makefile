@@ -31,10 +31,10 @@ demo: venv
 test: venv
 	$(PY) -m pytest -q -p no:cacheprovider test lab/tests
 
-# the quick loop while working: the package's tests without those marked slow, the property test on 20 streams;
-# `make test` (every test, the lab's included) before a commit
+# the quick loop while working: the package's tests but those marked slow, on every core, the property test on
+# 20 streams; `make test` (every test, the lab's included, one at a time) before a commit
 test-fast: venv
-	RUNNING_LOAD_PROPERTY_EXAMPLES=20 $(PY) -m pytest -q -p no:cacheprovider -m "not slow" test
+	RUNNING_LOAD_PROPERTY_EXAMPLES=20 $(PY) -m pytest -q -p no:cacheprovider -m "not slow" -n auto test
 
 validate: venv
 	$(PY) -m lab.validation.grf --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md
