@@ -119,11 +119,12 @@ def stop_if_ctrl_c_was_lost() -> None:
         raise KeyboardInterrupt
 
 
-# in the package's own programs only (a user's script keeps Python's handler), and only where
-# Ctrl-C is Python's to handle (a program started with it ignored, as a background job is, keeps it so)
+# in the package's own programs only (a user's script keeps Python's handler); also where SIGINT
+# was inherited ignored (a program started with `&` from a script): rclpy takes SIGINT over once it
+# is up, and a SIGINT sent before that, while the modules load, would otherwise be lost
 if (
     _entry_name() is not None
     and threading.current_thread() is threading.main_thread()
-    and (signal.getsignal(signal.SIGINT) is signal.default_int_handler)
+    and signal.getsignal(signal.SIGINT) in (signal.default_int_handler, signal.SIG_IGN)
 ):
     signal.signal(signal.SIGINT, _record_ctrl_c)

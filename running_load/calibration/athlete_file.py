@@ -7,6 +7,7 @@ import json
 from typing import Any
 
 from running_load.calibration.models import CalibrationResult
+from running_load.io import strict_json
 from running_load.calibration.timing import TIMING_WINDOW_S, TimingCalibration
 from running_load.pipeline.config import ESTIMATOR_PARAMS
 from running_load.segmentation.settings import EDGE_LAG_REF_STEP_S
@@ -42,6 +43,7 @@ def calibration_yaml(
         "n_stances": result.n_stances,
         "groups": result.groups,
         "chosen_model": result.chosen_model,
+        "kept_uncalibrated": result.kept_uncalibrated,
         "fit_settings_refined": result.refined,
         "cross_validated": result.cv,
         "calibration_fit": result.train,
@@ -49,7 +51,7 @@ def calibration_yaml(
     params = dict(result.params)
     params["body_mass_kg"] = float(body_mass_kg)
     params["calibration_body_mass_kg"] = float(body_mass_kg)
-    params["calibration_provenance"] = json.dumps(record, sort_keys=True, allow_nan=True)
+    params["calibration_provenance"] = strict_json.dumps(record, sort_keys=True)
     known = [s.name for s in ESTIMATOR_PARAMS]
     lines = [
         "# Athlete calibration written by calibrate_athlete. Load with:",

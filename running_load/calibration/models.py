@@ -98,6 +98,8 @@ class CalibrationResult:
         groups: distinct cross-validation groups.
         refined: the MSD fit settings the calibration changed from the starting parameters
             (cut-off, constraint weights; see :func:`refine_fit_settings`).
+        kept_uncalibrated: no calibrated model beat the uncalibrated ``msd`` on the held-out stances
+            (median stance RMSE and active-peak MAPE): ``params`` keep the starting parameters.
     """
 
     params: dict[str, Any]
@@ -107,6 +109,7 @@ class CalibrationResult:
     n_stances: int = 0
     groups: int = 0
     refined: dict[str, float] = field(default_factory=dict)
+    kept_uncalibrated: bool = False
 
 
 def summarise(stances: Sequence[ReferenceStance], values: dict[str, Any]) -> dict[str, float]:
@@ -399,7 +402,22 @@ def calibrate(
         params.update({k: v for k, v in fitted[m].items() if k != "model"})
     params["model"] = result.chosen_model
     result.params = params
+    if result.cv and not _beats(result.cv[result.chosen_model], result.cv["uncalibrated msd"]):
+        # a calibration that predicts unseen stances worse than none is not written: the athlete keeps the
+        # starting parameters (the event timing, calibrated apart, still applies)
+        log(f"no calibrated model beat the uncalibrated msd on the held-out stances: {result.chosen_model} is not kept")
+        result.kept_uncalibrated = True
+        result.chosen_model = "msd"
+        result.params = dict(uncal)
+        result.refined = {}
     return result
+
+
+def _beats(calibrated: dict[str, float], uncalibrated: dict[str, float]) -> bool:
+    """Whether a calibrated model predicts held-out stances better than none: a lower median RMSE, no worse peak."""
+    rmse, rmse0 = calibrated["rmse_bw_median"], uncalibrated["rmse_bw_median"]
+    ap, ap0 = calibrated["active_peak_mape"], uncalibrated["active_peak_mape"]
+    return bool(np.isfinite(rmse) and rmse < rmse0 and not (np.isfinite(ap) and np.isfinite(ap0) and ap > ap0))
 
 
 def _pooled_summary(folds: list[tuple[dict[str, Any], list[ReferenceStance]]]) -> dict[str, float]:

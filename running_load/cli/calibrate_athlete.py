@@ -178,6 +178,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f" {row['active_peak_mape']:.1f} %",
             file=sys.stderr,
         )
+    if result.kept_uncalibrated:
+        print(
+            "warning: no calibrated model beat the uncalibrated msd on the held-out stances (median stance RMSE and "
+            f"active-peak MAPE above): {args.output} keeps the uncalibrated model"
+            + (" and the athlete's event timing" if timing is not None else ""),
+            file=sys.stderr,
+        )
     print(f"{len(stances)} stances -> {args.output} (model {result.chosen_model})")
     return EXIT_OK
 

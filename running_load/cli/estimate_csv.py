@@ -13,13 +13,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from running_load import stop_if_ctrl_c_was_lost
+from running_load.cli.args import add_mounting_options, axis_values_joined, mounting_overrides
 from running_load.pipeline.config import check_body_mass
 from running_load.errors import DataFormatError, SettingsError
 from running_load.io.csv_recording import read_csv_recording
 from running_load.evaluation import match_reference
 from running_load.model import MODEL_NAMES, make_model
-from running_load.offline.reprocess import refusal
-from running_load.pipeline.steps import PLAUSIBLE, StepPipeline, StepResult
+from running_load.offline.reprocess import implausible_steps, refusal
+from running_load.pipeline.steps import PLAUSIBLE, StepPipeline, StepResult, fit_flag_text
 from running_load.segmentation import DetectorSettings, StanceDetector
 from running_load.signal.stance import StanceFlag
 
@@ -44,14 +45,9 @@ def _line(k: int, r: StepResult) -> str:
 
 
 def fits_failed_text(results: list[StepResult]) -> str:
-    """The one meaning of "fits failed": steps whose flags carry FIT_FAILED (16)."""
+    """Flag 16 (FIT_FAILED) on the steps, in words (:func:`~running_load.pipeline.steps.fit_flag_text`)."""
     failed = [r for r in results if r.flags & StanceFlag.FIT_FAILED]
-    no_est = sum(r.features is None for r in failed)
-    return f"fits failed (flag 16): {len(failed)} of {len(results)}" + (
-        f" ({len(failed) - no_est} not converged within max_nfev, estimate kept; {no_est} without an estimate)"
-        if failed
-        else ""
-    )
+    return fit_flag_text(len(results), len(failed), sum(r.features is None for r in failed))
 
 
 def _limits_text() -> str:
@@ -70,11 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--model", choices=MODEL_NAMES, default="msd")
     parser.add_argument("--objective", choices=("constrained", "seed"), default="constrained")
-    parser.add_argument("--accel-units", choices=("auto", "mps2", "g"), default="auto")
-    axes = ("auto", "x", "-x", "y", "-y", "z", "-z")
-    parser.add_argument("--vertical-axis", choices=axes, default="auto", help="sensor axis along the trunk, if known")
-    parser.add_argument("--ap-axis", choices=axes, default="auto", help="sensor axis pointing forward, if known")
-    args = parser.parse_args(argv)
+    add_mounting_options(parser)
+    args = parser.parse_args(axis_values_joined(sys.argv[1:] if argv is None else argv))
     try:
         args.body_mass_kg = check_body_mass(args.body_mass_kg)
     except SettingsError as exc:
@@ -83,9 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         rec = read_csv_recording(args.csv)
         model = make_model(args.model, **({"objective": args.objective} if args.model == "msd" else {}))
-        detector = StanceDetector(
-            DetectorSettings(accel_units=args.accel_units, vertical_axis=args.vertical_axis, ap_axis=args.ap_axis)
-        )
+        detector = StanceDetector(DetectorSettings(**mounting_overrides(args)))
     except (DataFormatError, SettingsError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return EXIT_DATA
@@ -109,7 +100,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         next((r.error for r in results if r.error), ""),
         detector.status.warmed_up,
         detector.settings.warmup_s,
-    )
+        detector.stream_hint(),
+    ) or implausible_steps([r.stance.contact_time_s for r in results if r.features is not None], detector.stream_hint())
     if why:
         print(f"error: {args.csv}: {why}", file=sys.stderr)
         return EXIT_DATA

@@ -28,15 +28,22 @@ EXIT_OK, EXIT_USAGE, EXIT_DATA, EXIT_OUTPUT = 0, 2, 3, 4
 
 def main(argv: Sequence[str] | None = None) -> int:
     stop_if_ctrl_c_was_lost()  # a Ctrl-C a library dropped while this module's imports loaded stops it here
-    parser = argparse.ArgumentParser(prog="import_csv", description=__doc__.splitlines()[0])
-    parser.add_argument("csv")
+    parser = argparse.ArgumentParser(
+        prog="import_csv", description=__doc__.splitlines()[0], epilog=__doc__.split("\n\n", 1)[1],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "csv", help="the export: columns time_s, acc_x, acc_y, acc_z[, force_z][, force_left_z, force_right_z]"
+    )
     parser.add_argument("-o", "--output", required=True, help="bag folder to create (must not exist)")
     parser.add_argument(
         "--accel-units", choices=("mps2", "g"), default="mps2", help="units of acc_* (converted to m/s^2)"
     )
-    parser.add_argument("--frame-id", default="imu")
+    parser.add_argument("--frame-id", default="imu", help="the Imu messages' header.frame_id (default: imu)")
     parser.add_argument("--body-mass-kg", type=float, default=None, help="recorded in the summary line only")
-    parser.add_argument("--storage", choices=("mcap", "sqlite3"), default="mcap")
+    parser.add_argument(
+        "--storage", choices=("mcap", "sqlite3"), default="mcap", help="the bag's storage (default: mcap)"
+    )
     parser.add_argument(
         "--start-stamp-s",
         type=float,

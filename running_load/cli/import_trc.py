@@ -70,7 +70,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         + "; ".join(f"{site}: {','.join(names)}" for site, names in SITE_MARKERS.items()),
     )
     parser.add_argument(
-        "--body-mass-kg", type=float, required=True, help="the runner's mass (kg): checked against the force"
+        "--body-mass-kg", type=float, default=None,
+        help="the runner's mass (kg): checked against the force (default: the force's mean over the trial, said so)",
     )
     parser.add_argument("--cutoff-hz", type=float, default=12.0, help="zero-lag low-pass of the markers (Hz)")
     parser.add_argument("--max-gap-s", type=float, default=0.1, help="longest marker gap filled by interpolation (s)")
@@ -84,16 +85,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     args = parser.parse_args(argv)
     try:
-        mass = check_body_mass(args.body_mass_kg)
+        args.body_mass_kg = check_body_mass(args.body_mass_kg)  # None: from the force, below
     except SettingsError as exc:
         print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if mass is None:
-        print(
-            "error: --body-mass-kg must be the runner's mass (the force is checked against it), not 0", file=sys.stderr
-        )
-        return EXIT_USAGE
-    args.body_mass_kg = mass
     if not (np.isfinite(args.cutoff_hz) and args.cutoff_hz > 0):
         parser.error(f"--cutoff-hz must be > 0, got {args.cutoff_hz}")
     if not (np.isfinite(args.max_gap_s) and args.max_gap_s >= 0):
@@ -154,7 +149,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             file=sys.stderr,
         )
     mean_mass = float(np.mean(force.total_n)) / G
-    if abs(mean_mass - args.body_mass_kg) > MASS_CHECK_FRACTION * args.body_mass_kg:
+    if args.body_mass_kg is None:
+        # over whole steps of steady running the mean vertical force is M g (reprocess_bag takes it so too)
+        print(f"note: body mass {mean_mass:.1f} kg from the force's mean (--body-mass-kg checks it)", file=sys.stderr)
+        args.body_mass_kg = round(mean_mass, 1)
+    elif abs(mean_mass - args.body_mass_kg) > MASS_CHECK_FRACTION * args.body_mass_kg:
         print(
             f"warning: the force's mean is {mean_mass:.1f} kg of body weight, not {args.body_mass_kg} kg "
             "(not steady running on the plate, or another mass)",

@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from running_load.cli.args import add_mounting_options, axis_values_joined, mounting_overrides
+
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config" / "params.yaml"
 EXIT_USAGE, EXIT_INPUT = 2, 3
 #: how long the nodes may take to come up (s): a first start compiles their kernels (see compile_kernels)
@@ -38,13 +40,14 @@ def _node_cmd(module: str, params_file: Path, overrides: dict[str, str]) -> list
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="live_demo", description=__doc__.splitlines()[0])
-    parser.add_argument("csv", type=Path)
-    parser.add_argument("--body-mass-kg", type=float, required=True)
-    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
-    parser.add_argument("--params-file", type=Path, default=REPO_CONFIG)
-    parser.add_argument("--vertical-axis", default="auto")
-    parser.add_argument("--ap-axis", default="auto")
-    args = parser.parse_args(argv)
+    parser.add_argument("csv", type=Path, help="the recording: time_s, acc_x, acc_y, acc_z[, force_z], as import_csv")
+    parser.add_argument("--body-mass-kg", type=float, required=True, help="the runner's mass (kg, 20-300)")
+    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor (default 1: real time)")
+    parser.add_argument(
+        "--params-file", type=Path, default=REPO_CONFIG, help="both nodes' parameter file (default: config/params.yaml)"
+    )
+    add_mounting_options(parser)
+    args = parser.parse_args(axis_values_joined(sys.argv[1:] if argv is None else argv))
     from running_load.pipeline.config import check_body_mass
     from running_load.errors import SettingsError
 
@@ -98,7 +101,7 @@ def _run(args: argparse.Namespace, rec, bag: Path) -> int:
             _node_cmd(
                 "running_load.nodes.stance_detector",
                 args.params_file,
-                {"vertical_axis": args.vertical_axis, "ap_axis": args.ap_axis, "qos_reliability": "reliable"},
+                {**mounting_overrides(args), "qos_reliability": "reliable"},
             ),
             stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT,

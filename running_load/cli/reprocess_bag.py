@@ -86,10 +86,14 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
         InputError,
         ReprocessOptions,
         body_mass_from_reference,
+        implausible_steps,
+        only_warming_up,
         refusal,
         reprocess,
     )
+    from running_load.offline.provenance import provenance
     from running_load.offline.report import SessionReport
+    from running_load.segmentation.settings import G_CONVERTED
 
     stop_if_ctrl_c_was_lost()  # the modules are loaded: a Ctrl-C a library dropped while they loaded stops it here
     src, out = Path(job["input"]), Path(job["output"])
@@ -139,17 +143,27 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
             geometry=geometry,
             fit_processes=job.get("fit_processes", 0),
         )
+        report.provenance = provenance(
+            src, {"stance_detector": job["detector"], "load_estimator": job["estimator"]}, model.name, mass, mass_note,
+            job["imu_topic"] or "(the only Imu topic)", job["reference_topic"],
+        )
         result = reprocess(src, tmp / "bag", det, model, mass, options, report)
+        report.provenance["input"]["imu_topic"] = result.imu_topic
         report.stream_time(float("inf"))
         if bar is not None:
             bar.update(max(0, result.counters.get("imu_messages", 0) - bar.n))
             bar.refresh()  # drawn full once: tqdm skips a draw within 0.1 s of the last, and a short bag is done sooner
-        if not result.warmed_up and not report.n_steps and refusal(result.counters, 0, 0) is None:
+        if not report.n_steps and only_warming_up(result.counters, result.warmed_up):
             # the stream (or what of a damaged bag could be read) ended within the detector's warm-up, nothing
             # refused: nothing was looked for, so nothing is written (a refused stream keeps its report, below)
             return str(src), EXIT_INPUT, f"error: {src}: {refusal(result.counters, 0, 0, '', False, det.warmup_s)}"
         metrics = report.finish(result, model.name, src.name)
-        os.replace(tmp, out)
+        try:
+            os.replace(tmp, out)
+        except OSError:
+            # another run wrote OUTPUT meanwhile (this one checked that it did not exist when it began)
+            why = f"output {out} appeared while this run wrote it (another run to the same folder?): left as it is"
+            return str(src), EXIT_OUTPUT, f"error: {why}"
     except (BagError, InputError) as exc:
         return str(src), EXIT_INPUT, f"error: {src}: {exc}"
     except RunningLoadError as exc:
@@ -161,10 +175,14 @@ def _process_one(job: dict[str, Any]) -> tuple[str, int, str]:
             bar.close()
         shutil.rmtree(tmp_root, ignore_errors=True)
     ok = report.n_steps - report.n_failed
-    why = refusal(result.counters, report.n_steps, ok, report.first_error)
+    why = refusal(result.counters, report.n_steps, ok, report.first_error, hint=result.hint) or implausible_steps(
+        report.contact_times(), result.hint
+    )
     if why:
         return str(src), EXIT_INPUT, f"error: {src}: {why} (report in {out})"
     msg = f"{src}: {ok} steps -> {out}"
+    if result.converted_from_g:
+        print(f"warning: {src}: {G_CONVERTED}", file=sys.stderr)
     if mass_note:
         msg += f"; {mass_note}"
     if result.counters.get("undecodable_messages"):

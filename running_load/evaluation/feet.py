@@ -20,6 +20,9 @@ from running_load.evaluation.streaming import ContactStream
 
 FEET = ("L", "R")
 _CHUNK = 4096
+#: a reference whose feet alternate as running's do puts about half the contacts on each belt; below this share
+#: on one belt it tells no foot
+MIN_SHARE_PER_FOOT = 0.25
 
 
 class FootScorer:
@@ -62,12 +65,25 @@ class FootScorer:
         match = match_contacts([td for td, _ in self._steps], [c for c, _ in contacts], self.tolerance_s)
         labelled = [(self._steps[i][1], contacts[j][1]) for i, j in match.pairs if self._steps[i][1]]
         correct = sum(a == b for a, b in labelled)
-        return {
+        per_foot = {foot: sum(f == foot for _, f in contacts) for foot in FEET}
+        out = {
             "n_foot_reference_contacts": len(contacts),
             "foot_label_accuracy": correct / len(labelled) if labelled else math.nan,
             "foot_label_coverage": len(labelled) / len(match.pairs) if match.pairs else math.nan,
             "foot_labelled_steps": len(labelled),
+            "foot_reference_contacts_left": per_foot["L"],
+            "foot_reference_contacts_right": per_foot["R"],
+            "foot_reference_note": "",
         }
+        if contacts and min(per_foot.values()) < MIN_SHARE_PER_FOOT * len(contacts):
+            # one belt holds (nearly) every contact: a treadmill run on one belt, or the belts' topics swapped for
+            # one total; the agreement would score the reference, not the labels
+            out["foot_label_accuracy"] = math.nan
+            out["foot_reference_note"] = (
+                f"not scored: the reference puts {per_foot['L']} contacts on the left belt and {per_foot['R']} on the "
+                "right (running alternates feet: one belt, or one belt's topic wrong)"
+            )
+        return out
 
 
 __all__ = ["FEET", "FootScorer"]

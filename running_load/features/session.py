@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.stats
+import scipy.special
 
 #: the bone-loading index's exponent (Whalen, Carter & Steele 1988; module docstring)
 BONE_LOADING_EXPONENT = 4.0
@@ -313,7 +313,7 @@ class SessionSummary:
         # Welch-Satterthwaite degrees of freedom
         den = (vl**2 / (left.n - 1) + vr**2 / (right.n - 1)) if (vl or vr) else 0.0
         dof = (vl + vr) ** 2 / den if den > 0 else float(left.n + right.n - 2)
-        half = float(scipy.stats.t.ppf(0.975, dof)) * se
+        half = float(scipy.special.stdtrit(dof, 0.975)) * se
         return 100 * (ml - mr) / mean, 100 * half / mean, left.n, right.n
 
     def _span_s(self) -> float:
@@ -333,7 +333,7 @@ class SessionSummary:
         beta, cov, dof = sol
         if not beta[0]:
             return math.nan, math.nan
-        half = float(scipy.stats.t.ppf(0.975, dof)) * math.sqrt(cov[k, k])
+        half = float(scipy.special.stdtrit(dof, 0.975)) * math.sqrt(cov[k, k])
         return 100 * beta[k] / beta[0], 100 * half / abs(beta[0])
 
     def figures(self) -> dict[str, float]:

@@ -9,6 +9,7 @@ import re
 import sys
 import tempfile
 import threading
+from pathlib import Path
 from typing import Any, Callable
 
 from builtin_interfaces.msg import Time
@@ -283,6 +284,41 @@ def print_help(args: list[str] | None, node_name: str, doc: str, specs: tuple[Pa
         print(node_help(node_name, doc, specs))
         return True
     return False
+
+
+def _ros_args(argv: list[str]) -> list[str]:
+    """The arguments after ``--ros-args`` (up to a ``--``)."""
+    if "--ros-args" not in argv:
+        return []
+    rest = argv[argv.index("--ros-args") + 1 :]
+    return rest[: rest.index("--")] if "--" in rest else rest
+
+
+def check_params_files(args: list[str] | None, node_name: str) -> None:
+    """Exit 2 with one line where a ``--params-file`` holds no section for this node (a misspelt node name).
+
+    rcl applies a file's sections to the nodes they name and ignores the others: a section for
+    ``load_estimater`` would leave the node at its defaults without a word. A file shared with other
+    nodes is fine as long as it has this node's section (or ``/**``).
+    """
+    import yaml
+
+    ros = _ros_args(sys.argv if args is None else args)
+    name = next((a.split(":=", 1)[1] for k, a in enumerate(ros) if a.startswith("__node:=") and ros[k - 1] == "-r"),
+                node_name)
+    files = [ros[k + 1] for k, a in enumerate(ros) if a == "--params-file" and k + 1 < len(ros)]
+    for path in files:
+        try:
+            data = yaml.safe_load(Path(path).read_text())
+        except (OSError, yaml.YAMLError):
+            continue  # rcl says why, in init
+        if not isinstance(data, dict):
+            continue
+        keys = [str(k) for k in data]
+        if not any(k.strip("/").split("/")[-1] in (name, "**", "*") for k in keys):
+            print(f"error: invalid parameters: parameter file {path} has no section for node {name!r} (its sections: "
+                  f"{', '.join(repr(k) for k in keys)}): nothing of it would be applied", file=sys.stderr)
+            sys.exit(2)
 
 
 def init(args: list[str] | None) -> None:

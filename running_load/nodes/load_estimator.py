@@ -59,6 +59,7 @@ from running_load.messages.cdr import decode_stance, encode_joint_state
 from running_load.nodes.common import (
     build,
     changed_from_defaults,
+    check_params_files,
     declare,
     end,
     init,
@@ -162,10 +163,15 @@ class LoadEstimatorNode(Node):
     def start_line(self) -> str:
         """The INFO line at start: topics, model, body mass, what differs from the defaults."""
         changed = changed_from_defaults(ESTIMATOR_PARAMS + NODE_PARAMS, self._params)
-        mass = f"body mass {self.body_mass_kg:.1f} kg" if self.body_mass_kg else "body mass not set (N/kg and BW only)"
+        step = self._output_pubs[STEP.name].topic_name
+        if self.body_mass_kg:
+            outputs = f"{step}, {self._output_pubs[GRF.name].topic_name} and its peaks"
+            mass = f"body mass {self.body_mass_kg:.1f} kg"
+        else:  # newtons need the mass: without it only the step's N/kg and BW figures go out
+            outputs = f"{step} (N/kg and BW; no {self._output_pubs[GRF.name].topic_name} without body_mass_kg)"
+            mass = "body mass not set"
         return (
-            f"listening on {self.sub.topic_name}, publishing {self._output_pubs[STEP.name].topic_name}, "
-            f"{self._output_pubs[GRF.name].topic_name} and its peaks; model {self.model.name}, {mass}; "
+            f"listening on {self.sub.topic_name}, publishing {outputs}; model {self.model.name}, {mass}; "
             + (f"parameters changed: {changed}" if changed else "default parameters")
             + f"; model ready in {self._warm_up_s:.2f} s"
         )
@@ -302,6 +308,7 @@ def main(args: list[str] | None = None) -> None:
     """Run the node until Ctrl-C or an external shutdown; ``--help`` before ``--ros-args`` lists its parameters."""
     if print_help(args, "load_estimator", __doc__ or "", NODE_DECLARED_PARAMS["load_estimator"]):
         return
+    check_params_files(args, "load_estimator")
     init(args)
     node = None
     try:

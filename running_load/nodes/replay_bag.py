@@ -68,10 +68,10 @@ def replay(node: Node, bag: Path, topic: str | None, rate: float, clock: bool, o
 def main(args: list[str] | None = None) -> int:
     argv = rclpy.utilities.remove_ros_args(sys.argv if args is None else args)[1:]
     parser = argparse.ArgumentParser(prog="replay_bag", description=__doc__.splitlines()[0])
-    parser.add_argument("bag", type=Path)
+    parser.add_argument("bag", type=Path, help="the rosbag2 folder (mcap, sqlite3) to replay")
     parser.add_argument("--topic", default=None, help="IMU topic in the bag (default: the only one)")
     parser.add_argument("--out-topic", default="imu", help="topic to publish on (relative; remappable)")
-    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
+    parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor (2: twice as fast; default 1)")
     parser.add_argument("--clock", action="store_true", help="also publish /clock from the record time")
     parser.add_argument("--best-effort", action="store_true", help="publish best effort (default reliable)")
     opts = parser.parse_args(argv)

@@ -40,6 +40,7 @@ from running_load.messages.imu_cdr import ImuDecodeError, decode_imu, imu_frame_
 from running_load.nodes.common import (
     build,
     changed_from_defaults,
+    check_params_files,
     declare,
     drain,
     end,
@@ -55,6 +56,7 @@ from running_load.nodes.common import (
 )
 from running_load.pipeline.steps import FIRST_START_NOTE, detector_kernels_cached, warm_up_detector
 from running_load.segmentation import DetectedStance, StanceDetector
+from running_load.segmentation.settings import G_CONVERTED
 
 MAX_FRAME_ID = 256  # a frame_id is copied to the outputs only up to this length
 
@@ -88,6 +90,7 @@ class StanceDetectorNode(Node):
         # DDS matches endpoints some time after the graph lists them (seconds on a loaded machine):
         # a stance published before any subscriber matched reached no one, and is counted as such
         self._unheard = 0
+        self._said_units = False  # the one WARN line of a stream in g
         qos = sensor_qos(self._params["qos_depth"], self._params["qos_reliability"])
         # the IMU subscription lives on a bare helper node with its own executor (see spin_pair):
         # its wait set holds one subscription, so a 500-1000 Hz stream costs little per message
@@ -234,6 +237,9 @@ class StanceDetectorNode(Node):
         self._last_diag_count = self._published
         level = DiagnosticStatus.OK
         message = "running" if st.running else "not running"
+        if st.units_converted and not self._said_units and self.detector.settings.accel_units == "auto":
+            self._said_units = True
+            self.get_logger().warning(G_CONVERTED)
         if st.units_refused or self.rejected["covariance_not_reported"] or self.rejected["incompatible_qos"]:
             level, message = DiagnosticStatus.ERROR, "input refused: " + (
                 "stream in g while accel_units=mps2"
@@ -292,6 +298,7 @@ def main(args: list[str] | None = None) -> None:
     """Run the node until Ctrl-C or an external shutdown; ``--help`` before ``--ros-args`` lists its parameters."""
     if print_help(args, "stance_detector", __doc__ or "", NODE_DECLARED_PARAMS["stance_detector"]):
         return
+    check_params_files(args, "stance_detector")
     init(args)
     node = None
     try:

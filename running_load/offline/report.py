@@ -23,13 +23,18 @@ when their touch-downs are within 20 ms):
 * ``trunk_mse_mps2_mean``: mean squared trunk-acceleration residual of the fit ((m/s^2)^2).
 * ``bland_altman``: per feature (``impact_peak_bw``, ``active_peak_bw``, ``impulse_bws``,
   ``contact_time_s``, ``loading_rate_avg_bwps``): ``n``, ``bias``, ``loa_low``, ``loa_high`` (estimate - reference).
+* with each foot's force (``<reference>/left``, ``/right``, :mod:`running_load.evaluation.feet`):
+  ``foot_label_accuracy`` (right of the labelled steps; ``null`` where the reference tells no foot, with the
+  reason in ``foot_reference_note``), ``foot_label_coverage``, ``foot_labelled_steps``,
+  ``n_foot_reference_contacts``, ``foot_reference_contacts_left`` / ``_right``.
+
+Every JSON file the tools write is strict JSON: a figure that could not be computed is ``null``.
 """
 
 from __future__ import annotations
 
 import array
 import csv
-import json
 import math
 import os
 import sys
@@ -38,14 +43,17 @@ from typing import Any
 
 import numpy as np
 
+from running_load.io import strict_json
 from running_load.messages.encoding import SUMMARY_FIELDS, foot_letter
 from running_load.evaluation.feet import FootScorer
 from running_load.evaluation.metrics import bland_altman
 from running_load.pipeline.fit_pool import can_fork_helpers, child_of
+from running_load.offline.provenance import provenance_md
 from running_load.offline.reprocess import ReprocessResult, ReprocessSink
-from running_load.pipeline.steps import PLAUSIBLE, StepResult, step_fields
+from running_load.pipeline.steps import PLAUSIBLE, StepResult, fit_flag_text, step_fields
 from running_load.features.session import BALANCE_FEATURES, BONE_LOADING_EXPONENT, SessionSettings, SessionSummary
 from running_load.evaluation.streaming import EvenlySpread, ReferenceScorer
+from running_load.segmentation.settings import G_CONVERTED
 from running_load.signal.stance import StanceFlag
 
 #: per-step columns the plots and the summary draw (float64 arrays: ~80 bytes per step)
@@ -111,6 +119,8 @@ class SessionReport(ReprocessSink):
         self.mass_note = ""
         #: a progress bar (tqdm's) that hears the IMU messages read, or None
         self.progress_bar: Any = None
+        #: how the run was made (:func:`running_load.offline.provenance.provenance`): provenance.json and summary.md
+        self.provenance: dict[str, Any] | None = None
         # (ms from touch-down, BW, step index) of an evenly spread subset, for grf_steps.png
         self.curves: EvenlySpread[tuple[np.ndarray, np.ndarray, int]] = EvenlySpread(self.MAX_CURVES)
         self.scorer = ReferenceScorer(body_mass_kg) if reference and body_mass_kg is not None else None
@@ -196,6 +206,10 @@ class SessionReport(ReprocessSink):
         if self.scorer is not None:
             self.scorer.add_reference(t_s, force_n)
 
+    def contact_times(self) -> list[float]:
+        """The contact times of the estimated, plausible steps so far (s)."""
+        return list(self.table["contact_time_s"])
+
     def messages_read(self, n: int) -> None:
         """``n`` more IMU messages were read: the progress bar moves."""
         if self.progress_bar is not None:
@@ -228,16 +242,20 @@ class SessionReport(ReprocessSink):
                 metrics.update(self.feet.finish())
             if self.scorer.out_of_order:
                 result.counters["reference_out_of_order"] = self.scorer.out_of_order
-            (self.folder / "metrics.json").write_text(json.dumps(metrics, indent=2, allow_nan=True) + "\n")
+            (self.folder / "metrics.json").write_text(strict_json.dumps(metrics, indent=2) + "\n")
         series = {c: np.frombuffer(a, dtype=float) for c, a in self.session_series.items()}
         aside = _PlotsAside(self._other_plots, rep, series, col) if self.plots else None
         try:
             if self.plots:
                 self._step_plots(rep, col)
             _summary_md(result, col, self, rep / "summary.md", model_name, source, metrics)
-            (self.folder / "session.json").write_text(json.dumps(self.session.as_json(), indent=2) + "\n")
+            (self.folder / "session.json").write_text(strict_json.dumps(self.session.as_json(), indent=2) + "\n")
             with open(rep / "summary.md", "a") as fh:
                 fh.write("\n".join(_session_md(self.session, self.plots)) + "\n")
+            if self.provenance is not None:
+                (self.folder / "provenance.json").write_text(strict_json.dumps(self.provenance, indent=2) + "\n")
+                with open(rep / "summary.md", "a") as fh:
+                    fh.write("\n".join(provenance_md(self.provenance)) + "\n")
         finally:
             if aside is not None:
                 aside.join()
@@ -273,7 +291,7 @@ class SessionReport(ReprocessSink):
         fig.savefig(rep / "grf_steps.png", dpi=110)
         plt.close(fig)
         if n_ok:
-            t = col["touchdown_s"] - col["touchdown_s"][0]
+            t = (col["touchdown_s"] - col["touchdown_s"][0]) / 60.0
             _two_panels(
                 plt,
                 rep / "loads_over_time.png",
@@ -387,16 +405,21 @@ def _fmt(v: float) -> str:
 
 
 def _two_panels(plt, path: Path, t: np.ndarray, top: list, top_label: str, bottom: list, bottom_label: str) -> None:
-    """Two stacked per-step panels over session time; each series is (label, values)."""
+    """Two stacked per-step panels over session time (``t`` in minutes); each series is (label, values).
+
+    Every series has a colour of its own across both panels, so that a legend names one series only.
+    """
     fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    k = 0
     for a, series, label in ((ax[0], top, top_label), (ax[1], bottom, bottom_label)):
         for name, values in series:
-            a.plot(t, values, ".", label=name)
+            a.plot(t, values, ".", label=name, color=f"C{k}")
+            k += 1
         a.set(ylabel=label)
         a.grid(alpha=0.3)
         if len(series) > 1:
             a.legend()
-    ax[1].set(xlabel="session time (s)")
+    ax[1].set(xlabel="session time (min)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -502,9 +525,23 @@ def _summary_md(
 
         first, last = slice(None, third), slice(n - third, None)
         n_transient = int(np.sum(np.isfinite(col["impact_peak_bw"])))  # NaN without a transient
+        # one basis for the mean loading rate: a rate to the impact peak is several times one to the active
+        # peak, so the steps measured to the basis most of them have (the session's own rule)
+        to_impact = np.isfinite(col["impact_peak_bw"])
+        majority = n_transient > n - n_transient
+        lr_basis, lr_n = ("impact" if majority else "active"), int(np.sum(to_impact == majority))
+        lr_name = "loading_rate_majority_bwps"
+        col[lr_name] = np.where(to_impact == majority, col["loading_rate_avg_bwps"], np.nan)
         lines += [f"{n} steps over {dur / 60:.1f} min, model `{model_name}`" + mass_text, ""]
         if implausible:
             lines += [implausible, ""]
+        if result.converted_from_g:
+            lines += [f"**Units**: {G_CONVERTED}.", ""]
+        lines += [
+            "The contact time, active peak and impulse are validated against force plates (docs/accuracy.md); the"
+            " impact peak and the loading rate are not: read them as relative figures within a session.",
+            "",
+        ]
         if report.n_rhythm_untrusted:
             lines += [
                 (
@@ -550,9 +587,9 @@ def _summary_md(
                 f" {m('impulse_bws', first, spec='.3f')} | {m('impulse_bws', last, spec='.3f')} |"
             ),
             (
-                f"| average loading rate (BW/s, mean; to the impact peak on {n_transient} steps, to the active peak on"
-                f" {n - n_transient}) | {m('loading_rate_avg_bwps', spec='.0f')} |"
-                f" {m('loading_rate_avg_bwps', first, spec='.0f')} | {m('loading_rate_avg_bwps', last, spec='.0f')} |"
+                f"| average loading rate (BW/s, mean over the {lr_n} steps measured to the {lr_basis} peak; not"
+                f" validated) | {m(lr_name, spec='.0f')} | {m(lr_name, first, spec='.0f')} |"
+                f" {m(lr_name, last, spec='.0f')} |"
             ),
         ]
         if mass:
@@ -578,10 +615,7 @@ def _summary_md(
         )
     }
     n_all = report.n_steps
-    fits = f"fits failed (flag 16): {report.n_fit_failed} of {n_all} steps"
-    if report.n_fit_failed:
-        kept = report.n_fit_failed - report.n_failed
-        fits += f" ({kept} not converged within max_nfev, estimate kept; {report.n_failed} without an estimate)"
+    fits = fit_flag_text(n_all, report.n_fit_failed, report.n_failed)
     lines += [
         "",
         "## Data quality",
@@ -614,6 +648,7 @@ def _summary_md(
                 f" (F1 {_num(metrics['stance_f1'], '.3f')})."
             ),
             f"- Stance force RMSE: median {_num(metrics['grf_rmse_bw_median'], '.3f')} BW over the matched stances.",
+            *_feet_lines(metrics),
             "",
             "Every feature on the matched stances (means; error = estimate - reference):",
             "",
@@ -677,6 +712,18 @@ _TREND_NAMES = {
     "vertical_stiffness_kn_per_m": "vertical stiffness",
     "active_peak_bw": "active peak",
 }
+
+
+def _feet_lines(metrics: dict[str, Any]) -> list[str]:
+    """The foot labels against each foot's force, where the reference has it."""
+    if "foot_label_accuracy" not in metrics:
+        return []
+    if metrics.get("foot_reference_note"):
+        return [f"- Foot labels: {metrics['foot_reference_note']}."]
+    return [
+        f"- Foot labels: {_num(100 * metrics['foot_label_accuracy'], '.0f', ' %')} right of the"
+        f" {metrics['foot_labelled_steps']} labelled steps."
+    ]
 
 
 def _pm(value: float, spec: str, unit: str = "") -> str:
@@ -804,6 +851,12 @@ def _session_plots(
         name, unit, scale, _spec = _BALANCE_NAMES[key]
         b = f"balance.{key}"
         values = [f[b + "_left"] * scale, f[b + "_right"] * scale]
+        if not all(math.isfinite(v) for v in values):
+            # no labelled steps of one foot or both: say so instead of empty axes
+            ax.text(0.5, 0.5, "no labelled steps of\nboth feet (the feet need\na gyro and sensor_site)", ha="center",
+                    va="center", transform=ax.transAxes)
+            ax.set(title=name, xticks=[], yticks=[])
+            continue
         ax.bar(["left", "right"], values, color=["C0", "C1"])
         ax.set(
             title=f"{name}\n{_num(f[b + '_pct'], '+.1f', ' %')} {_pm(f[b + '_ci95_pct'], '.1f', ' pp')}",
@@ -840,7 +893,7 @@ def _session_plots(
         y = col[key] * scale
         ok = np.isfinite(y)
         a.plot(t[ok], y[ok], ".", ms=3, alpha=0.5, label="one step")
-        if ok.sum() >= 3:
+        if ok.sum() >= 3 and math.isfinite(f[f"trend.{key}_pct_per_10min"]):  # no trend figure: no trend line
             slope, icpt = np.polyfit(t[ok], y[ok], 1)
             a.plot(
                 t[ok],

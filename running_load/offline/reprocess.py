@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import contextlib
 import itertools
+import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +66,8 @@ class ReprocessResult:
         imu_topic: the topic used.
         frame_id: the IMU's frame.
         warmed_up: the detector finished its warm-up (False: the stream was shorter than ``warmup_s``).
+        hint: what the detector saw in a stream without steps (:meth:`StanceDetector.stream_hint`).
+        converted_from_g: the stream was in g and ``accel_units`` auto converted it (a warning to show).
     """
 
     steps: list[StepResult] = field(default_factory=list)
@@ -74,6 +77,8 @@ class ReprocessResult:
     imu_topic: str = ""
     frame_id: str = ""
     warmed_up: bool = True
+    hint: str = ""
+    converted_from_g: bool = False
 
 
 #: IMU messages decoded and pushed at once: one numpy decode and one ``push_many`` per chunk instead
@@ -170,6 +175,12 @@ _STANCE_REFUSALS = {
 }
 
 
+#: what to check when a run finds nothing useful, where nothing more specific stands out
+CHECK = "check vertical_axis, accel_units, sensor_site and the rate"
+#: a running contact lasts this long (s): steps mostly outside it are not running steps (a wrong axis, wrong units)
+RUNNING_CONTACT_S = (0.1, 0.5)
+
+
 def refusal(
     counters: dict[str, int],
     n_steps: int,
@@ -177,19 +188,21 @@ def refusal(
     first_error: str = "",
     warmed_up: bool = True,
     warmup_s: float = 0.0,
+    hint: str = "",
 ) -> str | None:
-    """Why a run gave no usable step although it had data, in one line; None when it did, or refused nothing.
+    """Why a run gave no usable step although it had data, in one line; None when it gave steps.
 
-    A run without a step whose samples or stances were refused, whose every fit failed, or whose
-    stream ended before the detector's warm-up (``warmed_up`` False: shorter than ``warmup_s``, no
-    stance could be looked for), is an error of its input or settings (the tools exit non-zero with
-    this line), not "0 steps". A recording without running in it (nothing refused) is not.
+    A run without a step is an error of its input or settings, not "0 steps" (the tools exit 3 with
+    this line): its samples or stances were refused, every fit failed, the stream ended within the
+    detector's warm-up (``warmed_up`` False), or nothing in it looked like running. ``hint`` is the
+    detector's own reading of the stream (:meth:`~running_load.segmentation.StanceDetector.stream_hint`).
     """
     if n_steps and not n_estimated:
         return f"every one of the {n_steps} stances failed to give an estimate (first: {first_error or 'unknown'})"
     if n_steps:
         return None
     received = counters.get("samples_received", 0)
+    check = hint or CHECK
     refused = {k: counters.get(k, 0) for k in _SAMPLE_REFUSALS if counters.get(k, 0)}
     if refused:
         main = max(refused, key=lambda k: refused[k])
@@ -198,13 +211,34 @@ def refusal(
     if rejected:
         main = max(rejected, key=lambda k: rejected[k])
         listed = ", ".join(f"{k} {v}" for k, v in rejected.items())
-        return f"no step: every stance was rejected: {_STANCE_REFUSALS[main]} ({listed})"
+        return f"no step: every stance was rejected: {_STANCE_REFUSALS[main]} ({listed}); {check}"
     if received and not warmed_up:
         return (
             f"no step: the stream ended within the detector's warm-up ({warmup_s:g} s of samples to learn the units, "
             f"rate and gravity; {received} samples came)"
         )
+    if received:
+        return f"no running step in {received} samples: {check}"
     return None
+
+
+def only_warming_up(counters: dict[str, int], warmed_up: bool) -> bool:
+    """The stream ended within the detector's warm-up and nothing of it was refused: nothing was looked for."""
+    refused = any(counters.get(k, 0) for k in (*_SAMPLE_REFUSALS, *_STANCE_REFUSALS))
+    return not warmed_up and not refused and counters.get("samples_received", 0) > 0
+
+
+def implausible_steps(contact_times_s: list[float], hint: str = "") -> str | None:
+    """Why a run's steps look impossible (most contact times outside :data:`RUNNING_CONTACT_S`), or None."""
+    ct = [c for c in contact_times_s if math.isfinite(c)]
+    lo, hi = RUNNING_CONTACT_S
+    outside = sum(not lo <= c <= hi for c in ct)
+    if len(ct) < 4 or outside <= 0.5 * len(ct):
+        return None
+    return (
+        f"the steps look impossible: {outside} of {len(ct)} contact times lie outside {lo:.2f}-{hi:.2f} s (median "
+        f"{sorted(ct)[len(ct) // 2] * 1e3:.0f} ms), where running contacts lie: {hint or CHECK}"
+    )
 
 
 def body_mass_from_reference(
@@ -233,7 +267,11 @@ def body_mass_from_reference(
     with _open_bag(bag, keep_going, counters) as reader:
         conns = [c for c in reader.connections if c.topic == reference_topic]
         if not conns or conns[0].msgtype != WRENCH_TYPE:
-            raise InputError(f"no {WRENCH_TYPE} topic {reference_topic!r} in the bag to estimate the body mass from")
+            listing = ", ".join(f"{c.topic} ({c.msgtype})" for c in reader.connections) or "none"
+            raise InputError(
+                f"no {WRENCH_TYPE} topic {reference_topic!r} in the bag to estimate the body mass from; "
+                f"topics: {listing}"
+            )
         for conn, _t, raw in fast_messages(reader, conns) or reader.messages(connections=conns):
             msg = TYPESTORE.deserialize_cdr(raw, conn.msgtype)
             t = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
@@ -293,6 +331,8 @@ def _open_bag(bag: Path, keep_going: bool, counters: dict[str, int]) -> Iterator
             with contextlib.suppress(BagError):  # no MCAP file: nothing to salvage, the open's error stands
                 salvaged = SalvagedMcap(Path(bag))
         if salvaged is None or not any(c.msgcount for c in salvaged.connections):
+            if not keep_going and (Path(bag).suffix == ".mcap" or any(Path(bag).glob("*.mcap"))):
+                error = BagError(f"{error}; --keep-going salvages what a damaged MCAP file still holds")
             raise error from exc
         counters["salvaged_truncated_bag"] = 1
         yield salvaged
@@ -605,6 +645,8 @@ def reprocess(
     counters.update(detector.counters.as_dict())
     res.counters = counters
     res.warmed_up = detector.status.warmed_up
+    res.hint = detector.stream_hint()
+    res.converted_from_g = detector.status.units_converted and detector_settings.accel_units == "auto"
     if isinstance(out_sink, Collect):
         res.steps = out_sink.steps
         if out_sink.reference_t_s:

@@ -92,6 +92,19 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
 }
 
 
+def fit_flag_text(n_steps: int, n_flagged: int, n_without_estimate: int) -> str:
+    """Flag 16 (FIT_FAILED) on a run's steps in words: a search stopped at its budget keeps its estimate."""
+    if not n_flagged:
+        return f"every fit converged ({n_steps} steps)"
+    kept = n_flagged - n_without_estimate
+    parts = []
+    if kept:
+        parts.append(f"{kept} stopped at the evaluation budget (max_nfev) with its estimate kept")
+    if n_without_estimate:
+        parts.append(f"{n_without_estimate} without an estimate")
+    return f"flag 16 on {n_flagged} of {n_steps} steps: " + ", ".join(parts)
+
+
 def implausible(features: StepFeatures) -> list[str]:
     """The features of a step outside :data:`PLAUSIBLE` (empty: plausible); NaN is not judged."""
     values = features.as_dict()

@@ -607,6 +607,43 @@ class StanceDetector:
         self.counters.stances_emitted += 1
         return [DetectedStance(stance, idx, t_now, self.status.tilt_deg, foot, ev.cue)]
 
+    def stream_hint(self) -> str:
+        """What to check when a stream gives no step: the mounting, the range, the rate (empty: nothing stands out).
+
+        A declared ``vertical_axis`` more than 45 degrees off the gravity the stream shows (its mean
+        specific force points up) is named with the axis gravity lies along; a running trunk's
+        vertical signal spans more than ``min_range_g`` from flight to stance peak; the detector's
+        filters need tens of samples a stance.
+        """
+        if not self._attrs_newer:  # the kernel's scalars are the current ones
+            self._kernel_out()
+            self._attrs_newer = True
+        st, status = self.settings, self.status
+        if not status.warmed_up:
+            return ""
+        g = np.array(self._gvec)
+        norm = float(np.linalg.norm(g))
+        hints = []
+        if norm > 0 and self._fixed_up is not None:
+            up = g / norm
+            along = float(up @ np.array(self._fixed_up))
+            if along < math.cos(math.radians(45.0)):
+                k = int(np.argmax(np.abs(up)))
+                name = ("-" if up[k] < 0 else "") + "xyz"[k]
+                hints.append(
+                    f"vertical_axis is {st.vertical_axis}, which reads {norm * along / G:+.2f} g on average, while "
+                    f"gravity lies along {name} ({norm * abs(up[k]) / G:+.2f} g): set vertical_axis to {name} or auto"
+                )
+        base, peak = self._ks.levels()
+        if math.isfinite(peak - base) and peak - base < st.min_range_g * G:
+            hints.append(
+                f"the vertical signal's flight-to-peak range is {(peak - base) / G:.2f} g, below min_range_g "
+                f"({st.min_range_g:g} g): not running, or not the vertical axis (vertical_axis, accel_units)"
+            )
+        if math.isfinite(status.rate_hz) and status.rate_hz < 50.0:
+            hints.append(f"the stream's rate is {status.rate_hz:.0f} Hz: a stance needs 50 Hz or more to be timed")
+        return "; ".join(hints)
+
     def _up_from_gravity(self) -> FloatArray:
         """The gravity estimate's direction (the tilt is the sensor's, even with a declared vertical axis)."""
         g = np.array(self._gvec)

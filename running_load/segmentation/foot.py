@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Deque
 
 import numpy as np
-import scipy.stats
+import scipy.special
 
 #: labels below this confidence are left empty
 MIN_CONFIDENCE = 0.95
@@ -118,5 +118,5 @@ def _pooled(z: np.ndarray) -> tuple[bool, float]:
     if sd == 0 and mean == 0:
         return False, 0.0  # no cue at all: no side
     t_stat = abs(mean) / (sd / math.sqrt(n)) if sd > 0 else math.inf
-    confidence = float(1.0 - 2.0 * scipy.stats.t.sf(t_stat, n - 1)) if math.isfinite(t_stat) else 1.0
+    confidence = float(1.0 - 2.0 * scipy.special.stdtr(n - 1, -t_stat)) if math.isfinite(t_stat) else 1.0
     return mean > 0, confidence

@@ -9,6 +9,11 @@ from running_load.parameters import CALIBRATION, USER, check_fields, param, spec
 from running_load.segmentation.foot import SITES
 
 ACCEL_UNITS = ("auto", "mps2", "g")
+#: what the tools and nodes say of a stream in g that ``accel_units: auto`` converted
+G_CONVERTED = (
+    "the IMU stream is in g (its mean is about 1, not 9.8): converted to m/s^2; REP-145 wants m/s^2 "
+    "(accel_units: mps2 refuses such a stream, g converts without this warning)"
+)
 AP_AXES = ("auto", "x", "-x", "y", "-y", "z", "-z")
 EVENT_METHODS = ("free_fall_edges", "ap_extrema", "vertical_levels")
 TOEOFF_CUES = ("auto", "edge", "ap_minimum", "free_fall_level")

@@ -125,3 +125,22 @@ def test_calibration_learns_a_touchdown_40_ms_off(sample_bags: list[Path], tmp_p
         == 0
     )
     assert json.loads((res / "metrics.json").read_text())["stance_f1"] >= 0.95
+
+
+@pytest.mark.slow
+def test_a_calibration_worse_than_none_is_not_written(sample_bags: list[Path], tmp_path: Path, capsys) -> None:
+    """The README's own example: the model in the athlete file predicts the held-out stances no worse than none."""
+    out = tmp_path / "athlete.yaml"
+    args = [*map(str, sample_bags), "-o", str(out), "--reference-topic", "force_plate", "--body-mass-kg", "76.8"]
+    assert calibrate_athlete.main(args) == 0
+    est = yaml.safe_load(out.read_text())["load_estimator"]["ros__parameters"]
+    record = json.loads(est["calibration_provenance"])
+    cv = record["cross_validated"]
+    uncal = cv["uncalibrated msd"]
+    if record["kept_uncalibrated"]:
+        assert est["model"] == "msd" and not any(k.startswith("prior_") for k in est)
+        assert "keeps the uncalibrated model" in capsys.readouterr().err
+    else:
+        written = cv[est["model"]]
+        assert written["rmse_bw_median"] < uncal["rmse_bw_median"]
+        assert written["active_peak_mape"] <= uncal["active_peak_mape"]

@@ -25,6 +25,7 @@ from running_load.signal.synthetic import running_stream  # noqa: E402
 
 NO_ROS_PARAMETERS = "load_estimator:\n  ros_parameters:\n    body_mass_kg: 70.0\n"
 NOT_A_MAPPING = "load_estimator:\n  ros__parameters: 3\n"
+MISSPELT_NODE = "load_estimater:\n  ros__parameters:\n    body_mass_kg: 70.0\n"
 
 BAD = [
     ("load_estimator", ["-p", "body_mass_kg:=-5.0"], "body_mass_kg"),
@@ -35,6 +36,7 @@ BAD = [
     ("load_estimator", ["-p", "body_mass_kg"], "body_mass_kg"),  # no value
     ("load_estimator", ["--params-file", "{no_ros_parameters}"], "ros__parameters"),
     ("load_estimator", ["--params-file", "{not_a_mapping}"], "params file"),
+    ("load_estimator", ["--params-file", "{misspelt_node}"], "'load_estimater'"),  # rcl would ignore the section
     ("stance_detector", ["-p", "accel_units:=G"], "accel_units"),
     ("stance_detector", ["-p", "min_contact_s:=true"], "min_contact_s"),
 ]
@@ -42,9 +44,11 @@ BAD = [
 
 @pytest.mark.parametrize(("node", "args", "named"), BAD, ids=[" ".join(a) for _, a, _ in BAD])
 def test_a_bad_parameter_is_one_line_and_exit_2(tmp_path: Path, node: str, args: list[str], named: str) -> None:
-    files = {"no_ros_parameters": tmp_path / "no_ros.yaml", "not_a_mapping": tmp_path / "not_map.yaml"}
+    files = {"no_ros_parameters": tmp_path / "no_ros.yaml", "not_a_mapping": tmp_path / "not_map.yaml",
+             "misspelt_node": tmp_path / "misspelt.yaml"}
     files["no_ros_parameters"].write_text(NO_ROS_PARAMETERS)
     files["not_a_mapping"].write_text(NOT_A_MAPPING)
+    files["misspelt_node"].write_text(MISSPELT_NODE)
     args = [a.format(**{k: str(v) for k, v in files.items()}) for a in args]
     res = subprocess.run(
         [sys.executable, "-m", f"running_load.nodes.{node}", "--ros-args", *args],
@@ -381,21 +385,28 @@ def test_help_describes_the_node_and_its_parameters_without_starting_it(node: st
         (["-m", "running_load.cli.reprocess_bag", "no_such.bag", "-o", "out"], "reprocess_bag: interrupted (Ctrl-C)"),
     ],
 )
-def test_ctrl_c_while_the_modules_load_is_one_line(tmp_path: Path, args: list[str], line: str) -> None:
-    """Ctrl-C in the first second (numpy, scipy, numba, rclpy loading): the program's own line, no traceback."""
-    # Ctrl-C as a terminal delivers it: to a program whose SIGINT is at its default (a test run
-    # started as a background job would otherwise hand its children SIGINT ignored)
+@pytest.mark.parametrize("inherited", ["default", "ignored"])
+def test_ctrl_c_while_the_modules_load_is_one_line(tmp_path: Path, args: list[str], line: str, inherited: str) -> None:
+    """Ctrl-C in the first second (numpy, scipy, numba, rclpy loading): the program's own line, no traceback.
+
+    Also with SIGINT inherited ignored, as a program started with ``&`` from a script has it: the
+    first SIGINT stops it (it was lost, and the node came up and ran until a second one).
+    """
     proc = subprocess.Popen(
         [sys.executable, *args],
         cwd=tmp_path,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        preexec_fn=_sigint_default,
+        preexec_fn=_sigint_default if inherited == "default" else _sigint_ignored,
     )
     time.sleep(0.2)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    try:
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise AssertionError("the first SIGINT did not stop it") from None
     assert err.strip().splitlines() == [line], err
     assert proc.returncode in (0, -signal.SIGINT)
     assert not (tmp_path / "out").exists()
@@ -403,6 +414,10 @@ def test_ctrl_c_while_the_modules_load_is_one_line(tmp_path: Path, args: list[st
 
 def _sigint_default() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def _sigint_ignored() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 #: stands for a library's optional import that a Ctrl-C interrupts inside a compiled module's

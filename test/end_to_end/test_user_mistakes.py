@@ -181,7 +181,7 @@ def test_text_reports_hold_no_dict_none_or_nan_and_compare_every_feature(tmp_pat
             # the default draws no transient on this trial: the row says so instead of comparing
             assert f"a transient in {metrics['n_transient_reference']} stances" in row and "not comparable" in row
     assert "Impact transient: the reference has one in" in summary
-    assert "mean" in summary and "fits failed (flag 16)" in summary
+    assert "mean" in summary and ("flag 16 on" in summary or "every fit converged" in summary)
     capsys.readouterr()
     assert estimate_csv.main([str(SAMPLE), "--body-mass-kg", "76.8"]) == 0
     printed = capsys.readouterr().out
