@@ -43,6 +43,9 @@ validate: venv
 	$(PY) -m lab.validation.calibration --data $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md --jobs 2
 	$(PY) -m lab.validation.generalisation --hamner $(SHARED_DATA)/hamner2013_running \
 		--alcantara $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md
+	$(PY) -m lab.validation.intervals --hamner $(SHARED_DATA)/hamner2013_running \
+		--alcantara $(SHARED_DATA)/alcantara2022_sacral_accel_grf --out lab/results/validation.md \
+		--constants running_load/features/interval_constants.py
 	$(PY) -m lab.validation.runner_metrics --hamner $(SHARED_DATA)/hamner2013_running --out lab/results/validation.md
 	$(PY) -m lab.validation.segmented_legs --hamner $(SHARED_DATA)/hamner2013_running --out lab/results/validation.md --jobs 2
 	$(PY) -m lab.validation.accuracy --figures lab/results/figures.json --out docs/accuracy.md

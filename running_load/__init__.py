@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import atexit
 import os
-import signal
+# under another name: the subpackage running_load.signal, once imported, is this module's attribute ``signal``
+import signal as os_signal
 import sys
 import threading
 from types import TracebackType
@@ -64,6 +65,14 @@ def _quiet_interrupt(kind: type[BaseException], value: BaseException, tb: Traceb
     runs, which takes a while: without this hook a Ctrl-C then ends in a KeyboardInterrupt
     traceback out of an import.
     """
+    if isinstance(value, BrokenPipeError) and _entry_name() is not None:
+        # the reader of the output went away (``| head``): the program ends as a filter does, without a
+        # traceback; stdout goes to /dev/null so that the interpreter's last flush does not fail again
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):
+            pass
+        return
     name = _entry_name() if caused_by_ctrl_c(value) else None
     if name is None:
         _previous_hook(kind, value, tb)
@@ -87,8 +96,8 @@ def _exit_as_interrupted() -> None:
     if _end_by_sigint:
         sys.stdout.flush()
         sys.stderr.flush()
-        signal.signal(signal.SIGINT, signal.SIG_DFL)
-        os.kill(os.getpid(), signal.SIGINT)
+        os_signal.signal(os_signal.SIGINT, os_signal.SIG_DFL)
+        os.kill(os.getpid(), os_signal.SIGINT)
 
 
 # registered first, so run last of the atexit handlers (after the fit workers are stopped)
@@ -125,6 +134,6 @@ def stop_if_ctrl_c_was_lost() -> None:
 if (
     _entry_name() is not None
     and threading.current_thread() is threading.main_thread()
-    and signal.getsignal(signal.SIGINT) in (signal.default_int_handler, signal.SIG_IGN)
+    and os_signal.getsignal(os_signal.SIGINT) in (os_signal.default_int_handler, os_signal.SIG_IGN)
 ):
-    signal.signal(signal.SIGINT, _record_ctrl_c)
+    os_signal.signal(os_signal.SIGINT, _record_ctrl_c)

@@ -65,10 +65,60 @@ def _events(groups: dict[str, Any]) -> list[str]:
     return lines
 
 
+_INTERVAL_SITES = {"sacrum": "pelvis (markers)", "c7": "upper back (markers)", "alcantara": "pelvis (real sensor)"}
+_INTERVAL_FEATURES = {
+    "contact_time_s": "contact time",
+    "active_peak_bw": "active peak",
+    "impulse_bws": "impulse",
+    "loading_rate_avg_bwps": "loading rate (not validated)",
+}
+
+
+def _intervals(ivs: dict[str, Any]) -> list[str]:
+    """How far one step can be trusted: its intervals' held-out coverage, by site, then by site and speed."""
+    lines = [
+        "",
+        "## How far to trust one step?",
+        "",
+        (
+            "Each step's 95 % interval (`<feature>_ci95_lo` / `_hi`), held out by runner: the interval model fitted on"
+            " the other runners' steps, the share of this runner's steps whose force value lies inside (target 90-98"
+            " %), and the median half-width (ms; % of the estimate). The sites were declared (`sensor_site`);"
+            " with `auto` a step gets the union of both sites' intervals, wider than these."
+        ),
+        "",
+        "| site | " + " | ".join(_INTERVAL_FEATURES.values()) + " |",
+        "|---|" + "---|" * len(_INTERVAL_FEATURES),
+    ]
+
+    def cell(feature: str, site: str, speed: str) -> str:
+        r = ivs.get(f"{feature}|{site}|{speed}")
+        if not r:
+            return "n/a"
+        hw = r["half_width_median"]
+        width = _f(hw * 1e3, ".0f", " ms") if feature == "contact_time_s" else _f(hw * 100, ".1f", " %")
+        return f"{_f(r['coverage_pct'], '.1f', ' %')} (+-{width}, {r['n']})"
+
+    for site, label in _INTERVAL_SITES.items():
+        lines.append(f"| {label} | " + " | ".join(cell(f, site, "all") for f in _INTERVAL_FEATURES) + " |")
+    lines += ["", "By speed (steps inside; steps):", "", "| site | speed | " + " | ".join(_INTERVAL_FEATURES.values())]
+    lines[-1] += " |"
+    lines.append("|---|---|" + "---|" * len(_INTERVAL_FEATURES))
+    for site, label in _INTERVAL_SITES.items():
+        speeds = sorted({k.split("|")[2] for k in ivs if k.split("|")[1] == site} - {"all"}, key=float)
+        for speed in speeds:
+            cells = []
+            for f in _INTERVAL_FEATURES:
+                r = ivs.get(f"{f}|{site}|{speed}")
+                cells.append(f"{_f(r['coverage_pct'], '.0f', ' %')} ({r['n']})" if r else "n/a")
+            lines.append(f"| {label} | {speed} m/s | " + " | ".join(cells) + " |")
+    return lines
+
+
 def render(fig: dict[str, Any]) -> str:
     """The page."""
-    gen, grf, cal, imp, run = (
-        fig.get(k, {}) for k in ("generalisation", "grf", "calibration", "impact", "runner_metrics")
+    gen, grf, cal, imp, run, ivs = (
+        fig.get(k, {}) for k in ("generalisation", "grf", "calibration", "impact", "runner_metrics", "intervals")
     )
     lines = [
         "# Accuracy",
@@ -156,6 +206,8 @@ def render(fig: dict[str, Any]) -> str:
                 f"| {_f(r['rmse_baseline'], '.3f', ' BW')} | {_f(r['active_mape'], '.1f', ' %')} "
                 f"| {_f(r['impulse_mape'], '.1f', ' %')} | {_f(r['rmse_calibrated'], '.3f', ' BW')} |"
             )
+    if ivs:
+        lines += _intervals(ivs)
     folds = cal.get("4 folds by trial")
     if folds:
         lines += [

@@ -7,6 +7,7 @@ when the CSV carries a reference force (``force_z``, N), compares against it.
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from collections.abc import Sequence
 
@@ -39,9 +40,17 @@ def _line(k: int, r: StepResult) -> str:
     return (
         f"{k:4d} {st.touchdown_s:8.3f} {num(f.contact_time_s * 1e3, 7, '.0f')} {num(f.step_time_s * 1e3, 7, '.0f')} "
         f"{num(f.impact_peak_bw, 6, '.2f')} {num(f.active_peak_bw, 6, '.2f')} {num(f.active_peak_n, 8, '.0f')} "
-        f"{num(f.impulse_bws, 7, '.3f')} {num(f.loading_rate_avg_bwps, 7, '.1f')}"
+        f"{num(f.impulse_bws, 7, '.3f')} {num(f.loading_rate_avg_bwps, 7, '.1f')} "
+        f"{_range(r, 'contact_time_s', 1e3, '.0f', 9)} {_range(r, 'active_peak_bw', 1.0, '.2f', 9)}"
         + ("  implausible (flag 64)" if r.flags & StanceFlag.IMPLAUSIBLE else "")
     )
+
+
+def _range(r: StepResult, feature: str, scale: float, spec: str, width: int) -> str:
+    """The step's 95 % interval of a feature as ``lo-hi`` (n/a without one)."""
+    m = r.metrics
+    lo, hi = (getattr(m, f"{feature}_ci95_{end}", math.nan) * scale for end in ("lo", "hi")) if m else (math.nan,) * 2
+    return f"{lo:{spec}}-{hi:{spec}}".rjust(width) if math.isfinite(lo) and math.isfinite(hi) else "n/a".rjust(width)
 
 
 def fits_failed_text(results: list[StepResult]) -> str:
@@ -84,8 +93,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"warning: line {line_no} left out: {why}", file=sys.stderr)
     pipe = StepPipeline(detector, model, args.body_mass_kg)
     print(f"{args.csv}: {len(rec.t_s)} samples, {rec.t_s[-1] - rec.t_s[0]:.2f} s, model {model.name}")
-    print("step  touch-down contact    step impact active   active impulse    LR")
-    print("         (s)      (ms)    (ms)   (BW)   (BW)      (N)   (BW s) (BW/s)")
+    print("step  touch-down contact    step impact active   active impulse    LR  contact  active   (95 %)")
+    print("         (s)      (ms)    (ms)   (BW)   (BW)      (N)   (BW s) (BW/s)     (ms)     (BW)")
     results: list[StepResult] = []
     for k0 in range(0, len(rec.t_s), 250):  # stream in chunks, as a live sensor does
         for r in pipe.push_many(rec.t_s[k0 : k0 + 250], rec.accel_mps2[k0 : k0 + 250]):

@@ -264,7 +264,10 @@ def _main(argv: Sequence[str] | None) -> int:
     parser.add_argument(
         "--no-plots", action="store_true", help="write steps.csv, summary.md and metrics.json but no PNG"
     )
-    args = parser.parse_args(argv)
+    from running_load.cli.args import add_mounting_options, axis_values_joined, mounting_overrides
+
+    add_mounting_options(parser)  # over the parameter file's
+    args = parser.parse_args(axis_values_joined(sys.argv[1:] if argv is None else argv))
     from running_load.pipeline.config import read_params_file
     from running_load.errors import SettingsError
 
@@ -296,6 +299,7 @@ def _main(argv: Sequence[str] | None) -> int:
             print(f"error: --body-mass-kg: {exc}", file=sys.stderr)
             return EXIT_USAGE
         params["load_estimator"]["body_mass_kg"] = float(args.body_mass_kg)
+    params["stance_detector"].update(mounting_overrides(args))
     try:
         for warning in calibration_warnings(params["load_estimator"]):
             print(f"warning: {warning}", file=sys.stderr)

@@ -207,6 +207,9 @@ class ReferenceScorer:
         self.n_reference = 0
         self.n_detected = 0
         self._unmatched_step_td: list[float] = []
+        #: each matched step's reference, by the step's touch-down: (touch-down, toe-off, contact time, active
+        #: peak BW, impulse BW s) of its contact
+        self.step_reference: dict[float, tuple[float, float, float, float, float]] = {}
         self._fn = 0
         self._lists: dict[str, list[float]] = {k: [] for k in ("td", "to", "ct", "rmse", "mse", "trunk")}
         self.est_features: dict[str, list[float]] = {k: [] for k in FEATURE_KEYS}
@@ -315,9 +318,11 @@ class ReferenceScorer:
             self._lists["mse"].append(agree.mse_nkg2)
             self._lists["trunk"].append(s.estimate.trunk_mse_mps2sq)
             t_rel = c.t_s - r.touchdown_s
+            ref_peak = ref_impulse = math.nan
             if len(t_rel) >= 4:
                 fe = compute_features(t_rel, est, r.contact_time_s)
                 fr = compute_features(t_rel, refk, r.contact_time_s)
+                ref_peak, ref_impulse = fr.active_peak_bw, fr.impulse_bws
                 for key in ("active_peak_bw", "impulse_bws"):
                     self.est_features[key].append(getattr(fe, key))
                     self.ref_features[key].append(getattr(fr, key))
@@ -332,6 +337,13 @@ class ReferenceScorer:
                     self.ref_features["loading_rate_avg_bwps"].append(fr.loading_rate_avg_bwps)
                 self.est_features["contact_time_s"].append(s.stance.contact_time_s)
                 self.ref_features["contact_time_s"].append(r.contact_time_s)
+            self.step_reference[s.stance.touchdown_s] = (
+                r.touchdown_s,
+                r.toeoff_s,
+                r.contact_time_s,
+                ref_peak,
+                ref_impulse,
+            )
             self.overlays.offer(lambda: ((c.t_s - r.touchdown_s) * 1e3, c.force_n / (m * G), est / G))
 
     def _whole_trial(self, t: FloatArray, f: FloatArray) -> None:

@@ -21,16 +21,10 @@ Definitions:
   active peak (Morin derives it from the contact and flight times; the fitted force is the
   better estimate here). The leg needs ``leg_length_m`` (great trochanter to the ground,
   standing) and the running speed; NaN without them, and both are NaN without a body mass.
-* ``confidence`` in [0, 1]: the product of three factors, each 1 for a clean step:
-
-  - the fit: ``1 / (1 + (trunk_rmse / 2 m/s^2)^2)`` -- a trunk residual of 2 m/s^2 (about a
-    fifth of the stance's range) halves it;
-  - the flags: 0 for an implausible step; halved by each of fit not converged (the estimate
-    kept), clipped, gap, irregular rate; 0.8 without a step time (no impulse balance, no
-    oscillation);
-  - the events: the detector's foot and rhythm cues do not say how sure the touch-down is, the
-    stance does: ``1 - saturated_fraction`` (clipped samples hide the loading edge), times 0.5
-    when the contact time is outside 0.1-0.5 of the stride (a merged or split contact).
+* ``<feature>_ci95_lo`` / ``_hi`` for the contact time, active peak, impulse and loading rate: the
+  step's 95 % interval (:mod:`running_load.features.intervals`), NaN for an implausible step.
+* ``confidence`` in [0, 1]: from the same intervals, 0.5 where the widest of the contact time's,
+  active peak's and impulse's is +-10 % (:func:`running_load.features.intervals.interval_confidence`).
 """
 
 from __future__ import annotations
@@ -39,13 +33,9 @@ import math
 from dataclasses import asdict, dataclass
 
 from running_load.constants import STANDARD_GRAVITY_MPS2 as G
+from running_load.features.intervals import interval_confidence, step_intervals
 from running_load.features.loading import StepFeatures
 from running_load.signal.stance import Stance, StanceFlag
-
-#: trunk residual (m/s^2) that halves the fit factor of the confidence
-CONFIDENCE_RMSE_SCALE_MPS2 = 2.0
-#: duty factors outside this range make the events suspect (halves the confidence)
-PLAUSIBLE_DUTY_FACTOR = (0.1, 0.5)
 
 
 @dataclass(frozen=True)
@@ -72,6 +62,7 @@ class StepMetrics:
         leg_stiffness_kn_per_m: Morin's k_leg (kN/m).
         com_displacement_m: the centre of mass's downward displacement in stance (m, Morin).
         speed_mps: the running speed used (m/s).
+        contact_time_s_ci95_lo ... loading_rate_avg_bwps_ci95_hi: the step's 95 % intervals (module docstring).
         confidence: in [0, 1] (module docstring).
     """
 
@@ -81,6 +72,14 @@ class StepMetrics:
     leg_stiffness_kn_per_m: float
     com_displacement_m: float
     speed_mps: float
+    contact_time_s_ci95_lo: float
+    contact_time_s_ci95_hi: float
+    active_peak_bw_ci95_lo: float
+    active_peak_bw_ci95_hi: float
+    impulse_bws_ci95_lo: float
+    impulse_bws_ci95_hi: float
+    loading_rate_avg_bwps_ci95_lo: float
+    loading_rate_avg_bwps_ci95_hi: float
     confidence: float
 
     def as_dict(self) -> dict[str, float]:
@@ -113,25 +112,6 @@ def morin_stiffness(
     return dy, k_vert, k_leg
 
 
-def step_confidence(stance: Stance, flags: StanceFlag, trunk_rmse_mps2: float, duty_factor: float) -> float:
-    """The step's confidence in [0, 1] (module docstring)."""
-    if flags & StanceFlag.IMPLAUSIBLE:
-        return 0.0
-    rmse = trunk_rmse_mps2 if math.isfinite(trunk_rmse_mps2) else 10.0 * CONFIDENCE_RMSE_SCALE_MPS2
-    fit = 1.0 / (1.0 + (rmse / CONFIDENCE_RMSE_SCALE_MPS2) ** 2)
-    quality = 1.0
-    for bad in (StanceFlag.FIT_FAILED, StanceFlag.CLIPPED, StanceFlag.GAP, StanceFlag.IRREGULAR_RATE):
-        if flags & bad:
-            quality *= 0.5
-    if flags & StanceFlag.NO_STEP_TIME or not math.isfinite(duty_factor):
-        quality *= 0.8
-    events = 1.0 - min(max(float(stance.extra.get("saturated_fraction", 0.0)), 0.0), 1.0)
-    lo, hi = PLAUSIBLE_DUTY_FACTOR
-    if math.isfinite(duty_factor) and not lo <= duty_factor <= hi:
-        events *= 0.5
-    return float(min(max(fit * quality * events, 0.0), 1.0))
-
-
 def compute_step_metrics(
     stance: Stance,
     features: StepFeatures,
@@ -149,6 +129,7 @@ def compute_step_metrics(
     dy, k_vert, k_leg = morin_stiffness(
         features.active_peak_n, features.contact_time_s, mass, geo.leg_length_m, speed if math.isfinite(speed) else 0.0
     )
+    intervals = step_intervals(stance, flags, trunk_rmse_mps2, features)
     return StepMetrics(
         duty_factor=duty,
         vertical_oscillation_m=osc,
@@ -156,5 +137,6 @@ def compute_step_metrics(
         leg_stiffness_kn_per_m=k_leg,
         com_displacement_m=dy,
         speed_mps=speed,
-        confidence=step_confidence(stance, flags, trunk_rmse_mps2, duty),
+        **intervals,
+        confidence=interval_confidence(intervals, features, flags),
     )

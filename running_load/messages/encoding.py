@@ -46,6 +46,9 @@ STANCE_META: tuple[str, ...] = (
     "vertical_oscillation_m",
     "impulse_period_s",
     "rhythm_s",
+    "sensor_site_code",
+    "toeoff_cue_code",
+    "cue_spread_s",
 )
 #: fixed leading fields of a step summary
 SUMMARY_FIELDS: tuple[str, ...] = (
@@ -138,6 +141,9 @@ def stance_to_wire(stance: Stance, tilt_deg: float = math.nan, index: int = -1) 
         float(stance.extra.get("vertical_oscillation_m", math.nan)),
         stance.impulse_period_s if stance.impulse_period_s is not None else math.nan,
         float(stance.extra.get("rhythm_s", math.nan)),
+        float(stance.extra.get("sensor_site_code", 0.0)),
+        float(stance.extra.get("toeoff_cue_code", 0.0)),
+        float(stance.extra.get("cue_spread_s", math.nan)),
     ]
     return StanceWire(td_ns, offsets, np.asarray(stance.f_vertical_mps2, dtype=float).tolist(), meta)
 
@@ -180,6 +186,10 @@ def stance_from_wire(wire: StanceWire) -> Stance:
             "vertical_oscillation_m": float(wire.meta[9]) if len(wire.meta) > 9 else math.nan,
             # the rhythm that scaled the toe-off lags (calibrate_athlete's slope); absent: unknown
             "rhythm_s": float(wire.meta[11]) if len(wire.meta) > 11 else math.nan,
+            # where the sensor is worn and what timed the toe-off (signal.stance codes; absent: not told)
+            "sensor_site_code": float(wire.meta[12]) if len(wire.meta) > 12 else 0.0,
+            "toeoff_cue_code": float(wire.meta[13]) if len(wire.meta) > 13 else 0.0,
+            "cue_spread_s": float(wire.meta[14]) if len(wire.meta) > 14 else math.nan,
         },
         impulse_period_s=period if math.isfinite(period) and period > 0 else None,
     )

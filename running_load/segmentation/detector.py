@@ -44,7 +44,7 @@ from running_load.segmentation.foot import FootLabel, FootLabeller
 from running_load.segmentation.settings import DetectorSettings
 from running_load.segmentation.state import ForwardAxis, detection_filter
 from running_load.signal.filters import FloatArray, lowpass_sos, sosfiltfilt_fast
-from running_load.signal.stance import Stance, StanceFlag, trunk_impulse
+from running_load.signal.stance import STANCE_CUES, STANCE_SITES, Stance, StanceFlag, stance_code, trunk_impulse
 
 #: data kept past the toe-off search window for the zero-phase event filter, in its periods
 SETTLE_PERIODS = 0.05
@@ -601,6 +601,10 @@ class StanceDetector:
                 # NaN while too few steps tell the rhythm
                 "rhythm_trusted": math.nan if math.isnan(self.status.rhythm_cv) else float(self.status.rhythm_trusted),
                 "rhythm_s": ev.rhythm_s,
+                "sensor_site_code": stance_code(STANCE_SITES, st.sensor_site),
+                "toeoff_cue_code": stance_code(STANCE_CUES, ev.cue),
+                # how far the toe-off cues disagree on this contact (s; NaN: fewer than two compared)
+                "cue_spread_s": _spread(ev.cue_times),
             },
         )
         idx = self.counters.stances_emitted
@@ -630,7 +634,8 @@ class StanceDetector:
             if along < math.cos(math.radians(45.0)):
                 k = int(np.argmax(np.abs(up)))
                 name = ("-" if up[k] < 0 else "") + "xyz"[k]
-                hints.append(
+                # the signal's range and all else follow from the axis: this is the one thing to say
+                return (
                     f"vertical_axis is {st.vertical_axis}, which reads {norm * along / G:+.2f} g on average, while "
                     f"gravity lies along {name} ({norm * abs(up[k]) / G:+.2f} g): set vertical_axis to {name} or auto"
                 )
@@ -674,3 +679,9 @@ class StanceDetector:
 
 
 __all__ = ["DetectedStance", "DetectorCounters", "DetectorSettings", "DetectorStatus", "StanceDetector"]
+
+
+def _spread(cue_times: tuple[float, float, float] | None) -> float:
+    """The range of the finite contact times of the toe-off cues (s), NaN with fewer than two."""
+    finite = [v for v in cue_times or () if math.isfinite(v)]
+    return max(finite) - min(finite) if len(finite) >= 2 else math.nan

@@ -91,6 +91,22 @@ class Stance:
         return self.impulse_period_s if self.impulse_period_s is not None else self.step_time_s
 
 
+#: ``extra["sensor_site_code"]`` of a stance: the detector's ``sensor_site``, by index (0: not declared)
+STANCE_SITES = ("auto", "pelvis", "upper_back")
+#: ``extra["toeoff_cue_code"]``: what timed the toe-off, by index (0: not told; ``level``: the vertical levels)
+STANCE_CUES = ("", "edge", "ap_minimum", "free_fall_level", "level")
+
+
+def stance_code(names: tuple[str, ...], value: str) -> float:
+    """``value``'s index in ``names`` as a float (for a stance's ``extra``), 0 where it is not one of them."""
+    return float(names.index(value)) if value in names else 0.0
+
+
+def stance_name(names: tuple[str, ...], code: float) -> str:
+    """The name of a code that :func:`stance_code` gave (``names[0]`` where it is none)."""
+    return names[int(code)] if math.isfinite(code) and 0 <= int(code) < len(names) else names[0]
+
+
 #: the largest share of a stride's impulse one stance is given over the other (a ratio): above the
 #: force's largest asymmetry in the Hamner data (subject10 at 5 m/s); beyond it a stance's events are
 #: suspect

@@ -36,6 +36,7 @@ from running_load.io.bags import (
     wrench_message,
 )
 from running_load.io.csv_recording import read_csv_recording
+from running_load.model.linear_transfer import n_coefficients
 from running_load.model.msd import MsdParameters, simulate
 from running_load.offline.reprocess import reprocess
 from running_load.evaluation.reference import ReferenceContact
@@ -134,23 +135,35 @@ def test_athlete_file_holds_models_and_provenance(athlete_file: Path, sample_bag
     p = data["load_estimator"]["ros__parameters"]
     assert p["model"] in ("msd", "linear_transfer")
     assert p["body_mass_kg"] == p["calibration_body_mass_kg"] == MASS
-    assert len(p["lt_coefficients"]) == 2 * p["lt_half_taps"] + 1 + 2 * p["lt_harmonics"] + 1
-    assert all(isinstance(c, float) for c in p["lt_coefficients"])  # a DOUBLE_ARRAY for rclpy
-    assert p["fixed_dynamics"] is False and p["prior_weight"] > 0
     record = json.loads(p["calibration_provenance"])
+    cv = record["cross_validated"]
+    if record["kept_uncalibrated"]:
+        # no calibrated model beat none on the held-out stances: the file keeps the uncalibrated msd
+        assert p["model"] == "msd" and "lt_coefficients" not in p
+        assert not any(
+            row["rmse_bw_median"] < cv["uncalibrated msd"]["rmse_bw_median"]
+            and row["active_peak_mape"] <= cv["uncalibrated msd"]["active_peak_mape"]
+            for name, row in cv.items()
+            if name != "uncalibrated msd"
+        )
+    else:
+        assert len(p["lt_coefficients"]) == 2 * p["lt_half_taps"] + 1 + 2 * p["lt_harmonics"] + 1
+        assert all(isinstance(c, float) for c in p["lt_coefficients"])  # a DOUBLE_ARRAY for rclpy
+        assert p["fixed_dynamics"] is False and p["prior_weight"] > 0
     assert [i["bag"] for i in record["inputs"]] == [str(b) for b in sample_bags]
     assert record["n_stances"] >= 28 and record["created_utc"].startswith("20")
     for key, value in record["fit_settings_refined"].items():  # what the refinement changed is in the file
         assert p[key] == value
-    assert "# msd fit settings changed by the calibration: " in athlete_file.read_text()
-    cv = record["cross_validated"]
+    if record["fit_settings_refined"]:
+        assert "# msd fit settings changed by the calibration: " in athlete_file.read_text()
     assert set(cv) == {"msd", "linear_transfer", "uncalibrated msd"}
     for row in cv.values():
         assert row["n"] >= 28 and 0.05 < row["rmse_bw_median"] < 0.5
     # the file is a valid parameter file for both tools
     values = read_params_file(athlete_file)["load_estimator"]
     assert load_model(values).name.startswith(p["model"])
-    assert load_model(dict(values, model="linear_transfer")).name == "linear_transfer"
+    if not record["kept_uncalibrated"]:
+        assert load_model(dict(values, model="linear_transfer")).name == "linear_transfer"
     assert calibration_warnings(values) == []
 
 
@@ -262,16 +275,23 @@ def test_refinement_keeps_only_the_changes_that_pay(sample_bags: list[Path]) -> 
     assert none["cost_after"] == none["cost_before"] == pytest.approx(record["cost_before"])
 
 
+#: a linear transfer's coefficients for half_taps=10 and the default order
+_LT_COEFFICIENTS = [0.0] * (n_coefficients(10, 6) - 1) + [G]
+
+
 @pytest.mark.parametrize(
     ("edit", "message"),
     [
         (lambda p: p.update(model="msd2"), "model must be one of"),
+        # whichever model the calibration kept, the file then names a linear transfer with damaged coefficients
         (
-            lambda p: p.update(lt_half_taps=p["lt_half_taps"] + 1, model="linear_transfer"),
+            lambda p: p.update(lt_half_taps=11, lt_coefficients=_LT_COEFFICIENTS, model="linear_transfer"),
             "coefficients for half_taps=",
         ),
         (
-            lambda p: p.update(lt_coefficients=[float("nan")] * len(p["lt_coefficients"]), model="linear_transfer"),
+            lambda p: p.update(
+                lt_half_taps=10, lt_coefficients=[float("nan")] * len(_LT_COEFFICIENTS), model="linear_transfer"
+            ),
             "must be a list of finite numbers",
         ),
         (lambda p: p.pop("calibration_body_mass_kg"), "no calibration_body_mass_kg"),

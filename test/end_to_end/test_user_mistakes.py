@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +21,7 @@ from running_load.constants import STANDARD_GRAVITY_MPS2 as G
 from running_load.errors import SettingsError
 from running_load.io.bags import write_recording_bag
 from running_load.io.csv_recording import read_csv_recording
-from running_load.offline import report
+from running_load.offline import report_plots
 
 REPO = Path(__file__).resolve().parents[2]
 SAMPLE = REPO / "data" / "sample" / "alcantara2022_trial03_3.33mps_0deg.csv"
@@ -170,8 +171,9 @@ def test_text_reports_hold_no_dict_none_or_nan_and_compare_every_feature(tmp_pat
     ])
     assert rc == 0
     summary = (tmp_path / "out" / "report" / "summary.md").read_text()
-    for bad in ("{", "}", "None", "nan", "NaN"):
+    for bad in ("{", "}", "None", "NaN"):
         assert bad not in summary, bad
+    assert not re.search(r"\bnan\b", summary)
     against = summary.split("## Against the reference force")[1].splitlines()
     metrics = json.loads((tmp_path / "out" / "metrics.json").read_text())
     for feature in ("impact peak", "active peak", "stance impulse", "contact time", "average loading rate"):
@@ -206,7 +208,7 @@ def test_report_figures_have_their_colour_bar_titles_and_panels(tmp_path: Path, 
         return original(fig, path, *args, **kwargs)
 
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", keep)
-    monkeypatch.setattr(report, "PLOTS_ASIDE", False)  # every figure drawn in this process, where the test sees it
+    monkeypatch.setattr(report_plots, "PLOTS_ASIDE", False)  # every figure drawn here, where the test sees it
     assert import_csv.main([str(SAMPLE), "-o", str(tmp_path / "bag")]) == 0
     assert (
         reprocess_bag.main([
@@ -273,7 +275,7 @@ def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_pat
     assert reprocess_bag.main([str(tmp_path / "bag"), "-o", str(tmp_path / "out"), "--no-plots"]) == 3
     assert "ended within the detector's warm-up" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()  # nothing was looked for: nothing is written
-    # a whole recording of standing still (the warm-up done, nothing refused) stays 0 steps and exit 0
+    # a whole recording of standing still (the warm-up done, nothing refused): no step, exit 3 with what to check
     from running_load.signal.synthetic import standing_stream
 
     s = standing_stream(duration_s=3.0)
@@ -282,4 +284,4 @@ def test_a_recording_shorter_than_the_warm_up_is_an_error_not_zero_steps(tmp_pat
         "time_s,acc_x,acc_y,acc_z\n"
         + "".join(f"{t:.4f},{a[0]:.5f},{a[1]:.5f},{a[2]:.5f}\n" for t, a in zip(s.t_s, s.accel_mps2))
     )
-    assert estimate_csv.main([str(still)]) == 0
+    assert estimate_csv.main([str(still)]) == 3

@@ -160,8 +160,8 @@ def test_walking_recording_gives_a_session_of_zero(tmp_path: Path) -> None:
 
     w = walking_stream(duration_s=20.0)
     write_recording_bag(tmp_path / "walk", w.t_s + 1_700_000_000.0, w.accel_mps2)
-    # a recording without running (nothing refused) is no error: 0 steps
-    assert main([str(tmp_path / "walk"), "-o", str(tmp_path / "out"), "--body-mass-kg", "70", "--no-plots"]) == 0
+    # a recording without running is a run that produced nothing: exit 3, and the session of zero is written
+    assert main([str(tmp_path / "walk"), "-o", str(tmp_path / "out"), "--body-mass-kg", "70", "--no-plots"]) == 3
     session = json.loads((tmp_path / "out" / "session.json").read_text())
     assert session["figures"]["steps"] == 0
     assert session["figures"]["cumulative_impulse_bws"] == 0 and session["figures"]["bone_loading_index"] == 0

@@ -6,6 +6,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 
 from running_load.messages.encoding import StanceWire, stance_from_wire, stance_to_wire, to_ns
 from running_load.model import make_model
@@ -57,3 +58,25 @@ def test_feature_dict_is_every_field_in_order() -> None:
     got = step.features.as_dict()
     assert list(got) == list(reference)
     assert all(got[k] == v or (math.isnan(got[k]) and math.isnan(v)) for k, v in reference.items())
+
+
+def test_the_stance_message_carries_what_the_step_intervals_read() -> None:
+    """Site, toe-off cue and the cues' spread reach the estimator, so live and offline steps get the same interval."""
+    s = running_stream(duration_s=6.0, start_s=1_700_000_000.0, seed=4)
+    found = StanceDetector(DetectorSettings(sensor_site="upper_back")).push_many(s.t_s, s.accel_mps2)
+    assert len(found) > 10
+    model = make_model("msd")
+    for d in found[2:5]:
+        back = stance_from_wire(stance_to_wire(d.stance))
+        for key in ("sensor_site_code", "toeoff_cue_code", "cue_spread_s"):
+            a, b = d.stance.extra[key], back.extra[key]
+            assert a == b or (math.isnan(a) and math.isnan(b)), key
+        assert back.extra["sensor_site_code"] == 2.0 and back.extra["toeoff_cue_code"] >= 1.0
+        here, there = estimate_step(d.stance, model, 70.0), estimate_step(back, model, 70.0)
+        assert here.metrics is not None and there.metrics is not None
+        # the same to the nanosecond rounding of the stamps
+        assert here.metrics.active_peak_bw_ci95_lo == pytest.approx(there.metrics.active_peak_bw_ci95_lo, rel=1e-5)
+    # a stance message of an older detector (12 metadata values) decodes to "not told"
+    wire = stance_to_wire(found[3].stance)
+    old = stance_from_wire(dataclasses.replace(wire, meta=wire.meta[:12]))
+    assert old.extra["sensor_site_code"] == 0.0 and math.isnan(old.extra["cue_spread_s"])

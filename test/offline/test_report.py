@@ -208,6 +208,7 @@ def test_a_reference_that_stops_does_not_hold_every_later_step(sample_bag: Path)
 
 def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path, tmp_path: Path) -> None:
     from running_load.cli import reprocess_bag
+    from running_load.io import strict_json
     from running_load.offline.report import write_report
 
     out = tmp_path / "cli"
@@ -230,7 +231,7 @@ def test_cli_streamed_report_equals_the_report_of_a_kept_result(sample_bag: Path
     kept = write_report(res, tmp_path / "kept", MASS, "msd", sample_bag.name, plots=False)
     streamed = json.loads((out / "metrics.json").read_text())
     assert kept is not None and kept["n_detected_stances"] >= 12
-    assert json.dumps(streamed, sort_keys=True) == json.dumps(json.loads(json.dumps(kept)), sort_keys=True)
+    assert json.dumps(streamed, sort_keys=True) == json.dumps(json.loads(strict_json.dumps(kept)), sort_keys=True)
 
     def rows(path: Path) -> list[dict[str, str]]:  # every column but the fit's wall time
         with open(path, newline="") as fh:

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 from helpers import EventLog, bag_messages_by_topic
 
-from running_load.offline import report
+from running_load.offline import report_plots
 from running_load.cli import import_csv, reprocess_bag
 from running_load.pipeline.config import load_model
 from running_load.pipeline.fit_pool import FitPool
@@ -160,17 +160,17 @@ def test_the_plots_drawn_aside_are_those_drawn_here_and_their_failure_is_raised(
         sample_bag, None, DetectorSettings(), load_model({}), 76.8, ReprocessOptions(reference_topic="force_plate")
     )
     write_report(res, tmp_path / "aside", 76.8, "msd", "sample")
-    monkeypatch.setattr(report, "PLOTS_ASIDE", False)
+    monkeypatch.setattr(report_plots, "PLOTS_ASIDE", False)
     write_report(res, tmp_path / "here", 76.8, "msd", "sample")
     aside = sorted(p.name for p in (tmp_path / "aside" / "report").glob("*.png"))
     assert aside == sorted(p.name for p in (tmp_path / "here" / "report").glob("*.png"))
     assert {"overlay.png", "bland_altman.png", "session_load.png", "grf_steps.png"} <= set(aside)
-    monkeypatch.setattr(report, "PLOTS_ASIDE", True)
+    monkeypatch.setattr(report_plots, "PLOTS_ASIDE", True)
 
     def no_ink(*args: Any) -> None:
         raise ValueError("no ink")
 
-    monkeypatch.setattr(report, "_session_plots", no_ink)  # the forked child inherits it
+    monkeypatch.setattr(report_plots, "session_plots", no_ink)  # the forked child inherits it
     with pytest.raises(RuntimeError, match=r"plots failed in their process \(exit code 1\): ValueError: no ink"):
         write_report(res, tmp_path / "failed", 76.8, "msd", "sample")
 
