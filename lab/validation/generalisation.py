@@ -105,14 +105,18 @@ def hamner_masses(folder: Path) -> dict[str, float]:
 
 
 def hamner_recordings(
-    folder: Path, subjects: Sequence[str] | None = None, speeds: Sequence[float] | None = None
+    folder: Path,
+    subjects: Sequence[str] | None = None,
+    speeds: Sequence[float] | None = None,
+    cutoff_hz: float = 12.0,
 ) -> list[Recording]:
     """Both sites of every Hamner trial (per-foot contacts from each belt, 20 N); ``subjects``/``speeds`` select some.
 
     Trials are the ``Run_<speed>.trc`` files beside their ``_grf.mot`` (every speed found, unless
     ``speeds`` names some). A trial or site that cannot be read (a missing marker or file, a header
     that does not match) is left out with a one-line note on stderr, so one odd file does not stop
-    a validation; a force file without the split per belt gives contacts without a foot.
+    a validation; a force file without the split per belt gives contacts without a foot. ``cutoff_hz``:
+    the markers' low-pass (:func:`running_load.io.trc.virtual_imu`).
     """
     masses = hamner_masses(folder)
     out = []
@@ -149,7 +153,7 @@ def hamner_recordings(
                 ]
             for site in ("sacrum", "c7"):
                 try:
-                    imu = virtual_imu(markers, site)
+                    imu = virtual_imu(markers, site, cutoff_hz=cutoff_hz)
                 except DataFormatError as exc:
                     print(f"note: {sub} {speed:g} m/s {site} left out: {exc}", file=sys.stderr)
                     continue

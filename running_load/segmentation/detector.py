@@ -515,8 +515,9 @@ class StanceDetector:
             # the stream began inside this stance: its touch-down was not seen
             self.counters.stances_rejected_partial += 1
             return []
-        if rise_t - st.td_search_s - st.pad_s < self._gap_end_t:
-            # its touch-down search would reach into the gap: a touch-down there cannot be timed
+        if rise_t - st.td_search_s < self._gap_end_t:
+            # its touch-down search would reach into the gap: a touch-down there cannot be timed (the
+            # window's padding may: it starts at the gap's end, the buffer holds nothing before it)
             self.counters.stances_aborted_gap += 1
             return []
         base, peak = self._ks.levels()

@@ -222,7 +222,11 @@ def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> 
         gz = fs[F_GZ]
         if not math.isnan(prev_t):
             dt = ts - prev_t
+            span = dt  # the time the gravity estimate moves over
             if dt > fs[F_GAP_S]:
+                # after a gap one sample stands for no more than a gap's threshold of time: a whole
+                # gap's weight would put gravity half-way to the first sample's reading (mid-stance, 2-3 g)
+                span = fs[F_GAP_S]
                 ist[K_GAPS] += 1
                 if ist[I_IN_CONTACT] != 0 or not math.isnan(fs[F_FALL_T]):
                     ist[K_ABORTED_GAP] += 1
@@ -235,7 +239,7 @@ def _step(cs: np.ndarray, fs: np.ndarray, ist: np.ndarray, ring: np.ndarray) -> 
                 ist[I_ZI_SET] = 0
                 start = end
                 ist[I_FEET_RESET] = 1
-            alpha = dt / cs[C_GRAVITY_TAU_S]
+            alpha = span / cs[C_GRAVITY_TAU_S]
             if not alpha < 1.0:  # Python's min(1.0, alpha)
                 alpha = 1.0
             gx += alpha * (ax - gx)

@@ -184,6 +184,33 @@ def test_a_gap_aborts_the_open_stance_and_is_counted() -> None:
     assert after[0].stance.step_time_s is None  # no step time across a gap
 
 
+@pytest.mark.parametrize("gap_s", [0.1, 0.5, 2.0])
+def test_a_dropout_costs_only_the_stances_it_cuts(gap_s: float) -> None:
+    """Gaps cut into steady running: every stance that no gap touches is found as without the gaps.
+
+    A gap ending in the flight before a contact cost that contact (its touch-down search was
+    refused with the filter's padding), and after a long gap the first sample moved the gravity
+    estimate as if it stood for the whole gap (the vertical wrong for seconds).
+    """
+    s = running_stream(duration_s=14.0, seed=5)
+    _, whole = _run(s.t_s, s.accel_mps2)
+    gaps = [(t0, t0 + gap_s) for t0 in np.arange(2.0, 11.0, 3.0) + 0.123]
+    keep = np.ones(len(s.t_s), dtype=bool)
+    for a, b in gaps:
+        keep &= ~((s.t_s >= a) & (s.t_s < b))
+    det, out = _run(s.t_s[keep], s.accel_mps2[keep])
+    assert det.counters.gaps == len(gaps)
+    found = np.array([o.stance.touchdown_s for o in out])
+    uncut = [
+        o.stance
+        for o in whole
+        if not any(a < o.stance.toeoff_s + 0.03 and b > o.stance.touchdown_s - 0.03 for a, b in gaps)
+    ]
+    assert len(uncut) >= len(whole) - len(gaps) * (2 + gap_s / 0.36)
+    missed = [st.touchdown_s for st in uncut if not np.any(np.abs(found - st.touchdown_s) < 0.005)]
+    assert missed == []
+
+
 def test_duplicates_and_reordering() -> None:
     s = running_stream(duration_s=6.0)
     t, acc = s.t_s.copy(), s.accel_mps2.copy()
